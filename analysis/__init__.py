@@ -1,0 +1,1 @@
+"""Metrics, statistics and figures from exported run directories (never imports SUMO)."""

@@ -1,0 +1,132 @@
+"""The paper's metrics (section IV) for one run directory.
+
+Everything is computed from the exported files (``trajectories``, ``ego``, ``run.json``),
+so old runs can be re-analysed without SUMO. Metric definitions and their parameters
+(``scenario.metrics`` in ``run.json``):
+
+- analysis window: from the transient (75 s) to the end of the session;
+- ``ego_speed_std_mps``: population std of the ego speed over the window;
+- ``braking_instances``: rising edges of the brake pedal above ``brake_threshold_frac``
+  in the window; for the ``idm`` ego (no pedals) rising edges of a deceleration beyond
+  ``idm_brake_decel_mps2``;
+- ``platoon_speed_std_mps``: mean over all cars (ego included) of each car's speed std;
+- ``jam_lifetime_s``: paper definition, first instant after the transient at which no
+  car stands (speed below ``standstill_speed_mps``), minus the transient; the window
+  length (405 s) if that never happens;
+- ``jam_lifetime_sustained_s``: until the last standstill in the window; the window
+  length if a car still stands in its last ``sustained_window_s``; 0 if none stands;
+- ``jam_dissipated``: ``jam_lifetime_s`` below the window length (the paper's count of
+  participants who did not dissipate the jam);
+- ``throughput_veh_per_min``: crossings of the ring origin over the session per minute;
+- ``collisions``: events where a car's bumper-to-bumper gap reaches 0 (rising edges).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hsc_cosim.trajectory import read_table
+
+METRIC_KEYS = (
+    "ego_speed_std_mps",
+    "braking_instances",
+    "platoon_speed_std_mps",
+    "jam_lifetime_s",
+    "jam_lifetime_sustained_s",
+    "jam_dissipated",
+    "throughput_veh_per_min",
+    "collisions",
+    "teleports",
+)
+
+
+def rising_edges(active: np.ndarray) -> int:
+    """Number of False -> True transitions (an initially True signal counts once)."""
+    a = np.asarray(active, dtype=bool)
+    if a.size == 0:
+        return 0
+    return int(a[0]) + int(np.count_nonzero(a[1:] & ~a[:-1]))
+
+
+def jam_lifetimes(
+    t_s: np.ndarray, standing: np.ndarray, start_s: float, end_s: float, sustained_s: float
+) -> tuple[float, float]:
+    """Paper and sustained jam lifetimes from a per-instant "some car stands" flag."""
+    window = end_s - start_s
+    inside = (t_s >= start_s) & (t_s <= end_s)
+    t, stand = t_s[inside], standing[inside]
+    free = np.flatnonzero(~stand)
+    paper = float(t[free[0]] - start_s) if free.size else window
+    if not stand.any():
+        sustained = 0.0
+    elif stand[t > end_s - sustained_s].any():
+        sustained = window
+    else:
+        sustained = float(t[np.flatnonzero(stand)[-1]] - start_s)
+    return paper, sustained
+
+
+def origin_crossings(ring_m: np.ndarray, loop_m: float) -> int:
+    """Forward passes of ring coordinate 0, ``ring_m`` of shape ``(steps, cars)``."""
+    return int(np.count_nonzero(np.diff(ring_m, axis=0) < -0.5 * loop_m))
+
+
+def contact_events(gap_m: np.ndarray) -> int:
+    """Collisions: rising edges of ``gap <= 0`` per car, ``gap_m`` of shape ``(steps, cars)``."""
+    contact = gap_m <= 0.0
+    first = np.count_nonzero(contact[0])
+    return int(first + np.count_nonzero(contact[1:] & ~contact[:-1]))
+
+
+def _wide(traj: pd.DataFrame, column: str, veh_ids: list[str]) -> np.ndarray:
+    """``(steps, cars)`` array of a trajectory column, cars in run order."""
+    table = traj.pivot(index="t_s", columns="veh_id", values=column)
+    return table[veh_ids].to_numpy(dtype=float)
+
+
+def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
+    """The paper's metrics for the run in ``run_dir`` (keys as in :data:`METRIC_KEYS`)."""
+    run_dir = Path(run_dir)
+    if run_info is None:
+        run_info = json.loads((run_dir / "run.json").read_text(encoding="utf-8"))
+    m = run_info["scenario"]["metrics"]
+    veh_ids = run_info["vehicles"]
+    traj = read_table(run_dir, "trajectories")
+    traj["veh_id"] = traj["veh_id"].astype(str)
+    ego = read_table(run_dir, "ego")
+    t = np.sort(traj["t_s"].unique())
+    speed = _wide(traj, "speed_mps", veh_ids)
+    start = m["transient_s"]
+    end = float(t[-1])
+    win = (t >= start) & (t <= end)
+    ego_t = ego["t_s"].to_numpy()
+    ego_win = (ego_t >= start) & (ego_t <= end)
+    ego_speed = ego["speed_mps"].to_numpy()[ego_win]
+    brake = ego["brake"].to_numpy()[ego_win]
+    if np.isnan(brake).all():
+        braking = ego["accel_mps2"].to_numpy()[ego_win] < -m["idm_brake_decel_mps2"]
+    else:
+        braking = brake > m["brake_threshold_frac"]
+    standing = (speed < m["standstill_speed_mps"]).any(axis=1)
+    paper, sustained = jam_lifetimes(t, standing, start, end, m["sustained_window_s"])
+    minutes = (end - t[0] + run_info["step_length_s"]) / 60.0
+    ring = _wide(traj, "ring_m", veh_ids)
+    gap = _wide(traj, "gap_m", veh_ids)
+    return {
+        "ego_speed_std_mps": float(np.std(ego_speed)) if ego_speed.size else float("nan"),
+        "braking_instances": rising_edges(braking),
+        "platoon_speed_std_mps": float(np.std(speed[win], axis=0).mean()),
+        "jam_lifetime_s": paper,
+        "jam_lifetime_sustained_s": sustained,
+        "jam_dissipated": bool(paper < end - start),
+        "throughput_veh_per_min": origin_crossings(ring, run_info["ring_length_m"]) / minutes,
+        "collisions": contact_events(gap),
+        "teleports": int(run_info["teleports"]),
+        "mean_speed_mps": float(speed[win].mean()),
+        "ego_mean_speed_mps": float(ego_speed.mean()) if ego_speed.size else float("nan"),
+        "ego_mean_gap_m": float(ego["gap_m"].to_numpy()[ego_win].mean()),
+    }

@@ -1,0 +1,62 @@
+"""Sweep the traffic's IDM accel: does the jam persist (idm) and dissipate (automated)?
+
+Regenerates the table in docs/calibration.md::
+
+    .venv/bin/python docs/calibrate_traffic.py --accel 0.6 0.7 0.75 0.8 0.9 --seeds 1 2 3
+
+Each cell runs one full session in its own process (libsumo: one simulation per process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from hsc_cosim.config import load_scenario
+from hsc_cosim.runner import run_session
+
+
+def _one(job: tuple[str, float, str, int, dict]) -> tuple[float, str, int, dict]:
+    scenario, accel, condition, seed, extra = job
+    base = load_scenario(scenario, seed=seed)
+    data = base.model_dump()
+    data["traffic"]["accel_mps2"] = accel
+    for dotted, value in extra.items():
+        section, key = dotted.split(".")
+        data[section][key] = value
+    scn = type(base).model_validate(data)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_session(scn, condition, Path(tmp) / "run")
+    return accel, condition, seed, res.metrics
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="scenarios/ring.yaml")
+    p.add_argument("--accel", type=float, nargs="+", default=[0.6, 0.7, 0.75, 0.8, 0.9])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--set", nargs="*", default=[], help="section.key=value overrides")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args()
+    extra = {k: float(v) for k, v in (s.split("=") for s in args.set)}
+    jobs = [
+        (args.scenario, a, c, s, extra)
+        for a in args.accel
+        for c in ("idm", "automated")
+        for s in args.seeds
+    ]
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(_one, jobs))
+    print("| accel [m/s²] | condition | seed | jam life [s] | sustained [s] | platoon std [m/s] "
+          "| mean v [m/s] | ego gap [m] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for a, c, s, m in results:
+        print(f"| {a:.2f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
+              f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} | "
+              f"{m['mean_speed_mps']:.2f} | {m['ego_mean_gap_m']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""Command line: ``hsc-cosim run | net``.
+
+Bad input (a wrong scenario key, value or file) ends with one line on stderr naming
+the problem and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hsc_cosim.config import CONDITIONS, ScenarioError, load_scenario
+from hsc_cosim.trajectory import FORMATS
+
+SUMMARY_KEYS = (
+    ("jam_lifetime_s", "jam life [s]", "{:.1f}"),
+    ("jam_lifetime_sustained_s", "sustained [s]", "{:.1f}"),
+    ("platoon_speed_std_mps", "platoon std [m/s]", "{:.3f}"),
+    ("ego_speed_std_mps", "ego std [m/s]", "{:.3f}"),
+    ("mean_speed_mps", "mean v [m/s]", "{:.2f}"),
+    ("ego_mean_gap_m", "ego gap [m]", "{:.2f}"),
+    ("braking_instances", "brakings", "{}"),
+    ("throughput_veh_per_min", "veh/min", "{:.2f}"),
+    ("collisions", "collisions", "{}"),
+    ("teleports", "teleports", "{}"),
+)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hsc-cosim", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run one session and write its run directory")
+    r.add_argument("scenario", type=Path)
+    r.add_argument("--condition", choices=CONDITIONS)
+    r.add_argument("--seed", type=int)
+    r.add_argument("--duration", type=float, help="session length [s]")
+    r.add_argument("--out", type=Path, help="run directory")
+    r.add_argument("--format", choices=FORMATS, default="parquet")
+
+    n = sub.add_parser("net", help="build a SUMO network")
+    nsub = n.add_subparsers(dest="kind", required=True)
+    ring = nsub.add_parser("ring", help="circular road (netconvert)")
+    ring.add_argument("--radius", type=float, default=42.0, help="[m]")
+    ring.add_argument("--lanes", type=int, default=1)
+    ring.add_argument("--speed-limit", type=float, default=7.0, help="[m/s]")
+    ring.add_argument("--out", type=Path, default=Path("."))
+    return p
+
+
+def summary_table(rows: list[tuple[str, dict]]) -> str:
+    """A plain-text table of headline metrics, one row per labelled run."""
+    head = ["run", *(h for _, h, _ in SUMMARY_KEYS)]
+    body = [[label, *(f.format(m[k]) for k, _, f in SUMMARY_KEYS)] for label, m in rows]
+    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return "\n".join(fmt.format(*r) for r in [head, *body])
+
+
+def _fail(msg: str) -> int:
+    print(f"hsc-cosim: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "net":
+            from sumo_net.ring import build_ring
+
+            if args.radius <= 0 or args.lanes < 1:
+                return _fail("--radius must be positive and --lanes at least 1")
+            ring = build_ring(args.out, args.radius, args.lanes, args.speed_limit)
+            print(f"{ring.net_file}: loop {ring.length_m:.2f} m, {ring.lanes} lane(s)")
+            return 0
+        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        from hsc_cosim.runner import run_session
+
+        condition = args.condition or scn.condition
+        result = run_session(scn, condition, args.out, args.format)
+    except ScenarioError as err:
+        return _fail(str(err))
+    print(f"wrote {result.out_dir}")
+    print(summary_table([(f"{condition} seed {scn.seed}", result.metrics)]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

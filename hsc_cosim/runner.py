@@ -1,0 +1,191 @@
+"""One session: build the ring and traffic, run the step loop, write the run directory."""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hsc_cosim import __version__
+from hsc_cosim.config import Scenario
+from hsc_cosim.cosim import EgoChain
+from hsc_cosim.demand import EGO_ID, write_routes
+from hsc_cosim.pedal_sources import AutomatedPedals, PedalSource
+from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
+from hsc_cosim.trajectory import Recorder, write_json, write_table
+from sumo_net.ring import build_ring
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Where a session was written and its headline outcome."""
+
+    out_dir: Path
+    run_info: dict
+    metrics: dict
+
+
+def default_out_dir(scn: Scenario, condition: str) -> Path:
+    return Path("results") / f"{scn.name}-{condition}-{scn.seed}"
+
+
+def make_pedal_source(scn: Scenario, condition: str) -> PedalSource:
+    """The pedal source a condition uses."""
+    if condition == "automated":
+        return AutomatedPedals(scn.controller.pedal_servo_tau_s)
+    raise ValueError(f"condition {condition!r} has no co-simulated pedals")
+
+
+def run_session(
+    scn: Scenario,
+    condition: str | None = None,
+    out_dir: Path | None = None,
+    fmt: str = "parquet",
+    pedal_source: PedalSource | None = None,
+) -> RunResult:
+    """Run one session and write ``trajectories``, ``ego``, ``run.json``, ``metrics.json``.
+
+    Parameters
+    ----------
+    scn : Scenario
+        The validated scenario.
+    condition : str, optional
+        ``idm`` (the ego is one more SUMO car) or ``automated``; default the scenario's.
+    out_dir : Path, optional
+        Run directory; default ``results/<scenario>-<condition>-<seed>``.
+    fmt : {"parquet", "csv"}
+        Table format.
+    pedal_source : PedalSource, optional
+        Replaces the condition's pedal source (the loop is unchanged).
+    """
+    from analysis.metrics import compute_metrics  # analysis reads files only
+
+    condition = condition or scn.condition
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scn, condition)
+    sumo_dir = out / "sumo"
+    sumo_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("run.json", "metrics.json"):
+        (out / stale).unlink(missing_ok=True)
+    wall0 = time.perf_counter()
+
+    net = scn.network
+    ring = build_ring(
+        sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
+    )
+    rng = np.random.default_rng(scn.seed)
+    sumo_ego = condition == "idm"
+    placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
+    chain = None
+    if not sumo_ego:
+        chain = EgoChain(scn, pedal_source or make_pedal_source(scn, condition))
+
+    bridge = SumoBridge(
+        ring,
+        sumo_dir / "ring.rou.xml",
+        placement.veh_ids,
+        scn.step_length_s,
+        scn.seed,
+        sumo_dir / "sumo.log",
+        sumo_controlled_ego=sumo_ego,
+        ego_id=EGO_ID,
+    )
+    try:
+        rec, ended_by, contacts = _loop(scn, bridge, chain, ring.length_m)
+        lengths = bridge.lengths_m
+        teleports = bridge.teleports
+        sumo_collisions = bridge.sumo_collisions
+    finally:
+        bridge.close()
+
+    write_table(rec.trajectories(placement.veh_ids, 0, lengths, ring.length_m), out / "trajectories", fmt)
+    write_table(rec.ego_table(), out / "ego", fmt)
+    run_info = {
+        "scenario": scn.model_dump(mode="json"),
+        "condition": condition,
+        "seed": scn.seed,
+        "format": fmt,
+        "step_length_s": scn.step_length_s,
+        "substeps": scn.substeps,
+        "ring_length_m": ring.length_m,
+        "vehicles": list(placement.veh_ids),
+        "ego_id": EGO_ID,
+        "steps": rec.rows,
+        "end_time_s": float(rec.t_s[rec.rows - 1]),
+        "ended_by": ended_by,
+        "ego_contacts": contacts,
+        "sumo_collisions": [{"t_s": t, "collider": a, "victim": b} for t, a, b in sumo_collisions],
+        "teleports": teleports,
+        "versions": {
+            "hsc_cosim": __version__,
+            "sumo": sumo_version(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+        },
+        "wall_time_s": time.perf_counter() - wall0,
+    }
+    metrics = compute_metrics(out, run_info)
+    run_info["collisions"] = metrics["collisions"]
+    write_json(metrics, out / "metrics.json")
+    write_json(run_info, out / "run.json")
+    return RunResult(out, run_info, metrics)
+
+
+def _loop(
+    scn: Scenario, bridge: SumoBridge, chain: EgoChain | None, loop_m: float
+) -> tuple[Recorder, str, list[dict]]:
+    """The step loop. Row ``k`` holds the state after ``k`` steps and the ego's command."""
+    n_rows = scn.n_steps
+    n_veh = len(bridge.veh_ids)
+    rec = Recorder(n_rows, n_veh)
+    ego = rec.ego
+    lengths = bridge.lengths_m
+    ego_len = 0  # ego is vehicle 0
+    contacts: list[dict] = []
+    in_contact = False
+    ended_by = "duration"
+    for k in range(n_rows):
+        t = bridge.time_s()
+        rec.t_s[k] = t
+        bridge.read(rec.dist_m[k], rec.x_m[k], rec.y_m[k], rec.speed_mps[k], rec.accel_mps2[k])
+        ring = bridge.ring_position_m(rec.dist_m[k])
+        rec.ring_m[k] = ring
+        ahead = (ring - ring[ego_len]) % loop_m
+        ahead[ego_len] = math.inf
+        j = int(ahead.argmin())
+        gap = float(ahead[j] - lengths[j])
+        v_lead = float(rec.speed_mps[k, j])
+        ego["t_s"][k] = t
+        ego["gap_m"][k] = gap
+        ego["leader_speed_mps"][k] = v_lead
+        ego["speed_mps"][k] = rec.speed_mps[k, ego_len]
+        ego["accel_mps2"][k] = rec.accel_mps2[k, ego_len]
+        ego["failure"][k] = 0.0
+        rec.rows = k + 1
+        if gap <= 0.0 and not in_contact:
+            contacts.append({"t_s": t, "leader": bridge.veh_ids[j], "gap_m": gap})
+            if scn.collision_action == "stop":
+                ended_by = "collision"
+                break
+        in_contact = gap <= 0.0
+        if chain is not None:
+            v = chain.step(t, gap, v_lead, False)
+            st = chain.state
+            ego["sensed_gap_m"][k] = chain.sensed_gap_m
+            ego["v_cmd_mps"][k] = chain.v_cmd_mps
+            ego["accelerator_target"][k] = chain.accelerator_target
+            ego["brake_target"][k] = chain.brake_target
+            ego["accelerator"][k] = chain.accelerator
+            ego["brake"][k] = chain.brake
+            ego["accelerator_force_n"][k] = chain.pedals.accelerator_force_n
+            ego["brake_pedal_force_n"][k] = chain.pedals.brake_force_n
+            ego["drive_force_n"][k] = st.drive_force_n
+            ego["brake_force_n"][k] = st.brake_force_n
+            ego["accel_mps2"][k] = st.accel_mps2
+            bridge.set_ego_speed(v)
+        if k + 1 < n_rows:
+            bridge.step()
+    return rec, ended_by, contacts

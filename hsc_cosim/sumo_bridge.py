@@ -1,0 +1,130 @@
+"""The one module that talks to SUMO (through libsumo).
+
+libsumo runs one simulation per process; :class:`SumoBridge` owns it. Vehicle state is
+read with direct getters (cheaper than subscriptions for a few dozen cars) into
+preallocated numpy rows, in a fixed vehicle order (``getIDList`` order is not
+insertion order). The ring coordinate of each car is its initial ring position plus
+the distance SUMO says it has driven, modulo the loop length (exact, and one getter
+instead of road id plus lane position).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+from collections.abc import Sequence
+from pathlib import Path
+
+import libsumo
+import numpy as np
+
+from sumo_net.ring import RingNetwork
+
+SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
+
+
+class SumoError(RuntimeError):
+    """SUMO refused to start or lost a vehicle."""
+
+
+def sumo_version() -> str:
+    """Version of the SUMO wheels in use."""
+    return importlib.metadata.version("eclipse-sumo")
+
+
+class SumoBridge:
+    """Start, step, read and close one libsumo simulation of the ring."""
+
+    def __init__(
+        self,
+        ring: RingNetwork,
+        route_file: Path,
+        veh_ids: Sequence[str],
+        step_length_s: float,
+        seed: int,
+        log_file: Path,
+        sumo_controlled_ego: bool,
+        ego_id: str = "ego",
+    ) -> None:
+        self.ring = ring
+        self.veh_ids = tuple(veh_ids)
+        self.ego_id = ego_id
+        args = [
+            "sumo",
+            "--net-file", str(ring.net_file),
+            "--route-files", str(route_file),
+            "--step-length", repr(step_length_s),
+            "--seed", str(seed),
+            "--time-to-teleport", "-1",
+            "--collision.action", "warn",
+            "--collision.mingap-factor", "0",
+            "--no-step-log", "true",
+            "--log", str(log_file),
+            "--duration-log.disable", "true",
+        ]  # fmt: skip
+        try:
+            libsumo.start(args)
+        except libsumo.TraCIException as err:  # pragma: no cover - SUMO's own message
+            raise SumoError(f"SUMO did not start: {err}") from None
+        libsumo.simulationStep()  # inserts every car (all depart at t = 0)
+        present = set(libsumo.vehicle.getIDList())
+        missing = [v for v in self.veh_ids if v not in present]
+        if missing:
+            self.close()
+            raise SumoError(f"SUMO could not insert {len(missing)} cars, e.g. {missing[0]}")
+        if not sumo_controlled_ego:
+            libsumo.vehicle.setSpeedMode(ego_id, SPEED_MODE_EXACT)
+        veh = libsumo.vehicle
+        self._ring0_m = np.array(
+            [ring.road_offsets_m[veh.getRoadID(v)] + veh.getLanePosition(v) for v in self.veh_ids]
+        )
+        self._dist0_m = np.array([veh.getDistance(v) for v in self.veh_ids])
+        self.lengths_m = np.array([veh.getLength(v) for v in self.veh_ids])
+        self.teleports = 0
+        self.sumo_collisions: list[tuple[float, str, str]] = []
+
+    @staticmethod
+    def time_s() -> float:
+        return libsumo.simulation.getTime()
+
+    def read(
+        self,
+        dist_m: np.ndarray,
+        x_m: np.ndarray,
+        y_m: np.ndarray,
+        speed_mps: np.ndarray,
+        accel_mps2: np.ndarray,
+    ) -> None:
+        """Fill the given rows (one entry per car, in ``veh_ids`` order) in place."""
+        veh = libsumo.vehicle
+        try:
+            for j, vid in enumerate(self.veh_ids):
+                dist_m[j] = veh.getDistance(vid)
+                x_m[j], y_m[j] = veh.getPosition(vid)
+                speed_mps[j] = veh.getSpeed(vid)
+                accel_mps2[j] = veh.getAcceleration(vid)
+        except libsumo.TraCIException as err:
+            raise SumoError(f"SUMO lost a car at t={self.time_s():.1f} s: {err}") from None
+
+    def ring_position_m(self, dist_m: np.ndarray) -> np.ndarray:
+        """Ring coordinate (front bumper) from the distances driven."""
+        return (self._ring0_m + dist_m - self._dist0_m) % self.ring.length_m
+
+    def set_ego_speed(self, speed_mps: float) -> None:
+        """SUMO moves the ego at exactly this speed during the next step (speed mode 32)."""
+        libsumo.vehicle.setSpeed(self.ego_id, speed_mps)
+
+    def step(self) -> None:
+        """Advance SUMO one step and collect teleports and SUMO-detected collisions."""
+        libsumo.simulationStep()
+        sim = libsumo.simulation
+        self.teleports += sim.getStartingTeleportNumber()
+        if sim.getCollidingVehiclesNumber():
+            t = sim.getTime()
+            self.sumo_collisions.extend((t, c.collider, c.victim) for c in sim.getCollisions())
+
+    @staticmethod
+    def close() -> None:
+        try:
+            libsumo.close()
+        except libsumo.FatalTraCIError:  # pragma: no cover - already closed
+            pass

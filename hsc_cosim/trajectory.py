@@ -1,0 +1,138 @@
+"""Columnar recording in preallocated numpy arrays, and the run directory's files.
+
+Files of a run directory (``FMT`` is ``parquet`` or ``csv``):
+
+- ``trajectories.FMT``: one row per vehicle per step;
+- ``ego.FMT``: one row per step with every ego signal;
+- ``run.json``: what was run, with which software, and what happened (written last:
+  a run directory without ``run.json`` is incomplete).
+
+Every file is written to a temporary name and renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+FORMATS = ("parquet", "csv")
+
+EGO_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    "gap_m",
+    "sensed_gap_m",
+    "leader_speed_mps",
+    "speed_mps",
+    "v_cmd_mps",
+    "accelerator_target",
+    "brake_target",
+    "accelerator",
+    "brake",
+    "accelerator_force_n",
+    "brake_pedal_force_n",
+    "drive_force_n",
+    "brake_force_n",
+    "accel_mps2",
+    "failure",
+)
+
+
+def ring_gaps(
+    ring_m: np.ndarray, lengths_m: np.ndarray, loop_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bumper-to-bumper gap to, and index of, each car's leader on a single-lane ring.
+
+    The leader is the car whose front bumper is the nearest ahead; the gap is that
+    distance minus the leader's length, so overlapping cars (a collision) give a gap
+    of at most zero. ``ring_m`` has shape ``(..., n)``; both outputs have its shape.
+    """
+    ahead = (ring_m[..., None, :] - ring_m[..., :, None]) % loop_m
+    n = ring_m.shape[-1]
+    ahead[..., np.arange(n), np.arange(n)] = np.inf
+    leader = ahead.argmin(axis=-1)
+    dist = np.take_along_axis(ahead, leader[..., None], axis=-1)[..., 0]
+    return dist - lengths_m[leader], leader
+
+
+class Recorder:
+    """Preallocated columns for ``n_rows`` steps of ``n_veh`` cars and the ego's signals."""
+
+    def __init__(self, n_rows: int, n_veh: int) -> None:
+        shape = (n_rows, n_veh)
+        self.t_s = np.full(n_rows, np.nan)
+        self.dist_m = np.full(shape, np.nan)
+        self.ring_m = np.full(shape, np.nan)
+        self.x_m = np.full(shape, np.nan)
+        self.y_m = np.full(shape, np.nan)
+        self.speed_mps = np.full(shape, np.nan)
+        self.accel_mps2 = np.full(shape, np.nan)
+        self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
+        self.rows = 0
+
+    def trajectories(
+        self, veh_ids: Sequence[str], ego_index: int, lengths_m: np.ndarray, loop_m: float
+    ) -> pd.DataFrame:
+        """Long table of the recorded rows: one row per vehicle per step."""
+        k = self.rows
+        n = len(veh_ids)
+        gap, leader = ring_gaps(self.ring_m[:k], lengths_m, loop_m)
+        ids = np.asarray(veh_ids, dtype=object)
+        dist = self.dist_m[:k]
+        return pd.DataFrame(
+            {
+                "t_s": np.repeat(self.t_s[:k], n),
+                "veh_id": pd.Categorical(np.tile(ids, k), categories=list(veh_ids)),
+                "is_ego": np.tile(np.arange(n) == ego_index, k),
+                "s_m": (dist - dist[:1]).ravel(),
+                "ring_m": self.ring_m[:k].ravel(),
+                "x_m": self.x_m[:k].ravel(),
+                "y_m": self.y_m[:k].ravel(),
+                "speed_mps": self.speed_mps[:k].ravel(),
+                "accel_mps2": self.accel_mps2[:k].ravel(),
+                "gap_m": gap.ravel(),
+                "leader_id": pd.Categorical(ids[leader.ravel()], categories=list(veh_ids)),
+            }
+        )
+
+    def ego_table(self) -> pd.DataFrame:
+        df = pd.DataFrame({c: v[: self.rows] for c, v in self.ego.items()})
+        df["failure"] = df["failure"].fillna(0).astype(bool)
+        return df
+
+
+
+def write_table(df: pd.DataFrame, path_stem: Path, fmt: str) -> Path:
+    """Write ``df`` as ``path_stem.fmt`` atomically (Parquet, or CSV)."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
+    path = path_stem.with_suffix(f".{fmt}")
+    tmp = path.with_name(f".{path.name}.tmp")
+    if fmt == "parquet":
+        df.to_parquet(tmp, index=False, engine="pyarrow", compression="zstd")
+    else:
+        df.to_csv(tmp, index=False, float_format="%.9g")
+    os.replace(tmp, path)
+    return path
+
+
+def read_table(run_dir: Path, name: str) -> pd.DataFrame:
+    """Read ``run_dir/name.parquet`` or ``run_dir/name.csv``, whichever exists."""
+    for fmt in FORMATS:
+        path = run_dir / f"{name}.{fmt}"
+        if path.exists():
+            if fmt == "parquet":
+                return pd.read_parquet(path)
+            return pd.read_csv(path, dtype={"veh_id": str, "leader_id": str})
+    raise FileNotFoundError(f"{run_dir}: no {name}.parquet or {name}.csv")
+
+
+def write_json(obj: dict, path: Path) -> None:
+    """Write ``obj`` as indented JSON atomically."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
