@@ -82,6 +82,11 @@ def contact_events(gap_m: np.ndarray) -> int:
     return int(first + np.count_nonzero(contact[1:] & ~contact[:-1]))
 
 
+def _stat(fn, values: np.ndarray) -> float | None:
+    """``fn(values)`` as a float, or None (JSON null) for an empty window."""
+    return float(fn(values)) if values.size else None
+
+
 def _wide(traj: pd.DataFrame, column: str, veh_ids: list[str]) -> np.ndarray:
     """``(steps, cars)`` array of a trajectory column, cars in run order."""
     table = traj.pivot(index="t_s", columns="veh_id", values=column)
@@ -117,16 +122,16 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     ring = _wide(traj, "ring_m", veh_ids)
     gap = _wide(traj, "gap_m", veh_ids)
     return {
-        "ego_speed_std_mps": float(np.std(ego_speed)) if ego_speed.size else float("nan"),
+        "ego_speed_std_mps": _stat(np.std, ego_speed),
         "braking_instances": rising_edges(braking),
-        "platoon_speed_std_mps": float(np.std(speed[win], axis=0).mean()),
+        "platoon_speed_std_mps": _stat(lambda v: np.std(v, axis=0).mean(), speed[win]),
         "jam_lifetime_s": paper,
         "jam_lifetime_sustained_s": sustained,
         "jam_dissipated": bool(paper < end - start),
         "throughput_veh_per_min": origin_crossings(ring, run_info["ring_length_m"]) / minutes,
         "collisions": contact_events(gap),
         "teleports": int(run_info["teleports"]),
-        "mean_speed_mps": float(speed[win].mean()),
-        "ego_mean_speed_mps": float(ego_speed.mean()) if ego_speed.size else float("nan"),
-        "ego_mean_gap_m": float(ego["gap_m"].to_numpy()[ego_win].mean()),
+        "mean_speed_mps": _stat(np.mean, speed[win]),
+        "ego_mean_speed_mps": _stat(np.mean, ego_speed),
+        "ego_mean_gap_m": _stat(np.mean, ego["gap_m"].to_numpy()[ego_win]),
     }

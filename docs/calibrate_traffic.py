@@ -49,13 +49,17 @@ def main() -> None:
     ]
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(_one, jobs))
-    print("| accel [m/s²] | condition | seed | jam life [s] | sustained [s] | platoon std [m/s] "
-          "| mean v [m/s] | ego gap [m] |")
+    print(
+        "| accel [m/s²] | condition | seed | jam life [s] | sustained [s] | platoon std [m/s] "
+        "| mean v [m/s] | ego gap [m] |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for a, c, s, m in results:
-        print(f"| {a:.2f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
-              f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} | "
-              f"{m['mean_speed_mps']:.2f} | {m['ego_mean_gap_m']:.2f} |")
+        print(
+            f"| {a:.2f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
+            f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} | "
+            f"{m['mean_speed_mps']:.2f} | {m['ego_mean_gap_m']:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -10,21 +10,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from analysis.summary import summary_table
 from hsc_cosim.config import CONDITIONS, ScenarioError, load_scenario
 from hsc_cosim.trajectory import FORMATS
-
-SUMMARY_KEYS = (
-    ("jam_lifetime_s", "jam life [s]", "{:.1f}"),
-    ("jam_lifetime_sustained_s", "sustained [s]", "{:.1f}"),
-    ("platoon_speed_std_mps", "platoon std [m/s]", "{:.3f}"),
-    ("ego_speed_std_mps", "ego std [m/s]", "{:.3f}"),
-    ("mean_speed_mps", "mean v [m/s]", "{:.2f}"),
-    ("ego_mean_gap_m", "ego gap [m]", "{:.2f}"),
-    ("braking_instances", "brakings", "{}"),
-    ("throughput_veh_per_min", "veh/min", "{:.2f}"),
-    ("collisions", "collisions", "{}"),
-    ("teleports", "teleports", "{}"),
-)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -47,15 +35,6 @@ def _parser() -> argparse.ArgumentParser:
     ring.add_argument("--speed-limit", type=float, default=7.0, help="[m/s]")
     ring.add_argument("--out", type=Path, default=Path("."))
     return p
-
-
-def summary_table(rows: list[tuple[str, dict]]) -> str:
-    """A plain-text table of headline metrics, one row per labelled run."""
-    head = ["run", *(h for _, h, _ in SUMMARY_KEYS)]
-    body = [[label, *(f.format(m[k]) for k, _, f in SUMMARY_KEYS)] for label, m in rows]
-    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i == 0 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    return "\n".join(fmt.format(*r) for r in [head, *body])
 
 
 def _fail(msg: str) -> int:

@@ -127,7 +127,7 @@ class Scenario(_Model):
     seed: int = Field(1, ge=0)
     duration_s: float = Field(480.0, gt=0)
     step_length_s: float = Field(0.1, gt=0, le=1)
-    substeps: int = Field(5, ge=1, description="co-simulation sub-steps per SUMO step")
+    substep_s: float = Field(0.02, gt=0, description="co-simulation sub-step (pedals, car)")
     condition: Condition = "automated"
     collision_action: Literal["stop", "continue"] = "stop"
     network: NetworkConfig = NetworkConfig()
@@ -145,11 +145,19 @@ class Scenario(_Model):
     def n_steps(self) -> int:
         return round(self.duration_s / self.step_length_s)
 
+    @property
+    def substeps(self) -> int:
+        """Co-simulation sub-steps per SUMO step."""
+        return round(self.step_length_s / self.substep_s)
+
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
         n_steps = self.duration_s / self.step_length_s
         if abs(n_steps - round(n_steps)) > 1e-6:
             raise ValueError("duration_s must be a whole number of step_length_s")
+        ratio = self.step_length_s / self.substep_s
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("substep_s must divide step_length_s")
         t = self.traffic
         occupied_m = t.n_vehicles * (t.length_m + t.min_gap_m) + self.vehicle.length_m
         if occupied_m > self.ring_length_m:

@@ -51,9 +51,7 @@ class EgoChain:
             seen = FAILED_SENSOR_GAP_M if failed else gap
             v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u, dx0, d)
             acc_t, brk_t = self.pedal_controller.update(v_cmd, v, dt)
-            acc, brk = self.pedals.update(
-                t_s + i * dt, dt, acc_t, brk_t, gap, v, leader_speed_mps
-            )
+            acc, brk = self.pedals.update(t_s + i * dt, dt, acc_t, brk_t, gap, v, leader_speed_mps)
             self.state = powertrain_step(self.vehicle, self.state, acc, brk, dt)
             gap += (leader_speed_mps - self.state.speed_mps) * dt
         self.sensed_gap_m = seen

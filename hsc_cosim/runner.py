@@ -101,7 +101,8 @@ def run_session(
     finally:
         bridge.close()
 
-    write_table(rec.trajectories(placement.veh_ids, 0, lengths, ring.length_m), out / "trajectories", fmt)
+    traj = rec.trajectories(placement.veh_ids, 0, lengths, ring.length_m)
+    write_table(traj, out / "trajectories", fmt)
     write_table(rec.ego_table(), out / "ego", fmt)
     run_info = {
         "scenario": scn.model_dump(mode="json"),
@@ -109,7 +110,7 @@ def run_session(
         "seed": scn.seed,
         "format": fmt,
         "step_length_s": scn.step_length_s,
-        "substeps": scn.substeps,
+        "substep_s": scn.substep_s,
         "ring_length_m": ring.length_m,
         "vehicles": list(placement.veh_ids),
         "ego_id": EGO_ID,
@@ -185,6 +186,7 @@ def _loop(
             ego["drive_force_n"][k] = st.drive_force_n
             ego["brake_force_n"][k] = st.brake_force_n
             ego["accel_mps2"][k] = st.accel_mps2
+            ego["applied_speed_mps"][k] = v
             bridge.set_ego_speed(v)
         if k + 1 < n_rows:
             bridge.step()

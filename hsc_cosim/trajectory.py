@@ -38,6 +38,7 @@ EGO_COLUMNS: tuple[str, ...] = (
     "drive_force_n",
     "brake_force_n",
     "accel_mps2",
+    "applied_speed_mps",
     "failure",
 )
 
@@ -103,7 +104,6 @@ class Recorder:
         df = pd.DataFrame({c: v[: self.rows] for c, v in self.ego.items()})
         df["failure"] = df["failure"].fillna(0).astype(bool)
         return df
-
 
 
 def write_table(df: pd.DataFrame, path_stem: Path, fmt: str) -> Path:

@@ -5,7 +5,7 @@ name: ring
 seed: 1
 duration_s: 480.0          # one 8-minute session
 step_length_s: 0.1         # SUMO step
-substeps: 5                # co-simulation sub-steps per SUMO step (50 Hz chain)
+substep_s: 0.02            # co-simulation sub-step: pedals and car at 50 Hz
 condition: automated
 collision_action: stop     # stop the session at the ego's first contact, or continue
 

@@ -47,8 +47,8 @@ def test_full_brake_deceleration():
     states = simulate(0.0, 1.0, 20.0, 1.5)
     peak = -min(s.accel_mps2 for s in states)
     assert peak == pytest.approx(
-        CFG.max_brake_decel_mps2 + (CFG.engine_brake_force_n + resistance_force_n(CFG, 15))
-        / CFG.mass_kg,
+        CFG.max_brake_decel_mps2
+        + (CFG.engine_brake_force_n + resistance_force_n(CFG, 15)) / CFG.mass_kg,
         rel=0.05,
     )
     stop = simulate(0.0, 1.0, 20.0, 5.0)
