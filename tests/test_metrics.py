@@ -40,7 +40,7 @@ def test_braking_instances_count_presses():
 def test_origin_crossings_and_collisions():
     loop = 100.0
     ring = np.stack([(np.arange(0, 350, 1.0) + off) % loop for off in (0.0, 50.0)], axis=1)
-    assert origin_crossings(ring, loop) == 3 + 4
+    assert origin_crossings(ring, loop) == 3 + 3  # driven 0..349 and 50..399
     gap = np.array([[1.0, 2.0], [0.0, 2.0], [-0.5, 2.0], [1.0, 0.0], [0.0, 1.0]])
     assert contact_events(gap) == 3
 
@@ -49,6 +49,6 @@ def test_ring_gaps_bumper_to_bumper_and_overlap():
     ring = np.array([[10.0, 20.0, 90.0]])
     gap, leader = ring_gaps(ring, np.array([5.0, 4.0, 3.0]), 100.0)
     assert leader.tolist() == [[1, 2, 0]]
-    np.testing.assert_allclose(gap, [[6.0, 66.0, 15.0]])
+    np.testing.assert_allclose(gap, [[6.0, 67.0, 15.0]])
     gap, _ = ring_gaps(np.array([[10.0, 12.0]]), np.array([5.0, 5.0]), 100.0)
     assert gap[0, 0] == pytest.approx(-3.0)  # overlapping: a collision
