@@ -49,17 +49,38 @@ def main() -> None:
     ]
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(_one, jobs))
-    print(
-        "| accel [m/s²] | condition | seed | jam life [s] | sustained [s] | platoon std [m/s] "
-        "| mean v [m/s] | ego gap [m] |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
+    print_summary(args.accel, results)
+    print()
+    print("| accel [m/s²] | condition | seed | jam life [s] | sustained [s] | platoon std [m/s] |")
+    print("|---|---|---|---|---|---|")
     for a, c, s, m in results:
         print(
-            f"| {a:.2f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
-            f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} | "
-            f"{m['mean_speed_mps']:.2f} | {m['ego_mean_gap_m']:.2f} |"
+            f"| {a:.3f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
+            f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} |"
         )
+
+
+def print_summary(accels: list[float], results: list[tuple[float, str, int, dict]]) -> None:
+    """One row per accel and condition: how often the jam persists, mean metrics."""
+    print(
+        "| accel [m/s²] | condition | sessions | jam persists (sustained = 405 s) "
+        "| paper lifetime = 405 s | platoon std [m/s] | mean v [m/s] | ego gap [m] |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for a in accels:
+        for c in ("idm", "automated"):
+            ms = [m for a2, c2, _, m in results if a2 == a and c2 == c]
+            n = len(ms)
+            persists = sum(m["jam_lifetime_sustained_s"] == 405.0 for m in ms)
+            paper = sum(m["jam_lifetime_s"] == 405.0 for m in ms)
+            std, v, gap = (
+                sum(m[k] for m in ms) / n
+                for k in ("platoon_speed_std_mps", "mean_speed_mps", "ego_mean_gap_m")
+            )
+            print(
+                f"| {a:.3f} | {c} | {n} | {persists}/{n} | {paper}/{n} | {std:.2f} | "
+                f"{v:.2f} | {gap:.2f} |"
+            )
 
 
 if __name__ == "__main__":
