@@ -76,14 +76,6 @@ class ConstantPedals:
         self.accelerator_force_n = math.nan
         self.brake_force_n = math.nan
 
-    def update(
-        self,
-        t_s: float,
-        dt_s: float,
-        accelerator_target: float,
-        brake_target: float,
-        gap_m: float,
-        speed_mps: float,
-        leader_speed_mps: float,
-    ) -> tuple[float, float]:
+    def update(self, *_: float) -> tuple[float, float]:
+        """Ignore targets and perception; return the fixed positions."""
         return self.accelerator, self.brake

@@ -138,3 +138,13 @@ def test_csv_format_matches_parquet(tmp_path):
     assert (tmp_path / "csv" / "trajectories.csv").exists()
     np.testing.assert_allclose(a.speed_mps, b.speed_mps, rtol=1e-8)
     assert list(a.veh_id) == list(b.veh_id.astype(str))
+
+
+def test_eidm_traffic_runs_without_teleports(tmp_path, ring_scenario):
+    traffic = ring_scenario.traffic.model_copy(update={"car_follow_model": "EIDM"})
+    scn = ring_scenario.model_copy(update={"duration_s": 120.0, "traffic": traffic})
+    res = run_session(scn, "idm", tmp_path / "eidm")
+    routes = (tmp_path / "eidm" / "sumo" / "ring.rou.xml").read_text()
+    assert routes.count('carFollowModel="EIDM"') == 21
+    assert res.run_info["teleports"] == 0
+    assert res.metrics["collisions"] == 0
