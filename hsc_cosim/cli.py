@@ -60,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         result = run_session(scn, condition, args.out, args.format)
     except ScenarioError as err:
         return _fail(str(err))
+    except RuntimeError as err:  # SUMO or netconvert failed: not the user's input
+        print(f"hsc-cosim: error: {err}", file=sys.stderr)
+        return 1
     print(f"wrote {result.out_dir}")
     print(summary_table([(f"{condition} seed {scn.seed}", result.metrics)]))
     return 0
