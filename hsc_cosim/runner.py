@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.metrics import compute_metrics
 from hsc_cosim import __version__
 from hsc_cosim.config import Scenario
 from hsc_cosim.cosim import EgoChain
@@ -62,8 +63,6 @@ def run_session(
     pedal_source : PedalSource, optional
         Replaces the condition's pedal source (the loop is unchanged).
     """
-    from analysis.metrics import compute_metrics  # analysis reads files only
-
     condition = condition or scn.condition
     out = Path(out_dir) if out_dir is not None else default_out_dir(scn, condition)
     sumo_dir = out / "sumo"
