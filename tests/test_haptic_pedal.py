@@ -1,0 +1,62 @@
+"""Pedal mechanics: static balance, asymmetric feedback gains, stiffness never negative."""
+
+import numpy as np
+import pytest
+
+from hsc_cosim.haptic_pedal import (
+    PedalState,
+    haptic_stiffness,
+    pedal_force_n,
+    pedal_step,
+)
+
+K, B, M, TRAVEL = 100.0, 2.0, 0.05, 0.35
+
+
+def settle(target_rad, intended_rad, foot_k, feedback=True, seconds=5.0, dt=0.02):
+    st = PedalState()
+    for _ in range(round(seconds / dt)):
+        k = haptic_stiffness(st.angle_rad, target_rad, K) if feedback else K
+        foot = K * intended_rad + foot_k * intended_rad  # feedforward + admittance
+        st = pedal_step(st, k, B, M, foot, foot_k, 5.0, TRAVEL, dt)
+    return st
+
+
+def test_asymmetric_gains():
+    assert haptic_stiffness(0.2, 0.1, K) == pytest.approx(K + 300 * 0.1)
+    assert haptic_stiffness(0.1, 0.2, K) == pytest.approx(K - 30 * 0.1)
+    assert haptic_stiffness(0.1, 0.1, K) == K
+
+
+def test_stiffness_never_negative():
+    for s in np.linspace(0, TRAVEL, 50):
+        for t in np.linspace(0, TRAVEL, 50):
+            assert haptic_stiffness(s, t, 2.0, kh_press=3000.0) >= 1.0
+
+
+def test_passive_pedal_settles_at_intended_angle():
+    st = settle(0.0, 0.2, foot_k=500.0, feedback=False)
+    assert st.angle_rad == pytest.approx(0.2, abs=1e-6)
+    assert abs(st.rate_radps) < 1e-6
+
+
+def test_static_balance_with_feedback():
+    target, intended, foot_k = 0.05, 0.25, 200.0
+    st = settle(target, intended, foot_k)
+    k_hc = haptic_stiffness(st.angle_rad, target, K)
+    foot = K * intended + foot_k * (intended - st.angle_rad)
+    assert pedal_force_n(k_hc, st.angle_rad, 0.0, B) == pytest.approx(foot, rel=1e-6)
+    assert target < st.angle_rad < intended  # pushed back towards the target
+
+
+def test_compliant_foot_follows_stiff_foot_overrules():
+    target, intended = 0.05, 0.25
+    compliant = settle(target, intended, foot_k=20.0).angle_rad
+    stiff = settle(target, intended, foot_k=5000.0).angle_rad
+    assert compliant < stiff
+    assert stiff == pytest.approx(intended, abs=0.01)
+
+
+def test_end_stops():
+    st = settle(0.0, 2.0, foot_k=500.0, feedback=False)
+    assert st.angle_rad == TRAVEL
