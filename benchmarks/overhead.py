@@ -3,9 +3,9 @@
 Both run the same ring network and cars for the same simulated time (default 3600 s)
 in this process, alternating, ``--repeat`` times each; the best of each is compared.
 
-- bare: SUMO steps with every car SUMO-driven; every car's distance, position, speed
-  and acceleration are read into preallocated arrays each step and written as the same
-  ``trajectories.parquet``;
+- bare: the runner's step loop with every car SUMO-driven (no ego chain): every car's
+  distance, position, speed and acceleration read into preallocated arrays each step,
+  written as the same ``trajectories.parquet``;
 - co-simulation: ``run_session(..., "automated")``: the same plus the ego chain every
   step (sensor, FollowerStopper, PIDs, pedals and powertrain at ``substep_s``), the
   ego's file, the metrics and run.json.
@@ -24,9 +24,9 @@ import numpy as np
 
 from hsc_cosim.config import load_scenario
 from hsc_cosim.demand import EGO_ID, write_routes
-from hsc_cosim.runner import run_session
+from hsc_cosim.runner import run_session, step_loop
 from hsc_cosim.sumo_bridge import SumoBridge
-from hsc_cosim.trajectory import Recorder, write_table
+from hsc_cosim.trajectory import write_table
 from sumo_net.ring import build_ring
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,15 +42,8 @@ def bare_sumo(scn, out: Path) -> float:
         ring, out / "ring.rou.xml", placement.veh_ids, scn.step_length_s, scn.seed,
         out / "sumo.log", sumo_controlled_ego=True, ego_id=EGO_ID,
     )  # fmt: skip
-    rec = Recorder(scn.n_steps, len(placement.veh_ids))
     try:
-        for k in range(scn.n_steps):
-            rec.t_s[k] = bridge.time_s()
-            bridge.read(rec.dist_m[k], rec.x_m[k], rec.y_m[k], rec.speed_mps[k], rec.accel_mps2[k])
-            rec.ring_m[k] = bridge.ring_position_m(rec.dist_m[k])
-            rec.rows = k + 1
-            if k + 1 < scn.n_steps:
-                bridge.step()
+        rec, _, _ = step_loop(scn, bridge, None, ring.length_m)
         lengths = bridge.lengths_m
     finally:
         bridge.close()

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 Condition = Literal["idm", "automated"]
-CONDITIONS: tuple[str, ...] = ("idm", "automated")
+CONDITIONS: tuple[str, ...] = get_args(Condition)
 
 
 class ScenarioError(ValueError):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import platform
 import time
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from hsc_cosim.cosim import EgoChain
 from hsc_cosim.demand import EGO_ID, write_routes
 from hsc_cosim.pedal_sources import AutomatedPedals, PedalSource
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
-from hsc_cosim.trajectory import Recorder, write_json, write_table
+from hsc_cosim.trajectory import Recorder, leader_of, write_json, write_table
 from sumo_net.ring import build_ring
 
 
@@ -93,7 +92,7 @@ def run_session(
         ego_id=EGO_ID,
     )
     try:
-        rec, ended_by, contacts = _loop(scn, bridge, chain, ring.length_m)
+        rec, ended_by, contacts = step_loop(scn, bridge, chain, ring.length_m)
         lengths = bridge.lengths_m
         teleports = bridge.teleports
         sumo_collisions = bridge.sumo_collisions
@@ -134,16 +133,19 @@ def run_session(
     return RunResult(out, run_info, metrics)
 
 
-def _loop(
+def step_loop(
     scn: Scenario, bridge: SumoBridge, chain: EgoChain | None, loop_m: float
 ) -> tuple[Recorder, str, list[dict]]:
-    """The step loop. Row ``k`` holds the state after ``k`` steps and the ego's command."""
+    """The step loop; ``chain`` None lets SUMO drive the ego.
+
+    Row ``k`` holds the state after ``k`` steps and the ego's command for the next step.
+    """
     n_rows = scn.n_steps
     n_veh = len(bridge.veh_ids)
     rec = Recorder(n_rows, n_veh)
     ego = rec.ego
     lengths = bridge.lengths_m
-    ego_len = 0  # ego is vehicle 0
+    ego_idx = 0  # the placement lists the ego first
     contacts: list[dict] = []
     in_contact = False
     ended_by = "duration"
@@ -153,17 +155,13 @@ def _loop(
         bridge.read(rec.dist_m[k], rec.x_m[k], rec.y_m[k], rec.speed_mps[k], rec.accel_mps2[k])
         ring = bridge.ring_position_m(rec.dist_m[k])
         rec.ring_m[k] = ring
-        ahead = (ring - ring[ego_len]) % loop_m
-        ahead[ego_len] = math.inf
-        j = int(ahead.argmin())
-        gap = float(ahead[j] - lengths[j])
+        gap, j = leader_of(ring, lengths, loop_m, ego_idx)
         v_lead = float(rec.speed_mps[k, j])
         ego["t_s"][k] = t
         ego["gap_m"][k] = gap
         ego["leader_speed_mps"][k] = v_lead
-        ego["speed_mps"][k] = rec.speed_mps[k, ego_len]
-        ego["accel_mps2"][k] = rec.accel_mps2[k, ego_len]
-        ego["failure"][k] = 0.0
+        ego["speed_mps"][k] = rec.speed_mps[k, ego_idx]
+        ego["accel_mps2"][k] = rec.accel_mps2[k, ego_idx]
         rec.rows = k + 1
         if gap <= 0.0 and not in_contact:
             contacts.append({"t_s": t, "leader": bridge.veh_ids[j], "gap_m": gap})

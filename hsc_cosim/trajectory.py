@@ -60,6 +60,16 @@ def ring_gaps(
     return dist - lengths_m[leader], leader
 
 
+def leader_of(
+    ring_m: np.ndarray, lengths_m: np.ndarray, loop_m: float, follower: int
+) -> tuple[float, int]:
+    """Gap to and index of one car's leader: :func:`ring_gaps` for a single follower."""
+    ahead = (ring_m - ring_m[follower]) % loop_m
+    ahead[follower] = np.inf
+    j = int(ahead.argmin())
+    return float(ahead[j] - lengths_m[j]), j
+
+
 class Recorder:
     """Preallocated columns for ``n_rows`` steps of ``n_veh`` cars and the ego's signals."""
 
@@ -73,6 +83,7 @@ class Recorder:
         self.speed_mps = np.full(shape, np.nan)
         self.accel_mps2 = np.full(shape, np.nan)
         self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
+        self.ego["failure"][:] = 0.0
         self.rows = 0
 
     def trajectories(
@@ -102,7 +113,7 @@ class Recorder:
 
     def ego_table(self) -> pd.DataFrame:
         df = pd.DataFrame({c: v[: self.rows] for c, v in self.ego.items()})
-        df["failure"] = df["failure"].fillna(0).astype(bool)
+        df["failure"] = df["failure"].astype(bool)
         return df
 
 

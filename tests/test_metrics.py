@@ -52,3 +52,17 @@ def test_ring_gaps_bumper_to_bumper_and_overlap():
     np.testing.assert_allclose(gap, [[6.0, 67.0, 15.0]])
     gap, _ = ring_gaps(np.array([[10.0, 12.0]]), np.array([5.0, 5.0]), 100.0)
     assert gap[0, 0] == pytest.approx(-3.0)  # overlapping: a collision
+
+
+def test_leader_of_agrees_with_ring_gaps():
+    from hsc_cosim.trajectory import leader_of
+
+    rng = np.random.default_rng(3)
+    ring = rng.uniform(0, 100.0, (50, 6))
+    lengths = rng.uniform(3, 6, 6)
+    gap, leader = ring_gaps(ring, lengths, 100.0)
+    for row in range(50):
+        for i in range(6):
+            g, j = leader_of(ring[row], lengths, 100.0, i)
+            assert j == leader[row, i]
+            assert g == pytest.approx(gap[row, i])
