@@ -4,21 +4,29 @@ Everything is computed from the exported files (``trajectories``, ``ego``, ``run
 so old runs can be re-analysed without SUMO. Metric definitions and their parameters
 (``scenario.metrics`` in ``run.json``):
 
-- analysis window: from the transient (75 s) to the end of the session;
+- analysis window: from the transient (75 s) to the silent failure (haptic, automated)
+  or the end of the session;
 - ``ego_speed_std_mps``: population std of the ego speed over the window;
 - ``braking_instances``: rising edges of the brake pedal above ``brake_threshold_frac``
   in the window; for the ``idm`` ego (no pedals) rising edges of a deceleration beyond
   ``idm_brake_decel_mps2``;
 - ``platoon_speed_std_mps``: mean over all cars (ego included) of each car's speed std;
-- ``jam_lifetime_s``: paper definition, first instant after the transient at which no
-  car stands (speed below ``standstill_speed_mps``), minus the transient; the window
-  length (405 s) if that never happens;
-- ``jam_lifetime_sustained_s``: until the last standstill in the window; the window
-  length if a car still stands in its last ``sustained_window_s``; 0 if none stands;
+- ``jam_lifetime_s``: the paper's "first moment at which none of the cars had zero
+  speed anymore", read as *never again*: from the transient to the last instant a car
+  stands (speed below ``standstill_speed_mps``); the window length (405 s) if a car
+  still stands in the window's last ``sustained_window_s``; 0 if none stands;
+- ``jam_lifetime_first_free_s``: the literal first instant with no car standing; in
+  SUMO a living stop-and-go wave has such instants, so it is nearly always 0 (kept
+  for comparison, see ``docs/calibration.md``);
 - ``jam_dissipated``: ``jam_lifetime_s`` below the window length (the paper's count of
   participants who did not dissipate the jam);
 - ``throughput_veh_per_min``: crossings of the ring origin over the session per minute;
-- ``collisions``: events where a car's bumper-to-bumper gap reaches 0 (rising edges).
+- ``collisions``: events where a car's bumper-to-bumper gap reaches 0 (rising edges);
+- safety after the silent failure (null without one): ``failure_time_s``;
+  ``reaction_time_s`` from the failure to the driver's first brake press
+  (``driver_brake`` above ``brake_threshold_frac``); ``min_gap_after_failure_m``, the
+  ego's minimum gap in the ``failure.observe_s`` (15 s) after it; and
+  ``collision_after_failure``, the gap reaching 0 after it.
 """
 
 from __future__ import annotations
@@ -36,11 +44,15 @@ METRIC_KEYS = (
     "braking_instances",
     "platoon_speed_std_mps",
     "jam_lifetime_s",
-    "jam_lifetime_sustained_s",
+    "jam_lifetime_first_free_s",
     "jam_dissipated",
     "throughput_veh_per_min",
     "collisions",
     "teleports",
+    "failure_time_s",
+    "reaction_time_s",
+    "min_gap_after_failure_m",
+    "collision_after_failure",
 )
 
 
@@ -55,19 +67,22 @@ def rising_edges(active: np.ndarray) -> int:
 def jam_lifetimes(
     t_s: np.ndarray, standing: np.ndarray, start_s: float, end_s: float, sustained_s: float
 ) -> tuple[float, float]:
-    """Paper and sustained jam lifetimes from a per-instant "some car stands" flag."""
+    """Jam lifetime and first-free lifetime from a per-instant "some car stands" flag.
+
+    Returns ``(lifetime, first_free)`` as defined in the module docstring.
+    """
     window = end_s - start_s
     inside = (t_s >= start_s) & (t_s <= end_s)
     t, stand = t_s[inside], standing[inside]
     free = np.flatnonzero(~stand)
-    paper = float(t[free[0]] - start_s) if free.size else window
+    first_free = float(t[free[0]] - start_s) if free.size else window
     if not stand.any():
-        sustained = 0.0
+        lifetime = 0.0
     elif stand[t > end_s - sustained_s].any():
-        sustained = window
+        lifetime = window
     else:
-        sustained = float(t[np.flatnonzero(stand)[-1]] - start_s)
-    return paper, sustained
+        lifetime = float(t[np.flatnonzero(stand)[-1]] - start_s)
+    return lifetime, first_free
 
 
 def origin_crossings(ring_m: np.ndarray, loop_m: float) -> int:
@@ -80,6 +95,26 @@ def contact_events(gap_m: np.ndarray) -> int:
     contact = gap_m <= 0.0
     first = np.count_nonzero(contact[0])
     return int(first + np.count_nonzero(contact[1:] & ~contact[:-1]))
+
+
+def failure_metrics(
+    ego: pd.DataFrame, failure_s: float | None, scenario: dict, brake_threshold: float
+) -> dict:
+    """Safety metrics after the silent failure (all None without a failure)."""
+    if failure_s is None:
+        return dict.fromkeys(METRIC_KEYS[-4:])
+    t = ego["t_s"].to_numpy()
+    gap = ego["gap_m"].to_numpy()
+    after = t >= failure_s - 1e-9
+    brake = np.nan_to_num(ego["driver_brake"].to_numpy()[after]) > brake_threshold
+    pressed = np.flatnonzero(brake)
+    observe = after & (t <= failure_s + scenario["failure"]["observe_s"] + 1e-9)
+    return {
+        "failure_time_s": float(failure_s),
+        "reaction_time_s": float(t[after][pressed[0]] - failure_s) if pressed.size else None,
+        "min_gap_after_failure_m": _stat(np.min, gap[observe]),
+        "collision_after_failure": bool((gap[after] <= 0.0).any()),
+    }
 
 
 def _stat(fn, values: np.ndarray) -> float | None:
@@ -106,7 +141,8 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     t = np.sort(traj["t_s"].unique())
     speed = _wide(traj, "speed_mps", veh_ids)
     start = m["transient_s"]
-    end = float(t[-1])
+    failure_s = run_info.get("failure_time_s")
+    end = float(t[-1]) if failure_s is None else min(float(t[-1]), failure_s)
     win = (t >= start) & (t <= end)
     ego_t = ego["t_s"].to_numpy()
     ego_win = (ego_t >= start) & (ego_t <= end)
@@ -117,20 +153,23 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     else:
         braking = brake > m["brake_threshold_frac"]
     standing = (speed < m["standstill_speed_mps"]).any(axis=1)
-    paper, sustained = jam_lifetimes(t, standing, start, end, m["sustained_window_s"])
+    lifetime, first_free = jam_lifetimes(t, standing, start, end, m["sustained_window_s"])
     minutes = (end - t[0] + run_info["step_length_s"]) / 60.0
+    until = t <= end
     ring = _wide(traj, "ring_m", veh_ids)
     gap = _wide(traj, "gap_m", veh_ids)
     return {
         "ego_speed_std_mps": _stat(np.std, ego_speed),
         "braking_instances": rising_edges(braking),
         "platoon_speed_std_mps": _stat(lambda v: np.std(v, axis=0).mean(), speed[win]),
-        "jam_lifetime_s": paper,
-        "jam_lifetime_sustained_s": sustained,
-        "jam_dissipated": bool(paper < end - start),
-        "throughput_veh_per_min": origin_crossings(ring, run_info["ring_length_m"]) / minutes,
+        "jam_lifetime_s": lifetime,
+        "jam_lifetime_first_free_s": first_free,
+        "jam_dissipated": bool(lifetime < end - start),
+        "throughput_veh_per_min": origin_crossings(ring[until], run_info["ring_length_m"])
+        / minutes,
         "collisions": contact_events(gap),
         "teleports": int(run_info["teleports"]),
+        **failure_metrics(ego, failure_s, run_info["scenario"], m["brake_threshold_frac"]),
         "mean_speed_mps": _stat(np.mean, speed[win]),
         "ego_mean_speed_mps": _stat(np.mean, ego_speed),
         "ego_mean_gap_m": _stat(np.mean, ego["gap_m"].to_numpy()[ego_win]),

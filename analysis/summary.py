@@ -11,7 +11,7 @@ from pathlib import Path
 
 COLUMNS = (
     ("jam_lifetime_s", "jam life [s]", "{:.1f}"),
-    ("jam_lifetime_sustained_s", "sustained [s]", "{:.1f}"),
+    ("jam_dissipated", "dissipated", "{}"),
     ("platoon_speed_std_mps", "platoon std [m/s]", "{:.3f}"),
     ("ego_speed_std_mps", "ego std [m/s]", "{:.3f}"),
     ("mean_speed_mps", "mean v [m/s]", "{:.2f}"),
@@ -20,6 +20,9 @@ COLUMNS = (
     ("throughput_veh_per_min", "veh/min", "{:.2f}"),
     ("collisions", "collisions", "{}"),
     ("teleports", "teleports", "{}"),
+    ("reaction_time_s", "reaction [s]", "{:.2f}"),
+    ("min_gap_after_failure_m", "min gap fail [m]", "{:.2f}"),
+    ("collision_after_failure", "crash fail", "{}"),
 )
 
 
@@ -27,7 +30,7 @@ def summary_table(rows: list[tuple[str, dict]]) -> str:
     """A plain-text table of headline metrics, one row per labelled run."""
     head = ["run", *(h for _, h, _ in COLUMNS)]
     body = [
-        [label, *("-" if m[k] is None else f.format(m[k]) for k, _, f in COLUMNS)]
+        [label, *("-" if m.get(k) is None else f.format(m[k]) for k, _, f in COLUMNS)]
         for label, m in rows
     ]
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]

@@ -55,8 +55,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for a, c, s, m in results:
         print(
-            f"| {a:.3f} | {c} | {s} | {m['jam_lifetime_s']:.1f} | "
-            f"{m['jam_lifetime_sustained_s']:.1f} | {m['platoon_speed_std_mps']:.3f} |"
+            f"| {a:.3f} | {c} | {s} | {m['jam_lifetime_first_free_s']:.1f} | "
+            f"{m['jam_lifetime_s']:.1f} | {m['platoon_speed_std_mps']:.3f} |"
         )
 
 
@@ -71,8 +71,8 @@ def print_summary(accels: list[float], results: list[tuple[float, str, int, dict
         for c in ("idm", "automated"):
             ms = [m for a2, c2, _, m in results if a2 == a and c2 == c]
             n = len(ms)
-            persists = sum(m["jam_lifetime_sustained_s"] == 405.0 for m in ms)
-            paper = sum(m["jam_lifetime_s"] == 405.0 for m in ms)
+            persists = sum(m["jam_lifetime_s"] == 405.0 for m in ms)
+            paper = sum(m["jam_lifetime_first_free_s"] == 405.0 for m in ms)
             std, v, gap = (
                 sum(m[k] for m in ms) / n
                 for k in ("platoon_speed_std_mps", "mean_speed_mps", "ego_mean_gap_m")

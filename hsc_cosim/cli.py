@@ -26,6 +26,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, help="session length [s]")
     r.add_argument("--out", type=Path, help="run directory")
     r.add_argument("--format", choices=FORMATS, default="parquet")
+    r.add_argument("--participant", type=int, help="participant K of the population (1-based)")
+    r.add_argument("--population-seed", type=int, help="seed of the participant population")
+    r.add_argument("--pedal-trace", type=Path, help="CSV t_s,accelerator,brake to replay")
 
     n = sub.add_parser("net", help="build a SUMO network")
     nsub = n.add_subparsers(dest="kind", required=True)
@@ -53,11 +56,27 @@ def main(argv: list[str] | None = None) -> int:
             ring = build_ring(args.out, args.radius, args.lanes, args.speed_limit)
             print(f"{ring.net_file}: loop {ring.length_m:.2f} m, {ring.lanes} lane(s)")
             return 0
-        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        scn = load_scenario(
+            args.scenario, seed=args.seed, duration_s=args.duration, participant=args.participant
+        )
+        if args.population_seed is not None:
+            if args.population_seed < 0:
+                return _fail("--population-seed must be at least 0")
+            population = scn.population.model_copy(update={"seed": args.population_seed})
+            scn = scn.model_copy(update={"population": population})
+        from hsc_cosim.pedal_sources import TracePedals
         from hsc_cosim.runner import run_session
 
         condition = args.condition or scn.condition
-        result = run_session(scn, condition, args.out, args.format)
+        source = None
+        if args.pedal_trace is not None:
+            if condition == "idm":
+                return _fail("--pedal-trace needs a co-simulated condition, not idm")
+            try:
+                source = TracePedals.from_csv(args.pedal_trace)
+            except ValueError as err:
+                return _fail(str(err))
+        result = run_session(scn, condition, args.out, args.format, source)
     except ScenarioError as err:
         return _fail(str(err))
     except RuntimeError as err:  # SUMO or netconvert failed: not the user's input

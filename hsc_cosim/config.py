@@ -13,7 +13,7 @@ from typing import Literal, get_args
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-Condition = Literal["idm", "automated"]
+Condition = Literal["idm", "manual", "haptic", "automated"]
 CONDITIONS: tuple[str, ...] = get_args(Condition)
 
 
@@ -108,6 +108,96 @@ class VehicleConfig(_Model):
     brake_lag_s: float = Field(0.10, ge=0)
 
 
+class PedalConfig(_Model):
+    """Pedal mechanics (paper eq. 4-5). ``S`` is a pedal angle in rad, ``K`` in N/rad.
+
+    The pedal fraction used everywhere else is ``S / travel_rad``. Feedback (eq. 4) acts
+    on the accelerator only; the brake pedal is a passive spring-damper.
+    """
+
+    travel_rad: float = Field(0.30, gt=0, description="full travel of either pedal")
+    accelerator_stiffness_n_per_rad: float = Field(100.0, gt=0, description="K of eq. 5")
+    accelerator_damping_n_s_per_rad: float = Field(2.0, ge=0, description="b of eq. 5")
+    brake_stiffness_n_per_rad: float = Field(200.0, gt=0)
+    brake_damping_n_s_per_rad: float = Field(3.0, ge=0)
+    inertia_n_s2_per_rad: float = Field(0.1, gt=0, description="pedal plus foot")
+    kh_release_n_per_rad2: float = Field(300.0, ge=0, description="eq. 4, S_p > S_target")
+    kh_press_n_per_rad2: float = Field(30.0, ge=0, description="eq. 4, S_p < S_target")
+    min_stiffness_n_per_rad: float = Field(1.0, gt=0, description="floor of K_hc")
+
+
+class Dist(_Model):
+    """A population distribution of one driver parameter, truncated to ``[lo, hi]``.
+
+    ``lognormal``: median ``center``, log-standard deviation ``spread``;
+    ``normal``: mean ``center``, standard deviation ``spread``.
+    """
+
+    kind: Literal["lognormal", "normal"] = "lognormal"
+    center: float
+    spread: float = Field(ge=0)
+    lo: float
+    hi: float
+
+    @model_validator(mode="after")
+    def _range(self) -> Dist:
+        if not self.lo <= self.center <= self.hi:
+            raise ValueError("center must lie in [lo, hi]")
+        if self.kind == "lognormal" and self.lo <= 0:
+            raise ValueError("a lognormal needs lo > 0")
+        return self
+
+
+def _d(kind: str, center: float, spread: float, lo: float, hi: float) -> Dist:
+    return Dist(kind=kind, center=center, spread=spread, lo=lo, hi=hi)
+
+
+class PopulationConfig(_Model):
+    """Distributions of the synthetic participants' parameters (sources in README).
+
+    Participant ``K`` (1-based) takes the ``K``-th draw of every parameter from a
+    generator seeded by ``(seed, parameter name)``: the same person in every
+    condition and run, whatever the population size.
+    """
+
+    seed: int = Field(1, ge=0, description="population seed")
+    reaction_time_s: Dist = _d("lognormal", 0.9, 0.25, 0.5, 1.6)
+    takeover_time_s: Dist = _d("lognormal", 1.5, 0.35, 0.8, 4.0)
+    desired_speed_factor: Dist = _d("normal", 1.0, 0.08, 0.8, 1.2)
+    time_headway_s: Dist = _d("lognormal", 1.5, 0.25, 0.9, 2.5)
+    min_gap_m: Dist = _d("normal", 2.0, 0.3, 1.2, 3.0)
+    max_accel_mps2: Dist = _d("normal", 1.0, 0.2, 0.6, 1.6)
+    comfort_decel_mps2: Dist = _d("normal", 1.5, 0.3, 1.0, 2.5)
+    anticipation: Dist = _d("normal", 0.5, 0.2, 0.0, 1.0)
+    gap_error_rel: Dist = _d("lognormal", 0.05, 0.3, 0.01, 0.15)
+    foot_stiffness_n_per_rad: Dist = _d("lognormal", 150.0, 0.5, 40.0, 600.0)
+    alarm_ttc_s: Dist = _d("lognormal", 4.0, 0.2, 2.5, 6.0)
+    pedal_noise_frac: Dist = _d("lognormal", 0.02, 0.3, 0.005, 0.06)
+    attention_drift: Dist = _d("lognormal", 0.15, 0.3, 0.05, 0.4)
+
+
+class DriverConfig(_Model):
+    """Constants shared by every synthetic driver (the varying ones are in the population)."""
+
+    speed_error_inv_ttc: float = Field(0.01, ge=0, description="HDM sigma_r [1/s]")
+    noise_correlation_s: float = Field(20.0, gt=0, description="HDM estimation-error memory")
+    attention_correlation_s: float = Field(30.0, gt=0)
+    pedal_noise_correlation_s: float = Field(1.0, gt=0)
+    pedal_switch_s: float = Field(0.2, ge=0, description="foot transfer between pedals")
+    foot_damping_ratio: float = Field(0.7, gt=0)
+    idm_delta: float = Field(4.0, gt=0)
+
+
+class FailureConfig(_Model):
+    """The silent automation failure (paper section III) and how the session ends."""
+
+    enabled: bool = True
+    time_s: float = Field(480.0, ge=0, description="haptic and automated only")
+    observe_s: float = Field(15.0, gt=0, description="minimum-gap window after the failure")
+    end_after_reaction_s: float = Field(5.0, ge=0, description="session end after the takeover")
+    max_after_s: float = Field(30.0, gt=0, description="end if the driver never brakes")
+
+
 class MetricsConfig(_Model):
     """Definitions of the paper's metrics (section IV)."""
 
@@ -129,11 +219,16 @@ class Scenario(_Model):
     step_length_s: float = Field(0.1, gt=0, le=1)
     substep_s: float = Field(0.02, gt=0, description="co-simulation sub-step (pedals, car)")
     condition: Condition = "automated"
+    participant: int = Field(1, ge=1, description="participant of the population (1-based)")
     collision_action: Literal["stop", "continue"] = "stop"
     network: NetworkConfig = NetworkConfig()
     traffic: TrafficConfig = TrafficConfig()
     controller: ControllerConfig = ControllerConfig()
     vehicle: VehicleConfig = VehicleConfig()
+    pedals: PedalConfig = PedalConfig()
+    population: PopulationConfig = PopulationConfig()
+    driver: DriverConfig = DriverConfig()
+    failure: FailureConfig = FailureConfig()
     metrics: MetricsConfig = MetricsConfig()
 
     @property
@@ -144,6 +239,15 @@ class Scenario(_Model):
     @property
     def n_steps(self) -> int:
         return round(self.duration_s / self.step_length_s)
+
+    def failure_in(self, condition: str) -> bool:
+        """Whether the silent failure happens in ``condition`` (haptic and automated).
+
+        It happens at ``failure.time_s`` if that is within ``duration_s``; the session
+        then runs on past ``duration_s`` until the driver has taken over.
+        """
+        f = self.failure
+        return f.enabled and f.time_s <= self.duration_s and condition in ("haptic", "automated")
 
     @property
     def substeps(self) -> int:

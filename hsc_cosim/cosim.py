@@ -19,15 +19,22 @@ FAILED_SENSOR_GAP_M = 1000.0  # paper section III: the silent failure's gap read
 
 
 class EgoChain:
-    """Stateful ego chain; its public attributes are the signals of the last step."""
+    """Stateful ego chain; its public attributes are the signals of the last step.
 
-    def __init__(self, scn: Scenario, pedal_source: PedalSource) -> None:
+    Without ``uses_controller`` (manual) the FollowerStopper and pedal controller are
+    not run: ``v_cmd_mps`` and ``sensed_gap_m`` are NaN and the targets 0.
+    """
+
+    def __init__(
+        self, scn: Scenario, pedal_source: PedalSource, uses_controller: bool = True
+    ) -> None:
         self.vehicle = scn.vehicle
         self.ctrl = scn.controller
         self.dt_s = scn.step_length_s / scn.substeps
         self.substeps = scn.substeps
         self.pedal_controller = PedalController.from_config(scn.controller)
         self.pedals = pedal_source
+        self.uses_controller = uses_controller
         self.state = PowertrainState()
         self.sensed_gap_m = math.nan
         self.v_cmd_mps = 0.0
@@ -46,11 +53,14 @@ class EgoChain:
         ctrl = self.ctrl
         u, dx0, d = ctrl.u_mps, ctrl.dx0_m, ctrl.d_mps2
         gap = gap_m
+        seen = v_cmd = math.nan
+        acc_t = brk_t = 0.0
         for i in range(self.substeps):
             v = self.state.speed_mps
-            seen = FAILED_SENSOR_GAP_M if failed else gap
-            v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u, dx0, d)
-            acc_t, brk_t = self.pedal_controller.update(v_cmd, v, dt)
+            if self.uses_controller:
+                seen = FAILED_SENSOR_GAP_M if failed else gap
+                v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u, dx0, d)
+                acc_t, brk_t = self.pedal_controller.update(v_cmd, v, dt)
             acc, brk = self.pedals.update(t_s + i * dt, dt, acc_t, brk_t, gap, v, leader_speed_mps)
             self.state = powertrain_step(self.vehicle, self.state, acc, brk, dt)
             gap += (leader_speed_mps - self.state.speed_mps) * dt

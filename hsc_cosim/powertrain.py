@@ -54,6 +54,24 @@ def resistance_force_n(cfg: VehicleConfig, speed_mps: float) -> float:
     return rolling + 0.5 * cfg.air_density_kgpm3 * cfg.drag_area_m2 * speed_mps * speed_mps
 
 
+def pedals_for_accel(
+    cfg: VehicleConfig, speed_mps: float, accel_mps2: float
+) -> tuple[float, float]:
+    """Steady-state ``(accelerator, brake)`` fractions that give ``accel_mps2`` at a speed.
+
+    The inverse of :func:`powertrain_step` without its lags: a driver's internal model
+    of the car. Between full engine braking and zero drive force the accelerator is
+    blended; decelerations beyond engine braking plus resistance need the brake.
+    """
+    needed = cfg.mass_kg * accel_mps2 + resistance_force_n(cfg, speed_mps)
+    engine_brake = cfg.engine_brake_force_n * min(1.0, speed_mps / cfg.engine_brake_ref_speed_mps)
+    if needed >= -engine_brake:
+        f_max = available_drive_force_n(cfg, speed_mps)
+        return min((needed + engine_brake) / (f_max + engine_brake), 1.0), 0.0
+    brake = (-needed - engine_brake) / (cfg.mass_kg * cfg.max_brake_decel_mps2)
+    return 0.0, min(brake, 1.0)
+
+
 def _lag_gain(dt_s: float, tau_s: float) -> float:
     return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import platform
 import time
 from dataclasses import dataclass
@@ -11,10 +12,16 @@ import numpy as np
 
 from analysis.metrics import compute_metrics
 from hsc_cosim import __version__
-from hsc_cosim.config import Scenario
+from hsc_cosim.config import CONDITIONS, Scenario
 from hsc_cosim.cosim import EgoChain
 from hsc_cosim.demand import EGO_ID, write_routes
-from hsc_cosim.pedal_sources import AutomatedPedals, PedalSource
+from hsc_cosim.driver import SyntheticDriver, participant
+from hsc_cosim.pedal_sources import (
+    AutomatedPedals,
+    DriverPedals,
+    MonitoredAutomation,
+    PedalSource,
+)
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
 from hsc_cosim.trajectory import Recorder, leader_of, write_json, write_table
 from sumo_net.ring import build_ring
@@ -33,11 +40,26 @@ def default_out_dir(scn: Scenario, condition: str) -> Path:
     return Path("results") / f"{scn.name}-{condition}-{scn.seed}"
 
 
+def session_rng(scn: Scenario, condition: str) -> np.random.Generator:
+    """Within-session randomness of the driver: fixed by population seed, participant,
+    scenario seed and condition, so a session is reproducible and conditions differ."""
+    key = [scn.population.seed, scn.participant, scn.seed, CONDITIONS.index(condition)]
+    return np.random.default_rng(key)
+
+
 def make_pedal_source(scn: Scenario, condition: str) -> PedalSource:
-    """The pedal source a condition uses."""
+    """The pedal source of a condition, with the scenario's participant as the driver."""
+    if condition == "idm":
+        raise ValueError("condition 'idm' has no co-simulated pedals")
+    params = participant(scn.population, scn.participant)
+    dt_s = scn.step_length_s / scn.substeps
+    driver = SyntheticDriver(
+        params, scn.driver, scn.vehicle, scn.controller.u_mps, dt_s, session_rng(scn, condition)
+    )
+    manual = DriverPedals(driver, scn.pedals, condition == "haptic", scn.driver.pedal_switch_s)
     if condition == "automated":
-        return AutomatedPedals(scn.controller.pedal_servo_tau_s)
-    raise ValueError(f"condition {condition!r} has no co-simulated pedals")
+        return MonitoredAutomation(AutomatedPedals(scn.controller.pedal_servo_tau_s), manual)
+    return manual
 
 
 def run_session(
@@ -79,7 +101,9 @@ def run_session(
     placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
     chain = None
     if not sumo_ego:
-        chain = EgoChain(scn, pedal_source or make_pedal_source(scn, condition))
+        source = pedal_source or make_pedal_source(scn, condition)
+        chain = EgoChain(scn, source, uses_controller=condition != "manual")
+    failure_s = scn.failure.time_s if scn.failure_in(condition) else None
 
     bridge = SumoBridge(
         ring,
@@ -92,7 +116,7 @@ def run_session(
         ego_id=EGO_ID,
     )
     try:
-        rec, ended_by, contacts = step_loop(scn, bridge, chain, ring.length_m)
+        rec, ended_by, contacts = step_loop(scn, bridge, chain, ring.length_m, failure_s)
         lengths = bridge.lengths_m
         teleports = bridge.teleports
         sumo_collisions = bridge.sumo_collisions
@@ -106,6 +130,10 @@ def run_session(
         "scenario": scn.model_dump(mode="json"),
         "condition": condition,
         "seed": scn.seed,
+        "participant": None if sumo_ego else scn.participant,
+        "population_seed": None if sumo_ego else scn.population.seed,
+        "pedal_source": None if chain is None else type(chain.pedals).__name__,
+        "failure_time_s": failure_s,
         "format": fmt,
         "step_length_s": scn.step_length_s,
         "substep_s": scn.substep_s,
@@ -134,13 +162,27 @@ def run_session(
 
 
 def step_loop(
-    scn: Scenario, bridge: SumoBridge, chain: EgoChain | None, loop_m: float
+    scn: Scenario,
+    bridge: SumoBridge,
+    chain: EgoChain | None,
+    loop_m: float,
+    failure_s: float | None = None,
 ) -> tuple[Recorder, str, list[dict]]:
     """The step loop; ``chain`` None lets SUMO drive the ego.
 
     Row ``k`` holds the state after ``k`` steps and the ego's command for the next step.
+    With a ``failure_s``, the controller's sensor fails from then on and the session
+    ends ``end_after_reaction_s`` after the driver's first brake press, but not before
+    ``observe_s`` after the failure, and at the latest ``max_after_s`` after it.
     """
+    fc = scn.failure
     n_rows = scn.n_steps
+    reaction_s = None
+    end_s = math.inf
+    if failure_s is not None:
+        end_s = failure_s + fc.max_after_s
+        n_rows = max(n_rows, round(end_s / scn.step_length_s) + 1)
+    brake_on = scn.metrics.brake_threshold_frac
     n_veh = len(bridge.veh_ids)
     rec = Recorder(n_rows, n_veh)
     ego = rec.ego
@@ -170,7 +212,8 @@ def step_loop(
                 break
         in_contact = gap <= 0.0
         if chain is not None:
-            v = chain.step(t, gap, v_lead, False)
+            failed = failure_s is not None and t >= failure_s - 1e-9
+            v = chain.step(t, gap, v_lead, failed)
             st = chain.state
             ego["sensed_gap_m"][k] = chain.sensed_gap_m
             ego["v_cmd_mps"][k] = chain.v_cmd_mps
@@ -184,6 +227,16 @@ def step_loop(
             ego["brake_force_n"][k] = st.brake_force_n
             ego["accel_mps2"][k] = st.accel_mps2
             ego["applied_speed_mps"][k] = v
+            ego["accelerator_stiffness_n_per_rad"][k] = chain.pedals.accelerator_stiffness_n_per_rad
+            ego["driver_brake"][k] = chain.pedals.driver_brake
+            if failed:
+                ego["failure"][k] = 1.0
+                if reaction_s is None and chain.pedals.driver_brake > brake_on:
+                    reaction_s = t
+                    end_s = max(failure_s + fc.observe_s, t + fc.end_after_reaction_s)
+                if t >= end_s - 1e-9:
+                    ended_by = "takeover" if reaction_s is not None else "no_takeover"
+                    break
             bridge.set_ego_speed(v)
         if k + 1 < n_rows:
             bridge.step()

@@ -35,6 +35,8 @@ EGO_COLUMNS: tuple[str, ...] = (
     "brake",
     "accelerator_force_n",
     "brake_pedal_force_n",
+    "accelerator_stiffness_n_per_rad",
+    "driver_brake",
     "drive_force_n",
     "brake_force_n",
     "accel_mps2",

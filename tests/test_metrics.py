@@ -11,14 +11,14 @@ T = np.round(np.arange(0.0, 480.05, 0.1), 1)
 
 def test_jam_that_ends_at_a_known_time():
     standing = T < 200.0
-    paper, sustained = jam_lifetimes(T, standing, 75.0, 480.0, 30.0)
+    sustained, paper = jam_lifetimes(T, standing, 75.0, 480.0, 30.0)
     assert paper == pytest.approx(125.0)
     assert sustained == pytest.approx(199.9 - 75.0)
 
 
 def test_jam_with_a_gap_in_standing_then_persisting():
     standing = (T < 100.0) | (T > 120.0)  # nobody stands for 20 s, then the wave returns
-    paper, sustained = jam_lifetimes(T, standing, 75.0, 480.0, 30.0)
+    sustained, paper = jam_lifetimes(T, standing, 75.0, 480.0, 30.0)
     assert paper == pytest.approx(25.0)  # the paper's first-instant definition
     assert sustained == 405.0
 

@@ -68,10 +68,10 @@ def test_idm_baseline_keeps_waves_and_automation_dissipates(session_runs):
     for seed in (1, 2):
         idm = session_runs["idm", seed].metrics
         auto = session_runs["automated", seed].metrics
-        assert idm["jam_lifetime_sustained_s"] == pytest.approx(405.0)
-        assert not idm["jam_lifetime_sustained_s"] < 405.0
+        assert idm["jam_lifetime_s"] == pytest.approx(405.0)
+        assert not idm["jam_lifetime_s"] < 405.0
         assert idm["platoon_speed_std_mps"] > 1.5
-        assert auto["jam_lifetime_sustained_s"] < 405.0
+        assert auto["jam_lifetime_s"] < 405.0
         assert auto["platoon_speed_std_mps"] < 0.5 * idm["platoon_speed_std_mps"]
         # the automated ego follows closely (paper: about 6.5 m) at about 4-5 m/s
         assert 4.5 < auto["ego_mean_gap_m"] < 7.0
