@@ -40,7 +40,12 @@ def _one(job: tuple[dict, str, Path]) -> dict:
 
 
 def run_population(
-    participants: int, population_seed: int, out: Path, workers: int, sets: list[str]
+    participants: int,
+    population_seed: int,
+    out: Path,
+    workers: int,
+    sets: list[str],
+    conditions: tuple[str, ...] = CONDITIONS,
 ) -> dict[str, list[dict]]:
     """Metrics of every session, per condition in participant order."""
     data = yaml.safe_load((ROOT / "scenarios" / "ring.yaml").read_text())
@@ -50,11 +55,11 @@ def run_population(
     _nested(data, "population.seed", population_seed)
     jobs = []
     for k in range(1, participants + 1):
-        for c in CONDITIONS:
+        for c in conditions:
             jobs.append(({**data, "participant": k}, c, out / f"p{population_seed}-{k:02d}-{c}"))
     with ProcessPoolExecutor(workers) as pool:
         results = list(pool.map(_one, jobs))
-    per = {c: [] for c in CONDITIONS}
+    per = {c: [] for c in conditions}
     for (_, c, _), m in zip(jobs, results, strict=True):
         per[c].append(m)
     return per
@@ -111,10 +116,17 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "paper_table")
     ap.add_argument("--set", action="append", default=[], help="key.path=value override")
     ap.add_argument("--json", type=Path, help="also write every session's metrics here")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS))
     a = ap.parse_args()
-    per = run_population(a.participants, a.population_seed, a.out, a.workers, a.set)
+    conditions = tuple(a.conditions.split(","))
+    per = run_population(a.participants, a.population_seed, a.out, a.workers, a.set, conditions)
     if a.json:
         a.json.write_text(json.dumps(per, indent=1))
+    if conditions != CONDITIONS:
+        for c, ms in per.items():
+            kept = sum(not m["jam_dissipated"] for m in ms)
+            print(f"{c}: not dissipated {kept}/{len(ms)}, mean v {_mean(ms, 'mean_speed_mps')}")
+        return
     print(f"population seed {a.population_seed}, {a.participants} participants")
     print(table(per))
 

@@ -162,8 +162,8 @@ class PopulationConfig(_Model):
 
     seed: int = Field(1, ge=0, description="population seed")
     reaction_time_s: Dist = _d("lognormal", 0.9, 0.25, 0.5, 1.6)
-    takeover_time_s: Dist = _d("lognormal", 1.5, 0.35, 0.8, 4.0)
-    desired_speed_factor: Dist = _d("normal", 1.0, 0.08, 0.8, 1.2)
+    takeover_time_s: Dist = _d("lognormal", 1.6, 0.4, 0.8, 5.0)
+    desired_speed_factor: Dist = _d("normal", 0.85, 0.1, 0.65, 1.15)
     time_headway_s: Dist = _d("lognormal", 1.5, 0.25, 0.9, 2.5)
     min_gap_m: Dist = _d("normal", 2.0, 0.3, 1.2, 3.0)
     max_accel_mps2: Dist = _d("normal", 1.0, 0.2, 0.6, 1.6)

@@ -54,7 +54,7 @@ def make_pedal_source(scn: Scenario, condition: str) -> PedalSource:
     params = participant(scn.population, scn.participant)
     dt_s = scn.step_length_s / scn.substeps
     driver = SyntheticDriver(
-        params, scn.driver, scn.vehicle, scn.controller.u_mps, dt_s, session_rng(scn, condition)
+        params, scn.driver, scn.vehicle, scn.network.speed_limit_mps, dt_s, session_rng(scn, condition)
     )
     manual = DriverPedals(driver, scn.pedals, condition == "haptic", scn.driver.pedal_switch_s)
     if condition == "automated":
