@@ -1,0 +1,130 @@
+"""The three conditions and the silent failure with real SUMO."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hsc_cosim.cli import main
+from hsc_cosim.config import Dist
+from hsc_cosim.runner import run_session
+from hsc_cosim.trajectory import read_table
+
+from .conftest import RING_YAML
+
+
+def short(scn, duration_s=150.0, **population):
+    """A session whose failure happens at its nominal end, ``duration_s``."""
+    pop = scn.population.model_copy(update=population)
+    return scn.model_copy(
+        update={
+            "duration_s": duration_s,
+            "failure": scn.failure.model_copy(update={"time_s": duration_s}),
+            "population": pop,
+        }
+    )
+
+
+def fixed(value: float) -> Dist:
+    return Dist(kind="lognormal", center=value, spread=0.0, lo=value, hi=value)
+
+
+def test_manual_has_no_failure_and_no_controller(ring_scenario, tmp_path):
+    r = run_session(short(ring_scenario), "manual", tmp_path / "m")
+    ego = read_table(r.out_dir, "ego")
+    assert r.run_info["end_time_s"] == pytest.approx(150.0)
+    assert ego["v_cmd_mps"].isna().all() and not ego["failure"].any()
+    assert r.metrics["failure_time_s"] is None and r.metrics["reaction_time_s"] is None
+    assert ego["accelerator"].max() > 0.1 and ego["brake"].max() > 0.0  # the driver drives
+
+
+def test_haptic_failure(ring_scenario, tmp_path):
+    r = run_session(short(ring_scenario), "haptic", tmp_path / "h")
+    ego = read_table(r.out_dir, "ego")
+    after = ego[ego["failure"]]
+    f = ring_scenario.failure
+    assert after["t_s"].iloc[0] == pytest.approx(150.0)
+    assert (after["sensed_gap_m"] == 1000.0).all()
+    assert (after["v_cmd_mps"] == ring_scenario.controller.u_mps).all()
+    assert r.run_info["end_time_s"] <= 150.0 + f.max_after_s + 1e-6
+    assert r.run_info["end_time_s"] >= 150.0 + f.observe_s - 1e-6
+    m = r.metrics
+    assert m["failure_time_s"] == 150.0
+    assert m["min_gap_after_failure_m"] > 0.0 and not m["collision_after_failure"]
+    # the pedal is stiffer than passive only where it stands above the controller's target
+    k = ego["accelerator_stiffness_n_per_rad"]
+    k0 = ring_scenario.pedals.accelerator_stiffness_n_per_rad
+    above = ego["accelerator"] > ego["accelerator_target"] + 1e-9
+    assert (k[above] >= k0 - 1e-9).all() and (k[~above] <= k0 + 1e-9).all()
+    assert (k > k0).any() and (k < k0).any()
+
+
+@pytest.mark.parametrize(("takeover_s", "crash"), [(0.8, False), (5.0, True)])
+def test_automated_failure_late_takeover_collides(ring_scenario, tmp_path, takeover_s, crash):
+    scn = short(ring_scenario, takeover_time_s=fixed(takeover_s), attention_drift=fixed(0.05))
+    r = run_session(scn, "automated", tmp_path / f"a{takeover_s}")
+    m = r.metrics
+    assert m["collision_after_failure"] is crash
+    assert (r.run_info["ended_by"] == "collision") is crash
+    if not crash:
+        assert m["reaction_time_s"] == pytest.approx(takeover_s + 0.5, abs=1.5)
+        assert m["min_gap_after_failure_m"] > 0.0
+        assert r.run_info["ended_by"] == "takeover"
+    ego = read_table(r.out_dir, "ego")
+    before = ego[~ego["failure"] & ego["driver_brake"].notna()]
+    assert (before["driver_brake"] == 0.0).all()  # feet off the pedals until the failure
+
+
+def test_same_participant_same_session(ring_scenario, tmp_path):
+    scn = short(ring_scenario, duration_s=60.0)
+    a = run_session(scn.model_copy(update={"participant": 3}), "haptic", tmp_path / "a")
+    b = run_session(scn.model_copy(update={"participant": 3}), "haptic", tmp_path / "b")
+    c = run_session(scn.model_copy(update={"participant": 4}), "haptic", tmp_path / "c")
+    ea, eb, ec = (read_table(r.out_dir, "ego") for r in (a, b, c))
+    pd.testing.assert_frame_equal(ea, eb)
+    assert not np.allclose(ea["speed_mps"], ec["speed_mps"][: len(ea)])
+
+
+def test_paper_ordering_over_participants(ring_scenario, tmp_path):
+    """Three participants through all conditions: the orderings the simulation reproduces.
+
+    Participants 3-5 of population seed 1: two of them keep the jam in manual. The
+    paper's haptic < manual ordering is not asserted: it is not reproduced yet (README).
+    """
+    per = {c: [] for c in ("manual", "haptic", "automated")}
+    for k in (3, 4, 5):
+        scn = ring_scenario.model_copy(update={"participant": k})
+        for c in per:
+            per[c].append(run_session(scn, c, tmp_path / f"{k}-{c}").metrics)
+
+    def mean(c, key):
+        return float(np.mean([m[key] for m in per[c]]))
+
+    for key in ("platoon_speed_std_mps", "ego_speed_std_mps"):
+        assert mean("automated", key) < mean("haptic", key)
+        assert mean("automated", key) < mean("manual", key)
+    assert mean("automated", "jam_lifetime_s") <= mean("haptic", "jam_lifetime_s")
+    assert mean("automated", "jam_lifetime_s") < mean("manual", "jam_lifetime_s")
+    assert mean("automated", "braking_instances") < mean("manual", "braking_instances")
+    assert mean("automated", "throughput_veh_per_min") > mean("manual", "throughput_veh_per_min")
+    assert mean("haptic", "min_gap_after_failure_m") > mean("automated", "min_gap_after_failure_m")
+    assert not any(m["collision_after_failure"] for m in per["haptic"])
+    assert all(m["teleports"] == 0 for ms in per.values() for m in ms)
+
+
+def test_cli_participant_and_trace(tmp_path, capsys):
+    trace = tmp_path / "t.csv"
+    trace.write_text("t_s,accelerator,brake\n0,0.3,0\n20,0.3,0\n21,0,0.5\n40,0,0.5\n")
+    out = tmp_path / "trace-run"
+    args = ["run", str(RING_YAML), "--condition", "manual", "--duration", "40", "--out", str(out)]
+    assert main([*args, "--pedal-trace", str(trace)]) == 0
+    ego = read_table(out, "ego")
+    assert ego.loc[ego["t_s"] > 30, "speed_mps"].max() == 0.0  # the trace's brake held
+    run = (out / "run.json").read_text()
+    assert "TracePedals" in run
+    trace.write_text("t_s,accel\n0,0\n")
+    assert main([*args, "--pedal-trace", str(trace)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lacks column" in err[0]
+    assert main([*args, "--participant", "0"]) == 2
+    assert main([*args[:2], "--condition", "idm", "--pedal-trace", str(trace)]) == 2
+    assert main([*args, "--population-seed", "5", "--participant", "2"]) == 0
