@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/ring.yaml
 SEED ?= 1
 
-.PHONY: install run test lint bench net clean
+.PHONY: install run paper-table test lint bench net clean
 
 install: $(STAMP)
 
@@ -16,10 +16,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
+PARTICIPANT ?= 1
+CONDS := idm manual haptic automated
+
 run: install
-	$(BIN)/hsc-cosim run $(SCENARIO) --condition idm --seed $(SEED) --out results/ring-idm-$(SEED)
-	$(BIN)/hsc-cosim run $(SCENARIO) --condition automated --seed $(SEED) --out results/ring-automated-$(SEED)
-	$(BIN)/python -m analysis.summary results/ring-idm-$(SEED) results/ring-automated-$(SEED)
+	for c in $(CONDS); do \
+	  $(BIN)/hsc-cosim run $(SCENARIO) --condition $$c --seed $(SEED) --participant $(PARTICIPANT) \
+	    --out results/ring-$$c-p$(PARTICIPANT)-$(SEED) > /dev/null || exit 1; done
+	$(BIN)/python -m analysis.summary $(foreach c,$(CONDS),results/ring-$(c)-p$(PARTICIPANT)-$(SEED))
+
+paper-table: install
+	$(BIN)/python docs/paper_table.py --participants 24 --population-seed 1
+	$(BIN)/python docs/paper_table.py --participants 24 --population-seed 2
 
 test: install
 	$(BIN)/ruff check .

@@ -118,19 +118,12 @@ class DriverPedals:
         self.cfg = cfg
         self.haptic = haptic
         self.switch_s = switch_s
-        k_f = driver.p.foot_stiffness_n_per_rad
-        zeta = driver.cfg.foot_damping_ratio
-        m = cfg.inertia_n_s2_per_rad
-        self._foot_k = k_f
-        self._foot_b_acc = max(
-            2 * zeta * math.sqrt((cfg.accelerator_stiffness_n_per_rad + k_f) * m)
-            - cfg.accelerator_damping_n_s_per_rad,
-            0.0,
+        self._foot_k = driver.p.foot_stiffness_n_per_rad
+        self._foot_b_acc = self._foot_damping(
+            cfg.accelerator_stiffness_n_per_rad, cfg.accelerator_damping_n_s_per_rad
         )
-        self._foot_b_brk = max(
-            2 * zeta * math.sqrt((cfg.brake_stiffness_n_per_rad + k_f) * m)
-            - cfg.brake_damping_n_s_per_rad,
-            0.0,
+        self._foot_b_brk = self._foot_damping(
+            cfg.brake_stiffness_n_per_rad, cfg.brake_damping_n_s_per_rad
         )
         self.foot = ACCELERATOR
         self._switch_left_s = 0.0
@@ -140,6 +133,21 @@ class DriverPedals:
         self.brake_force_n = 0.0
         self.accelerator_stiffness_n_per_rad = cfg.accelerator_stiffness_n_per_rad
         self.driver_brake = 0.0
+
+    def _foot_damping(self, pedal_k: float, pedal_b: float) -> float:
+        """Foot damping that gives pedal plus foot the driver's damping ratio."""
+        m = self.cfg.inertia_n_s2_per_rad
+        zeta = self.driver.cfg.foot_damping_ratio
+        return max(2.0 * zeta * math.sqrt((pedal_k + self._foot_k) * m) - pedal_b, 0.0)
+
+    def _press(
+        self, state: PedalState, k: float, k_learned: float, b: float, foot_b: float,
+        s_int: float, dt_s: float,
+    ) -> PedalState:  # fmt: skip
+        """One pedal under the foot's admittance around ``s_int`` (no foot when 0)."""
+        kf, bf = (self._foot_k, foot_b) if s_int > 0.0 else (0.0, 0.0)
+        m, travel = self.cfg.inertia_n_s2_per_rad, self.cfg.travel_rad
+        return pedal_step(state, k, b, m, (k_learned + kf) * s_int, kf, bf, travel, dt_s)
 
     def update(
         self,
@@ -182,30 +190,12 @@ class DriverPedals:
             )
         else:
             k_hc = k
-        kf = self._foot_k if s_acc > 0.0 else 0.0
-        self.acc = pedal_step(
-            self.acc,
-            k_hc,
-            cfg.accelerator_damping_n_s_per_rad,
-            cfg.inertia_n_s2_per_rad,
-            (k + kf) * s_acc,
-            kf,
-            self._foot_b_acc if s_acc > 0.0 else 0.0,
-            travel,
-            dt_s,
+        self.acc = self._press(
+            self.acc, k_hc, k, cfg.accelerator_damping_n_s_per_rad, self._foot_b_acc, s_acc, dt_s
         )
         kb = cfg.brake_stiffness_n_per_rad
-        kf = self._foot_k if s_brk > 0.0 else 0.0
-        self.brk = pedal_step(
-            self.brk,
-            kb,
-            cfg.brake_damping_n_s_per_rad,
-            cfg.inertia_n_s2_per_rad,
-            (kb + kf) * s_brk,
-            kf,
-            self._foot_b_brk if s_brk > 0.0 else 0.0,
-            travel,
-            dt_s,
+        self.brk = self._press(
+            self.brk, kb, kb, cfg.brake_damping_n_s_per_rad, self._foot_b_brk, s_brk, dt_s
         )
         self.accelerator_stiffness_n_per_rad = k_hc
         self.accelerator_force_n = k_hc * self.acc.angle_rad

@@ -53,9 +53,9 @@ def make_pedal_source(scn: Scenario, condition: str) -> PedalSource:
         raise ValueError("condition 'idm' has no co-simulated pedals")
     params = participant(scn.population, scn.participant)
     dt_s = scn.step_length_s / scn.substeps
-    driver = SyntheticDriver(
-        params, scn.driver, scn.vehicle, scn.network.speed_limit_mps, dt_s, session_rng(scn, condition)
-    )
+    limit = scn.network.speed_limit_mps
+    rng = session_rng(scn, condition)
+    driver = SyntheticDriver(params, scn.driver, scn.vehicle, limit, dt_s, rng)
     manual = DriverPedals(driver, scn.pedals, condition == "haptic", scn.driver.pedal_switch_s)
     if condition == "automated":
         return MonitoredAutomation(AutomatedPedals(scn.controller.pedal_servo_tau_s), manual)

@@ -20,11 +20,15 @@ def ring_scenario() -> Scenario:
 
 @pytest.fixture(scope="session")
 def session_runs(tmp_path_factory, ring_scenario) -> dict[tuple[str, int], RunResult]:
-    """Full 480 s sessions of the default scenario for two seeds and both conditions."""
+    """Full 480 s sessions of the default scenario for two seeds, idm and automated.
+
+    The silent failure is off here (its tests are in ``test_conditions_sumo``).
+    """
     out = tmp_path_factory.mktemp("runs")
     runs = {}
+    no_failure = ring_scenario.failure.model_copy(update={"enabled": False})
     for seed in (1, 2):
-        scn = ring_scenario.model_copy(update={"seed": seed})
+        scn = ring_scenario.model_copy(update={"seed": seed, "failure": no_failure})
         for condition in ("idm", "automated"):
             runs[condition, seed] = run_session(scn, condition, out / f"{condition}-{seed}")
     return runs
