@@ -65,6 +65,8 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
     scn = load_scenario(args.scenario, duration_s=args.duration)
+    # the whole duration under automation: no silent failure ending the session early
+    scn = scn.model_copy(update={"failure": scn.failure.model_copy(update={"enabled": False})})
     bare_t, co_t = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeat):

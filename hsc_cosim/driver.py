@@ -108,15 +108,15 @@ class _Ou:
         self._rng = rng
         self._phi = math.exp(-dt_s / correlation_s)
         self._q = math.sqrt(1.0 - self._phi * self._phi)
-        self._block = rng.standard_normal(4096)
+        self._block: list[float] = rng.standard_normal(4096).tolist()
         self._i = 0
         self.x = float(rng.standard_normal())
 
     def step(self) -> float:
-        if self._i == self._block.size:
-            self._block = self._rng.standard_normal(4096)
+        if self._i == 4096:
+            self._block = self._rng.standard_normal(4096).tolist()
             self._i = 0
-        self.x = self._phi * self.x + self._q * float(self._block[self._i])
+        self.x = self._phi * self.x + self._q * self._block[self._i]
         self._i += 1
         return self.x
 
@@ -148,9 +148,9 @@ class SyntheticDriver:
         self._pedal_err = _Ou(rng, cfg.pedal_noise_correlation_s, dt_s)
         longest = params.reaction_time_s * math.exp(3.0 * params.attention_drift)
         self._n = math.ceil(longest / dt_s) + 2
-        self._gap = np.zeros(self._n)
-        self._v = np.zeros(self._n)
-        self._vl = np.zeros(self._n)
+        self._gap = [0.0] * self._n
+        self._v = [0.0] * self._n
+        self._vl = [0.0] * self._n
         self._k = -1
         self._v_prev = 0.0
         self.accel_felt_mps2 = 0.0
@@ -182,7 +182,7 @@ class SyntheticDriver:
         delay = self.delay_s()
         lag = min(round(delay / self.dt_s), self._k, self._n - 1)
         i = (self._k - lag) % self._n
-        gap, v, vl = float(self._gap[i]), float(self._v[i]), float(self._vl[i])
+        gap, v, vl = self._gap[i], self._v[i], self._vl[i]
         gap += self.p.anticipation * delay * (vl - v)
         return gap, v, max(vl, 0.0)
 

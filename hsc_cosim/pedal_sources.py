@@ -58,6 +58,8 @@ class AutomatedPedals:
 
     def __init__(self, servo_tau_s: float = 0.05) -> None:
         self.servo_tau_s = servo_tau_s
+        self._gain_dt_s = math.nan
+        self._gain = 1.0
         self.accelerator = 0.0
         self.brake = 0.0
         self.accelerator_force_n = math.nan
@@ -75,7 +77,10 @@ class AutomatedPedals:
         speed_mps: float,
         leader_speed_mps: float,
     ) -> tuple[float, float]:
-        g = 1.0 if self.servo_tau_s <= 0 else 1.0 - math.exp(-dt_s / self.servo_tau_s)
+        if dt_s != self._gain_dt_s:
+            self._gain_dt_s = dt_s
+            self._gain = 1.0 if self.servo_tau_s <= 0 else 1.0 - math.exp(-dt_s / self.servo_tau_s)
+        g = self._gain
         self.accelerator += g * (accelerator_target - self.accelerator)
         self.brake += g * (brake_target - self.brake)
         return self.accelerator, self.brake
