@@ -174,6 +174,7 @@ class PopulationConfig(_Model):
     alarm_ttc_s: Dist = _d("lognormal", 4.0, 0.2, 2.5, 6.0)
     pedal_noise_frac: Dist = _d("lognormal", 0.02, 0.3, 0.005, 0.06)
     attention_drift: Dist = _d("lognormal", 0.15, 0.3, 0.05, 0.4)
+    cue_learning_rate_per_s: Dist = _d("lognormal", 1.0, 0.5, 0.1, 10.0)
 
 
 class DriverConfig(_Model):
@@ -186,6 +187,8 @@ class DriverConfig(_Model):
     pedal_switch_s: float = Field(0.2, ge=0, description="foot transfer between pedals")
     foot_damping_ratio: float = Field(0.7, gt=0)
     idm_delta: float = Field(4.0, gt=0)
+    stiffness_jnd: float = Field(0.2, ge=0, description="noticeable relative stiffening")
+    min_desired_speed_factor: float = Field(0.5, gt=0, description="floor of learning")
 
 
 class FailureConfig(_Model):

@@ -42,6 +42,7 @@ class DriverParams:
     alarm_ttc_s: float
     pedal_noise_frac: float
     attention_drift: float
+    cue_learning_rate_per_s: float
 
 
 PARAMETERS: tuple[str, ...] = tuple(f.name for f in fields(DriverParams))
@@ -142,6 +143,9 @@ class SyntheticDriver:
         self.vehicle = vehicle
         self.dt_s = dt_s
         self.desired_speed_mps = params.desired_speed_factor * speed_limit_mps
+        self._min_desired_mps = min(
+            cfg.min_desired_speed_factor * speed_limit_mps, self.desired_speed_mps
+        )
         self._gap_err = _Ou(rng, cfg.noise_correlation_s, dt_s)
         self._dv_err = _Ou(rng, cfg.noise_correlation_s, dt_s)
         self.attention = _Ou(rng, cfg.attention_correlation_s, dt_s)
@@ -155,6 +159,18 @@ class SyntheticDriver:
         self._v_prev = 0.0
         self.accel_felt_mps2 = 0.0
         self.intervening = False
+
+    def feel_stiffness(self, relative_increase: float, dt_s: float) -> None:
+        """Learn from a pedal that pushes back: lower the desired speed.
+
+        A stiffening beyond the just-noticeable fraction ``stiffness_jnd`` tells the driver
+        the car should slow down; the desired speed decays at ``cue_learning_rate_per_s``
+        times the noticed excess, down to ``min_desired_speed_factor`` of the limit.
+        """
+        excess = relative_increase - self.cfg.stiffness_jnd
+        if excess > 0.0:
+            v0 = self.desired_speed_mps * math.exp(-self.p.cue_learning_rate_per_s * excess * dt_s)
+            self.desired_speed_mps = max(v0, self._min_desired_mps)
 
     def delay_s(self) -> float:
         """Current reaction delay: the personal one scaled by the drifting attention."""

@@ -166,6 +166,9 @@ class DriverPedals:
     ) -> tuple[float, float]:
         self.driver.observe(gap_m, speed_mps, leader_speed_mps)
         acc_int, brk_int = self.driver.intended_pedals()
+        if self.haptic:
+            k = self.cfg.accelerator_stiffness_n_per_rad
+            self.driver.feel_stiffness(self.accelerator_stiffness_n_per_rad / k - 1.0, dt_s)
         return self.actuate(acc_int, brk_int, accelerator_target, dt_s)
 
     def actuate(

@@ -85,10 +85,9 @@ def test_same_participant_same_session(ring_scenario, tmp_path):
 
 
 def test_paper_ordering_over_participants(ring_scenario, tmp_path):
-    """Three participants through all conditions: the orderings the simulation reproduces.
+    """Three participants through all conditions reproduce the paper's orderings.
 
-    Participants 3-5 of population seed 1: two of them keep the jam in manual. The
-    paper's haptic < manual ordering is not asserted: it is not reproduced yet (README).
+    Participants 3-5 of population seed 1: two of them keep the jam in manual.
     """
     per = {c: [] for c in ("manual", "haptic", "automated")}
     for k in (3, 4, 5):
@@ -99,11 +98,9 @@ def test_paper_ordering_over_participants(ring_scenario, tmp_path):
     def mean(c, key):
         return float(np.mean([m[key] for m in per[c]]))
 
-    for key in ("platoon_speed_std_mps", "ego_speed_std_mps"):
-        assert mean("automated", key) < mean("haptic", key)
-        assert mean("automated", key) < mean("manual", key)
-    assert mean("automated", "jam_lifetime_s") <= mean("haptic", "jam_lifetime_s")
-    assert mean("automated", "jam_lifetime_s") < mean("manual", "jam_lifetime_s")
+    for key in ("platoon_speed_std_mps", "ego_speed_std_mps", "jam_lifetime_s"):
+        assert mean("automated", key) < mean("haptic", key) < mean("manual", key), key
+    assert mean("haptic", "braking_instances") < mean("manual", "braking_instances")
     assert mean("automated", "braking_instances") < mean("manual", "braking_instances")
     assert mean("automated", "throughput_veh_per_min") > mean("manual", "throughput_veh_per_min")
     assert mean("haptic", "min_gap_after_failure_m") > mean("automated", "min_gap_after_failure_m")

@@ -169,3 +169,26 @@ def test_trace_pedals(tmp_path):
         f.write_text(text)
         with pytest.raises(ValueError, match=needle.replace("[", r"\[").replace("]", r"\]")):
             TracePedals.from_csv(f)
+
+
+def test_driver_learns_from_a_pedal_that_pushes_back():
+    drv = make_driver(quiet_params(cue_learning_rate_per_s=1.0))
+    v0 = drv.desired_speed_mps
+    jnd = QUIET.stiffness_jnd
+    drv.feel_stiffness(jnd * 0.9, 10.0)  # not noticed
+    assert drv.desired_speed_mps == v0
+    drv.feel_stiffness(jnd + 0.1, 1.0)
+    assert drv.desired_speed_mps == pytest.approx(v0 * np.exp(-0.1))
+    for _ in range(1000):
+        drv.feel_stiffness(jnd + 1.0, 1.0)
+    assert drv.desired_speed_mps == pytest.approx(QUIET.min_desired_speed_factor * 7.0)
+
+
+def test_haptic_feedback_lowers_desired_speed_only_in_haptic():
+    for haptic in (False, True):
+        drv = make_driver(quiet_params(cue_learning_rate_per_s=1.0))
+        v0 = drv.desired_speed_mps
+        pedals = DriverPedals(drv, PedalConfig(), haptic, 0.2)
+        for _ in range(200):  # 0.6 pressed while the controller wants it released
+            pedals.update(0.0, DT, 0.0, 0.0, 30.0, 5.0, 5.0)
+        assert (drv.desired_speed_mps < v0) is haptic
