@@ -1,4 +1,4 @@
-"""Command line: ``hsc-cosim run | net``.
+"""Command line: ``hsc-cosim run | study | analyze | net``.
 
 Bad input (a wrong scenario key, value or file) ends with one line on stderr naming
 the problem and exit status 2, never a traceback.
@@ -30,6 +30,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--population-seed", type=int, help="seed of the participant population")
     r.add_argument("--pedal-trace", type=Path, help="CSV t_s,accelerator,brake to replay")
 
+    st = sub.add_parser("study", help="every participant x condition, in parallel, then analyze")
+    st.add_argument("scenario", type=Path)
+    st.add_argument("--participants", type=int, default=24)
+    st.add_argument("--conditions", default="manual,haptic,automated")
+    st.add_argument("--seed", type=int)
+    st.add_argument("--population-seed", type=int)
+    st.add_argument("--duration", type=float, help="session length [s]")
+    st.add_argument("--out", type=Path, default=Path("results") / "study")
+    st.add_argument("--workers", type=int, default=2)
+    st.add_argument("--resume", action="store_true", help="skip complete sessions")
+    st.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+
+    an = sub.add_parser("analyze", help="rebuild metrics, statistics, figures and report")
+    an.add_argument("study_dir", type=Path)
+
     n = sub.add_parser("net", help="build a SUMO network")
     nsub = n.add_subparsers(dest="kind", required=True)
     ring = nsub.add_parser("ring", help="circular road (netconvert)")
@@ -45,9 +60,59 @@ def _fail(msg: str) -> int:
     return 2
 
 
+def _with_population_seed(scn, seed: int | None):
+    if seed is None:
+        return scn
+    if seed < 0:
+        raise ScenarioError("--population-seed must be at least 0")
+    return scn.model_copy(update={"population": scn.population.model_copy(update={"seed": seed})})
+
+
+def _study(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from analysis.report import analyze
+    from hsc_cosim.study import run_study
+
+    conditions = tuple(c for c in args.conditions.split(",") if c)
+    bad = [c for c in conditions if c not in CONDITIONS or c == "idm"]
+    if bad or not conditions:
+        return _fail(f"--conditions: unknown or not a study condition: {','.join(bad) or '-'}")
+    if args.participants < 1 or args.workers < 1:
+        return _fail("--participants and --workers must be at least 1")
+    scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+    scn = _with_population_seed(scn, args.population_seed)
+    total = args.participants * len(conditions)
+    counts = {"ok": 0, "failed": 0}
+    with tqdm(total=total, unit="run", desc="study", file=sys.stderr) as bar:
+
+        def progress(row: dict) -> None:
+            counts[row["status"]] = counts.get(row["status"], 0) + 1
+            bar.update(1)
+            bar.set_postfix(done=counts["ok"], failed=counts["failed"])
+
+        table = run_study(scn, args.out, args.participants, conditions, args.workers,
+                          args.resume, args.scheduler, progress)  # fmt: skip
+        bar.update(int((table["status"] == "skipped").sum()))
+    report = analyze(args.out)
+    failed = table[table["status"] == "failed"]
+    print(f"{len(table) - len(failed)}/{len(table)} sessions complete, {len(failed)} failed")
+    print(f"report: {report}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if args.command == "study":
+            return _study(args)
+        if args.command == "analyze":
+            from analysis.report import analyze
+
+            if not (args.study_dir / "runs").is_dir():
+                return _fail(f"{args.study_dir}: not a study directory (no runs/)")
+            print(f"report: {analyze(args.study_dir, recompute=True)}")
+            return 0
         if args.command == "net":
             from sumo_net.ring import build_ring
 
@@ -59,11 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         scn = load_scenario(
             args.scenario, seed=args.seed, duration_s=args.duration, participant=args.participant
         )
-        if args.population_seed is not None:
-            if args.population_seed < 0:
-                return _fail("--population-seed must be at least 0")
-            population = scn.population.model_copy(update={"seed": args.population_seed})
-            scn = scn.model_copy(update={"population": population})
+        scn = _with_population_seed(scn, args.population_seed)
         from hsc_cosim.pedal_sources import TracePedals
         from hsc_cosim.runner import run_session
 

@@ -1,0 +1,153 @@
+"""The paper's statistics (section IV): paired t-tests and McNemar tests between conditions.
+
+Continuous metrics are compared with a paired t-test over participants; event metrics
+(jam not dissipated, collision after the failure) with McNemar's test with continuity
+correction, ``chi2 = (|b - c| - 1)^2 / (b + c)`` from the discordant pairs, as the paper
+reports it. Significance at p < 0.05.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+ALPHA = 0.05
+
+#: metric -> conditions it is compared between (the paper's comparisons)
+CONTINUOUS: dict[str, tuple[str, ...]] = {
+    "ego_speed_std_mps": ("manual", "haptic", "automated"),
+    "braking_instances": ("manual", "haptic", "automated"),
+    "platoon_speed_std_mps": ("manual", "haptic", "automated"),
+    "jam_lifetime_s": ("manual", "haptic", "automated"),
+    "throughput_veh_per_min": ("manual", "haptic", "automated"),
+    "min_gap_after_failure_m": ("haptic", "automated"),
+}
+EVENTS: dict[str, tuple[str, ...]] = {
+    "jam_not_dissipated": ("manual", "haptic", "automated"),
+    "collision_after_failure": ("haptic", "automated"),
+}
+
+#: (metric, condition a, condition b) -> (|statistic|, p) printed in the paper
+PAPER: dict[tuple[str, str, str], tuple[float, float]] = {
+    ("ego_speed_std_mps", "manual", "haptic"): (2.2028, 0.0379),
+    ("ego_speed_std_mps", "manual", "automated"): (4.8916, 0.0001),
+    ("ego_speed_std_mps", "haptic", "automated"): (3.3727, 0.0026),
+    ("braking_instances", "manual", "haptic"): (2.7550, 0.0112),
+    ("braking_instances", "manual", "automated"): (2.9061, 0.0079),
+    ("braking_instances", "haptic", "automated"): (0.4123, 0.6839),
+    ("platoon_speed_std_mps", "manual", "haptic"): (2.1128, 0.0456),
+    ("platoon_speed_std_mps", "manual", "automated"): (4.9012, 0.0001),
+    ("platoon_speed_std_mps", "haptic", "automated"): (3.5731, 0.0016),
+    ("jam_lifetime_s", "manual", "haptic"): (2.116, 0.0453),
+    ("jam_lifetime_s", "manual", "automated"): (4.1849, 0.0003),
+    ("jam_lifetime_s", "haptic", "automated"): (2.5985, 0.0160),
+    ("throughput_veh_per_min", "manual", "haptic"): (0.0853, 0.9327),
+    ("throughput_veh_per_min", "manual", "automated"): (4.3711, 0.0002),
+    ("throughput_veh_per_min", "haptic", "automated"): (4.8840, 0.0001),
+    ("min_gap_after_failure_m", "haptic", "automated"): (5.3917, 0.0001),
+    ("jam_not_dissipated", "manual", "haptic"): (5.143, 0.02334),
+    ("jam_not_dissipated", "manual", "automated"): (7.111, 0.007661),
+    ("jam_not_dissipated", "haptic", "automated"): (0.5, 0.4795),
+    ("collision_after_failure", "haptic", "automated"): (3.2, 0.073638),
+}
+
+
+@dataclass(frozen=True)
+class TestResult:
+    """A test's statistic, p-value and the number of pairs it used."""
+
+    statistic: float
+    pvalue: float
+    n: int
+
+
+def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
+    """Paired t-test of ``a`` against ``b`` (pairs with a missing value are dropped).
+
+    The statistic is ``mean(a - b) / (std(a - b) / sqrt(n))``, as ``scipy.stats.ttest_rel``.
+    Pairs that are all equal give statistic 0 and p-value 1.
+    """
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if x.size < 2:
+        return TestResult(float("nan"), float("nan"), int(x.size))
+    d = x - y
+    if np.all(d == d[0]):  # no spread: the t statistic degenerates
+        if d[0] == 0:
+            return TestResult(0.0, 1.0, int(x.size))
+        return TestResult(float(np.copysign(np.inf, d[0])), 0.0, int(x.size))
+    res = sps.ttest_rel(x, y)
+    return TestResult(float(res.statistic), float(res.pvalue), int(x.size))
+
+
+def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
+    """McNemar's test with continuity correction for paired events.
+
+    ``a[i]``, ``b[i]``: whether the event happened for participant ``i`` in condition A, B.
+    With ``b_ = #(a and not b)`` and ``c_ = #(b and not a)``, the statistic is
+    ``(|b_ - c_| - 1)^2 / (b_ + c_)`` (0 without discordant pairs), chi-square with 1 dof.
+    """
+    x, y = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    b_ = int(np.count_nonzero(x & ~y))
+    c_ = int(np.count_nonzero(~x & y))
+    if b_ + c_ == 0:
+        return TestResult(0.0, 1.0, int(x.size))
+    chi2 = (abs(b_ - c_) - 1.0) ** 2 / (b_ + c_)
+    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size))
+
+
+def _paired(table: pd.DataFrame, metric: str, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
+    wide = table.pivot(index="participant", columns="condition", values=metric)
+    both = wide[[a, b]].dropna()
+    return both[a].to_numpy(), both[b].to_numpy()
+
+
+def comparisons(table: pd.DataFrame) -> pd.DataFrame:
+    """Every comparison the paper makes, from a per-session metrics table.
+
+    ``table`` has one row per session with ``participant``, ``condition`` and the metric
+    columns (``jam_dissipated`` is turned into ``jam_not_dissipated``). Returns one row per
+    metric and condition pair: the test, the means (or event counts), the statistic, the
+    p-value, significance, and the paper's statistic and p-value.
+    """
+    t = table.copy()
+    if "jam_dissipated" in t:
+        t["jam_not_dissipated"] = ~t["jam_dissipated"].astype("boolean")
+    present = set(t["condition"])
+    rows = []
+    for kind, metrics in (("paired t", CONTINUOUS), ("McNemar", EVENTS)):
+        for metric, conds in metrics.items():
+            if metric not in t:
+                continue
+            for a, b in combinations([c for c in conds if c in present], 2):
+                x, y = _paired(t, metric, a, b)
+                if kind == "paired t":
+                    res = paired_t(x.astype(float), y.astype(float))
+                    va, vb = (float(np.mean(v)) if v.size else np.nan for v in (x, y))
+                else:
+                    res = mcnemar(x.astype(bool), y.astype(bool))
+                    va, vb = int(x.astype(bool).sum()), int(y.astype(bool).sum())
+                paper = PAPER.get((metric, a, b), (np.nan, np.nan))
+                rows.append(
+                    {
+                        "metric": metric,
+                        "a": a,
+                        "b": b,
+                        "test": kind,
+                        "n": res.n,
+                        "value_a": va,
+                        "value_b": vb,
+                        "statistic": res.statistic,
+                        "pvalue": res.pvalue,
+                        "significant": bool(res.pvalue < ALPHA),
+                        "paper_statistic": paper[0],
+                        "paper_pvalue": paper[1],
+                    }
+                )
+    return pd.DataFrame(rows)
