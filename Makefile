@@ -16,18 +16,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-PARTICIPANT ?= 1
-CONDS := idm manual haptic automated
+PARTICIPANTS ?= 24
+WORKERS ?= 2
 
 run: install
-	for c in $(CONDS); do \
-	  $(BIN)/hsc-cosim run $(SCENARIO) --condition $$c --seed $(SEED) --participant $(PARTICIPANT) \
-	    --out results/ring-$$c-p$(PARTICIPANT)-$(SEED) > /dev/null || exit 1; done
-	$(BIN)/python -m analysis.summary $(foreach c,$(CONDS),results/ring-$(c)-p$(PARTICIPANT)-$(SEED))
+	$(BIN)/hsc-cosim study $(SCENARIO) --participants $(PARTICIPANTS) --seed $(SEED) \
+	  --workers $(WORKERS) --out results/study
 
 paper-table: install
-	$(BIN)/python docs/paper_table.py --participants 24 --population-seed 1
-	$(BIN)/python docs/paper_table.py --participants 24 --population-seed 2
+	for ps in 1 2; do $(BIN)/hsc-cosim study $(SCENARIO) --participants 24 --population-seed $$ps \
+	  --workers $(WORKERS) --out results/paper-pop$$ps || exit 1; done
 
 test: install
 	$(BIN)/ruff check .
@@ -39,6 +37,7 @@ lint: install
 
 bench: install
 	$(BIN)/python benchmarks/overhead.py
+	$(BIN)/python benchmarks/study.py
 
 net: install
 	$(BIN)/hsc-cosim net ring --radius 42 --lanes 1 --out sumo_net

@@ -1,6 +1,7 @@
 """Metric definitions on hand-made signals with known answers."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from analysis.metrics import contact_events, jam_lifetimes, origin_crossings, rising_edges
@@ -66,3 +67,57 @@ def test_leader_of_agrees_with_ring_gaps():
             g, j = leader_of(ring[row], lengths, 100.0, i)
             assert j == leader[row, i]
             assert g == pytest.approx(gap[row, i])
+
+
+def test_metrics_of_a_hand_made_run_directory(tmp_path):
+    """A run directory written by hand: every metric has a known answer."""
+    from analysis.metrics import compute_metrics
+    from hsc_cosim.config import Scenario
+    from hsc_cosim.trajectory import write_json, write_table
+
+    dt, loop = 0.1, 100.0
+    t = np.round(np.arange(1, 2001) * dt, 1)  # 0.1 .. 200 s
+    ids = ["ego", "b", "c"]
+    speed = np.full((t.size, 3), 5.0)
+    speed[t < 120.0, 1] = 0.0  # car b stands until 120 s: the jam's last standing instant 119.9
+    ring = (np.array([0.0, 40.0, 70.0]) + np.cumsum(speed, axis=0) * dt) % loop
+    rows = {
+        "t_s": np.repeat(t, 3),
+        "veh_id": np.tile(ids, t.size),
+        "speed_mps": speed.ravel(),
+        "ring_m": ring.ravel(),
+        "gap_m": np.full(t.size * 3, 10.0),
+    }
+    write_table(pd.DataFrame(rows), tmp_path / "trajectories", "parquet")
+    brake = np.zeros(t.size)
+    for start in (50.0, 80.0, 90.0, 100.0, 140.0, 160.0):  # 4 presses in [75, 150)
+        brake[(t >= start) & (t < start + 2.0)] = 0.3
+    driver_brake = np.where(t >= 152.3, 0.4, 0.0)
+    gap = np.full(t.size, 8.0)
+    gap[(t > 155.0) & (t < 156.0)] = 1.5
+    gap[t > 170.0] = 0.7  # after the 15 s window: not its minimum
+    ego = pd.DataFrame({"t_s": t, "speed_mps": speed[:, 0], "brake": brake,
+                        "accel_mps2": 0.0, "gap_m": gap, "driver_brake": driver_brake})  # fmt: skip
+    write_table(ego, tmp_path / "ego", "parquet")
+    info = {
+        "scenario": Scenario().model_dump(mode="json"),
+        "vehicles": ids,
+        "step_length_s": dt,
+        "ring_length_m": loop,
+        "teleports": 0,
+        "failure_time_s": 150.0,
+    }
+    write_json(info, tmp_path / "run.json")
+    m = compute_metrics(tmp_path)
+    assert m["jam_lifetime_s"] == pytest.approx(119.9 - 75.0)
+    assert m["jam_lifetime_first_free_s"] == pytest.approx(119.9 + 0.1 - 75.0)
+    assert m["jam_dissipated"]
+    assert m["braking_instances"] == 4
+    # crossings of the origin up to the failure (150 s): ego 0 + 5*150 = 750 m -> 7,
+    # b from 40 m driving 5 m/s from 120 s -> 190 m -> 1, c from 70 + 750 m -> 8
+    assert m["throughput_veh_per_min"] == pytest.approx(16 / (150.0 / 60.0))
+    assert m["failure_time_s"] == 150.0
+    assert m["reaction_time_s"] == pytest.approx(2.3)
+    assert m["min_gap_after_failure_m"] == pytest.approx(1.5)
+    assert m["collision_after_failure"] is False
+    assert m["collisions"] == 0
