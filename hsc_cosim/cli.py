@@ -89,11 +89,16 @@ def _study(args: argparse.Namespace) -> int:
         def progress(row: dict) -> None:
             counts[row["status"]] = counts.get(row["status"], 0) + 1
             bar.update(1)
-            bar.set_postfix(done=counts["ok"], failed=counts["failed"])
+            bar.set_postfix(done=counts["ok"] + counts.get("skipped", 0), failed=counts["failed"])
 
-        table = run_study(scn, args.out, args.participants, conditions, args.workers,
-                          args.resume, args.scheduler, progress)  # fmt: skip
-        bar.update(int((table["status"] == "skipped").sum()))
+        try:
+            table = run_study(scn, args.out, args.participants, conditions, args.workers,
+                              args.resume, args.scheduler, progress)  # fmt: skip
+        except KeyboardInterrupt:
+            bar.close()
+            print(f"hsc-cosim: interrupted; {counts['ok']} sessions complete in {args.out}, "
+                  "rerun with --resume to finish", file=sys.stderr)  # fmt: skip
+            return 130
     report = analyze(args.out)
     failed = table[table["status"] == "failed"]
     print(f"{len(table) - len(failed)}/{len(table)} sessions complete, {len(failed)} failed")

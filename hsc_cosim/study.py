@@ -181,6 +181,8 @@ def run_study(
         if resume and is_complete(run_dir(out, s)):
             row = {"session": s.name, "participant": s.participant, "condition": s.condition}
             rows.append(row | {"status": "skipped", "reason": "complete", "wall_time_s": 0.0})
+            if progress is not None:
+                progress(rows[-1])
         else:
             todo.append(s)
     stream = (
