@@ -38,6 +38,7 @@ lint: install
 bench: install
 	$(BIN)/python benchmarks/overhead.py
 	$(BIN)/python benchmarks/study.py
+	$(BIN)/python benchmarks/live_latency.py
 
 net: install
 	$(BIN)/hsc-cosim net ring --radius 42 --lanes 1 --out sumo_net

@@ -1,4 +1,4 @@
-"""Command line: ``hsc-cosim run | study | analyze | net``.
+"""Command line: ``hsc-cosim run | study | analyze | live | pedal-emulator | net``.
 
 Bad input (a wrong scenario key, value or file) ends with one line on stderr naming
 the problem and exit status 2, never a traceback.
@@ -7,7 +7,9 @@ the problem and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
 from pathlib import Path
 
 from analysis.summary import summary_table
@@ -44,6 +46,32 @@ def _parser() -> argparse.ArgumentParser:
 
     an = sub.add_parser("analyze", help="rebuild metrics, statistics, figures and report")
     an.add_argument("study_dir", type=Path)
+
+    lv = sub.add_parser("live", help="drive a session with a live pedal, paced to wall-clock")
+    lv.add_argument("scenario", type=Path)
+    lv.add_argument("--condition", choices=("manual", "haptic", "automated"), required=True)
+    lv.add_argument("--pedal", choices=("udp", "joystick"), default="udp")
+    lv.add_argument("--listen", default="127.0.0.1:5005", help="HOST:PORT for pedal datagrams")
+    lv.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --listen")
+    lv.add_argument("--peer", help="accept datagrams only from HOST:PORT (default: the first)")
+    lv.add_argument("--timeout", type=float, default=0.2, help="pedal timeout [s]")
+    lv.add_argument("--wait", type=float, default=30.0, help="wait for the first datagram [s]")
+    lv.add_argument("--axes", default="0,1", help="joystick: accelerator,brake axis numbers")
+    lv.add_argument("--invert-axes", action="store_true", help="joystick: pressed is -1")
+    lv.add_argument("--gui", action="store_true", help="show the ring in sumo-gui")
+    lv.add_argument("--seed", type=int)
+    lv.add_argument("--duration", type=float, help="session length [s]")
+    lv.add_argument("--participant", type=int)
+    lv.add_argument("--out", type=Path)
+    lv.add_argument("--format", choices=FORMATS, default="parquet")
+
+    em = sub.add_parser("pedal-emulator", help="play a pedal over the live protocol")
+    em.add_argument("--target", default="127.0.0.1:5005", help="HOST:PORT of hsc-cosim live")
+    em.add_argument("--profile", default="drive", help="drive | constant:A[,B] | trace:FILE")
+    em.add_argument("--rate", type=float, default=100.0, help="datagrams per second")
+    em.add_argument("--duration", type=float, default=60.0, help="[s]")
+    em.add_argument("--pause", help="START:LENGTH [s] without datagrams")
+    em.add_argument("--every", type=int, default=50, help="print every N-th command")
 
     n = sub.add_parser("net", help="build a SUMO network")
     nsub = n.add_subparsers(dest="kind", required=True)
@@ -106,9 +134,116 @@ def _study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live(args: argparse.Namespace) -> int:
+    import logging
+    import os
+    import signal
+    import threading
+
+    from hsc_cosim.live import (
+        JoystickInput,
+        LivePedals,
+        LiveSession,
+        LiveSupervision,
+        Pacer,
+        UdpPedalLink,
+        parse_address,
+    )
+    from hsc_cosim.pedal_sources import AutomatedPedals
+    from hsc_cosim.runner import SessionHooks, run_session
+
+    logging.basicConfig(level=logging.INFO, format="hsc-cosim live: %(message)s")
+    scn = load_scenario(
+        args.scenario, seed=args.seed, duration_s=args.duration, participant=args.participant
+    )
+    if args.gui and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        return _fail("--gui needs a display (DISPLAY is not set)")
+    if args.timeout <= 0 or args.wait <= 0:
+        return _fail("--timeout and --wait must be positive")
+    try:
+        if args.pedal == "udp":
+            peer = parse_address(args.peer) if args.peer else None
+            link = UdpPedalLink(parse_address(args.listen), args.allow_remote, peer)
+        else:
+            axes = [int(a) for a in args.axes.split(",")]
+            if len(axes) != 2:
+                raise ValueError("--axes needs two axis numbers")
+            link = JoystickInput(axes[0], axes[1], args.invert_axes)
+    except OSError as err:
+        return _fail(f"--listen {args.listen}: {err.strerror or err}")
+    except ValueError as err:
+        return _fail(str(err))
+    try:
+        print(f"waiting for the pedal on {link.address[0]}:{link.address[1]} ...", flush=True)
+        give_up = time.perf_counter() + args.wait
+        while link.latest is None and time.perf_counter() < give_up:
+            link.wait_until(min(time.perf_counter() + 0.05, give_up))
+        if link.latest is None:
+            print(f"hsc-cosim: error: no pedal datagram within {args.wait:g} s", file=sys.stderr)
+            return 1
+        pacer = Pacer()
+        live = LivePedals(link, pacer, scn.pedals, args.condition == "haptic", args.timeout)
+        source = live
+        if args.condition == "automated":
+            source = LiveSupervision(AutomatedPedals(scn.controller.pedal_servo_tau_s), live)
+        session = LiveSession(link, pacer)
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        hooks = SessionHooks(session.on_substep, stop, lambda c: session.info(c.pedals), args.gui)
+        print(f"driving {args.condition} for {scn.duration_s:g} s; Ctrl-C ends the session")
+        result = run_session(scn, args.condition, args.out, args.format, source, hooks)
+    finally:
+        link.close()
+    info = result.run_info["live"]
+    pacing = info["pacing"]
+    print(f"wrote {result.out_dir}" + (" (interrupted)" if result.run_info["interrupted"] else ""))
+    print(
+        f"latency p50 {1e3 * info['latency_p50_s']:.3f} ms, p99 {1e3 * info['latency_p99_s']:.3f}"
+        f" ms; late sub-steps {pacing['late_substeps']}/{pacing['substeps']}; drift "
+        f"{1e3 * pacing['drift_s_per_min']:.3f} ms/min; pedal timeouts "
+        f"{info['pedal_timeouts']['count']}; dropped datagrams "
+        f"{info['link']['malformed'] + info['link']['version'] + info['link']['foreign_peer']}"
+    )
+    return 0
+
+
+def _emulator(args: argparse.Namespace) -> int:
+    from hsc_cosim.live import parse_address
+    from hsc_cosim.pedal_emulator import make_profile, run_emulator
+
+    try:
+        target = parse_address(args.target)
+        profile = make_profile(args.profile)
+        pause = None
+        if args.pause:
+            start, _, length = args.pause.partition(":")
+            pause = (float(start), float(length))
+    except ValueError as err:
+        return _fail(str(err))
+    if args.rate <= 0 or args.duration <= 0 or args.every < 1:
+        return _fail("--rate, --duration and --every must be positive")
+
+    def show(cmd: dict) -> None:
+        if cmd.get("seq", 0) % args.every == 0:
+            print(json.dumps(cmd), flush=True)
+
+    print(f"sending {args.profile} to {target[0]}:{target[1]} at {args.rate:g} Hz", flush=True)
+    try:
+        stats = run_emulator(target, profile, args.rate, args.duration, pause, show)
+    except KeyboardInterrupt:
+        return 130
+    print(f"sent {stats.sent} datagrams, received {stats.received} commands")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if args.command == "live":
+            return _live(args)
+        if args.command == "pedal-emulator":
+            return _emulator(args)
         if args.command == "study":
             return _study(args)
         if args.command == "analyze":

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 import platform
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +27,19 @@ from hsc_cosim.pedal_sources import (
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
 from hsc_cosim.trajectory import Recorder, leader_of, write_json, write_table
 from sumo_net.ring import build_ring
+
+
+@dataclass
+class SessionHooks:
+    """What a live session adds to a run: a per-sub-step callback, a stop request, a GUI.
+
+    ``info(chain)`` returns a dict stored as ``run.json``'s ``live`` entry.
+    """
+
+    on_substep: Callable[[EgoChain, float, float], None] | None = None
+    stop: threading.Event | None = None
+    info: Callable[[EgoChain], dict] | None = None
+    gui: bool = False
 
 
 @dataclass(frozen=True)
@@ -68,6 +83,7 @@ def run_session(
     out_dir: Path | None = None,
     fmt: str = "parquet",
     pedal_source: PedalSource | None = None,
+    hooks: SessionHooks | None = None,
 ) -> RunResult:
     """Run one session and write ``trajectories``, ``ego``, ``run.json``, ``metrics.json``.
 
@@ -83,7 +99,11 @@ def run_session(
         Table format.
     pedal_source : PedalSource, optional
         Replaces the condition's pedal source (the loop is unchanged).
+    hooks : SessionHooks, optional
+        Live sessions: per-sub-step callback, stop request (the run then ends with
+        everything so far written and ``run.json`` marked interrupted), sumo-gui.
     """
+    hooks = hooks or SessionHooks()
     condition = condition or scn.condition
     out = Path(out_dir) if out_dir is not None else default_out_dir(scn, condition)
     sumo_dir = out / "sumo"
@@ -102,7 +122,7 @@ def run_session(
     chain = None
     if not sumo_ego:
         source = pedal_source or make_pedal_source(scn, condition)
-        chain = EgoChain(scn, source, uses_controller=condition != "manual")
+        chain = EgoChain(scn, source, condition != "manual", hooks.on_substep)
     failure_s = scn.failure.time_s if scn.failure_in(condition) else None
 
     bridge = SumoBridge(
@@ -114,9 +134,12 @@ def run_session(
         sumo_dir / "sumo.log",
         sumo_controlled_ego=sumo_ego,
         ego_id=EGO_ID,
+        gui=hooks.gui,
     )
     try:
-        rec, ended_by, contacts = step_loop(scn, bridge, chain, ring.length_m, failure_s)
+        rec, ended_by, contacts = step_loop(
+            scn, bridge, chain, ring.length_m, failure_s, hooks.stop
+        )
         lengths = bridge.lengths_m
         teleports = bridge.teleports
         sumo_collisions = bridge.sumo_collisions
@@ -153,7 +176,10 @@ def run_session(
             "numpy": np.__version__,
         },
         "wall_time_s": time.perf_counter() - wall0,
+        "interrupted": ended_by == "interrupted",
     }
+    if hooks.info is not None and chain is not None:
+        run_info["live"] = hooks.info(chain)
     metrics = compute_metrics(out, run_info)
     run_info["collisions"] = metrics["collisions"]
     write_json(metrics, out / "metrics.json")
@@ -167,6 +193,7 @@ def step_loop(
     chain: EgoChain | None,
     loop_m: float,
     failure_s: float | None = None,
+    stop: threading.Event | None = None,
 ) -> tuple[Recorder, str, list[dict]]:
     """The step loop; ``chain`` None lets SUMO drive the ego.
 
@@ -174,6 +201,7 @@ def step_loop(
     With a ``failure_s``, the controller's sensor fails from then on and the session
     ends ``end_after_reaction_s`` after the driver's first brake press, but not before
     ``observe_s`` after the failure, and at the latest ``max_after_s`` after it.
+    A set ``stop`` event ends the loop after the current step (``interrupted``).
     """
     fc = scn.failure
     n_rows = scn.n_steps
@@ -192,6 +220,9 @@ def step_loop(
     in_contact = False
     ended_by = "duration"
     for k in range(n_rows):
+        if stop is not None and stop.is_set():
+            ended_by = "interrupted"
+            break
         t = bridge.time_s()
         rec.t_s[k] = t
         bridge.read(rec.dist_m[k], rec.x_m[k], rec.y_m[k], rec.speed_mps[k], rec.accel_mps2[k])

@@ -44,12 +44,13 @@ class SumoBridge:
         log_file: Path,
         sumo_controlled_ego: bool,
         ego_id: str = "ego",
+        gui: bool = False,
     ) -> None:
         self.ring = ring
         self.veh_ids = tuple(veh_ids)
         self.ego_id = ego_id
         args = [
-            "sumo",
+            "sumo-gui" if gui else "sumo",
             "--net-file", str(ring.net_file),
             "--route-files", str(route_file),
             "--step-length", repr(step_length_s),
@@ -61,6 +62,8 @@ class SumoBridge:
             "--log", str(log_file),
             "--duration-log.disable", "true",
         ]  # fmt: skip
+        if gui:
+            args += ["--start", "true", "--quit-on-end", "true"]
         try:
             libsumo.start(args)
         except libsumo.TraCIException as err:  # pragma: no cover - SUMO's own message

@@ -144,8 +144,20 @@ def read_table(run_dir: Path, name: str) -> pd.DataFrame:
     raise FileNotFoundError(f"{run_dir}: no {name}.parquet or {name}.csv")
 
 
+def _finite(obj: object) -> object:
+    """``obj`` with non-finite floats replaced by None (strict JSON has no NaN)."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def write_json(obj: dict, path: Path) -> None:
-    """Write ``obj`` as indented JSON atomically."""
+    """Write ``obj`` as indented strict JSON (NaN as null) atomically."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    text = json.dumps(_finite(obj), indent=2, sort_keys=False, allow_nan=False)
+    tmp.write_text(text + "\n", encoding="utf-8")
     os.replace(tmp, path)

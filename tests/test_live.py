@@ -1,0 +1,253 @@
+"""Live pedals: the protocol over loopback, hostile input, timeout, interruption, pacing."""
+
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from hsc_cosim.cli import main
+from hsc_cosim.haptic_pedal import haptic_stiffness
+from hsc_cosim.live import (
+    DatagramError,
+    UdpPedalLink,
+    axis_fraction,
+    encode_command,
+    parse_address,
+    parse_pedal,
+)
+from hsc_cosim.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.trajectory import read_table
+
+from .conftest import RING_YAML
+
+K, TRAVEL = 100.0, 0.30  # the default pedal
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def datagram(**fields) -> bytes:
+    msg = {"v": 1, "seq": 1, "t_s": 0.0, "accelerator": 0.2, "brake": 0.0} | fields
+    return json.dumps(msg).encode()
+
+
+def test_parse_valid_clipped_and_dropped():
+    inp = parse_pedal(datagram(accelerator_force_n=12.5))
+    assert (inp.accelerator, inp.brake, inp.accelerator_force_n) == (0.2, 0.0, 12.5)
+    assert math.isnan(inp.brake_force_n) and not inp.clipped
+    clipped = parse_pedal(datagram(accelerator=1.7, brake=-0.2))
+    assert (clipped.accelerator, clipped.brake, clipped.clipped) == (1.0, 0.0, True)
+    bad = [
+        (b"\xff\xfe", "malformed"),
+        (b"not json", "malformed"),
+        (b"[1, 2]", "malformed"),
+        (datagram(v=2), "version"),
+        (b'{"seq": 1, "t_s": 0, "accelerator": 0, "brake": 0}', "version"),
+        (datagram(seq="1"), "malformed"),
+        (datagram(seq=True), "malformed"),
+        (datagram(accelerator="0.5"), "malformed"),
+        (datagram(brake=None), "malformed"),
+        (b'{"v": 1, "seq": 1, "t_s": 0, "accelerator": NaN, "brake": 0}', "malformed"),
+        (datagram(pad="x" * 2000), "malformed"),
+    ]
+    for data, kind in bad:
+        with pytest.raises(DatagramError) as err:
+            parse_pedal(data)
+        assert err.value.kind == kind, data
+
+
+def test_command_encoding_and_addresses():
+    cmd = json.loads(encode_command(3, 1.5, 93.0, math.nan, 4.2, 7.0, math.nan, True))
+    assert cmd == {"v": 1, "seq": 3, "t_sim_s": 1.5, "accelerator_stiffness": 93.0,
+                   "accelerator_target": None, "speed_mps": 4.2, "gap_m": 7.0,
+                   "v_cmd_mps": None, "failure": True}  # fmt: skip
+    assert parse_address("127.0.0.1:5005") == ("127.0.0.1", 5005)
+    for bad in ("5005", "host:", "host:99999", ":1"):
+        with pytest.raises(ValueError):
+            parse_address(bad)
+    with pytest.raises(ValueError, match="allow-remote"):
+        UdpPedalLink(("0.0.0.0", 0))
+
+
+def test_hostile_datagrams_are_counted_and_only_the_peer_is_heard():
+    link = UdpPedalLink(("127.0.0.1", 0))
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for data in (b"garbage", datagram(v=9), b"\x00" * 3000):
+            peer.sendto(data, link.address)
+        peer.sendto(datagram(accelerator=0.4), link.address)  # the first valid: the peer
+        peer.sendto(datagram(accelerator=5.0, seq=2), link.address)  # clipped
+        other.sendto(datagram(accelerator=0.9, seq=3), link.address)  # another host
+        deadline = time.perf_counter() + 2.0
+        while link.stats.received < 6 and time.perf_counter() < deadline:
+            link.wait_until(time.perf_counter() + 0.01)
+        s = link.stats
+        assert (s.received, s.malformed, s.version, s.accepted, s.clipped, s.foreign_peer) == (
+            6, 2, 1, 2, 1, 1)  # fmt: skip
+        assert link.latest.accelerator == 1.0 and link.latest.seq == 2
+        assert link.peer[1] == peer.getsockname()[1]
+    finally:
+        peer.close()
+        other.close()
+        link.close()
+
+
+def test_axis_fraction_and_profiles(tmp_path):
+    assert axis_fraction(-1.0) == 0.0 and axis_fraction(1.0) == 1.0
+    assert axis_fraction(0.0) == 0.5 and axis_fraction(1.0, invert=True) == 0.0
+    assert axis_fraction(-0.99) == 0.0  # inside the dead zone
+    assert make_profile("constant:0.3,0.1")(5.0) == (0.3, 0.1)
+    assert make_profile("drive")(24.0) == (0.0, 0.3)
+    for bad in ("constant:x", "constant:2", "wobble", f"trace:{tmp_path / 'none.csv'}"):
+        with pytest.raises(ValueError):
+            make_profile(bad)
+
+
+def live_session(tmp_path, condition, profile, duration_s=3.0, pause=None, scenario=RING_YAML):
+    """Run ``hsc-cosim live`` in this process against an emulator thread."""
+    port = free_port()
+    commands: list[dict] = []
+    done = threading.Event()
+    emu_args = (("127.0.0.1", port), make_profile(profile), 100.0, duration_s + 10.0, pause,
+                commands.append, done.is_set)  # fmt: skip
+    emu = threading.Thread(target=run_emulator, args=emu_args, daemon=True)
+    emu.start()
+    out = tmp_path / condition
+    args = ["live", str(scenario), "--condition", condition, "--listen", f"127.0.0.1:{port}",
+            "--duration", str(duration_s), "--out", str(out)]  # fmt: skip
+    try:
+        rc = main(args)
+    finally:
+        done.set()
+        emu.join(5.0)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    assert rc == 0
+    return out, commands, json.loads((out / "run.json").read_text())
+
+
+def test_haptic_session_end_to_end(tmp_path):
+    trace = tmp_path / "ramp.csv"
+    trace.write_text("t_s,accelerator,brake\n0,0.05,0\n3,0.6,0\n")
+    out, commands, run = live_session(tmp_path, "haptic", f"trace:{trace}")
+    assert (out / "trajectories.parquet").exists() and (out / "metrics.json").exists()
+    assert run["pedal_source"] == "LivePedals" and not run["interrupted"]
+    live = run["live"]
+    assert live["pacing"]["substeps"] == 150  # 3 s at 0.02 s, each one paced
+    assert live["link"]["commands_sent"] == 150 and live["link"]["malformed"] == 0
+    assert len(commands) > 100
+    assert {"v", "seq", "t_sim_s", "accelerator_stiffness", "accelerator_target", "speed_mps",
+            "gap_m", "v_cmd_mps", "failure"} == set(commands[0])  # fmt: skip
+    # the stiffness is eq. 4 of the pedal position the emulator sent and the target
+    checked = 0
+    softer = [c for c in commands if c["accelerator_target"] == 1.0]
+    k = [c["accelerator_stiffness"] for c in softer]
+    assert all(x < K for x in k)  # pedal below its target: softer (K_h = 30)
+    assert k[-1] > k[0]  # the ramp presses deeper: the softening shrinks
+    for c in softer:
+        s = K - c["accelerator_stiffness"]  # = 30 (S_t - S_p) with S_t = TRAVEL
+        pedal = TRAVEL - s / 30.0
+        assert 0.0 <= pedal <= 0.6 * TRAVEL + 1e-6
+        expected = haptic_stiffness(pedal, TRAVEL, K)
+        assert c["accelerator_stiffness"] == pytest.approx(expected)
+        checked += 1
+    assert checked > 50
+    ego = read_table(out, "ego")
+    assert ego["accelerator"].iloc[-1] > ego["accelerator"].iloc[0]  # the recorded ramp
+
+
+def test_release_side_stiffens(tmp_path):
+    """Pressing while the controller wants the pedal released: the pedal stiffens."""
+    uniform = tmp_path / "uniform.yaml"  # the ego starts 7.6 m behind its leader
+    text = RING_YAML.read_text().replace("placement: bunched", "placement: uniform")
+    uniform.write_text(text)
+    _, commands, _ = live_session(tmp_path, "haptic", "constant:0.5", 6.0, scenario=uniform)
+    stiff = [c for c in commands if c["accelerator_target"] is not None
+             and c["accelerator_target"] < 0.5]  # fmt: skip
+    assert stiff, "the controller never asked to release"
+    for c in stiff:
+        expected = haptic_stiffness(0.5 * TRAVEL, c["accelerator_target"] * TRAVEL, K)
+        assert c["accelerator_stiffness"] == pytest.approx(expected, rel=1e-5)
+        assert c["accelerator_stiffness"] > K
+
+
+def test_timeout_puts_the_ego_in_a_safe_state(tmp_path):
+    out, _, run = live_session(tmp_path, "manual", "constant:0.4", 3.0, pause=(1.0, 1.0))
+    timeouts = run["live"]["pedal_timeouts"]
+    assert timeouts["count"] == 1
+    event = timeouts["events"][0]
+    # the emulator's clock runs ahead of the session's by SUMO's start-up: check durations
+    assert 0.0 < event["t_sim_s"] < 2.5
+    assert 0.6 < event["end_t_sim_s"] - event["t_sim_s"] < 1.0  # 1 s pause minus the 0.2 s
+    ego = read_table(out, "ego")
+    during = ego[(ego.t_s > event["t_sim_s"] + 0.05) & (ego.t_s < event["end_t_sim_s"] - 0.05)]
+    assert (during["accelerator"] == 0.0).all()
+    assert during["brake"].is_monotonic_increasing and during["brake"].iloc[-1] > 0.1
+    after = ego[ego.t_s > event["end_t_sim_s"] + 0.2]
+    assert (after["accelerator"] == 0.4).all() and (after["brake"] == 0.0).all()
+
+
+def test_automated_live_intervention(tmp_path):
+    """The automation drives until the driver presses the brake."""
+    trace = tmp_path / "late-brake.csv"
+    trace.write_text("t_s,accelerator,brake\n0,0,0\n2.0,0,0\n2.01,0,0.3\n4,0,0.3\n")
+    out, _, run = live_session(tmp_path, "automated", f"trace:{trace}")
+    t_int = run["live"]["intervention_t_s"]
+    assert 0.5 < t_int < 2.5  # the emulator's clock runs ahead by SUMO's start-up
+    ego = read_table(out, "ego")
+    assert ego[ego.t_s < t_int - 0.1]["accelerator"].max() > 0.3  # the automation pressed
+    assert (ego[ego.t_s > t_int + 0.5]["brake"] > 0.25).all()
+
+
+def test_sigterm_ends_with_everything_written(tmp_path):
+    port = free_port()
+    done = threading.Event()
+    emu = threading.Thread(target=run_emulator, daemon=True,
+                           args=(("127.0.0.1", port), make_profile("constant:0.2"), 100.0, 60.0,
+                                 None, None, done.is_set))  # fmt: skip
+    emu.start()
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hsc_cosim.cli", "live", str(RING_YAML), "--condition", "manual",
+         "--listen", f"127.0.0.1:{port}", "--duration", "60", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and "driving" not in proc.stdout.readline():
+            pass
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        done.set()
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "interrupted" in stdout
+    run = json.loads((out / "run.json").read_text())
+    assert run["interrupted"] and run["ended_by"] == "interrupted"
+    assert 0.5 < run["end_time_s"] < 30.0
+    assert len(read_table(out, "ego")) == run["steps"]
+
+
+def test_live_bad_input(capsys, monkeypatch):
+    args = ["live", str(RING_YAML), "--condition", "manual"]
+    assert main([*args, "--listen", "0.0.0.0:5999"]) == 2
+    assert main([*args, "--listen", "nonsense"]) == 2
+    assert main([*args, "--pedal", "joystick"]) == 2  # pygame is an optional extra
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main([*args, "--gui"]) == 2  # checked before sumo-gui could kill the process
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and "allow-remote" in err[0] and "pygame" in err[2]
+    assert "display" in err[3]
