@@ -80,12 +80,45 @@ def _parser() -> argparse.ArgumentParser:
     ring.add_argument("--lanes", type=int, default=1)
     ring.add_argument("--speed-limit", type=float, default=7.0, help="[m/s]")
     ring.add_argument("--out", type=Path, default=Path("."))
+    hw = nsub.add_parser("highway", help="straight multi-lane highway with an on-ramp")
+    hw.add_argument("--length", type=float, default=5000.0, help="[m]")
+    hw.add_argument("--lanes", type=int, default=3)
+    hw.add_argument("--speed-limit", type=float, default=33.33, help="[m/s]")
+    hw.add_argument("--ramp-at", type=float, default=2000.0, help="merge position [m]")
+    hw.add_argument("--accel-lane", type=float, default=250.0, help="acceleration lane [m]")
+    hw.add_argument("--out", type=Path, default=Path("."))
+    osm = nsub.add_parser("osm", help="import a local OpenStreetMap file (offline)")
+    osm.add_argument("osm_file", type=Path)
+    osm.add_argument("--out", type=Path, default=Path("."))
     return p
 
 
 def _fail(msg: str) -> int:
     print(f"hsc-cosim: error: {msg}", file=sys.stderr)
     return 2
+
+
+def _net(args: argparse.Namespace) -> int:
+    from sumo_net.highway import build_highway, build_osm
+    from sumo_net.ring import build_ring
+
+    try:
+        if args.kind == "ring":
+            if args.radius <= 0 or not 1 <= args.lanes <= 4:
+                return _fail("--radius must be positive and --lanes 1-4")
+            ring = build_ring(args.out, args.radius, args.lanes, args.speed_limit)
+            print(f"{ring.net_file}: loop {ring.length_m:.2f} m, {ring.lanes} lane(s)")
+        elif args.kind == "highway":
+            hw = build_highway(args.out, args.length, args.lanes, args.speed_limit,
+                               args.ramp_at, accel_lane_m=args.accel_lane)  # fmt: skip
+            print(f"{hw.net_file}: {hw.length_m:.1f} m, {hw.lanes} lanes, on-ramp at "
+                  f"{hw.ramp_at_m:g} m, routes {'>'.join(hw.main_route)}")  # fmt: skip
+        else:
+            net = build_osm(args.osm_file, args.out)
+            print(f"{net.net_file}: {net.edges} edges, {net.length_m / 1000:.2f} km of road")
+    except ValueError as err:
+        return _fail(str(err))
+    return 0
 
 
 def _with_population_seed(scn, seed: int | None):
@@ -254,13 +287,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"report: {analyze(args.study_dir, recompute=True)}")
             return 0
         if args.command == "net":
-            from sumo_net.ring import build_ring
-
-            if args.radius <= 0 or args.lanes < 1:
-                return _fail("--radius must be positive and --lanes at least 1")
-            ring = build_ring(args.out, args.radius, args.lanes, args.speed_limit)
-            print(f"{ring.net_file}: loop {ring.length_m:.2f} m, {ring.lanes} lane(s)")
-            return 0
+            return _net(args)
         scn = load_scenario(
             args.scenario, seed=args.seed, duration_s=args.duration, participant=args.participant
         )

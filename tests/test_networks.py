@@ -1,0 +1,67 @@
+"""Network builders: lengths, lanes and connectivity of the ring, the highway and OSM imports."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import sumolib
+
+from sumo_net.highway import MAIN_EDGES, RAMP_EDGE, build_highway, build_osm
+from sumo_net.ring import EDGE_IDS, build_ring
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.mark.parametrize("lanes", [1, 2, 3, 4])
+def test_multi_lane_ring(tmp_path, lanes):
+    ring = build_ring(tmp_path, 42.0, lanes)
+    assert ring.lanes == lanes
+    assert ring.length_m == pytest.approx(2 * math.pi * 42.0, rel=1e-3)
+    net = sumolib.net.readNet(str(ring.net_file))
+    for edge_id in EDGE_IDS:
+        edge = net.getEdge(edge_id)
+        assert edge.getLaneNumber() == lanes
+        for lane in edge.getLanes():  # every lane continues on the next half circle
+            targets = {c.getToLane().getEdge().getID() for c in lane.getOutgoing()}
+            assert targets == {EDGE_IDS[1 - EDGE_IDS.index(edge_id)]}
+
+
+def test_highway_with_on_ramp(tmp_path):
+    hw = build_highway(tmp_path, length_m=3000.0, lanes=3, ramp_at_m=1000.0, accel_lane_m=200.0)
+    net = sumolib.net.readNet(str(hw.net_file))
+    assert hw.main_route[0] == MAIN_EDGES[0] and hw.main_route[-1] == MAIN_EDGES[1]
+    assert hw.ramp_route[0] == RAMP_EDGE and hw.ramp_route[1:] == hw.main_route[1:]
+    assert hw.length_m == pytest.approx(3000.0, abs=25.0)  # junction lanes not counted
+    lanes = [net.getEdge(e).getLaneNumber() for e in hw.main_route]
+    assert lanes == [3, 4, 3]  # netconvert's acceleration lane after the merge
+    accel = net.getEdge(hw.main_route[1])
+    assert accel.getLength() == pytest.approx(200.0, abs=10.0)
+    ramp_lane = net.getEdge(RAMP_EDGE).getLane(0)
+    assert {c.getToLane().getEdge().getID() for c in ramp_lane.getOutgoing()} == {accel.getID()}
+    with pytest.raises(ValueError):
+        build_highway(tmp_path, length_m=1000.0, ramp_at_m=900.0)
+
+
+def test_osm_import_offline(tmp_path):
+    net = build_osm(DATA / "tiny.osm", tmp_path)
+    assert net.edges == 4 and 2500 < net.length_m < 3500
+    sumo = sumolib.net.readNet(str(net.net_file))
+    motorway = [e for e in sumo.getEdges() if e.getType() == "highway.motorway"]
+    assert motorway and all(e.getLaneNumber() == 2 for e in motorway)
+    with pytest.raises(ValueError, match="no such"):
+        build_osm(tmp_path / "missing.osm", tmp_path)
+
+
+def test_net_cli(tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "net", *args],
+                              capture_output=True, text=True, check=False)  # fmt: skip
+
+    hw = cli("highway", "--length", "2000", "--ramp-at", "800", "--out", str(tmp_path / "hw"))
+    assert hw.returncode == 0 and "3 lanes" in hw.stdout
+    osm = cli("osm", str(DATA / "tiny.osm"), "--out", str(tmp_path / "osm"))
+    assert osm.returncode == 0 and "4 edges" in osm.stdout
+    bad = cli("ring", "--lanes", "7")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
