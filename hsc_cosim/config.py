@@ -201,6 +201,14 @@ class FailureConfig(_Model):
     max_after_s: float = Field(30.0, gt=0, description="end if the driver never brakes")
 
 
+class OutputConfig(_Model):
+    """How run files are written."""
+
+    chunk_steps: int = Field(
+        1000, ge=0, description="trajectory rows per Parquet row group (0: one group)"
+    )
+
+
 class MetricsConfig(_Model):
     """Definitions of the paper's metrics (section IV)."""
 
@@ -232,6 +240,7 @@ class Scenario(_Model):
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
     failure: FailureConfig = FailureConfig()
+    output: OutputConfig = OutputConfig()
     metrics: MetricsConfig = MetricsConfig()
 
     @property

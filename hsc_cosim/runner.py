@@ -25,7 +25,7 @@ from hsc_cosim.pedal_sources import (
     PedalSource,
 )
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
-from hsc_cosim.trajectory import Recorder, leader_of, write_json, write_table
+from hsc_cosim.trajectory import Recorder, TableStream, leader_of, write_json, write_table
 from sumo_net.ring import build_ring
 
 
@@ -136,18 +136,26 @@ def run_session(
         ego_id=EGO_ID,
         gui=hooks.gui,
     )
+    stream = TableStream(out / "trajectories", fmt)
+    lengths = bridge.lengths_m
+
+    def flush(r: Recorder) -> None:
+        stream.write(r.trajectories(placement.veh_ids, 0, lengths, ring.length_m))
+
     try:
         rec, ended_by, contacts = step_loop(
-            scn, bridge, chain, ring.length_m, failure_s, hooks.stop
-        )
-        lengths = bridge.lengths_m
+            scn, bridge, chain, ring.length_m, failure_s, hooks.stop,
+            scn.output.chunk_steps or None, flush,
+        )  # fmt: skip
         teleports = bridge.teleports
         sumo_collisions = bridge.sumo_collisions
+        flush(rec)
+        stream.close()
+    except BaseException:
+        stream.abort()
+        raise
     finally:
         bridge.close()
-
-    traj = rec.trajectories(placement.veh_ids, 0, lengths, ring.length_m)
-    write_table(traj, out / "trajectories", fmt)
     write_table(rec.ego_table(), out / "ego", fmt)
     run_info = {
         "scenario": scn.model_dump(mode="json"),
@@ -164,7 +172,7 @@ def run_session(
         "vehicles": list(placement.veh_ids),
         "ego_id": EGO_ID,
         "steps": rec.rows,
-        "end_time_s": float(rec.t_s[rec.rows - 1]),
+        "end_time_s": float(rec.ego["t_s"][rec.rows - 1]),
         "ended_by": ended_by,
         "ego_contacts": contacts,
         "sumo_collisions": [{"t_s": t, "collider": a, "victim": b} for t, a, b in sumo_collisions],
@@ -194,6 +202,8 @@ def step_loop(
     loop_m: float,
     failure_s: float | None = None,
     stop: threading.Event | None = None,
+    chunk_rows: int | None = None,
+    flush: Callable[[Recorder], None] | None = None,
 ) -> tuple[Recorder, str, list[dict]]:
     """The step loop; ``chain`` None lets SUMO drive the ego.
 
@@ -201,7 +211,9 @@ def step_loop(
     With a ``failure_s``, the controller's sensor fails from then on and the session
     ends ``end_after_reaction_s`` after the driver's first brake press, but not before
     ``observe_s`` after the failure, and at the latest ``max_after_s`` after it.
-    A set ``stop`` event ends the loop after the current step (``interrupted``).
+    A set ``stop`` event ends the loop after the current step (``interrupted``). With
+    ``chunk_rows``, every full chunk of the cars' rows is handed to ``flush`` (which
+    writes it) and the recorder starts the next; the last, partial chunk is the caller's.
     """
     fc = scn.failure
     n_rows = scn.n_steps
@@ -212,7 +224,7 @@ def step_loop(
         n_rows = max(n_rows, round(end_s / scn.step_length_s) + 1)
     brake_on = scn.metrics.brake_threshold_frac
     n_veh = len(bridge.veh_ids)
-    rec = Recorder(n_rows, n_veh)
+    rec = Recorder(n_rows, n_veh, chunk_rows if flush is not None else None)
     ego = rec.ego
     lengths = bridge.lengths_m
     ego_idx = 0  # the placement lists the ego first
@@ -223,18 +235,22 @@ def step_loop(
         if stop is not None and stop.is_set():
             ended_by = "interrupted"
             break
+        if k - rec.start == rec.capacity:
+            flush(rec)
+            rec.next_chunk()
+        i = k - rec.start
         t = bridge.time_s()
-        rec.t_s[k] = t
-        bridge.read(rec.dist_m[k], rec.x_m[k], rec.y_m[k], rec.speed_mps[k], rec.accel_mps2[k])
-        ring = bridge.ring_position_m(rec.dist_m[k])
-        rec.ring_m[k] = ring
+        rec.t_s[i] = t
+        bridge.read(rec.dist_m[i], rec.x_m[i], rec.y_m[i], rec.speed_mps[i], rec.accel_mps2[i])
+        ring = bridge.ring_position_m(rec.dist_m[i])
+        rec.ring_m[i] = ring
         gap, j = leader_of(ring, lengths, loop_m, ego_idx)
-        v_lead = float(rec.speed_mps[k, j])
+        v_lead = float(rec.speed_mps[i, j])
         ego["t_s"][k] = t
         ego["gap_m"][k] = gap
         ego["leader_speed_mps"][k] = v_lead
-        ego["speed_mps"][k] = rec.speed_mps[k, ego_idx]
-        ego["accel_mps2"][k] = rec.accel_mps2[k, ego_idx]
+        ego["speed_mps"][k] = rec.speed_mps[i, ego_idx]
+        ego["accel_mps2"][k] = rec.accel_mps2[i, ego_idx]
         rec.rows = k + 1
         if gap <= 0.0 and not in_contact:
             contacts.append({"t_s": t, "leader": bridge.veh_ids[j], "gap_m": gap})

@@ -73,11 +73,19 @@ def leader_of(
 
 
 class Recorder:
-    """Preallocated columns for ``n_rows`` steps of ``n_veh`` cars and the ego's signals."""
+    """Preallocated columns of the cars (``chunk_rows`` steps) and the ego (``n_rows``).
 
-    def __init__(self, n_rows: int, n_veh: int) -> None:
-        shape = (n_rows, n_veh)
-        self.t_s = np.full(n_rows, np.nan)
+    The cars' columns hold one chunk: rows ``start .. rows - 1`` of the session. When a
+    chunk is full the step loop hands it to :meth:`flush` and starts the next one, so
+    memory stays flat however long the run (the ego's columns stay whole: one row per
+    step). Without ``chunk_rows`` the whole session is one chunk.
+    """
+
+    def __init__(self, n_rows: int, n_veh: int, chunk_rows: int | None = None) -> None:
+        cap = n_rows if not chunk_rows else min(chunk_rows, n_rows)
+        shape = (cap, n_veh)
+        self.capacity = cap
+        self.t_s = np.full(cap, np.nan)
         self.dist_m = np.full(shape, np.nan)
         self.ring_m = np.full(shape, np.nan)
         self.x_m = np.full(shape, np.nan)
@@ -87,22 +95,33 @@ class Recorder:
         self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
         self.ego["failure"][:] = 0.0
         self.rows = 0
+        self.start = 0
+        self.dist0_m: np.ndarray | None = None
+
+    def slot(self, k: int) -> int:
+        """Index of session row ``k`` in the chunk (the chunk must have room)."""
+        i = k - self.start
+        if i >= self.capacity:
+            raise IndexError("the chunk is full: flush it first")
+        return i
 
     def trajectories(
         self, veh_ids: Sequence[str], ego_index: int, lengths_m: np.ndarray, loop_m: float
     ) -> pd.DataFrame:
-        """Long table of the recorded rows: one row per vehicle per step."""
-        k = self.rows
+        """Long table of the chunk's rows: one row per vehicle per step."""
+        k = self.rows - self.start
         n = len(veh_ids)
         gap, leader = ring_gaps(self.ring_m[:k], lengths_m, loop_m)
         ids = np.asarray(veh_ids, dtype=object)
         dist = self.dist_m[:k]
+        if self.dist0_m is None:
+            self.dist0_m = dist[0].copy()
         return pd.DataFrame(
             {
                 "t_s": np.repeat(self.t_s[:k], n),
                 "veh_id": pd.Categorical(np.tile(ids, k), categories=list(veh_ids)),
                 "is_ego": np.tile(np.arange(n) == ego_index, k),
-                "s_m": (dist - dist[:1]).ravel(),
+                "s_m": (dist - self.dist0_m).ravel(),
                 "ring_m": self.ring_m[:k].ravel(),
                 "x_m": self.x_m[:k].ravel(),
                 "y_m": self.y_m[:k].ravel(),
@@ -112,6 +131,10 @@ class Recorder:
                 "leader_id": pd.Categorical(ids[leader.ravel()], categories=list(veh_ids)),
             }
         )
+
+    def next_chunk(self) -> None:
+        """Start a new chunk after the current one was written."""
+        self.start = self.rows
 
     def ego_table(self) -> pd.DataFrame:
         df = pd.DataFrame({c: v[: self.rows] for c, v in self.ego.items()})
@@ -131,6 +154,48 @@ def write_table(df: pd.DataFrame, path_stem: Path, fmt: str) -> Path:
         df.to_csv(tmp, index=False, float_format="%.9g")
     os.replace(tmp, path)
     return path
+
+
+class TableStream:
+    """A table written chunk by chunk: Parquet row groups, or CSV appended.
+
+    Written under a temporary name; :meth:`close` renames it into place, :meth:`abort`
+    removes it. Every chunk must have the same columns and types.
+    """
+
+    def __init__(self, path_stem: Path, fmt: str) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
+        self.path = path_stem.with_suffix(f".{fmt}")
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self.fmt = fmt
+        self._writer = None
+        self.chunks = 0
+
+    def write(self, df: pd.DataFrame) -> None:
+        if self.fmt == "parquet":
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            if self._writer is None:
+                self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="zstd")
+            self._writer.write_table(table)
+        else:
+            df.to_csv(self.tmp, index=False, float_format="%.9g", mode="a" if self.chunks else "w",
+                      header=not self.chunks)  # fmt: skip
+        self.chunks += 1
+
+    def close(self) -> Path:
+        if self._writer is not None:
+            self._writer.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        self.tmp.unlink(missing_ok=True)
 
 
 def read_table(run_dir: Path, name: str) -> pd.DataFrame:

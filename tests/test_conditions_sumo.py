@@ -125,3 +125,22 @@ def test_cli_participant_and_trace(tmp_path, capsys):
     assert main([*args, "--participant", "0"]) == 2
     assert main([*args[:2], "--condition", "idm", "--pedal-trace", str(trace)]) == 2
     assert main([*args, "--population-seed", "5", "--participant", "2"]) == 0
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_streaming_output_equals_in_memory(ring_scenario, tmp_path, fmt):
+    scn = short(ring_scenario, duration_s=60.0)
+    runs = {}
+    for chunk in (0, 170):
+        s = scn.model_copy(update={"output": scn.output.model_copy(update={"chunk_steps": chunk})})
+        runs[chunk] = run_session(s, "haptic", tmp_path / f"{fmt}-{chunk}", fmt)
+    whole, chunked = (read_table(runs[c].out_dir, "trajectories") for c in (0, 170))
+    pd.testing.assert_frame_equal(whole, chunked)
+    steps = runs[170].run_info["steps"]
+    assert len(whole) == steps * 21
+    if fmt == "parquet":
+        import pyarrow.parquet as pq
+
+        groups = pq.ParquetFile(runs[170].out_dir / "trajectories.parquet").metadata.num_row_groups
+        assert groups == -(-steps // 170)  # row groups of 170 steps
+    assert not list(runs[170].out_dir.glob(".*.tmp"))
