@@ -70,7 +70,8 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
     """Paired t-test of ``a`` against ``b`` (pairs with a missing value are dropped).
 
     The statistic is ``mean(a - b) / (std(a - b) / sqrt(n))``, as ``scipy.stats.ttest_rel``.
-    Pairs that are all equal give statistic 0 and p-value 1.
+    Identical differences (no spread) give statistic 0 and p-value 1 if they are all 0,
+    else +-inf and p-value 0.
     """
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     ok = np.isfinite(x) & np.isfinite(y)

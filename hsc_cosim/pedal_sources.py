@@ -18,6 +18,7 @@ import numpy as np
 from hsc_cosim.config import PedalConfig
 from hsc_cosim.driver import SyntheticDriver
 from hsc_cosim.haptic_pedal import PedalState, haptic_stiffness, pedal_step
+from hsc_cosim.powertrain import lag_gain
 
 
 class PedalSource(Protocol):
@@ -79,7 +80,7 @@ class AutomatedPedals:
     ) -> tuple[float, float]:
         if dt_s != self._gain_dt_s:
             self._gain_dt_s = dt_s
-            self._gain = 1.0 if self.servo_tau_s <= 0 else 1.0 - math.exp(-dt_s / self.servo_tau_s)
+            self._gain = lag_gain(dt_s, self.servo_tau_s)
         g = self._gain
         self.accelerator += g * (accelerator_target - self.accelerator)
         self.brake += g * (brake_target - self.brake)

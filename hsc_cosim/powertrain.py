@@ -72,7 +72,8 @@ def pedals_for_accel(
     return 0.0, min(brake, 1.0)
 
 
-def _lag_gain(dt_s: float, tau_s: float) -> float:
+def lag_gain(dt_s: float, tau_s: float) -> float:
+    """Exact discretisation of a first-order lag: the fraction of the step covered."""
     return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
 
 
@@ -90,11 +91,11 @@ def powertrain_step(
     stays at rest: brakes and engine braking cannot push it backwards).
     """
     v = state.speed_mps
-    drive = state.drive_force_n + _lag_gain(dt_s, cfg.drive_lag_s) * (
+    drive = state.drive_force_n + lag_gain(dt_s, cfg.drive_lag_s) * (
         drive_force_target_n(cfg, accelerator_frac, v) - state.drive_force_n
     )
     brake_target = brake_frac * cfg.mass_kg * cfg.max_brake_decel_mps2
-    brake = state.brake_force_n + _lag_gain(dt_s, cfg.brake_lag_s) * (
+    brake = state.brake_force_n + lag_gain(dt_s, cfg.brake_lag_s) * (
         brake_target - state.brake_force_n
     )
     net = drive - brake - resistance_force_n(cfg, v)
