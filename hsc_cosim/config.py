@@ -323,3 +323,95 @@ def load_scenario(path: str | Path, **overrides: object) -> Scenario:
     if isinstance(data, dict):
         data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
     return scenario_from_dict(data, str(path))
+
+
+class HighwayNetConfig(_Model):
+    """A straight highway with an on-ramp (:func:`sumo_net.highway.build_highway`)."""
+
+    length_m: float = Field(5000.0, gt=0)
+    lanes: int = Field(3, ge=1, le=6)
+    speed_limit_mps: float = Field(33.33, gt=0)
+    ramp_at_m: float = Field(2000.0, gt=0)
+    accel_lane_m: float = Field(250.0, gt=0)
+
+
+class HighwayTrafficConfig(_Model):
+    """Open-road demand and the SUMO cars' vType (IDM, LC2013 lane changing)."""
+
+    main_veh_per_hour: float = Field(5400.0, ge=0, description="flow entering the main road")
+    ramp_veh_per_hour: float = Field(600.0, ge=0, description="flow entering at the on-ramp")
+    accel_mps2: float = Field(1.0, gt=0)
+    decel_mps2: float = Field(2.0, gt=0)
+    tau_s: float = Field(1.2, gt=0)
+    min_gap_m: float = Field(2.0, ge=0)
+    length_m: float = Field(5.0, gt=0)
+    speed_factor_dev: float = Field(0.1, ge=0, lt=0.5)
+    sigma: float = Field(0.2, ge=0, le=1, description="SUMO driver imperfection")
+
+
+class JamTriggerConfig(_Model):
+    """A temporary slow-down of the car nearest ``position_m`` on the main road."""
+
+    enabled: bool = True
+    time_s: float = Field(300.0, ge=0)
+    position_m: float = Field(4000.0, ge=0)
+    speed_mps: float = Field(5.0, ge=0)
+    duration_s: float = Field(20.0, gt=0)
+
+
+class HighwayScenario(_Model):
+    """An open-road session: SUMO traffic with a share of equipped (automated) cars.
+
+    Equipped cars take longitudinal control only (the vectorised chain of
+    :mod:`hsc_cosim.fleet`); SUMO keeps their lane changes (LC2013).
+    """
+
+    kind: Literal["highway"] = "highway"
+    name: str = "highway"
+    seed: int = Field(1, ge=0)
+    duration_s: float = Field(900.0, gt=0)
+    step_length_s: float = Field(0.1, gt=0, le=1)
+    substep_s: float = Field(0.02, gt=0)
+    penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
+    condition: Literal["automated"] = "automated"
+    max_equipped: int = Field(400, ge=1, description="slots of the vectorised chain")
+    network: HighwayNetConfig = HighwayNetConfig()
+    traffic: HighwayTrafficConfig = HighwayTrafficConfig()
+    jam_trigger: JamTriggerConfig = JamTriggerConfig()
+    controller: ControllerConfig = ControllerConfig(u_mps=33.33)
+    vehicle: VehicleConfig = VehicleConfig()
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.duration_s / self.step_length_s)
+
+    @property
+    def substeps(self) -> int:
+        return round(self.step_length_s / self.substep_s)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> HighwayScenario:
+        ratio = self.step_length_s / self.substep_s
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("substep_s must divide step_length_s")
+        if not self.network.ramp_at_m + self.network.accel_lane_m < self.network.length_m:
+            raise ValueError("network.ramp_at_m: the on-ramp must lie on the road")
+        return self
+
+
+def load_highway_scenario(path: str | Path, **overrides: object) -> HighwayScenario:
+    """Read a highway YAML scenario (``kind: highway``); errors as :func:`load_scenario`."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise ScenarioError(f"{path}: cannot read ({type(err).__name__})") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: the top level must be a mapping of keys")
+    data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
+    try:
+        return HighwayScenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(f"{path}: {_one_line(err)}") from None

@@ -131,3 +131,122 @@ class SumoBridge:
             libsumo.close()
         except libsumo.FatalTraCIError:  # pragma: no cover - already closed
             pass
+
+
+class HighwayBridge:
+    """One libsumo simulation of an open road: SUMO traffic plus equipped cars we drive.
+
+    Equipped cars (vType ``equipped``) are switched to speed mode 32 when they depart;
+    SUMO keeps their lane changes (LC2013). FCD output (every car, every step, Parquet
+    when the file ends in ``.parquet``) and trip information with emissions are written
+    by SUMO itself, so memory stays flat however many cars pass.
+    """
+
+    def __init__(
+        self,
+        net_file: Path,
+        route_file: Path,
+        step_length_s: float,
+        seed: int,
+        log_file: Path,
+        fcd_file: Path | None,
+        tripinfo_file: Path | None,
+        equipped_type: str = "equipped",
+    ) -> None:
+        args = [
+            "sumo",
+            "--net-file", str(net_file),
+            "--route-files", str(route_file),
+            "--step-length", repr(step_length_s),
+            "--seed", str(seed),
+            "--time-to-teleport", "-1",
+            "--collision.action", "warn",
+            "--collision.mingap-factor", "0",
+            "--lanechange-output.started", "false",
+            "--no-step-log", "true",
+            "--log", str(log_file),
+            "--duration-log.disable", "true",
+        ]  # fmt: skip
+        if fcd_file is not None:
+            args += ["--fcd-output", str(fcd_file)]
+        if tripinfo_file is not None:
+            args += ["--tripinfo-output", str(tripinfo_file),
+                     "--device.emissions.probability", "1"]  # fmt: skip
+        try:
+            libsumo.start(args)
+        except libsumo.TraCIException as err:  # pragma: no cover - SUMO's own message
+            raise SumoError(f"SUMO did not start: {err}") from None
+        self.equipped_type = equipped_type
+        self.teleports = 0
+        self.sumo_collisions: list[tuple[float, str, str]] = []
+        self.inserted = 0
+        self.max_running = 0
+
+    @staticmethod
+    def time_s() -> float:
+        return libsumo.simulation.getTime()
+
+    def step(self) -> tuple[list[str], list[str]]:
+        """Advance one step; return the equipped cars that departed and that arrived."""
+        libsumo.simulationStep()
+        sim, veh = libsumo.simulation, libsumo.vehicle
+        self.teleports += sim.getStartingTeleportNumber()
+        if sim.getCollidingVehiclesNumber():
+            t = sim.getTime()
+            self.sumo_collisions.extend((t, c.collider, c.victim) for c in sim.getCollisions())
+        departed = sim.getDepartedIDList()
+        self.inserted += len(departed)
+        self.max_running = max(self.max_running, sim.getMinExpectedNumber())
+        equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
+        for v in equipped:
+            veh.setSpeedMode(v, SPEED_MODE_EXACT)
+        return equipped, list(sim.getArrivedIDList())
+
+    @staticmethod
+    def read_equipped(
+        ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
+        leader_speed_mps: np.ndarray, free_speed_mps: float,
+    ) -> None:  # fmt: skip
+        """Fill speeds, gaps and leader speeds of ``ids`` in place.
+
+        ``getLeader`` excludes the follower's minGap, so the gap is bumper to bumper.
+        Without a leader within ``look_m`` the gap reads ``look_m`` and the leader speed
+        ``free_speed_mps``.
+        """
+        veh = libsumo.vehicle
+        for j, vid in enumerate(ids):
+            speed_mps[j] = veh.getSpeed(vid)
+            leader = veh.getLeader(vid, look_m)
+            if leader and leader[0]:
+                gap_m[j] = leader[1]
+                leader_speed_mps[j] = veh.getSpeed(leader[0])
+            else:
+                gap_m[j] = look_m
+                leader_speed_mps[j] = free_speed_mps
+
+    @staticmethod
+    def set_speeds(ids: Sequence[str], speed_mps: np.ndarray) -> None:
+        for vid, v in zip(ids, speed_mps, strict=True):
+            libsumo.vehicle.setSpeed(vid, float(v))
+
+    @staticmethod
+    def slow_down_nearest(
+        edge_ids: Sequence[str],
+        position_m: float,
+        speed_mps: float,
+        duration_s: float,
+        offsets_m: dict[str, float],
+    ) -> str | None:
+        """Make the car nearest ``position_m`` on the main road slow down; return its id."""
+        veh = libsumo.vehicle
+        best, best_d = None, float("inf")
+        for e in edge_ids:
+            for vid in libsumo.edge.getLastStepVehicleIDs(e):
+                d = abs(offsets_m[e] + veh.getLanePosition(vid) - position_m)
+                if d < best_d:
+                    best, best_d = vid, d
+        if best is not None:
+            veh.slowDown(best, speed_mps, duration_s)
+        return best
+
+    close = staticmethod(SumoBridge.close)

@@ -1,0 +1,200 @@
+"""An open-road session: a highway with an on-ramp, SUMO traffic and equipped cars.
+
+A share ``penetration`` of the cars entering (main road and on-ramp flows, a SUMO
+``vTypeDistribution``, so the draw follows SUMO's seed) is equipped: their longitudinal
+control is the automated chain vectorised over all equipped cars at once
+(:class:`hsc_cosim.fleet.FleetChain`); SUMO keeps their lane changes (LC2013). A jam
+trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
+stop-and-go waves form without control. SUMO writes the FCD (every car, every step) as
+Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
+stays flat.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hsc_cosim import __version__
+from hsc_cosim.config import HighwayScenario
+from hsc_cosim.fleet import FleetChain
+from hsc_cosim.sumo_bridge import HighwayBridge, sumo_version
+from hsc_cosim.trajectory import TableStream, write_json
+from sumo_net.highway import HighwayNetwork, build_highway
+
+EQUIPPED, PLAIN = "equipped", "plain"
+LOOKAHEAD_M = 500.0
+
+
+def write_highway_routes(scn: HighwayScenario, hw: HighwayNetwork, path: Path) -> None:
+    """Route file: plain and equipped vTypes mixed by ``penetration``, two flows."""
+    t, veh = scn.traffic, scn.vehicle
+    p = scn.penetration
+    common = (
+        f'length="{t.length_m}" minGap="{t.min_gap_m}" accel="{t.accel_mps2}" '
+        f'decel="{t.decel_mps2}" tau="{t.tau_s}" carFollowModel="IDM" laneChangeModel="LC2013"'
+    )
+    lines = [
+        "<routes>\n",
+        '  <vTypeDistribution id="mix">\n',
+        f'    <vType id="{PLAIN}" {common} sigma="{t.sigma}" speedDev="{t.speed_factor_dev}" '
+        f'probability="{1.0 - p}"/>\n',
+        f'    <vType id="{EQUIPPED}" {common} sigma="0" speedDev="0" '
+        f'maxSpeed="{veh.max_speed_mps}" color="0,0,1" probability="{p}"/>\n',
+        "  </vTypeDistribution>\n",
+        f'  <route id="main" edges="{" ".join(hw.main_route)}"/>\n',
+        f'  <route id="ramp" edges="{" ".join(hw.ramp_route)}"/>\n',
+    ]
+    for name, flow in (("main", t.main_veh_per_hour), ("ramp", t.ramp_veh_per_hour)):
+        if flow > 0:
+            lane = "best" if name == "main" else "0"
+            lines.append(
+                f'  <flow id="{name}" type="mix" route="{name}" begin="0" end="{scn.duration_s}" '
+                f'vehsPerHour="{flow}" departLane="{lane}" departSpeed="max"/>\n'
+            )
+    lines.append("</routes>\n")
+    path.write_text("".join(lines), encoding="utf-8")
+
+
+@dataclass(frozen=True)
+class HighwayResult:
+    out_dir: Path
+    run_info: dict
+
+
+def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False) -> HighwayResult:
+    """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO.
+
+    Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
+    cars), SUMO's ``tripinfo.xml`` with emissions, and ``run.json`` (last).
+    """
+    out = Path(out_dir)
+    sumo_dir = out / "sumo"
+    sumo_dir.mkdir(parents=True, exist_ok=True)
+    (out / "run.json").unlink(missing_ok=True)
+    wall0 = time.perf_counter()
+    n = scn.network
+    hw = build_highway(sumo_dir, n.length_m, n.lanes, n.speed_limit_mps, n.ramp_at_m,
+                       accel_lane_m=n.accel_lane_m)  # fmt: skip
+    write_highway_routes(scn, hw, sumo_dir / "highway.rou.xml")
+    fcd = sumo_dir / "fcd.parquet"
+    bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s, scn.seed,
+                           sumo_dir / "sumo.log", fcd, out / "tripinfo.xml")  # fmt: skip
+    offsets, s = {}, 0.0
+    import sumolib  # reading the net is not SUMO's simulation: no libsumo here
+
+    net = sumolib.net.readNet(str(hw.net_file))
+    for e in hw.main_route:
+        offsets[e] = s
+        s += net.getEdge(e).getLength()
+    fleet = FleetChain(scn, scn.max_equipped)
+    slot_of: dict[str, int] = {}
+    free = list(range(scn.max_equipped - 1, -1, -1))
+    ids = np.empty(scn.max_equipped, dtype=object)
+    gap = np.full(scn.max_equipped, LOOKAHEAD_M)
+    lead = np.zeros(scn.max_equipped)
+    speed = np.zeros(scn.max_equipped)
+    no_failure = np.zeros(scn.max_equipped, dtype=bool)
+    equipped_total, overflow, trigger = 0, 0, None
+    jt = scn.jam_trigger
+    u = scn.controller.u_mps
+    try:
+        for _ in range(scn.n_steps):
+            t = bridge.time_s()
+            if jt.enabled and trigger is None and t >= jt.time_s:
+                trigger = bridge.slow_down_nearest(hw.main_route, jt.position_m, jt.speed_mps,
+                                                   jt.duration_s, offsets) or ""  # fmt: skip
+            if slot_of and not bare:
+                slots = np.fromiter(slot_of.values(), dtype=int, count=len(slot_of))
+                names = list(slot_of)
+                k = len(names)
+                bridge.read_equipped(names, LOOKAHEAD_M, speed[:k], gap[:k], lead[:k], u)
+                g, vl = np.full(scn.max_equipped, LOOKAHEAD_M), np.full(scn.max_equipped, u)
+                g[slots], vl[slots] = gap[:k], lead[:k]
+                fleet.step(g, vl, no_failure)
+                bridge.set_speeds(names, fleet.speed_mps[slots])
+            departed, arrived = bridge.step()
+            for vid in arrived:
+                slot = slot_of.pop(vid, None)
+                if slot is not None:
+                    fleet.deactivate(np.array([slot]))
+                    free.append(slot)
+            for vid in departed:
+                equipped_total += 1
+                if not free:
+                    overflow += 1  # more equipped cars than slots: SUMO drives this one
+                    continue
+                slot = free.pop()
+                slot_of[vid] = slot
+                ids[slot] = vid
+                fleet.activate(np.array([slot]), np.array([u]))
+        teleports, collisions = bridge.teleports, bridge.sumo_collisions
+        inserted, max_running = bridge.inserted, bridge.max_running
+    finally:
+        bridge.close()
+    rows = convert_fcd(fcd, out / "trajectories")
+    sim_s = scn.n_steps * scn.step_length_s
+    wall = time.perf_counter() - wall0
+    info = {
+        "scenario": scn.model_dump(mode="json"),
+        "kind": "highway",
+        "bare": bare,
+        "seed": scn.seed,
+        "penetration": scn.penetration,
+        "road_length_m": hw.length_m,
+        "vehicles_inserted": inserted,
+        "max_vehicles_in_network": max_running,
+        "equipped_inserted": equipped_total,
+        "equipped_over_slots": overflow,
+        "jam_trigger_vehicle": trigger,
+        "teleports": teleports,
+        "sumo_collisions": [{"t_s": t, "collider": a, "victim": b} for t, a, b in collisions],
+        "trajectory_rows": rows,
+        "versions": {
+            "hsc_cosim": __version__,
+            "sumo": sumo_version(),
+            "python": platform.python_version(),
+        },
+        "wall_time_s": wall,
+        "real_time_factor": sim_s / wall,
+    }
+    write_json(info, out / "run.json")
+    return HighwayResult(out, info)
+
+
+def convert_fcd(fcd_file: Path, stem: Path, batch_rows: int = 500_000) -> int:
+    """SUMO's FCD Parquet -> ``trajectories.parquet`` in batches; return the row count.
+
+    Columns: ``t_s, veh_id, is_ego`` (equipped), ``x_m, y_m, speed_mps, lane, pos_m``.
+    """
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    stream = TableStream(stem, "parquet")
+    rows = 0
+    try:
+        for batch in pq.ParquetFile(fcd_file).iter_batches(batch_size=batch_rows):
+            b = batch.to_pandas()
+            chunk = pd.DataFrame(
+                {
+                    "t_s": b["timestep_time"].astype(float),
+                    "veh_id": b["vehicle_id"].astype(str),
+                    "is_ego": b["vehicle_type"].astype(str) == EQUIPPED,
+                    "x_m": b["vehicle_x"].astype(float),
+                    "y_m": b["vehicle_y"].astype(float),
+                    "speed_mps": b["vehicle_speed"].astype(float),
+                    "lane": b["vehicle_lane"].astype(str),
+                    "pos_m": b["vehicle_pos"].astype(float),
+                }
+            )
+            stream.write(chunk)
+            rows += len(chunk)
+        stream.close()
+    except BaseException:
+        stream.abort()
+        raise
+    return rows
