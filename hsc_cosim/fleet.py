@@ -24,7 +24,7 @@ def follower_stopper_speeds(
     gap_m: np.ndarray,
     speed_mps: np.ndarray,
     leader_speed_mps: np.ndarray,
-    u_mps: float,
+    u_mps: float | np.ndarray,
     dx0_m: tuple[float, float, float],
     d_mps2: tuple[float, float, float],
 ) -> np.ndarray:
@@ -134,19 +134,28 @@ class FleetChain:
         self.accel_mps2 = np.where(stopped, -v / dt, accel)
         self.speed_mps = np.where(stopped, 0.0, v_next)
 
-    def step(self, gap_m: np.ndarray, leader_speed_mps: np.ndarray, failed: np.ndarray) -> None:
+    def step(
+        self,
+        gap_m: np.ndarray,
+        leader_speed_mps: np.ndarray,
+        failed: np.ndarray,
+        u_mps: np.ndarray | None = None,
+    ) -> None:
         """Advance every active slot one SUMO step (``substeps`` sub-steps) in place.
 
         ``gap_m`` is each car's true gap; it is propagated within the step with the car's
-        own motion and the leader's speed held, as in the single-car chain.
+        own motion and the leader's speed held, as in the single-car chain. ``u_mps``
+        gives each car its own ``U`` (the speed limit where it drives); default the
+        scenario's.
         """
+        u = self.u if u_mps is None else u_mps
         act = self.active
         gap = gap_m.astype(float)
         dt = self.dt_s
         for _ in range(self.substeps):
             v = self.speed_mps
             seen = np.where(failed, FAILED_SENSOR_GAP_M, gap)
-            v_cmd = follower_stopper_speeds(seen, v, leader_speed_mps, self.u, self.dx0, self.d)
+            v_cmd = follower_stopper_speeds(seen, v, leader_speed_mps, u, self.dx0, self.d)
             error = v_cmd - v
             mode = np.where(error > 0.0, ACCELERATE, np.where(error >= -self.band, COAST, BRAKE))
             changed = act & (mode != self.mode)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import sumolib
 
 from hsc_cosim import __version__
 from hsc_cosim.config import HighwayScenario
@@ -82,15 +83,21 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                        accel_lane_m=n.accel_lane_m)  # fmt: skip
     write_highway_routes(scn, hw, sumo_dir / "highway.rou.xml")
     fcd = sumo_dir / "fcd.parquet"
-    bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s, scn.seed,
-                           sumo_dir / "sumo.log", fcd, out / "tripinfo.xml")  # fmt: skip
-    offsets, s = {}, 0.0
-    import sumolib  # reading the net is not SUMO's simulation: no libsumo here
-
     net = sumolib.net.readNet(str(hw.net_file))
+    offsets, s = {}, 0.0
     for e in hw.main_route:
         offsets[e] = s
         s += net.getEdge(e).getLength()
+    dead_ends = {  # lanes that end before the road does (the acceleration lane)
+        lane.getID(): lane.getLength()
+        for edge in net.getEdges()
+        if edge.getOutgoing()
+        for lane in edge.getLanes()
+        if not lane.getOutgoing()
+    }
+    bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s, scn.seed,
+                           sumo_dir / "sumo.log", fcd, out / "tripinfo.xml",
+                           dead_end_lanes=dead_ends)  # fmt: skip
     fleet = FleetChain(scn, scn.max_equipped)
     slot_of: dict[str, int] = {}
     free = list(range(scn.max_equipped - 1, -1, -1))
@@ -98,6 +105,7 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
     gap = np.full(scn.max_equipped, LOOKAHEAD_M)
     lead = np.zeros(scn.max_equipped)
     speed = np.zeros(scn.max_equipped)
+    limit = np.zeros(scn.max_equipped)
     no_failure = np.zeros(scn.max_equipped, dtype=bool)
     equipped_total, overflow, trigger = 0, 0, None
     jt = scn.jam_trigger
@@ -112,18 +120,22 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                 slots = np.fromiter(slot_of.values(), dtype=int, count=len(slot_of))
                 names = list(slot_of)
                 k = len(names)
-                bridge.read_equipped(names, LOOKAHEAD_M, speed[:k], gap[:k], lead[:k], u)
+                bridge.read_equipped(names, LOOKAHEAD_M, speed[:k], gap[:k], lead[:k], limit[:k])
                 g, vl = np.full(scn.max_equipped, LOOKAHEAD_M), np.full(scn.max_equipped, u)
-                g[slots], vl[slots] = gap[:k], lead[:k]
-                fleet.step(g, vl, no_failure)
+                lim = np.full(scn.max_equipped, u)
+                g[slots], vl[slots], lim[slots] = gap[:k], lead[:k], limit[:k]
+                # where SUMO could not realise the command (a lane end, yielding at the
+                # merge), the car's speed is SUMO's: the chain continues from it
+                fleet.speed_mps[slots] = speed[:k]
+                fleet.step(g, vl, no_failure, lim)
                 bridge.set_speeds(names, fleet.speed_mps[slots])
-            departed, arrived = bridge.step()
+            departed, depart_speeds, arrived = bridge.step()
             for vid in arrived:
                 slot = slot_of.pop(vid, None)
                 if slot is not None:
                     fleet.deactivate(np.array([slot]))
                     free.append(slot)
-            for vid in departed:
+            for vid, v0 in zip(departed, depart_speeds, strict=True):
                 equipped_total += 1
                 if not free:
                     overflow += 1  # more equipped cars than slots: SUMO drives this one
@@ -131,7 +143,7 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                 slot = free.pop()
                 slot_of[vid] = slot
                 ids[slot] = vid
-                fleet.activate(np.array([slot]), np.array([u]))
+                fleet.activate(np.array([slot]), np.array([v0]))
         teleports, collisions = bridge.teleports, bridge.sumo_collisions
         inserted, max_running = bridge.inserted, bridge.max_running
     finally:

@@ -20,6 +20,8 @@ import numpy as np
 from sumo_net.ring import RingNetwork
 
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
+# open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
+SPEED_MODE_RIGHT_OF_WAY = 8
 
 
 class SumoError(RuntimeError):
@@ -152,7 +154,11 @@ class HighwayBridge:
         fcd_file: Path | None,
         tripinfo_file: Path | None,
         equipped_type: str = "equipped",
+        speed_mode: int = SPEED_MODE_RIGHT_OF_WAY,
+        dead_end_lanes: dict[str, float] | None = None,
     ) -> None:
+        self.speed_mode = speed_mode
+        self.dead_end_lanes = dead_end_lanes or {}
         args = [
             "sumo",
             "--net-file", str(net_file),
@@ -186,8 +192,9 @@ class HighwayBridge:
     def time_s() -> float:
         return libsumo.simulation.getTime()
 
-    def step(self) -> tuple[list[str], list[str]]:
-        """Advance one step; return the equipped cars that departed and that arrived."""
+    def step(self) -> tuple[list[str], list[float], list[str]]:
+        """Advance one step; return the equipped cars that departed (with their insertion
+        speeds) and the cars that arrived."""
         libsumo.simulationStep()
         sim, veh = libsumo.simulation, libsumo.vehicle
         self.teleports += sim.getStartingTeleportNumber()
@@ -199,30 +206,39 @@ class HighwayBridge:
         self.max_running = max(self.max_running, sim.getMinExpectedNumber())
         equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
         for v in equipped:
-            veh.setSpeedMode(v, SPEED_MODE_EXACT)
-        return equipped, list(sim.getArrivedIDList())
+            veh.setSpeedMode(v, self.speed_mode)
+        speeds = [veh.getSpeed(v) for v in equipped]
+        return equipped, speeds, list(sim.getArrivedIDList())
 
-    @staticmethod
     def read_equipped(
-        ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
-        leader_speed_mps: np.ndarray, free_speed_mps: float,
+        self, ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
+        leader_speed_mps: np.ndarray, limit_mps: np.ndarray,
     ) -> None:  # fmt: skip
-        """Fill speeds, gaps and leader speeds of ``ids`` in place.
+        """Fill speeds, gaps, leader speeds and lane speed limits of ``ids`` in place.
 
         ``getLeader`` excludes the follower's minGap, so the gap is bumper to bumper.
         Without a leader within ``look_m`` the gap reads ``look_m`` and the leader speed
-        ``free_speed_mps``.
+        the car's allowed speed there (the lane's limit). On a lane that ends (an
+        acceleration lane) its end counts as a standing obstacle.
         """
         veh = libsumo.vehicle
+        dead = self.dead_end_lanes
         for j, vid in enumerate(ids):
             speed_mps[j] = veh.getSpeed(vid)
+            limit_mps[j] = veh.getAllowedSpeed(vid)
             leader = veh.getLeader(vid, look_m)
             if leader and leader[0]:
                 gap_m[j] = leader[1]
                 leader_speed_mps[j] = veh.getSpeed(leader[0])
             else:
                 gap_m[j] = look_m
-                leader_speed_mps[j] = free_speed_mps
+                leader_speed_mps[j] = limit_mps[j]
+            if dead:
+                lane = veh.getLaneID(vid)
+                if lane in dead:
+                    to_end = dead[lane] - veh.getLanePosition(vid)
+                    if to_end < gap_m[j]:
+                        gap_m[j], leader_speed_mps[j] = to_end, 0.0
 
     @staticmethod
     def set_speeds(ids: Sequence[str], speed_mps: np.ndarray) -> None:

@@ -1,0 +1,54 @@
+"""An open-road session with equipped cars, with real SUMO."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hsc_cosim.config import HighwayScenario, ScenarioError, load_highway_scenario
+from hsc_cosim.highway import run_highway_session
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    scn = HighwayScenario(
+        duration_s=240.0,
+        penetration=0.2,
+        network={"length_m": 2500.0, "ramp_at_m": 1000.0},
+        jam_trigger={"time_s": 100.0, "position_m": 2000.0},
+    )
+    return scn, run_highway_session(scn, tmp_path_factory.mktemp("hw") / "run")
+
+
+def test_equipped_cars_drive_without_teleports_or_collisions(short_run):
+    _, r = short_run
+    info = r.run_info
+    assert info["teleports"] == 0 and info["sumo_collisions"] == []
+    assert info["equipped_inserted"] > 20 and info["equipped_over_slots"] == 0
+    assert info["jam_trigger_vehicle"]  # a car was slowed down
+    run = json.loads((r.out_dir / "run.json").read_text())
+    assert run["vehicles_inserted"] == info["vehicles_inserted"] > 200
+
+
+def test_trajectories_mark_equipped_cars(short_run):
+    scn, r = short_run
+    traj = pd.read_parquet(r.out_dir / "trajectories.parquet")
+    assert len(traj) == r.run_info["trajectory_rows"]
+    share = traj.groupby("veh_id")["is_ego"].first().mean()
+    assert 0.1 < share < 0.3  # the 20 % penetration, drawn by SUMO
+    equipped = traj[traj.is_ego]
+    # equipped cars follow the road: never above the highway limit by more than rounding
+    assert equipped["speed_mps"].max() <= scn.network.speed_limit_mps + 0.5
+    assert (traj.groupby("veh_id")["lane"].nunique() > 1).any()  # lane changes happen
+    assert np.isfinite(traj["speed_mps"]).all()
+
+
+def test_highway_scenario_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("kind: highway\npenetration: 1.5\n")
+    with pytest.raises(ScenarioError, match="penetration"):
+        load_highway_scenario(bad)
+    bad.write_text("kind: highway\nnetwork: {length_m: 1000, ramp_at_m: 900}\n")
+    with pytest.raises(ScenarioError, match="ramp"):
+        load_highway_scenario(bad)
