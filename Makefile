@@ -39,6 +39,7 @@ bench: install
 	$(BIN)/python benchmarks/overhead.py
 	$(BIN)/python benchmarks/study.py
 	$(BIN)/python benchmarks/live_latency.py
+	$(BIN)/python benchmarks/highway_scale.py
 
 net: install
 	$(BIN)/hsc-cosim net ring --radius 42 --lanes 1 --out sumo_net

@@ -41,7 +41,7 @@ def representative(metrics: pd.DataFrame) -> int:
     return int(order["participant"].iloc[(len(order) - 1) // 2])
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def save_figure(fig: plt.Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -72,7 +72,7 @@ def participant_signals(study: Path, participant: int, out: Path, start_s: float
     axes[2, 0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"participant {participant}")
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def neighbour_speeds(study: Path, participant: int, out: Path, start_s: float = 75.0) -> Path:
@@ -101,7 +101,7 @@ def neighbour_speeds(study: Path, participant: int, out: Path, start_s: float = 
     axes[0].set_ylabel("speed [m/s]")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
@@ -114,7 +114,7 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
         ax.set_xticks(range(1, len(conds) + 1), conds, rotation=20)
         ax.set_title(label, fontsize=9)
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def gap_after_failure(study: Path, metrics: pd.DataFrame, out: Path, from_s: float = 450.0) -> Path:
@@ -137,7 +137,7 @@ def gap_after_failure(study: Path, metrics: pd.DataFrame, out: Path, from_s: flo
         ax.set_xlabel("t [s]")
     axes[0, 0].set_ylabel("gap [m]")
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
@@ -153,7 +153,7 @@ def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
     ax.axhline(0.0, color="black", lw=0.5)
     ax.set_ylabel("minimum gap after the failure [m]")
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def time_space(study: Path, participant: int, out: Path) -> Path:
@@ -178,7 +178,7 @@ def time_space(study: Path, participant: int, out: Path) -> Path:
     if sc is not None:
         fig.colorbar(sc, ax=axes[0, -1], label="speed [m/s]")
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def all_figures(study: Path, metrics: pd.DataFrame) -> dict[str, Path]:

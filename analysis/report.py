@@ -33,7 +33,7 @@ SUMMARY = (
 )
 
 
-def _atomic_csv(df: pd.DataFrame, path: Path) -> None:
+def write_csv(df: pd.DataFrame, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     df.to_csv(tmp, index=False)
     tmp.replace(path)
@@ -75,7 +75,7 @@ def collect_metrics(study: Path, recompute: bool = False) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _fmt(x: object, digits: int = 2) -> str:
+def fmt_cell(x: object, digits: int = 2) -> str:
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
     if isinstance(x, (bool, np.bool_)):
@@ -100,7 +100,7 @@ def metric_table(metrics: pd.DataFrame) -> str:
         cells = []
         for c in conds:
             v = pd.to_numeric(ok.loc[ok["condition"] == c, key], errors="coerce").dropna()
-            cells.append(f"{v.mean():.2f} ± {v.std(ddof=1):.2f}" if len(v) > 1 else _fmt(
+            cells.append(f"{v.mean():.2f} ± {v.std(ddof=1):.2f}" if len(v) > 1 else fmt_cell(
                 v.mean() if len(v) else None))  # fmt: skip
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     events = (
@@ -128,11 +128,12 @@ def stats_table(stats: pd.DataFrame) -> str:
     ]
     for r in stats.to_dict("records"):
         sig = " *" if r["significant"] else ""
-        lines.append(
-            f"| {r['metric']} | {r['a']} vs {r['b']} | {r['test']} | {r['n']} | "
-            f"{_fmt(r['value_a'])} | {_fmt(r['value_b'])} | {_fmt(r['statistic'], 3)} | "
-            f"{_p(r['pvalue'])}{sig} | {_fmt(r['paper_statistic'], 3)} | {_p(r['paper_pvalue'])} |"
-        )
+        cells = [
+            r["metric"], f"{r['a']} vs {r['b']}", r["test"], str(r["n"]),
+            fmt_cell(r["value_a"]), fmt_cell(r["value_b"]), fmt_cell(r["statistic"], 3),
+            _p(r["pvalue"]) + sig, fmt_cell(r["paper_statistic"], 3), _p(r["paper_pvalue"]),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -140,10 +141,10 @@ def analyze(study: str | Path, recompute: bool = False) -> Path:
     """Write ``metrics.csv``, ``stats.csv``, ``figures/*.png``, ``report.md``; return its path."""
     study = Path(study)
     metrics = collect_metrics(study, recompute)
-    _atomic_csv(metrics, study / "metrics.csv")
+    write_csv(metrics, study / "metrics.csv")
     ok = metrics[metrics["status"] == "ok"]
     stats = comparisons(ok)
-    _atomic_csv(stats, study / "stats.csv")
+    write_csv(stats, study / "stats.csv")
     figures = all_figures(study, metrics)
     failed = metrics[metrics["status"] == "failed"]
     parts = [

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from analysis.summary import summary_table
-from hsc_cosim.config import CONDITIONS, ScenarioError, load_scenario
+from hsc_cosim.config import CONDITIONS, ScenarioError, load_scenario, scenario_kind
 from hsc_cosim.trajectory import FORMATS
 
 
@@ -31,6 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--participant", type=int, help="participant K of the population (1-based)")
     r.add_argument("--population-seed", type=int, help="seed of the participant population")
     r.add_argument("--pedal-trace", type=Path, help="CSV t_s,accelerator,brake to replay")
+    r.add_argument("--penetration", type=float, help="highway: share of equipped cars")
 
     st = sub.add_parser("study", help="every participant x condition, in parallel, then analyze")
     st.add_argument("scenario", type=Path)
@@ -43,6 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=2)
     st.add_argument("--resume", action="store_true", help="skip complete sessions")
     st.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    st.add_argument("--penetrations", default="0,0.02,0.05,0.1",
+                    help="highway scenarios: shares of equipped cars")  # fmt: skip
 
     an = sub.add_parser("analyze", help="rebuild metrics, statistics, figures and report")
     an.add_argument("study_dir", type=Path)
@@ -121,6 +124,29 @@ def _net(args: argparse.Namespace) -> int:
     return 0
 
 
+def _highway(args: argparse.Namespace) -> int:
+    from analysis.highway_metrics import highway_metrics
+    from hsc_cosim.config import load_highway_scenario
+    from hsc_cosim.highway import run_highway_session
+
+    if args.condition not in (None, "automated"):
+        return _fail("highway scenarios support --condition automated only (for now)")
+    if args.penetration is not None and not 0 <= args.penetration <= 1:
+        return _fail("--penetration must lie in [0, 1]")
+    scn = load_highway_scenario(
+        args.scenario, seed=args.seed, duration_s=args.duration, penetration=args.penetration
+    )
+    out = args.out or Path("results") / f"{scn.name}-p{scn.penetration:g}-{scn.seed}"
+    result = run_highway_session(scn, out)
+    info = result.run_info
+    print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
+          f"({info['equipped_inserted']} equipped), {info['real_time_factor']:.1f} x real time, "
+          f"teleports {info['teleports']}, collisions {len(info['sumo_collisions'])}")  # fmt: skip
+    m = highway_metrics(result.out_dir)
+    print("  ".join(f"{k} {v:.3g}" for k, v in m.items() if isinstance(v, float)))
+    return 0
+
+
 def _with_population_seed(scn, seed: int | None):
     if seed is None:
         return scn
@@ -133,17 +159,36 @@ def _study(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from analysis.report import analyze
-    from hsc_cosim.study import run_study
+    from hsc_cosim.study import run_one, run_study
 
+    highway = scenario_kind(args.scenario) == "highway"
+    if highway and args.conditions == "manual,haptic,automated":
+        args.conditions = "automated"  # the only equipment on highways so far
     conditions = tuple(c for c in args.conditions.split(",") if c)
-    bad = [c for c in conditions if c not in CONDITIONS or c == "idm"]
+    allowed = ("automated",) if highway else tuple(c for c in CONDITIONS if c != "idm")
+    bad = [c for c in conditions if c not in allowed]
     if bad or not conditions:
         return _fail(f"--conditions: unknown or not a study condition: {','.join(bad) or '-'}")
     if args.participants < 1 or args.workers < 1:
         return _fail("--participants and --workers must be at least 1")
-    scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
-    scn = _with_population_seed(scn, args.population_seed)
-    total = args.participants * len(conditions)
+    if highway:
+        from analysis.highway_report import analyze_highway
+        from hsc_cosim.config import load_highway_scenario
+        from hsc_cosim.study import highway_sessions, run_one_highway
+
+        try:
+            pens = [float(x) for x in args.penetrations.split(",")]
+        except ValueError:
+            return _fail("--penetrations: a comma-separated list of numbers in [0, 1]")
+        if not pens or not all(0 <= x <= 1 for x in pens):
+            return _fail("--penetrations: a comma-separated list of numbers in [0, 1]")
+        scn = load_highway_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        todo, job, analyzer = highway_sessions(pens, conditions), run_one_highway, analyze_highway
+    else:
+        scn = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration)
+        scn = _with_population_seed(scn, args.population_seed)
+        todo, job, analyzer = None, run_one, analyze
+    total = len(todo) if todo is not None else args.participants * len(conditions)
     counts = {"ok": 0, "failed": 0}
     with tqdm(total=total, unit="run", desc="study", file=sys.stderr) as bar:
 
@@ -154,13 +199,13 @@ def _study(args: argparse.Namespace) -> int:
 
         try:
             table = run_study(scn, args.out, args.participants, conditions, args.workers,
-                              args.resume, args.scheduler, progress)  # fmt: skip
+                              args.resume, args.scheduler, progress, job, todo)  # fmt: skip
         except KeyboardInterrupt:
             bar.close()
             print(f"hsc-cosim: interrupted; {counts['ok']} sessions complete in {args.out}, "
                   "rerun with --resume to finish", file=sys.stderr)  # fmt: skip
             return 130
-    report = analyze(args.out)
+    report = analyzer(args.out)
     failed = table[table["status"] == "failed"]
     print(f"{len(table) - len(failed)}/{len(table)} sessions complete, {len(failed)} failed")
     print(f"report: {report}")
@@ -288,6 +333,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "net":
             return _net(args)
+        if scenario_kind(args.scenario) == "highway":
+            return _highway(args)
         scn = load_scenario(
             args.scenario, seed=args.seed, duration_s=args.duration, participant=args.participant
         )

@@ -399,6 +399,15 @@ class HighwayScenario(_Model):
         return self
 
 
+def scenario_kind(path: str | Path) -> str:
+    """``highway`` if the YAML file says ``kind: highway``, else ``ring``."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return "ring"  # load_scenario reports the problem
+    return "highway" if isinstance(data, dict) and data.get("kind") == "highway" else "ring"
+
+
 def load_highway_scenario(path: str | Path, **overrides: object) -> HighwayScenario:
     """Read a highway YAML scenario (``kind: highway``); errors as :func:`load_scenario`."""
     path = Path(path)

@@ -31,13 +31,16 @@ _SUMO_LOCK = threading.Lock()  # one libsumo simulation per process, even with w
 
 @dataclass(frozen=True)
 class Session:
-    """One participant in one condition."""
+    """One participant in one condition (ring), or one penetration rate (highway)."""
 
     participant: int
     condition: str
+    penetration: float | None = None
 
     @property
     def name(self) -> str:
+        if self.penetration is not None:
+            return f"p{self.penetration:g}-{self.condition}"
         return f"{self.participant:02d}-{self.condition}"
 
 
@@ -68,6 +71,30 @@ def run_one(scenario: dict, s: Session, out: str) -> dict:
             run_session(scn, s.condition, run_dir(Path(out), s))
         row |= {"status": "ok", "reason": ""}
     except Exception as err:  # a bad session is data, not the end of the study
+        last = traceback.extract_tb(err.__traceback__)[-1]
+        row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
+    row["wall_time_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_one_highway(scenario: dict, s: Session, out: str) -> dict:
+    """Run one highway session at ``s.penetration`` and write its ``metrics.json``."""
+    from analysis.highway_metrics import highway_metrics
+    from hsc_cosim.config import HighwayScenario
+    from hsc_cosim.highway import run_highway_session
+    from hsc_cosim.trajectory import write_json
+
+    t0 = time.perf_counter()
+    row = {"session": s.name, "participant": s.participant, "condition": s.condition}
+    try:
+        scn = HighwayScenario.model_validate({**scenario, "penetration": s.penetration})
+        with _SUMO_LOCK:
+            run = run_dir(Path(out), s)
+            (run / "metrics.json").unlink(missing_ok=True)
+            run_highway_session(scn, run)
+            write_json(highway_metrics(run), run / "metrics.json")
+        row |= {"status": "ok", "reason": ""}
+    except Exception as err:
         last = traceback.extract_tb(err.__traceback__)[-1]
         row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
     row["wall_time_s"] = time.perf_counter() - t0
@@ -150,12 +177,13 @@ def run_study(
     scheduler: str | None = None,
     progress: Callable[[dict], None] | None = None,
     job: Callable[[dict, Session, str], dict] = run_one,
+    todo: list[Session] | None = None,
 ) -> pd.DataFrame:
     """Run the study into ``out`` and write ``out/sessions.csv``; return that table.
 
     Parameters
     ----------
-    scn : Scenario
+    scn : Scenario or HighwayScenario
         The scenario every session starts from (its ``participant`` is replaced).
     out : Path
         Study directory.
@@ -172,23 +200,25 @@ def run_study(
     job : callable
         Runs one session in a worker, ``job(scenario_dict, session, out) -> row``; a
         module-level function (it is pickled). Default :func:`run_one`.
+    todo : list of Session, optional
+        The sessions, instead of participants x conditions (the highway study).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = scn.model_dump(mode="json")
-    todo, rows = [], []
-    for s in sessions(participants, tuple(conditions)):
+    pending, rows = [], []
+    for s in todo if todo is not None else sessions(participants, tuple(conditions)):
         if resume and is_complete(run_dir(out, s)):
             row = {"session": s.name, "participant": s.participant, "condition": s.condition}
             rows.append(row | {"status": "skipped", "reason": "complete", "wall_time_s": 0.0})
             if progress is not None:
                 progress(rows[-1])
         else:
-            todo.append(s)
+            pending.append(s)
     stream = (
-        _dask(todo, scenario, str(out), scheduler, job)
+        _dask(pending, scenario, str(out), scheduler, job)
         if scheduler
-        else _local(todo, scenario, str(out), max(1, workers), job)
+        else _local(pending, scenario, str(out), max(1, workers), job)
     )
     for row in stream:
         rows.append(row)
@@ -200,3 +230,9 @@ def run_study(
     table.to_csv(tmp, index=False)
     tmp.replace(out / "sessions.csv")
     return table
+
+
+def highway_sessions(penetrations: Iterable[float], conditions: Iterable[str]) -> list[Session]:
+    """One session per penetration rate and condition (``participant`` numbers them)."""
+    pens = tuple(penetrations)
+    return [Session(i + 1, c, p) for i, p in enumerate(pens) for c in conditions]

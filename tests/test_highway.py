@@ -52,3 +52,22 @@ def test_highway_scenario_errors(tmp_path):
     bad.write_text("kind: highway\nnetwork: {length_m: 1000, ramp_at_m: 900}\n")
     with pytest.raises(ScenarioError, match="ramp"):
         load_highway_scenario(bad)
+
+
+def test_highway_study_cli(tmp_path):
+    from hsc_cosim.cli import main
+
+    out = tmp_path / "study"
+    yaml = tmp_path / "hw.yaml"
+    yaml.write_text("kind: highway\nnetwork: {length_m: 2000.0, ramp_at_m: 800.0}\n"
+                    "jam_trigger: {time_s: 60.0, position_m: 1500.0}\n")  # fmt: skip
+    args = ["study", str(yaml), "--duration", "150", "--penetrations", "0,0.1", "--out", str(out)]
+    assert main(args) == 0
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert list(metrics["session"]) == ["p0-automated", "p0.1-automated"]
+    assert (metrics["status"] == "ok").all()
+    assert metrics.loc[0, "equipped_share"] == 0.0 and metrics.loc[1, "equipped_share"] > 0.02
+    assert len(list((out / "figures").glob("*.png"))) == 6
+    assert "equipped [%]" in (out / "report.md").read_text()
+    assert main([*args, "--penetrations", "0,2"]) == 2
+    assert main([*args, "--conditions", "haptic"]) == 2

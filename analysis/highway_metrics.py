@@ -1,0 +1,84 @@
+"""Metrics for open roads from a highway run directory (no SUMO).
+
+From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
+``tripinfo.xml``, after ``warmup_s`` (the road fills up first):
+
+- ``speed_std_mps``: standard deviation of every car's speed sample on the road;
+- ``mean_speed_mps``;
+- ``flow_veh_per_h``: cars passing ``detector_x_m`` on the main road, per hour;
+- ``stop_and_go_share``: share of car-time slower than ``slow_mps`` (stop-and-go);
+- ``travel_time_s``: mean trip duration of the cars that finished after the warm-up;
+- ``fuel_ml_per_km``: fuel of those trips (SUMO's emission model, HBEFA by default)
+  per kilometre driven, taking 745 g of gasoline per litre;
+- ``equipped_share``: share of equipped cars among those seen.
+"""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+GASOLINE_G_PER_L = 745.0
+
+
+def highway_metrics(
+    run_dir: str | Path,
+    warmup_s: float = 120.0,
+    detector_x_m: float | None = None,
+    slow_mps: float = 10.0,
+) -> dict:
+    """Open-road metrics of ``run_dir`` (see the module docstring)."""
+    run_dir = Path(run_dir)
+    info = json.loads((run_dir / "run.json").read_text(encoding="utf-8"))
+    length = info["road_length_m"]
+    x_det = 0.9 * length if detector_x_m is None else detector_x_m
+    n = s1 = s2 = slow = 0.0
+    first_past: dict[str, float] = {}
+    seen: dict[str, bool] = {}
+    pf = pq.ParquetFile(run_dir / "trajectories.parquet")
+    cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
+    for batch in pf.iter_batches(columns=cols, batch_size=500_000):
+        b = batch.to_pandas()
+        seen.update(zip(b["veh_id"], b["is_ego"], strict=True))
+        past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
+        for vid, t in past.groupby("veh_id")["t_s"].min().items():
+            first_past.setdefault(vid, t)
+        v = b.loc[b["t_s"] >= warmup_s, "speed_mps"].to_numpy()
+        n += v.size
+        s1 += v.sum()
+        s2 += np.square(v).sum()
+        slow += np.count_nonzero(v < slow_mps)
+    end = info["scenario"]["duration_s"]
+    mean = s1 / n if n else float("nan")
+    std = float(np.sqrt(max(s2 / n - mean * mean, 0.0))) if n else float("nan")
+    passed = sum(1 for t in first_past.values() if t >= warmup_s)
+    hours = max(end - warmup_s, 1e-9) / 3600.0
+    durations, fuel_mg, dist_m = [], 0.0, 0.0
+    tripinfo = run_dir / "tripinfo.xml"
+    if tripinfo.exists():
+        for _, el in ET.iterparse(tripinfo):
+            if el.tag != "tripinfo":
+                continue
+            if float(el.get("depart", 0.0)) >= warmup_s:
+                durations.append(float(el.get("duration")))
+                dist_m += float(el.get("routeLength", 0.0))
+                em = el.find("emissions")
+                if em is not None:
+                    fuel_mg += float(em.get("fuel_abs", 0.0))
+            el.clear()
+    fuel_ml = fuel_mg / 1000.0 / GASOLINE_G_PER_L * 1000.0
+    return {
+        "penetration": info["penetration"],
+        "speed_std_mps": std,
+        "mean_speed_mps": float(mean),
+        "flow_veh_per_h": passed / hours,
+        "stop_and_go_share": float(slow / n) if n else None,
+        "travel_time_s": float(np.mean(durations)) if durations else None,
+        "fuel_ml_per_km": fuel_ml / (dist_m / 1000.0) if dist_m else None,
+        "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
+        "vehicles": len(seen),
+    }

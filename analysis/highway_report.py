@@ -1,0 +1,71 @@
+"""The highway penetration study's results: ``metrics.csv``, one figure per metric, a report.
+
+Reads the run directories of ``DIR/runs/p<rate>-<condition>/`` (their ``metrics.json``,
+written by the study, or recomputed from the exported files) without SUMO.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from analysis.figures import COLOURS, plt, save_figure
+from analysis.highway_metrics import highway_metrics
+from analysis.report import fmt_cell, write_csv
+
+METRICS = (
+    ("speed_std_mps", "speed std [m/s]"),
+    ("mean_speed_mps", "mean speed [m/s]"),
+    ("flow_veh_per_h", "flow at the detector [veh/h]"),
+    ("travel_time_s", "travel time [s]"),
+    ("stop_and_go_share", "share of time in stop-and-go [-]"),
+    ("fuel_ml_per_km", "fuel [ml/km]"),
+)
+
+
+def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
+    """Write ``metrics.csv``, ``figures/<metric>.png`` and ``report.md``; return the report."""
+    study = Path(study)
+    sessions = pd.read_csv(study / "sessions.csv", keep_default_na=False, na_values=[""])
+    rows = []
+    for rec in sessions.to_dict("records"):
+        run = study / "runs" / rec["session"]
+        row = dict(rec)
+        if (run / "metrics.json").exists():
+            row["status"] = "ok"
+            if recompute:
+                row |= highway_metrics(run)
+            else:
+                row |= json.loads((run / "metrics.json").read_text(encoding="utf-8"))
+        rows.append(row)
+    metrics = pd.DataFrame(rows)
+    write_csv(metrics, study / "metrics.csv")
+    ok = metrics[metrics["status"] == "ok"].sort_values("penetration")
+    figures = []
+    for key, label in METRICS:
+        fig, ax = plt.subplots(figsize=(4.8, 3.4))
+        for cond, d in ok.groupby("condition"):
+            ax.plot(100 * d["penetration"], d[key], "o-", color=COLOURS.get(cond), label=cond)
+        ax.set_xlabel("equipped cars [%]")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        figures.append(save_figure(fig, study / "figures" / f"{key}.png"))
+    header = "| condition | equipped [%] | " + " | ".join(lbl for _, lbl in METRICS) + " |"
+    lines = [header, "|---|---|" + "---|" * len(METRICS)]
+    for r in ok.to_dict("records"):
+        cells = " | ".join(fmt_cell(r.get(k)) for k, _ in METRICS)
+        lines.append(f"| {r['condition']} | {100 * r['penetration']:g} | {cells} |")
+    failed = metrics[metrics["status"] == "failed"]
+    parts = [f"# Highway study: {study.name}", "", "\n".join(lines), ""]
+    parts += [f"![{p.stem}](figures/{p.name})\n" for p in figures]
+    if len(failed):
+        parts += ["## Failed sessions", ""]
+        parts += [f"- {r['session']}: {r['reason']}" for r in failed.to_dict("records")]
+    report = study / "report.md"
+    tmp = study / "report.md.tmp"
+    tmp.write_text("\n".join(parts) + "\n", encoding="utf-8")
+    tmp.replace(report)
+    return report
