@@ -13,7 +13,7 @@ import pandas as pd
 
 from analysis.figures import COLOURS, plt, save_figure
 from analysis.highway_metrics import highway_metrics
-from analysis.report import fmt_cell, write_csv
+from analysis.report import fmt_cell, write_csv, write_report
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
@@ -60,12 +60,4 @@ def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
         lines.append(f"| {r['condition']} | {100 * r['penetration']:g} | {cells} |")
     failed = metrics[metrics["status"] == "failed"]
     parts = [f"# Highway study: {study.name}", "", "\n".join(lines), ""]
-    parts += [f"![{p.stem}](figures/{p.name})\n" for p in figures]
-    if len(failed):
-        parts += ["## Failed sessions", ""]
-        parts += [f"- {r['session']}: {r['reason']}" for r in failed.to_dict("records")]
-    report = study / "report.md"
-    tmp = study / "report.md.tmp"
-    tmp.write_text("\n".join(parts) + "\n", encoding="utf-8")
-    tmp.replace(report)
-    return report
+    return write_report(study, parts, figures, failed)

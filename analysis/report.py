@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -168,7 +169,14 @@ def analyze(study: str | Path, recompute: bool = False) -> Path:
         f"Representative participant: {representative(ok)} (median manual platoon speed std).",
         "",
     ]
-    parts += [f"![{name}](figures/{path.name})\n" for name, path in figures.items()]
+    return write_report(study, parts, figures.values(), failed)
+
+
+def write_report(
+    study: Path, parts: list[str], figures: Iterable[Path], failed: pd.DataFrame
+) -> Path:
+    """``study/report.md``: the text, the figures embedded, the failed sessions listed."""
+    parts = [*parts, *(f"![{p.stem}](figures/{p.name})\n" for p in figures)]
     if len(failed):
         parts += ["## Failed sessions", ""]
         parts += [f"- {r['session']}: {r['reason']}" for r in failed.to_dict("records")]

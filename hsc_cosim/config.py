@@ -306,9 +306,8 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         raise ScenarioError(f"{source}: {_one_line(err)}") from None
 
 
-def load_scenario(path: str | Path, **overrides: object) -> Scenario:
-    """Read a YAML scenario file; ``overrides`` replace top-level keys (e.g. ``seed``)."""
-    path = Path(path)
+def _read_yaml(path: Path, overrides: dict) -> object:
+    """A YAML file's top level with ``overrides`` applied; one-line ScenarioError if bad."""
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -322,7 +321,13 @@ def load_scenario(path: str | Path, **overrides: object) -> Scenario:
     data = {} if data is None else data
     if isinstance(data, dict):
         data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
-    return scenario_from_dict(data, str(path))
+    return data
+
+
+def load_scenario(path: str | Path, **overrides: object) -> Scenario:
+    """Read a YAML scenario file; ``overrides`` replace top-level keys (e.g. ``seed``)."""
+    path = Path(path)
+    return scenario_from_dict(_read_yaml(path, overrides), str(path))
 
 
 class HighwayNetConfig(_Model):
@@ -411,15 +416,9 @@ def scenario_kind(path: str | Path) -> str:
 def load_highway_scenario(path: str | Path, **overrides: object) -> HighwayScenario:
     """Read a highway YAML scenario (``kind: highway``); errors as :func:`load_scenario`."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise ScenarioError(f"{path}: cannot read ({type(err).__name__})") from None
+    data = _read_yaml(path, overrides)
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: the top level must be a mapping of keys")
-    data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
     try:
         return HighwayScenario.model_validate(data)
     except ValidationError as err:

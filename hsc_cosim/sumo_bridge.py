@@ -33,6 +33,25 @@ def sumo_version() -> str:
     return importlib.metadata.version("eclipse-sumo")
 
 
+def _sumo_args(
+    binary: str, net_file: Path, route_file: Path, step_length_s: float, seed: int, log_file: Path
+) -> list[str]:
+    """The options every session uses: no teleports, collisions detected and reported."""
+    return [
+        binary,
+        "--net-file", str(net_file),
+        "--route-files", str(route_file),
+        "--step-length", repr(step_length_s),
+        "--seed", str(seed),
+        "--time-to-teleport", "-1",
+        "--collision.action", "warn",
+        "--collision.mingap-factor", "0",
+        "--no-step-log", "true",
+        "--log", str(log_file),
+        "--duration-log.disable", "true",
+    ]  # fmt: skip
+
+
 class SumoBridge:
     """Start, step, read and close one libsumo simulation of the ring."""
 
@@ -51,19 +70,8 @@ class SumoBridge:
         self.ring = ring
         self.veh_ids = tuple(veh_ids)
         self.ego_id = ego_id
-        args = [
-            "sumo-gui" if gui else "sumo",
-            "--net-file", str(ring.net_file),
-            "--route-files", str(route_file),
-            "--step-length", repr(step_length_s),
-            "--seed", str(seed),
-            "--time-to-teleport", "-1",
-            "--collision.action", "warn",
-            "--collision.mingap-factor", "0",
-            "--no-step-log", "true",
-            "--log", str(log_file),
-            "--duration-log.disable", "true",
-        ]  # fmt: skip
+        binary = "sumo-gui" if gui else "sumo"
+        args = _sumo_args(binary, ring.net_file, route_file, step_length_s, seed, log_file)
         if gui:
             args += ["--start", "true", "--quit-on-end", "true"]
         try:
@@ -159,20 +167,7 @@ class HighwayBridge:
     ) -> None:
         self.speed_mode = speed_mode
         self.dead_end_lanes = dead_end_lanes or {}
-        args = [
-            "sumo",
-            "--net-file", str(net_file),
-            "--route-files", str(route_file),
-            "--step-length", repr(step_length_s),
-            "--seed", str(seed),
-            "--time-to-teleport", "-1",
-            "--collision.action", "warn",
-            "--collision.mingap-factor", "0",
-            "--lanechange-output.started", "false",
-            "--no-step-log", "true",
-            "--log", str(log_file),
-            "--duration-log.disable", "true",
-        ]  # fmt: skip
+        args = _sumo_args("sumo", net_file, route_file, step_length_s, seed, log_file)
         if fcd_file is not None:
             args += ["--fcd-output", str(fcd_file)]
         if tripinfo_file is not None:
