@@ -190,10 +190,12 @@ def test_timeout_puts_the_ego_in_a_safe_state(tmp_path):
     assert 0.0 < event["t_sim_s"] < 2.5
     assert 0.6 < event["end_t_sim_s"] - event["t_sim_s"] < 1.0  # 1 s pause minus the 0.2 s
     ego = read_table(out, "ego")
-    during = ego[(ego.t_s > event["t_sim_s"] + 0.05) & (ego.t_s < event["end_t_sim_s"] - 0.05)]
+    # a row at t holds the pedals of its step's last sub-step (t + 0.08 s)
+    t0, t1 = event["t_sim_s"], event["end_t_sim_s"]
+    during = ego[(ego.t_s >= t0) & (ego.t_s + 0.1 < t1 - 1e-9)]
     assert (during["accelerator"] == 0.0).all()
     assert during["brake"].is_monotonic_increasing and during["brake"].iloc[-1] > 0.1
-    after = ego[ego.t_s > event["end_t_sim_s"] + 0.2]
+    after = ego[ego.t_s > t1 + 0.2]
     assert (after["accelerator"] == 0.4).all() and (after["brake"] == 0.0).all()
 
 
