@@ -1,12 +1,15 @@
 """The vectorised chain equals the single-car chain, car by car, on the same inputs."""
 
 import numpy as np
+import pytest
 
-from hsc_cosim.config import Scenario
+from hsc_cosim.config import PopulationConfig, Scenario
 from hsc_cosim.cosim import EgoChain
+from hsc_cosim.driver import SyntheticDriver, participant
 from hsc_cosim.fleet import FleetChain, follower_stopper_speeds
+from hsc_cosim.fleet_driver import FleetDrivers
 from hsc_cosim.follower_stopper import follower_stopper_speed
-from hsc_cosim.pedal_sources import AutomatedPedals
+from hsc_cosim.pedal_sources import AutomatedPedals, DriverPedals
 from hsc_cosim.powertrain import PowertrainState
 
 
@@ -48,3 +51,36 @@ def test_fleet_equals_single_car_chains():
                 assert fleet.speed_mps[i] == speeds_before[i]  # inactive slots do not move
         gap = np.maximum(gap + (leader - fleet.speed_mps) * 0.1, 0.5)
     assert fleet.brake.max() >= 0.0 and fleet.speed_mps.max() > 4.0
+
+
+@pytest.mark.parametrize("haptic", [False, True])
+def test_fleet_drivers_equal_single_drivers(haptic):
+    """Participants 1-3 as slots reproduce DriverPedals, noise blocks refilled included."""
+    scn = Scenario()
+    dt = scn.step_length_s / scn.substeps
+    pop = PopulationConfig()
+    n, steps = 3, 4400  # more than one block of 4096 draws
+    fleet = FleetDrivers(n, scn.driver, scn.pedals, scn.vehicle, 7.0, dt, haptic)
+    singles = []
+    for k in range(1, n + 1):
+        params = participant(pop, k)
+        fleet.activate(k - 1, params, np.random.default_rng([9, k]))
+        rng_k = np.random.default_rng([9, k])
+        drv = SyntheticDriver(params, scn.driver, scn.vehicle, 7.0, dt, rng_k)
+        singles.append(DriverPedals(drv, scn.pedals, haptic, scn.driver.pedal_switch_s))
+    rng = np.random.default_rng(0)
+    active = np.ones(n, dtype=bool)
+    gap, v, vl = np.full(n, 20.0), np.full(n, 3.0), np.full(n, 4.0)
+    used = np.zeros(2)
+    for step in range(steps):
+        target = rng.uniform(0, 1, n) * (rng.uniform(0, 1, n) > 0.3)
+        acc, brk = fleet.update(active, target, gap, v, vl)
+        for i, src in enumerate(singles):
+            a_i, b_i = src.update(0.0, dt, target[i], 0.0, gap[i], v[i], vl[i])
+            assert abs(acc[i] - a_i) < 1e-9 and abs(brk[i] - b_i) < 1e-9, (step, i)
+        used = np.maximum(used, [acc.max(), brk.max()])
+        vl = np.clip(vl + rng.normal(0, 0.05, n), 0, 8)
+        v = np.clip(v + (acc - brk - 0.1) * 0.05, 0, 9)
+        gap = np.clip(gap + (vl - v) * dt, 0.5, 60)
+    assert fleet.desired.tolist() == pytest.approx([s.driver.desired_speed_mps for s in singles])
+    assert used[0] > 0.2 and used[1] > 0.0  # both pedals were pressed
