@@ -129,14 +129,15 @@ def _highway(args: argparse.Namespace) -> int:
     from hsc_cosim.config import load_highway_scenario
     from hsc_cosim.highway import run_highway_session
 
-    if args.condition not in (None, "automated"):
-        return _fail("highway scenarios support --condition automated only (for now)")
+    if args.condition == "idm":
+        return _fail("highway scenarios take --condition manual, haptic or automated")
     if args.penetration is not None and not 0 <= args.penetration <= 1:
         return _fail("--penetration must lie in [0, 1]")
     scn = load_highway_scenario(
-        args.scenario, seed=args.seed, duration_s=args.duration, penetration=args.penetration
-    )
-    out = args.out or Path("results") / f"{scn.name}-p{scn.penetration:g}-{scn.seed}"
+        args.scenario, seed=args.seed, duration_s=args.duration, penetration=args.penetration,
+        condition=args.condition,
+    )  # fmt: skip
+    out = args.out or Path("results") / f"{scn.name}-{scn.condition}-p{scn.penetration:g}"
     result = run_highway_session(scn, out)
     info = result.run_info
     print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
@@ -162,11 +163,8 @@ def _study(args: argparse.Namespace) -> int:
     from hsc_cosim.study import run_one, run_study
 
     highway = scenario_kind(args.scenario) == "highway"
-    if highway and args.conditions == "manual,haptic,automated":
-        args.conditions = "automated"  # the only equipment on highways so far
     conditions = tuple(c for c in args.conditions.split(",") if c)
-    allowed = ("automated",) if highway else tuple(c for c in CONDITIONS if c != "idm")
-    bad = [c for c in conditions if c not in allowed]
+    bad = [c for c in conditions if c not in CONDITIONS or c == "idm"]
     if bad or not conditions:
         return _fail(f"--conditions: unknown or not a study condition: {','.join(bad) or '-'}")
     if args.participants < 1 or args.workers < 1:

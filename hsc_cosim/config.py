@@ -365,10 +365,11 @@ class JamTriggerConfig(_Model):
 
 
 class HighwayScenario(_Model):
-    """An open-road session: SUMO traffic with a share of equipped (automated) cars.
+    """An open-road session: SUMO traffic with a share of equipped cars.
 
     Equipped cars take longitudinal control only (the vectorised chain of
-    :mod:`hsc_cosim.fleet`); SUMO keeps their lane changes (LC2013).
+    :mod:`hsc_cosim.fleet`): automated, or a synthetic participant on a haptic or passive
+    pedal; SUMO keeps their lane changes (LC2013).
     """
 
     kind: Literal["highway"] = "highway"
@@ -378,13 +379,17 @@ class HighwayScenario(_Model):
     step_length_s: float = Field(0.1, gt=0, le=1)
     substep_s: float = Field(0.02, gt=0)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
-    condition: Literal["automated"] = "automated"
+    condition: Literal["manual", "haptic", "automated"] = "automated"
+    participants: int = Field(24, ge=1, description="equipped car k gets participant k mod N")
     max_equipped: int = Field(400, ge=1, description="slots of the vectorised chain")
     network: HighwayNetConfig = HighwayNetConfig()
     traffic: HighwayTrafficConfig = HighwayTrafficConfig()
     jam_trigger: JamTriggerConfig = JamTriggerConfig()
     controller: ControllerConfig = ControllerConfig(u_mps=33.33)
     vehicle: VehicleConfig = VehicleConfig()
+    pedals: PedalConfig = PedalConfig()
+    population: PopulationConfig = PopulationConfig()
+    driver: DriverConfig = DriverConfig()
 
     @property
     def n_steps(self) -> int:

@@ -70,10 +70,19 @@ class _Pids:
 
 
 class FleetChain:
-    """The automated chain for ``n_slots`` equipped cars; arrays indexed by slot."""
+    """The chain for ``n_slots`` equipped cars; arrays indexed by slot.
 
-    def __init__(self, scn: Scenario, n_slots: int) -> None:
+    Without ``drivers`` the active pedals servo to the controller's targets (automated);
+    with :class:`hsc_cosim.fleet_driver.FleetDrivers` each car's driver works its pedals,
+    haptic or not (then ``uses_controller`` False skips the controller: manual).
+    """
+
+    def __init__(
+        self, scn: Scenario, n_slots: int, drivers=None, uses_controller: bool = True
+    ) -> None:
         self.n = n_slots
+        self.drivers = drivers
+        self.uses_controller = uses_controller
         c, veh = scn.controller, scn.vehicle
         self.u, self.dx0, self.d, self.band = c.u_mps, c.dx0_m, c.d_mps2, c.coast_band_mps
         self.substeps = scn.substeps
@@ -134,6 +143,24 @@ class FleetChain:
         self.accel_mps2 = np.where(stopped, -v / dt, accel)
         self.speed_mps = np.where(stopped, 0.0, v_next)
 
+    def _controller(
+        self, gap: np.ndarray, v: np.ndarray, v_lead: np.ndarray, failed: np.ndarray, u
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Target pedal positions (paper eq. 3) and ``v_cmd`` (eq. 1-2) of every slot."""
+        act, dt = self.active, self.dt_s
+        seen = np.where(failed, FAILED_SENSOR_GAP_M, gap)
+        v_cmd = follower_stopper_speeds(seen, v, v_lead, u, self.dx0, self.d)
+        error = v_cmd - v
+        mode = np.where(error > 0.0, ACCELERATE, np.where(error >= -self.band, COAST, BRAKE))
+        changed = act & (mode != self.mode)
+        self.acc_pid.reset(changed & (self.mode == ACCELERATE))
+        self.brk_pid.reset(changed & (self.mode == BRAKE))
+        self.mode = np.where(act, mode, self.mode)
+        accel_on, brake_on = act & (mode == ACCELERATE), act & (mode == BRAKE)
+        acc_t = np.where(accel_on, self.acc_pid.update(error, dt, accel_on), 0.0)
+        brk_t = np.where(brake_on, self.brk_pid.update(-error, dt, brake_on), 0.0)
+        return acc_t, brk_t, v_cmd
+
     def step(
         self,
         gap_m: np.ndarray,
@@ -152,22 +179,21 @@ class FleetChain:
         act = self.active
         gap = gap_m.astype(float)
         dt = self.dt_s
+        zero = np.zeros(self.n)
         for _ in range(self.substeps):
             v = self.speed_mps
-            seen = np.where(failed, FAILED_SENSOR_GAP_M, gap)
-            v_cmd = follower_stopper_speeds(seen, v, leader_speed_mps, u, self.dx0, self.d)
-            error = v_cmd - v
-            mode = np.where(error > 0.0, ACCELERATE, np.where(error >= -self.band, COAST, BRAKE))
-            changed = act & (mode != self.mode)
-            self.acc_pid.reset(changed & (self.mode == ACCELERATE))
-            self.brk_pid.reset(changed & (self.mode == BRAKE))
-            self.mode = np.where(act, mode, self.mode)
-            accel_on, brake_on = act & (mode == ACCELERATE), act & (mode == BRAKE)
-            acc_t = np.where(accel_on, self.acc_pid.update(error, dt, accel_on), 0.0)
-            brk_t = np.where(brake_on, self.brk_pid.update(-error, dt, brake_on), 0.0)
-            g = self.servo_gain
-            self.accelerator = np.where(act, self.accelerator + g * (acc_t - self.accelerator), 0)
-            self.brake = np.where(act, self.brake + g * (brk_t - self.brake), 0.0)
+            if self.uses_controller:
+                acc_t, brk_t, v_cmd = self._controller(gap, v, leader_speed_mps, failed, u)
+            else:
+                acc_t = brk_t = v_cmd = zero
+            if self.drivers is None:
+                g = self.servo_gain
+                servo_acc = self.accelerator + g * (acc_t - self.accelerator)
+                self.accelerator = np.where(act, servo_acc, 0.0)
+                self.brake = np.where(act, self.brake + g * (brk_t - self.brake), 0.0)
+            else:
+                acc, brk = self.drivers.update(act, acc_t, gap, v, leader_speed_mps)
+                self.accelerator, self.brake = np.where(act, acc, 0.0), np.where(act, brk, 0.0)
             speed_before = self.speed_mps
             self._powertrain(self.accelerator, self.brake)
             self.speed_mps = np.where(act, self.speed_mps, speed_before)

@@ -38,7 +38,7 @@ class FleetDrivers:
     ) -> None:
         self.n, self.cfg, self.ped, self.veh = n_slots, driver, pedals, vehicle
         self.limit, self.dt, self.haptic = speed_limit_mps, dt_s, haptic
-        self.p = {name: np.zeros(n_slots) for name in PARAMETERS}
+        self.p = {name: np.ones(n_slots) for name in PARAMETERS}  # harmless in empty slots
         corr = (driver.noise_correlation_s, driver.noise_correlation_s,
                 driver.attention_correlation_s, driver.pedal_noise_correlation_s)  # fmt: skip
         self.phi = np.array([math.exp(-dt_s / c) for c in corr])

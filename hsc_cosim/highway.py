@@ -2,8 +2,11 @@
 
 A share ``penetration`` of the cars entering (main road and on-ramp flows, a SUMO
 ``vTypeDistribution``, so the draw follows SUMO's seed) is equipped: their longitudinal
-control is the automated chain vectorised over all equipped cars at once
-(:class:`hsc_cosim.fleet.FleetChain`); SUMO keeps their lane changes (LC2013). A jam
+control is the chain vectorised over all equipped cars at once
+(:class:`hsc_cosim.fleet.FleetChain`), automated or driven by a synthetic participant of
+the population (``manual``, ``haptic``: :class:`hsc_cosim.fleet_driver.FleetDrivers`;
+the k-th equipped car is participant k mod ``participants``); SUMO keeps their lane
+changes (LC2013). A jam
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. SUMO writes the FCD (every car, every step) as
 Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
@@ -22,7 +25,9 @@ import sumolib
 
 from hsc_cosim import __version__
 from hsc_cosim.config import HighwayScenario
+from hsc_cosim.driver import participant
 from hsc_cosim.fleet import FleetChain
+from hsc_cosim.fleet_driver import FleetDrivers
 from hsc_cosim.sumo_bridge import HighwayBridge, sumo_version
 from hsc_cosim.trajectory import TableStream, write_json
 from sumo_net.highway import HighwayNetwork, build_highway
@@ -98,7 +103,16 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
     bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s, scn.seed,
                            sumo_dir / "sumo.log", fcd, out / "tripinfo.xml",
                            dead_end_lanes=dead_ends)  # fmt: skip
-    fleet = FleetChain(scn, scn.max_equipped)
+    drivers = None
+    if scn.condition != "automated":
+        dt = scn.step_length_s / scn.substeps
+        limit = scn.network.speed_limit_mps
+        haptic = scn.condition == "haptic"
+        drivers = FleetDrivers(
+            scn.max_equipped, scn.driver, scn.pedals, scn.vehicle, limit, dt, haptic
+        )
+    fleet = FleetChain(scn, scn.max_equipped, drivers, scn.condition != "manual")
+    cond_index = ("manual", "haptic", "automated").index(scn.condition)
     slot_of: dict[str, int] = {}
     free = list(range(scn.max_equipped - 1, -1, -1))
     ids = np.empty(scn.max_equipped, dtype=object)
@@ -144,6 +158,12 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                 slot_of[vid] = slot
                 ids[slot] = vid
                 fleet.activate(np.array([slot]), np.array([v0]))
+                if drivers is not None:  # the k-th equipped car: participant k mod N
+                    k = (equipped_total - 1) % scn.participants + 1
+                    rng = np.random.default_rng(
+                        [scn.population.seed, k, scn.seed, cond_index, equipped_total]
+                    )
+                    drivers.activate(slot, participant(scn.population, k), rng)
         teleports, collisions = bridge.teleports, bridge.sumo_collisions
         inserted, max_running = bridge.inserted, bridge.max_running
     finally:
@@ -157,6 +177,7 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
         "bare": bare,
         "seed": scn.seed,
         "penetration": scn.penetration,
+        "condition": scn.condition,
         "road_length_m": hw.length_m,
         "vehicles_inserted": inserted,
         "max_vehicles_in_network": max_running,

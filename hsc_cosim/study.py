@@ -87,7 +87,8 @@ def run_one_highway(scenario: dict, s: Session, out: str) -> dict:
     t0 = time.perf_counter()
     row = {"session": s.name, "participant": s.participant, "condition": s.condition}
     try:
-        scn = HighwayScenario.model_validate({**scenario, "penetration": s.penetration})
+        update = {"penetration": s.penetration, "condition": s.condition}
+        scn = HighwayScenario.model_validate({**scenario, **update})
         with _SUMO_LOCK:
             run = run_dir(Path(out), s)
             (run / "metrics.json").unlink(missing_ok=True)

@@ -44,6 +44,21 @@ def test_trajectories_mark_equipped_cars(short_run):
     assert np.isfinite(traj["speed_mps"]).all()
 
 
+@pytest.mark.parametrize("condition", ["manual", "haptic"])
+def test_equipped_cars_with_synthetic_drivers(tmp_path, condition):
+    scn = HighwayScenario(
+        duration_s=150.0, penetration=0.2, condition=condition,
+        network={"length_m": 2000.0, "ramp_at_m": 800.0},
+        jam_trigger={"time_s": 60.0, "position_m": 1500.0},
+    )  # fmt: skip
+    info = run_highway_session(scn, tmp_path / condition).run_info
+    assert info["condition"] == condition and info["equipped_inserted"] > 10
+    assert info["teleports"] == 0 and info["sumo_collisions"] == []
+    traj = pd.read_parquet(tmp_path / condition / "trajectories.parquet")
+    ego = traj[traj.is_ego]
+    assert ego["speed_mps"].max() > 15.0  # the drivers drive at highway speeds
+
+
 def test_highway_scenario_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("kind: highway\npenetration: 1.5\n")
@@ -61,7 +76,8 @@ def test_highway_study_cli(tmp_path):
     yaml = tmp_path / "hw.yaml"
     yaml.write_text("kind: highway\nnetwork: {length_m: 2000.0, ramp_at_m: 800.0}\n"
                     "jam_trigger: {time_s: 60.0, position_m: 1500.0}\n")  # fmt: skip
-    args = ["study", str(yaml), "--duration", "150", "--penetrations", "0,0.1", "--out", str(out)]
+    args = ["study", str(yaml), "--duration", "150", "--penetrations", "0,0.1",
+            "--conditions", "automated", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     metrics = pd.read_csv(out / "metrics.csv")
     assert list(metrics["session"]) == ["p0-automated", "p0.1-automated"]
@@ -70,4 +86,4 @@ def test_highway_study_cli(tmp_path):
     assert len(list((out / "figures").glob("*.png"))) == 6
     assert "equipped [%]" in (out / "report.md").read_text()
     assert main([*args, "--penetrations", "0,2"]) == 2
-    assert main([*args, "--conditions", "haptic"]) == 2
+    assert main([*args, "--conditions", "idm"]) == 2
