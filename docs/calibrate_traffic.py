@@ -23,6 +23,7 @@ def _one(job: tuple[str, float, str, int, dict]) -> tuple[float, str, int, dict]
     base = load_scenario(scenario, seed=seed)
     data = base.model_dump()
     data["traffic"]["accel_mps2"] = accel
+    data["failure"]["enabled"] = False  # the traffic's calibration: the 480 s before it
     for dotted, value in extra.items():
         section, key = dotted.split(".")
         data[section][key] = value
