@@ -221,14 +221,38 @@ class MetricsConfig(_Model):
     )
 
 
-class Scenario(_Model):
-    """A complete, validated session description."""
+class _Timing(_Model):
+    """Session length, SUMO step and co-simulation sub-step, shared by every scenario."""
 
-    name: str = "ring"
     seed: int = Field(1, ge=0)
     duration_s: float = Field(480.0, gt=0)
     step_length_s: float = Field(0.1, gt=0, le=1)
     substep_s: float = Field(0.02, gt=0, description="co-simulation sub-step (pedals, car)")
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.duration_s / self.step_length_s)
+
+    @property
+    def substeps(self) -> int:
+        """Co-simulation sub-steps per SUMO step."""
+        return round(self.step_length_s / self.substep_s)
+
+    @model_validator(mode="after")
+    def _timing(self) -> _Timing:
+        n_steps = self.duration_s / self.step_length_s
+        if abs(n_steps - round(n_steps)) > 1e-6:
+            raise ValueError("duration_s must be a whole number of step_length_s")
+        ratio = self.step_length_s / self.substep_s
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("substep_s must divide step_length_s")
+        return self
+
+
+class Scenario(_Timing):
+    """A complete, validated session description."""
+
+    name: str = "ring"
     condition: Condition = "automated"
     participant: int = Field(1, ge=1, description="participant of the population (1-based)")
     collision_action: Literal["stop", "continue"] = "stop"
@@ -248,10 +272,6 @@ class Scenario(_Model):
         """Nominal ring circumference 2 pi R (the built loop is checked against it)."""
         return 2.0 * math.pi * self.network.radius_m
 
-    @property
-    def n_steps(self) -> int:
-        return round(self.duration_s / self.step_length_s)
-
     def failure_in(self, condition: str) -> bool:
         """Whether the silent failure happens in ``condition`` (haptic and automated).
 
@@ -261,19 +281,8 @@ class Scenario(_Model):
         f = self.failure
         return f.enabled and f.time_s <= self.duration_s and condition in ("haptic", "automated")
 
-    @property
-    def substeps(self) -> int:
-        """Co-simulation sub-steps per SUMO step."""
-        return round(self.step_length_s / self.substep_s)
-
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        n_steps = self.duration_s / self.step_length_s
-        if abs(n_steps - round(n_steps)) > 1e-6:
-            raise ValueError("duration_s must be a whole number of step_length_s")
-        ratio = self.step_length_s / self.substep_s
-        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError("substep_s must divide step_length_s")
         t = self.traffic
         occupied_m = t.n_vehicles * (t.length_m + t.min_gap_m) + self.vehicle.length_m
         if occupied_m > self.ring_length_m:
@@ -364,7 +373,7 @@ class JamTriggerConfig(_Model):
     duration_s: float = Field(20.0, gt=0)
 
 
-class HighwayScenario(_Model):
+class HighwayScenario(_Timing):
     """An open-road session: SUMO traffic with a share of equipped cars.
 
     Equipped cars take longitudinal control only (the vectorised chain of
@@ -374,10 +383,7 @@ class HighwayScenario(_Model):
 
     kind: Literal["highway"] = "highway"
     name: str = "highway"
-    seed: int = Field(1, ge=0)
     duration_s: float = Field(900.0, gt=0)
-    step_length_s: float = Field(0.1, gt=0, le=1)
-    substep_s: float = Field(0.02, gt=0)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
     condition: Literal["manual", "haptic", "automated"] = "automated"
     participants: int = Field(24, ge=1, description="equipped car k gets participant k mod N")
@@ -391,19 +397,8 @@ class HighwayScenario(_Model):
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
 
-    @property
-    def n_steps(self) -> int:
-        return round(self.duration_s / self.step_length_s)
-
-    @property
-    def substeps(self) -> int:
-        return round(self.step_length_s / self.substep_s)
-
     @model_validator(mode="after")
     def _consistent(self) -> HighwayScenario:
-        ratio = self.step_length_s / self.substep_s
-        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError("substep_s must divide step_length_s")
         if not self.network.ramp_at_m + self.network.accel_lane_m < self.network.length_m:
             raise ValueError("network.ramp_at_m: the on-ramp must lie on the road")
         return self
