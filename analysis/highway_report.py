@@ -1,19 +1,17 @@
 """The highway penetration study's results: ``metrics.csv``, one figure per metric, a report.
 
 Reads the run directories of ``DIR/runs/p<rate>-<condition>/`` (their ``metrics.json``,
-written by the study, or recomputed from the exported files) without SUMO.
+written by the study, or recomputed from the exported files) without SUMO, through the
+ring study's :func:`analysis.report.collect_metrics`.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-
-import pandas as pd
 
 from analysis.figures import COLOURS, plt, save_figure
 from analysis.highway_metrics import highway_metrics
-from analysis.report import fmt_cell, write_csv, write_report
+from analysis.report import collect_metrics, fmt_cell, write_csv, write_report
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
@@ -28,19 +26,7 @@ METRICS = (
 def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
     """Write ``metrics.csv``, ``figures/<metric>.png`` and ``report.md``; return the report."""
     study = Path(study)
-    sessions = pd.read_csv(study / "sessions.csv", keep_default_na=False, na_values=[""])
-    rows = []
-    for rec in sessions.to_dict("records"):
-        run = study / "runs" / rec["session"]
-        row = dict(rec)
-        if (run / "metrics.json").exists():
-            row["status"] = "ok"
-            if recompute:
-                row |= highway_metrics(run)
-            else:
-                row |= json.loads((run / "metrics.json").read_text(encoding="utf-8"))
-        rows.append(row)
-    metrics = pd.DataFrame(rows)
+    metrics = collect_metrics(study, recompute, highway_metrics)
     write_csv(metrics, study / "metrics.csv")
     ok = metrics[metrics["status"] == "ok"].sort_values("penetration")
     figures = []

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -40,11 +40,14 @@ def write_csv(df: pd.DataFrame, path: Path) -> None:
     tmp.replace(path)
 
 
-def collect_metrics(study: Path, recompute: bool = False) -> pd.DataFrame:
+def collect_metrics(
+    study: Path, recompute: bool = False, compute: Callable[[Path], dict] = compute_metrics
+) -> pd.DataFrame:
     """One row per session of ``study/sessions.csv`` (or per complete run directory).
 
     Metrics come from each run's ``metrics.json``, or are recomputed from its exported
-    files with ``recompute``. Failed sessions keep their row, with their reason.
+    files by ``compute`` with ``recompute`` (or when the file is missing). Failed
+    sessions keep their row, with their reason.
     """
     study = Path(study)
     listing = study / "sessions.csv"
@@ -68,8 +71,8 @@ def collect_metrics(study: Path, recompute: bool = False) -> pd.DataFrame:
         if (run / "run.json").exists():
             if rec.get("status") == "skipped":
                 row["status"] = "ok"
-            if recompute:
-                row |= compute_metrics(run)
+            if recompute or not (run / "metrics.json").exists():
+                row |= compute(run)
             else:
                 row |= json.loads((run / "metrics.json").read_text(encoding="utf-8"))
         rows.append(row)

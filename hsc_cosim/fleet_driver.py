@@ -51,7 +51,6 @@ class FleetDrivers:
         self.nbuf = np.ones(n_slots, dtype=int)
         self.buf = np.zeros((3, n_slots, self.width))  # gap, own speed, leader speed
         self.k = np.full(n_slots, -1)
-        self.v_prev = np.zeros(n_slots)
         self.desired = np.zeros(n_slots)
         self.min_desired = np.zeros(n_slots)
         self.foot_on_brake = np.zeros(n_slots, dtype=bool)
@@ -77,7 +76,6 @@ class FleetDrivers:
             raise ValueError("a participant's delay exceeds the fleet's delay line")
         self.buf[:, slot] = 0.0
         self.k[slot] = -1
-        self.v_prev[slot] = 0.0
         self.desired[slot] = params.desired_speed_factor * self.limit
         self.min_desired[slot] = min(
             self.cfg.min_desired_speed_factor * self.limit, self.desired[slot]
@@ -124,7 +122,6 @@ class FleetDrivers:
         dv_err = gap_m * cfg.speed_error_inv_ttc * e_dv
         self.buf[2, rows, i[active]] = (leader_speed_mps + dv_err)[active]
         attention = self._step_noise(2, active)
-        self.v_prev = np.where(active, speed_mps, self.v_prev)
         # delayed, anticipated perception
         delay = p["reaction_time_s"] * np.exp(p["attention_drift"] * attention)
         lag = np.minimum(np.minimum(np.round(delay / dt).astype(int), self.k), self.nbuf - 1)

@@ -115,15 +115,17 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
     cond_index = ("manual", "haptic", "automated").index(scn.condition)
     slot_of: dict[str, int] = {}
     free = list(range(scn.max_equipped - 1, -1, -1))
-    ids = np.empty(scn.max_equipped, dtype=object)
     gap = np.full(scn.max_equipped, LOOKAHEAD_M)
     lead = np.zeros(scn.max_equipped)
     speed = np.zeros(scn.max_equipped)
     limit = np.zeros(scn.max_equipped)
     no_failure = np.zeros(scn.max_equipped, dtype=bool)
+    # the chain's inputs by slot; empty slots keep stale values, the chain ignores them
+    slot_gap = np.full(scn.max_equipped, LOOKAHEAD_M)
+    slot_lead = np.zeros(scn.max_equipped)
+    slot_limit = np.full(scn.max_equipped, scn.controller.u_mps)
     equipped_total, overflow, trigger = 0, 0, None
     jt = scn.jam_trigger
-    u = scn.controller.u_mps
     try:
         for _ in range(scn.n_steps):
             t = bridge.time_s()
@@ -135,13 +137,11 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                 names = list(slot_of)
                 k = len(names)
                 bridge.read_equipped(names, LOOKAHEAD_M, speed[:k], gap[:k], lead[:k], limit[:k])
-                g, vl = np.full(scn.max_equipped, LOOKAHEAD_M), np.full(scn.max_equipped, u)
-                lim = np.full(scn.max_equipped, u)
-                g[slots], vl[slots], lim[slots] = gap[:k], lead[:k], limit[:k]
+                slot_gap[slots], slot_lead[slots], slot_limit[slots] = gap[:k], lead[:k], limit[:k]
                 # where SUMO could not realise the command (a lane end, yielding at the
                 # merge), the car's speed is SUMO's: the chain continues from it
                 fleet.speed_mps[slots] = speed[:k]
-                fleet.step(g, vl, no_failure, lim)
+                fleet.step(slot_gap, slot_lead, no_failure, slot_limit)
                 bridge.set_speeds(names, fleet.speed_mps[slots])
             departed, depart_speeds, arrived = bridge.step()
             for vid in arrived:
@@ -156,7 +156,6 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                     continue
                 slot = free.pop()
                 slot_of[vid] = slot
-                ids[slot] = vid
                 fleet.activate(np.array([slot]), np.array([v0]))
                 if drivers is not None:  # the k-th equipped car: participant k mod N
                     k = (equipped_total - 1) % scn.participants + 1

@@ -58,23 +58,31 @@ def is_complete(path: Path) -> bool:
     return (path / "run.json").is_file() and (path / "metrics.json").is_file()
 
 
-def run_one(scenario: dict, s: Session, out: str) -> dict:
-    """Run one session in this process; never raises (the reason goes into the row)."""
-    from hsc_cosim.config import scenario_from_dict
-    from hsc_cosim.runner import run_session
-
+def _guarded(s: Session, work: Callable[[], object]) -> dict:
+    """The session's row after ``work()`` (one libsumo at a time); never raises."""
     t0 = time.perf_counter()
     row = {"session": s.name, "participant": s.participant, "condition": s.condition}
     try:
-        scn = scenario_from_dict({**scenario, "participant": s.participant})
         with _SUMO_LOCK:
-            run_session(scn, s.condition, run_dir(Path(out), s))
+            work()
         row |= {"status": "ok", "reason": ""}
     except Exception as err:  # a bad session is data, not the end of the study
         last = traceback.extract_tb(err.__traceback__)[-1]
         row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
     row["wall_time_s"] = time.perf_counter() - t0
     return row
+
+
+def run_one(scenario: dict, s: Session, out: str) -> dict:
+    """Run one session in this process; never raises (the reason goes into the row)."""
+    from hsc_cosim.config import scenario_from_dict
+    from hsc_cosim.runner import run_session
+
+    def work() -> None:
+        scn = scenario_from_dict({**scenario, "participant": s.participant})
+        run_session(scn, s.condition, run_dir(Path(out), s))
+
+    return _guarded(s, work)
 
 
 def run_one_highway(scenario: dict, s: Session, out: str) -> dict:
@@ -84,22 +92,15 @@ def run_one_highway(scenario: dict, s: Session, out: str) -> dict:
     from hsc_cosim.highway import run_highway_session
     from hsc_cosim.trajectory import write_json
 
-    t0 = time.perf_counter()
-    row = {"session": s.name, "participant": s.participant, "condition": s.condition}
-    try:
+    def work() -> None:
         update = {"penetration": s.penetration, "condition": s.condition}
         scn = HighwayScenario.model_validate({**scenario, **update})
-        with _SUMO_LOCK:
-            run = run_dir(Path(out), s)
-            (run / "metrics.json").unlink(missing_ok=True)
-            run_highway_session(scn, run)
-            write_json(highway_metrics(run), run / "metrics.json")
-        row |= {"status": "ok", "reason": ""}
-    except Exception as err:
-        last = traceback.extract_tb(err.__traceback__)[-1]
-        row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
-    row["wall_time_s"] = time.perf_counter() - t0
-    return row
+        run = run_dir(Path(out), s)
+        (run / "metrics.json").unlink(missing_ok=True)
+        run_highway_session(scn, run)
+        write_json(highway_metrics(run), run / "metrics.json")
+
+    return _guarded(s, work)
 
 
 def _local(

@@ -98,13 +98,6 @@ class Recorder:
         self.start = 0
         self.dist0_m: np.ndarray | None = None
 
-    def slot(self, k: int) -> int:
-        """Index of session row ``k`` in the chunk (the chunk must have room)."""
-        i = k - self.start
-        if i >= self.capacity:
-            raise IndexError("the chunk is full: flush it first")
-        return i
-
     def trajectories(
         self, veh_ids: Sequence[str], ego_index: int, lengths_m: np.ndarray, loop_m: float
     ) -> pd.DataFrame:
