@@ -48,12 +48,16 @@ def main() -> None:
             r = run_highway_session(scn, Path(tmp) / ("bare" if bare else "cosim"), bare=bare)
             runs[bare] = r.run_info
     b, c = runs[True], runs[False]
-    print(f"highway {scn.network.length_m / 1000:g} km x {scn.network.lanes} lanes, "
-          f"{a.duration:g} s simulated, {c['vehicles_inserted']} vehicles entered "
-          f"({c['max_vehicles_in_network']} at most at once), {c['equipped_inserted']} equipped")
+    print(
+        f"highway {scn.network.length_m / 1000:g} km x {scn.network.lanes} lanes, "
+        f"{a.duration:g} s simulated, {c['vehicles_inserted']} vehicles entered "
+        f"({c['max_vehicles_in_network']} at most at once), {c['equipped_inserted']} equipped"
+    )
     for name, r in (("bare SUMO", b), ("co-simulation", c)):
-        print(f"{name:14s}: {r['wall_time_s']:7.2f} s wall, {r['real_time_factor']:6.1f} x real "
-              f"time, teleports {r['teleports']}, collisions {len(r['sumo_collisions'])}")
+        print(
+            f"{name:14s}: {r['wall_time_s']:7.2f} s wall, {r['real_time_factor']:6.1f} x real "
+            f"time, teleports {r['teleports']}, collisions {len(r['sumo_collisions'])}"
+        )
     print(f"ratio co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.3f} (target <= 1.3)")
     if a.skip_memory:
         return
@@ -61,8 +65,10 @@ def main() -> None:
         out = subprocess.run([sys.executable, __file__, "--child", str(Path(tmp) / "hour")],
                              capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"one hour, {out[0]} vehicles, {int(out[1]):,} trajectory rows: peak resident "
-          f"memory {peak_mb:.0f} MB (target < 1536 MB)")
+    print(
+        f"one hour, {out[0]} vehicles, {int(out[1]):,} trajectory rows: peak resident "
+        f"memory {peak_mb:.0f} MB (target < 1536 MB)"
+    )
 
 
 if __name__ == "__main__":

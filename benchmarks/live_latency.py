@@ -53,11 +53,15 @@ def main() -> None:
     print(f"live haptic session, {a.duration:g} s paced, {p['substeps']} sub-steps of 0.02 s")
     print(f"latency  p50 {1e3 * live['latency_p50_s']:.3f} ms   p99 "
           f"{1e3 * live['latency_p99_s']:.3f} ms   (target p99 < 2 ms)")  # fmt: skip
-    print(f"lateness p50 {1e3 * p['lateness_p50_s']:.3f} ms   p99 {1e3 * p['lateness_p99_s']:.3f}"
-          f" ms   max {1e3 * p['lateness_max_s']:.3f} ms; late sub-steps {p['late_substeps']}")
+    print(
+        f"lateness p50 {1e3 * p['lateness_p50_s']:.3f} ms   p99 {1e3 * p['lateness_p99_s']:.3f}"
+        f" ms   max {1e3 * p['lateness_max_s']:.3f} ms; late sub-steps {p['late_substeps']}"
+    )
     print(f"drift {1e3 * p['drift_s_per_min']:.4f} ms per minute   (target < 5 ms/min)")
-    print(f"datagrams accepted {live['link']['accepted']}, commands sent "
-          f"{live['link']['commands_sent']}, pedal timeouts {live['pedal_timeouts']['count']}")
+    print(
+        f"datagrams accepted {live['link']['accepted']}, commands sent "
+        f"{live['link']['commands_sent']}, pedal timeouts {live['pedal_timeouts']['count']}"
+    )
 
 
 if __name__ == "__main__":

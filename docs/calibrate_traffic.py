@@ -52,8 +52,10 @@ def main() -> None:
         results = list(pool.map(_one, jobs))
     print_summary(args.accel, results)
     print()
-    print("| accel [m/s²] | condition | seed | first-free lifetime [s] | jam lifetime [s] "
-          "| platoon std [m/s] |")
+    print(
+        "| accel [m/s²] | condition | seed | first-free lifetime [s] | jam lifetime [s] "
+        "| platoon std [m/s] |"
+    )
     print("|---|---|---|---|---|---|")
     for a, c, s, m in results:
         print(

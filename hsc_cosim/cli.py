@@ -225,7 +225,6 @@ def _live(args: argparse.Namespace) -> int:
         UdpPedalLink,
         parse_address,
     )
-    from hsc_cosim.pedal_sources import AutomatedPedals
     from hsc_cosim.runner import SessionHooks, run_session
 
     logging.basicConfig(level=logging.INFO, format="hsc-cosim live: %(message)s")
@@ -258,15 +257,13 @@ def _live(args: argparse.Namespace) -> int:
             print(f"hsc-cosim: error: no pedal datagram within {args.wait:g} s", file=sys.stderr)
             return 1
         pacer = Pacer()
-        live = LivePedals(link, pacer, scn.pedals, args.condition == "haptic", args.timeout)
-        source = live
-        if args.condition == "automated":
-            source = LiveSupervision(AutomatedPedals(scn.controller.pedal_servo_tau_s), live)
+        live = LivePedals(link, pacer, args.timeout)
+        source = LiveSupervision(live) if args.condition == "automated" else live
         session = LiveSession(link, pacer)
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
-        hooks = SessionHooks(session.on_substep, stop, lambda c: session.info(c.pedals), args.gui)
+        hooks = SessionHooks(session.on_substep, stop, session.info, args.gui)
         print(f"driving {args.condition} for {scn.duration_s:g} s; Ctrl-C ends the session")
         result = run_session(scn, args.condition, args.out, args.format, source, hooks)
     finally:

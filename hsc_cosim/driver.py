@@ -5,12 +5,19 @@ varying estimation errors (Treiber, Kesting & Helbing 2006, the Human Driver Mod
 extrapolates the delayed gap over part of the delay (temporal anticipation), chooses an
 intended acceleration with a personal IDM (Treiber, Hennecke & Helbing 2000) and turns it
 into intended pedal positions with an internal model of the car
-(:func:`hsc_cosim.powertrain.pedals_for_accel`), plus motor noise. The foot that moves the
-pedals is in :mod:`hsc_cosim.pedal_sources`.
+(:func:`hsc_cosim.powertrain.pedals_for_accel`), plus motor noise. The foot moves the
+pedals as a neuromuscular admittance (:func:`actuate`).
 
 Within a session people vary: the estimation errors, the pedal noise and the attention
-(which scales the reaction delay) are Ornstein-Uhlenbeck processes of the session's
-generator. Between people, the parameters are drawn by :func:`participant`.
+(which scales the reaction delay) are Ornstein-Uhlenbeck processes driven by blocks of
+normal draws from the car's generator. Between people, the parameters are drawn by
+:func:`participant`.
+
+The per-sub-step functions are compiled (numba) and act on one car's slot of
+:class:`hsc_cosim.chain.Chain`: ``s`` its record (:data:`hsc_cosim.chain.SLOT`), ``buf``
+its delay line (gap, own speed, leader speed; 3 x width), ``noise`` / ``used`` /
+``block`` its four noise processes (state, draws used, blocks of draws) and ``c`` the
+chain's :class:`hsc_cosim.chain.Params`.
 """
 
 from __future__ import annotations
@@ -20,8 +27,10 @@ import zlib
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
-from hsc_cosim.config import Dist, DriverConfig, PopulationConfig, VehicleConfig
+from hsc_cosim.config import Dist, PopulationConfig
+from hsc_cosim.haptic_pedal import haptic_stiffness, pedal_step
 from hsc_cosim.powertrain import pedals_for_accel
 
 
@@ -58,8 +67,10 @@ def draw(dist: Dist, seed: int, name: str, k: int) -> float:
     accepted = 0
     while True:
         z = rng.standard_normal(64)
-        x = dist.center * np.exp(dist.spread * z) if dist.kind == "lognormal" else (
-            dist.center + dist.spread * z
+        x = (
+            dist.center * np.exp(dist.spread * z)
+            if dist.kind == "lognormal"
+            else (dist.center + dist.spread * z)
         )
         ok = x[(x >= dist.lo) & (x <= dist.hi)]
         if accepted + ok.size >= k:
@@ -75,6 +86,7 @@ def participant(pop: PopulationConfig, k: int, seed: int | None = None) -> Drive
     return DriverParams(**{name: draw(getattr(pop, name), s, name, k) for name in PARAMETERS})
 
 
+@njit(cache=True)
 def idm_accel(
     gap_m: float,
     speed_mps: float,
@@ -100,153 +112,162 @@ def idm_accel(
     return max_accel_mps2 * (1.0 - free - (s_star / max(gap_m, 0.1)) ** 2)
 
 
-class _Ou:
-    """Unit-variance Ornstein-Uhlenbeck process sampled every ``dt_s`` (exact update)."""
-
-    __slots__ = ("_block", "_i", "_phi", "_q", "_rng", "x")
-
-    def __init__(self, rng: np.random.Generator, correlation_s: float, dt_s: float) -> None:
-        self._rng = rng
-        self._phi = math.exp(-dt_s / correlation_s)
-        self._q = math.sqrt(1.0 - self._phi * self._phi)
-        self._block: list[float] = rng.standard_normal(4096).tolist()
-        self._i = 0
-        self.x = float(rng.standard_normal())
-
-    def step(self) -> float:
-        if self._i == 4096:
-            self._block = self._rng.standard_normal(4096).tolist()
-            self._i = 0
-        self.x = self._phi * self.x + self._q * self._block[self._i]
-        self._i += 1
-        return self.x
+GAP_ERROR, SPEED_ERROR, ATTENTION, PEDAL_NOISE = 0, 1, 2, 3  # the noise processes
 
 
-class SyntheticDriver:
-    """Perception, decision and intended pedal positions of one participant.
+@njit(cache=True)
+def noise_step(noise, used, block, j: int, c) -> float:
+    """Advance unit-variance Ornstein-Uhlenbeck process ``j`` one sub-step (exact update)."""
+    x = c.ou_phi[j] * noise[j] + c.ou_q[j] * block[j, used[j]]
+    used[j] += 1
+    noise[j] = x
+    return x
 
-    Call :meth:`observe` every co-simulation sub-step with the true state, then
-    :meth:`intended_pedals`. :meth:`hazard` is the supervising driver's danger check.
+
+@njit(cache=True)
+def delay_s(s, noise) -> float:
+    """Current reaction delay: the personal one scaled by the drifting attention."""
+    return s.reaction_time_s * math.exp(s.attention_drift * noise[ATTENTION])
+
+
+@njit(cache=True)
+def observe(s, buf, noise, used, block, gap_m, speed_mps, leader_speed_mps, c) -> None:
+    """Perceive the true state now (HDM estimation errors) into the delay line."""
+    s.k += 1
+    i = s.k % s.nbuf
+    gap_seen = gap_m * math.exp(s.gap_error_rel * noise_step(noise, used, block, GAP_ERROR, c))
+    dv_err = gap_m * c.speed_error_inv_ttc * noise_step(noise, used, block, SPEED_ERROR, c)
+    buf[0, i] = gap_seen
+    buf[1, i] = speed_mps
+    buf[2, i] = leader_speed_mps + dv_err
+    noise_step(noise, used, block, ATTENTION, c)
+    s.accel_felt_mps2 = (speed_mps - s.v_prev) / c.dt_s
+    s.v_prev = speed_mps
+
+
+@njit(cache=True)
+def perceived(s, buf, noise, c) -> tuple[float, float, float]:
+    """``(gap, own speed, leader speed)`` as the driver acts on them now.
+
+    The delayed perception, with the gap extrapolated over ``anticipation`` times
+    the delay at the delayed closing speed.
     """
+    delay = delay_s(s, noise)
+    lag = min(round(delay / c.dt_s), s.k, s.nbuf - 1)
+    i = (s.k - lag) % s.nbuf
+    gap, v, vl = buf[0, i], buf[1, i], buf[2, i]
+    gap += s.anticipation * delay * (vl - v)
+    return gap, v, max(vl, 0.0)
 
-    def __init__(
-        self,
-        params: DriverParams,
-        cfg: DriverConfig,
-        vehicle: VehicleConfig,
-        speed_limit_mps: float,
-        dt_s: float,
-        rng: np.random.Generator,
-    ) -> None:
-        self.p = params
-        self.cfg = cfg
-        self.vehicle = vehicle
-        self.dt_s = dt_s
-        self.desired_speed_mps = params.desired_speed_factor * speed_limit_mps
-        self._min_desired_mps = min(
-            cfg.min_desired_speed_factor * speed_limit_mps, self.desired_speed_mps
-        )
-        self._gap_err = _Ou(rng, cfg.noise_correlation_s, dt_s)
-        self._dv_err = _Ou(rng, cfg.noise_correlation_s, dt_s)
-        self.attention = _Ou(rng, cfg.attention_correlation_s, dt_s)
-        self._pedal_err = _Ou(rng, cfg.pedal_noise_correlation_s, dt_s)
-        longest = params.reaction_time_s * math.exp(3.0 * params.attention_drift)
-        self._n = math.ceil(longest / dt_s) + 2
-        self._gap = [0.0] * self._n
-        self._v = [0.0] * self._n
-        self._vl = [0.0] * self._n
-        self._k = -1
-        self._v_prev = 0.0
-        self.accel_felt_mps2 = 0.0
-        self.intervening = False
 
-    def feel_stiffness(self, relative_increase: float, dt_s: float) -> None:
-        """Learn from a pedal that pushes back: lower the desired speed.
+@njit(cache=True)
+def intended_accel(s, buf, noise, c) -> float:
+    """The acceleration the driver wants (personal IDM on the perceived state).
 
-        A stiffening beyond the just-noticeable fraction ``stiffness_jnd`` tells the driver
-        the car should slow down; the desired speed decays at ``cue_learning_rate_per_s``
-        times the noticed excess, down to ``min_desired_speed_factor`` of the limit.
-        """
-        excess = relative_increase - self.cfg.stiffness_jnd
-        if excess > 0.0:
-            v0 = self.desired_speed_mps * math.exp(-self.p.cue_learning_rate_per_s * excess * dt_s)
-            self.desired_speed_mps = max(v0, self._min_desired_mps)
+    While intervening after a hazard, at least the kinematic deceleration that
+    matches the leader's speed within the gap (``dv^2 / 2 s``), never less than the
+    comfortable one, until the perceived closing speed is gone.
+    """
+    gap, v, vl = perceived(s, buf, noise, c)
+    a = idm_accel(gap, v, vl, s.desired_speed_mps, s.time_headway_s, s.min_gap_m,
+                  s.max_accel_mps2, s.comfort_decel_mps2, c.idm_delta)  # fmt: skip
+    if s.intervening:
+        if v <= vl:
+            s.intervening = False
+        else:
+            needed = (v - vl) ** 2 / (2.0 * max(gap, 0.1))
+            a = min(a, -max(s.comfort_decel_mps2, 1.5 * needed))
+    return a
 
-    def delay_s(self) -> float:
-        """Current reaction delay: the personal one scaled by the drifting attention."""
-        return self.p.reaction_time_s * math.exp(self.p.attention_drift * self.attention.x)
 
-    def observe(self, gap_m: float, speed_mps: float, leader_speed_mps: float) -> None:
-        """Perceive the true state now (with estimation errors) into the delay line."""
-        self._k += 1
-        i = self._k % self._n
-        gap_seen = gap_m * math.exp(self.p.gap_error_rel * self._gap_err.step())
-        dv_err = gap_m * self.cfg.speed_error_inv_ttc * self._dv_err.step()
-        self._gap[i] = gap_seen
-        self._v[i] = speed_mps
-        self._vl[i] = leader_speed_mps + dv_err
-        self.attention.step()
-        self.accel_felt_mps2 = (speed_mps - self._v_prev) / self.dt_s
-        self._v_prev = speed_mps
+@njit(cache=True)
+def intended_pedals(s, buf, noise, used, block, car, c) -> tuple[float, float]:
+    """Intended ``(accelerator, brake)`` fractions, with motor noise on the accelerator."""
+    _, v, _ = perceived(s, buf, noise, c)
+    acc, brake = pedals_for_accel(car, v, intended_accel(s, buf, noise, c))
+    pedal_noise = s.pedal_noise_frac * noise_step(noise, used, block, PEDAL_NOISE, c)
+    if acc > 0.0:
+        acc = min(max(acc + pedal_noise, 0.0), 1.0)
+    return acc, brake
 
-    def perceived(self) -> tuple[float, float, float]:
-        """``(gap, own speed, leader speed)`` as the driver acts on them now.
 
-        The delayed perception, with the gap extrapolated over ``anticipation`` times
-        the delay at the delayed closing speed.
-        """
-        delay = self.delay_s()
-        lag = min(round(delay / self.dt_s), self._k, self._n - 1)
-        i = (self._k - lag) % self._n
-        gap, v, vl = self._gap[i], self._v[i], self._vl[i]
-        gap += self.p.anticipation * delay * (vl - v)
-        return gap, v, max(vl, 0.0)
+@njit(cache=True)
+def feel_stiffness(s, relative_increase: float, c) -> None:
+    """Learn from a pedal that pushes back: lower the desired speed.
 
-    def intended_accel(self) -> float:
-        """The acceleration the driver wants (personal IDM on the perceived state).
+    A stiffening (eq. 4's ``K_hc / K - 1``) beyond the just-noticeable fraction
+    ``stiffness_jnd`` tells the driver the car should slow down; the desired speed
+    decays at ``cue_learning_rate_per_s`` times the noticed excess, down to
+    ``min_desired_speed_factor`` of the limit.
+    """
+    excess = relative_increase - c.stiffness_jnd
+    if excess > 0.0:
+        v0 = s.desired_speed_mps * math.exp(-s.cue_learning_rate_per_s * excess * c.dt_s)
+        s.desired_speed_mps = max(v0, s.min_desired_speed_mps)
 
-        While intervening after a hazard, at least the kinematic deceleration that
-        matches the leader's speed within the gap (``dv^2 / 2 s``), never less than the
-        comfortable one, until the perceived closing speed is gone.
-        """
-        p = self.p
-        gap, v, vl = self.perceived()
-        a = idm_accel(
-            gap,
-            v,
-            vl,
-            self.desired_speed_mps,
-            p.time_headway_s,
-            p.min_gap_m,
-            p.max_accel_mps2,
-            p.comfort_decel_mps2,
-            self.cfg.idm_delta,
-        )
-        if self.intervening:
-            if v <= vl:
-                self.intervening = False
-            else:
-                needed = (v - vl) ** 2 / (2.0 * max(gap, 0.1))
-                a = min(a, -max(p.comfort_decel_mps2, 1.5 * needed))
-        return a
 
-    def intended_pedals(self) -> tuple[float, float]:
-        """Intended ``(accelerator, brake)`` fractions, with motor noise on the accelerator."""
-        _, v, _ = self.perceived()
-        acc, brake = pedals_for_accel(self.vehicle, v, self.intended_accel())
-        noise = self.p.pedal_noise_frac * self._pedal_err.step()
-        if acc > 0.0:
-            acc = min(max(acc + noise, 0.0), 1.0)
-        return acc, brake
+@njit(cache=True)
+def hazard(s, buf) -> bool:
+    """Supervisor's danger check on the latest perception (no delay: detection).
 
-    def hazard(self) -> bool:
-        """Supervisor's danger check on the latest perception (no delay: detection).
+    Danger is perceived when the car closes in on its leader with a time to
+    collision below ``alarm_ttc_s`` and does not slow down.
+    """
+    i = s.k % s.nbuf
+    closing = buf[1, i] - buf[2, i]
+    if closing <= 0.0 or s.accel_felt_mps2 < 0.0:
+        return False
+    return buf[0, i] / closing < s.alarm_ttc_s
 
-        Danger is perceived when the car closes in on its leader with a time to
-        collision below ``alarm_ttc_s`` and does not slow down.
-        """
-        i = self._k % self._n
-        closing = self._v[i] - self._vl[i]
-        if closing <= 0.0 or self.accel_felt_mps2 < 0.0:
-            return False
-        return self._gap[i] / closing < self.p.alarm_ttc_s
+
+@njit(cache=True)
+def foot_damping(pedal_k: float, pedal_b: float, foot_k: float, c) -> float:
+    """Foot damping that gives pedal plus foot the driver's damping ratio."""
+    return max(2.0 * c.foot_damping_ratio * math.sqrt((pedal_k + foot_k) * c.inertia) - pedal_b,
+               0.0)  # fmt: skip
+
+
+@njit(cache=True)
+def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> None:
+    """Move the foot towards the intended pedal fractions for one sub-step.
+
+    The foot is an admittance around the intended angle ``S_int``:
+    ``F_foot = K S_int + k_f (S_int - S) - b_f v`` (the feedforward ``K S_int`` is the
+    force the driver has learned the passive pedal needs). The accelerator is the
+    spring-damper of eq. 5; on a haptic pedal its stiffness is eq. 4 around the
+    controller's target, so the pedal settles where foot and pedal forces balance. One
+    foot serves both pedals and needs ``pedal_switch_s`` to move between them. Sets the
+    slot's pedal angles, ``accelerator``, ``brake``, forces and stiffness.
+    """
+    travel, dt = c.travel, c.dt_s
+    wanted_brake = brk_int > 0.0
+    if wanted_brake != s.on_brake and s.switch_left_s <= 0.0:
+        s.switch_left_s = c.pedal_switch_s
+        s.on_brake = wanted_brake
+    on_pedal = s.switch_left_s <= 0.0
+    s.switch_left_s -= dt
+    s_acc = acc_int * travel if on_pedal and not s.on_brake else 0.0
+    s_brk = brk_int * travel if on_pedal and s.on_brake else 0.0
+    k = c.k_acc
+    k_hc = k
+    if s.haptic:
+        k_hc = haptic_stiffness(s.acc_angle_rad, accelerator_target * travel, k,
+                                c.kh_release, c.kh_press, c.k_min)  # fmt: skip
+    kf = s.foot_stiffness_n_per_rad if s_acc > 0.0 else 0.0
+    bf = s.foot_b_acc if s_acc > 0.0 else 0.0
+    s.acc_angle_rad, s.acc_rate_radps = pedal_step(
+        s.acc_angle_rad, s.acc_rate_radps, k_hc, c.b_acc, c.inertia, (k + kf) * s_acc, kf, bf,
+        travel, dt,
+    )  # fmt: skip
+    kf = s.foot_stiffness_n_per_rad if s_brk > 0.0 else 0.0
+    bf = s.foot_b_brk if s_brk > 0.0 else 0.0
+    s.brk_angle_rad, s.brk_rate_radps = pedal_step(
+        s.brk_angle_rad, s.brk_rate_radps, c.k_brk, c.b_brk, c.inertia, (c.k_brk + kf) * s_brk,
+        kf, bf, travel, dt,
+    )  # fmt: skip
+    s.accelerator_stiffness_n_per_rad = k_hc
+    s.accelerator_force_n = k_hc * s.acc_angle_rad
+    s.brake_pedal_force_n = c.k_brk * s.brk_angle_rad
+    s.accelerator = s.acc_angle_rad / travel
+    s.brake = s.brk_angle_rad / travel
+    s.driver_brake = s.brake

@@ -15,12 +15,13 @@ forces balance: a stiff foot overrules the pedal, a compliant foot follows it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from numba import njit
 
 KH_RELEASE_N_PER_RAD2 = 300.0  # pedal above target: must be released, it stiffens
 KH_PRESS_N_PER_RAD2 = 30.0  # pedal below target: must be pressed, it softens
 
 
+@njit(cache=True)
 def haptic_stiffness(
     angle_rad: float,
     target_rad: float,
@@ -39,6 +40,7 @@ def haptic_stiffness(
     return max(k_n_per_rad + kh * error, k_min_n_per_rad)
 
 
+@njit(cache=True)
 def pedal_force_n(
     stiffness_n_per_rad: float, angle_rad: float, rate_radps: float, b: float
 ) -> float:
@@ -46,16 +48,10 @@ def pedal_force_n(
     return stiffness_n_per_rad * angle_rad + b * rate_radps
 
 
-@dataclass(slots=True)
-class PedalState:
-    """Angle and angular rate of one pedal."""
-
-    angle_rad: float = 0.0
-    rate_radps: float = 0.0
-
-
+@njit(cache=True)
 def pedal_step(
-    state: PedalState,
+    angle_rad: float,
+    rate_radps: float,
     stiffness_n_per_rad: float,
     damping_n_s_per_rad: float,
     inertia_n_s2_per_rad: float,
@@ -64,23 +60,24 @@ def pedal_step(
     foot_damping_n_s_per_rad: float,
     travel_rad: float,
     dt_s: float,
-) -> PedalState:
-    """Advance pedal plus foot by ``dt_s`` (backward Euler in stiffness and damping).
+) -> tuple[float, float]:
+    """Advance pedal plus foot by ``dt_s``; return ``(angle, rate)`` (eq. 5 with the foot).
 
     The foot contributes ``foot_force_n`` (its force at ``S = 0``, i.e.
-    ``F_ff + k_f S_int``) minus ``k_f S + b_f v``; the pedal opposes with eq. 5. Implicit
-    integration keeps a stiff foot stable at co-simulation sub-steps; the angle is
-    limited by the end stops ``[0, travel_rad]``, where the rate is zeroed.
+    ``F_ff + k_f S_int``) minus ``k_f S + b_f v``; the pedal opposes with eq. 5. Backward
+    Euler in stiffness and damping keeps a stiff foot stable at co-simulation
+    sub-steps; the angle is limited by the end stops ``[0, travel_rad]``, where the
+    rate is zeroed.
     """
     k = stiffness_n_per_rad + foot_stiffness_n_per_rad
     b = damping_n_s_per_rad + foot_damping_n_s_per_rad
     m = inertia_n_s2_per_rad
-    rate = (state.rate_radps + dt_s / m * (foot_force_n - k * state.angle_rad)) / (
+    rate = (rate_radps + dt_s / m * (foot_force_n - k * angle_rad)) / (
         1.0 + dt_s * b / m + dt_s * dt_s * k / m
     )
-    angle = state.angle_rad + dt_s * rate
+    angle = angle_rad + dt_s * rate
     if angle <= 0.0:
-        return PedalState(0.0, 0.0)
+        return 0.0, 0.0
     if angle >= travel_rad:
-        return PedalState(travel_rad, 0.0)
-    return PedalState(angle, rate)
+        return travel_rad, 0.0
+    return angle, rate

@@ -2,11 +2,10 @@
 
 A share ``penetration`` of the cars entering (main road and on-ramp flows, a SUMO
 ``vTypeDistribution``, so the draw follows SUMO's seed) is equipped: their longitudinal
-control is the chain vectorised over all equipped cars at once
-(:class:`hsc_cosim.fleet.FleetChain`), automated or driven by a synthetic participant of
-the population (``manual``, ``haptic``: :class:`hsc_cosim.fleet_driver.FleetDrivers`;
-the k-th equipped car is participant k mod ``participants``); SUMO keeps their lane
-changes (LC2013). A jam
+control is the chain over all equipped cars at once (:class:`hsc_cosim.chain.Chain`,
+one compiled kernel for every slot), automated or driven by a synthetic participant of
+the population (``manual``, ``haptic``; the k-th equipped car is participant k mod
+``participants``); SUMO keeps their lane changes (LC2013). A jam
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. SUMO writes the FCD (every car, every step) as
 Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
@@ -24,10 +23,9 @@ import numpy as np
 import sumolib
 
 from hsc_cosim import __version__
+from hsc_cosim.chain import Chain
 from hsc_cosim.config import HighwayScenario
 from hsc_cosim.driver import participant
-from hsc_cosim.fleet import FleetChain
-from hsc_cosim.fleet_driver import FleetDrivers
 from hsc_cosim.sumo_bridge import HighwayBridge, sumo_version
 from hsc_cosim.trajectory import TableStream, write_json
 from sumo_net.highway import HighwayNetwork, build_highway
@@ -103,15 +101,8 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
     bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s, scn.seed,
                            sumo_dir / "sumo.log", fcd, out / "tripinfo.xml",
                            dead_end_lanes=dead_ends)  # fmt: skip
-    drivers = None
-    if scn.condition != "automated":
-        dt = scn.step_length_s / scn.substeps
-        limit = scn.network.speed_limit_mps
-        haptic = scn.condition == "haptic"
-        drivers = FleetDrivers(
-            scn.max_equipped, scn.driver, scn.pedals, scn.vehicle, limit, dt, haptic
-        )
-    fleet = FleetChain(scn, scn.max_equipped, drivers, scn.condition != "manual")
+    fleet = Chain(scn, scn.max_equipped)
+    kind = "automated" if scn.condition == "automated" else "driver"
     cond_index = ("manual", "haptic", "automated").index(scn.condition)
     slot_of: dict[str, int] = {}
     free = list(range(scn.max_equipped - 1, -1, -1))
@@ -119,7 +110,6 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
     lead = np.zeros(scn.max_equipped)
     speed = np.zeros(scn.max_equipped)
     limit = np.zeros(scn.max_equipped)
-    no_failure = np.zeros(scn.max_equipped, dtype=bool)
     # the chain's inputs by slot; empty slots keep stale values, the chain ignores them
     slot_gap = np.full(scn.max_equipped, LOOKAHEAD_M)
     slot_lead = np.zeros(scn.max_equipped)
@@ -141,13 +131,13 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                 # where SUMO could not realise the command (a lane end, yielding at the
                 # merge), the car's speed is SUMO's: the chain continues from it
                 fleet.speed_mps[slots] = speed[:k]
-                fleet.step(slot_gap, slot_lead, no_failure, slot_limit)
+                fleet.step(t, slot_gap, slot_lead, None, slot_limit)
                 bridge.set_speeds(names, fleet.speed_mps[slots])
             departed, depart_speeds, arrived = bridge.step()
             for vid in arrived:
                 slot = slot_of.pop(vid, None)
                 if slot is not None:
-                    fleet.deactivate(np.array([slot]))
+                    fleet.deactivate(slot)
                     free.append(slot)
             for vid, v0 in zip(departed, depart_speeds, strict=True):
                 equipped_total += 1
@@ -156,13 +146,13 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                     continue
                 slot = free.pop()
                 slot_of[vid] = slot
-                fleet.activate(np.array([slot]), np.array([v0]))
-                if drivers is not None:  # the k-th equipped car: participant k mod N
-                    k = (equipped_total - 1) % scn.participants + 1
-                    rng = np.random.default_rng(
-                        [scn.population.seed, k, scn.seed, cond_index, equipped_total]
-                    )
-                    drivers.activate(slot, participant(scn.population, k), rng)
+                k = (equipped_total - 1) % scn.participants + 1  # participant k mod N
+                rng = np.random.default_rng(
+                    [scn.population.seed, k, scn.seed, cond_index, equipped_total]
+                )
+                fleet.activate(slot, kind, v0, scn.condition == "haptic",
+                               scn.condition != "manual", participant(scn.population, k), rng,
+                               scn.network.speed_limit_mps)  # fmt: skip
         teleports, collisions = bridge.teleports, bridge.sumo_collisions
         inserted, max_running = bridge.inserted, bridge.max_running
     finally:

@@ -32,9 +32,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hsc_cosim.config import PedalConfig
-from hsc_cosim.haptic_pedal import haptic_stiffness
-
 PROTOCOL_VERSION = 1
 MAX_DATAGRAM_BYTES = 1024
 log = logging.getLogger("hsc_cosim.live")
@@ -332,46 +329,36 @@ class Pacer:
 
 
 class LivePedals:
-    """Pedal positions from the live link, one read per paced sub-step.
+    """Pedal positions from the live link, one read per paced sub-step (a ``PedalInput``).
 
-    With ``haptic`` the accelerator stiffness of eq. 4 is computed from the live pedal
-    position and the controller's target (and sent back; the pedal's mechanics run on
-    the hardware). Without a valid datagram for ``timeout_s`` the ego goes to a safe
-    state: accelerator released, brake applied progressively at ``safe_brake_rate`` per
-    second up to ``safe_brake_max``; each such timeout is counted, timed and logged.
+    On a haptic pedal the chain computes the accelerator stiffness of eq. 4 from the
+    live position and the controller's target, and it is sent back (the pedal's
+    mechanics run on the hardware). Without a valid datagram for ``timeout_s`` the ego
+    goes to a safe state: accelerator released, brake applied progressively at
+    ``safe_brake_rate`` per second up to ``safe_brake_max``; each such timeout is
+    counted, timed and logged.
     """
 
     def __init__(
         self,
         link: UdpPedalLink,
         pacer: Pacer,
-        cfg: PedalConfig,
-        haptic: bool,
         timeout_s: float = 0.2,
         safe_brake_rate: float = 0.5,
         safe_brake_max: float = 0.4,
     ) -> None:
-        self.link, self.pacer, self.cfg, self.haptic = link, pacer, cfg, haptic
+        self.link, self.pacer = link, pacer
         self.timeout_s = timeout_s
         self.safe_brake_rate, self.safe_brake_max = safe_brake_rate, safe_brake_max
+        self.in_control = True
         self.in_timeout = False
         self.timeouts: list[dict] = []
         self.taken_wall_s = math.nan
         self.accelerator = self.brake = 0.0
         self.accelerator_force_n = self.brake_force_n = math.nan
-        self.accelerator_stiffness_n_per_rad = cfg.accelerator_stiffness_n_per_rad
         self.driver_brake = 0.0
 
-    def update(
-        self,
-        t_s: float,
-        dt_s: float,
-        accelerator_target: float,
-        brake_target: float,
-        gap_m: float,
-        speed_mps: float,
-        leader_speed_mps: float,
-    ) -> tuple[float, float]:
+    def read(self, t_s: float, dt_s: float) -> tuple[float, float]:
         deadline = self.pacer.deadline(t_s)
         self.link.wait_until(deadline)
         now = self.taken_wall_s = self.pacer.started(deadline)
@@ -394,13 +381,6 @@ class LivePedals:
                 inp.accelerator_force_n,
                 inp.brake_force_n,
             )
-        k = self.cfg.accelerator_stiffness_n_per_rad
-        if self.haptic:
-            travel = self.cfg.travel_rad
-            k = haptic_stiffness(self.accelerator * travel, accelerator_target * travel, k,
-                                 self.cfg.kh_release_n_per_rad2, self.cfg.kh_press_n_per_rad2,
-                                 self.cfg.min_stiffness_n_per_rad)  # fmt: skip
-        self.accelerator_stiffness_n_per_rad = k
         self.driver_brake = self.brake if not self.in_timeout else 0.0
         return self.accelerator, self.brake
 
@@ -408,43 +388,37 @@ class LivePedals:
 class LiveSupervision:
     """Full automation with a live driver who can intervene by pressing either pedal.
 
-    Until the driver presses a pedal beyond ``threshold`` the automation drives; from
-    then on the live pedals do (the automation disengages, as an ACC does).
+    Until the driver presses a pedal beyond ``threshold`` the automation drives
+    (``in_control`` False); from then on the live pedals do (the automation
+    disengages, as an ACC does).
     """
 
-    def __init__(self, automation, live: LivePedals, threshold: float = 0.05) -> None:
-        self.automation, self.live, self.threshold = automation, live, threshold
+    def __init__(self, live: LivePedals, threshold: float = 0.05) -> None:
+        self.live, self.threshold = live, threshold
+        self.in_control = False
         self.intervened_s = math.nan
         self.accelerator_force_n = self.brake_force_n = math.nan
-        self.accelerator_stiffness_n_per_rad = live.cfg.accelerator_stiffness_n_per_rad
         self.driver_brake = 0.0
 
     @property
     def taken_wall_s(self) -> float:
         return self.live.taken_wall_s
 
-    def update(
-        self,
-        t_s: float,
-        dt_s: float,
-        accelerator_target: float,
-        brake_target: float,
-        gap_m: float,
-        speed_mps: float,
-        leader_speed_mps: float,
-    ) -> tuple[float, float]:
-        args = (t_s, dt_s, accelerator_target, brake_target, gap_m, speed_mps, leader_speed_mps)
-        human = self.live.update(*args)
+    @property
+    def timeouts(self) -> list[dict]:
+        return self.live.timeouts
+
+    def read(self, t_s: float, dt_s: float) -> tuple[float, float]:
         live = self.live
+        human = live.read(t_s, dt_s)
         self.driver_brake = live.driver_brake
         self.accelerator_force_n, self.brake_force_n = live.accelerator_force_n, live.brake_force_n
         pressed = not live.in_timeout and max(human) > self.threshold
-        if math.isnan(self.intervened_s) and pressed:
+        if not self.in_control and pressed:
+            self.in_control = True
             self.intervened_s = t_s
             log.warning("t = %.2f s: the driver intervenes: pedals are theirs", t_s)
-        if not math.isnan(self.intervened_s):
-            return human
-        return self.automation.update(*args)
+        return human
 
 
 class LiveSession:
@@ -459,26 +433,26 @@ class LiveSession:
         self.seq = 0
         self.latency_s: list[float] = []
 
-    def on_substep(self, chain, t_s: float, gap_m: float) -> None:
-        pedals = chain.pedals
-        target = chain.accelerator_target if chain.uses_controller else math.nan
+    def on_substep(self, car, t_s: float, gap_m: float) -> None:
+        """Send the command of the sub-step just computed (``car``: a ``SingleCar``)."""
+        target = car.accelerator_target if car.uses_controller else math.nan
         payload = encode_command(
             self.seq,
             t_s,
-            pedals.accelerator_stiffness_n_per_rad,
+            car.accelerator_stiffness_n_per_rad,
             target,
-            chain.state.speed_mps,
+            car.speed_mps,
             gap_m,
-            chain.v_cmd_mps,
-            chain.failed,
+            car.v_cmd_mps,
+            car.failed,
         )
         self.link.send(payload)
         self.seq += 1
-        self.latency_s.append(time.perf_counter() - pedals.taken_wall_s)
+        self.latency_s.append(time.perf_counter() - car.pedal_input.taken_wall_s)
 
-    def info(self, pedals) -> dict:
+    def info(self, car) -> dict:
         lat = np.asarray(self.latency_s)
-        live = pedals.live if isinstance(pedals, LiveSupervision) else pedals
+        pedals = car.pedal_input
         return {
             "protocol_version": PROTOCOL_VERSION,
             "listen": list(self.link.address[:2]),
@@ -487,6 +461,6 @@ class LiveSession:
             "latency_p50_s": float(np.percentile(lat, 50)) if lat.size else math.nan,
             "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else math.nan,
             "pacing": self.pacer.summary(),
-            "pedal_timeouts": {"count": len(live.timeouts), "events": live.timeouts},
+            "pedal_timeouts": {"count": len(pedals.timeouts), "events": pedals.timeouts},
             "intervention_t_s": getattr(pedals, "intervened_s", math.nan),
         }

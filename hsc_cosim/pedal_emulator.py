@@ -50,7 +50,7 @@ def make_profile(spec: str) -> Profile:
         return lambda _t: (acc, brk)
     if name == "trace" and arg:
         trace = TracePedals.from_csv(arg)
-        return lambda t: trace.update(t)
+        return lambda t: trace.read(t)
     raise ValueError(f"profile {spec!r}: expected drive, constant:A[,B] or trace:FILE")
 
 

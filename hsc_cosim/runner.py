@@ -14,16 +14,11 @@ import numpy as np
 
 from analysis.metrics import compute_metrics
 from hsc_cosim import __version__
+from hsc_cosim.chain import Chain, SingleCar
 from hsc_cosim.config import CONDITIONS, Scenario
-from hsc_cosim.cosim import EgoChain
 from hsc_cosim.demand import EGO_ID, write_routes
-from hsc_cosim.driver import SyntheticDriver, participant
-from hsc_cosim.pedal_sources import (
-    AutomatedPedals,
-    DriverPedals,
-    MonitoredAutomation,
-    PedalSource,
-)
+from hsc_cosim.driver import participant
+from hsc_cosim.pedal_sources import PedalInput
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
 from hsc_cosim.trajectory import Recorder, TableStream, leader_of, write_json, write_table
 from sumo_net.ring import build_ring
@@ -36,9 +31,9 @@ class SessionHooks:
     ``info(chain)`` returns a dict stored as ``run.json``'s ``live`` entry.
     """
 
-    on_substep: Callable[[EgoChain, float, float], None] | None = None
+    on_substep: Callable[[SingleCar, float, float], None] | None = None
     stop: threading.Event | None = None
-    info: Callable[[EgoChain], dict] | None = None
+    info: Callable[[SingleCar], dict] | None = None
     gui: bool = False
 
 
@@ -49,6 +44,14 @@ class RunResult:
     out_dir: Path
     run_info: dict
     metrics: dict
+
+
+CHAIN_COLUMNS = (
+    "sensed_gap_m", "v_cmd_mps", "accelerator_target", "brake_target", "accelerator", "brake",
+    "accelerator_force_n", "brake_pedal_force_n", "drive_force_n", "brake_force_n",
+    "accel_mps2", "accelerator_stiffness_n_per_rad", "driver_brake",
+)  # fmt: skip
+"""The ego table's columns copied from the chain's slot every step (same names)."""
 
 
 def default_out_dir(scn: Scenario, condition: str) -> Path:
@@ -62,19 +65,31 @@ def session_rng(scn: Scenario, condition: str) -> np.random.Generator:
     return np.random.default_rng(key)
 
 
-def make_pedal_source(scn: Scenario, condition: str) -> PedalSource:
-    """The pedal source of a condition, with the scenario's participant as the driver."""
+def make_ego(
+    scn: Scenario,
+    condition: str,
+    pedal_input: PedalInput | None = None,
+    on_substep: Callable[[SingleCar, float, float], None] | None = None,
+) -> SingleCar:
+    """The ego of a condition: a chain of one slot, the scenario's participant driving.
+
+    ``manual`` and ``haptic``: the participant's foot on a passive or haptic pedal
+    (``manual`` runs no controller); ``automated``: the automation, supervised by the
+    participant. A ``pedal_input`` replaces the participant's foot (trace, live pedal).
+    """
     if condition == "idm":
         raise ValueError("condition 'idm' has no co-simulated pedals")
-    params = participant(scn.population, scn.participant)
-    dt_s = scn.step_length_s / scn.substeps
-    limit = scn.network.speed_limit_mps
-    rng = session_rng(scn, condition)
-    driver = SyntheticDriver(params, scn.driver, scn.vehicle, limit, dt_s, rng)
-    manual = DriverPedals(driver, scn.pedals, condition == "haptic", scn.driver.pedal_switch_s)
-    if condition == "automated":
-        return MonitoredAutomation(AutomatedPedals(scn.controller.pedal_servo_tau_s), manual)
-    return manual
+    chain = Chain(scn, 1)
+    haptic, controller = condition == "haptic", condition != "manual"
+    if pedal_input is not None:
+        chain.activate(0, "external", haptic=haptic, controller=controller)
+    else:
+        kind = "supervised" if condition == "automated" else "driver"
+        params = participant(scn.population, scn.participant)
+        chain.activate(0, kind, haptic=haptic, controller=controller, params=params,
+                       rng=session_rng(scn, condition),
+                       speed_limit_mps=scn.network.speed_limit_mps)  # fmt: skip
+    return SingleCar(chain, pedal_input, on_substep)
 
 
 def run_session(
@@ -82,7 +97,7 @@ def run_session(
     condition: str | None = None,
     out_dir: Path | None = None,
     fmt: str = "parquet",
-    pedal_source: PedalSource | None = None,
+    pedal_input: PedalInput | None = None,
     hooks: SessionHooks | None = None,
 ) -> RunResult:
     """Run one session and write ``trajectories``, ``ego``, ``run.json``, ``metrics.json``.
@@ -97,8 +112,8 @@ def run_session(
         Run directory; default ``results/<scenario>-<condition>-<seed>``.
     fmt : {"parquet", "csv"}
         Table format.
-    pedal_source : PedalSource, optional
-        Replaces the condition's pedal source (the loop is unchanged).
+    pedal_input : PedalInput, optional
+        Replaces the participant's foot (a trace, a live pedal; the loop is unchanged).
     hooks : SessionHooks, optional
         Live sessions: per-sub-step callback, stop request (the run then ends with
         everything so far written and ``run.json`` marked interrupted), sumo-gui.
@@ -121,8 +136,7 @@ def run_session(
     placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
     chain = None
     if not sumo_ego:
-        source = pedal_source or make_pedal_source(scn, condition)
-        chain = EgoChain(scn, source, condition != "manual", hooks.on_substep)
+        chain = make_ego(scn, condition, pedal_input, hooks.on_substep)
     failure_s = scn.failure.time_s if scn.failure_in(condition) else None
 
     bridge = SumoBridge(
@@ -163,7 +177,13 @@ def run_session(
         "seed": scn.seed,
         "participant": None if sumo_ego else scn.participant,
         "population_seed": None if sumo_ego else scn.population.seed,
-        "pedal_source": None if chain is None else type(chain.pedals).__name__,
+        "pedal_source": None
+        if chain is None
+        else (
+            type(pedal_input).__name__
+            if pedal_input is not None
+            else ("SupervisedAutomation" if condition == "automated" else "SyntheticDriver")
+        ),
         "failure_time_s": failure_s,
         "format": fmt,
         "step_length_s": scn.step_length_s,
@@ -198,7 +218,7 @@ def run_session(
 def step_loop(
     scn: Scenario,
     bridge: SumoBridge,
-    chain: EgoChain | None,
+    chain: SingleCar | None,
     loop_m: float,
     failure_s: float | None = None,
     stop: threading.Event | None = None,
@@ -261,24 +281,13 @@ def step_loop(
         if chain is not None:
             failed = failure_s is not None and t >= failure_s - 1e-9
             v = chain.step(t, gap, v_lead, failed)
-            st = chain.state
-            ego["sensed_gap_m"][k] = chain.sensed_gap_m
-            ego["v_cmd_mps"][k] = chain.v_cmd_mps
-            ego["accelerator_target"][k] = chain.accelerator_target
-            ego["brake_target"][k] = chain.brake_target
-            ego["accelerator"][k] = chain.accelerator
-            ego["brake"][k] = chain.brake
-            ego["accelerator_force_n"][k] = chain.pedals.accelerator_force_n
-            ego["brake_pedal_force_n"][k] = chain.pedals.brake_force_n
-            ego["drive_force_n"][k] = st.drive_force_n
-            ego["brake_force_n"][k] = st.brake_force_n
-            ego["accel_mps2"][k] = st.accel_mps2
+            s = chain.s
+            for name in CHAIN_COLUMNS:
+                ego[name][k] = s[name]
             ego["applied_speed_mps"][k] = v
-            ego["accelerator_stiffness_n_per_rad"][k] = chain.pedals.accelerator_stiffness_n_per_rad
-            ego["driver_brake"][k] = chain.pedals.driver_brake
             if failed:
                 ego["failure"][k] = 1.0
-                if reaction_s is None and chain.pedals.driver_brake > brake_on:
+                if reaction_s is None and s["driver_brake"] > brake_on:
                     reaction_s = t
                     end_s = max(failure_s + fc.observe_s, t + fc.end_after_reaction_s)
                 if t >= end_s - 1e-9:

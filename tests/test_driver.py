@@ -1,18 +1,23 @@
-"""Synthetic driver, population and pedal sources: pure tests without SUMO."""
+"""Synthetic driver, population and pedal inputs: pure tests without SUMO.
+
+The driver's functions act on a slot of a one-car :class:`Chain`, as in a session.
+"""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from hsc_cosim.config import DriverConfig, PedalConfig, PopulationConfig, Scenario, VehicleConfig
-from hsc_cosim.cosim import EgoChain
-from hsc_cosim.driver import PARAMETERS, SyntheticDriver, draw, idm_accel, participant
-from hsc_cosim.pedal_sources import AutomatedPedals, DriverPedals, MonitoredAutomation, TracePedals
-from hsc_cosim.powertrain import PowertrainState, pedals_for_accel, powertrain_step
+from hsc_cosim import driver as drv
+from hsc_cosim.chain import Chain, SingleCar
+from hsc_cosim.config import DriverConfig, PopulationConfig, Scenario, VehicleConfig
+from hsc_cosim.driver import PARAMETERS, draw, idm_accel, participant
+from hsc_cosim.pedal_sources import TracePedals
+from hsc_cosim.powertrain import car_of, pedals_for_accel, powertrain_step
 
 DT = 0.02
-QUIET = DriverConfig(speed_error_inv_ttc=0.0)
+QUIET = Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0))
+CAR = car_of(VehicleConfig())
 
 
 def quiet_params(k: int = 1, **change) -> object:
@@ -21,8 +26,34 @@ def quiet_params(k: int = 1, **change) -> object:
     return replace(p, gap_error_rel=0.0, pedal_noise_frac=0.0, attention_drift=0.0, **change)
 
 
-def make_driver(params, seed: int = 0) -> SyntheticDriver:
-    return SyntheticDriver(params, QUIET, VehicleConfig(), 7.0, DT, np.random.default_rng(seed))
+class Driver:
+    """One participant seated in a one-slot chain, with the driver's functions at hand."""
+
+    def __init__(self, params, kind="driver", haptic=False, seed=0, scn=QUIET, speed=0.0):
+        self.ch = Chain(scn, 1)
+        self.ch.activate(0, kind, speed, haptic, kind != "driver" or haptic, params,
+                         np.random.default_rng(seed), 7.0)  # fmt: skip
+        ch = self.ch
+        self.s, self.c = ch.slots[0], ch.c
+        self.state = (self.s, ch.delay[0], ch.noise[0], ch.used[0], ch.blocks[0])
+
+    def observe(self, gap, v, vl):
+        drv.observe(*self.state, gap, v, vl, self.c)
+
+    def intended_accel(self):
+        s, buf, noise, _, _ = self.state
+        return drv.intended_accel(s, buf, noise, self.c)
+
+    def actuate(self, acc_int, brk_int, target):
+        drv.actuate(self.s, acc_int, brk_int, target, self.c)
+        return float(self.s["accelerator"]), float(self.s["brake"])
+
+    def feel_stiffness(self, rel):
+        drv.feel_stiffness(self.s, rel, self.c)
+
+    @property
+    def desired_speed_mps(self):
+        return float(self.s["desired_speed_mps"])
 
 
 def test_population_is_reproducible_and_bounded():
@@ -57,42 +88,37 @@ def test_idm_free_road_and_equilibrium():
 
 
 def test_internal_model_inverts_the_powertrain():
-    cfg = VehicleConfig()
     for v, a in [(3.0, 0.8), (5.0, 0.0), (5.0, -0.5), (5.0, -3.0), (1.0, -1.5)]:
-        acc, brk = pedals_for_accel(cfg, v, a)
-        st = PowertrainState(speed_mps=v)
+        acc, brk = pedals_for_accel(CAR, v, a)
+        drive = brake = 0.0
         for _ in range(200):  # let the actuator lags settle at a frozen speed
-            st = powertrain_step(cfg, PowertrainState(v, st.drive_force_n, st.brake_force_n), acc,
-                                 brk, DT)
-        assert st.accel_mps2 == pytest.approx(a, abs=1e-3)
+            _, drive, brake, accel = powertrain_step(CAR, v, drive, brake, acc, brk, DT)
+        assert accel == pytest.approx(a, abs=1e-3)
 
 
 def test_reaction_delay():
     """A leader that starts braking is acted upon one reaction time later."""
     params = quiet_params(anticipation=0.0)
-    drv = make_driver(params)
+    d = Driver(params)
     steps_before = round(params.reaction_time_s / DT)
     history = []
     for k in range(200):
         leader = 5.0 if k < 50 else 2.0  # the leader's speed drops at step 50
-        drv.observe(20.0, 5.0, leader)
-        history.append(drv.intended_accel())
+        d.observe(20.0, 5.0, leader)
+        history.append(d.intended_accel())
     changed = next(k for k in range(51, 200) if history[k] != history[50])
     assert changed == 50 + steps_before
 
 
 def stop_behind_standing_car(params, haptic: bool = False) -> tuple[float, float]:
     """Drive at 6 m/s towards a standing car 80 m ahead; return min gap and final speed."""
-    scn = Scenario()
-    drv = SyntheticDriver(params, scn.driver, scn.vehicle, 7.0, DT, np.random.default_rng(3))
-    chain = EgoChain(scn, DriverPedals(drv, scn.pedals, haptic, 0.2), uses_controller=haptic)
-    chain.state = PowertrainState(speed_mps=6.0)
+    car = SingleCar(Driver(params, haptic=haptic, seed=3, scn=Scenario(), speed=6.0).ch)
     gap = min_gap = 80.0
     for k in range(600):
-        v = chain.step(k * 0.1, gap, 0.0, False)
+        v = car.step(k * 0.1, gap, 0.0, False)
         gap -= v * 0.1
         min_gap = min(min_gap, gap)
-    return min_gap, chain.speed_mps
+    return min_gap, car.speed_mps
 
 
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
@@ -109,10 +135,9 @@ def test_haptic_driver_stops_behind_standing_car():
 
 def settle_driver_pedal(haptic: bool, foot_k: float, target: float) -> float:
     """Accelerator fraction a driver's foot settles at for a constant intention."""
-    params = quiet_params(foot_stiffness_n_per_rad=foot_k)
-    pedals = DriverPedals(make_driver(params), PedalConfig(), haptic, 0.2)
+    d = Driver(quiet_params(foot_stiffness_n_per_rad=foot_k), haptic=haptic)
     for _ in range(500):
-        acc, _ = pedals.actuate(0.6, 0.0, target, DT)
+        acc, _ = d.actuate(0.6, 0.0, target)
     return acc
 
 
@@ -129,10 +154,10 @@ def test_haptic_pedal_pushes_back_and_foot_decides():
 
 
 def test_foot_moves_between_pedals():
-    pedals = DriverPedals(make_driver(quiet_params()), PedalConfig(), False, 0.2)
+    d = Driver(quiet_params())
     for _ in range(50):
-        pedals.actuate(0.5, 0.0, 0.0, DT)
-    positions = [pedals.actuate(0.0, 0.4, 0.0, DT) for _ in range(60)]
+        d.actuate(0.5, 0.0, 0.0)
+    positions = [d.actuate(0.0, 0.4, 0.0) for _ in range(60)]
     first_brake = next(i for i, (_, b) in enumerate(positions) if b > 0)
     assert first_brake * DT == pytest.approx(0.2, abs=DT + 1e-9)  # the transfer time
     assert all(a == 0.0 or b == 0.0 for a, b in positions)  # one foot, one pedal
@@ -140,26 +165,25 @@ def test_foot_moves_between_pedals():
 
 def test_monitoring_driver_intervenes_after_takeover_time():
     params = quiet_params(takeover_time_s=2.0, alarm_ttc_s=4.0)
-    drv = make_driver(params)
-    src = MonitoredAutomation(AutomatedPedals(0.05), DriverPedals(drv, PedalConfig(), False, 0.2))
-    gap, v, t = 20.0, 5.0, 0.0
-    while src.driver_brake == 0.0 and t < 20.0:
-        src.update(t, DT, 1.0, 0.0, gap, v, 2.0)  # closing at 3 m/s and speeding up
-        v += 0.5 * DT
-        gap -= (v - 2.0) * DT
-        t += DT
-    assert src.detected_s > 0.0
-    assert src.intervene_s - src.detected_s == pytest.approx(2.0)
-    assert src.intervened and src.driver_brake > 0.0
-    assert t == pytest.approx(src.intervene_s + DT, abs=3 * DT)
+    d = Driver(params, kind="supervised", speed=5.0)
+    car, s = SingleCar(d.ch), d.s
+    gap, t = 20.0, 0.0
+    while s["driver_brake"] == 0.0 and t < 20.0:
+        car.step(t, gap, 2.0, True)  # the failed automation closes in and speeds up
+        gap -= (car.speed_mps - 2.0) * 0.1
+        t += 0.1
+    assert s["detected_s"] > 0.0
+    assert s["intervene_s"] - s["detected_s"] == pytest.approx(2.0)
+    assert s["intervened"] and s["driver_brake"] > 0.0
+    assert t == pytest.approx(s["intervene_s"] + 0.1, abs=0.1 + 3 * DT)
 
 
 def test_trace_pedals(tmp_path):
     f = tmp_path / "trace.csv"
     f.write_text("t_s,accelerator,brake\n0,0,0\n1,0.5,0\n2,0,0.2\n")
     src = TracePedals.from_csv(f)
-    assert src.update(0.5) == pytest.approx((0.25, 0.0))
-    assert src.update(5.0) == pytest.approx((0.0, 0.2))
+    assert src.read(0.5) == pytest.approx((0.25, 0.0))
+    assert src.read(5.0) == pytest.approx((0.0, 0.2))
     for text, needle in [
         ("t_s,accelerator\n0,0\n", "lacks column"),
         ("t_s,accelerator,brake\n0,0,0\n0,0,0\n", "increase"),
@@ -172,23 +196,24 @@ def test_trace_pedals(tmp_path):
 
 
 def test_driver_learns_from_a_pedal_that_pushes_back():
-    drv = make_driver(quiet_params(cue_learning_rate_per_s=1.0))
-    v0 = drv.desired_speed_mps
-    jnd = QUIET.stiffness_jnd
-    drv.feel_stiffness(jnd * 0.9, 10.0)  # not noticed
-    assert drv.desired_speed_mps == v0
-    drv.feel_stiffness(jnd + 0.1, 1.0)
-    assert drv.desired_speed_mps == pytest.approx(v0 * np.exp(-0.1))
-    for _ in range(1000):
-        drv.feel_stiffness(jnd + 1.0, 1.0)
-    assert drv.desired_speed_mps == pytest.approx(QUIET.min_desired_speed_factor * 7.0)
+    d = Driver(quiet_params(cue_learning_rate_per_s=1.0))
+    v0 = d.desired_speed_mps
+    jnd = QUIET.driver.stiffness_jnd
+    d.feel_stiffness(jnd * 0.9)  # not noticed
+    assert d.desired_speed_mps == v0
+    for _ in range(50):  # 1 s
+        d.feel_stiffness(jnd + 0.1)
+    assert d.desired_speed_mps == pytest.approx(v0 * np.exp(-0.1))
+    for _ in range(50_000):
+        d.feel_stiffness(jnd + 1.0)
+    assert d.desired_speed_mps == pytest.approx(QUIET.driver.min_desired_speed_factor * 7.0)
 
 
 def test_haptic_feedback_lowers_desired_speed_only_in_haptic():
     for haptic in (False, True):
-        drv = make_driver(quiet_params(cue_learning_rate_per_s=1.0))
-        v0 = drv.desired_speed_mps
-        pedals = DriverPedals(drv, PedalConfig(), haptic, 0.2)
-        for _ in range(200):  # 0.6 pressed while the controller wants it released
-            pedals.update(0.0, DT, 0.0, 0.0, 30.0, 5.0, 5.0)
-        assert (drv.desired_speed_mps < v0) is haptic
+        d = Driver(quiet_params(cue_learning_rate_per_s=1.0), haptic=haptic, speed=5.0)
+        car = SingleCar(d.ch)
+        v0 = d.desired_speed_mps
+        for _ in range(40):  # 4 s pressing while the controller wants the pedal released
+            car.step(0.0, 4.8, 5.0, False)
+        assert (d.desired_speed_mps < v0) is haptic

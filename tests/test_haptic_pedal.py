@@ -3,23 +3,18 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.haptic_pedal import (
-    PedalState,
-    haptic_stiffness,
-    pedal_force_n,
-    pedal_step,
-)
+from hsc_cosim.haptic_pedal import haptic_stiffness, pedal_force_n, pedal_step
 
 K, B, M, TRAVEL = 100.0, 2.0, 0.05, 0.35
 
 
 def settle(target_rad, intended_rad, foot_k, feedback=True, seconds=5.0, dt=0.02):
-    st = PedalState()
+    angle = rate = 0.0
     for _ in range(round(seconds / dt)):
-        k = haptic_stiffness(st.angle_rad, target_rad, K) if feedback else K
+        k = haptic_stiffness(angle, target_rad, K) if feedback else K
         foot = K * intended_rad + foot_k * intended_rad  # feedforward + admittance
-        st = pedal_step(st, k, B, M, foot, foot_k, 5.0, TRAVEL, dt)
-    return st
+        angle, rate = pedal_step(angle, rate, k, B, M, foot, foot_k, 5.0, TRAVEL, dt)
+    return angle, rate
 
 
 def test_asymmetric_gains():
@@ -35,28 +30,27 @@ def test_stiffness_never_negative():
 
 
 def test_passive_pedal_settles_at_intended_angle():
-    st = settle(0.0, 0.2, foot_k=500.0, feedback=False)
-    assert st.angle_rad == pytest.approx(0.2, abs=1e-6)
-    assert abs(st.rate_radps) < 1e-6
+    angle, rate = settle(0.0, 0.2, foot_k=500.0, feedback=False)
+    assert angle == pytest.approx(0.2, abs=1e-6)
+    assert abs(rate) < 1e-6
 
 
 def test_static_balance_with_feedback():
     target, intended, foot_k = 0.05, 0.25, 200.0
-    st = settle(target, intended, foot_k)
-    k_hc = haptic_stiffness(st.angle_rad, target, K)
-    foot = K * intended + foot_k * (intended - st.angle_rad)
-    assert pedal_force_n(k_hc, st.angle_rad, 0.0, B) == pytest.approx(foot, rel=1e-6)
-    assert target < st.angle_rad < intended  # pushed back towards the target
+    angle, _ = settle(target, intended, foot_k)
+    k_hc = haptic_stiffness(angle, target, K)
+    foot = K * intended + foot_k * (intended - angle)
+    assert pedal_force_n(k_hc, angle, 0.0, B) == pytest.approx(foot, rel=1e-6)
+    assert target < angle < intended  # pushed back towards the target
 
 
 def test_compliant_foot_follows_stiff_foot_overrules():
     target, intended = 0.05, 0.25
-    compliant = settle(target, intended, foot_k=20.0).angle_rad
-    stiff = settle(target, intended, foot_k=5000.0).angle_rad
+    compliant = settle(target, intended, foot_k=20.0)[0]
+    stiff = settle(target, intended, foot_k=5000.0)[0]
     assert compliant < stiff
     assert stiff == pytest.approx(intended, abs=0.01)
 
 
 def test_end_stops():
-    st = settle(0.0, 2.0, foot_k=500.0, feedback=False)
-    assert st.angle_rad == TRAVEL
+    assert settle(0.0, 2.0, foot_k=500.0, feedback=False)[0] == TRAVEL

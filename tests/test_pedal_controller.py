@@ -1,10 +1,26 @@
 """PID with anti-windup and the accelerate / coast / brake selection (paper eq. 3)."""
 
+import math
+
+import numpy as np
 import pytest
 
-from hsc_cosim.config import ControllerConfig
-from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, COAST, PedalController, pedal_mode
-from hsc_cosim.pid import Pid
+from hsc_cosim.chain import Chain, controller_targets
+from hsc_cosim.config import Scenario
+from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, COAST, pedal_mode
+from hsc_cosim.pid import pid_update
+
+
+class Pid:
+    """Stateful wrapper around :func:`pid_update` for the tests."""
+
+    def __init__(self, kp, ki, kd):
+        self.gains, self.integral, self.prev = (kp, ki, kd), 0.0, math.nan
+
+    def update(self, error, dt):
+        out, self.integral = pid_update(error, dt, *self.gains, self.integral, self.prev)
+        self.prev = error
+        return out
 
 
 @pytest.mark.parametrize(
@@ -15,22 +31,36 @@ def test_mode_around_the_dead_band(error, mode):
     assert pedal_mode(error) == mode
 
 
+def controller(scn=None):
+    """``update(v_cmd, v)``: the chain's controller of an automated slot at a gap giving v_cmd."""
+    ch = Chain(scn or Scenario(), 1)
+    ch.activate(0, "automated")
+    s = ch.slots[0]
+
+    def update(v_cmd, v):
+        s["speed_mps"] = v
+        # a leader at v_cmd, far beyond the thresholds at U = v_cmd: the FollowerStopper's U
+        return controller_targets(s, 100.0, v_cmd, False, v_cmd, ch.c)
+
+    return update, s
+
+
 def test_controller_outputs_one_pedal_at_a_time():
-    pc = PedalController.from_config(ControllerConfig())
-    assert pc.update(5.0, 4.0, 0.02) == (pytest.approx(1.0), 0.0)  # Kp 1 * 1 m/s
-    assert pc.update(4.0, 4.1, 0.02) == (0.0, 0.0)  # coast: both released
-    acc, brk = pc.update(3.0, 4.0, 0.02)  # brake: Kp 0.7 * 1 m/s overspeed
+    update, _ = controller()
+    assert update(5.0, 4.0) == (pytest.approx(1.0), 0.0)  # Kp 1 * 1 m/s
+    assert update(4.0, 4.1) == (0.0, 0.0)  # coast: both released
+    acc, brk = update(3.0, 4.0)  # brake: Kp 0.7 * 1 m/s overspeed
     assert acc == 0.0
     assert brk == pytest.approx(0.7 - 0.04 * 0.02)  # Kp e + Ki e dt
 
 
 def test_inactive_pid_is_reset():
-    pc = PedalController.from_config(ControllerConfig())
+    update, s = controller()
     for _ in range(100):
-        pc.update(4.5, 4.0, 0.02)
-    assert pc.accel.integral > 0.0
-    pc.update(4.0, 4.1, 0.02)  # coast
-    assert pc.accel.integral == 0.0
+        update(4.5, 4.0)
+    assert s["acc_integral"] > 0.0
+    update(4.0, 4.1)  # coast
+    assert s["acc_integral"] == 0.0 and np.isnan(s["acc_prev"])
 
 
 def test_anti_windup_holds_integral_while_saturated():

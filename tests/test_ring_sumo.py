@@ -86,7 +86,7 @@ def test_seeds_give_different_sessions(session_runs):
 
 def test_forced_collision_is_detected(tmp_path, ring_scenario):
     scn = ring_scenario.model_copy(update={"duration_s": 120.0})
-    res = run_session(scn, "automated", tmp_path / "crash", pedal_source=ConstantPedals(1.0))
+    res = run_session(scn, "automated", tmp_path / "crash", pedal_input=ConstantPedals(1.0))
     assert res.run_info["ended_by"] == "collision"
     contact = res.run_info["ego_contacts"][0]
     assert 0.0 < contact["t_s"] < 120.0
@@ -99,7 +99,7 @@ def test_forced_collision_is_detected(tmp_path, ring_scenario):
         scn.model_copy(update={"collision_action": "continue"}),
         "automated",
         tmp_path / "crash-continue",
-        pedal_source=ConstantPedals(1.0),
+        pedal_input=ConstantPedals(1.0),
     )
     assert cont.run_info["ended_by"] == "duration"
     assert cont.metrics["collisions"] >= 1

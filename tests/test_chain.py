@@ -1,0 +1,85 @@
+"""The chain over many slots equals one-slot chains (the single car), slot by slot."""
+
+import numpy as np
+import pytest
+
+from hsc_cosim.chain import SIGNALS, Chain, SingleCar
+from hsc_cosim.config import Scenario
+from hsc_cosim.driver import participant
+from hsc_cosim.pedal_sources import ConstantPedals
+
+# (kind, haptic, controller, participant, activation step, failure step, deactivation step)
+CARS = [
+    ("automated", False, True, 1, 0, 600, None),
+    ("driver", False, False, 2, 0, None, None),
+    ("driver", True, True, 3, 50, 700, None),
+    ("supervised", False, True, 4, 100, 500, None),
+    ("driver", True, True, 5, 0, None, 400),
+    ("automated", False, True, 6, 300, None, None),
+]
+
+
+def activate(ch: Chain, slot: int, car, v0: float) -> None:
+    kind, haptic, controller, k, *_ = car
+    scn = Scenario()
+    rng = np.random.default_rng([11, k])
+    ch.activate(slot, kind, v0, haptic, controller, participant(scn.population, k), rng, 7.0)
+
+
+def test_many_slots_equal_single_cars():
+    """Mixed kinds, switched on and off at different steps, through noise-block refills."""
+    scn = Scenario()
+    n, steps = len(CARS), 1000  # 5000 sub-steps: every driver refills its 4096-draw blocks
+    fleet = Chain(scn, n)
+    singles = [Chain(scn, 1) for _ in range(n)]
+    rng = np.random.default_rng(7)
+    gap = np.full(n, 15.0)
+    leader = np.full(n, 4.0)
+    for k in range(steps):
+        for i, car in enumerate(CARS):
+            if k == car[4]:
+                v0 = float(rng.uniform(2, 6))
+                activate(fleet, i, car, v0)
+                activate(singles[i], 0, car, v0)
+            if k == car[6]:
+                fleet.deactivate(i)
+                singles[i].deactivate(0)
+        leader = np.clip(leader + rng.normal(0, 0.3, n), 0, 8)
+        failed = np.array([c[5] is not None and k >= c[5] for c in CARS])
+        before = fleet.slots.copy()
+        fleet.step(k * 0.1, gap, leader, failed)
+        for i, one in enumerate(singles):
+            one.step(k * 0.1, gap[i : i + 1], leader[i : i + 1], failed[i : i + 1])
+            if not fleet.slots["active"][i]:
+                assert fleet.slots[i].tobytes() == before[i].tobytes()  # switched off: frozen
+                continue
+            for name in SIGNALS:
+                a, b = fleet.slots[name][i], one.slots[name][0]
+                assert a == b or (np.isnan(a) and np.isnan(b)), (k, i, name)
+        gap = np.maximum(gap + (leader - fleet.speed_mps) * 0.1, 0.5)
+    s = fleet.slots
+    assert s["intervened"][3]  # the supervisor took over after the failure
+    assert s["brake"].max() >= 0.0 and s["speed_mps"].max() > 4.0
+    assert (fleet.used[:, :3] < 4096).all() and fleet.used[1].max() > 0
+
+
+def test_the_failed_sensor_reads_1000_m():
+    ch = Chain(Scenario(), 2)
+    for i in range(2):
+        ch.activate(i, "automated", 4.0)
+    ch.step(0.0, np.array([8.0, 8.0]), np.array([4.0, 4.0]), np.array([False, True]))
+    assert ch.sensed_gap_m[0] == pytest.approx(8.0 + (4.0 - ch.speed_mps[0]) * 0.02 * 4, abs=0.01)
+    assert ch.sensed_gap_m[1] == 1000.0 and ch.v_cmd_mps[1] == 7.0
+
+
+def test_external_pedals_and_haptic_stiffness():
+    """A pedal input drives the car; on a haptic pedal the chain gives eq. 4's stiffness."""
+    scn = Scenario()
+    ch = Chain(scn, 1)
+    ch.activate(0, "external", 5.0, haptic=True)
+    car = SingleCar(ch, ConstantPedals(0.8, 0.0))
+    car.step(0.0, 5.0, 5.0, False)  # close behind: the controller wants the pedal released
+    assert car.accelerator == 0.8 and car.accelerator_target == 0.0
+    k, kh, travel = 100.0, 300.0, scn.pedals.travel_rad
+    assert car.accelerator_stiffness_n_per_rad == pytest.approx(k + kh * 0.8 * travel)
+    assert car.speed_mps > 5.0
