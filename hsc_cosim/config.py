@@ -376,8 +376,8 @@ class JamTriggerConfig(_Model):
 class HighwayScenario(_Timing):
     """An open-road session: SUMO traffic with a share of equipped cars.
 
-    Equipped cars take longitudinal control only (the vectorised chain of
-    :mod:`hsc_cosim.fleet`): automated, or a synthetic participant on a haptic or passive
+    Equipped cars take longitudinal control only (the chain of :mod:`hsc_cosim.chain`,
+    one slot per car): automated, or a synthetic participant on a haptic or passive
     pedal; SUMO keeps their lane changes (LC2013).
     """
 
@@ -387,7 +387,7 @@ class HighwayScenario(_Timing):
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
     condition: Literal["manual", "haptic", "automated"] = "automated"
     participants: int = Field(24, ge=1, description="equipped car k gets participant k mod N")
-    max_equipped: int = Field(400, ge=1, description="slots of the vectorised chain")
+    max_equipped: int = Field(400, ge=1, description="slots of the chain")
     network: HighwayNetConfig = HighwayNetConfig()
     traffic: HighwayTrafficConfig = HighwayTrafficConfig()
     jam_trigger: JamTriggerConfig = JamTriggerConfig()
