@@ -74,6 +74,7 @@ class Params(NamedTuple):
     dt_s: float
     dx0_m: tuple[float, float, float]
     d_mps2: tuple[float, float, float]
+    headway_s: float
     coast_band_mps: float
     acc_pid: tuple[float, float, float]
     brk_pid: tuple[float, float, float]
@@ -104,7 +105,7 @@ def params_of(scn) -> Params:
             d.pedal_noise_correlation_s)  # fmt: skip
     phi = tuple(math.exp(-dt / x) for x in corr)
     return Params(
-        dt, tuple(c.dx0_m), tuple(c.d_mps2), c.coast_band_mps,
+        dt, tuple(c.dx0_m), tuple(c.d_mps2), c.headway_s, c.coast_band_mps,
         (c.accel_pid.kp, c.accel_pid.ki, c.accel_pid.kd),
         (c.brake_pid.kp, c.brake_pid.ki, c.brake_pid.kd),
         lag_gain(dt, c.pedal_servo_tau_s),
@@ -128,7 +129,8 @@ def controller_targets(s, gap_m, leader_speed_mps, failed, u_mps, c) -> tuple[fl
     """
     v = s.speed_mps
     seen = FAILED_SENSOR_GAP_M if failed else gap_m
-    v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u_mps, c.dx0_m, c.d_mps2)
+    v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u_mps, c.dx0_m, c.d_mps2,
+                                   c.headway_s)  # fmt: skip
     error = v_cmd - v
     mode = pedal_mode(error, c.coast_band_mps)
     if mode != s.mode:

@@ -73,6 +73,9 @@ class ControllerConfig(_Model):
     u_mps: float = Field(7.0, gt=0, description="U, the FollowerStopper's maximum speed")
     dx0_m: tuple[float, float, float] = (4.5, 5.25, 6.0)
     d_mps2: tuple[float, float, float] = (1.5, 1.0, 0.5)
+    headway_s: float = Field(
+        0.0, ge=0, description="open roads: thresholds grow by headway_s * v (0: eq. 2)"
+    )
     coast_band_mps: float = Field(0.25, ge=0)
     accel_pid: PidConfig = PidConfig(kp=1.0, ki=0.01, kd=0.05)
     brake_pid: PidConfig = PidConfig(kp=0.7, ki=-0.04, kd=0.1)

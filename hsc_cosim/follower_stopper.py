@@ -16,6 +16,7 @@ def follower_stopper_speed(
     u_mps: float,
     dx0_m: tuple[float, float, float] = DX0_M,
     d_mps2: tuple[float, float, float] = D_MPS2,
+    headway_s: float = 0.0,
 ) -> float:
     """Target speed ``v_cmd`` of the FollowerStopper (paper eq. 1 and 2).
 
@@ -31,6 +32,9 @@ def follower_stopper_speed(
         ``U``, the maximum speed on the road.
     dx0_m, d_mps2 : tuple of float
         ``Δx_k^0`` and ``d_k`` for k = 1, 2, 3 (paper values by default).
+    headway_s : float
+        Our extension for open roads, not in the paper or Stern et al.: every threshold
+        grows by ``headway_s * v``, so the gaps scale with speed. 0 (default) is eq. 2.
 
     Returns
     -------
@@ -50,6 +54,9 @@ def follower_stopper_speed(
     dx1 = dx0_m[0] + half_dv2 / d_mps2[0]
     dx2 = dx0_m[1] + half_dv2 / d_mps2[1]
     dx3 = dx0_m[2] + half_dv2 / d_mps2[2]
+    if headway_s > 0.0:
+        extra = headway_s * max(speed_mps, 0.0)
+        dx1, dx2, dx3 = dx1 + extra, dx2 + extra, dx3 + extra
     if gap_m <= dx1:
         return 0.0
     r = min(max(leader_speed_mps, 0.0), u_mps)

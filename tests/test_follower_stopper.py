@@ -60,3 +60,12 @@ def test_bounded_and_monotone_in_gap():
         assert out.min() >= 0.0
         assert out.max() <= U
         assert np.all(np.diff(out) >= -1e-12)
+
+
+def test_headway_extension_shifts_every_threshold_by_h_v():
+    """0 is the paper's eq. 2; with ``headway_s`` the curve moves out by ``h v``."""
+    v, h = 30.0, 1.2
+    for gap in (3.0, 4.8, 5.5, 5.9, 7.0):
+        ref = follower_stopper_speed(gap, v, v, 33.0)
+        assert follower_stopper_speed(gap, v, v, 33.0, headway_s=0.0) == ref
+        assert follower_stopper_speed(gap + h * v, v, v, 33.0, headway_s=h) == pytest.approx(ref)
