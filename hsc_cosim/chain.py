@@ -301,7 +301,7 @@ class Chain:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
             self._seat(slot, params, rng, speed_limit_mps)
 
-    def _seat(self, slot: int, p: drv.DriverParams, rng: np.random.Generator, limit: float):
+    def _seat(self, slot: int, p: drv.DriverParams, rng: np.random.Generator, limit: float) -> None:
         s, c = self.slots[slot], self.c
         for name in drv.PARAMETERS:
             s[name] = getattr(p, name)

@@ -146,12 +146,15 @@ def run_highway_session(scn: HighwayScenario, out_dir: Path, bare: bool = False)
                     continue
                 slot = free.pop()
                 slot_of[vid] = slot
-                k = (equipped_total - 1) % scn.participants + 1  # participant k mod N
-                rng = np.random.default_rng(
-                    [scn.population.seed, k, scn.seed, cond_index, equipped_total]
-                )
+                params = rng = None
+                if kind == "driver":  # the k-th equipped car: participant k mod N
+                    k = (equipped_total - 1) % scn.participants + 1
+                    params = participant(scn.population, k)
+                    rng = np.random.default_rng(
+                        [scn.population.seed, k, scn.seed, cond_index, equipped_total]
+                    )
                 fleet.activate(slot, kind, v0, scn.condition == "haptic",
-                               scn.condition != "manual", participant(scn.population, k), rng,
+                               scn.condition != "manual", params, rng,
                                scn.network.speed_limit_mps)  # fmt: skip
         teleports, collisions = bridge.teleports, bridge.sumo_collisions
         inserted, max_running = bridge.inserted, bridge.max_running
