@@ -3,7 +3,7 @@
 Both runs use the same network, demand and seed (the default ``HighwayScenario``,
 6000 veh/h on the main road and 600 veh/h on the ramp, for 1200 s: about 1800 vehicles
 enter); in the bare run SUMO drives the equipped cars, in the co-simulation the
-vectorised automated chain does. FCD output (Parquet) and its conversion to
+automated chain (one slot per equipped car) does. FCD output (Parquet) and its conversion to
 ``trajectories.parquet`` are included in both. Prints real-time factors (target >= 5)
 and the co-simulation / bare ratio (target <= 1.3).
 
