@@ -1,7 +1,7 @@
 """Scale: a 5 km three-lane highway, 5 % equipped, bare SUMO and co-simulation side by side.
 
 Both runs use the same network, demand and seed (the default ``HighwayScenario``,
-6000 veh/h on the main road and 600 veh/h on the ramp, for 1200 s: about 1800 vehicles
+5400 veh/h on the main road and 600 veh/h on the ramp, for 1200 s: about 1650 vehicles
 enter); in the bare run SUMO drives the equipped cars, in the co-simulation the
 automated chain (one slot per equipped car) does. FCD output (Parquet) and its conversion to
 ``trajectories.parquet`` are included in both. Prints real-time factors (target >= 5)
