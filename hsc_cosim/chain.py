@@ -238,21 +238,19 @@ class Chain:
         Controller, vehicle, pedals, driver model, step and sub-step.
     n_slots : int
         Most equipped cars at once.
-    max_delay_s : float, optional
-        Longest reaction delay a participant can have (sizes the delay lines); default
-        from the population's bounds.
+
+    The delay lines are sized for the longest reaction delay the population's bounds
+    allow.
     """
 
-    def __init__(self, scn, n_slots: int, max_delay_s: float | None = None) -> None:
+    def __init__(self, scn, n_slots: int) -> None:
         self.c = params_of(scn)
         self.car = car_of(scn.vehicle)
         self.substeps = scn.substeps
         self.dt_s = self.c.dt_s
-        self.u_mps = scn.controller.u_mps
         self._min_desired_factor = scn.driver.min_desired_speed_factor
         pop = scn.population
-        if max_delay_s is None:
-            max_delay_s = pop.reaction_time_s.hi * math.exp(3.0 * pop.attention_drift.hi)
+        max_delay_s = pop.reaction_time_s.hi * math.exp(3.0 * pop.attention_drift.hi)
         self.width = math.ceil(max_delay_s / self.dt_s) + 2
         self.slots = np.zeros(n_slots, dtype=SLOT)
         self.delay = np.zeros((n_slots, 3, self.width))
@@ -261,7 +259,7 @@ class Chain:
         self.blocks = np.zeros((n_slots, 4, BLOCK))
         self.rngs: list[np.random.Generator | None] = [None] * n_slots
         self.ext = np.zeros((n_slots, 2))
-        self._u = np.full(n_slots, self.u_mps)
+        self._u = np.full(n_slots, scn.controller.u_mps)
         self._no_failure = np.zeros(n_slots, dtype=bool)
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -382,7 +380,6 @@ class SingleCar:
         self._gap = np.zeros(1)
         self._lead = np.zeros(1)
         self._failed = np.zeros(1, dtype=bool)
-        self._haptic = bool(self.s["haptic"])
 
     def __getattr__(self, name: str) -> float:
         if name in SIGNALS:
