@@ -7,17 +7,19 @@ one compiled kernel for every slot), automated or driven by a synthetic particip
 the population (``manual``, ``haptic``; the k-th equipped car is participant k mod
 ``participants``); SUMO keeps their lane changes (LC2013). A jam
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
-stop-and-go waves form without control. SUMO writes the FCD (every car, every step) as
-Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
-stays flat.
+stop-and-go waves form without control. The session runs on the engine of every
+network (:func:`hsc_cosim.runner.step_loop`): SUMO writes the FCD (every car, every
+step) as Parquet itself; ``trajectories.parquet`` is converted from it batch by batch,
+so memory stays flat.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sumolib
@@ -25,12 +27,25 @@ import sumolib
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import HighwayScenario
 from hsc_cosim.driver import participant
-from hsc_cosim.files import RUN_TREE, TableStream, claimed
-from hsc_cosim.sumo_bridge import HighwayBridge
+from hsc_cosim.files import RUN_TREE, claimed
+from hsc_cosim.runner import (
+    Fleet,
+    LoopState,
+    convert_fcd,
+    finish_run,
+    record_bridge,
+    step_loop,
+    versions,
+)
+from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge
 from sumo_net.highway import HighwayNetwork, build_highway
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 EQUIPPED, PLAIN = "equipped", "plain"
 LOOKAHEAD_M = 500.0
+OPEN_ROAD_FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
 
 def write_highway_routes(scn: HighwayScenario, hw: HighwayNetwork, path: Path) -> None:
@@ -95,7 +110,6 @@ def _run_highway(
     scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...]
 ) -> HighwayResult:
     from analysis.highway_metrics import highway_metrics
-    from hsc_cosim.runner import finish_run, versions
 
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()
@@ -112,38 +126,41 @@ def _run_highway(
     }
     fcd = sumo_dir / "fcd.parquet"
     error: BaseException | None = None
-    t = 0.0
+    state = LoopState()
+    road = None
     try:
         n = scn.network
         hw = build_highway(sumo_dir, n.length_m, n.lanes, n.speed_limit_mps, n.ramp_at_m,
                            accel_lane_m=n.accel_lane_m)  # fmt: skip
         info["road_length_m"] = hw.length_m
         write_highway_routes(scn, hw, sumo_dir / "highway.rou.xml")
-        net = sumolib.net.readNet(str(hw.net_file))
-        bridge = HighwayBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
-                               scn.seed, sumo_dir / "sumo.log", fcd, out / "tripinfo.xml",
-                               dead_end_lanes=dead_end_lanes(net))  # fmt: skip
+        mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
+        bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
+                            scn.seed, sumo_dir / "sumo.log", fcd, OPEN_ROAD_FCD,
+                            out / "tripinfo.xml", EQUIPPED, mode)  # fmt: skip
         try:
-            t = _highway_loop(scn, hw, net, bridge, bare, info)
+            road = OpenRoad(scn, hw, bridge, info, bare)
+            fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
+            road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
+            step_loop(bridge, road, fleet, scn.n_steps, state)
         finally:
-            info |= {"teleports": bridge.teleports, "vehicles_inserted": bridge.inserted,
-                     "max_vehicles_in_network": bridge.max_running,
-                     "sumo_collisions": [{"t_s": t, "collider": a, "victim": b}
-                                         for t, a, b in bridge.sumo_collisions]}  # fmt: skip
-            bridge.close()
+            record_bridge(info, bridge)
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
     files = []
-    if fcd.exists():
+    if road is not None and fcd.exists():
         try:
-            info["trajectory_rows"] = convert_fcd(fcd, out / "trajectories")
-            files.append("trajectories.parquet")
+            table = road.trajectories(scn.step_length_s)
+            files.append(convert_fcd(fcd, out / "trajectories", "parquet", table, 500_000).name)
+            info["trajectory_rows"] = road.rows
         except Exception as err:  # SUMO's file is incomplete after a crash
             error = error or err
+    fcd.unlink(missing_ok=True)  # converted (or unusable)
     if (out / "tripinfo.xml").exists():
         files.append("tripinfo.xml")
     wall = time.perf_counter() - wall0
-    info |= {"end_time_s": t, "wall_time_s": wall,
+    t = state.end_time_s or 0.0
+    info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
              "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
     metrics = finish_run(out, info, files, "duration", error, highway_metrics)
     return HighwayResult(out, info, metrics)
@@ -160,106 +177,96 @@ def dead_end_lanes(net: sumolib.net.Net) -> dict[str, float]:
     }
 
 
-def _highway_loop(
-    scn: HighwayScenario, hw: HighwayNetwork, net: sumolib.net.Net, bridge: HighwayBridge,
-    bare: bool, info: dict,
-) -> float:  # fmt: skip
-    """The step loop of an open road (``net``: its network read once); returns the time."""
-    offsets, s = {}, 0.0
-    for e in hw.main_route:
-        offsets[e] = s
-        s += net.getEdge(e).getLength()
-    fleet = Chain(scn, scn.max_equipped)
-    kind = "automated" if scn.condition == "automated" else "driver"
-    cond_index = ("manual", "haptic", "automated").index(scn.condition)
-    slot_of: dict[str, int] = {}
-    free = list(range(scn.max_equipped - 1, -1, -1))
-    gap = np.full(scn.max_equipped, LOOKAHEAD_M)
-    lead = np.zeros(scn.max_equipped)
-    speed = np.zeros(scn.max_equipped)
-    limit = np.zeros(scn.max_equipped)
-    # the chain's inputs by slot; empty slots keep stale values, the chain ignores them
-    slot_gap = np.full(scn.max_equipped, LOOKAHEAD_M)
-    slot_lead = np.zeros(scn.max_equipped)
-    slot_limit = np.full(scn.max_equipped, scn.controller.u_mps)
-    info |= {"equipped_inserted": 0, "equipped_over_slots": 0, "jam_trigger_vehicle": None}
-    jt = scn.jam_trigger
-    t = 0.0
-    for _ in range(scn.n_steps):
-        t = bridge.time_s()
+class OpenRoad:
+    """An open road: its equipped cars' sensor (``getLeader``), its entries and exits.
+
+    Each equipped car's ``U`` is the speed limit of its lane, and the end of an
+    acceleration lane is a standing obstacle. The k-th equipped car to enter is
+    participant k mod ``participants`` (``manual``, ``haptic``) or the automation.
+    The jam trigger slows one car down once (:meth:`sense`).
+    """
+
+    def __init__(self, scn: HighwayScenario, hw: HighwayNetwork, bridge: SumoBridge,
+                 info: dict, bare: bool = False) -> None:  # fmt: skip
+        net = sumolib.net.readNet(str(hw.net_file))
+        self.dead_ends = dead_end_lanes(net)
+        self.offsets: dict[str, float] = {}
+        s = 0.0
+        for e in hw.main_route:
+            self.offsets[e] = s
+            s += net.getEdge(e).getLength()
+        self.scn, self.hw, self.bridge, self.info, self.bare = scn, hw, bridge, info, bare
+        self.kind = "automated" if scn.condition == "automated" else "driver"
+        self.cond_index = ("manual", "haptic", "automated").index(scn.condition)
+        self.leader: dict[str, str] = {}
+        self.equipped: set[str] = set()
+        self.rows = 0
+        info |= {"equipped_inserted": 0, "equipped_over_slots": 0, "jam_trigger_vehicle": None}
+
+    def sense(self, k: int, t: float, fleet: Fleet) -> tuple[Sequence[str], np.ndarray]:
+        """Trigger the jam when due; fill the equipped cars' readings (``fleet``)."""
+        jt, info = self.scn.jam_trigger, self.info
         if jt.enabled and info["jam_trigger_vehicle"] is None and t >= jt.time_s:
-            slowed = bridge.slow_down_nearest(hw.main_route, jt.position_m, jt.speed_mps,
-                                              jt.duration_s, offsets)  # fmt: skip
+            slowed = self.bridge.slow_down_nearest(
+                self.hw.main_route, jt.position_m, jt.speed_mps, jt.duration_s, self.offsets
+            )
             info["jam_trigger_vehicle"] = slowed or ""
-        if slot_of and not bare:
-            slots = np.fromiter(slot_of.values(), dtype=int, count=len(slot_of))
-            names = list(slot_of)
-            k = len(names)
-            bridge.read_equipped(names, LOOKAHEAD_M, speed[:k], gap[:k], lead[:k], limit[:k])
-            slot_gap[slots], slot_lead[slots], slot_limit[slots] = gap[:k], lead[:k], limit[:k]
-            # where SUMO could not realise the command (a lane end, yielding at the
-            # merge), the car's speed is SUMO's: the chain continues from it
-            fleet.speed_mps[slots] = speed[:k]
-            fleet.step(t, slot_gap, slot_lead, None, slot_limit)
-            commanded = fleet.speed_mps[slots]
-            if not np.isfinite(commanded).all():
-                raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
-            bridge.set_speeds(names, commanded)
-        departed, depart_speeds, arrived = bridge.step()
-        t = bridge.time_s()
+        n = len(fleet.ids)
+        if n:
+            self.bridge.leaders(fleet.ids, LOOKAHEAD_M, fleet.speed_mps[:n], fleet.gap_m[:n],
+                                fleet.leader_speed_mps[:n], fleet.limit_mps[:n],
+                                self.dead_ends)  # fmt: skip
+        return fleet.ids, fleet.gap_m[:n]
+
+    def leader_id(self, vid: str) -> str:
+        return self.bridge.leader_id(vid, LOOKAHEAD_M)
+
+    def traffic(self, fleet: Fleet, departed, depart_speeds, arrived) -> None:
+        """Free the slots of cars that left; seat the equipped cars that entered."""
         for vid in arrived:
-            slot = slot_of.pop(vid, None)
-            if slot is not None:
-                fleet.deactivate(slot)
-                free.append(slot)
+            fleet.remove(vid)
+        scn, info = self.scn, self.info
         for vid, v0 in zip(departed, depart_speeds, strict=True):
             info["equipped_inserted"] += 1
-            if not free:
+            self.equipped.add(vid)
+            if self.bare:
+                continue
+            slot = fleet.add(vid)
+            if slot is None:
                 info["equipped_over_slots"] += 1  # more equipped cars than slots: SUMO drives
                 continue
-            slot = free.pop()
-            slot_of[vid] = slot
             params = rng = None
-            if kind == "driver":  # the k-th equipped car: participant k mod N
+            if self.kind == "driver":  # the k-th equipped car: participant k mod N
                 n_eq = info["equipped_inserted"]
                 k = (n_eq - 1) % scn.participants + 1
                 params = participant(scn.population, k)
-                rng = np.random.default_rng([scn.population.seed, k, scn.seed, cond_index, n_eq])
-            fleet.activate(slot, kind, v0, scn.condition == "haptic",
-                           scn.condition != "manual", params, rng,
-                           scn.network.speed_limit_mps)  # fmt: skip
-    return t
+                rng = np.random.default_rng([scn.population.seed, k, scn.seed,
+                                             self.cond_index, n_eq])  # fmt: skip
+            fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
+                                 scn.condition != "manual", params, rng,
+                                 scn.network.speed_limit_mps)  # fmt: skip
 
+    def trajectories(self, step_s: float) -> Callable[[dict[str, np.ndarray]], pd.DataFrame]:
+        """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,
+        y_m, speed_mps, accel_mps2, lane, pos_m``; ``t_s`` is SUMO's time when the
+        state is read (FCD's label plus one step, as on the ring)."""
+        import pandas as pd
 
-def convert_fcd(fcd_file: Path, stem: Path, batch_rows: int = 500_000) -> int:
-    """SUMO's FCD Parquet -> ``trajectories.parquet`` in batches; return the row count.
-
-    Columns: ``t_s, veh_id, is_ego`` (equipped), ``x_m, y_m, speed_mps, lane, pos_m``.
-    """
-    import pandas as pd
-    import pyarrow.parquet as pq
-
-    stream = TableStream(stem, "parquet")
-    rows = 0
-    try:
-        for batch in pq.ParquetFile(fcd_file).iter_batches(batch_size=batch_rows):
-            b = batch.to_pandas()
-            chunk = pd.DataFrame(
+        def table(b: dict[str, np.ndarray]) -> pd.DataFrame:
+            ids = b["vehicle_id"].astype(str)
+            self.rows += ids.size
+            return pd.DataFrame(
                 {
-                    "t_s": b["timestep_time"].astype(float),
-                    "veh_id": b["vehicle_id"].astype(str),
-                    "is_ego": b["vehicle_type"].astype(str) == EQUIPPED,
-                    "x_m": b["vehicle_x"].astype(float),
-                    "y_m": b["vehicle_y"].astype(float),
-                    "speed_mps": b["vehicle_speed"].astype(float),
+                    "t_s": b["timestep_time"] + step_s,
+                    "veh_id": ids,
+                    "is_ego": np.isin(ids, list(self.equipped)),
+                    "x_m": b["vehicle_x"].astype(np.float32),
+                    "y_m": b["vehicle_y"].astype(np.float32),
+                    "speed_mps": b["vehicle_speed"],
+                    "accel_mps2": b["vehicle_acceleration"],
                     "lane": b["vehicle_lane"].astype(str),
-                    "pos_m": b["vehicle_pos"].astype(float),
+                    "pos_m": b["vehicle_pos"],
                 }
             )
-            stream.write(chunk)
-            rows += len(chunk)
-        stream.close()
-    except BaseException:
-        stream.abort()
-        raise
-    return rows
+
+        return table

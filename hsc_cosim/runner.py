@@ -1,4 +1,11 @@
-"""One ring session: build the ring and traffic, run the step loop, write the run directory.
+"""The session engine: one step loop for every network, and the ring session on it.
+
+:func:`step_loop` runs every session (the ring's ego, an open road's equipped cars, a
+live pedal, a pedal trace): a road's sensor reads what the equipped cars' chains need,
+the chain (:mod:`hsc_cosim.chain`) advances them, their speeds are set, SUMO steps.
+SUMO writes every car's trajectory itself (FCD output), converted after the session
+batch by batch (:func:`convert_fcd`). :func:`run_session` is the ring;
+:mod:`hsc_cosim.highway` the open road.
 
 Whatever ends a session (its duration, the driver's takeover, a collision, Ctrl-C, an
 error in SUMO or in our code), what was recorded is written and ``run.json`` says how
@@ -16,6 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,9 +43,16 @@ from hsc_cosim.files import (
     write_table,
 )
 from hsc_cosim.pedal_sources import PedalInput
-from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
-from hsc_cosim.trajectory import Recorder, leader_of
-from sumo_net.ring import build_ring
+from hsc_cosim.sumo_bridge import SPEED_MODE_EXACT, SumoBridge, SumoError, sumo_version
+from hsc_cosim.trajectory import EGO_COLUMNS, leader_of, ring_gaps
+from sumo_net.ring import RingNetwork, build_ring
+
+if TYPE_CHECKING:  # pandas is imported after the loop (start-up stays short)
+    import pandas as pd
+
+EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.demand)
+RING_FCD = ("x", "y", "speed", "acceleration")
+"""What SUMO records of every car on the ring; the rest is the sensor's (distance)."""
 
 
 @dataclass
@@ -137,15 +152,6 @@ class SessionError(RuntimeError):
         self.out_dir = out_dir
 
 
-@dataclass
-class LoopState:
-    """What the step loop has recorded so far (kept if the loop raises)."""
-
-    rec: Recorder
-    ended_by: str = "duration"
-    contacts: list[dict] = field(default_factory=list)
-
-
 def session_rows(scn: Scenario, failure_s: float | None) -> int:
     """Rows a session can record: its steps, or up to ``max_after_s`` after the failure."""
     n_rows = scn.n_steps
@@ -242,9 +248,10 @@ def _run(
         "ego_id": EGO_ID,
         "versions": versions(),
     }
-    state: LoopState | None = None
-    stream = TableStream(out / "trajectories", fmt)
-    chain = None
+    state = LoopState()
+    road: RingRoad | None = None
+    car = None
+    fcd = sumo_dir / "fcd.parquet"
     error: BaseException | None = None
     try:
         net = scn.network
@@ -254,55 +261,196 @@ def _run(
         rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
         placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
         info["vehicles"] = list(placement.veh_ids)
+        fleet = None
         if not sumo_ego:
-            chain = make_ego(scn, condition, pedal_input, hooks.on_substep)
-        bridge = SumoBridge(ring, sumo_dir / "ring.rou.xml", placement.veh_ids,
-                            scn.step_length_s, info["sumo_seed"], sumo_dir / "sumo.log",
-                            sumo_controlled_ego=sumo_ego, ego_id=EGO_ID,
-                            gui=hooks.gui)  # fmt: skip
-        lengths = bridge.lengths_m
-        rows = session_rows(scn, failure_s)
-        state = LoopState(Recorder(rows, len(placement.veh_ids), scn.output.chunk_steps or None))
-
-        def flush(r: Recorder) -> None:
-            stream.write(r.trajectories(placement.veh_ids, 0, lengths, ring.length_m))
-
+            car = make_ego(scn, condition, pedal_input, hooks.on_substep)
+            fleet = Fleet(car.chain, car)
+        bridge = SumoBridge(ring.net_file, sumo_dir / "ring.rou.xml", scn.step_length_s,
+                            info["sumo_seed"], sumo_dir / "sumo.log", fcd, RING_FCD,
+                            equipped_type="" if sumo_ego else EGO_TYPE,
+                            speed_mode=SPEED_MODE_EXACT, gui=hooks.gui)  # fmt: skip
         try:
-            step_loop(scn, bridge, chain, ring.length_m, state, failure_s, hooks.stop, flush,
-                      getattr(pedal_input, "end_s", None))  # fmt: skip
+            road = RingRoad(scn, ring, placement.veh_ids, bridge, fleet,
+                            session_rows(scn, failure_s))  # fmt: skip
+            plan = None
+            if failure_s is not None:
+                fc = scn.failure
+                plan = FailurePlan(failure_s, fc.observe_s, fc.end_after_reaction_s,
+                                   fc.max_after_s, scn.metrics.brake_threshold_frac)  # fmt: skip
+            step_loop(bridge, road, fleet, road.n_rows, state, plan, hooks.stop,
+                      getattr(pedal_input, "end_s", None),
+                      scn.collision_action == "stop")  # fmt: skip
         finally:
-            info["teleports"] = bridge.teleports
-            info["sumo_collisions"] = [
-                {"t_s": t, "collider": a, "victim": b} for t, a, b in bridge.sumo_collisions
-            ]
-            bridge.close()
+            record_bridge(info, bridge)
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
     files = []
-    rec = state.rec if state is not None else None
-    if rec is not None and rec.rows:
+    if road is not None and state.rows:
         try:
-            flush(rec)
-            files.append(stream.close().name)
-            files.append(write_table(rec.ego_table(), out / "ego", fmt).name)
+            chunk_rows = (scn.output.chunk_steps or state.rows) * road.n_veh
+            table = road.trajectories(state.rows)
+            files.append(convert_fcd(fcd, out / "trajectories", fmt, table, chunk_rows).name)
+            files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
         except Exception as err:  # e.g. a full disk: the files are incomplete
-            stream.abort()
             files.clear()
             error = error or err
-    stream.abort()
+    fcd.unlink(missing_ok=True)  # converted (or unusable): its space is run.json's
     info |= {
-        "steps": rec.rows if rec is not None else 0,
-        "end_time_s": float(rec.ego["t_s"][rec.rows - 1]) if rec is not None and rec.rows else None,
-        "ego_contacts": state.contacts if state is not None else [],
+        "steps": state.rows,
+        "end_time_s": state.end_time_s,
+        "ego_contacts": state.contacts,
         "wall_time_s": time.perf_counter() - wall0,
     }
-    if hooks.info is not None and chain is not None:
-        info["live"] = hooks.info(chain)
-    ended_by = state.ended_by if state is not None else "error"
+    if hooks.info is not None and car is not None:
+        info["live"] = hooks.info(car)
+    ended_by = state.ended_by if road is not None else "error"
     from analysis.metrics import compute_metrics  # after the loop: pandas is not on its path
 
     metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
     return RunResult(out, info, metrics)
+
+
+def record_bridge(info: dict, bridge: SumoBridge) -> None:
+    """Close SUMO (its output files complete) and note its teleports and collisions."""
+    bridge.close()
+    info |= {
+        "teleports": bridge.teleports,
+        "vehicles_inserted": bridge.inserted,
+        "max_vehicles_in_network": bridge.max_running,
+        "sumo_collisions": [
+            {"t_s": t, "collider": a, "victim": b} for t, a, b in bridge.sumo_collisions
+        ],
+    }
+
+
+class RingRoad:
+    """The single-lane ring: the sensor of its ego and its own trajectory columns.
+
+    Every step the distance every car has driven is read (one getter per car) and kept
+    (float64: it grows to kilometres and is checked to the bit against the applied
+    speeds); the ring coordinate of a car is its initial one plus that distance,
+    modulo the loop, and the ego's leader is the car whose front bumper is the
+    nearest ahead (:func:`leader_of`): geometry, exact even when the ego drives into
+    its leader. The rest of every car's trajectory (x, y, speed, acceleration) is
+    SUMO's own FCD output, joined after the session (:meth:`trajectories`).
+    """
+
+    def __init__(
+        self,
+        scn: Scenario,
+        ring: RingNetwork,
+        veh_ids: Sequence[str],
+        bridge: SumoBridge,
+        fleet: Fleet | None,
+        n_rows: int,
+    ) -> None:
+        self.ids = tuple(veh_ids)
+        self.n_veh = len(self.ids)
+        self.n_rows = n_rows
+        self.loop_m = ring.length_m
+        self.bridge = bridge
+        self.dt_s = scn.step_length_s
+        self.u_mps = scn.controller.u_mps
+        bridge.step()  # inserts every car (all depart at t = 0)
+        missing = [v for v in self.ids if v not in bridge.running()]
+        if missing:
+            raise SumoError(f"SUMO could not insert {len(missing)} cars, e.g. {missing[0]}")
+        roads, pos, self.lengths_m = bridge.road_positions(self.ids)
+        self.ring0_m = np.array([ring.road_offsets_m[r] for r in roads]) + pos
+        self.dist_m = np.full((n_rows, self.n_veh), np.nan)
+        bridge.distances(self.ids, self.dist_m[0])
+        self.dist0_m = self.dist_m[0].copy()
+        self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
+        self.ego["failure"][:] = 0.0
+        if fleet is not None:
+            fleet.add(EGO_ID, 0)
+
+    def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
+        """Read row ``k``; fill the ego's gap, leader speed and ``U``; return the watched
+        cars (the ego) and their gaps."""
+        d = self.dist_m[k]
+        self.bridge.distances(self.ids, d)
+        ring = (self.ring0_m + d - self.dist0_m) % self.loop_m
+        gap, j = leader_of(ring, self.lengths_m, self.loop_m, 0)
+        lead = self.bridge.speed_mps(self.ids[j])
+        e = self.ego
+        e["t_s"][k], e["gap_m"][k], e["leader_speed_mps"][k] = t, gap, lead
+        e["speed_mps"][k] = self.bridge.speed_mps(EGO_ID)
+        e["accel_mps2"][k] = self.bridge.accel_mps2(EGO_ID)
+        self.leader = self.ids[j]
+        if fleet is not None:
+            fleet.gap_m[0], fleet.leader_speed_mps[0], fleet.limit_mps[0] = gap, lead, self.u_mps
+        return (EGO_ID,), np.array([gap])
+
+    def leader_id(self, vid: str) -> str:
+        return self.leader
+
+    def record(self, k: int, fleet: Fleet, speeds: np.ndarray, failed: bool) -> None:
+        """The ego table's row ``k``: the chain's signals and the applied speed."""
+        s, e = fleet.chain.slots[0], self.ego
+        for name in CHAIN_COLUMNS:
+            e[name][k] = s[name]
+        e["applied_speed_mps"][k] = speeds[0]
+        e["failure"][k] = float(failed)
+
+    def traffic(self, fleet, departed, depart_speeds, arrived) -> None:
+        """Nobody enters or leaves the ring."""
+
+    def ego_table(self, rows: int) -> pd.DataFrame:
+        import pandas as pd
+
+        df = pd.DataFrame({c: v[:rows] for c, v in self.ego.items()})
+        df["failure"] = df["failure"].astype(bool)
+        return df
+
+    def trajectories(self, rows: int) -> Callable[[dict[str, np.ndarray]], pd.DataFrame]:
+        """Build the trajectory rows of whole steps from a batch of SUMO's FCD columns.
+
+        Columns: ``t_s, veh_id, is_ego, s_m`` (distance driven since the start),
+        ``ring_m, x_m, y_m, speed_mps, accel_mps2, gap_m, leader_id``; rows by step,
+        the cars in placement order. Positions, speeds and gaps are float32 (about 7
+        significant digits: 30 micrometres at the ring's 264 m); time and ``s_m``
+        float64.
+        """
+        import pandas as pd
+
+        ids = np.asarray(self.ids, dtype=object)
+        code = {v: i for i, v in enumerate(self.ids)}
+        n, f32 = self.n_veh, np.float32
+
+        def table(b: dict[str, np.ndarray]) -> pd.DataFrame:
+            step = np.rint(b["timestep_time"] / self.dt_s).astype(np.int64)
+            keep = step < rows
+            step, vi = step[keep], np.array([code[v] for v in b["vehicle_id"][keep]])
+            k0 = int(step.min())
+            m = int(step.max()) - k0 + 1
+            if step.size != m * n:
+                raise ValueError(f"SUMO's FCD lacks cars in steps {k0}..{k0 + m - 1}")
+            grid = {}
+            for col in ("vehicle_x", "vehicle_y", "vehicle_speed", "vehicle_acceleration"):
+                g = np.empty((m, n), dtype=f32)
+                g[step - k0, vi] = b[col][keep]
+                grid[col] = g
+            dist = self.dist_m[k0 : k0 + m]
+            ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
+            gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
+            return pd.DataFrame(
+                {
+                    "t_s": np.repeat(self.ego["t_s"][k0 : k0 + m], n),
+                    "veh_id": pd.Categorical(np.tile(ids, m), categories=list(self.ids)),
+                    "is_ego": np.tile(np.arange(n) == 0, m),
+                    "s_m": (dist - self.dist0_m).ravel(),
+                    "ring_m": ring.ravel().astype(f32),
+                    "x_m": grid["vehicle_x"].ravel(),
+                    "y_m": grid["vehicle_y"].ravel(),
+                    "speed_mps": grid["vehicle_speed"].ravel(),
+                    "accel_mps2": grid["vehicle_acceleration"].ravel(),
+                    "gap_m": gap.ravel().astype(f32),
+                    "leader_id": pd.Categorical(ids[leader.ravel()], categories=list(self.ids)),
+                }
+            )
+
+        return table
 
 
 def versions() -> dict[str, str]:
@@ -342,10 +490,14 @@ def finish_run(
             metrics = {"warnings": [f"metrics not computed: {type(err).__name__}: {err}"]}
         if "collisions" in metrics:
             info["collisions"] = metrics["collisions"]
-        write_json(metrics, out / "metrics.json")
-        files.append("metrics.json")
-    info["files"] = manifest(out, files)
-    write_json(info, out / "run.json")
+    try:
+        if files:
+            write_json(metrics, out / "metrics.json")
+            files.append("metrics.json")
+        info["files"] = manifest(out, files)
+        write_json(info, out / "run.json")
+    except OSError as err:  # a full disk: say so, naming the run
+        raise_session_error(err, out, False)
     raise_session_error(error, out, bool(files))
     return metrics
 
@@ -366,86 +518,199 @@ def raise_session_error(error: BaseException | None, out: Path, recorded: bool) 
     raise SessionError(f"{type(error).__name__}: {error}{where}", out) from error
 
 
-def step_loop(
-    scn: Scenario,
-    bridge: SumoBridge,
-    chain: SingleCar | None,
-    loop_m: float,
-    state: LoopState,
-    failure_s: float | None = None,
-    stop: threading.Event | None = None,
-    flush: Callable[[Recorder], None] | None = None,
-    input_end_s: float | None = None,
-) -> None:
-    """The step loop, recording into ``state``; ``chain`` None lets SUMO drive the ego.
+class Fleet:
+    """The equipped cars of a session: which SUMO car drives in which chain slot.
 
-    Row ``k`` holds the state after ``k`` steps and the ego's command for the next step.
-    With a ``failure_s``, the controller's sensor fails from then on and the session
-    ends ``end_after_reaction_s`` after the driver's first brake press, but not before
-    ``observe_s`` after the failure, and at the latest ``max_after_s`` after it.
-    A set ``stop`` event ends the loop after the current step (``interrupted``); a
-    pedal input that ends at ``input_end_s`` ends it there (``trace_end``, only after
-    the nominal duration). Every full chunk of the cars' rows is handed to ``flush``
-    (which writes it) and the recorder starts the next; the last, partial chunk is the
-    caller's. A non-finite speed from the chain raises ``FloatingPointError``.
+    The first ``len(ids)`` entries of ``gap_m``, ``leader_speed_mps``, ``limit_mps``
+    and ``speed_mps`` are the sensor's readings of the cars in ``ids`` order; a
+    road fills them each step (:meth:`RingRoad.sense`). ``car`` (the ring's ego) runs
+    its one slot sub-step by sub-step with a pedal input and live callbacks.
+    ``sync_speed``: the chain continues from SUMO's speed of each car (open roads,
+    where SUMO may not realise a command: a lane end, yielding at a merge).
     """
-    fc = scn.failure
-    rec = state.rec
-    n_rows = rec.ego["t_s"].size
+
+    def __init__(self, chain: Chain, car: SingleCar | None = None, sync_speed: bool = False):
+        n = chain.slots.shape[0]
+        self.chain, self.car, self.sync_speed = chain, car, sync_speed
+        self.ids: list[str] = []
+        self.slot_of: dict[str, int] = {}
+        self.free = list(range(n - 1, -1, -1))
+        self.gap_m, self.leader_speed_mps = np.zeros(n), np.zeros(n)
+        self.limit_mps, self.speed_mps = np.zeros(n), np.zeros(n)
+        # the chain's inputs by slot; empty slots keep stale values, the chain ignores them
+        self._gap, self._lead = np.zeros(n), np.zeros(n)
+        self._limit = np.full(n, np.nan)
+        self._failed = np.zeros(n, dtype=bool)
+        self._slots = np.zeros(0, dtype=np.int64)
+
+    def add(self, vid: str, slot: int | None = None) -> int | None:
+        """Seat ``vid`` in ``slot`` (default: a free one); None when every slot is taken."""
+        if slot is None:
+            if not self.free:
+                return None
+            slot = self.free.pop()
+        elif slot in self.free:
+            self.free.remove(slot)
+        self.slot_of[vid] = slot
+        self._index()
+        return slot
+
+    def remove(self, vid: str) -> None:
+        slot = self.slot_of.pop(vid, None)
+        if slot is not None:
+            self.chain.deactivate(slot)
+            self.free.append(slot)
+            self._index()
+
+    def _index(self) -> None:
+        self.ids = list(self.slot_of)
+        self._slots = np.fromiter(self.slot_of.values(), dtype=np.int64, count=len(self.ids))
+
+    def command(self, t_s: float, failed: bool) -> np.ndarray:
+        """Advance every equipped car one SUMO step; return their speeds (``ids`` order)."""
+        k = len(self.ids)
+        if self.car is not None:
+            self.speed_mps[0] = self.car.step(t_s, float(self.gap_m[0]),
+                                              float(self.leader_speed_mps[0]), failed)  # fmt: skip
+            return self.speed_mps[:1]
+        slots = self._slots
+        self._gap[slots], self._lead[slots] = self.gap_m[:k], self.leader_speed_mps[:k]
+        self._limit[slots] = self.limit_mps[:k]
+        self._failed[:] = failed
+        if self.sync_speed:
+            self.chain.speed_mps[slots] = self.speed_mps[:k]
+        self.chain.step(t_s, self._gap, self._lead, self._failed, self._limit)
+        return self.chain.speed_mps[slots]
+
+
+@dataclass
+class LoopState:
+    """What the step loop has recorded so far (kept if the loop raises)."""
+
+    ended_by: str = "duration"
+    rows: int = 0
+    end_time_s: float | None = None
+    contacts: list[dict] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class FailurePlan:
+    """The silent failure of the ego's sensor and when the session then ends.
+
+    From ``time_s`` the controller's sensor fails; the session ends
+    ``end_after_reaction_s`` after the driver's first brake press (``driver_brake``
+    above ``brake_on``), but not before ``observe_s`` after the failure, and at the
+    latest ``max_after_s`` after it.
+    """
+
+    time_s: float
+    observe_s: float
+    end_after_reaction_s: float
+    max_after_s: float
+    brake_on: float
+
+
+def step_loop(
+    bridge: SumoBridge,
+    road,
+    fleet: Fleet | None,
+    n_rows: int,
+    state: LoopState,
+    failure: FailurePlan | None = None,
+    stop: threading.Event | None = None,
+    input_end_s: float | None = None,
+    stop_on_contact: bool = False,
+) -> None:
+    """The one step loop of every session (ring, open road, live, trace replay).
+
+    Per step: the road's sensor reads what the equipped cars' chains need
+    (``road.sense``), contacts of the watched cars (gap at most zero) are noted, the
+    chain advances every equipped car and their speeds are set; then SUMO steps and
+    the road seats cars that entered and frees those that left (``road.traffic``).
+    Row ``k`` holds the state after ``k`` steps and the command for the next step.
+    The session's ego is the fleet's first car: the failure (``failure``) acts on it.
+    A set ``stop`` event ends the loop after the current step (``interrupted``); a
+    pedal input that ends at ``input_end_s`` ends it there (``trace_end``); with
+    ``stop_on_contact`` the first contact ends it (``collision``). A non-finite
+    speed from the chain raises ``FloatingPointError``.
+    """
     reaction_s = None
-    end_s = failure_s + fc.max_after_s if failure_s is not None else math.inf
-    brake_on = scn.metrics.brake_threshold_frac
-    ego = rec.ego
-    lengths = bridge.lengths_m
-    ego_idx = 0  # the placement lists the ego first
-    in_contact = False
+    end_s = failure.time_s + failure.max_after_s if failure is not None else math.inf
+    in_contact: set[str] = set()
+    record = getattr(road, "record", None)
     for k in range(n_rows):
         if stop is not None and stop.is_set():
             state.ended_by = "interrupted"
             return
-        if k - rec.start == rec.capacity:
-            flush(rec)
-            rec.next_chunk()
-        i = k - rec.start
         t = bridge.time_s()
         if input_end_s is not None and t > input_end_s + 1e-9:
             state.ended_by = "trace_end"
             return
-        rec.t_s[i] = t
-        bridge.read(rec.dist_m[i], rec.x_m[i], rec.y_m[i], rec.speed_mps[i], rec.accel_mps2[i])
-        ring = bridge.ring_position_m(rec.dist_m[i])
-        rec.ring_m[i] = ring
-        gap, j = leader_of(ring, lengths, loop_m, ego_idx)
-        v_lead = float(rec.speed_mps[i, j])
-        ego["t_s"][k] = t
-        ego["gap_m"][k] = gap
-        ego["leader_speed_mps"][k] = v_lead
-        ego["speed_mps"][k] = rec.speed_mps[i, ego_idx]
-        ego["accel_mps2"][k] = rec.accel_mps2[i, ego_idx]
-        rec.rows = k + 1
-        if gap <= 0.0 and not in_contact:
-            state.contacts.append({"t_s": t, "leader": bridge.veh_ids[j], "gap_m": gap})
-            if scn.collision_action == "stop":
+        watched, gaps = road.sense(k, t, fleet)
+        state.rows, state.end_time_s = k + 1, t
+        if (gaps <= 0.0).any() or in_contact:
+            touching = {v for v, g in zip(watched, gaps, strict=True) if g <= 0.0}
+            for vid in sorted(touching - in_contact):
+                gap = float(gaps[list(watched).index(vid)])
+                state.contacts.append({"t_s": t, "vehicle": vid,
+                                       "leader": road.leader_id(vid), "gap_m": gap})  # fmt: skip
+            if touching - in_contact and stop_on_contact:
                 state.ended_by = "collision"
                 return
-        in_contact = gap <= 0.0
-        if chain is not None:
-            failed = failure_s is not None and t >= failure_s - 1e-9
-            v = chain.step(t, gap, v_lead, failed)
-            s = chain.s
-            for name in CHAIN_COLUMNS:
-                ego[name][k] = s[name]
-            ego["applied_speed_mps"][k] = v
-            if not math.isfinite(v):
-                raise FloatingPointError(f"t = {t:.1f} s: the ego's chain gave speed {v}")
+            in_contact = touching
+        if fleet is not None and fleet.ids:
+            failed = failure is not None and t >= failure.time_s - 1e-9
+            speeds = fleet.command(t, failed)
+            if record is not None:
+                record(k, fleet, speeds, failed)
+            if not np.isfinite(speeds).all():
+                raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
             if failed:
-                ego["failure"][k] = 1.0
-                if reaction_s is None and s["driver_brake"] > brake_on:
+                brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])
+                if reaction_s is None and brake > failure.brake_on:
                     reaction_s = t
-                    end_s = max(failure_s + fc.observe_s, t + fc.end_after_reaction_s)
+                    end_s = max(failure.time_s + failure.observe_s,
+                                t + failure.end_after_reaction_s)  # fmt: skip
                 if t >= end_s - 1e-9:
                     state.ended_by = "takeover" if reaction_s is not None else "no_takeover"
                     return
-            bridge.set_ego_speed(v)
+            bridge.set_speeds(fleet.ids, speeds)
         if k + 1 < n_rows:
-            bridge.step()
+            road.traffic(fleet, *bridge.step())
+
+
+def convert_fcd(
+    fcd_file: Path,
+    stem: Path,
+    fmt: str,
+    table: Callable[[dict[str, np.ndarray]], pd.DataFrame],
+    chunk_rows: int,
+) -> Path:
+    """SUMO's FCD Parquet -> ``stem.fmt``, ``chunk_rows`` FCD rows at a time.
+
+    ``table`` turns a chunk of FCD columns (numpy arrays named as SUMO names them,
+    ``timestep_time, vehicle_id, vehicle_x`` ...) into trajectory rows; each chunk is
+    one Parquet row group (or CSV append), so memory stays flat however long the run.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    stream = TableStream(stem, fmt)
+    try:
+        buf: list[pa.RecordBatch] = []
+        held = 0
+        batches = pq.ParquetFile(fcd_file).iter_batches(batch_size=chunk_rows)
+        for batch in (*batches, None):
+            if batch is not None:
+                buf.append(batch)
+                held += batch.num_rows
+            while held >= chunk_rows or (batch is None and held):
+                whole = pa.Table.from_batches(buf)
+                n = min(chunk_rows, held)
+                part = whole.slice(0, n)
+                buf, held = whole.slice(n).to_batches(), held - n
+                cols = {c: part.column(c).to_numpy() for c in part.column_names}
+                stream.write(table(cols))
+        return stream.close()
+    finally:
+        stream.abort()
