@@ -5,7 +5,9 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
 
 - ``speed_std_mps``: standard deviation of every car's speed sample on the road;
 - ``mean_speed_mps``;
-- ``flow_veh_per_h``: cars passing ``detector_x_m`` on the main road, per hour;
+- ``flow_veh_per_h``: cars passing ``detector_x_m`` on the main road, per hour (on the
+  closed ``ring`` layout, where nobody enters or leaves: density times mean speed,
+  ``q = N v / L`` over all lanes);
 - ``stop_and_go_share``: share of car-time slower than ``slow_mps`` (stop-and-go);
 - ``travel_time_s``: mean trip duration of the cars that finished after the warm-up;
 - ``fuel_ml_per_km``: fuel of those trips (SUMO's emission model, HBEFA by default)
@@ -49,7 +51,8 @@ def highway_metrics(
     cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
     for batch in pf.iter_batches(columns=cols, batch_size=500_000):
         b = batch.to_pandas()
-        seen.update(zip(b["veh_id"], b["is_ego"], strict=True))
+        firsts = b.drop_duplicates("veh_id")
+        seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
         past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
         for vid, t in past.groupby("veh_id")["t_s"].min().items():
             first_past.setdefault(vid, t)
@@ -72,6 +75,9 @@ def highway_metrics(
     std = float(np.sqrt(max(s2 / n - mean * mean, 0.0)))
     passed = sum(1 for t in first_past.values() if t >= warmup_s)
     hours = max(end - warmup_s, 1e-9) / 3600.0
+    flow = passed / hours
+    if info.get("layout") == "ring":
+        flow = len(seen) * float(mean) / length * 3600.0
     durations, fuel_mg, dist_m = [], 0.0, 0.0
     tripinfo = run_dir / "tripinfo.xml"
     if tripinfo.exists():
@@ -90,7 +96,7 @@ def highway_metrics(
         "penetration": info["penetration"],
         "speed_std_mps": std,
         "mean_speed_mps": float(mean),
-        "flow_veh_per_h": passed / hours,
+        "flow_veh_per_h": flow,
         "stop_and_go_share": float(slow / n) if n else None,
         "travel_time_s": float(np.mean(durations)) if durations else None,
         "fuel_ml_per_km": fuel_ml / (dist_m / 1000.0) if dist_m else None,

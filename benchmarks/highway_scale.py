@@ -1,74 +1,116 @@
-"""Scale: a 5 km three-lane highway, 5 % equipped, bare SUMO and co-simulation side by side.
+"""Scale: a closed three-lane ring with 10,000 cars, 5 % equipped, against SUMO alone.
 
-Both runs use the same network, demand and seed (the default ``HighwayScenario``,
-5400 veh/h on the main road and 600 veh/h on the ramp, for 1200 s: about 1650 vehicles
-enter); in the bare run SUMO drives the equipped cars, in the co-simulation the
-automated chain (one slot per equipped car) does. FCD output (Parquet) and its conversion to
-``trajectories.parquet`` are included in both. Prints real-time factors (target >= 5)
-and the co-simulation / bare ratio (target <= 1.3).
+The ring (``network.layout: ring``) is filled at the start at 35 veh/km/lane
+(``--vehicles`` cars: 10,000 on a 95 km ring), so every car is in the network at once,
+all the time. Three runs of the same network, cars and seed, side by side:
 
-Then memory: a one-hour co-simulation with 2000 vehicles (``--memory-flow`` veh/h) in a
-child process, whose peak resident memory is printed (target < 1.5 GB).
+- SUMO alone: the ``sumo`` binary on the network and routes the co-simulation wrote,
+  with its native FCD output (the same attributes) as Parquet, as a whole process;
+- bare: ``run_highway_session(..., bare=True)``: the session engine with SUMO driving
+  the equipped cars too (FCD converted into ``trajectories.parquet``);
+- co-simulation: the automated chain drives the equipped cars (one slot each).
 
-Run: ``.venv/bin/python benchmarks/highway_scale.py [--duration 1200] [--skip-memory]``.
+Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
+(target <= 1.3). With ``--memory`` instead, peak resident memory of a 10-minute and a
+60-minute co-simulation, each in its own process (target: flat in the duration; the
+60-minute run at 10,000 cars takes about an hour and 20 GB of disk).
+
+Run: ``.venv/bin/python benchmarks/highway_scale.py [--vehicles 10000] [--duration 60]
+[--memory]``; ``make bench`` runs the ratios at 10,000 cars for 60 s and the memory runs
+at 2,000.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import sumolib
+
 from hsc_cosim.config import HighwayScenario
-from hsc_cosim.highway import run_highway_session
+from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session
+
+DENSITY = 35.0  # veh/km/lane
+LANES = 3
+
+
+def scenario(vehicles: int, duration_s: float, penetration: float) -> HighwayScenario:
+    return HighwayScenario(
+        duration_s=duration_s, penetration=penetration, max_equipped=max(1, vehicles // 10),
+        network={"layout": "ring", "lanes": LANES, "speed_limit_mps": 30.0,
+                 "length_m": vehicles / (DENSITY * LANES) * 1000.0},
+        traffic={"density_veh_per_km_lane": DENSITY, "accel_mps2": 0.5, "decel_mps2": 1.5,
+                 "tau_s": 1.5, "sigma": 0.0},
+        jam_trigger={"enabled": False}, controller={"u_mps": 30.0},
+    )  # fmt: skip
+
+
+def sumo_alone(run: Path, tmp: Path) -> float:
+    info = json.loads((run / "run.json").read_text())
+    s = run / "sumo"
+    cmd = [sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
+           str(s / "highway.rou.xml"), "--step-length", str(info["scenario"]["step_length_s"]),
+           "--end", str(info["end_time_s"]), "--time-to-teleport", "-1", "--no-step-log",
+           "true", "--no-warnings", "true", "--fcd-output", str(tmp / "alone.parquet"),
+           "--fcd-output.attributes", ",".join(OPEN_ROAD_FCD)]  # fmt: skip
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=1200.0)
+    ap.add_argument("--vehicles", type=int, default=10_000)
+    ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--penetration", type=float, default=0.05)
-    ap.add_argument("--memory-flow", type=float, default=1800.0, help="main road veh/h")
-    ap.add_argument("--skip-memory", action="store_true")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--memory", action="store_true", help="10 and 60 simulated minutes")
+    ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.child:  # the memory run
-        scn = HighwayScenario(duration_s=3600.0, penetration=a.penetration,
-                              traffic={"main_veh_per_hour": a.memory_flow,
-                                       "ramp_veh_per_hour": 200.0})  # fmt: skip
-        r = run_highway_session(scn, Path(a.child))
-        print(r.run_info["vehicles_inserted"], r.run_info["trajectory_rows"])
+    if a.child:  # a memory run: duration, directory
+        scn = scenario(a.vehicles, float(a.child[0]), a.penetration)
+        r = run_highway_session(scn, Path(a.child[1]))
+        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        print(r.run_info["trajectory_rows"], r.run_info["wall_time_s"], peak_kb)
         return
-    scn = HighwayScenario(duration_s=a.duration, penetration=a.penetration)
+    if a.memory:
+        memory(a)
+        return
+    scn = scenario(a.vehicles, a.duration, a.penetration)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for bare in (True, False):
-            r = run_highway_session(scn, Path(tmp) / ("bare" if bare else "cosim"), bare=bare)
-            runs[bare] = r.run_info
+            out = Path(tmp) / ("bare" if bare else "cosim")
+            runs[bare] = run_highway_session(scn, out, bare=bare).run_info
+        alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
     b, c = runs[True], runs[False]
-    print(
-        f"highway {scn.network.length_m / 1000:g} km x {scn.network.lanes} lanes, "
-        f"{a.duration:g} s simulated, {c['vehicles_inserted']} vehicles entered "
-        f"({c['max_vehicles_in_network']} at most at once), {c['equipped_inserted']} equipped"
-    )
-    for name, r in (("bare SUMO", b), ("co-simulation", c)):
-        print(
-            f"{name:14s}: {r['wall_time_s']:7.2f} s wall, {r['real_time_factor']:6.1f} x real "
-            f"time, teleports {r['teleports']}, collisions {len(r['sumo_collisions'])}"
-        )
-    print(f"ratio co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.3f} (target <= 1.3)")
-    if a.skip_memory:
-        return
-    with tempfile.TemporaryDirectory() as tmp:
-        out = subprocess.run([sys.executable, __file__, "--child", str(Path(tmp) / "hour")],
-                             capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
-    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(
-        f"one hour, {out[0]} vehicles, {int(out[1]):,} trajectory rows: peak resident "
-        f"memory {peak_mb:.0f} MB (target < 1536 MB)"
-    )
+    print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {LANES} lanes, {a.duration:g} s "
+          f"simulated, {c['vehicles_inserted']} cars in the network at once, "
+          f"{c['equipped_inserted']} equipped")  # fmt: skip
+    print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")
+    for name, r in (("bare session", b), ("co-simulation", c)):
+        print(f"{name:16s}: {r['wall_time_s']:7.1f} s wall, {r['real_time_factor']:5.2f} x real "
+              f"time, teleports {r['teleports']}, SUMO collisions {len(r['sumo_collisions'])}, "
+              f"contacts {len(r['ego_contacts'])}")  # fmt: skip
+    print(f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3); "
+          f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}")  # fmt: skip
+
+
+def memory(a: argparse.Namespace) -> None:
+    """Peak resident memory of a 10- and a 60-minute co-simulation, each a process."""
+    for minutes in (10, 60):
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, __file__, "--vehicles", str(a.vehicles), "--penetration",
+                   str(a.penetration), "--child", str(minutes * 60.0), f"{tmp}/run"]  # fmt: skip
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+        rows, wall, peak_kb = out.split()
+        print(f"{minutes} simulated minutes: {int(rows):,} trajectory rows, {float(wall):.0f} s "
+              f"wall, peak resident memory {int(peak_kb) / 1024:.0f} MB")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ Each slot's pedals are worked by one of four kinds:
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -232,6 +233,26 @@ def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, 
     return refill
 
 
+def _without_blas_probe(fn: Callable, *args):
+    """``fn(*args)`` with numba's BLAS probe answered "none" if it has not run yet.
+
+    numba's first compilation (or cache load) in a process imports its array
+    functions, which probe for BLAS by importing ``scipy.linalg`` (0.1-0.3 s of a
+    session's start here). The chain uses no linear algebra, so the probe is told
+    there is none (``sys.modules`` entry ``None``: an ``ImportError``); the entry is
+    removed afterwards, so scipy imports normally later (the analysis).
+    """
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules or "numba.np.arraymath" in sys.modules:
+        return fn(*args)
+    sys.modules[name] = None  # type: ignore[assignment]
+    try:
+        return fn(*args)
+    finally:
+        if sys.modules.get(name, 0) is None:
+            del sys.modules[name]
+
+
 class Chain:
     """The chain of ``n_slots`` equipped cars; ``slots[name]`` is a signal by slot.
 
@@ -247,7 +268,7 @@ class Chain:
     """
 
     def __init__(self, scn, n_slots: int) -> None:
-        self.c = params_of(scn)
+        self.c = _without_blas_probe(params_of, scn)
         self.car = car_of(scn.vehicle)
         self.substeps = scn.substeps
         self.dt_s = self.c.dt_s

@@ -402,12 +402,20 @@ class Scenario(_Timing):
 
 
 class HighwayNetConfig(_Model):
-    """A straight highway with an on-ramp (:func:`sumo_net.highway.build_highway`)."""
+    """The road of a highway session.
 
-    length_m: float = Field(5000.0, ge=500, le=100_000)
+    ``onramp``: a straight highway with an on-ramp (:func:`sumo_net.highway.build_highway`),
+    fed by flows: the bottleneck case. ``ring``: a closed multi-lane ring of
+    circumference ``length_m`` (:func:`sumo_net.ring.build_ring`), filled at the start
+    at ``traffic.density_veh_per_km_lane``: no bottleneck, nobody enters or leaves.
+    """
+
+    layout: Literal["onramp", "ring"] = "onramp"
+    length_m: float = Field(5000.0, ge=500, le=200_000)
     lanes: int = Field(3, ge=1, le=6)
+    lane_width_m: float = Field(3.5, ge=2.0, le=5.0, description="ring layout")
     speed_limit_mps: float = Field(33.33, gt=0, le=70)
-    ramp_at_m: float = Field(2000.0, gt=0, le=100_000)
+    ramp_at_m: float = Field(2000.0, gt=0, le=200_000)
     accel_lane_m: float = Field(250.0, gt=0, le=5000)
 
 
@@ -423,6 +431,8 @@ class HighwayTrafficConfig(_Model):
     length_m: float = Field(5.0, gt=0, le=30)
     speed_factor_dev: float = Field(0.1, ge=0, lt=0.5)
     sigma: float = Field(0.2, ge=0, le=1, description="SUMO driver imperfection")
+    density_veh_per_km_lane: float = Field(35.0, gt=0, le=140, description="ring layout")
+    placement_jitter_m: float = Field(3.0, ge=0, le=50, description="ring layout: +- m")
 
 
 class JamTriggerConfig(_Model):
@@ -462,9 +472,9 @@ class HighwayScenario(_Timing):
     @model_validator(mode="after")
     def _consistent(self) -> HighwayScenario:
         n = self.network
-        if not n.ramp_at_m + n.accel_lane_m < n.length_m:
+        if n.layout == "onramp" and not n.ramp_at_m + n.accel_lane_m < n.length_m:
             raise ValueError("network.ramp_at_m: the on-ramp must lie on the road")
-        if self.jam_trigger.position_m > n.length_m:
+        if self.jam_trigger.enabled and self.jam_trigger.position_m > n.length_m:
             raise ValueError("jam_trigger.position_m: beyond the end of the road")
         return self
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim.config import Scenario
-from sumo_net.ring import EDGE_IDS, RingNetwork
+from sumo_net.ring import RingNetwork
 
 EGO_ID = "ego"
 
@@ -96,9 +96,7 @@ def write_routes(
         )
     for i, vid in enumerate(placement.veh_ids[1:]):
         lines.append(idm_type(f"t_{vid}", accel[i], speed_factor[i], t.length_m, t.min_gap_m))
-    for k, edge in enumerate(EDGE_IDS):
-        other = EDGE_IDS[1 - k]
-        lines.append(f'  <route id="from_{edge}" edges="{edge} {other}" repeat="{laps}"/>\n')
+    lines += ring.route_lines(laps)
     for vid, ring_m in zip(placement.veh_ids, placement.ring_m, strict=True):
         edge, pos = ring.road_position(ring_m)
         lines.append(

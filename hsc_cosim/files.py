@@ -32,6 +32,7 @@ import numpy as np
 
 if TYPE_CHECKING:  # pandas is imported where a table is read (start-up stays short)
     import pandas as pd
+    import pyarrow as pa
 
 FORMATS = ("parquet", "csv")
 Tree = dict  # name (or "*": any name) -> None for a file, a Tree for a folder
@@ -101,16 +102,20 @@ class TableStream:
         self._writer = None
         self.chunks = 0
 
-    def write(self, df: pd.DataFrame) -> None:
+    def write(self, df: pd.DataFrame | pa.Table) -> None:
         if self.fmt == "parquet":
             import pyarrow as pa
             import pyarrow.parquet as pq
 
-            table = pa.Table.from_pandas(df, preserve_index=False)
+            table = (
+                df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
+            )
             if self._writer is None:
                 self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="zstd")
             self._writer.write_table(table)
         else:
+            if not hasattr(df, "to_csv"):  # an Arrow table
+                df = df.to_pandas()
             df.to_csv(self.tmp, index=False, float_format="%.9g", mode="a" if self.chunks else "w",
                       header=not self.chunks)  # fmt: skip
         self.chunks += 1

@@ -1,4 +1,8 @@
-"""An open-road session: a highway with an on-ramp, SUMO traffic and equipped cars.
+"""A highway session: SUMO traffic on a multi-lane road with a share of equipped cars.
+
+Two layouts (``network.layout``): ``onramp``, an open road with an on-ramp fed by flows
+(the bottleneck case), and ``ring``, a closed multi-lane ring filled at the start
+(no bottleneck: waves that form there are phantom jams).
 
 A share ``penetration`` of the cars entering (main road and on-ramp flows, a SUMO
 ``vTypeDistribution``, so the draw follows SUMO's seed) is equipped: their longitudinal
@@ -15,6 +19,7 @@ so memory stays flat.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,31 +44,42 @@ from hsc_cosim.runner import (
 )
 from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge
 from sumo_net.highway import HighwayNetwork, build_highway
+from sumo_net.ring import RingNetwork, build_ring
 
 if TYPE_CHECKING:
-    import pandas as pd
+    import pyarrow as pa
 
 EQUIPPED, PLAIN = "equipped", "plain"
 LOOKAHEAD_M = 500.0
+RING_EDGE_M = 1500.0  # a long ring is cut into edges of at most this (see sumo_net.ring)
 OPEN_ROAD_FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
 
-def write_highway_routes(scn: HighwayScenario, hw: HighwayNetwork, path: Path) -> None:
-    """Route file: plain and equipped vTypes mixed by ``penetration``, two flows."""
-    t, veh = scn.traffic, scn.vehicle
-    p = scn.penetration
+def _vtypes(scn: HighwayScenario) -> list[str]:
+    """The plain and equipped vTypes (IDM, LC2013), in a ``mix`` distribution by
+    ``penetration`` (the on-ramp's flows draw from it)."""
+    t, p = scn.traffic, scn.penetration
     common = (
         f'length="{t.length_m}" minGap="{t.min_gap_m}" accel="{t.accel_mps2}" '
         f'decel="{t.decel_mps2}" tau="{t.tau_s}" carFollowModel="IDM" laneChangeModel="LC2013"'
     )
-    lines = [
-        "<routes>\n",
+    return [
         '  <vTypeDistribution id="mix">\n',
         f'    <vType id="{PLAIN}" {common} sigma="{t.sigma}" speedDev="{t.speed_factor_dev}" '
         f'probability="{1.0 - p}"/>\n',
         f'    <vType id="{EQUIPPED}" {common} sigma="0" speedDev="0" '
-        f'maxSpeed="{veh.max_speed_mps}" color="0,0,1" probability="{p}"/>\n',
+        f'maxSpeed="{scn.vehicle.max_speed_mps}" color="0,0,1" probability="{p}"/>\n',
         "  </vTypeDistribution>\n",
+    ]
+
+
+def write_highway_routes(scn: HighwayScenario, hw: HighwayNetwork, path: Path) -> None:
+    """Route file of the on-ramp road: plain and equipped cars by ``penetration``, two
+    flows."""
+    t = scn.traffic
+    lines = [
+        "<routes>\n",
+        *_vtypes(scn),
         f'  <route id="main" edges="{" ".join(hw.main_route)}"/>\n',
         f'  <route id="ramp" edges="{" ".join(hw.ramp_route)}"/>\n',
     ]
@@ -76,6 +92,65 @@ def write_highway_routes(scn: HighwayScenario, hw: HighwayNetwork, path: Path) -
             )
     lines.append("</routes>\n")
     path.write_text("".join(lines), encoding="utf-8")
+
+
+def idm_equilibrium_speed_mps(
+    gap_m: float, v0_mps: float, tau_s: float, min_gap_m: float, delta: float = 4.0
+) -> float:
+    """The IDM's steady speed at bumper-to-bumper ``gap_m`` (Treiber et al. 2000).
+
+    In equilibrium the leader's speed equals the follower's, so the desired gap is
+    ``s* = s0 + v T`` and the IDM's acceleration vanishes where
+    ``gap = s* / sqrt(1 - (v / v0)^delta)``; solved for ``v`` by bisection.
+    """
+    if gap_m <= min_gap_m:
+        return 0.0
+    lo, hi = 0.0, v0_mps
+    for _ in range(60):
+        v = 0.5 * (lo + hi)
+        if (min_gap_m + v * tau_s) / math.sqrt(1.0 - (v / v0_mps) ** delta) < gap_m:
+            lo = v
+        else:
+            hi = v
+    return lo
+
+
+def write_ring_routes(
+    scn: HighwayScenario, ring: RingNetwork, path: Path, rng: np.random.Generator
+) -> int:
+    """Routes of the closed ring: every lane filled at the start; return the car count.
+
+    ``density_veh_per_km_lane`` cars per lane, evenly spaced (lanes staggered by a
+    fraction of the spacing) with a uniform +-``placement_jitter_m`` jitter, all at the
+    IDM's equilibrium speed of that spacing, each equipped with probability
+    ``penetration`` (drawn from ``rng``). Every car's route goes round the ring for
+    longer than the session.
+    """
+    t, n = scn.traffic, scn.network
+    per_lane = max(1, round(t.density_veh_per_km_lane * ring.length_m / 1000.0))
+    spacing = ring.length_m / per_lane
+    jitter = min(t.placement_jitter_m, 0.5 * (spacing - t.length_m - t.min_gap_m))
+    v_eq = idm_equilibrium_speed_mps(spacing - t.length_m, n.speed_limit_mps, t.tau_s,
+                                     t.min_gap_m)  # fmt: skip
+    fastest = max(scn.vehicle.max_speed_mps, 2.0 * n.speed_limit_mps)
+    laps = math.ceil(scn.duration_s * fastest / ring.length_m) + 2
+    lines = ["<routes>\n", *_vtypes(scn)]
+    lines += ring.route_lines(laps)
+    equipped = rng.random((n.lanes, per_lane)) < scn.penetration
+    offsets = rng.uniform(-1.0, 1.0, (n.lanes, per_lane)) * max(jitter, 0.0)
+    for lane in range(n.lanes):
+        for i in range(per_lane):
+            ring_m = (i + lane / n.lanes) * spacing + offsets[lane, i]
+            edge, pos = ring.road_position(ring_m)
+            vtype = EQUIPPED if equipped[lane, i] else PLAIN
+            lines.append(
+                f'  <vehicle id="l{lane}.{i}" type="{vtype}" route="from_{edge}" depart="0" '
+                f'departPos="{pos:.3f}" departLane="{lane}" departSpeed="{v_eq:.3f}" '
+                'insertionChecks="none"/>\n'  # IDM's own steady state: safe as placed
+            )
+    lines.append("</routes>\n")
+    path.write_text("".join(lines), encoding="utf-8")
+    return per_lane * n.lanes
 
 
 @dataclass(frozen=True)
@@ -129,11 +204,7 @@ def _run_highway(
     state = LoopState()
     road = None
     try:
-        n = scn.network
-        hw = build_highway(sumo_dir, n.length_m, n.lanes, n.speed_limit_mps, n.ramp_at_m,
-                           accel_lane_m=n.accel_lane_m)  # fmt: skip
-        info["road_length_m"] = hw.length_m
-        write_highway_routes(scn, hw, sumo_dir / "highway.rou.xml")
+        hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
         mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
         bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
                             scn.seed, sumo_dir / "sumo.log", fcd, OPEN_ROAD_FCD,
@@ -164,6 +235,26 @@ def _run_highway(
              "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
     metrics = finish_run(out, info, files, "duration", error, highway_metrics)
     return HighwayResult(out, info, metrics)
+
+
+def build_road(scn: HighwayScenario, sumo_dir: Path, routes: Path, info: dict) -> HighwayNetwork:
+    """The network and routes of ``scn``'s layout (``info`` gets the road's length)."""
+    n = scn.network
+    info["layout"] = n.layout
+    if n.layout == "ring":
+        edges = max(2, math.ceil(n.length_m / RING_EDGE_M))
+        points = math.ceil(2.0 * math.pi / edges / 0.05)  # chords of 0.05 rad: 1e-4 short
+        ring = build_ring(sumo_dir, n.length_m / (2.0 * math.pi), n.lanes, n.speed_limit_mps,
+                          n.lane_width_m, arc_points=points, edges=edges)  # fmt: skip
+        info["vehicles_placed"] = write_ring_routes(scn, ring, routes,
+                                                    np.random.default_rng(scn.seed))  # fmt: skip
+        hw = HighwayNetwork(ring.net_file, ring.length_m, n.lanes, math.nan, ring.edge_ids, ())
+    else:
+        hw = build_highway(sumo_dir, n.length_m, n.lanes, n.speed_limit_mps, n.ramp_at_m,
+                           accel_lane_m=n.accel_lane_m)  # fmt: skip
+        write_highway_routes(scn, hw, routes)
+    info["road_length_m"] = hw.length_m
+    return hw
 
 
 def dead_end_lanes(net: sumolib.net.Net) -> dict[str, float]:
@@ -246,25 +337,28 @@ class OpenRoad:
                                  scn.condition != "manual", params, rng,
                                  scn.network.speed_limit_mps)  # fmt: skip
 
-    def trajectories(self, step_s: float) -> Callable[[dict[str, np.ndarray]], pd.DataFrame]:
+    def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,
         y_m, speed_mps, accel_mps2, lane, pos_m``; ``t_s`` is SUMO's time when the
-        state is read (FCD's label plus one step, as on the ring)."""
-        import pandas as pd
+        state is read (FCD's label plus one step, as on the ring). Built in Arrow, column
+        by column (no Python object per row)."""
+        import pyarrow as pa
+        import pyarrow.compute as pc
 
-        def table(b: dict[str, np.ndarray]) -> pd.DataFrame:
-            ids = b["vehicle_id"].astype(str)
-            self.rows += ids.size
-            return pd.DataFrame(
+        def table(b: pa.Table) -> pa.Table:
+            self.rows += b.num_rows
+            equipped = pa.array(sorted(self.equipped), type=pa.string())
+            ids = b["vehicle_id"]
+            return pa.table(
                 {
-                    "t_s": b["timestep_time"] + step_s,
+                    "t_s": pc.add(b["timestep_time"], step_s),
                     "veh_id": ids,
-                    "is_ego": np.isin(ids, list(self.equipped)),
-                    "x_m": b["vehicle_x"].astype(np.float32),
-                    "y_m": b["vehicle_y"].astype(np.float32),
+                    "is_ego": pc.is_in(ids, value_set=equipped),
+                    "x_m": pc.cast(b["vehicle_x"], pa.float32()),
+                    "y_m": pc.cast(b["vehicle_y"], pa.float32()),
                     "speed_mps": b["vehicle_speed"],
                     "accel_mps2": b["vehicle_acceleration"],
-                    "lane": b["vehicle_lane"].astype(str),
+                    "lane": b["vehicle_lane"],
                     "pos_m": b["vehicle_pos"],
                 }
             )

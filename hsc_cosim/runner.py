@@ -47,8 +47,9 @@ from hsc_cosim.sumo_bridge import SPEED_MODE_EXACT, SumoBridge, SumoError, sumo_
 from hsc_cosim.trajectory import EGO_COLUMNS, leader_of, ring_gaps
 from sumo_net.ring import RingNetwork, build_ring
 
-if TYPE_CHECKING:  # pandas is imported after the loop (start-up stays short)
+if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up stays short)
     import pandas as pd
+    import pyarrow as pa
 
 EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.demand)
 RING_FCD = ("x", "y", "speed", "acceleration")
@@ -403,7 +404,7 @@ class RingRoad:
         df["failure"] = df["failure"].astype(bool)
         return df
 
-    def trajectories(self, rows: int) -> Callable[[dict[str, np.ndarray]], pd.DataFrame]:
+    def trajectories(self, rows: int) -> Callable[[pa.Table], pd.DataFrame]:
         """Build the trajectory rows of whole steps from a batch of SUMO's FCD columns.
 
         Columns: ``t_s, veh_id, is_ego, s_m`` (distance driven since the start),
@@ -418,7 +419,8 @@ class RingRoad:
         code = {v: i for i, v in enumerate(self.ids)}
         n, f32 = self.n_veh, np.float32
 
-        def table(b: dict[str, np.ndarray]) -> pd.DataFrame:
+        def table(fcd: pa.Table) -> pd.DataFrame:
+            b = {c: fcd.column(c).to_numpy() for c in fcd.column_names}
             step = np.rint(b["timestep_time"] / self.dt_s).astype(np.int64)
             keep = step < rows
             step, vi = step[keep], np.array([code[v] for v in b["vehicle_id"][keep]])
@@ -683,12 +685,12 @@ def convert_fcd(
     fcd_file: Path,
     stem: Path,
     fmt: str,
-    table: Callable[[dict[str, np.ndarray]], pd.DataFrame],
+    table: Callable[[pa.Table], pd.DataFrame | pa.Table],
     chunk_rows: int,
 ) -> Path:
     """SUMO's FCD Parquet -> ``stem.fmt``, ``chunk_rows`` FCD rows at a time.
 
-    ``table`` turns a chunk of FCD columns (numpy arrays named as SUMO names them,
+    ``table`` turns a chunk of SUMO's FCD (columns named as SUMO names them,
     ``timestep_time, vehicle_id, vehicle_x`` ...) into trajectory rows; each chunk is
     one Parquet row group (or CSV append), so memory stays flat however long the run.
     """
@@ -709,8 +711,7 @@ def convert_fcd(
                 n = min(chunk_rows, held)
                 part = whole.slice(0, n)
                 buf, held = whole.slice(n).to_batches(), held - n
-                cols = {c: part.column(c).to_numpy() for c in part.column_names}
-                stream.write(table(cols))
+                stream.write(table(part))
         return stream.close()
     finally:
         stream.abort()

@@ -30,8 +30,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.config import CONDITIONS, AnyScenario, validate_scenario
@@ -46,6 +45,9 @@ from hsc_cosim.files import (
     write_csv,
     write_json,
 )
+
+if TYPE_CHECKING:  # pandas is imported where a table is built
+    import pandas as pd
 
 SESSION_COLUMNS = ("session", "participant", "condition", "status", "reason", "wall_time_s")
 MANIFEST = "study.json"
@@ -485,6 +487,8 @@ def _execute(
             if s.name not in seen:
                 done = check_session(out, plan, s)[1] is None
                 rows.append(_failed(s, "" if done else "not run", "ok" if done else "interrupted"))
+        import pandas as pd
+
         table = pd.DataFrame(rows, columns=list(SESSION_COLUMNS))
         order = {s.name: i for i, s in enumerate(todo)}
         table = table.sort_values("session", key=lambda c: c.map(order)).reset_index(drop=True)

@@ -89,3 +89,54 @@ def test_highway_study_cli(tmp_path):
     assert "equipped [%]" in (out / "report.md").read_text()
     assert main([*args, "--penetrations", "0,2"]) == 2
     assert main([*args, "--conditions", "idm"]) == 2
+
+
+def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
+    scn = HighwayScenario(
+        duration_s=300.0, penetration=0.1, condition="automated",
+        network={"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
+        traffic={"density_veh_per_km_lane": 35.0, "accel_mps2": 0.5, "decel_mps2": 1.5,
+                 "tau_s": 1.5, "sigma": 0.0},
+        jam_trigger={"enabled": False}, controller={"u_mps": 30.0},
+    )  # fmt: skip
+    r = run_highway_session(scn, tmp_path / "ring")
+    info = r.run_info
+    assert info["layout"] == "ring" and info["vehicles_placed"] == 140
+    assert info["vehicles_inserted"] == 140  # every car at once, at the start
+    assert info["teleports"] == 0 and info["sumo_collisions"] == [] and info["ego_contacts"] == []
+    traj = pd.read_parquet(r.out_dir / "trajectories.parquet")
+    assert traj.groupby("t_s").size().eq(140).all()  # nobody enters or leaves
+    assert 0.05 < traj.groupby("veh_id")["is_ego"].first().mean() < 0.2
+    m = r.metrics
+    # the road's flow is density times mean speed: q = N v / L
+    assert m["flow_veh_per_h"] == pytest.approx(140 * m["mean_speed_mps"] / info["road_length_m"]
+                                                * 3600.0)  # fmt: skip
+    assert m["speed_std_mps"] > 0.5  # the uniform start does not stay uniform
+
+
+def test_open_road_sensor_measures_bumper_to_bumper(tmp_path):
+    """``getLeader`` leaves out the follower's minGap; the sensor adds it back."""
+    import libsumo
+
+    from hsc_cosim.sumo_bridge import SumoBridge
+    from sumo_net.ring import build_ring
+
+    ring = build_ring(tmp_path, 100.0, 1, 10.0)
+    routes = tmp_path / "r.rou.xml"
+    routes.write_text(
+        '<routes><vType id="t" length="4.5" minGap="3.0" speedDev="0"/>'
+        + "".join(ring.route_lines(5))
+        + '<vehicle id="a" type="t" route="from_right" depart="0" departPos="50"/>'
+        '<vehicle id="b" type="t" route="from_right" depart="0" departPos="20"/></routes>'
+    )
+    bridge = SumoBridge(ring.net_file, routes, 0.1, 1, tmp_path / "log", equipped_type="t")
+    try:
+        bridge.step()
+        out = [np.zeros(1) for _ in range(4)]
+        bridge.leaders(["b"], 200.0, *out, {})
+        speed, gap, lead_speed, limit = (float(x[0]) for x in out)
+        pos = {v: libsumo.vehicle.getLanePosition(v) for v in ("a", "b")}
+    finally:
+        bridge.close()
+    assert gap == pytest.approx(pos["a"] - 4.5 - pos["b"], abs=1e-6)
+    assert limit == pytest.approx(10.0)

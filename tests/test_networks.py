@@ -82,3 +82,19 @@ def test_net_cli(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
     assert not (tmp_path / "j").exists()  # a refused import leaves no empty directory
+
+
+def test_long_ring_of_many_edges(tmp_path):
+    ring = build_ring(tmp_path, 2000.0, 2, 30.0, 3.5, arc_points=16, edges=7)
+    assert ring.edge_ids == tuple(f"arc{i}" for i in range(7))
+    assert ring.length_m == pytest.approx(2 * math.pi * 2000.0, rel=1e-3)
+    net = sumolib.net.readNet(str(ring.net_file))
+    for i, edge_id in enumerate(ring.edge_ids):
+        for lane in net.getEdge(edge_id).getLanes():  # every lane continues on the next arc
+            targets = {c.getToLane().getEdge().getID() for c in lane.getOutgoing()}
+            assert targets == {ring.edge_ids[(i + 1) % 7]}
+    for ring_m in (0.0, 1234.5, ring.length_m - 1.0):
+        edge, pos = ring.road_position(ring_m)
+        assert ring.road_offsets_m[edge] + pos == pytest.approx(ring_m, abs=0.02)
+    routes = ring.route_lines(3)
+    assert len(routes) == 7 and 'edges="arc3 arc4 arc5 arc6 arc0 arc1 arc2" repeat="3"' in routes[3]
