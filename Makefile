@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/ring.yaml
 SEED ?= 1
 
-.PHONY: install run validate test test-fast lint bench net clean
+.PHONY: install browser run validate test test-fast lint bench net clean
 
 install: $(STAMP)
 
@@ -31,7 +31,14 @@ validate: install
 	$(BIN)/hsc-cosim study $(SCENARIO) --participants 24 --population-seeds 11-20 \
 	  --workers $(WORKERS) --out results/validation --force
 
-test: install
+# the report's browser test renders report.html in Debian's Chromium (driven by Playwright)
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	  $$SUDO apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
+
+test: install browser
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

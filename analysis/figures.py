@@ -1,31 +1,39 @@
 """The paper's figures (section IV) from a study's exported runs, plus a time-space diagram.
 
 Every function reads run directories (``DIR/runs/<participant>-<condition>``) and the
-study's ``metrics.csv`` table, writes one PNG and returns its path.
+study's ``metrics.csv`` table and writes one figure as PNG and PDF
+(:func:`analysis.style.save_figure`), in one style: condition colours as in every other
+figure, units on the axes, n per group, the silent failure marked, collisions marked,
+censored values (a jam still alive at the window's end) drawn as censored.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from hsc_cosim.files import read_table
+from analysis.style import (
+    COLLISION_STYLE,
+    CONDITION_COLOURS,
+    FAILURE_STYLE,
+    OKABE_ITO,
+    PEDAL_COLOURS,
+    save_figure,
+)
+from hsc_cosim.files import read_json, read_table
 
 CONDITIONS = ("manual", "haptic", "automated")
-COLOURS = {"manual": "tab:red", "haptic": "tab:blue", "automated": "tab:green"}
 BOXES = (
     ("ego_speed_std_mps", "ego speed std [m/s]"),
-    ("braking_instances", "braking instances"),
+    ("braking_instances", "braking instances [-]"),
     ("platoon_speed_std_mps", "platoon speed std [m/s]"),
     ("jam_lifetime_s", "jam lifetime [s]"),
     ("throughput_veh_per_min", "throughput [veh/min]"),
 )
+CLOSE_GAP_M = 3.0  # a gap this small before the failure is flagged in gap_after_failure
 
 
 def _run(study: Path, participant: int, condition: str) -> Path:
@@ -41,155 +49,269 @@ def representative(metrics: pd.DataFrame) -> int:
     return int(order["participant"].iloc[(len(order) - 1) // 2])
 
 
-def save_figure(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _conditions(ok: pd.DataFrame, participant: int) -> list[str]:
     """The conditions of ``participant`` among the verified sessions ``ok``."""
     done = set(ok.loc[ok["participant"] == participant, "condition"])
     return [c for c in CONDITIONS if c in done]
 
 
+def _failure_s(ok: pd.DataFrame, condition: str) -> float | None:
+    fail = pd.to_numeric(ok.loc[ok["condition"] == condition, "failure_time_s"],
+                         errors="coerce").dropna()  # fmt: skip
+    return float(fail.iloc[0]) if len(fail) else None
+
+
+def _mark_failure(ax: plt.Axes, failure_s: float | None, label: bool = True) -> None:
+    if failure_s is not None:
+        ax.axvline(failure_s, **FAILURE_STYLE, label="silent failure" if label else None)
+
+
+def _with_n(conds: list[str], data: list[np.ndarray]) -> list[str]:
+    return [f"{c}\nn = {len(d)}" for c, d in zip(conds, data, strict=True)]
+
+
 def participant_signals(
-    study: Path, participant: int, conds: list[str], out: Path, start_s: float = 75.0
+    study: Path, ok: pd.DataFrame, participant: int, out: Path, start_s: float = 75.0
 ) -> Path:
     """Gap, ego speed and pedal depression over time in each condition (paper figs. 4-6)."""
-    fig, axes = plt.subplots(3, len(conds), figsize=(4.2 * len(conds), 7.5), squeeze=False,
+    conds = _conditions(ok, participant)
+    fig, axes = plt.subplots(3, len(conds), figsize=(3.4 * len(conds), 5.6), squeeze=False,
                              sharex=True, sharey="row")  # fmt: skip
     for j, c in enumerate(conds):
         ego = read_table(_run(study, participant, c), "ego")
         ego = ego[ego["t_s"] >= start_s]
         t = ego["t_s"]
-        axes[0, j].plot(t, ego["gap_m"], color=COLOURS[c], lw=0.8)
-        axes[1, j].plot(t, ego["speed_mps"], color=COLOURS[c], lw=0.8)
-        axes[2, j].plot(t, ego["accelerator"], color="tab:gray", lw=0.6, label="accelerator")
-        axes[2, j].plot(t, -ego["brake"], color="black", lw=0.6, label="brake (negative)")
-        axes[0, j].set_title(c)
-        axes[2, j].set_xlabel("t [s]")
+        axes[0, j].plot(t, ego["gap_m"], color=CONDITION_COLOURS[c])
+        axes[1, j].plot(t, ego["speed_mps"], color=CONDITION_COLOURS[c])
+        axes[2, j].plot(t, ego["accelerator"], color=PEDAL_COLOURS["accelerator"],
+                        label="accelerator")  # fmt: skip
+        axes[2, j].plot(t, -ego["brake"], color=PEDAL_COLOURS["brake"], label="brake (drawn < 0)")
+        for i in range(3):
+            _mark_failure(axes[i, j], _failure_s(ok, c), label=i == 2)
+        axes[0, j].set_title(c, color=CONDITION_COLOURS[c])
+        axes[2, j].set_xlabel("time [s]")
     for i, label in enumerate(("gap [m]", "ego speed [m/s]", "pedal depression [-]")):
         axes[i, 0].set_ylabel(label)
-    axes[2, 0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"participant {participant}")
-    fig.tight_layout()
+    axes[2, -1].legend(loc="lower left")
+    fig.suptitle(f"Participant {participant}: gap, speed and pedals from {start_s:g} s")
     return save_figure(fig, out)
 
 
 def neighbour_speeds(
-    study: Path, participant: int, conds: list[str], out: Path, start_s: float = 75.0
+    study: Path, ok: pd.DataFrame, participant: int, out: Path, start_s: float = 75.0
 ) -> Path:
     """Speeds of the following car, the ego and the leading car (paper fig. 7)."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), sharey=True)
+    conds = _conditions(ok, participant)
+    fig, axes = plt.subplots(1, 3, figsize=(10, 3.0), sharey=True)
     for c in conds:
         traj = read_table(_run(study, participant, c), "trajectories")
         traj = traj[traj["t_s"] >= start_s]
         if traj.empty:
             continue  # the session ended before start_s
-        ego = traj[traj["is_ego"]].set_index("t_s")
-        ego_id = str(ego["veh_id"].iloc[0])
-        leader = ego["leader_id"].astype(str)
         speed = traj.pivot(index="t_s", columns="veh_id", values="speed_mps")
         speed.columns = speed.columns.astype(str)
-        follower_of = traj[traj["leader_id"].astype(str) == ego_id].set_index("t_s")["veh_id"]
-        idx = np.arange(len(speed))
         cols = {name: i for i, name in enumerate(speed.columns)}
-        values = speed.to_numpy()
-        lead_v = values[idx, [cols[x] for x in leader.reindex(speed.index).astype(str)]]
-        fol_ids = follower_of.astype(str).reindex(speed.index).ffill().bfill()
-        fol_v = values[idx, [cols[x] for x in fol_ids]]
+        ego = traj[traj["is_ego"]].set_index("t_s")
+        ego_id = str(ego["veh_id"].iloc[0])
+        leader = ego["leader_id"].astype(str).reindex(speed.index)
+        follower = traj[traj["leader_id"].astype(str) == ego_id].set_index("t_s")["veh_id"]
+        follower = follower.astype(str).reindex(speed.index).ffill().bfill()
+        idx, values = np.arange(len(speed)), speed.to_numpy()
+        lead_v = values[idx, [cols[x] for x in leader]]
+        fol_v = values[idx, [cols[x] for x in follower]]
         for ax, v in zip(axes, (fol_v, values[:, cols[ego_id]], lead_v), strict=True):
-            ax.plot(speed.index, v, color=COLOURS[c], lw=0.7, label=c)
-    for ax, title in zip(axes, ("following", "ego", "leading"), strict=True):
+            ax.plot(speed.index, v, color=CONDITION_COLOURS[c], lw=0.7, label=c)
+    failure = next((f for c in conds if (f := _failure_s(ok, c)) is not None), None)
+    for ax, title in zip(axes, ("following car", "ego", "leading car"), strict=True):
+        _mark_failure(ax, failure, label=ax is axes[0])
         ax.set_title(title)
-        ax.set_xlabel("t [s]")
+        ax.set_xlabel("time [s]")
     axes[0].set_ylabel("speed [m/s]")
     if axes[0].lines:
-        axes[0].legend(fontsize=7)
-    fig.tight_layout()
+        axes[0].legend(ncol=2)
+    fig.suptitle(f"Participant {participant}: the ego and its neighbours "
+                 "(failure in haptic and automated)")  # fmt: skip
     return save_figure(fig, out)
+
+
+def _strip(ax: plt.Axes, i: int, values: np.ndarray, colour: str, marker: str = "o") -> None:
+    """The individual values beside a box, jittered reproducibly."""
+    if values.size:
+        x = i + np.random.default_rng(i).uniform(-0.12, 0.12, values.size)
+        ax.scatter(x, values, s=9, color=colour, alpha=0.75, marker=marker, zorder=4,
+                   edgecolors="none")  # fmt: skip
 
 
 def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
-    """Box plots per condition of the paper's stability and efficiency metrics (figs. 8-12)."""
+    """Box plots per condition of the paper's stability and efficiency metrics (figs. 8-12).
+
+    Boxes with every participant's value beside them. A jam still alive at the window's
+    end has no lifetime, only a lower bound (the window length): those sessions are
+    drawn as open triangles at that bound and left out of the lifetime box.
+    """
     conds = [c for c in CONDITIONS if c in set(metrics["condition"])]
-    fig, axes = plt.subplots(1, len(BOXES), figsize=(3.2 * len(BOXES), 3.6))
+    fig, axes = plt.subplots(1, len(BOXES), figsize=(2.3 * len(BOXES), 3.2))
     for ax, (key, label) in zip(axes, BOXES, strict=True):
-        data = [metrics.loc[metrics["condition"] == c, key].dropna().to_numpy() for c in conds]
-        ax.boxplot(data)
-        ax.set_xticks(range(1, len(conds) + 1), conds, rotation=20)
-        ax.set_title(label, fontsize=9)
-    fig.tight_layout()
+        data, censored = [], []
+        for c in conds:
+            d = metrics[metrics["condition"] == c]
+            v = pd.to_numeric(d[key], errors="coerce")
+            cens = (~d["jam_dissipated"].astype(bool)) if key == "jam_lifetime_s" else v * 0 > 0
+            data.append(v[~cens].dropna().to_numpy())
+            censored.append(v[cens].dropna().to_numpy())
+        ax.boxplot(data, positions=range(1, len(conds) + 1), widths=0.5, showfliers=False,
+                   medianprops={"color": "black"})  # fmt: skip
+        for i, (c, v, cv) in enumerate(zip(conds, data, censored, strict=True), start=1):
+            _strip(ax, i, v, CONDITION_COLOURS[c])
+            if cv.size:
+                ax.scatter(np.full(cv.size, i) + np.linspace(-0.15, 0.15, cv.size), cv,
+                           marker="^", facecolors="none", edgecolors=CONDITION_COLOURS[c],
+                           s=18, zorder=4, label="censored: jam alive at the end"
+                           if not ax.get_legend_handles_labels()[0] else None)  # fmt: skip
+        n = [len(v) + len(cv) for v, cv in zip(data, censored, strict=True)]
+        ax.set_xticks(
+            range(1, len(conds) + 1), [f"{c}\nn = {k}" for c, k in zip(conds, n, strict=True)]
+        )
+        ax.set_ylabel(label)
+        if key == "jam_lifetime_s" and any(cv.size for cv in censored):
+            ax.legend(loc="center right", fontsize=6)
+    fig.suptitle("Stability and efficiency per condition (one dot per participant)")
     return save_figure(fig, out)
 
 
-def gap_after_failure(study: Path, metrics: pd.DataFrame, out: Path, from_s: float = 450.0) -> Path:
-    """Gap from 450 s to the end, every participant, haptic and automated (paper fig. 13)."""
-    conds = [c for c in ("haptic", "automated") if c in set(metrics["condition"])]
-    fig, axes = plt.subplots(1, max(len(conds), 1), figsize=(6 * max(len(conds), 1), 3.6),
+def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, from_s: float = 450.0) -> Path:
+    """Gap from 450 s to the end, every participant, haptic and automated (paper fig. 13).
+
+    The failure is the dashed line; a collision (the gap reaching 0) is a black cross;
+    a gap below :data:`CLOSE_GAP_M` before the failure is a ring at its minimum.
+    """
+    conds = [c for c in ("haptic", "automated") if c in set(ok["condition"])]
+    fig, axes = plt.subplots(1, max(len(conds), 1), figsize=(4.6 * max(len(conds), 1), 3.2),
                              squeeze=False, sharey=True)  # fmt: skip
-    ok = metrics[metrics["status"] == "ok"] if "status" in metrics else metrics
     for ax, c in zip(axes[0], conds, strict=False):
-        for k in ok.loc[ok["condition"] == c, "participant"]:
+        sessions = ok.loc[ok["condition"] == c, "participant"]
+        failure = _failure_s(ok, c)
+        crashes = close = 0
+        for k in sessions:
             ego = read_table(_run(study, int(k), c), "ego")
             ego = ego[ego["t_s"] >= from_s]
-            ax.plot(ego["t_s"], ego["gap_m"], lw=0.6, color=COLOURS[c], alpha=0.6)
-        fail = ok.loc[ok["condition"] == c, "failure_time_s"].dropna()
-        if not fail.empty:
-            ax.axvline(float(fail.iloc[0]), color="black", ls="--", lw=0.8, label="failure")
-            ax.legend(fontsize=7)
+            ax.plot(ego["t_s"], ego["gap_m"], lw=0.6, color=CONDITION_COLOURS[c], alpha=0.6)
+            hit = ego[ego["gap_m"] <= 0.0]
+            if len(hit):
+                crashes += 1
+                ax.scatter([hit["t_s"].iloc[0]], [0.0], **COLLISION_STYLE,
+                           label="collision" if crashes == 1 else None)  # fmt: skip
+            before = ego[ego["t_s"] < failure] if failure is not None else ego.iloc[:0]
+            if len(before) and before["gap_m"].min() < CLOSE_GAP_M:
+                close += 1
+                low = before.loc[before["gap_m"].idxmin()]
+                ax.scatter([low["t_s"]], [low["gap_m"]], s=30, facecolors="none",
+                           edgecolors=OKABE_ITO["orange"], zorder=5, lw=1.2,
+                           label=f"gap < {CLOSE_GAP_M:g} m before the failure"
+                           if close == 1 else None)  # fmt: skip
+        _mark_failure(ax, failure)
         ax.axhline(0.0, color="black", lw=0.5)
-        ax.set_title(c)
-        ax.set_xlabel("t [s]")
-    axes[0, 0].set_ylabel("gap [m]")
-    fig.tight_layout()
+        ax.set_title(f"{c} (n = {len(sessions)}, {crashes} collisions)",
+                     color=CONDITION_COLOURS[c])  # fmt: skip
+        ax.set_xlabel("time [s]")
+        ax.legend(loc="upper right")
+    axes[0, 0].set_ylabel("gap to the leader [m]")
+    fig.suptitle("Gap around the silent failure, every participant")
     return save_figure(fig, out)
 
 
 def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
     """Minimum gap in the 15 s after the failure, haptic and automated (paper fig. 14)."""
     conds = [c for c in ("haptic", "automated") if c in set(metrics["condition"])]
-    fig, ax = plt.subplots(figsize=(4.5, 3.6))
-    data = [
-        metrics.loc[metrics["condition"] == c, "min_gap_after_failure_m"].dropna().to_numpy()
-        for c in conds
-    ]
-    ax.boxplot(data)
-    ax.set_xticks(range(1, len(conds) + 1), conds)
+    fig, ax = plt.subplots(figsize=(3.8, 3.2))
+    gaps = pd.to_numeric(metrics["min_gap_after_failure_m"], errors="coerce")
+    data = [gaps[metrics["condition"] == c].dropna().to_numpy() for c in conds]
+    ax.boxplot(data, widths=0.5, showfliers=False, medianprops={"color": "black"})
+    for i, (c, v) in enumerate(zip(conds, data, strict=True), start=1):
+        _strip(ax, i, v[v > 0], CONDITION_COLOURS[c])
+        if (v <= 0).any():
+            ax.scatter(np.full((v <= 0).sum(), i), v[v <= 0], **COLLISION_STYLE,
+                       label="collision (gap reached 0)")  # fmt: skip
+    ax.set_xticks(range(1, len(conds) + 1), _with_n(conds, data))
     ax.axhline(0.0, color="black", lw=0.5)
-    ax.set_ylabel("minimum gap after the failure [m]")
-    fig.tight_layout()
+    ax.set_ylabel("minimum gap, 15 s after the failure [m]")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right")
+    ax.set_title("Safety after the silent failure")
     return save_figure(fig, out)
 
 
-def time_space(study: Path, participant: int, conds: list[str], out: Path) -> Path:
-    """Time-space diagram of the ring per condition, each car's position coloured by speed."""
-    fig, axes = plt.subplots(1, len(conds), figsize=(5 * len(conds), 4), squeeze=False,
+def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float):
+    """Speed on a (time, ring position) grid, every ``dt_s`` and ``cell_m``.
+
+    Each cell takes the speed of the first car whose front bumper is at or ahead of it
+    (the car driving over that stretch of road next): a continuous field in which a
+    stop-and-go wave is a band, without the stripes of individual cars' bodies.
+    """
+    t = traj["t_s"].to_numpy()
+    t0 = float(t.min())
+    k = (t - t0) / dt_s
+    sample = np.isclose(k, np.rint(k), atol=1e-6)
+    wide_pos = traj[sample].pivot(index="t_s", columns="veh_id", values="ring_m")
+    wide_v = traj[sample].pivot(index="t_s", columns="veh_id", values="speed_mps")
+    pos, v = wide_pos.to_numpy(), wide_v.to_numpy()
+    order = np.argsort(pos, axis=1)
+    pos_sorted = np.take_along_axis(pos, order, axis=1)
+    v_sorted = np.take_along_axis(v, order, axis=1)
+    cells = np.arange(0.0, loop_m, cell_m)
+    grid = np.empty((pos.shape[0], cells.size))
+    for i in range(pos.shape[0]):
+        ahead = np.searchsorted(pos_sorted[i], cells) % pos.shape[1]
+        grid[i] = v_sorted[i, ahead]
+    return grid, float(wide_pos.index[0]), float(wide_pos.index[-1]) + dt_s
+
+
+def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Path:
+    """Time-space diagram of the ring per condition: speed over position and time.
+
+    A raster of 1 s x 1 m cells (:func:`_speed_field`), with the ego's front bumper as
+    the black line: a stop-and-go wave is a dark band drifting backwards, as in the
+    ring of Sugiyama et al. (2008).
+    """
+    conds = _conditions(ok, participant)
+    fig, axes = plt.subplots(1, len(conds), figsize=(3.6 * len(conds), 3.4), squeeze=False,
                              sharey=True)  # fmt: skip
-    sc = None
+    image, vmax = None, 0.0
     for ax, c in zip(axes[0], conds, strict=True):
-        traj = read_table(_run(study, participant, c), "trajectories")
-        t_all = np.unique(traj["t_s"])
-        step = max(1, round(1.0 / float(t_all[1] - t_all[0]))) if t_all.size > 1 else 1
-        keep = traj["t_s"].isin(t_all[::step])  # one sample per second
-        sub = traj[keep]
-        sc = ax.scatter(sub["t_s"], sub["ring_m"], c=sub["speed_mps"], s=0.4, cmap="RdYlGn",
-                        vmin=0.0, vmax=7.0, rasterized=True)  # fmt: skip
-        ego = sub[sub["is_ego"]]
-        ax.plot(ego["t_s"], ego["ring_m"], ",", color="black")
-        ax.set_title(c)
-        ax.set_xlabel("t [s]")
+        run = _run(study, participant, c)
+        info = read_json(run / "run.json")
+        loop_m = float(info["ring_length_m"])
+        traj = read_table(run, "trajectories")
+        grid, t0, t1 = _speed_field(traj, loop_m, 1.0, 1.0)
+        vmax = max(vmax, float(np.nanmax(grid)))
+        image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis",
+                          extent=(t0, t1, 0.0, loop_m), vmin=0.0,
+                          interpolation="nearest")  # fmt: skip
+        ego = traj[traj["is_ego"]]
+        ego = ego[np.isclose(ego["t_s"] % 1.0, ego["t_s"].iloc[0] % 1.0, atol=1e-6)]
+        pos = ego["ring_m"].to_numpy()
+        pos = np.where(np.abs(np.diff(pos, prepend=pos[0])) > loop_m / 2, np.nan, pos)
+        ax.plot(ego["t_s"], pos, color="black", lw=0.6, label="ego (front bumper)")
+        _mark_failure(ax, info.get("failure_time_s"))
+        ax.set_title(c, color=CONDITION_COLOURS[c])
+        ax.set_xlabel("time [s]")
+    for ax in axes[0]:
+        if image is not None:
+            ax.images[0].set_clim(0.0, vmax)
     axes[0, 0].set_ylabel("position on the ring [m]")
-    if sc is not None:
-        fig.colorbar(sc, ax=axes[0, -1], label="speed [m/s]")
-    fig.tight_layout()
+    failure_line = plt.Line2D([], [], **FAILURE_STYLE, label="silent failure")
+    axes[0, 0].legend(handles=[*axes[0, 0].get_legend_handles_labels()[0], failure_line],
+                      loc="upper right", framealpha=0.9)  # fmt: skip
+    for ax in axes[0]:
+        ax.grid(False)
+    if image is not None:
+        fig.colorbar(image, ax=axes[0, -1], label="speed [m/s]")
+    fig.suptitle(f"Participant {participant}: time-space diagram of the ring")
     return save_figure(fig, out)
 
 
 def all_figures(study: Path, metrics: pd.DataFrame) -> tuple[dict[str, Path], list[str]]:
-    """Every figure of the report, into ``study/figures``: name -> path, and notes.
+    """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
 
     A figure that cannot be drawn (a study without complete sessions of its kind) is
     left out with a note saying why; it never stops the report.
@@ -199,22 +321,19 @@ def all_figures(study: Path, metrics: pd.DataFrame) -> tuple[dict[str, Path], li
     ok = metrics[metrics["status"] == "ok"] if "status" in metrics else metrics
     if ok.empty:
         return {}, []
-    k = representative(ok)
-    conds = _conditions(ok, k)  # verified by the analysis: not hashed again here
+    k = representative(ok)  # verified by the analysis: not hashed again here
     makers = {
-        "participant": lambda: participant_signals(study, k, conds,
-                                                   fig_dir / "participant_signals.png"),
-        "neighbours": lambda: neighbour_speeds(study, k, conds, fig_dir / "neighbour_speeds.png"),
-        "boxplots": lambda: boxplots(ok, fig_dir / "boxplots.png"),
-        "gap_after_failure": lambda: gap_after_failure(study, ok,
-                                                       fig_dir / "gap_after_failure.png"),
-        "min_gap": lambda: min_gap_after_failure(ok, fig_dir / "min_gap_after_failure.png"),
-        "time_space": lambda: time_space(study, k, conds, fig_dir / "time_space.png"),
-    }  # fmt: skip
+        "participant_signals": lambda p: participant_signals(study, ok, k, p),
+        "neighbour_speeds": lambda p: neighbour_speeds(study, ok, k, p),
+        "boxplots": lambda p: boxplots(ok, p),
+        "gap_after_failure": lambda p: gap_after_failure(study, ok, p),
+        "min_gap_after_failure": lambda p: min_gap_after_failure(ok, p),
+        "time_space": lambda p: time_space(study, ok, k, p),
+    }
     figures, notes = {}, []
     for name, make in makers.items():
         try:
-            figures[name] = make()
+            figures[name] = make(fig_dir / f"{name}.png")
         except Exception as err:  # one figure's data problem is reported, never fatal
             plt.close("all")
             notes.append(f"Figure {name} could not be drawn: {type(err).__name__}: {err}")

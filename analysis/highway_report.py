@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.figures import COLOURS, plt, save_figure
 from analysis.highway_metrics import highway_metrics
 from analysis.report import collect_metrics, fmt_cell, remove_derived, write_csv, write_report
+from analysis.style import CONDITION_COLOURS, plt, save_figure
 from hsc_cosim.files import locked
 
 METRICS = (
@@ -45,12 +45,13 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame) -> Path:
     for key, label in METRICS:
         fig, ax = plt.subplots(figsize=(4.8, 3.4))
         for cond, d in ok.groupby("condition"):
-            ax.plot(100 * d["penetration"], d[key], "o-", color=COLOURS.get(cond), label=cond)
+            ax.plot(
+                100 * d["penetration"], d[key], "o-", color=CONDITION_COLOURS.get(cond), label=cond
+            )
         ax.set_xlabel("equipped cars [%]")
         ax.set_ylabel(label)
         if ax.lines:
             ax.legend(fontsize=7)
-        fig.tight_layout()
         figures.append(save_figure(fig, study / "figures" / f"{key}.png"))
     header = "| condition | equipped [%] | " + " | ".join(lbl for _, lbl in METRICS) + " |"
     lines = [header, "|---|---|" + "---|" * len(METRICS)]

@@ -1,11 +1,17 @@
-"""A study's results section: ``metrics.csv``, ``stats.csv``, ``figures/`` and ``report.md``.
+"""A study's results section: ``metrics.csv``, ``stats.csv``, ``figures/``, ``report.md``
+and the same report as a self-contained ``report.html``.
 
 ``python -m analysis.report DIR`` (or ``hsc-cosim analyze DIR``) rebuilds all of them from
-the run directories in ``DIR/runs`` without SUMO.
+the exported files in ``DIR`` (``study.json``, ``provenance.json``, the run directories
+in ``DIR/runs``) without SUMO. The report says how to rerun the study from it alone: the
+command, the seeds, the build, the machine and, in its appendix, the resolved scenario.
 """
 
 from __future__ import annotations
 
+import base64
+import html
+import json
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -15,9 +21,9 @@ import pandas as pd
 
 from analysis.figures import all_figures, representative
 from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from analysis.stats import comparisons
+from analysis.stats import ALPHA, comparisons, mean_ci
 from hsc_cosim.files import locked, read_json, write_csv, write_text
-from hsc_cosim.study import check_session, plan_sessions, read_plan
+from hsc_cosim.study import PROVENANCE, check_session, plan_sessions, read_plan
 
 PAPER_COUNTS = {  # section IV: out of 24 participants
     "jam not dissipated": {"manual": 9, "haptic": 2, "automated": 0},
@@ -25,13 +31,69 @@ PAPER_COUNTS = {  # section IV: out of 24 participants
 }
 SUMMARY = (
     ("ego_speed_std_mps", "ego speed std [m/s]"),
-    ("braking_instances", "braking instances"),
+    ("braking_instances", "braking instances [-]"),
     ("platoon_speed_std_mps", "platoon speed std [m/s]"),
     ("jam_lifetime_s", "jam lifetime [s]"),
     ("throughput_veh_per_min", "throughput [veh/min]"),
     ("mean_speed_mps", "mean speed [m/s]"),
     ("min_gap_after_failure_m", "min gap after failure [m]"),
     ("reaction_time_s", "reaction time after failure [s]"),
+)
+LABELS = dict(SUMMARY) | {
+    "jam_not_dissipated": "jam not dissipated",
+    "collision_after_failure": "collision after the failure",
+}
+DEFINITIONS = (
+    (
+        "analysis window",
+        "from the transient ({transient_s:g} s) to the silent failure "
+        "(haptic, automated) or the end of the session (manual)",
+    ),
+    ("ego speed std", "standard deviation of the ego's speed over the window"),
+    (
+        "braking instances",
+        "brake presses: rising edges of the brake pedal above "
+        "{brake_threshold_frac:g} of its travel in the window",
+    ),
+    (
+        "platoon speed std",
+        "mean over the 21 cars of each car's speed standard deviation in the window",
+    ),
+    (
+        "jam lifetime",
+        "from the transient to the last instant a car stands (slower than "
+        "{standstill_speed_mps:g} m/s), or the window length if a car still stands in its last "
+        "{sustained_window_s:g} s (the jam is then alive at the end: the lifetime is censored, "
+        "only known to exceed the window); 0 if no car stands",
+    ),
+    (
+        "jam not dissipated",
+        "a car still stands in the window's last {sustained_window_s:g} s (the paper's count)",
+    ),
+    ("throughput", "crossings of the ring origin by any car over the session, per minute"),
+    ("mean speed", "mean speed of all cars over the window"),
+    (
+        "min gap after failure",
+        "the ego's smallest bumper-to-bumper gap in the {observe_s:g} s after the silent failure",
+    ),
+    ("reaction time after failure", "from the failure to the driver's first brake press"),
+    ("collision after the failure", "the ego's gap reaches 0 after the failure"),
+)
+STATISTICS = (
+    "**mean ± SD** is the mean and the sample standard deviation (n - 1) over sessions; the "
+    "**95 % CI** is Student's t interval of the mean.",
+    "Continuous metrics: **paired t-test** over participants (each in every condition). "
+    "The statistic is given as |t|, the paper's convention; its sign is that of the "
+    "difference A - B, shown with its 95 % CI. **Effect size**: Cohen's d_z, the mean "
+    "difference over the SD of the differences.",
+    "Events: **McNemar's test** with continuity correction, chi-square = "
+    "(|b - c| - 1)^2 / (b + c) from the discordant pairs (b: event in A only, c: in B "
+    "only). **Effect size**: the odds ratio b / c of the discordant pairs (inf when c = 0).",
+    "**Multiple comparisons**: the table makes {m} tests at alpha = {alpha:g}; were every "
+    "null hypothesis true, about {expected:.1f} would still come out significant. The "
+    "**Holm** column adjusts the p-values step-down (Holm 1979) so that the chance of any "
+    "false positive among them stays below alpha; * marks p < alpha, ** a Holm-adjusted "
+    "p < alpha.",
 )
 
 
@@ -85,12 +147,14 @@ def collect_metrics(
 
 
 def fmt_cell(x: object, digits: int = 2) -> str:
-    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+    if x is None or (isinstance(x, float) and np.isnan(x)):
         return "-"
     if isinstance(x, (bool, np.bool_)):
         return "yes" if x else "no"
     if isinstance(x, (int, np.integer)):
         return str(int(x))
+    if isinstance(x, float) and np.isinf(x):
+        return "inf" if x > 0 else "-inf"
     return f"{float(x):.{digits}f}"
 
 
@@ -100,54 +164,127 @@ def _p(p: float) -> str:
     return "<0.0001" if p < 1e-4 else f"{p:.4f}"
 
 
-def metric_table(metrics: pd.DataFrame) -> str:
-    """Markdown: mean ± sd per condition, and the event counts beside the paper's."""
+def _conds(ok: pd.DataFrame) -> list[str]:
+    return [c for c in ("manual", "haptic", "automated") if c in set(ok["condition"])]
+
+
+def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
+    """Markdown: mean, SD, n and 95 % CI per metric and condition, the event counts beside
+    the paper's; and notes on metrics without spread."""
     ok = metrics[metrics["status"] == "ok"]
-    conds = [c for c in ("manual", "haptic", "automated") if c in set(ok["condition"])]
-    lines = ["| metric | " + " | ".join(conds) + " |", "|---|" + "---|" * len(conds)]
+    lines = ["| metric | condition | n | mean | SD | 95 % CI |", "|---|---|---|---|---|---|"]
+    notes = []
     for key, label in SUMMARY:
-        cells = []
-        for c in conds:
+        for c in _conds(ok):
             v = pd.to_numeric(ok.loc[ok["condition"] == c, key], errors="coerce").dropna()
-            cells.append(f"{v.mean():.2f} ± {v.std(ddof=1):.2f}" if len(v) > 1 else fmt_cell(
-                v.mean() if len(v) else None))  # fmt: skip
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            sd = v.std(ddof=1) if len(v) > 1 else np.nan
+            lo, hi = mean_ci(v)
+            ci = f"[{fmt_cell(lo)}, {fmt_cell(hi)}]" if np.isfinite(lo) else "-"
+            lines.append(f"| {label} | {c} | {len(v)} | {fmt_cell(v.mean() if len(v) else None)}"
+                         f" | {fmt_cell(sd)} | {ci} |")  # fmt: skip
+            if len(v) > 1 and sd == 0:
+                notes.append(f"{label}, {c}: every one of the {len(v)} sessions gave "
+                             f"{fmt_cell(v.iloc[0])} (no spread, no interval).")  # fmt: skip
     events = (
         ("jam not dissipated", lambda d: int((~d["jam_dissipated"].astype(bool)).sum())),
         ("collision after the failure", lambda d: int(d["collision_after_failure"].eq(True).sum())),
     )
+    lines += ["", "| event | " + " | ".join(_conds(ok)) + " |", "|---|" + "---|" * len(_conds(ok))]
     for label, count in events:
         cells = []
-        for c in conds:
+        for c in _conds(ok):
             d = ok[ok["condition"] == c]
             paper = PAPER_COUNTS[label].get(c)
-            if paper is None:  # no failure in manual
-                cells.append("-")
-            else:
-                cells.append(f"{count(d)}/{len(d)} (paper {paper}/24)")
+            paper_text = "" if paper is None else f" (paper {paper}/24)"
+            cells.append("-" if paper is None else f"{count(d)}/{len(d)}{paper_text}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines), notes
 
 
 def stats_table(stats: pd.DataFrame) -> str:
-    """Markdown: every comparison with our statistic and p beside the paper's."""
+    """Markdown: every comparison, in the paper's sign convention, with effect sizes, the
+    Holm-adjusted p-value and the paper's values beside."""
     lines = [
-        "| metric | A vs B | test | n | A | B | statistic | p | paper statistic | paper p |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| metric | A vs B | test | n | A | B | A - B [95 % CI] | abs. t or chi-square | p "
+        "| Holm p | effect size | paper statistic | paper p |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in stats.to_dict("records"):
-        sig = " *" if r["significant"] else ""
+        t_test = r["test"] == "paired t"
+        diff = (f"{fmt_cell(r['difference'])} [{fmt_cell(r['ci_low'])}, {fmt_cell(r['ci_high'])}]"
+                if t_test else f"{fmt_cell(r['difference'], 0)} discordant")  # fmt: skip
+        effect = (f"d_z {fmt_cell(r['effect'])}" if t_test
+                  else f"OR {fmt_cell(r['effect'])}")  # fmt: skip
         cells = [
-            r["metric"], f"{r['a']} vs {r['b']}", r["test"], str(r["n"]),
-            fmt_cell(r["value_a"]), fmt_cell(r["value_b"]), fmt_cell(r["statistic"], 3),
-            _p(r["pvalue"]) + sig, fmt_cell(r["paper_statistic"], 3), _p(r["paper_pvalue"]),
+            LABELS.get(r["metric"], r["metric"]), f"{r['a']} vs {r['b']}", r["test"], str(r["n"]),
+            fmt_cell(r["value_a"]), fmt_cell(r["value_b"]), diff, fmt_cell(r["abs_statistic"], 3),
+            _p(r["pvalue"]) + (" *" if r["significant"] else ""),
+            _p(r["pvalue_holm"]) + (" **" if r["significant_holm"] else ""), effect,
+            fmt_cell(r["paper_statistic"], 3), _p(r["paper_pvalue"]),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def provenance(study: Path, plan: dict) -> tuple[str, list[str]]:
+    """The report's title and its provenance block: enough to rerun the study."""
+    scn = plan["scenario"]
+    sessions = plan_sessions(plan)
+    participants = sorted({s.participant for s in sessions})
+    conditions = list(dict.fromkeys(s.condition for s in sessions))
+    title = (f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
+             "(haptic shared control against phantom jams)")  # fmt: skip
+    runs = [read_json(study / "runs" / s.name / "run.json")
+            for s in sessions if (study / "runs" / s.name / "run.json").is_file()][:1]  # fmt: skip
+    versions = runs[0]["versions"] if runs else plan["versions"]
+    try:
+        calls = read_json(study / PROVENANCE)["invocations"]
+    except (OSError, ValueError, KeyError):
+        calls = []
+    digest = _sha256(json.dumps(scn, sort_keys=True).encode())
+    lines = [
+        f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
+        f"appendix) SHA-256 `{digest[:16]}`; overrides: "
+        + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
+        f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's noise "
+        f"from it and the participant), population seed {scn['population']['seed']}, "
+        f"participants {participants[0]}-{participants[-1]}, conditions {', '.join(conditions)}",
+        f"- **Build**: hsc-cosim {versions.get('hsc_cosim')} (source digest "
+        f"`{versions.get('source_digest')}`), SUMO {versions.get('sumo', '-')}, Python "
+        f"{versions.get('python', '-')}, numpy {versions.get('numpy', '-')}",
+    ]
+    if calls:
+        first = calls[0]
+        m = first.get("machine", {})
+        lines += [
+            f"- **Command**: `{first['command']}` in `{first['cwd']}`, started "
+            f"{first['started_utc']}; scenario file `{first['scenario_file']}` (SHA-256 "
+            f"`{(first.get('scenario_sha256') or '-')[:16]}`)",
+            f"- **Commit**: `{first.get('commit') or 'not a git checkout'}`",
+            f"- **Machine**: {m.get('platform')}, {m.get('cpu')}, {m.get('cpus')} CPUs, "
+            f"Python {m.get('python')}",
+        ]
+        lines += [f"- **Resumed**: `{c['command']}`, {c['started_utc']}" for c in calls[1:]]
+    else:
+        lines.append(f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
+                     "provenance was kept)")  # fmt: skip
+    lines.append(
+        "- **Rerun**: save the appendix as `scenario.json` and run `hsc-cosim study "
+        f"scenario.json --participants {len(participants)} --conditions "
+        f"{','.join(conditions)} --out NEW_DIR` (the same seeds give identical files)"
+    )
+    return title, lines
+
+
+def _sha256(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
 def analyze(study: str | Path, recompute: bool = False) -> Path:
-    """Write ``metrics.csv``, ``stats.csv``, ``figures/*.png``, ``report.md``; return its path.
+    """Write ``metrics.csv``, ``stats.csv``, ``figures/``, ``report.md`` and ``report.html``;
+    return the Markdown report's path.
 
     Holds the study's lock: a study directory that is being written is refused.
     """
@@ -158,12 +295,30 @@ def analyze(study: str | Path, recompute: bool = False) -> Path:
 
 def remove_derived(study: Path) -> None:
     """Delete the analysis's files first, so a failed analysis never leaves a stale report."""
-    for name in ("metrics.csv", "stats.csv", "report.md"):
+    for name in ("metrics.csv", "stats.csv", "report.md", "report.html"):
         (study / name).unlink(missing_ok=True)
+
+
+FIGURE_CAPTIONS = {
+    "participant_signals": "The representative participant's gap, speed and pedals in each "
+    "condition (paper figs. 4-6); dashed: the silent failure.",
+    "neighbour_speeds": "The representative participant's following car, ego and leading car "
+    "(paper fig. 7).",
+    "boxplots": "Stability and efficiency per condition (paper figs. 8-12): boxes (median, "
+    "quartiles, whiskers to 1.5 IQR) with every participant's value; open triangles: jams "
+    "alive at the window's end, whose lifetime is censored (left out of the box).",
+    "gap_after_failure": "Every participant's gap around the silent failure (paper fig. 13); "
+    "crosses: collisions; rings: gaps below 3 m before the failure.",
+    "min_gap_after_failure": "Minimum gap in the 15 s after the failure (paper fig. 14); "
+    "crosses: collisions.",
+    "time_space": "Time-space diagram of the representative participant's ring: at each "
+    "place and second, the speed of the next car to drive over it; black: the ego.",
+}
 
 
 def _analyze(study: Path, recompute: bool) -> Path:
     remove_derived(study)
+    plan = read_plan(study)
     metrics = collect_metrics(study, recompute)
     for key in (*METRIC_KEYS, *EXTRA_KEYS):  # a study without a complete session has none
         if key not in metrics:
@@ -174,23 +329,40 @@ def _analyze(study: Path, recompute: bool) -> Path:
     write_csv(stats, study / "stats.csv")
     figures, figure_notes = all_figures(study, metrics)
     failed = metrics[metrics["status"] == "failed"]
+    title, prov = provenance(study, plan)
+    table, spread_notes = metric_table(metrics)
+    m = plan["scenario"]["metrics"] | {"observe_s": plan["scenario"]["failure"]["observe_s"]}
+    n_tests = int(stats["pvalue"].notna().sum()) if len(stats) else 0
     parts = [
-        f"# Study report: {study.name}",
+        f"# {title}",
         "",
         f"{ok['participant'].nunique()} participants, {len(ok)} sessions complete, "
-        f"{len(failed)} failed. Paired t-tests for continuous metrics, McNemar (continuity "
-        "corrected) for events; * marks p < 0.05. The paper's values are from its section IV "
-        "(|t| or chi-square).",
+        f"{len(failed)} failed. Synthetic participants (the driver model of hsc-cosim); "
+        "the paper's values are from its section IV.",
+        "",
+        "## Provenance",
+        "",
+        *prov,
         "",
         *warning_lines(ok),
         "## Metrics per condition",
         "",
-        metric_table(metrics),
+        table,
         "",
-        "## Statistics",
+        *(f"- {n}" for n in spread_notes),
         "",
-        stats_table(stats),
+        "## Comparisons",
         "",
+        stats_table(stats) if len(stats) else "No comparison: fewer than two conditions.",
+        "",
+        "## Definitions",
+        "",
+        *(f"- **{name}**: {text.format(**m)}" for name, text in DEFINITIONS),
+        "",
+        *(
+            f"{text.format(m=n_tests, alpha=ALPHA, expected=n_tests * ALPHA)}\n"
+            for text in STATISTICS
+        ),
         "## Figures",
         "",
         (
@@ -201,7 +373,25 @@ def _analyze(study: Path, recompute: bool) -> Path:
         "",
         *figure_notes,
     ]
-    return write_report(study, parts, figures.values(), failed)
+    captions = {figures[k]: FIGURE_CAPTIONS.get(k, "") for k in figures}
+    tail = [
+        "- **Acceptance (Van der Laan)**: the paper's acceptance figure is reserved for studies "
+        "with human participants; synthetic participants answer no questionnaire.",
+        "",
+    ]
+    return write_report(study, parts, figures.values(), failed, captions, title,
+                        [*tail, *appendix(plan)])  # fmt: skip
+
+
+def appendix(plan: dict) -> list[str]:
+    """The resolved scenario, to rerun the study from the report alone."""
+    return [
+        "## Appendix: the resolved scenario",
+        "",
+        "```json",
+        json.dumps(plan["scenario"], indent=2, sort_keys=True),
+        "```",
+    ]
 
 
 def warning_lines(ok: pd.DataFrame) -> list[str]:
@@ -219,17 +409,54 @@ def warning_lines(ok: pd.DataFrame) -> list[str]:
     return [*lines, ""]
 
 
+HTML_STYLE = """body{font-family:system-ui,sans-serif;max-width:70rem;margin:2rem auto;
+padding:0 1rem;line-height:1.45;color:#222}
+table{border-collapse:collapse;margin:1rem 0;font-size:.85rem}
+th,td{border:1px solid #ccc;padding:.25rem .5rem;text-align:left}th{background:#f3f3f3}
+img{max-width:100%;border:1px solid #eee}code,pre{background:#f6f6f6}pre{padding:.5rem;
+overflow-x:auto;font-size:.8rem}figure{margin:1.5rem 0}figcaption{font-size:.85rem;color:#444}"""
+
+
 def write_report(
-    study: Path, parts: list[str], figures: Iterable[Path], failed: pd.DataFrame
+    study: Path,
+    parts: list[str],
+    figures: Iterable[Path],
+    failed: pd.DataFrame,
+    captions: dict[Path, str] | None = None,
+    title: str | None = None,
+    tail: list[str] = (),
 ) -> Path:
-    """``study/report.md``: the text, the figures embedded, the failed sessions listed."""
-    parts = [*parts, *(f"![{p.stem}](figures/{p.name})\n" for p in figures)]
+    """``study/report.md`` (figures linked) and ``study/report.html`` (the same content,
+    figures embedded: one file that opens in a browser); return the Markdown path."""
+    import markdown
+
+    captions = captions or {}
+    figures = list(figures)
+    md_figs = [f"![{p.stem}](figures/{p.name})\n\n*{captions.get(p, '')}* "
+               f"([PDF](figures/{p.with_suffix('.pdf').name}))\n" for p in figures]  # fmt: skip
+    failures = []
     if len(failed):
-        parts += ["## Failed sessions", ""]
-        parts += [f"- {r['session']}: {r['reason']}" for r in failed.to_dict("records")]
-    report = study / "report.md"
-    write_text("\n".join(parts) + "\n", report)
-    return report
+        failures = ["## Failed sessions", ""]
+        failures += [f"- {r['session']}: {r['reason']}" for r in failed.to_dict("records")]
+        failures.append("")
+    text = "\n".join([*parts, *md_figs, *tail, *failures]) + "\n"
+    write_text(text, study / "report.md")
+    placeholder = {p: f"@@FIGURE{i}@@" for i, p in enumerate(figures)}
+    source = "\n".join([*parts, *(placeholder[p] + "\n" for p in figures), *tail, *failures])
+    body = markdown.markdown(source, extensions=["tables", "fenced_code"])
+    for p, mark in placeholder.items():
+        data = base64.b64encode(p.read_bytes()).decode("ascii")
+        body = body.replace(
+            f"<p>{mark}</p>",
+            f'<figure><img alt="{p.stem}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{html.escape(captions.get(p, ''))} "
+            f'<a href="figures/{p.with_suffix(".pdf").name}">PDF</a></figcaption></figure>',
+        )
+    name = html.escape(title or study.name)
+    page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{name}</title>'
+            f"<style>{HTML_STYLE}</style></head><body>\n{body}\n</body></html>\n")  # fmt: skip
+    write_text(page, study / "report.html")
+    return study / "report.md"
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Continuous metrics are compared with a paired t-test over participants; event metrics
 (jam not dissipated, collision after the failure) with McNemar's test with continuity
 correction, ``chi2 = (|b - c| - 1)^2 / (b + c)`` from the discordant pairs, as the paper
-reports it. Significance at p < 0.05.
+reports it. Significance at p < 0.05, and after Holm's correction over every test of
+the table (:func:`holm`). Effect sizes: Cohen's d_z for paired t, the discordant-pair
+odds ratio for McNemar.
 """
 
 from __future__ import annotations
@@ -59,11 +61,21 @@ PAPER: dict[tuple[str, str, str], tuple[float, float]] = {
 
 @dataclass(frozen=True)
 class TestResult:
-    """A test's statistic, p-value and the number of pairs it used."""
+    """A test's statistic, p-value, the number of pairs it used and its effect size.
+
+    Paired t: ``effect`` is Cohen's d_z, the mean difference over the standard deviation
+    of the differences (Lakens 2013), and ``diff``, ``ci`` the mean difference with its
+    95 % confidence interval. McNemar: ``effect`` the odds ratio of the discordant pairs
+    ``b / c`` (inf when c = 0, NaN without discordant pairs; Agresti 2002, 10.1), and
+    ``diff`` the number of discordant pairs.
+    """
 
     statistic: float
     pvalue: float
     n: int
+    effect: float = float("nan")
+    diff: float = float("nan")
+    ci: tuple[float, float] = (float("nan"), float("nan"))
 
 
 def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
@@ -82,10 +94,39 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
     d = x - y
     if np.all(d == d[0]):  # no spread: the t statistic degenerates
         if d[0] == 0:
-            return TestResult(0.0, 1.0, int(x.size))
-        return TestResult(float("nan"), float("nan"), int(x.size))
+            return TestResult(0.0, 1.0, int(x.size), 0.0, 0.0, (0.0, 0.0))
+        return TestResult(float("nan"), float("nan"), int(x.size), diff=float(d[0]))
     res = sps.ttest_rel(x, y)
-    return TestResult(float(res.statistic), float(res.pvalue), int(x.size))
+    sd = float(np.std(d, ddof=1))
+    lo, hi = mean_ci(d)
+    return TestResult(float(res.statistic), float(res.pvalue), int(x.size),
+                      float(np.mean(d)) / sd, float(np.mean(d)), (lo, hi))  # fmt: skip
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """The ``level`` confidence interval of the mean (Student's t; NaN below two values)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return float("nan"), float("nan")
+    half = sps.t.ppf(0.5 + level / 2, v.size - 1) * np.std(v, ddof=1) / np.sqrt(v.size)
+    return float(np.mean(v) - half), float(np.mean(v) + half)
+
+
+def holm(pvalues: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjusted p-values (Holm 1979): family-wise error at most alpha.
+
+    The k-th smallest of m p-values is multiplied by ``m - k + 1``, made monotone and
+    capped at 1; NaN p-values (undefined tests) stay NaN and do not count in ``m``.
+    """
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    order = ok[np.argsort(p[ok], kind="stable")]
+    m = order.size
+    adjusted = np.maximum.accumulate((m - np.arange(m)) * p[order]) if m else order
+    out[order] = np.minimum(adjusted, 1.0)
+    return out
 
 
 def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
@@ -99,9 +140,11 @@ def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
     b_ = int(np.count_nonzero(x & ~y))
     c_ = int(np.count_nonzero(~x & y))
     if b_ + c_ == 0:
-        return TestResult(0.0, 1.0, int(x.size))
+        return TestResult(0.0, 1.0, int(x.size), diff=0.0)
     chi2 = (abs(b_ - c_) - 1.0) ** 2 / (b_ + c_)
-    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size))
+    odds = b_ / c_ if c_ else float("inf")
+    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size), odds,
+                      float(b_ + c_))  # fmt: skip
 
 
 def _paired(table: pd.DataFrame, metric: str, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
@@ -146,10 +189,19 @@ def comparisons(table: pd.DataFrame) -> pd.DataFrame:
                         "value_a": va,
                         "value_b": vb,
                         "statistic": res.statistic,
+                        "abs_statistic": abs(res.statistic),
                         "pvalue": res.pvalue,
                         "significant": bool(res.pvalue < ALPHA),
+                        "effect": res.effect,
+                        "difference": res.diff,
+                        "ci_low": res.ci[0],
+                        "ci_high": res.ci[1],
                         "paper_statistic": paper[0],
                         "paper_pvalue": paper[1],
                     }
                 )
-    return pd.DataFrame(rows)
+    out = pd.DataFrame(rows)
+    if len(out):
+        out["pvalue_holm"] = holm(out["pvalue"])
+        out["significant_holm"] = out["pvalue_holm"] < ALPHA
+    return out

@@ -314,7 +314,7 @@ def _penetrations(text: str) -> list[float]:
 def _study(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from hsc_cosim.study import complete_sessions, highway_sessions, run_study
+    from hsc_cosim.study import complete_sessions, highway_sessions, invocation, run_study
 
     conditions = _conditions(args.conditions)
     if not 1 <= args.participants <= MAX_PARTICIPANTS:
@@ -359,8 +359,8 @@ def _study(args: argparse.Namespace) -> int:
             return _validate(args, scn, pops, conditions, overrides, progress, bars)
         with locked(args.out, "study"):  # held from the sessions to the report
             run_study(scn, args.out, args.participants, conditions, args.workers,
-                              args.resume, args.scheduler, progress, None, todo, args.force,
-                              overrides)  # fmt: skip
+                      args.resume, args.scheduler, progress, None, todo, args.force,
+                      overrides, invocation(args.argv, args.scenario))  # fmt: skip
             for bar in bars:
                 bar.close()
             report = analyzer(args.out)
@@ -400,12 +400,12 @@ def _validate(
     """``study --population-seeds``: a study per population, each analysed, then pooled."""
     from analysis.pooled import analyze_populations
     from analysis.report import analyze
-    from hsc_cosim.study import complete_sessions, run_populations
+    from hsc_cosim.study import complete_sessions, invocation, run_populations
 
     with locked(args.out, "validation"):
-        run_populations(scn, args.out, seeds, args.participants, conditions,
-                                 args.workers, args.resume, args.force, overrides,
-                                 progress)  # fmt: skip
+        run_populations(scn, args.out, seeds, args.participants, conditions, args.workers,
+                        args.resume, args.force, overrides, progress,
+                        invocation(args.argv, args.scenario))  # fmt: skip
         for bar in bars:
             bar.close()
         for seed in seeds:
@@ -566,6 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = None
     try:
         args = _parser().parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command in ("run", "study"):
             previous = signal.signal(signal.SIGTERM, _interrupt)
         from hsc_cosim.runner import SessionError

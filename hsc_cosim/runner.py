@@ -404,7 +404,7 @@ class RingRoad:
         df["failure"] = df["failure"].astype(bool)
         return df
 
-    def trajectories(self, rows: int) -> Callable[[pa.Table], pd.DataFrame]:
+    def trajectories(self, rows: int) -> Callable[[pa.Table], pd.DataFrame | None]:
         """Build the trajectory rows of whole steps from a batch of SUMO's FCD columns.
 
         Columns: ``t_s, veh_id, is_ego, s_m`` (distance driven since the start),
@@ -419,10 +419,12 @@ class RingRoad:
         code = {v: i for i, v in enumerate(self.ids)}
         n, f32 = self.n_veh, np.float32
 
-        def table(fcd: pa.Table) -> pd.DataFrame:
+        def table(fcd: pa.Table) -> pd.DataFrame | None:
             b = {c: fcd.column(c).to_numpy() for c in fcd.column_names}
             step = np.rint(b["timestep_time"] / self.dt_s).astype(np.int64)
             keep = step < rows
+            if not keep.any():  # SUMO's state after a step the session did not record
+                return None
             step, vi = step[keep], np.array([code[v] for v in b["vehicle_id"][keep]])
             k0 = int(step.min())
             m = int(step.max()) - k0 + 1
@@ -685,13 +687,13 @@ def convert_fcd(
     fcd_file: Path,
     stem: Path,
     fmt: str,
-    table: Callable[[pa.Table], pd.DataFrame | pa.Table],
+    table: Callable[[pa.Table], pd.DataFrame | pa.Table | None],
     chunk_rows: int,
 ) -> Path:
     """SUMO's FCD Parquet -> ``stem.fmt``, ``chunk_rows`` FCD rows at a time.
 
     ``table`` turns a chunk of SUMO's FCD (columns named as SUMO names them,
-    ``timestep_time, vehicle_id, vehicle_x`` ...) into trajectory rows; each chunk is
+    ``timestep_time, vehicle_id, vehicle_x`` ...) into trajectory rows (None: none); each chunk is
     one Parquet row group (or CSV append), so memory stays flat however long the run.
     """
     import pyarrow as pa
@@ -711,7 +713,9 @@ def convert_fcd(
                 n = min(chunk_rows, held)
                 part = whole.slice(0, n)
                 buf, held = whole.slice(n).to_batches(), held - n
-                stream.write(table(part))
+                rows = table(part)
+                if rows is not None:
+                    stream.write(rows)
         return stream.close()
     finally:
         stream.abort()

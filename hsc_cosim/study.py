@@ -57,13 +57,16 @@ FIGURES = (
     "speed_std_mps.png", "mean_speed_mps.png", "flow_veh_per_h.png", "travel_time_s.png",
     "stop_and_go_share.png", "fuel_ml_per_km.png",  # the highway study's (by metric)
 )  # fmt: skip
+PROVENANCE = "provenance.json"
+STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv", "report.md",
+               "report.html", ".lock")  # fmt: skip
 STUDY_TREE: Tree = {
-    **dict.fromkeys((MANIFEST, "sessions.csv", "metrics.csv", "stats.csv", "report.md", ".lock")),
-    "figures": dict.fromkeys(FIGURES),
+    **dict.fromkeys(STUDY_FILES),
+    "figures": dict.fromkeys((*FIGURES, *(f.replace(".png", ".pdf") for f in FIGURES))),
     "runs": {"*": RUN_TREE},
 }
 """Everything a study directory may hold: what ``--force`` may replace."""
-DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "report.md")
+DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "report.md", "report.html")
 """Files rebuilt by every study run and analysis (removed first, so none is ever stale)."""
 RESUME_HINT = "use --resume to continue it, --force to replace it, or another --out"
 _SUMO_LOCK = threading.Lock()  # one libsumo simulation per process, even with worker threads
@@ -119,6 +122,62 @@ def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str
         "sessions": [asdict(s) for s in todo],
         "versions": {"hsc_cosim": __version__, "source_digest": source_digest()},
     }
+
+
+def invocation(argv: Sequence[str], scenario_file: str | Path | None) -> dict:
+    """How a study was started, for its report: the command, where, when, on what.
+
+    ``command`` is the command line as typed (``hsc-cosim`` and ``argv``), with the
+    scenario file's SHA-256, the commit of the source checkout (None outside a git
+    checkout; ``dirty`` when it has uncommitted changes) and the machine.
+    """
+    import datetime
+    import hashlib
+    import platform
+    import shlex
+    import subprocess
+
+    digest = None
+    if scenario_file is not None and Path(scenario_file).is_file():
+        digest = hashlib.sha256(Path(scenario_file).read_bytes()).hexdigest()
+    root = Path(__file__).resolve().parents[1]
+    commit = None
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        git = ["git", "-C", str(root)]
+        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run([*git, "status", "--porcelain", "--", "."], capture_output=True,
+                               text=True, timeout=5).stdout.strip()  # fmt: skip
+        commit = head + (" (dirty)" if dirty else "")
+    cpu = ""
+    with contextlib.suppress(OSError):
+        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").open()
+                    if ln.startswith("model name")), "")  # fmt: skip
+    return {
+        "command": shlex.join(["hsc-cosim", *argv]),
+        "cwd": os.getcwd(),
+        "started_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "scenario_file": str(scenario_file) if scenario_file is not None else None,
+        "scenario_sha256": digest,
+        "commit": commit,
+        "machine": {
+            "platform": platform.platform(),
+            "cpu": cpu or platform.processor(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+    }
+
+
+def record_invocation(out: Path, started: dict | None, resumed: bool) -> None:
+    """Write ``provenance.json``: the study's invocations, the first one the study's own."""
+    if started is None:
+        return
+    before: list = []
+    if resumed:
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            before = list(read_json(Path(out) / PROVENANCE)["invocations"])
+    write_json({"invocations": [*before, started]}, Path(out) / PROVENANCE)
 
 
 def plan_sessions(plan: dict) -> list[Session]:
@@ -384,6 +443,7 @@ def run_study(
     todo: list[Session] | None = None,
     force: bool = False,
     overrides: Sequence[str] = (),
+    started: dict | None = None,
 ) -> pd.DataFrame:
     """Run the study into ``out`` and write ``out/sessions.csv``; return that table.
 
@@ -414,6 +474,8 @@ def run_study(
         Replace whatever study ``out`` holds.
     overrides : sequence of str
         The command line's ``KEY=VALUE`` settings (recorded).
+    started : dict, optional
+        How the study was started (:func:`invocation`), kept in ``provenance.json``.
 
     Raises
     ------
@@ -438,6 +500,7 @@ def run_study(
                 _same_study(plan, out)
             else:
                 write_json(plan, out / MANIFEST)
+            record_invocation(out, started, resuming)
             for name in DERIVED:
                 (out / name).unlink(missing_ok=True)
             return _execute(out, plan, todo, job, workers, resume, client, progress)
@@ -523,6 +586,7 @@ def run_populations(
     force: bool = False,
     overrides: Sequence[str] = (),
     progress: Callable[[dict], None] | None = None,
+    started: dict | None = None,
 ) -> list[pd.DataFrame]:
     """One study per population seed into ``out/pop<seed>/``; return their session tables.
 
@@ -547,7 +611,7 @@ def run_populations(
                 update={"seed": seed})})  # fmt: skip
             tables.append(run_study(pop, out / f"pop{seed}", participants, conditions, workers,
                                     resume, None, progress, None, None, False,
-                                    [*overrides, f"population.seed={seed}"]))  # fmt: skip
+                                    [*overrides, f"population.seed={seed}"], started))  # fmt: skip
     return tables
 
 
