@@ -214,7 +214,8 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, from_s: float = 
         ax.set_title(f"{c} (n = {len(sessions)}, {crashes} collisions)",
                      color=CONDITION_COLOURS[c])  # fmt: skip
         ax.set_xlabel("time [s]")
-        ax.legend(loc="upper right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right")
     axes[0, 0].set_ylabel("gap to the leader [m]")
     fig.suptitle("Gap around the silent failure, every participant")
     return save_figure(fig, out)

@@ -226,17 +226,20 @@ def stats_table(stats: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def provenance(study: Path, plan: dict) -> tuple[str, list[str]]:
-    """The report's title and its provenance block: enough to rerun the study."""
+def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str]]:
+    """The report's title and its provenance block: enough to rerun the study.
+
+    The versions are a verified session's (``ok``), else the study manifest's build.
+    """
     scn = plan["scenario"]
     sessions = plan_sessions(plan)
     participants = sorted({s.participant for s in sessions})
     conditions = list(dict.fromkeys(s.condition for s in sessions))
     title = (f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
              "(haptic shared control against phantom jams)")  # fmt: skip
-    runs = [read_json(study / "runs" / s.name / "run.json")
-            for s in sessions if (study / "runs" / s.name / "run.json").is_file()][:1]  # fmt: skip
-    versions = runs[0]["versions"] if runs else plan["versions"]
+    versions = plan["versions"]
+    if len(ok):
+        versions = read_json(study / "runs" / str(ok["session"].iloc[0]) / "run.json")["versions"]
     try:
         calls = read_json(study / PROVENANCE)["invocations"]
     except (OSError, ValueError, KeyError):
@@ -329,7 +332,7 @@ def _analyze(study: Path, recompute: bool) -> Path:
     write_csv(stats, study / "stats.csv")
     figures, figure_notes = all_figures(study, metrics)
     failed = metrics[metrics["status"] == "failed"]
-    title, prov = provenance(study, plan)
+    title, prov = provenance(study, plan, ok)
     table, spread_notes = metric_table(metrics)
     m = plan["scenario"]["metrics"] | {"observe_s": plan["scenario"]["failure"]["observe_s"]}
     n_tests = int(stats["pvalue"].notna().sum()) if len(stats) else 0

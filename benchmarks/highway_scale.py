@@ -11,9 +11,9 @@ all the time. Three runs of the same network, cars and seed, side by side:
 - co-simulation: the automated chain drives the equipped cars (one slot each).
 
 Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
-(target <= 1.3). With ``--memory`` instead, peak resident memory of a 10-minute and a
-60-minute co-simulation, each in its own process (target: flat in the duration; the
-60-minute run at 10,000 cars takes about an hour and 20 GB of disk).
+(target <= 1.3). With ``--memory`` instead, a 60-minute co-simulation in its own process,
+its resident memory at every tenth simulated minute and its peak (target: flat in the
+duration; at 10,000 cars it takes over an hour and about 20 GB of disk).
 
 Run: ``.venv/bin/python benchmarks/highway_scale.py [--vehicles 10000] [--duration 60]
 [--memory]``; ``make bench`` runs the ratios at 10,000 cars for 60 s and the memory runs
@@ -69,14 +69,11 @@ def main() -> None:
     ap.add_argument("--vehicles", type=int, default=10_000)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--penetration", type=float, default=0.05)
-    ap.add_argument("--memory", action="store_true", help="10 and 60 simulated minutes")
+    ap.add_argument("--memory", action="store_true", help="60 simulated minutes: memory")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:  # a memory run: duration, directory
-        scn = scenario(a.vehicles, float(a.child[0]), a.penetration)
-        r = run_highway_session(scn, Path(a.child[1]))
-        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        print(r.run_info["trajectory_rows"], r.run_info["wall_time_s"], peak_kb)
+        child(a)
         return
     if a.memory:
         memory(a)
@@ -101,16 +98,45 @@ def main() -> None:
           f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}")  # fmt: skip
 
 
+def resident_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def child(a: argparse.Namespace) -> None:
+    """The memory run: resident memory every 10 simulated minutes, then the peak."""
+    from hsc_cosim.sumo_bridge import SumoBridge
+
+    marks: dict[int, float] = {}
+    step = SumoBridge.step
+
+    def sampled_step(self):  # resident memory as each tenth simulated minute begins
+        t = self.time_s()
+        if t % 600.0 < 0.05 and t > 1.0:
+            marks[round(t / 60.0)] = resident_mb()
+        return step(self)
+
+    SumoBridge.step = sampled_step
+    r = run_highway_session(
+        scenario(a.vehicles, float(a.child[0]), a.penetration), Path(a.child[1])
+    )
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"rows": r.run_info["trajectory_rows"], "wall_s": r.run_info["wall_time_s"],
+                      "rss_mb_at_minute": marks, "peak_mb": peak}))  # fmt: skip
+
+
 def memory(a: argparse.Namespace) -> None:
-    """Peak resident memory of a 10- and a 60-minute co-simulation, each a process."""
-    for minutes in (10, 60):
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, __file__, "--vehicles", str(a.vehicles), "--penetration",
-                   str(a.penetration), "--child", str(minutes * 60.0), f"{tmp}/run"]  # fmt: skip
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-        rows, wall, peak_kb = out.split()
-        print(f"{minutes} simulated minutes: {int(rows):,} trajectory rows, {float(wall):.0f} s "
-              f"wall, peak resident memory {int(peak_kb) / 1024:.0f} MB")  # fmt: skip
+    """Resident memory of a 60-minute co-simulation at every tenth simulated minute."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, __file__, "--vehicles", str(a.vehicles), "--penetration",
+               str(a.penetration), "--child", "3600", f"{tmp}/run"]  # fmt: skip
+        out = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
+    at = ", ".join(f"{m} min {mb:.0f} MB" for m, mb in out["rss_mb_at_minute"].items())
+    print(f"60 simulated minutes, {a.vehicles} cars: {out['rows']:,} trajectory rows, "
+          f"{out['wall_s']:.0f} s wall; resident memory at {at}; peak (conversion and metrics "
+          f"included) {out['peak_mb']:.0f} MB")  # fmt: skip
 
 
 if __name__ == "__main__":

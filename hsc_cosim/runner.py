@@ -14,6 +14,7 @@ it ended (``ended_by``, and ``error`` with the reason).
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import platform
@@ -704,7 +705,7 @@ def convert_fcd(
         buf: list[pa.RecordBatch] = []
         held = 0
         batches = pq.ParquetFile(fcd_file).iter_batches(batch_size=chunk_rows)
-        for batch in (*batches, None):
+        for batch in itertools.chain(batches, [None]):  # None: the end, flush the rest
             if batch is not None:
                 buf.append(batch)
                 held += batch.num_rows

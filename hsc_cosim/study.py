@@ -51,18 +51,18 @@ if TYPE_CHECKING:  # pandas is imported where a table is built
 
 SESSION_COLUMNS = ("session", "participant", "condition", "status", "reason", "wall_time_s")
 MANIFEST = "study.json"
-FIGURES = (
-    "participant_signals.png", "neighbour_speeds.png", "boxplots.png", "gap_after_failure.png",
-    "min_gap_after_failure.png", "time_space.png",  # the ring study's (analysis.figures)
-    "speed_std_mps.png", "mean_speed_mps.png", "flow_veh_per_h.png", "travel_time_s.png",
-    "stop_and_go_share.png", "fuel_ml_per_km.png",  # the highway study's (by metric)
-)  # fmt: skip
+FIGURES = tuple(f"{name}.{ext}" for name in (
+    "participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
+    "min_gap_after_failure", "time_space",  # the ring study's (analysis.figures)
+    "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s",
+    "stop_and_go_share", "fuel_ml_per_km",  # the highway study's (by metric)
+) for ext in ("png", "pdf"))  # fmt: skip
 PROVENANCE = "provenance.json"
 STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv", "report.md",
                "report.html", ".lock")  # fmt: skip
 STUDY_TREE: Tree = {
     **dict.fromkeys(STUDY_FILES),
-    "figures": dict.fromkeys((*FIGURES, *(f.replace(".png", ".pdf") for f in FIGURES))),
+    "figures": dict.fromkeys(FIGURES),
     "runs": {"*": RUN_TREE},
 }
 """Everything a study directory may hold: what ``--force`` may replace."""

@@ -134,7 +134,7 @@ def test_open_road_sensor_measures_bumper_to_bumper(tmp_path):
         bridge.step()
         out = [np.zeros(1) for _ in range(4)]
         bridge.leaders(["b"], 200.0, *out, {})
-        speed, gap, lead_speed, limit = (float(x[0]) for x in out)
+        _, gap, _, limit = (float(x[0]) for x in out)
         pos = {v: libsumo.vehicle.getLanePosition(v) for v in ("a", "b")}
     finally:
         bridge.close()
