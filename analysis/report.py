@@ -217,7 +217,8 @@ def stats_table(stats: pd.DataFrame) -> str:
                   else f"OR {fmt_cell(r['effect'])}")  # fmt: skip
         cells = [
             LABELS.get(r["metric"], r["metric"]), f"{r['a']} vs {r['b']}", r["test"], str(r["n"]),
-            fmt_cell(r["value_a"]), fmt_cell(r["value_b"]), diff, fmt_cell(r["abs_statistic"], 3),
+            fmt_cell(r["value_a"], 2 if t_test else 0), fmt_cell(r["value_b"], 2 if t_test else 0),
+            diff, fmt_cell(r["abs_statistic"], 3),
             _p(r["pvalue"]) + (" *" if r["significant"] else ""),
             _p(r["pvalue_holm"]) + (" **" if r["significant_holm"] else ""), effect,
             fmt_cell(r["paper_statistic"], 3), _p(r["paper_pvalue"]),
