@@ -1,14 +1,14 @@
 """Metrics for open roads from a highway run directory (no SUMO).
 
 From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
-``tripinfo.xml``, after ``warmup_s`` (the road fills up first):
+``tripinfo.xml``, after the scenario's ``metrics.warmup_s`` (the road fills up first):
 
 - ``speed_std_mps``: standard deviation of every car's speed sample on the road;
 - ``mean_speed_mps``;
 - ``flow_veh_per_h``: cars passing ``detector_x_m`` on the main road, per hour (on the
   closed ``ring`` layout, where nobody enters or leaves: density times mean speed,
   ``q = N v / L`` over all lanes);
-- ``stop_and_go_share``: share of car-time slower than ``slow_mps`` (stop-and-go);
+- ``stop_and_go_share``: share of car-time slower than ``metrics.slow_mps`` (stop-and-go);
 - ``travel_time_s``: mean trip duration of the cars that finished after the warm-up;
 - ``fuel_ml_per_km``: fuel of those trips (SUMO's emission model, HBEFA by default)
   per kilometre driven, taking 745 g of gasoline per litre;
@@ -31,17 +31,21 @@ GASOLINE_G_PER_L = 745.0
 def highway_metrics(
     run_dir: str | Path,
     run_info: dict | None = None,
-    warmup_s: float = 120.0,
+    warmup_s: float | None = None,
     detector_x_m: float | None = None,
-    slow_mps: float = 10.0,
+    slow_mps: float | None = None,
 ) -> dict:
     """Open-road metrics of ``run_dir`` (see the module docstring).
 
+    ``warmup_s`` and ``slow_mps`` default to the scenario's ``metrics`` (120 s, 10 m/s).
     A session that ends before the warm-up has no window: its metrics are None and
     ``warnings`` says why.
     """
     run_dir = Path(run_dir)
     info = read_json(run_dir / "run.json") if run_info is None else run_info
+    m = info["scenario"].get("metrics", {})
+    warmup_s = m.get("warmup_s", 120.0) if warmup_s is None else warmup_s
+    slow_mps = m.get("slow_mps", 10.0) if slow_mps is None else slow_mps
     length = info["road_length_m"]
     x_det = 0.9 * length if detector_x_m is None else detector_x_m
     n = s1 = s2 = slow = 0.0

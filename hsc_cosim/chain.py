@@ -34,6 +34,15 @@ import numpy as np
 from numba import njit
 
 from hsc_cosim import driver as drv
+from hsc_cosim.controllers import (
+    ADAPTIVE_FOLLOWER_STOPPER,
+    CONTROLLER_KINDS,
+    HEADWAY_FOLLOWER_STOPPER,
+    PI_SATURATION,
+    mean_speed_update,
+    pi_saturation_speed,
+    safe_speed,
+)
 from hsc_cosim.follower_stopper import follower_stopper_speed
 from hsc_cosim.haptic_pedal import haptic_stiffness
 from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, pedal_mode
@@ -64,6 +73,8 @@ SLOT = np.dtype(
        ("brk_angle_rad", "f8"), ("brk_rate_radps", "f8"), ("foot_b_acc", "f8"),
        ("foot_b_brk", "f8"), ("haptic_cue", "f8")]
     + [("detected_s", "f8"), ("intervene_s", "f8"), ("intervened", "?")]
+    + [("mean_speed_mps", "f8"), ("law_cmd_mps", "f8"), ("safety_interventions", "i8"),
+       ("safety_capped", "?")]
     + [(name, "f8") for name in drv.PARAMETERS]
 )  # fmt: skip
 """One equipped car's record: chain signals, controller and driver memory, participant."""
@@ -73,9 +84,14 @@ class Params(NamedTuple):
     """The chain's constants (controller, pedals, driver model), SI units."""
 
     dt_s: float
+    law: int
     dx0_m: tuple[float, float, float]
     d_mps2: tuple[float, float, float]
     headway_s: float
+    window_s: float
+    u_margin_mps: float
+    pi: tuple[float, float, float, float, float]
+    safety: tuple[float, float, float]
     coast_band_mps: float
     acc_pid: tuple[float, float, float]
     brk_pid: tuple[float, float, float]
@@ -108,7 +124,9 @@ def params_of(scn) -> Params:
             d.pedal_noise_correlation_s)  # fmt: skip
     phi = tuple(math.exp(-dt / x) for x in corr)
     return Params(
-        dt, tuple(c.dx0_m), tuple(c.d_mps2), c.headway_s, c.coast_band_mps,
+        dt, CONTROLLER_KINDS[c.kind], tuple(c.dx0_m), tuple(c.d_mps2), c.headway_s, c.window_s,
+        c.u_margin_mps, (*c.pi_gaps_m, c.pi_catch_mps, c.pi_gamma_m, c.pi_safe_gap_m),
+        (c.safety_decel_mps2, c.safety_reaction_s, c.safety_min_gap_m), c.coast_band_mps,
         (c.accel_pid.kp, c.accel_pid.ki, c.accel_pid.kd),
         (c.brake_pid.kp, c.brake_pid.ki, c.brake_pid.kd),
         lag_gain(dt, c.pedal_servo_tau_s),
@@ -122,19 +140,53 @@ def params_of(scn) -> Params:
 
 
 @njit(cache=True)
-def controller_targets(s, gap_m, leader_speed_mps, failed, u_mps, c) -> tuple[float, float]:
-    """Target ``(accelerator, brake)`` of slot ``s``: FollowerStopper and eq. 3.
+def target_speed(s, gap_m, leader_speed_mps, u_mps, c) -> float:
+    """``v_cmd`` of slot ``s``'s law (``controller.kind``), under the safety layer.
 
-    ``v_cmd`` of eq. 1-2 from the sensed gap (1000 m once ``failed``), then the
-    accelerate / coast / brake selection of eq. 3 with its two PIDs: the accelerator
-    PID on ``v_cmd - v``, the brake PID on the overspeed ``v - v_cmd``, gains as printed
-    (the brake PID's ``Ki`` negative). A PID whose mode becomes inactive is reset, so
-    each press starts from the proportional action. Sets ``sensed_gap_m``, ``v_cmd_mps``.
+    The car's mean speed is updated every sub-step; ``U`` is the road's (``u_mps``)
+    except for the adaptive FollowerStopper (mean speed + ``u_margin_mps``, at most
+    the road's). With ``safety_decel_mps2`` above 0 the command never exceeds
+    :func:`hsc_cosim.controllers.safe_speed` for the sensed gap; each time the cap
+    starts to bind counts one intervention (``safety_interventions``).
+    """
+    v = s.speed_mps
+    s.mean_speed_mps = mean_speed_update(s.mean_speed_mps, v, c.dt_s, c.window_s)
+    if c.law == PI_SATURATION:
+        g_l, g_u, catch, gamma, safe_gap = c.pi
+        cmd = pi_saturation_speed(gap_m, v, leader_speed_mps, s.mean_speed_mps, s.law_cmd_mps,
+                                  g_l, g_u, catch, gamma, safe_gap)  # fmt: skip
+        s.law_cmd_mps = cmd = min(cmd, u_mps)
+    else:
+        u = u_mps
+        if c.law == ADAPTIVE_FOLLOWER_STOPPER:
+            u = min(max(s.mean_speed_mps + c.u_margin_mps, 0.1), u_mps)
+        headway = c.headway_s if c.law == HEADWAY_FOLLOWER_STOPPER else 0.0
+        cmd = follower_stopper_speed(gap_m, v, leader_speed_mps, u, c.dx0_m, c.d_mps2, headway)
+    decel, reaction, min_gap = c.safety
+    if decel > 0.0:
+        cap = safe_speed(gap_m, leader_speed_mps, decel, reaction, min_gap)
+        capped = cap < cmd
+        if capped and not s.safety_capped:
+            s.safety_interventions += 1
+        s.safety_capped = capped
+        cmd = min(cmd, cap)
+    return cmd
+
+
+@njit(cache=True)
+def controller_targets(s, gap_m, leader_speed_mps, failed, u_mps, c) -> tuple[float, float]:
+    """Target ``(accelerator, brake)`` of slot ``s``: the target-speed law and eq. 3.
+
+    ``v_cmd`` of the scenario's law (:func:`target_speed`) from the sensed gap (1000 m
+    once ``failed``), then the accelerate / coast / brake selection of eq. 3 with its two
+    PIDs: the accelerator PID on ``v_cmd - v``, the brake PID on the overspeed
+    ``v - v_cmd``, gains as printed (the brake PID's ``Ki`` negative). A PID whose mode
+    becomes inactive is reset, so each press starts from the proportional action. Sets
+    ``sensed_gap_m``, ``v_cmd_mps``.
     """
     v = s.speed_mps
     seen = FAILED_SENSOR_GAP_M if failed else gap_m
-    v_cmd = follower_stopper_speed(seen, v, leader_speed_mps, u_mps, c.dx0_m, c.d_mps2,
-                                   c.headway_s)  # fmt: skip
+    v_cmd = target_speed(s, seen, leader_speed_mps, u_mps, c)
     error = v_cmd - v
     mode = pedal_mode(error, c.coast_band_mps)
     if mode != s.mode:
@@ -311,7 +363,7 @@ class Chain:
         s = self.slots[slot]
         s["kind"] = KINDS[kind]
         s["active"], s["haptic"], s["controller"] = True, haptic, controller
-        s["speed_mps"] = speed_mps
+        s["speed_mps"] = s["mean_speed_mps"] = s["law_cmd_mps"] = speed_mps
         for name in ("acc_prev", "brk_prev", "detected_s", "intervene_s", "v_cmd_mps",
                      "sensed_gap_m", "accelerator_force_n", "brake_pedal_force_n"):  # fmt: skip
             s[name] = math.nan

@@ -110,13 +110,31 @@ class PidConfig(_Model):
 
 
 class ControllerConfig(_Model):
-    """FollowerStopper (paper eq. 1-2) and pedal controller (paper eq. 3)."""
+    """The target-speed law (the paper's FollowerStopper, eq. 1-2, or another of
+    :mod:`hsc_cosim.controllers`), its safety layer and the pedal controller (eq. 3)."""
 
+    kind: Literal[
+        "follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper",
+        "pi_saturation",
+    ] = "follower_stopper"  # fmt: skip
     u_mps: float = Field(7.0, gt=0, le=70, description="U, the FollowerStopper's maximum speed")
+    window_s: float = Field(
+        60.0, gt=0, le=3600, description="adaptive U and PI: the mean speed's window"
+    )
+    u_margin_mps: float = Field(1.0, ge=-10, le=20, description="adaptive U: mean speed + this")
+    pi_gaps_m: tuple[float, float] = Field((7.0, 30.0), description="PI: g_l, g_u")
+    pi_catch_mps: float = Field(1.0, ge=0, le=10, description="PI: v_catch")
+    pi_gamma_m: float = Field(2.0, gt=0, le=100, description="PI: the blending distance")
+    pi_safe_gap_m: float = Field(4.0, ge=0, le=100, description="PI: the least gap_s")
+    safety_decel_mps2: float = Field(
+        0.0, ge=0, le=15, description="safety layer's braking (0: off, the paper's ring)"
+    )
+    safety_reaction_s: float = Field(0.5, ge=0, le=5)
+    safety_min_gap_m: float = Field(2.0, ge=0, le=50)
     dx0_m: tuple[float, float, float] = (4.5, 5.25, 6.0)
     d_mps2: tuple[float, float, float] = (1.5, 1.0, 0.5)
     headway_s: float = Field(
-        0.0, ge=0, le=10, description="open roads: thresholds grow by headway_s * v (0: eq. 2)"
+        0.0, ge=0, le=10, description="headway_follower_stopper: thresholds grow by headway_s * v"
     )
     coast_band_mps: float = Field(0.25, ge=0, le=10)
     accel_pid: PidConfig = PidConfig(kp=1.0, ki=0.01, kd=0.05)
@@ -129,6 +147,11 @@ class ControllerConfig(_Model):
             raise ValueError("controller.dx0_m: must increase strictly, within [0, 1000] m")
         if not all(0 < d <= 50 for d in self.d_mps2):
             raise ValueError("controller.d_mps2: must lie in (0, 50] m/s²")
+        if not 0 <= self.pi_gaps_m[0] < self.pi_gaps_m[1] <= 1000:
+            raise ValueError("controller.pi_gaps_m: g_l < g_u, within [0, 1000] m")
+        if (self.headway_s > 0) != (self.kind == "headway_follower_stopper"):
+            raise ValueError("controller.headway_s: above 0 exactly with controller.kind: "
+                             "headway_follower_stopper")  # fmt: skip
         return self
 
 
@@ -445,6 +468,14 @@ class JamTriggerConfig(_Model):
     duration_s: float = Field(20.0, gt=0, le=MAX_DURATION_S)
 
 
+class HighwayMetricsConfig(_Model):
+    """The highway metrics' window and stop-and-go threshold
+    (:func:`analysis.highway_metrics.highway_metrics`)."""
+
+    warmup_s: float = Field(120.0, ge=0, le=MAX_DURATION_S, description="metrics start here")
+    slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")
+
+
 class HighwayScenario(_Timing):
     """An open-road session: SUMO traffic with a share of equipped cars.
 
@@ -463,7 +494,8 @@ class HighwayScenario(_Timing):
     network: HighwayNetConfig = HighwayNetConfig()
     traffic: HighwayTrafficConfig = HighwayTrafficConfig()
     jam_trigger: JamTriggerConfig = JamTriggerConfig()
-    controller: ControllerConfig = ControllerConfig(u_mps=33.33)
+    metrics: HighwayMetricsConfig = HighwayMetricsConfig()
+    controller: ControllerConfig = ControllerConfig(u_mps=33.33, safety_decel_mps2=3.0)
     vehicle: VehicleConfig = VehicleConfig()
     pedals: PedalConfig = PedalConfig()
     population: PopulationConfig = PopulationConfig()

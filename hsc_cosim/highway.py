@@ -202,7 +202,7 @@ def _run_highway(
     fcd = sumo_dir / "fcd.parquet"
     error: BaseException | None = None
     state = LoopState()
-    road = None
+    road = fleet = None
     try:
         hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
         mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
@@ -215,6 +215,8 @@ def _run_highway(
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
             step_loop(bridge, road, fleet, scn.n_steps, state)
         finally:
+            if fleet is not None:
+                info["safety_interventions"] = fleet.safety_interventions()
             record_bridge(info, bridge)
     except BaseException as err:  # write what was recorded, then re-raise
         error = err

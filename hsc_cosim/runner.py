@@ -547,6 +547,12 @@ class Fleet:
         self._limit = np.full(n, np.nan)
         self._failed = np.zeros(n, dtype=bool)
         self._slots = np.zeros(0, dtype=np.int64)
+        self.left_interventions = 0
+
+    def safety_interventions(self) -> int:
+        """Times the safety layer started to cap a command, cars gone and present."""
+        present = self.chain.slots["safety_interventions"][self._slots].sum()
+        return self.left_interventions + int(present)
 
     def add(self, vid: str, slot: int | None = None) -> int | None:
         """Seat ``vid`` in ``slot`` (default: a free one); None when every slot is taken."""
@@ -563,6 +569,7 @@ class Fleet:
     def remove(self, vid: str) -> None:
         slot = self.slot_of.pop(vid, None)
         if slot is not None:
+            self.left_interventions += int(self.chain.slots["safety_interventions"][slot])
             self.chain.deactivate(slot)
             self.free.append(slot)
             self._index()

@@ -1,0 +1,40 @@
+# The single-lane variant of phantom_highway.yaml (issue 15): a closed one-lane ring of 5 km
+# with 35 cars per km, the same traffic (SUMO's IDM a = 0.5, b = 1.5, T = 1.5 s, s0 = 2 m,
+# speedFactor spread 0.1) at the IDM's equilibrium speed, +-3 m jitter, no lane changes
+# possible, no jam trigger. Waves form on their own and persist (docs/phantom_waves.md).
+kind: highway
+name: phantom_highway_1lane
+seed: 1
+duration_s: 1500.0
+step_length_s: 0.1
+substep_s: 0.02
+penetration: 0.0
+condition: automated
+
+network:
+  layout: ring
+  length_m: 5000.0
+  lanes: 1
+  lane_width_m: 3.5
+  speed_limit_mps: 30.0
+
+traffic:
+  density_veh_per_km_lane: 35.0
+  placement_jitter_m: 3.0
+  accel_mps2: 0.5
+  decel_mps2: 1.5
+  tau_s: 1.5
+  min_gap_m: 2.0
+  length_m: 5.0
+  speed_factor_dev: 0.1
+  sigma: 0.0
+
+jam_trigger:
+  enabled: false
+
+metrics:
+  warmup_s: 600.0       # waves have formed by then
+  slow_mps: 5.0         # smoothed traffic runs at 9-10 m/s: stop-and-go is below 5 m/s here
+
+controller:
+  u_mps: 30.0
