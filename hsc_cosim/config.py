@@ -155,6 +155,13 @@ class ControllerConfig(_Model):
         return self
 
 
+class HighwayControllerConfig(ControllerConfig):
+    """A highway's controller: U the highway's limit, the safety layer on."""
+
+    u_mps: float = Field(33.33, gt=0, le=70, description="U where no lane limit applies")
+    safety_decel_mps2: float = Field(3.0, ge=0, le=15, description="safety layer (0: off)")
+
+
 class VehicleConfig(_Model):
     """The ego car: body, powertrain and brakes (passenger-car defaults)."""
 
@@ -495,7 +502,7 @@ class HighwayScenario(_Timing):
     traffic: HighwayTrafficConfig = HighwayTrafficConfig()
     jam_trigger: JamTriggerConfig = JamTriggerConfig()
     metrics: HighwayMetricsConfig = HighwayMetricsConfig()
-    controller: ControllerConfig = ControllerConfig(u_mps=33.33, safety_decel_mps2=3.0)
+    controller: HighwayControllerConfig = HighwayControllerConfig()
     vehicle: VehicleConfig = VehicleConfig()
     pedals: PedalConfig = PedalConfig()
     population: PopulationConfig = PopulationConfig()

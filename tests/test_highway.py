@@ -140,3 +140,14 @@ def test_open_road_sensor_measures_bumper_to_bumper(tmp_path):
         bridge.close()
     assert gap == pytest.approx(pos["a"] - 4.5 - pos["b"], abs=1e-6)
     assert limit == pytest.approx(10.0)
+
+
+def test_phantom_benchmark_scenarios_load():
+    from tests.conftest import ROOT
+
+    three = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml")
+    one = load_scenario(ROOT / "scenarios" / "phantom_highway_1lane.yaml")
+    assert three.network.layout == one.network.layout == "ring"
+    assert (three.network.lanes, one.network.lanes) == (3, 1)
+    assert not three.jam_trigger.enabled and three.metrics.slow_mps == 5.0
+    assert three.controller.safety_decel_mps2 > 0  # the highway default: the layer is on
