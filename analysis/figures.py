@@ -242,31 +242,6 @@ def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
     return save_figure(fig, out)
 
 
-def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float):
-    """Speed on a (time, ring position) grid, every ``dt_s`` and ``cell_m``.
-
-    Each cell takes the speed of the first car whose front bumper is at or ahead of it
-    (the car driving over that stretch of road next): a continuous field in which a
-    stop-and-go wave is a band, without the stripes of individual cars' bodies.
-    """
-    t = traj["t_s"].to_numpy()
-    t0 = float(t.min())
-    k = (t - t0) / dt_s
-    sample = np.isclose(k, np.rint(k), atol=1e-6)
-    wide_pos = traj[sample].pivot(index="t_s", columns="veh_id", values="ring_m")
-    wide_v = traj[sample].pivot(index="t_s", columns="veh_id", values="speed_mps")
-    pos, v = wide_pos.to_numpy(), wide_v.to_numpy()
-    order = np.argsort(pos, axis=1)
-    pos_sorted = np.take_along_axis(pos, order, axis=1)
-    v_sorted = np.take_along_axis(v, order, axis=1)
-    cells = np.arange(0.0, loop_m, cell_m)
-    grid = np.empty((pos.shape[0], cells.size))
-    for i in range(pos.shape[0]):
-        ahead = np.searchsorted(pos_sorted[i], cells) % pos.shape[1]
-        grid[i] = v_sorted[i, ahead]
-    return grid, float(wide_pos.index[0]), float(wide_pos.index[-1]) + dt_s
-
-
 def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Path:
     """Time-space diagram of the ring per condition: speed over position and time.
 
@@ -309,6 +284,69 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
         fig.colorbar(image, ax=axes[0, -1], label="speed [m/s]")
     fig.suptitle(f"Participant {participant}: time-space diagram of the ring")
     return save_figure(fig, out)
+
+
+def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None = None) -> Path:
+    """Time-space diagram of one lane of a closed highway ring (``network.layout: ring``).
+
+    Ring positions from the cars' x-y (the ring is centred on the origin and starts at
+    its bottom, counter-clockwise), the speed field of :func:`_speed_field` over the cars
+    in lane ``lane`` each second, the equipped cars' tracks thin black, and a dashed line
+    where their chains take over (``start_s``).
+    """
+    info = read_json(run / "run.json")
+    loop_m = float(info["road_length_m"])
+    radius = loop_m / (2.0 * np.pi)
+    traj = read_table(run, "trajectories")
+    traj = traj[traj["lane"].astype(str).str.rsplit("_", n=1).str[-1] == str(lane)].copy()
+    traj["ring_m"] = (np.arctan2(traj["y_m"], traj["x_m"]) + np.pi / 2) % (2 * np.pi) * radius
+    # a car that changes lane leaves one lane's field and joins another's: per second, the
+    # cars then in the lane
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    grid, t0, t1 = _speed_field(traj, loop_m, 2.0, 1.0)
+    image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis",
+                      extent=(t0, t1, 0.0, loop_m), vmin=0.0, interpolation="nearest")  # fmt: skip
+    for _, car in traj[traj["is_ego"]].groupby("veh_id"):
+        car = car[np.isclose(car["t_s"] % 1.0, car["t_s"].iloc[0] % 1.0, atol=1e-6)]
+        pos = car["ring_m"].to_numpy()
+        jump = np.abs(np.diff(pos, prepend=pos[0])) > 50.0  # wraps and lane changes
+        ax.plot(car["t_s"], np.where(jump, np.nan, pos), color="black", lw=0.3)
+    if start_s:
+        ax.axvline(start_s, **FAILURE_STYLE, label="equipped cars' chains take over")
+        ax.legend(loc="upper right", framealpha=0.9)
+    ax.grid(False)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"position on the ring, lane {lane} [m]")
+    fig.colorbar(image, ax=ax, label="speed [m/s]")
+    ax.set_title(f"{info['scenario']['name']}: {100 * info['penetration']:g} % equipped "
+                 f"({info['scenario']['controller']['kind']}), seed {info['seed']}")  # fmt: skip
+    return save_figure(fig, out)
+
+
+def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float):
+    """Speed on a (time, ring position) grid, every ``dt_s`` and ``cell_m``.
+
+    Each cell takes the speed of the first car whose front bumper (``ring_m``) is at or
+    ahead of it (the car driving over that stretch of road next): a continuous field in
+    which a stop-and-go wave is a band, without the stripes of individual cars' bodies.
+    The cars may differ from one sample to the next (a lane's, with lane changes).
+    """
+    t = traj["t_s"].to_numpy()
+    t0 = float(t.min())
+    k = np.rint((t - t0) / dt_s)
+    sample = np.isclose((t - t0) / dt_s, k, atol=1e-6)
+    rows = k[sample].astype(int)
+    pos, v = traj["ring_m"].to_numpy()[sample], traj["speed_mps"].to_numpy()[sample]
+    cells = np.arange(0.0, loop_m, cell_m)
+    grid = np.full((rows.max() + 1, cells.size), np.nan)
+    order = np.lexsort((pos, rows))
+    rows, pos, v = rows[order], pos[order], v[order]
+    bounds = np.searchsorted(rows, np.arange(rows.max() + 2))
+    for i in range(rows.max() + 1):
+        p, s = pos[bounds[i] : bounds[i + 1]], v[bounds[i] : bounds[i + 1]]
+        if p.size:
+            grid[i] = s[np.searchsorted(p, cells) % p.size]
+    return grid, t0, t0 + grid.shape[0] * dt_s
 
 
 def all_figures(study: Path, metrics: pd.DataFrame) -> tuple[dict[str, Path], list[str]]:

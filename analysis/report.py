@@ -23,7 +23,7 @@ from analysis.figures import all_figures, representative
 from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
 from analysis.stats import ALPHA, comparisons, mean_ci
 from hsc_cosim.files import locked, read_json, write_csv, write_text
-from hsc_cosim.study import PROVENANCE, check_session, plan_sessions, read_plan
+from hsc_cosim.study import FIGURES, PROVENANCE, check_session, plan_sessions, read_plan
 
 PAPER_COUNTS = {  # section IV: out of 24 participants
     "jam not dissipated": {"manual": 9, "haptic": 2, "automated": 0},
@@ -298,9 +298,12 @@ def analyze(study: str | Path, recompute: bool = False) -> Path:
 
 
 def remove_derived(study: Path) -> None:
-    """Delete the analysis's files first, so a failed analysis never leaves a stale report."""
+    """Delete the analysis's files first (its figures too), so a failed analysis never
+    leaves a stale report or figure."""
     for name in ("metrics.csv", "stats.csv", "report.md", "report.html"):
         (study / name).unlink(missing_ok=True)
+    for name in FIGURES:
+        (study / "figures" / name).unlink(missing_ok=True)
 
 
 FIGURE_CAPTIONS = {

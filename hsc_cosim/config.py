@@ -160,6 +160,9 @@ class HighwayControllerConfig(ControllerConfig):
 
     u_mps: float = Field(33.33, gt=0, le=70, description="U where no lane limit applies")
     safety_decel_mps2: float = Field(3.0, ge=0, le=15, description="safety layer (0: off)")
+    start_s: float = Field(
+        0.0, ge=0, le=MAX_DURATION_S, description="the chains take over; SUMO drives before"
+    )
 
 
 class VehicleConfig(_Model):

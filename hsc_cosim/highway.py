@@ -291,10 +291,12 @@ class OpenRoad:
         self.scn, self.hw, self.bridge, self.info, self.bare = scn, hw, bridge, info, bare
         self.kind = "automated" if scn.condition == "automated" else "driver"
         self.cond_index = ("manual", "haptic", "automated").index(scn.condition)
-        self.leader: dict[str, str] = {}
         self.equipped: set[str] = set()
+        self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
+        self.number: dict[str, int] = {}  # each equipped car's place in the order of entry
         self.rows = 0
-        info |= {"equipped_inserted": 0, "equipped_over_slots": 0, "jam_trigger_vehicle": None}
+        info |= {"equipped_inserted": 0, "equipped_seated": 0, "equipped_over_slots": 0,
+                 "jam_trigger_vehicle": None}  # fmt: skip
 
     def sense(self, k: int, t: float, fleet: Fleet) -> tuple[Sequence[str], np.ndarray]:
         """Trigger the jam when due; fill the equipped cars' readings (``fleet``)."""
@@ -304,6 +306,10 @@ class OpenRoad:
                 self.hw.main_route, jt.position_m, jt.speed_mps, jt.duration_s, self.offsets
             )
             info["jam_trigger_vehicle"] = slowed or ""
+        if self.waiting and t >= self.scn.controller.start_s - 1e-9:  # the chains take over
+            for vid in self.waiting:
+                self._seat(fleet, vid, self.bridge.speed_mps(vid))
+            self.waiting.clear()
         n = len(fleet.ids)
         if n:
             self.bridge.leaders(fleet.ids, LOOKAHEAD_M, fleet.speed_mps[:n], fleet.gap_m[:n],
@@ -318,26 +324,38 @@ class OpenRoad:
         """Free the slots of cars that left; seat the equipped cars that entered."""
         for vid in arrived:
             fleet.remove(vid)
-        scn, info = self.scn, self.info
+            if vid in self.waiting:
+                self.waiting.remove(vid)
+        waiting = self.bridge.time_s() < self.scn.controller.start_s - 1e-9
         for vid, v0 in zip(departed, depart_speeds, strict=True):
-            info["equipped_inserted"] += 1
+            self.info["equipped_inserted"] += 1
+            self.number[vid] = self.info["equipped_inserted"]
             self.equipped.add(vid)
             if self.bare:
                 continue
-            slot = fleet.add(vid)
-            if slot is None:
-                info["equipped_over_slots"] += 1  # more equipped cars than slots: SUMO drives
-                continue
-            params = rng = None
-            if self.kind == "driver":  # the k-th equipped car: participant k mod N
-                n_eq = info["equipped_inserted"]
-                k = (n_eq - 1) % scn.participants + 1
-                params = participant(scn.population, k)
-                rng = np.random.default_rng([scn.population.seed, k, scn.seed,
-                                             self.cond_index, n_eq])  # fmt: skip
-            fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
-                                 scn.condition != "manual", params, rng,
-                                 scn.network.speed_limit_mps)  # fmt: skip
+            if waiting:  # SUMO drives it until the chains take over
+                self.waiting.append(vid)
+            else:
+                self._seat(fleet, vid, v0)
+
+    def _seat(self, fleet: Fleet, vid: str, v0: float) -> None:
+        """Give ``vid`` a slot of the chain, its participant and the control of its speed."""
+        scn, info = self.scn, self.info
+        slot = fleet.add(vid)
+        if slot is None:
+            info["equipped_over_slots"] += 1  # more equipped cars than slots: SUMO drives
+            return
+        self.bridge.take_control(vid)
+        info["equipped_seated"] += 1
+        params = rng = None
+        if self.kind == "driver":  # the k-th equipped car: participant k mod N
+            n_eq = self.number[vid]
+            k = (n_eq - 1) % scn.participants + 1
+            params = participant(scn.population, k)
+            rng = np.random.default_rng([scn.population.seed, k, scn.seed, self.cond_index, n_eq])
+        fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
+                             scn.condition != "manual", params, rng,
+                             scn.network.speed_limit_mps)  # fmt: skip
 
     def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,

@@ -366,6 +366,7 @@ class RingRoad:
         self.ego["failure"][:] = 0.0
         if fleet is not None:
             fleet.add(EGO_ID, 0)
+            bridge.take_control(EGO_ID)
 
     def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
         """Read row ``k``; fill the ego's gap, leader speed and ``U``; return the watched

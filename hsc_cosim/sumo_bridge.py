@@ -52,8 +52,8 @@ class SumoBridge:
     tripinfo_file : Path, optional
         Trip information with emissions.
     equipped_type : str
-        Cars of this vType are driven by our chain: switched to ``speed_mode`` when they
-        depart.
+        Cars of this vType are reported when they depart; :meth:`take_control` switches
+        one to ``speed_mode`` when our chain starts to drive it.
     speed_mode : int, optional
         :data:`SPEED_MODE_EXACT` (the ring: ``setSpeed`` applied as given, contacts
         detected by us) or :data:`SPEED_MODE_RIGHT_OF_WAY` (open roads); None leaves
@@ -131,10 +131,13 @@ class SumoBridge:
         self.inserted += len(departed)
         self.max_running = max(self.max_running, sim.getMinExpectedNumber())
         equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
-        if self.speed_mode is not None:
-            for v in equipped:
-                veh.setSpeedMode(v, self.speed_mode)
         return equipped, [_get_speed(v) for v in equipped], list(sim.getArrivedIDList())
+
+    def take_control(self, vid: str) -> None:
+        """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
+        before (its car-following model)."""
+        if self.speed_mode is not None:
+            libsumo.vehicle.setSpeedMode(vid, self.speed_mode)
 
     @staticmethod
     def distances(ids: Sequence[str], out: np.ndarray) -> None:

@@ -151,3 +151,22 @@ def test_phantom_benchmark_scenarios_load():
     assert (three.network.lanes, one.network.lanes) == (3, 1)
     assert not three.jam_trigger.enabled and three.metrics.slow_mps == 5.0
     assert three.controller.safety_decel_mps2 > 0  # the highway default: the layer is on
+
+
+def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
+    ring = {
+        "duration_s": 200.0, "penetration": 0.1,
+        "network": {"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
+        "traffic": {"accel_mps2": 0.5, "decel_mps2": 1.5, "tau_s": 1.5, "sigma": 0.0},
+        "jam_trigger": {"enabled": False},
+    }  # fmt: skip
+    late = HighwayScenario(**ring, controller={"kind": "pi_saturation", "start_s": 150.0})
+    r = run_highway_session(late, tmp_path / "late")
+    bare = run_highway_session(HighwayScenario(**ring), tmp_path / "bare", bare=True)
+    assert r.run_info["equipped_seated"] == r.run_info["equipped_inserted"] > 5
+    a, b = (pd.read_parquet(x.out_dir / "trajectories.parquet") for x in (r, bare))
+    before = a["t_s"] < 150.0
+    pd.testing.assert_frame_equal(a[before].reset_index(drop=True),
+                                  b[b["t_s"] < 150.0].reset_index(drop=True))  # fmt: skip
+    ego_after = a[~before & a["is_ego"]]["speed_mps"].to_numpy()
+    assert not np.array_equal(ego_after, b[(b["t_s"] >= 150.0) & b["is_ego"]]["speed_mps"])

@@ -138,3 +138,14 @@ def test_holm_adjustment():
     assert adjusted[[0, 1, 2, 4]] == pytest.approx([0.04, 0.09, 0.09, 0.5])
     assert np.isnan(adjusted[3])
     assert (holm([0.9, 0.8]) <= 1.0).all()
+
+
+@pytest.mark.sumo
+def test_no_stale_figure_outlives_an_analysis_that_cannot_draw_it(study, tmp_path):
+    copy = tmp_path / "study"
+    shutil.copytree(study, copy, ignore=shutil.ignore_patterns(".lock"))
+    for run in (copy / "runs").iterdir():
+        (run / "run.json").unlink()  # no session is complete any more
+    assert main(["analyze", str(copy)]) == 0
+    assert not list((copy / "figures").glob("*.png")) and not list((copy / "figures").glob("*.pdf"))
+    assert "0 sessions complete, 9 failed" in (copy / "report.md").read_text()

@@ -1,0 +1,36 @@
+"""One lane of the phantom-jam benchmark before and after 5 % of cars switch on their chains.
+
+``scenarios/phantom_highway.yaml``, traffic seed 1, 5 % equipped with the PI with
+saturation (120 s window) under the safety layer, driven by SUMO until 600 s
+(``controller.start_s``), 1500 s in all: ``docs/figures/phantom_lane_time_space.png``
+(and its PDF), lane 0, from :func:`analysis.figures.lane_time_space`.
+
+Run: ``.venv/bin/python docs/phantom_time_space.py`` (about a minute).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from analysis.figures import lane_time_space
+from hsc_cosim.config import load_scenario
+from hsc_cosim.highway import run_highway_session
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", penetration=0.05)
+    controller = scn.controller.model_copy(
+        update={"kind": "pi_saturation", "window_s": 120.0, "start_s": 600.0}
+    )
+    scn = scn.model_copy(update={"controller": controller})
+    with tempfile.TemporaryDirectory() as tmp:
+        run = run_highway_session(scn, Path(tmp) / "run").out_dir
+        out = ROOT / "docs" / "figures" / "phantom_lane_time_space.png"
+        print(lane_time_space(run, out, lane=0, start_s=600.0))
+
+
+if __name__ == "__main__":
+    main()
