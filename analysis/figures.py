@@ -156,7 +156,8 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
         for c in conds:
             d = metrics[metrics["condition"] == c]
             v = pd.to_numeric(d[key], errors="coerce")
-            cens = (~d["jam_dissipated"].astype(bool)) if key == "jam_lifetime_s" else v * 0 > 0
+            alive = d["jam_dissipated"].astype("boolean").eq(False).fillna(False)
+            cens = alive if key == "jam_lifetime_s" else v * 0 > 0
             data.append(v[~cens].dropna().to_numpy())
             censored.append(v[cens].dropna().to_numpy())
         ax.boxplot(data, positions=range(1, len(conds) + 1), widths=0.5, showfliers=False,
@@ -179,8 +180,9 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
     return save_figure(fig, out)
 
 
-def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, from_s: float = 450.0) -> Path:
-    """Gap from 450 s to the end, every participant, haptic and automated (paper fig. 13).
+def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float = 30.0) -> Path:
+    """Gap from ``before_s`` before the failure to the end, every participant, haptic and
+    automated (paper fig. 13: from 450 s).
 
     The failure is the dashed line; a collision (the gap reaching 0) is a black cross;
     a gap below :data:`CLOSE_GAP_M` before the failure is a ring at its minimum.
@@ -191,6 +193,7 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, from_s: float = 
     for ax, c in zip(axes[0], conds, strict=False):
         sessions = ok.loc[ok["condition"] == c, "participant"]
         failure = _failure_s(ok, c)
+        from_s = failure - before_s if failure is not None else 0.0
         crashes = close = 0
         for k in sessions:
             ego = read_table(_run(study, int(k), c), "ego")
@@ -235,7 +238,7 @@ def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
                        label="collision (gap reached 0)")  # fmt: skip
     ax.set_xticks(range(1, len(conds) + 1), _with_n(conds, data))
     ax.axhline(0.0, color="black", lw=0.5)
-    ax.set_ylabel("minimum gap, 15 s after the failure [m]")
+    ax.set_ylabel("minimum gap after the failure [m]")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right")
     ax.set_title("Safety after the silent failure")

@@ -185,20 +185,28 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
             if len(v) > 1 and sd == 0:
                 notes.append(f"{label}, {c}: every one of the {len(v)} sessions gave "
                              f"{fmt_cell(v.iloc[0])} (no spread, no interval).")  # fmt: skip
-    events = (
-        ("jam not dissipated", lambda d: int((~d["jam_dissipated"].astype(bool)).sum())),
-        ("collision after the failure", lambda d: int(d["collision_after_failure"].eq(True).sum())),
-    )
+    events = (  # undefined (NaN) is neither: left out of the count and of n
+        ("jam not dissipated", lambda d: int(_flags(d, "jam_dissipated").eq(False).sum())),
+        ("collision after the failure",
+         lambda d: int(_flags(d, "collision_after_failure").eq(True).sum())),
+    )  # fmt: skip
     lines += ["", "| event | " + " | ".join(_conds(ok)) + " |", "|---|" + "---|" * len(_conds(ok))]
     for label, count in events:
         cells = []
         for c in _conds(ok):
             d = ok[ok["condition"] == c]
+            key = "jam_dissipated" if label == "jam not dissipated" else "collision_after_failure"
+            n = int(_flags(d, key).notna().sum())
             paper = PAPER_COUNTS[label].get(c)
             paper_text = "" if paper is None else f" (paper {paper}/24)"
-            cells.append("-" if paper is None else f"{count(d)}/{len(d)}{paper_text}")
+            cells.append("-" if paper is None else f"{count(d)}/{n}{paper_text}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines), notes
+
+
+def _flags(d: pd.DataFrame, key: str) -> pd.Series:
+    """An event column as nullable booleans (an undefined metric stays NA)."""
+    return d[key].astype("boolean")
 
 
 def stats_table(stats: pd.DataFrame) -> str:
@@ -245,10 +253,10 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         calls = read_json(study / PROVENANCE)["invocations"]
     except (OSError, ValueError, KeyError):
         calls = []
-    digest = _sha256(json.dumps(scn, sort_keys=True).encode())
+    digest = _sha256(scenario_text(plan).encode())
     lines = [
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
-        f"appendix) SHA-256 `{digest[:16]}`; overrides: "
+        f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
         + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
         f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's noise "
         f"from it and the participant), population seed {scn['population']['seed']}, "
@@ -316,8 +324,8 @@ FIGURE_CAPTIONS = {
     "alive at the window's end, whose lifetime is censored (left out of the box).",
     "gap_after_failure": "Every participant's gap around the silent failure (paper fig. 13); "
     "crosses: collisions; rings: gaps below 3 m before the failure.",
-    "min_gap_after_failure": "Minimum gap in the 15 s after the failure (paper fig. 14); "
-    "crosses: collisions.",
+    "min_gap_after_failure": "Minimum gap in the {observe_s:g} s after the failure (paper fig. "
+    "14); crosses: collisions.",
     "time_space": "Time-space diagram of the representative participant's ring: at each "
     "place and second, the speed of the next car to drive over it; black: the ego.",
 }
@@ -338,7 +346,9 @@ def _analyze(study: Path, recompute: bool) -> Path:
     failed = metrics[metrics["status"] == "failed"]
     title, prov = provenance(study, plan, ok)
     table, spread_notes = metric_table(metrics)
-    m = plan["scenario"]["metrics"] | {"observe_s": plan["scenario"]["failure"]["observe_s"]}
+    scn = plan["scenario"]
+    m = scn["metrics"] | {"observe_s": scn["failure"]["observe_s"],
+                          "cars": scn["traffic"]["n_vehicles"] + 1}  # fmt: skip
     n_tests = int(stats["pvalue"].notna().sum()) if len(stats) else 0
     parts = [
         f"# {title}",
@@ -378,9 +388,10 @@ def _analyze(study: Path, recompute: bool) -> Path:
             else "No session is complete: no figures."
         ),
         "",
-        *figure_notes,
+        *(f"- {note}" for note in figure_notes),
+        "",
     ]
-    captions = {figures[k]: FIGURE_CAPTIONS.get(k, "") for k in figures}
+    captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
     tail = [
         "- **Acceptance (Van der Laan)**: the paper's acceptance figure is reserved for studies "
         "with human participants; synthetic participants answer no questionnaire.",
@@ -390,15 +401,14 @@ def _analyze(study: Path, recompute: bool) -> Path:
                         [*tail, *appendix(plan)])  # fmt: skip
 
 
+def scenario_text(plan: dict) -> str:
+    """The resolved scenario as the appendix prints it (and ``scenario.json`` holds)."""
+    return json.dumps(plan["scenario"], indent=2, sort_keys=True) + "\n"
+
+
 def appendix(plan: dict) -> list[str]:
     """The resolved scenario, to rerun the study from the report alone."""
-    return [
-        "## Appendix: the resolved scenario",
-        "",
-        "```json",
-        json.dumps(plan["scenario"], indent=2, sort_keys=True),
-        "```",
-    ]
+    return ["## Appendix: the resolved scenario", "", "```json", scenario_text(plan) + "```"]
 
 
 def warning_lines(ok: pd.DataFrame) -> list[str]:

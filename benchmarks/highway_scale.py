@@ -87,7 +87,7 @@ def main() -> None:
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
     b, c = runs[True], runs[False]
     print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {LANES} lanes, {a.duration:g} s "
-          f"simulated, {c['vehicles_inserted']} cars in the network at once, "
+          f"simulated, {c['max_vehicles_in_network']} cars in the network at once, "
           f"{c['equipped_inserted']} equipped")  # fmt: skip
     print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")
     for name, r in (("bare session", b), ("co-simulation", c)):

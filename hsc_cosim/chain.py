@@ -140,10 +140,12 @@ def params_of(scn) -> Params:
 
 
 @njit(cache=True)
-def target_speed(s, gap_m, leader_speed_mps, u_mps, c) -> float:
+def target_speed(s, gap_m, leader_speed_mps, u_mps, c, new_step) -> float:
     """``v_cmd`` of slot ``s``'s law (``controller.kind``), under the safety layer.
 
-    The car's mean speed is updated every sub-step; ``U`` is the road's (``u_mps``)
+    The car's mean speed is updated every sub-step; the PI with saturation's recursion
+    once per SUMO step (``new_step``: its first sub-step), so its integral action does
+    not depend on the sub-step; ``U`` is the road's (``u_mps``)
     except for the adaptive FollowerStopper (mean speed + ``u_margin_mps``, at most
     the road's). With ``safety_decel_mps2`` above 0 the command never exceeds
     :func:`hsc_cosim.controllers.safe_speed` for the sensed gap; each time the cap
@@ -152,10 +154,12 @@ def target_speed(s, gap_m, leader_speed_mps, u_mps, c) -> float:
     v = s.speed_mps
     s.mean_speed_mps = mean_speed_update(s.mean_speed_mps, v, c.dt_s, c.window_s)
     if c.law == PI_SATURATION:
-        g_l, g_u, catch, gamma, safe_gap = c.pi
-        cmd = pi_saturation_speed(gap_m, v, leader_speed_mps, s.mean_speed_mps, s.law_cmd_mps,
-                                  g_l, g_u, catch, gamma, safe_gap)  # fmt: skip
-        s.law_cmd_mps = cmd = min(cmd, u_mps)
+        if new_step:
+            g_l, g_u, catch, gamma, safe_gap = c.pi
+            cmd = pi_saturation_speed(gap_m, v, leader_speed_mps, s.mean_speed_mps,
+                                      s.law_cmd_mps, g_l, g_u, catch, gamma, safe_gap)  # fmt: skip
+            s.law_cmd_mps = min(cmd, u_mps)
+        cmd = s.law_cmd_mps
     else:
         u = u_mps
         if c.law == ADAPTIVE_FOLLOWER_STOPPER:
@@ -174,7 +178,9 @@ def target_speed(s, gap_m, leader_speed_mps, u_mps, c) -> float:
 
 
 @njit(cache=True)
-def controller_targets(s, gap_m, leader_speed_mps, failed, u_mps, c) -> tuple[float, float]:
+def controller_targets(
+    s, gap_m, leader_speed_mps, failed, u_mps, c, new_step=True
+) -> tuple[float, float]:
     """Target ``(accelerator, brake)`` of slot ``s``: the target-speed law and eq. 3.
 
     ``v_cmd`` of the scenario's law (:func:`target_speed`) from the sensed gap (1000 m
@@ -186,7 +192,7 @@ def controller_targets(s, gap_m, leader_speed_mps, failed, u_mps, c) -> tuple[fl
     """
     v = s.speed_mps
     seen = FAILED_SENSOR_GAP_M if failed else gap_m
-    v_cmd = target_speed(s, seen, leader_speed_mps, u_mps, c)
+    v_cmd = target_speed(s, seen, leader_speed_mps, u_mps, c, new_step)
     error = v_cmd - v
     mode = pedal_mode(error, c.coast_band_mps)
     if mode != s.mode:
@@ -229,8 +235,10 @@ def _drive(s, buf, noise, used, block, gap, vl, acc_t, car, c) -> None:
 
 @njit(cache=True)
 def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, u_mps, ext,
-            t_s, n_sub, reserve, car, c) -> bool:  # fmt: skip
+            t_s, n_sub, reserve, car, c, start) -> bool:  # fmt: skip
     """Advance every active slot ``n_sub`` sub-steps from ``t_s``, in place.
+
+    ``start``: the first of these sub-steps begins a SUMO step (per-step laws update).
 
     ``gap_m`` is propagated in place. ``ext`` holds ``(accelerator, brake)`` of
     ``EXTERNAL`` slots. Returns True when a slot has fewer than ``reserve`` unused
@@ -248,7 +256,8 @@ def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, 
             t = t_s + j * dt
             acc_t = brk_t = 0.0
             if s.controller:
-                acc_t, brk_t = controller_targets(s, gap, vl, failed[i], u_mps[i], c)
+                acc_t, brk_t = controller_targets(s, gap, vl, failed[i], u_mps[i], c,
+                                                  j == 0 and start)  # fmt: skip
             if s.kind == AUTOMATED:
                 _servo(s, acc_t, brk_t, c)
             elif s.kind == EXTERNAL:
@@ -424,13 +433,18 @@ class Chain:
         gap = np.array(gap_m, dtype=float)
         self.substep(t_s, gap, leader_speed_mps, failed, u_mps, self.substeps)
 
-    def substep(self, t_s, gap_m, leader_speed_mps, failed=None, u_mps=None, n_sub=1) -> None:
-        """Advance ``n_sub`` sub-steps; ``gap_m`` (float array) is propagated in place."""
+    def substep(
+        self, t_s, gap_m, leader_speed_mps, failed=None, u_mps=None, n_sub=1, start=True
+    ) -> None:
+        """Advance ``n_sub`` sub-steps; ``gap_m`` (float array) is propagated in place.
+
+        ``start``: the first of them begins a SUMO step.
+        """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
         if advance(self.slots, self.delay, self.noise, self.used, self.blocks, gap_m,
                    leader_speed_mps, failed, u, self.ext, t_s, n_sub, self.substeps, self.car,
-                   self.c):  # fmt: skip
+                   self.c, start):  # fmt: skip
             self._refill(self.substeps)
 
 
@@ -479,7 +493,7 @@ class SingleCar:
             t = t_s + i * dt
             ch.ext[0] = src.read(t, dt)
             s["kind"] = EXTERNAL if src.in_control else AUTOMATED
-            ch.substep(t, self._gap, self._lead, self._failed)
+            ch.substep(t, self._gap, self._lead, self._failed, start=i == 0)
             if src.in_control:
                 s["accelerator_force_n"] = src.accelerator_force_n
                 s["brake_pedal_force_n"] = src.brake_force_n

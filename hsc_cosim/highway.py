@@ -4,8 +4,9 @@ Two layouts (``network.layout``): ``onramp``, an open road with an on-ramp fed b
 (the bottleneck case), and ``ring``, a closed multi-lane ring filled at the start
 (no bottleneck: waves that form there are phantom jams).
 
-A share ``penetration`` of the cars entering (main road and on-ramp flows, a SUMO
-``vTypeDistribution``, so the draw follows SUMO's seed) is equipped: their longitudinal
+A share ``penetration`` of the cars is equipped (on the on-ramp road the flows draw
+from a SUMO ``vTypeDistribution``, following SUMO's seed; on the ring each placed car is
+drawn from the scenario's seed): their longitudinal
 control is the chain over all equipped cars at once (:class:`hsc_cosim.chain.Chain`,
 one compiled kernel for every slot), automated or driven by a synthetic participant of
 the population (``manual``, ``haptic``; the k-th equipped car is participant k mod
@@ -235,7 +236,7 @@ def _run_highway(
     t = state.end_time_s or 0.0
     info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
              "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
-    metrics = finish_run(out, info, files, "duration", error, highway_metrics)
+    metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
     return HighwayResult(out, info, metrics)
 
 

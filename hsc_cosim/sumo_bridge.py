@@ -129,7 +129,7 @@ class SumoBridge:
         if not departed and not sim.getArrivedNumber():
             return [], [], []
         self.inserted += len(departed)
-        self.max_running = max(self.max_running, sim.getMinExpectedNumber())
+        self.max_running = max(self.max_running, veh.getIDCount())  # changes only here
         equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
         return equipped, [_get_speed(v) for v in equipped], list(sim.getArrivedIDList())
 

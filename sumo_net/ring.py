@@ -41,17 +41,15 @@ class RingNetwork:
     length_m: float
     road_offsets_m: dict[str, float]
     edge_ids: tuple[str, ...] = EDGE_IDS
+    edge_lengths_m: tuple[float, ...] = ()
 
     def road_position(self, ring_m: float) -> tuple[str, float]:
         """Edge and lane position of ring coordinate ``ring_m`` on a normal edge (a point
-        on a junction is moved back onto the end of the edge before it)."""
+        on a junction is moved back onto the end of the edge before it, 1 cm short)."""
         ring_m %= self.length_m
         offsets = [self.road_offsets_m[e] for e in self.edge_ids]
         i = max(k for k, off in enumerate(offsets) if off <= ring_m)
-        pos = ring_m - offsets[i]
-        if i + 1 < len(offsets):
-            pos = min(pos, offsets[i + 1] - offsets[i] - 0.01)
-        return self.edge_ids[i], pos
+        return self.edge_ids[i], min(ring_m - offsets[i], self.edge_lengths_m[i] - 0.01)
 
     def route_lines(self, laps: int) -> list[str]:
         """Route elements ``from_<edge>``: from each edge round the ring, ``laps`` times."""
@@ -187,11 +185,13 @@ def read_ring(net_file: str | Path, radius_m: float, edges: int = 2) -> RingNetw
     net = sumolib.net.readNet(str(net_file), withInternal=True)
     ids = edge_ids(edges)
     offsets: dict[str, float] = {}
+    lengths: dict[str, float] = {}
     s = 0.0
     lane = net.getEdge(ids[0]).getLane(0)
     lanes = net.getEdge(ids[0]).getLaneNumber()
     while True:
         offsets[lane.getEdge().getID()] = s
+        lengths[lane.getEdge().getID()] = lane.getLength()
         s += lane.getLength()
         conns = [c for c in lane.getOutgoing() if c.getToLane().getIndex() == 0]
         if not conns:
@@ -202,4 +202,5 @@ def read_ring(net_file: str | Path, radius_m: float, edges: int = 2) -> RingNetw
             break
         if len(offsets) > 4 * edges + 100:
             raise RuntimeError(f"{net_file}: the ring does not close")
-    return RingNetwork(Path(net_file), radius_m, lanes, s, offsets, ids)
+    return RingNetwork(Path(net_file), radius_m, lanes, s, offsets, ids,
+                       tuple(lengths[e] for e in ids))  # fmt: skip
