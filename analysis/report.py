@@ -10,6 +10,7 @@ command, the seeds, the build, the machine and, in its appendix, the resolved sc
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
 import json
 import sys
@@ -253,7 +254,7 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         calls = read_json(study / PROVENANCE)["invocations"]
     except (OSError, ValueError, KeyError):
         calls = []
-    digest = _sha256(scenario_text(plan).encode())
+    digest = hashlib.sha256(scenario_text(plan).encode()).hexdigest()
     lines = [
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
         f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
@@ -286,12 +287,6 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"{','.join(conditions)} --out NEW_DIR` (the same seeds give identical files)"
     )
     return title, lines
-
-
-def _sha256(data: bytes) -> str:
-    import hashlib
-
-    return hashlib.sha256(data).hexdigest()
 
 
 def analyze(study: str | Path, recompute: bool = False) -> Path:

@@ -364,6 +364,7 @@ class RingRoad:
         self.dist0_m = self.dist_m[0].copy()
         self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
         self.ego["failure"][:] = 0.0
+        self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         if fleet is not None:
             fleet.add(EGO_ID, 0)
             bridge.take_control(EGO_ID)
@@ -383,7 +384,8 @@ class RingRoad:
         self.leader = self.ids[j]
         if fleet is not None:
             fleet.gap_m[0], fleet.leader_speed_mps[0], fleet.limit_mps[0] = gap, lead, self.u_mps
-        return (EGO_ID,), np.array([gap])
+        self._gap[0] = gap
+        return (EGO_ID,), self._gap
 
     def leader_id(self, vid: str) -> str:
         return self.leader

@@ -105,6 +105,7 @@ class SumoBridge:
         except libsumo.TraCIException as err:  # pragma: no cover - SUMO's own message
             raise SumoError(f"SUMO did not start: {err}") from None
         self.equipped_type = equipped_type
+        self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
         self.speed_mode = speed_mode
         self.teleports = 0
         self.sumo_collisions: list[tuple[float, str, str]] = []
@@ -131,7 +132,10 @@ class SumoBridge:
         self.inserted += len(departed)
         self.max_running = max(self.max_running, veh.getIDCount())  # changes only here
         equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
-        return equipped, [_get_speed(v) for v in equipped], list(sim.getArrivedIDList())
+        arrived = list(sim.getArrivedIDList())
+        for v in arrived:
+            self.min_gaps_m.pop(v, None)
+        return equipped, [_get_speed(v) for v in equipped], arrived
 
     def take_control(self, vid: str) -> None:
         """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
@@ -171,9 +175,8 @@ class SumoBridge:
     def running() -> set[str]:
         return set(libsumo.vehicle.getIDList())
 
-    @staticmethod
     def leaders(
-        ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
+        self, ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
         leader_speed_mps: np.ndarray, limit_mps: np.ndarray, dead_end_lanes: dict[str, float],
     ) -> None:  # fmt: skip
         """Fill speeds, gaps, leader speeds and lane speed limits of ``ids`` in place.
@@ -186,12 +189,16 @@ class SumoBridge:
         standing obstacle.
         """
         veh = libsumo.vehicle
+        min_gaps = self.min_gaps_m
         for j, vid in enumerate(ids):
             speed_mps[j] = _get_speed(vid)
             limit_mps[j] = veh.getAllowedSpeed(vid)
             leader = veh.getLeader(vid, look_m)
             if leader and leader[0]:
-                gap_m[j] = leader[1] + veh.getMinGap(vid)
+                mg = min_gaps.get(vid)
+                if mg is None:  # a car's minGap is its vType's: read once
+                    mg = min_gaps[vid] = veh.getMinGap(vid)
+                gap_m[j] = leader[1] + mg
                 leader_speed_mps[j] = _get_speed(leader[0])
             else:
                 gap_m[j] = look_m
