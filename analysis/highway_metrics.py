@@ -9,14 +9,28 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
   closed ``ring`` layout, where nobody enters or leaves: density times mean speed,
   ``q = N v / L`` over all lanes);
 - ``stop_and_go_share``: share of car-time slower than ``metrics.slow_mps`` (stop-and-go);
-- ``travel_time_s``: mean trip duration of the cars that finished after the warm-up;
-- ``fuel_ml_per_km``: fuel of those trips (SUMO's emission model, HBEFA by default)
-  per kilometre driven, taking 745 g of gasoline per litre;
-- ``equipped_share``: share of equipped cars among those seen.
+- ``travel_time_s``: mean trip duration of the cars that finished after the warm-up
+  (None on the closed ring, where no trip ends);
+- ``fuel_ml_per_km``: fuel burnt on the road after the warm-up (SUMO's edge-based
+  emission output converted to ``emissions.csv``: HBEFA, mg) per kilometre driven then (every car's
+  speed samples times the step), taking 745 g of gasoline per litre;
+- ``collisions``: contacts of equipped cars with their leaders (gap at most 0, our
+  sensor) and collisions SUMO saw of plain cars, after the warm-up;
+- ``emergency_brakings``: brakings of plain cars at their emergency deceleration after
+  the warm-up (SUMO's "performs emergency braking" warnings, one per braking);
+  ``equipped_emergency_brakings`` the same of equipped cars;
+- ``safety_interventions``: steps in which the safety layer capped an equipped car's
+  command (the whole session);
+- ``equipped_share``: share of equipped cars among those seen;
+- with ``failure.enabled``: ``collisions_after_failure`` and
+  ``emergency_brakings_after_failure``, counted from the silent failure on.
 """
 
 from __future__ import annotations
 
+import csv
+import math
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -26,6 +40,35 @@ import pyarrow.parquet as pq
 from hsc_cosim.files import read_json
 
 GASOLINE_G_PER_L = 745.0
+_EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
+
+
+def emergency_brakings(log_file: Path, apart_s: float = 1.0) -> list[tuple[str, float]]:
+    """``(vehicle, time_s)`` of every emergency braking in SUMO's log, each at its start.
+
+    SUMO warns once per step while a car brakes at its emergency deceleration; warnings
+    of one car less than ``apart_s`` apart are one braking.
+    """
+    if not log_file.exists():
+        return []
+    with log_file.open(encoding="utf-8", errors="replace") as f:
+        warnings = sorted((m[1], float(m[2])) for line in f if (m := _EMERGENCY.search(line)))
+    out: list[tuple[str, float]] = []
+    last: dict[str, float] = {}
+    for vid, t in warnings:
+        if t - last.get(vid, -math.inf) >= apart_s:
+            out.append((vid, t))
+        last[vid] = t
+    return sorted(out, key=lambda e: (e[1], e[0]))
+
+
+def road_fuel_mg(emissions_csv: Path) -> float | None:
+    """Fuel of every edge in ``emissions.csv`` (SUMO's edge-based output, mg); None
+    without it."""
+    if not emissions_csv.exists():
+        return None
+    with emissions_csv.open(encoding="utf-8", newline="") as f:
+        return sum(float(r["fuel_mg"]) for r in csv.DictReader(f))
 
 
 def highway_metrics(
@@ -82,20 +125,30 @@ def highway_metrics(
     flow = passed / hours
     if info.get("layout") == "ring":
         flow = len(seen) * float(mean) / length * 3600.0
-    durations, fuel_mg, dist_m = [], 0.0, 0.0
+    durations = []
     tripinfo = run_dir / "tripinfo.xml"
     if tripinfo.exists():
         for _, el in ET.iterparse(tripinfo):
-            if el.tag != "tripinfo":
-                continue
-            if float(el.get("depart", 0.0)) >= warmup_s:
+            if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
                 durations.append(float(el.get("duration")))
-                dist_m += float(el.get("routeLength", 0.0))
-                em = el.find("emissions")
-                if em is not None:
-                    fuel_mg += float(em.get("fuel_abs", 0.0))
             el.clear()
-    fuel_ml = fuel_mg / 1000.0 / GASOLINE_G_PER_L * 1000.0
+    fuel_mg = road_fuel_mg(run_dir / "emissions.csv")
+    km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
+    fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None
+    fail_s = info.get("failure_time_s")
+    contacts = [c["t_s"] for c in info.get("ego_contacts", [])]  # equipped cars: our sensor's
+    contacts += [c["t_s"] for c in info.get("sumo_collisions", [])
+                 if not seen.get(c["collider"], False)]  # plain cars: SUMO's  # fmt: skip
+    brakings = emergency_brakings(run_dir / "sumo" / "sumo.log")
+    events = {
+        "collisions": contacts,
+        "emergency_brakings": [t for vid, t in brakings if not seen.get(vid, False)],
+        "equipped_emergency_brakings": [t for vid, t in brakings if seen.get(vid, False)],
+    }
+    # fmt: skip
+    counts = {k: sum(t >= warmup_s for t in ts) for k, ts in events.items()}
+    if fail_s is not None:
+        counts |= {f"{k}_after_failure": sum(t >= fail_s for t in ts) for k, ts in events.items()}
     return {
         "penetration": info["penetration"],
         "speed_std_mps": std,
@@ -103,7 +156,9 @@ def highway_metrics(
         "flow_veh_per_h": flow,
         "stop_and_go_share": float(slow / n) if n else None,
         "travel_time_s": float(np.mean(durations)) if durations else None,
-        "fuel_ml_per_km": fuel_ml / (dist_m / 1000.0) if dist_m else None,
+        "fuel_ml_per_km": fuel,
+        **counts,
+        "safety_interventions": info.get("safety_interventions", 0),
         "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
         "vehicles": len(seen),
         "warnings": warnings,

@@ -1,8 +1,14 @@
-"""The highway penetration study's results: ``metrics.csv``, one figure per metric, a report.
+"""The highway penetration study's results: tables over seeds, a figure per metric, a report.
 
-Reads the run directories of ``DIR/runs/p<rate>-<condition>/`` (their ``metrics.json``,
-written by the study, or recomputed from the exported files) without SUMO, through the
-ring study's :func:`analysis.report.collect_metrics`.
+Reads the run directories of ``DIR/runs/p<rate>-<condition>[-<controller>][-s<seed>]/``
+(their ``metrics.json``, written by the study, or recomputed from the exported files)
+without SUMO, through the ring study's :func:`analysis.report.collect_metrics`.
+
+A *line* is one condition with one ``controller.kind``; every line starts at 0 %, the
+study's sessions without equipped cars (the same traffic seeds). Per line and rate,
+over the traffic seeds: the mean with its 95 % confidence interval (Student's t) and,
+paired by seed, the relative change against 0 % with its 95 % interval
+(``summary.csv``).
 """
 
 from __future__ import annotations
@@ -14,50 +20,174 @@ import pandas as pd
 
 from analysis.highway_metrics import highway_metrics
 from analysis.report import collect_metrics, fmt_cell, remove_derived, write_csv, write_report
-from analysis.style import CONDITION_COLOURS, plt, save_figure
-from hsc_cosim.files import locked
+from analysis.stats import mean_ci, poisson_ci
+from analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
+from hsc_cosim.files import locked, read_json
+from hsc_cosim.study import read_plan
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
+    ("stop_and_go_share", "share of car-time in stop-and-go [-]"),
+    ("flow_veh_per_h", "flow [veh/h]"),
     ("mean_speed_mps", "mean speed [m/s]"),
-    ("flow_veh_per_h", "flow at the detector [veh/h]"),
-    ("travel_time_s", "travel time [s]"),
-    ("stop_and_go_share", "share of time in stop-and-go [-]"),
     ("fuel_ml_per_km", "fuel [ml/km]"),
+    ("travel_time_s", "travel time [s]"),
+    ("collisions", "collisions [per session]"),
+    ("emergency_brakings", "emergency brakings of plain cars [per session]"),
+    ("equipped_emergency_brakings", "emergency brakings of equipped cars [per session]"),
+    ("safety_interventions", "safety-layer interventions [steps per session]"),
+    ("collisions_after_failure", "collisions after the failure [per session]"),
+    ("emergency_brakings_after_failure", "emergency brakings of plain cars after the failure"),
+    (
+        "equipped_emergency_brakings_after_failure",
+        "emergency brakings of equipped cars after the failure",
+    ),
 )
+TRAFFIC = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "mean_speed_mps",
+           "fuel_ml_per_km", "travel_time_s")  # fmt: skip
+EVENTS = ("collisions", "emergency_brakings", "equipped_emergency_brakings",
+          "collisions_after_failure", "emergency_brakings_after_failure",
+          "equipped_emergency_brakings_after_failure")  # fmt: skip
+"""Counts of events: their intervals are exact Poisson ones (Garwood) of the total."""
+CHANGES = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "fuel_ml_per_km")
+"""Metrics whose relative change against 0 % the report tabulates."""
+LINE_STYLES = {"automated": "-", "haptic": "--", "manual": ":"}
+CONTROLLER_COLOURS = dict(
+    zip(
+        ("follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper",
+         "pi_saturation"),
+        (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["purple"], OKABE_ITO["green"]),
+        strict=True,
+    )
+)  # fmt: skip
 
 
 def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
-    """Write ``metrics.csv``, ``figures/<metric>.png`` and ``report.md``; return the report."""
+    """Write ``metrics.csv``, ``summary.csv``, ``figures/<metric>.png`` and the report."""
     study = Path(study)
     with locked(study, "study"):
         remove_derived(study)
-        return _analyze_highway(study, collect_metrics(study, recompute, highway_metrics))
+        metrics = collect_metrics(study, recompute, highway_metrics)
+        kind = read_plan(study)["scenario"]["controller"]["kind"]
+        return _analyze_highway(study, metrics, kind)
 
 
-def _analyze_highway(study: Path, metrics: pd.DataFrame) -> Path:
-    for key, _ in METRICS:  # a study without a complete session has none
-        if key not in metrics:
-            metrics[key] = np.nan
+def summarize(ok: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """Per line (condition, controller) and rate, over seeds: mean, 95 % CI, n, and the
+    change against 0 % paired by seed (mean and 95 % CI of ``x / x_0 - 1``). Event
+    counts (:data:`EVENTS`) get the exact Poisson interval of their total over seeds,
+    divided by the number of seeds."""
+    base = ok[ok["penetration"] == 0].drop_duplicates("seed").set_index("seed")
+    rows = []
+    lines = ok[ok["penetration"] > 0][["condition", "controller"]].drop_duplicates()
+    for cond, ctrl in lines.itertuples(index=False):
+        mine = ok[(ok["penetration"] > 0) & (ok["condition"] == cond) & (ok["controller"] == ctrl)]
+        for pen, d in pd.concat([base.reset_index(), mine]).groupby("penetration"):
+            for key in keys:
+                v = pd.to_numeric(d[key], errors="coerce").to_numpy(dtype=float)
+                b = pd.to_numeric(base[key], errors="coerce").reindex(d["seed"]).to_numpy(float)
+                rel = np.where(np.isfinite(b) & (b != 0), v / np.where(b != 0, b, 1.0) - 1.0,
+                               np.nan)  # fmt: skip
+                finite = v[np.isfinite(v)]
+                lo, hi = mean_ci(finite)
+                if key in EVENTS and finite.size:
+                    lo, hi = (x / finite.size for x in poisson_ci(int(finite.sum())))
+                clo, chi = mean_ci(rel)
+                rows.append({
+                    "condition": cond, "controller": ctrl, "penetration": pen, "metric": key,
+                    "n": finite.size, "mean": np.mean(finite) if finite.size else np.nan,
+                    "ci_low": lo, "ci_high": hi,
+                    "change": np.nanmean(rel) if np.isfinite(rel).any() else np.nan,
+                    "change_ci_low": clo, "change_ci_high": chi,
+                })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _cell(r: pd.Series, pct: bool = False) -> str:
+    """``mean [low, high]`` of a summary row (``pct``: its change against 0 %)."""
+    cols = ("change", "change_ci_low", "change_ci_high") if pct else ("mean", "ci_low", "ci_high")
+    m, lo, hi = (float(r[c]) for c in cols)
+    if not np.isfinite(m):
+        return "-"
+    if pct:
+        return f"{m:+.0%}" + (f" [{lo:+.0%}, {hi:+.0%}]" if np.isfinite(lo) else "")
+    digits = 3 if abs(m) < 1 else 1 if abs(m) >= 100 else 2
+    ci = f" [{fmt_cell(lo, digits)}, {fmt_cell(hi, digits)}]" if np.isfinite(lo) else ""
+    return fmt_cell(m, digits) + ci
+
+
+def _figure(summary: pd.DataFrame, key: str, label: str, out: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(4.8, 3.4))
+    d = summary[summary["metric"] == key]
+    several = d["controller"].nunique() > 1
+    for (cond, ctrl), line in d.groupby(["condition", "controller"], sort=True):
+        line = line.sort_values("penetration")
+        colour = CONTROLLER_COLOURS.get(ctrl) if several else CONDITION_COLOURS.get(cond)
+        err = np.vstack([line["mean"] - line["ci_low"], line["ci_high"] - line["mean"]])
+        ax.errorbar(100 * line["penetration"], line["mean"], yerr=np.nan_to_num(err),
+                    color=colour, ls=LINE_STYLES.get(cond, "-"), marker="o", ms=3, capsize=2,
+                    label=f"{ctrl}, {cond}" if several else cond)  # fmt: skip
+    ax.set_xlabel("equipped cars [%]")
+    ax.set_ylabel(label)
+    if ax.lines:
+        ax.legend(fontsize=6)
+    return save_figure(fig, out)
+
+
+def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
+    for col in ("controller", "seed"):
+        if col not in metrics:
+            metrics[col] = None
+    metrics["controller"] = metrics["controller"].fillna(kind)
+    metrics["seed"] = metrics["seed"].fillna(-1)
     write_csv(metrics, study / "metrics.csv")
-    ok = metrics[metrics["status"] == "ok"].sort_values("penetration")
-    figures = []
-    for key, label in METRICS:
-        fig, ax = plt.subplots(figsize=(4.8, 3.4))
-        for cond, d in ok.groupby("condition"):
-            ax.plot(
-                100 * d["penetration"], d[key], "o-", color=CONDITION_COLOURS.get(cond), label=cond
-            )
-        ax.set_xlabel("equipped cars [%]")
-        ax.set_ylabel(label)
-        if ax.lines:
-            ax.legend(fontsize=7)
-        figures.append(save_figure(fig, study / "figures" / f"{key}.png"))
-    header = "| condition | equipped [%] | " + " | ".join(lbl for _, lbl in METRICS) + " |"
-    lines = [header, "|---|---|" + "---|" * len(METRICS)]
-    for r in ok.to_dict("records"):
-        cells = " | ".join(fmt_cell(r.get(k)) for k, _ in METRICS)
-        lines.append(f"| {r['condition']} | {100 * r['penetration']:g} | {cells} |")
+    ok = metrics[metrics["status"] == "ok"]
+    keys = [k for k, _ in METRICS if k in ok and ok[k].notna().any()]
+    summary = summarize(ok, keys) if len(ok) else pd.DataFrame(columns=["metric"])
+    write_csv(summary, study / "summary.csv")
+    labels = dict(METRICS)
+    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png") for k in keys]
+    caption = "against the share of equipped cars: mean over traffic seeds with 95 % intervals"
+    captions = {f: f"{labels[k]} {caption}" for f, k in zip(figures, keys, strict=True)}
+    seeds = sorted(int(s) for s in ok["seed"].unique()) if len(ok) else []
+    parts = [f"# Highway study: {study.name}", "",
+             f"Traffic seeds: {', '.join(map(str, seeds)) if seeds != [-1] else 'one'}; "
+             "mean over seeds [95 % confidence interval]. Every line starts at 0 %, the "
+             "sessions without equipped cars.", ""]  # fmt: skip
+    tables = (
+        ("Traffic", [k for k in keys if k in TRAFFIC], False),
+        ("Safety (counts per session)", [k for k in keys if k not in TRAFFIC], False),
+        ("Change against 0 % (paired by seed)", [k for k in CHANGES if k in keys], True),
+    )
+    for title, cols, pct in tables:
+        if not cols:
+            continue
+        lines = [f"## {title}", "", "| controller | condition | equipped [%] | n | "
+                 + " | ".join(labels[k] for k in cols) + " |",
+                 "|---|---|---|---|" + "---|" * len(cols)]  # fmt: skip
+        wide = summary[summary["metric"].isin(cols)]
+        for (ctrl, cond, pen), g in wide.groupby(["controller", "condition", "penetration"]):
+            if pct and pen == 0:
+                continue
+            by = g.set_index("metric")
+            cells = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
+            lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {int(by['n'].max())} | {cells} |")
+        parts += [*lines, ""]
+    figures += _time_space(study, ok)
     failed = metrics[metrics["status"] == "failed"]
-    parts = [f"# Highway study: {study.name}", "", "\n".join(lines), ""]
-    return write_report(study, parts, figures, failed)
+    return write_report(study, parts, figures, failed, captions)
+
+
+def _time_space(study: Path, ok: pd.DataFrame) -> list[Path]:
+    """One lane of one closed-ring session at the study's highest rate."""
+    from analysis.figures import lane_time_space
+
+    equipped = ok[ok["penetration"] > 0].sort_values(["penetration", "session"])
+    if not len(equipped):
+        return []
+    run = study / "runs" / equipped.iloc[-1]["session"]
+    info = read_json(run / "run.json")
+    if info.get("layout") != "ring":
+        return []
+    start = info["scenario"]["controller"].get("start_s") or None
+    return [lane_time_space(run, study / "figures" / "lane_time_space.png", 0, start)]

@@ -20,10 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from analysis.report import fmt_cell, stats_table
-from analysis.stats import ALPHA, PAPER, comparisons
+from analysis.stats import ALPHA, PAPER, binomial_ci, comparisons, mean_ci
 from hsc_cosim.files import write_csv, write_text
 
 CONDITIONS = ("manual", "haptic", "automated")
@@ -35,26 +34,6 @@ MEANS = ("ego_speed_std_mps", "platoon_speed_std_mps", "jam_lifetime_s", "brakin
          "throughput_veh_per_min", "mean_speed_mps", "ego_mean_gap_m", "ego_mean_speed_mps",
          "min_gap_after_failure_m")  # fmt: skip
 ORDERED = ("ego_speed_std_mps", "platoon_speed_std_mps", "jam_lifetime_s")  # A < H < M
-
-
-def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Exact (Clopper-Pearson) interval of a rate ``k / n``."""
-    if n == 0:
-        return float("nan"), float("nan")
-    a = (1.0 - level) / 2.0
-    lo = 0.0 if k == 0 else float(sps.beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(sps.beta.ppf(1.0 - a, k + 1, n - k))
-    return lo, hi
-
-
-def mean_ci(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
-    """Mean and its t interval (NaN where fewer than two values)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size < 2:
-        return (float(v.mean()) if v.size else float("nan")), float("nan"), float("nan")
-    half = float(sps.t.ppf(0.5 + level / 2.0, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
-    return float(v.mean()), float(v.mean()) - half, float(v.mean()) + half
 
 
 def events(ok: pd.DataFrame) -> pd.DataFrame:
@@ -113,8 +92,10 @@ def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
         if metric not in ok:
             continue
         for c in CONDITIONS:
-            m, lo, hi = mean_ci(pd.to_numeric(ok.loc[ok["condition"] == c, metric],
-                                              errors="coerce").to_numpy())  # fmt: skip
+            v = pd.to_numeric(ok.loc[ok["condition"] == c, metric], errors="coerce").to_numpy()
+            v = v[np.isfinite(v)]
+            m = float(v.mean()) if v.size else float("nan")
+            lo, hi = mean_ci(v)
             rows.append({"metric": metric, "condition": c, "value": m, "ci_low": lo,
                          "ci_high": hi, "count": ""})  # fmt: skip
     return pd.DataFrame(rows)

@@ -124,7 +124,8 @@ def collect_metrics(
     for s in plan_sessions(plan):
         rec = recorded.get(s.name, {})
         row = {"session": s.name, "participant": s.participant, "condition": s.condition,
-               "penetration": s.penetration, "wall_time_s": rec.get("wall_time_s")}  # fmt: skip
+               "penetration": s.penetration, "controller": s.controller, "seed": s.seed,
+               "wall_time_s": rec.get("wall_time_s")}  # fmt: skip
         info, reason = check_session(study, plan, s)
         if reason is None:
             run = study / "runs" / s.name
@@ -142,9 +143,8 @@ def collect_metrics(
             row["warnings"] = "; ".join(row["warnings"])
         rows.append(row)
     table = pd.DataFrame(rows)
-    if table["penetration"].isna().all():
-        table = table.drop(columns="penetration")
-    return table
+    return table.drop(columns=[c for c in ("penetration", "controller", "seed")
+                               if table[c].isna().all()])  # fmt: skip
 
 
 def fmt_cell(x: object, digits: int = 2) -> str:

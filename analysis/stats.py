@@ -113,6 +113,23 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]
     return float(np.mean(v) - half), float(np.mean(v) + half)
 
 
+def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval of a rate ``k / n``."""
+    if n == 0:
+        return float("nan"), float("nan")
+    a = (1.0 - level) / 2.0
+    lo = 0.0 if k == 0 else float(sps.beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k == n else float(sps.beta.ppf(1.0 - a, k + 1, n - k))
+    return lo, hi
+
+
+def poisson_ci(k: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Garwood 1936) interval of the mean of a Poisson count ``k``."""
+    a = (1.0 - level) / 2.0
+    lo = 0.0 if k == 0 else float(sps.chi2.ppf(a, 2 * k) / 2.0)
+    return lo, float(sps.chi2.ppf(1.0 - a, 2 * k + 2) / 2.0)
+
+
 def holm(pvalues: Sequence[float]) -> np.ndarray:
     """Holm's step-down adjusted p-values (Holm 1979): family-wise error at most alpha.
 

@@ -18,7 +18,9 @@ from pathlib import Path
 from hsc_cosim import __version__
 from hsc_cosim.config import (
     CONDITIONS,
+    CONTROLLER_KINDS,
     MAX_PARTICIPANTS,
+    MAX_SEED,
     AnyScenario,
     Override,
     ScenarioError,
@@ -29,7 +31,7 @@ from hsc_cosim.files import FORMATS, locked
 
 EPILOG = "Quick start and every option: README.md. Scenario keys: the README's reference table."
 STUDY_CONDITIONS = ("manual", "haptic", "automated")
-DEFAULT_PENETRATIONS = "0,0.02,0.05,0.1"
+DEFAULT_PENETRATIONS = "0,0.01,0.02,0.05,0.1"
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -97,6 +99,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="run the sessions on this Dask distributed scheduler")  # fmt: skip
     st.add_argument("--penetrations", help="highway scenarios: shares of equipped cars "
                     f"(default {DEFAULT_PENETRATIONS})")  # fmt: skip
+    st.add_argument("--controllers", metavar="KIND,...", help="highway scenarios: one line of "
+                    "sessions per controller.kind (default: the scenario's)")  # fmt: skip
+    st.add_argument("--traffic-seeds", metavar="A-B|A,B,...", help="highway scenarios: every "
+                    "session once per traffic seed (default: the scenario's seed)")  # fmt: skip
 
     an = cmd("analyze", "rebuild metrics, statistics, figures and report of a study")
     an.add_argument("study_dir", type=Path, help="a study directory (with study.json)")
@@ -335,13 +341,19 @@ def _study(args: argparse.Namespace) -> int:
     if scn.kind == "highway":
         from analysis.highway_report import analyze_highway as analyzer
 
-        todo = highway_sessions(_penetrations(args.penetrations or DEFAULT_PENETRATIONS),
-                                conditions)  # fmt: skip
+        todo = highway_sessions(
+            _penetrations(args.penetrations or DEFAULT_PENETRATIONS), conditions,
+            _controllers(args.controllers) if args.controllers is not None else None,
+            _seeds(args.traffic_seeds, "--traffic-seeds") if args.traffic_seeds else None,
+        )  # fmt: skip
+        if args.traffic_seeds and args.seed is not None:
+            return _fail("--seed and --traffic-seeds: choose one")
     else:
         from analysis.report import analyze as analyzer
 
-        if args.penetrations is not None:
-            return _fail("--penetrations: applies to highway scenarios only")
+        for flag in ("penetrations", "controllers", "traffic_seeds"):
+            if getattr(args, flag) is not None:
+                return _fail(f"--{flag.replace('_', '-')}: applies to highway scenarios only")
     total = len(todo) if todo is not None else args.participants * len(conditions)
     total *= len(pops) if pops else 1
     counts = {"ok": 0, "failed": 0, "skipped": 0}
@@ -378,19 +390,30 @@ def _study(args: argparse.Namespace) -> int:
     return 0
 
 
-def _seeds(text: str) -> list[int]:
-    """``11-20`` or ``1,5,9`` -> distinct seeds."""
+def _seeds(text: str, flag: str = "--population-seeds") -> list[int]:
+    """``11-20`` or ``1,5,9`` -> distinct seeds (at most 1000)."""
     seeds: list[int] = []
     try:
         for part in text.split(","):
             lo, _, hi = part.strip().partition("-")
-            seeds += range(int(lo), int(hi or lo) + 1)
+            a, b = int(lo), int(hi or lo)
+            if not 0 <= a <= b <= MAX_SEED or len(seeds) + b - a >= 1000:
+                raise ValueError(part)
+            seeds += range(a, b + 1)
     except ValueError:
         seeds = []
-    if not seeds or len(set(seeds)) < len(seeds) or not all(0 <= s < 2**31 for s in seeds) \
-            or len(seeds) > 1000:  # fmt: skip
-        raise UsageError(f"--population-seeds: A-B or A,B,... of distinct seeds, not {text!r}")
+    if not seeds or len(set(seeds)) < len(seeds):
+        raise UsageError(f"{flag}: A-B or A,B,... of at most 1000 distinct seeds in "
+                         f"0-{MAX_SEED}, not {text!r}")  # fmt: skip
     return seeds
+
+
+def _controllers(text: str) -> list[str]:
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    if not kinds or len(set(kinds)) < len(kinds) or not set(kinds) <= set(CONTROLLER_KINDS):
+        raise UsageError(f"--controllers: a comma-separated list of {', '.join(CONTROLLER_KINDS)}"
+                         f" without repeats, not {text!r}")  # fmt: skip
+    return kinds
 
 
 def _validate(

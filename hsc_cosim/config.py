@@ -109,14 +109,17 @@ class PidConfig(_Model):
     kd: float = Field(ge=-1000, le=1000)
 
 
+ControllerKind = Literal[
+    "follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper", "pi_saturation"
+]
+CONTROLLER_KINDS: tuple[str, ...] = get_args(ControllerKind)
+
+
 class ControllerConfig(_Model):
     """The target-speed law (the paper's FollowerStopper, eq. 1-2, or another of
     :mod:`hsc_cosim.controllers`), its safety layer and the pedal controller (eq. 3)."""
 
-    kind: Literal[
-        "follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper",
-        "pi_saturation",
-    ] = "follower_stopper"  # fmt: skip
+    kind: ControllerKind = "follower_stopper"
     u_mps: float = Field(7.0, gt=0, le=70, description="U, the FollowerStopper's maximum speed")
     window_s: float = Field(
         60.0, gt=0, le=3600, description="adaptive U and PI: the mean speed's window"
@@ -486,6 +489,16 @@ class HighwayMetricsConfig(_Model):
     slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")
 
 
+class HighwayFailureConfig(_Model):
+    """A silent failure of every equipped car's gap sensor at once (paper section III at
+    highway speed): from ``time_s`` the chains read a free road (1000 m) and the session
+    runs on to its end. Manual drivers do not use the sensor; haptic drivers feel the
+    pedal go soft; automated cars drive at ``U`` until they hit what is ahead."""
+
+    enabled: bool = False
+    time_s: float = Field(1200.0, ge=0, le=MAX_DURATION_S, description="the sensors fail")
+
+
 class HighwayScenario(_Timing):
     """An open-road session: SUMO traffic with a share of equipped cars.
 
@@ -506,6 +519,7 @@ class HighwayScenario(_Timing):
     jam_trigger: JamTriggerConfig = JamTriggerConfig()
     metrics: HighwayMetricsConfig = HighwayMetricsConfig()
     controller: HighwayControllerConfig = HighwayControllerConfig()
+    failure: HighwayFailureConfig = HighwayFailureConfig()
     vehicle: VehicleConfig = VehicleConfig()
     pedals: PedalConfig = PedalConfig()
     population: PopulationConfig = PopulationConfig()
@@ -518,6 +532,11 @@ class HighwayScenario(_Timing):
             raise ValueError("network.ramp_at_m: the on-ramp must lie on the road")
         if self.jam_trigger.enabled and self.jam_trigger.position_m > n.length_m:
             raise ValueError("jam_trigger.position_m: beyond the end of the road")
+        if self.failure.enabled and not self.controller.start_s <= self.failure.time_s < (
+            self.duration_s
+        ):
+            raise ValueError("failure.time_s: must lie between controller.start_s and the "
+                             "session's end")  # fmt: skip
         return self
 
 

@@ -38,11 +38,11 @@ FORMATS = ("parquet", "csv")
 Tree = dict  # name (or "*": any name) -> None for a file, a Tree for a folder
 SUMO_TREE: Tree = dict.fromkeys(
     ("ring.net.xml", "ring.rou.xml", "highway.net.xml", "highway.rou.xml", "fcd.parquet",
-     "sumo.log")
+     "emissions.add.xml", "emissions.xml", "sumo.log")
 )  # fmt: skip
 RUN_TREE: Tree = {
     **dict.fromkeys(("trajectories.parquet", "trajectories.csv", "ego.parquet", "ego.csv",
-                     "metrics.json", "run.json", "tripinfo.xml", ".lock")),
+                     "metrics.json", "run.json", "tripinfo.xml", "emissions.csv", ".lock")),
     "sumo": SUMO_TREE,
 }  # fmt: skip
 """Everything a run directory may hold (both formats): what ``--force`` may replace."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,8 +34,9 @@ import sumolib
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import HighwayScenario
 from hsc_cosim.driver import participant
-from hsc_cosim.files import RUN_TREE, claimed
+from hsc_cosim.files import RUN_TREE, claimed, write_text
 from hsc_cosim.runner import (
+    FailurePlan,
     Fleet,
     LoopState,
     convert_fcd,
@@ -171,7 +173,8 @@ def run_highway_session(
     """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO.
 
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
-    cars), SUMO's ``tripinfo.xml`` with emissions, ``metrics.json``
+    cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
+    warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
     (:func:`analysis.highway_metrics.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
@@ -207,14 +210,20 @@ def _run_highway(
     try:
         hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
         mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
+        emissions = write_emission_output(sumo_dir / "emissions.add.xml", scn.metrics.warmup_s)
         bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
                             scn.seed, sumo_dir / "sumo.log", fcd, OPEN_ROAD_FCD,
-                            out / "tripinfo.xml", EQUIPPED, mode)  # fmt: skip
+                            out / "tripinfo.xml", EQUIPPED, mode,
+                            additional_files=[emissions])  # fmt: skip
         try:
             road = OpenRoad(scn, hw, bridge, info, bare)
             fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
-            step_loop(bridge, road, fleet, scn.n_steps, state)
+            failure = None
+            if scn.failure.enabled:  # every equipped sensor fails; the session runs on
+                failure = FailurePlan(scn.failure.time_s, math.inf, 0.0, math.inf, math.inf)
+                info["failure_time_s"] = scn.failure.time_s
+            step_loop(bridge, road, fleet, scn.n_steps, state, failure)
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()
@@ -232,12 +241,48 @@ def _run_highway(
     fcd.unlink(missing_ok=True)  # converted (or unusable)
     if (out / "tripinfo.xml").exists():
         files.append("tripinfo.xml")
+    try:
+        if convert_emissions(sumo_dir / "emissions.xml", out / "emissions.csv"):
+            files.append("emissions.csv")
+    except (ET.ParseError, OSError, TypeError) as err:  # SUMO's file is incomplete after a crash
+        error = error or err
     wall = time.perf_counter() - wall0
     t = state.end_time_s or 0.0
     info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
              "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
     metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
     return HighwayResult(out, info, metrics)
+
+
+def write_emission_output(path: Path, begin_s: float) -> Path:
+    """A SUMO additional file: edge-based emissions from ``begin_s`` to the end into
+    ``emissions.xml`` beside it (see :func:`convert_emissions`)."""
+    path.write_text(
+        "<additional>\n"
+        f'    <edgeData id="emissions" type="emissions" file="emissions.xml" '
+        f'begin="{begin_s!r}" excludeEmpty="true"/>\n'
+        "</additional>\n",
+        encoding="utf-8",
+    )
+    return path
+
+
+def convert_emissions(xml_file: Path, csv_file: Path) -> bool:
+    """SUMO's edge-based emission output -> ``csv_file`` (``begin_s, end_s, edge,
+    sampled_s, fuel_mg, co2_mg``; HBEFA, SUMO's units); False if SUMO wrote none."""
+    if not xml_file.exists():
+        return False
+    rows = ["begin_s,end_s,edge,sampled_s,fuel_mg,co2_mg"]
+    for _, el in ET.iterparse(xml_file):
+        if el.tag == "interval":
+            for e in el.iter("edge"):
+                rows.append(",".join([el.get("begin"), el.get("end"), e.get("id"),
+                                      e.get("sampledSeconds"), e.get("fuel_abs"),
+                                      e.get("CO2_abs")]))  # fmt: skip
+            el.clear()
+    write_text("\n".join(rows) + "\n", csv_file)
+    xml_file.unlink()
+    return True
 
 
 def build_road(scn: HighwayScenario, sumo_dir: Path, routes: Path, info: dict) -> HighwayNetwork:

@@ -33,7 +33,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hsc_cosim import __version__, source_digest
-from hsc_cosim.config import CONDITIONS, AnyScenario, validate_scenario
+from hsc_cosim.config import (
+    CONDITIONS,
+    CONTROLLER_KINDS,
+    MAX_SEED,
+    AnyScenario,
+    validate_scenario,
+)
 from hsc_cosim.files import (
     RUN_TREE,
     Tree,
@@ -55,18 +61,21 @@ FIGURES = tuple(f"{name}.{ext}" for name in (
     "participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
     "min_gap_after_failure", "time_space",  # the ring study's (analysis.figures)
     "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s",
-    "stop_and_go_share", "fuel_ml_per_km",  # the highway study's (by metric)
+    "stop_and_go_share", "fuel_ml_per_km", "collisions", "emergency_brakings",
+    "equipped_emergency_brakings", "safety_interventions", "collisions_after_failure",
+    "emergency_brakings_after_failure", "equipped_emergency_brakings_after_failure",
+    "lane_time_space",  # the highway study's (by metric, and one lane of one session)
 ) for ext in ("png", "pdf"))  # fmt: skip
 PROVENANCE = "provenance.json"
-STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv", "report.md",
-               "report.html", ".lock")  # fmt: skip
+STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv",
+               "summary.csv", "report.md", "report.html", ".lock")  # fmt: skip
 STUDY_TREE: Tree = {
     **dict.fromkeys(STUDY_FILES),
     "figures": dict.fromkeys(FIGURES),
     "runs": {"*": RUN_TREE},
 }
 """Everything a study directory may hold: what ``--force`` may replace."""
-DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "report.md", "report.html")
+DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "summary.csv", "report.md", "report.html")
 """Files rebuilt by every study run and analysis (removed first, so none is ever stale)."""
 RESUME_HINT = "use --resume to continue it, --force to replace it, or another --out"
 _SUMO_LOCK = threading.Lock()  # one libsumo simulation per process, even with worker threads
@@ -78,17 +87,23 @@ class StudyError(ValueError):
 
 @dataclass(frozen=True)
 class Session:
-    """One participant in one condition (ring), or one penetration rate (highway)."""
+    """One participant in one condition (ring), or one penetration rate in one
+    condition (highway), with a ``controller.kind`` and a traffic ``seed`` when the
+    study varies them."""
 
     participant: int
     condition: str
     penetration: float | None = None
+    controller: str | None = None
+    seed: int | None = None
 
     @property
     def name(self) -> str:
-        if self.penetration is not None:
-            return f"p{self.penetration:g}-{self.condition}"
-        return f"{self.participant:02d}-{self.condition}"
+        if self.penetration is None:
+            return f"{self.participant:02d}-{self.condition}"
+        parts = [f"p{self.penetration:g}", self.condition, self.controller]
+        return "-".join([p for p in parts if p] + ([f"s{self.seed}"] if self.seed is not None
+                                                   else []))  # fmt: skip
 
 
 def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
@@ -96,10 +111,28 @@ def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
     return [Session(k, c) for k in range(1, participants + 1) for c in conditions]
 
 
-def highway_sessions(penetrations: Iterable[float], conditions: Iterable[str]) -> list[Session]:
-    """One session per penetration rate and condition (``participant`` numbers them)."""
-    pens = tuple(penetrations)
-    return [Session(i + 1, c, p) for i, p in enumerate(pens) for c in conditions]
+def highway_sessions(
+    penetrations: Iterable[float],
+    conditions: Iterable[str],
+    controllers: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[Session]:
+    """One session per penetration rate, condition, controller and traffic seed.
+
+    Without ``controllers`` (``seeds``) the scenario's own is used and the names leave
+    it out. At 0 % nobody is equipped, so the condition and the controller change
+    nothing: a study that varies them runs 0 % once per seed (the first condition,
+    no controller), the baseline of every line. ``participant`` numbers the sessions.
+    """
+    conds = tuple(conditions)
+    ctrls = tuple(controllers) if controllers else (None,)
+    todo = []
+    for p in penetrations:
+        baseline = p == 0 and (len(conds) > 1 or controllers)
+        for c in conds[:1] if baseline else conds:
+            for k in (None,) if baseline else ctrls:
+                todo += [Session(len(todo) + 1, c, p, k, s) for s in seeds or (None,)]
+    return todo
 
 
 def run_dir(out: Path, s: Session) -> Path:
@@ -108,9 +141,14 @@ def run_dir(out: Path, s: Session) -> Path:
 
 def session_scenario(scenario: dict, s: Session) -> dict:
     """The study's scenario (a JSON mapping) for session ``s``."""
-    if s.penetration is not None:
-        return {**scenario, "penetration": s.penetration, "condition": s.condition}
-    return {**scenario, "participant": s.participant}
+    if s.penetration is None:
+        return {**scenario, "participant": s.participant}
+    out = {**scenario, "penetration": s.penetration, "condition": s.condition}
+    if s.controller is not None:
+        out["controller"] = {**scenario.get("controller", {}), "kind": s.controller}
+    if s.seed is not None:
+        out["seed"] = s.seed
+    return out
 
 
 def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str] = ()) -> dict:
@@ -202,7 +240,10 @@ def read_plan(out: Path) -> dict:
             if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
                     or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
                     or s.condition == "idm" or highway != (scn.kind == "highway")
-                    or (highway and not 0 <= s.penetration <= 1)):  # fmt: skip
+                    or (highway and not 0 <= s.penetration <= 1)
+                    or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
+                    or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
+                    ):  # fmt: skip
                 raise ValueError(f"session {s.name!r} is not one of this study's kind")
     except (ValueError, KeyError, TypeError) as err:
         raise StudyError(f"{path}: not a study manifest ({err})") from None

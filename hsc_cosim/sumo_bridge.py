@@ -51,6 +51,8 @@ class SumoBridge:
         SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``.
     tripinfo_file : Path, optional
         Trip information with emissions.
+    additional_files : sequence of Path
+        SUMO additional files (detectors, edge-based emission output).
     equipped_type : str
         Cars of this vType are reported when they depart; :meth:`take_control` switches
         one to ``speed_mode`` when our chain starts to drive it.
@@ -78,6 +80,7 @@ class SumoBridge:
         equipped_type: str = "equipped",
         speed_mode: int | None = SPEED_MODE_RIGHT_OF_WAY,
         gui: bool = False,
+        additional_files: Sequence[Path] = (),
     ) -> None:
         args = [
             "sumo-gui" if gui else "sumo",
@@ -98,6 +101,8 @@ class SumoBridge:
         if tripinfo_file is not None:
             args += ["--tripinfo-output", str(tripinfo_file),
                      "--device.emissions.probability", "1"]  # fmt: skip
+        if additional_files:
+            args += ["--additional-files", ",".join(str(f) for f in additional_files)]
         if gui:
             args += ["--start", "true", "--quit-on-end", "true"]
         try:

@@ -5,9 +5,11 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from pydantic import ValidationError
 
 from hsc_cosim.config import HighwayScenario, ScenarioError, load_scenario
 from hsc_cosim.highway import run_highway_session
+from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 
@@ -85,10 +87,98 @@ def test_highway_study_cli(tmp_path):
     assert list(metrics["session"]) == ["p0-automated", "p0.1-automated"]
     assert (metrics["status"] == "ok").all()
     assert metrics.loc[0, "equipped_share"] == 0.0 and metrics.loc[1, "equipped_share"] > 0.02
-    assert len(list((out / "figures").glob("*.png"))) == 6
+    pngs = {p.stem for p in (out / "figures").glob("*.png")}
+    assert {"speed_std_mps", "flow_veh_per_h", "fuel_ml_per_km",
+            "collisions", "emergency_brakings", "safety_interventions"} <= pngs  # fmt: skip
     assert "equipped [%]" in (out / "report.md").read_text()
+    assert 10.0 < metrics.loc[0, "fuel_ml_per_km"] < 300.0  # HBEFA passenger car, l/100 km x 10
     assert main([*args, "--penetrations", "0,2"]) == 2
     assert main([*args, "--conditions", "idm"]) == 2
+
+
+def test_penetration_study_over_controllers_and_traffic_seeds(tmp_path):
+    """A study crosses rates x controllers x seeds (0 % once per seed, the baseline of
+    every line) and reports means with 95 % intervals over seeds and paired changes."""
+    from hsc_cosim.cli import main
+
+    out = tmp_path / "study"
+    yaml = tmp_path / "ring.yaml"
+    yaml.write_text(
+        "kind: highway\nduration_s: 120.0\n"
+        "network: {layout: ring, length_m: 1000.0, lanes: 1, speed_limit_mps: 30.0}\n"
+        "traffic: {density_veh_per_km_lane: 35.0, accel_mps2: 0.5, decel_mps2: 1.5, "
+        "tau_s: 1.5}\njam_trigger: {enabled: false}\nmetrics: {warmup_s: 60.0, slow_mps: 5.0}\n"
+        "controller: {u_mps: 30.0, window_s: 30.0}\n"
+    )
+    args = ["study", str(yaml), "--penetrations", "0,0.2", "--conditions", "automated",
+            "--controllers", "follower_stopper,pi_saturation", "--traffic-seeds", "3-4",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert sorted(metrics["session"]) == sorted([
+        "p0-automated-s3", "p0-automated-s4",
+        "p0.2-automated-follower_stopper-s3", "p0.2-automated-follower_stopper-s4",
+        "p0.2-automated-pi_saturation-s3", "p0.2-automated-pi_saturation-s4",
+    ])  # fmt: skip
+    assert (metrics["status"] == "ok").all()
+    run = json.loads((out / "runs" / "p0.2-automated-pi_saturation-s4" / "run.json").read_text())
+    assert run["scenario"]["controller"]["kind"] == "pi_saturation" and run["seed"] == 4
+    assert run["scenario"]["controller"]["window_s"] == 30.0  # the rest of the scenario's
+    summary = pd.read_csv(out / "summary.csv")
+    std = summary[summary["metric"] == "speed_std_mps"]
+    assert set(zip(std["controller"], std["penetration"], strict=True)) == {
+        ("follower_stopper", 0.0), ("follower_stopper", 0.2),
+        ("pi_saturation", 0.0), ("pi_saturation", 0.2)}  # fmt: skip
+    assert (std["n"] == 2).all()
+    assert (std["ci_low"] <= std["mean"]).all() and (std["mean"] <= std["ci_high"]).all()
+    assert (std.loc[std["penetration"] == 0, "change"] == 0).all()
+    seeds = metrics.set_index("session")["speed_std_mps"]
+    pi = std[(std["controller"] == "pi_saturation") & (std["penetration"] == 0.2)].iloc[0]
+    expected = np.mean([seeds[f"p0.2-automated-pi_saturation-s{s}"] / seeds[f"p0-automated-s{s}"]
+                        - 1.0 for s in (3, 4)])  # fmt: skip
+    assert pi["change"] == pytest.approx(expected)
+    report = (out / "report.md").read_text()
+    assert "Change against 0 %" in report and "| pi_saturation | automated | 20 | 2 |" in report
+    assert (out / "figures" / "lane_time_space.png").exists()
+    for bad in (["--controllers", "pid"], ["--controllers", "pi_saturation,pi_saturation"],
+                ["--traffic-seeds", "1-99999999999"], ["--traffic-seeds", "x"]):  # fmt: skip
+        assert main([*args, "--force", *bad]) == 2
+    assert main(["study", str(RING_YAML), "--controllers", "pi_saturation"]) == 2
+
+
+def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
+    """From failure.time_s the automated cars read a free road and drive into their
+    leaders; the session runs on and counts collisions after the failure."""
+    scn = HighwayScenario(
+        duration_s=200.0, penetration=0.2, condition="automated",
+        network={"layout": "ring", "length_m": 1000.0, "lanes": 1, "speed_limit_mps": 30.0},
+        traffic={"density_veh_per_km_lane": 35.0, "accel_mps2": 0.5, "decel_mps2": 1.5,
+                 "tau_s": 1.5}, jam_trigger={"enabled": False},
+        metrics={"warmup_s": 60.0}, controller={"u_mps": 30.0, "kind": "pi_saturation"},
+        failure={"enabled": True, "time_s": 150.0},
+    )  # fmt: skip
+    r = run_highway_session(scn, tmp_path / "run")
+    assert r.run_info["ended_by"] == "duration" and r.run_info["end_time_s"] >= 199.0
+    assert r.run_info["failure_time_s"] == 150.0
+    contacts = r.run_info["ego_contacts"]
+    assert contacts and min(c["t_s"] for c in contacts) >= 150.0  # none before the failure
+    assert r.metrics["collisions_after_failure"] == len(contacts) == r.metrics["collisions"]
+    with pytest.raises(ValidationError, match=r"failure\.time_s"):
+        HighwayScenario(duration_s=100.0, failure={"enabled": True, "time_s": 150.0})
+
+
+def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
+    from analysis.highway_metrics import emergency_brakings
+
+    log = tmp_path / "sumo.log"
+    line = ("Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "
+            "wished=4.50, severity=1.00, time={}.\n")  # fmt: skip
+    times = {"l0.3": (612.3, 612.4, 612.5, 640.0), "l1.1": (612.4,)}
+    log.write_text("".join(line.format(v, t) for v, ts in times.items() for t in ts)
+                   + "Warning: Teleporting vehicle 'x'; collision, time=5.00.\n")  # fmt: skip
+    # one braking per run of warnings of one car (SUMO warns every step of it)
+    assert emergency_brakings(log) == [("l0.3", 612.3), ("l1.1", 612.4), ("l0.3", 640.0)]
+    assert emergency_brakings(tmp_path / "none.log") == []
 
 
 def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):

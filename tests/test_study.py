@@ -482,10 +482,13 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
 
 
 def test_binomial_and_t_intervals():
-    from analysis.pooled import binomial_ci, mean_ci
+    from analysis.stats import binomial_ci, mean_ci, poisson_ci
 
     lo, hi = binomial_ci(9, 24)  # the paper's manual count: 19-59 % (SPEC-NOTES)
     assert (round(100 * lo), round(100 * hi)) == (19, 59)
     assert binomial_ci(0, 24)[0] == 0.0 and round(100 * binomial_ci(0, 24)[1]) == 14
-    m, lo, hi = mean_ci(np.array([1.0, 2.0, 3.0, 4.0]))
-    assert m == 2.5 and lo == pytest.approx(2.5 - 3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    lo, hi = mean_ci(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert lo == pytest.approx(2.5 - 3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    assert poisson_ci(0) == (0.0, pytest.approx(3.689, abs=1e-3))  # the "rule of 3.7"
+    lo, hi = poisson_ci(10)  # Garwood's table: 4.795-18.39
+    assert lo == pytest.approx(4.795, abs=1e-3) and hi == pytest.approx(18.39, abs=1e-2)
