@@ -145,7 +145,6 @@ def highway_metrics(
         "emergency_brakings": [t for vid, t in brakings if not seen.get(vid, False)],
         "equipped_emergency_brakings": [t for vid, t in brakings if seen.get(vid, False)],
     }
-    # fmt: skip
     counts = {k: sum(t >= warmup_s for t in ts) for k, ts in events.items()}
     if fail_s is not None:
         counts |= {f"{k}_after_failure": sum(t >= fail_s for t in ts) for k, ts in events.items()}
