@@ -1,8 +1,10 @@
-"""Scale: a closed three-lane ring with 10,000 cars, 5 % equipped, against SUMO alone.
+"""Scale: the phantom-jam benchmark with 10,000 cars, 5 % equipped, against SUMO alone.
 
-The ring (``network.layout: ring``) is filled at the start at 35 veh/km/lane
-(``--vehicles`` cars: 10,000 on a 95 km ring), so every car is in the network at once,
-all the time. Three runs of the same network, cars and seed, side by side:
+``scenarios/phantom_highway.yaml`` (a closed three-lane ring filled at 35 veh/km/lane,
+its traffic and its damping controller, the PI with saturation over 120 s, under the
+safety layer) on a longer ring: ``--vehicles`` cars (10,000 on a 95 km ring), every car
+in the network at once, all the time; the chains drive from the start. Three runs of
+the same network, cars and seed, side by side:
 
 - SUMO alone: the ``sumo`` binary on the network and routes the co-simulation wrote,
   with its native FCD output (the same attributes) as Parquet, as a whole process;
@@ -33,22 +35,23 @@ from pathlib import Path
 
 import sumolib
 
-from hsc_cosim.config import HighwayScenario
+from hsc_cosim.config import HighwayScenario, load_scenario
 from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session
 
-DENSITY = 35.0  # veh/km/lane
-LANES = 3
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def scenario(vehicles: int, duration_s: float, penetration: float) -> HighwayScenario:
-    return HighwayScenario(
-        duration_s=duration_s, penetration=penetration, max_equipped=max(1, vehicles // 10),
-        network={"layout": "ring", "lanes": LANES, "speed_limit_mps": 30.0,
-                 "length_m": vehicles / (DENSITY * LANES) * 1000.0},
-        traffic={"density_veh_per_km_lane": DENSITY, "accel_mps2": 0.5, "decel_mps2": 1.5,
-                 "tau_s": 1.5, "sigma": 0.0},
-        jam_trigger={"enabled": False}, controller={"u_mps": 30.0},
-    )  # fmt: skip
+    base = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml")
+    net, traffic = base.network, base.traffic
+    length_m = vehicles / (traffic.density_veh_per_km_lane * net.lanes) * 1000.0
+    return base.model_copy(update={
+        "duration_s": duration_s, "penetration": penetration,
+        "max_equipped": max(1, vehicles // 10),
+        "network": net.model_copy(update={"length_m": length_m}),
+        "controller": base.controller.model_copy(update={"start_s": 0.0}),
+        "metrics": base.metrics.model_copy(update={"warmup_s": 0.0}),
+    })  # fmt: skip
 
 
 def sumo_alone(run: Path, tmp: Path) -> float:
@@ -86,7 +89,8 @@ def main() -> None:
             runs[bare] = run_highway_session(scn, out, bare=bare).run_info
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
     b, c = runs[True], runs[False]
-    print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {LANES} lanes, {a.duration:g} s "
+    print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
+          f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "
           f"simulated, {c['max_vehicles_in_network']} cars in the network at once, "
           f"{c['equipped_inserted']} equipped")  # fmt: skip
     print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")

@@ -33,6 +33,12 @@ CONFIGS = (
                                                  "window_s": 120.0}),
     ("pi_saturation (38 s)", 0.05, {"kind": "pi_saturation", "window_s": 38.0}),
     ("pi_saturation (120 s)", 0.05, {"kind": "pi_saturation", "window_s": 120.0}),
+    ("adaptive_follower_stopper (180 s)", 0.05, {"kind": "adaptive_follower_stopper",
+                                                 "window_s": 180.0}),
+    ("adaptive_follower_stopper (240 s)", 0.05, {"kind": "adaptive_follower_stopper",
+                                                 "window_s": 240.0}),
+    ("pi_saturation (240 s)", 0.05, {"kind": "pi_saturation", "window_s": 240.0}),
+    ("pi_saturation (180 s)", 0.05, {"kind": "pi_saturation", "window_s": 180.0}),
 )  # fmt: skip
 
 

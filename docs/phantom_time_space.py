@@ -1,9 +1,9 @@
 """One lane of the phantom-jam benchmark before and after 5 % of cars switch on their chains.
 
-``scenarios/phantom_highway.yaml``, traffic seed 1, 5 % equipped with the PI with
-saturation (120 s window) under the safety layer, driven by SUMO until 600 s
-(``controller.start_s``), 1500 s in all: ``docs/figures/phantom_lane_time_space.png``
-(and its PDF), lane 0, from :func:`analysis.figures.lane_time_space`.
+``scenarios/phantom_highway.yaml`` as it stands (the PI with saturation over 180 s under
+the safety layer, SUMO driving the equipped cars until ``controller.start_s``, 600 s),
+traffic seed 1, 5 % equipped, 1500 s: ``docs/figures/phantom_lane_time_space.png`` (and
+its PDF), lane 0, from :func:`analysis.figures.lane_time_space`.
 
 Run: ``.venv/bin/python docs/phantom_time_space.py`` (about a minute).
 """
@@ -22,14 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", penetration=0.05)
-    controller = scn.controller.model_copy(
-        update={"kind": "pi_saturation", "window_s": 120.0, "start_s": 600.0}
-    )
-    scn = scn.model_copy(update={"controller": controller})
     with tempfile.TemporaryDirectory() as tmp:
         run = run_highway_session(scn, Path(tmp) / "run").out_dir
         out = ROOT / "docs" / "figures" / "phantom_lane_time_space.png"
-        print(lane_time_space(run, out, lane=0, start_s=600.0))
+        print(lane_time_space(run, out, lane=0, start_s=scn.controller.start_s))
 
 
 if __name__ == "__main__":

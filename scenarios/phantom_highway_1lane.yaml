@@ -37,11 +37,11 @@ metrics:
   slow_mps: 5.0         # smoothed traffic runs at 9-10 m/s: stop-and-go is below 5 m/s here
 
 # With penetration > 0: SUMO drives the equipped cars too until 600 s (the waves form),
-# then their chains take over. The PI with saturation (Stern et al. 2018) over a 120 s
+# then their chains take over. The PI with saturation (Stern et al. 2018) over a 180 s
 # mean speed, under the safety layer: the window picked on traffic seeds 1-3
-# (docs/phantom_controllers.md), checked on others (README).
+# (docs/phantom_controllers.md), validated on seeds 21-28 (README).
 controller:
   kind: pi_saturation
-  window_s: 120.0
+  window_s: 180.0
   start_s: 600.0
   u_mps: 30.0
