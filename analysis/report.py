@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from analysis.acceptance import acceptance_section
 from analysis.figures import all_figures, representative
 from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
 from analysis.stats import ALPHA, comparisons, mean_ci
@@ -303,7 +304,7 @@ def analyze(study: str | Path, recompute: bool = False) -> Path:
 def remove_derived(study: Path) -> None:
     """Delete the analysis's files first (its figures too), so a failed analysis never
     leaves a stale report or figure."""
-    for name in ("metrics.csv", "stats.csv", "report.md", "report.html"):
+    for name in ("metrics.csv", "stats.csv", "acceptance_stats.csv", "report.md", "report.html"):
         (study / name).unlink(missing_ok=True)
     for name in FIGURES:
         (study / "figures" / name).unlink(missing_ok=True)
@@ -349,8 +350,13 @@ def _analyze(study: Path, recompute: bool) -> Path:
         f"# {title}",
         "",
         f"{ok['participant'].nunique()} participants, {len(ok)} sessions complete, "
-        f"{len(failed)} failed. Synthetic participants (the driver model of hsc-cosim); "
-        "the paper's values are from its section IV.",
+        f"{len(failed)} failed. "
+        + (
+            "Human participants (`hsc-cosim experiment`, live pedal; orders in `protocol.json`); "
+            if (study / "protocol.json").exists()
+            else "Synthetic participants (the driver model of hsc-cosim); "
+        )
+        + "the paper's values are from its section IV.",
         "",
         "## Provenance",
         "",
@@ -387,11 +393,11 @@ def _analyze(study: Path, recompute: bool) -> Path:
         "",
     ]
     captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
-    tail = [
-        "- **Acceptance (Van der Laan)**: the paper's acceptance figure is reserved for studies "
-        "with human participants; synthetic participants answer no questionnaire.",
-        "",
-    ]
+    tail, accept_fig = acceptance_section(study)
+    if accept_fig is not None:
+        figures["acceptance"] = accept_fig
+        captions[accept_fig] = ("Acceptance (paper fig. 15): every participant's score per "
+                                "system; diamonds: means with 95 % intervals.")  # fmt: skip
     return write_report(study, parts, figures.values(), failed, captions, title,
                         [*tail, *appendix(plan)])  # fmt: skip
 

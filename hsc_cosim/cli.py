@@ -9,6 +9,7 @@ and exits with status 1; Ctrl-C exits with 130 after the same.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -61,6 +62,30 @@ def _scenario_args(p: argparse.ArgumentParser, live: bool = False) -> None:
                        "(the scenario's population.seed)")  # fmt: skip
 
 
+def _pedal_args(p: argparse.ArgumentParser, calibration: bool = True) -> None:
+    p.add_argument("--pedal", choices=("udp", "joystick"), default="udp", help="pedal input")
+    p.add_argument("--listen", default="127.0.0.1:5005", help="HOST:PORT for pedal datagrams")
+    p.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --listen")
+    p.add_argument("--peer", help="accept datagrams only from HOST:PORT (default: the first)")
+    p.add_argument("--timeout", type=float, default=0.2, help="pedal timeout [s]")
+    p.add_argument("--wait", type=float, default=30.0, help="wait for the first datagram [s]")
+    p.add_argument("--axes", default="0,1", help="joystick: accelerator,brake axis numbers")
+    p.add_argument("--invert-axes", action="store_true", help="joystick: pressed is -1")
+    if calibration:
+        p.add_argument("--calibration", type=Path,
+                       help="pedal calibration file (hsc-cosim pedal-check)")  # fmt: skip
+
+
+def _view_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--view", choices=("none", "window", "sumo-gui"), default="none",
+                   help="window: the driver's view (hsc-cosim view); sumo-gui: sumo-gui "
+                   "following the ego")  # fmt: skip
+    p.add_argument("--gui", action="store_true", help="the same as --view sumo-gui")
+    p.add_argument("--scene", metavar="HOST:PORT|peer",
+                   help="send the scene stream there (peer: to the pedal's address)")  # fmt: skip
+    p.add_argument("--scene-hz", type=float, default=50.0, help="scene datagrams per second")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="hsc-cosim", description=__doc__.split("\n\n")[0], epilog=EPILOG,
                 formatter_class=_Help)  # fmt: skip
@@ -111,18 +136,39 @@ def _parser() -> argparse.ArgumentParser:
     _scenario_args(lv, live=True)
     lv.add_argument("--condition", choices=STUDY_CONDITIONS, required=True,
                     help="who drives the ego")  # fmt: skip
-    lv.add_argument("--pedal", choices=("udp", "joystick"), default="udp", help="pedal input")
-    lv.add_argument("--listen", default="127.0.0.1:5005", help="HOST:PORT for pedal datagrams")
-    lv.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --listen")
-    lv.add_argument("--peer", help="accept datagrams only from HOST:PORT (default: the first)")
-    lv.add_argument("--timeout", type=float, default=0.2, help="pedal timeout [s]")
-    lv.add_argument("--wait", type=float, default=30.0, help="wait for the first datagram [s]")
-    lv.add_argument("--axes", default="0,1", help="joystick: accelerator,brake axis numbers")
-    lv.add_argument("--invert-axes", action="store_true", help="joystick: pressed is -1")
-    lv.add_argument("--gui", action="store_true", help="show the ring in sumo-gui")
+    _pedal_args(lv)
+    _view_args(lv)
     lv.add_argument("--participant", type=int, help="participant K (recorded)")
     lv.add_argument("--out", type=Path, help="run directory")
     lv.add_argument("--format", choices=FORMATS, default="parquet", help="table format")
+
+    ex = cmd("experiment", "one participant through the paper's protocol: practice, three "
+             "conditions, questionnaires")  # fmt: skip
+    _scenario_args(ex, live=True)
+    ex.add_argument("--participant", type=int, required=True, help="participant K, 1-based")
+    ex.add_argument("--out", type=Path, required=True, help="study directory (human study)")
+    ex.add_argument(
+        "--order",
+        default="latin",
+        help="latin (balanced Latin square by participant), random, or M,H,A",
+    )
+    ex.add_argument("--practice", type=float, default=120.0,
+                    help="manual practice drive [s] (recorded, never analysed)")  # fmt: skip
+    _pedal_args(ex)
+    _view_args(ex)
+
+    vw = cmd("view", "the driver's view: draw a live session's scene stream")
+    vw.add_argument("--listen", default="127.0.0.1:5006", help="HOST:PORT of the scene stream")
+    vw.add_argument("--fps", type=float, default=60.0, help="frames per second")
+    vw.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT [px]")
+    vw.add_argument("--duration", type=float, help="close after this many seconds")
+    vw.add_argument("--screenshot", type=Path, help="save the last frame as PNG")
+
+    pc = cmd("pedal-check", "show a pedal's live positions and write its calibration")
+    _pedal_args(pc, calibration=False)
+    pc.add_argument("--out", type=Path, default=Path("pedal-calibration.json"),
+                    help="calibration file for live and experiment --calibration")  # fmt: skip
+    pc.add_argument("--sample", type=float, default=0.5, help="averaging per reading [s]")
 
     em = cmd("pedal-emulator", "play a pedal over the live protocol")
     em.add_argument("--target", default="127.0.0.1:5005", help="HOST:PORT of hsc-cosim live")
@@ -131,6 +177,8 @@ def _parser() -> argparse.ArgumentParser:
     em.add_argument("--duration", type=float, default=60.0, help="[s]")
     em.add_argument("--pause", help="START:LENGTH [s] without datagrams")
     em.add_argument("--every", type=int, default=50, help="print every N-th command")
+    em.add_argument("--record-scene", type=Path, metavar="FILE",
+                    help="write every scene datagram received as a JSON line")  # fmt: skip
 
     n = cmd("net", "build a SUMO network to open in sumo-gui or netedit")
     nsub = n.add_subparsers(dest="kind", required=True, metavar="KIND")
@@ -463,66 +511,97 @@ def _analyze(args: argparse.Namespace) -> int:
     return 0
 
 
-def _live(args: argparse.Namespace) -> int:
-    import logging
-    import os
-    import signal
-    import threading
+def _open_link(args: argparse.Namespace):
+    """The pedal link of ``--pedal`` (UDP socket or joystick); UsageError if it cannot open."""
+    from hsc_cosim.live import JoystickInput, UdpPedalLink, parse_address
 
-    from hsc_cosim.chain import warm_up
-    from hsc_cosim.live import (
-        JoystickInput,
-        LivePedals,
-        LiveSession,
-        Pacer,
-        UdpPedalLink,
-        parse_address,
-    )
-    from hsc_cosim.pedal_sources import Supervised
-    from hsc_cosim.runner import SessionHooks, default_out_dir, run_session
-
-    logging.basicConfig(level=logging.INFO, format="hsc-cosim live: %(message)s")
-    scn, overrides = _load(args)
-    if scn.kind != "ring":
-        return _fail(f"{args.scenario}: live sessions run on the ring")
-    if args.gui and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        return _fail("--gui needs a display (DISPLAY is not set)")
     if not (0 < args.timeout <= 10) or not (0 < args.wait <= 3600):
-        return _fail("--timeout must lie in (0, 10] s and --wait in (0, 3600] s")
-    out = args.out or default_out_dir(scn, f"live-{args.condition}")
+        raise UsageError("--timeout must lie in (0, 10] s and --wait in (0, 3600] s")
     if args.pedal == "udp":
         peer = parse_address(args.peer) if args.peer else None
         try:
-            link = UdpPedalLink(parse_address(args.listen), args.allow_remote, peer)
+            return UdpPedalLink(parse_address(args.listen), args.allow_remote, peer)
         except OSError as err:
-            return _fail(f"--listen {args.listen}: {err.strerror or err}")
-    else:
-        axes = args.axes.split(",")
-        if len(axes) != 2 or not all(a.strip().isdigit() for a in axes):
-            return _fail("--axes: two axis numbers, e.g. 0,1")
-        link = JoystickInput(int(axes[0]), int(axes[1]), args.invert_axes)
+            raise UsageError(f"--listen {args.listen}: {err.strerror or err}") from None
+    axes = args.axes.split(",")
+    if len(axes) != 2 or not all(a.strip().isdigit() for a in axes):
+        raise UsageError("--axes: two axis numbers, e.g. 0,1")
+    return JoystickInput(int(axes[0]), int(axes[1]), args.invert_axes)
+
+
+class _LiveSetup:
+    """What ``live`` and ``experiment`` share: the link, the calibration, the view."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        import os
+        import socket
+        import subprocess
+
+        from hsc_cosim.live import PedalCalibration, parse_address
+
+        self.view = "sumo-gui" if args.gui else args.view
+        has_display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        if self.view != "none" and not has_display:
+            raise UsageError(f"--view {self.view} needs a display (DISPLAY is not set)")
+        if not 1 <= args.scene_hz <= 1000:
+            raise UsageError("--scene-hz: must lie in [1, 1000]")
+        self.calibration = None
+        if args.calibration is not None:
+            try:
+                self.calibration = PedalCalibration.load(args.calibration)
+            except ValueError as err:
+                raise UsageError(f"--calibration: {err}") from None
+        self.scene_hz = args.scene_hz
+        self.scene = None if args.scene in (None, "peer") else parse_address(args.scene)
+        self.scene_to_peer = args.scene == "peer"
+        self.viewer = None
+        if self.view == "window":
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind(("127.0.0.1", 0))
+                port = probe.getsockname()[1]
+            self.viewer = subprocess.Popen([sys.executable, "-m", "hsc_cosim.cli", "view",
+                                            "--listen", f"127.0.0.1:{port}"])  # fmt: skip
+            self.scene = ("127.0.0.1", port)
+        self.link = _open_link(args)
+
+    def scene_target(self):
+        return self.link.peer if self.scene_to_peer else self.scene
+
+    def close(self) -> None:
+        self.link.close()
+        if self.viewer is not None:
+            self.viewer.terminate()
+
+
+def _wait_pedal(setup: _LiveSetup, wait_s: float) -> bool:
+    from hsc_cosim.live import wait_for_pedal
+
+    a = setup.link.address
+    print(f"waiting for the pedal on {a[0]}:{a[1]} ...", flush=True)
+    if wait_for_pedal(setup.link, wait_s):
+        return True
+    print(f"hsc-cosim: error: no pedal datagram within {wait_s:g} s", file=sys.stderr)
+    return False
+
+
+@contextlib.contextmanager
+def _stopping():
+    """While a live session drives: Ctrl-C and SIGTERM end it after the current step
+    (everything recorded is written), instead of interrupting the command."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    signals = (signal.SIGINT, signal.SIGTERM)
+    before = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
     try:
-        warm_up(scn)  # the chain's kernel is compiled before the clock starts
-        print(f"waiting for the pedal on {link.address[0]}:{link.address[1]} ...", flush=True)
-        give_up = time.perf_counter() + args.wait
-        while link.latest is None and time.perf_counter() < give_up:
-            link.wait_until(min(time.perf_counter() + 0.05, give_up))
-        if link.latest is None:
-            print(f"hsc-cosim: error: no pedal datagram within {args.wait:g} s", file=sys.stderr)
-            return 1
-        pacer = Pacer()
-        live = LivePedals(link, pacer, args.timeout)
-        source = Supervised(live) if args.condition == "automated" else live
-        session = LiveSession(link, pacer)
-        stop = threading.Event()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-        hooks = SessionHooks(session.on_substep, stop, session.info, args.gui)
-        print(f"driving {args.condition} for {scn.duration_s:g} s; Ctrl-C ends the session")
-        result = run_session(scn, args.condition, out, args.format, source, hooks, args.force,
-                             overrides)  # fmt: skip
+        yield stop
     finally:
-        link.close()
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
+def _live_summary(result) -> None:
     info = result.run_info["live"]
     pacing = info["pacing"]
     interrupted = result.run_info["interrupted"]
@@ -535,7 +614,169 @@ def _live(args: argparse.Namespace) -> int:
         f"{1e3 * pacing['drift_s_per_min']:.3f} ms/min; pedal timeouts "
         f"{info['pedal_timeouts']['count']}; dropped datagrams {dropped}"
     )
-    return 130 if interrupted else 0
+
+
+def _live(args: argparse.Namespace) -> int:
+    import logging
+
+    from hsc_cosim.chain import warm_up
+    from hsc_cosim.live import drive_live
+    from hsc_cosim.runner import default_out_dir
+
+    logging.basicConfig(level=logging.INFO, format="hsc-cosim live: %(message)s")
+    scn, overrides = _load(args)
+    if scn.kind != "ring":
+        return _fail(f"{args.scenario}: live sessions run on the ring")
+    out = args.out or default_out_dir(scn, f"live-{args.condition}")
+    setup = _LiveSetup(args)
+    try:
+        warm_up(scn)  # the chain's kernel is compiled before the clock starts
+        if not _wait_pedal(setup, args.wait):
+            return 1
+        print(f"driving {args.condition} for {scn.duration_s:g} s; Ctrl-C ends the session")
+        with _stopping() as stop:
+            result = drive_live(scn, args.condition, out, setup.link, args.timeout,
+                                fmt=args.format, force=args.force, overrides=overrides,
+                                gui=setup.view == "sumo-gui", scene=setup.scene_target(),
+                                scene_hz=setup.scene_hz, calibration=setup.calibration,
+                                stop=stop)  # fmt: skip
+    finally:
+        setup.close()
+    _live_summary(result)
+    return 130 if result.run_info["interrupted"] else 0
+
+
+class _NoPedal(Exception):
+    """No pedal reading came before the first drive (already said on stderr)."""
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    import logging
+
+    from hsc_cosim import experiment as xp
+    from hsc_cosim.chain import warm_up
+    from hsc_cosim.config import validate_scenario
+    from hsc_cosim.live import drive_live
+    from hsc_cosim.study import Session, add_participant, session_scenario
+
+    logging.basicConfig(level=logging.INFO, format="hsc-cosim experiment: %(message)s")
+    scn, overrides = _load(args)
+    if scn.kind != "ring":
+        return _fail(f"{args.scenario}: experiments run on the ring")
+    if not 1 <= args.participant <= MAX_PARTICIPANTS:
+        return _fail(f"--participant: must lie in 1-{MAX_PARTICIPANTS}")
+    if not 1 <= args.practice <= 3600:
+        return _fail("--practice: must lie in [1, 3600] s")
+    try:
+        order = xp.participant_order(args.participant, args.order, scn.population.seed)
+    except xp.ProtocolError as err:
+        return _fail(str(err))
+    with locked(args.out, "study"):
+        plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS)
+        try:
+            order = xp.record_order(args.out, args.participant, order, args.order)
+        except xp.ProtocolError as err:
+            return _fail(str(err))
+        print(f"participant {args.participant}: order {', '.join(order)}")
+        setup = _LiveSetup(args)
+        try:
+            warm_up(scn)
+            ready: list[bool] = []
+
+            def drive(what: str, out: Path, practice: bool) -> bool:
+                if not ready:  # the pedal must be there before the first drive
+                    if not _wait_pedal(setup, args.wait):
+                        raise _NoPedal
+                    ready.append(True)
+                condition = "manual" if practice else what
+                mine = session_scenario(plan["scenario"], Session(args.participant, condition))
+                if practice:
+                    mine["duration_s"] = args.practice
+                session = validate_scenario(mine)
+                print(f"driving {what} for {session.duration_s:g} s; Ctrl-C ends the session")
+                with _stopping() as stop:
+                    result = drive_live(session, condition, out, setup.link, args.timeout,
+                                        force=True, overrides=overrides,
+                                        gui=setup.view == "sumo-gui", scene=setup.scene_target(),
+                                        scene_hz=setup.scene_hz, calibration=setup.calibration,
+                                        stop=stop)  # fmt: skip
+                _live_summary(result)
+                return not result.run_info["interrupted"]
+
+            try:
+                done = xp.run_protocol(args.out, plan, args.participant, order, drive,
+                                       lambda msg: input(msg), input)  # fmt: skip
+            except _NoPedal:
+                return 1
+        finally:
+            setup.close()
+    if not done:
+        return 130
+    print(f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out}")
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from hsc_cosim.live import parse_address
+    from hsc_cosim.view import Camera, run_view
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        w = h = 0
+    if not (160 <= w <= 7680 and 120 <= h <= 4320):
+        return _fail(f"--size: WIDTHxHEIGHT within 160x120-7680x4320, not {args.size!r}")
+    if not 1 <= args.fps <= 240 or (args.duration is not None and not 0 < args.duration <= 86400):
+        return _fail("--fps must lie in [1, 240] and --duration in (0, 86400]")
+    try:
+        stats = run_view(parse_address(args.listen), Camera(w, h), args.fps, args.duration,
+                         args.screenshot)  # fmt: skip
+    except OSError as err:
+        return _fail(f"--listen {args.listen}: {err.strerror or err}")
+    print(f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes")
+    return 0
+
+
+def _pedal_check(args: argparse.Namespace) -> int:
+    from hsc_cosim.live import PedalCalibration, wait_for_pedal
+
+    if not 0.05 <= args.sample <= 10:
+        return _fail("--sample: must lie in [0.05, 10] s")
+    link = _open_link(args)
+    try:
+        a = link.address
+        print(f"pedal on {a[0]}:{a[1]}" if args.pedal == "udp" else "joystick", flush=True)
+        if not wait_for_pedal(link, args.wait):
+            print(f"hsc-cosim: error: no pedal reading within {args.wait:g} s", file=sys.stderr)
+            return 1
+
+        def reading(prompt: str) -> tuple[float, float]:
+            input(prompt)
+            acc, brk = [], []
+            end = time.perf_counter() + args.sample
+            while time.perf_counter() < end:
+                link.wait_until(min(time.perf_counter() + 0.01, end))
+                acc.append(link.latest.accelerator)
+                brk.append(link.latest.brake)
+            m = (sum(acc) / len(acc), sum(brk) / len(brk))
+            seen = f"accelerator {min(acc):.3f}-{max(acc):.3f}, brake {min(brk):.3f}-{max(brk):.3f}"
+            print(f"  accelerator {m[0]:.3f}  brake {m[1]:.3f}  (range seen: {seen})")
+            return m
+
+        rest = reading("Release both pedals, then press Enter: ")
+        acc_full = reading("Hold the accelerator fully down, then press Enter: ")[0]
+        brk_full = reading("Release it, hold the brake fully down, then press Enter: ")[1]
+        try:
+            cal = PedalCalibration(rest[0], acc_full, rest[1], brk_full)
+        except ValueError as err:
+            print(f"hsc-cosim: error: {err}: the pedal did not move; nothing written",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+        cal.save(args.out, args.pedal)
+    finally:
+        link.close()
+    print(f"wrote {args.out}: use it with hsc-cosim live --calibration {args.out}")
+    return 0
 
 
 def _emulator(args: argparse.Namespace) -> int:
@@ -568,12 +809,23 @@ def _emulator(args: argparse.Namespace) -> int:
             print(json.dumps(cmd), flush=True)
 
     print(f"sending {args.profile} to {target[0]}:{target[1]} at {args.rate:g} Hz", flush=True)
-    stats = run_emulator(target, profile, args.rate, args.duration, pause, show)
-    print(f"sent {stats.sent} datagrams, received {stats.received} commands")
+    with contextlib.ExitStack() as stack:
+        record = None
+        if args.record_scene is not None:
+            f = stack.enter_context(args.record_scene.open("w", encoding="utf-8"))
+
+            def record(scene: dict) -> None:
+                f.write(json.dumps(scene, separators=(",", ":")) + "\n")
+
+        stats = run_emulator(target, profile, args.rate, args.duration, pause, show,
+                             on_scene=record)  # fmt: skip
+    print(f"sent {stats.sent} datagrams, received {stats.received} commands, {stats.scenes} "
+          "scenes")  # fmt: skip
     return 0
 
 
 COMMANDS = {"run": _run, "study": _study, "analyze": _analyze, "live": _live,
+            "experiment": _experiment, "view": _view, "pedal-check": _pedal_check,
             "pedal-emulator": _emulator, "net": _net}  # fmt: skip
 
 

@@ -22,6 +22,16 @@ a limited rate: the first of a kind at once, then at most one line per kind ever
 ``DROP_LOG_INTERVAL_S`` with the number seen since. Datagrams the kernel drops because
 the socket's receive buffer is full are never seen, so they cannot be counted.
 
+Scene stream, version 1 (opt-in, ``hsc-cosim live --scene HOST:PORT``): after every
+sub-step (at most ``scene_hz`` a second) ``{"v": 1, "type": "scene", "seq": n,
+"t_sim_s", "ego": id, "road": {"radius_m"}, "vehicles": [[id, x_m, y_m, yaw_rad, speed_mps,
+length_m], ...]}``: the ring (centred on the origin, counter-clockwise) and
+the poses of the cars nearest the ego along the ring (the ego first, then by distance),
+``x, y`` in SUMO's network coordinates, ``yaw`` counter-clockwise from the x axis, each
+car's position extrapolated from SUMO's last step to the sub-step's time. A datagram
+holds at most :data:`MAX_SCENE_BYTES` bytes: the farthest cars are left out first.
+Commands carry no ``type``; a renderer reads datagrams whose ``type`` is ``scene``.
+
 Pacing: sub-step ``n`` of the session starts at ``wall0 + n dt`` (absolute deadlines, so
 lateness never accumulates); the wait listens to the socket, so datagrams are read as
 they arrive, at most ``MAX_DATAGRAMS_PER_POLL`` per read, so a flood delays a sub-step by
@@ -37,12 +47,14 @@ import math
 import select
 import socket
 import time
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 PROTOCOL_VERSION = 1
 MAX_DATAGRAM_BYTES = 1024
+MAX_SCENE_BYTES = 1400  # one Ethernet frame's payload: a scene never fragments
 MAX_SEQ = 2**63  # seq lies in [0, MAX_SEQ): the range of a signed 64-bit counter
 # The wait reads again as long as time remains, so the bound only caps the work done past
 # a deadline: the costliest 1024-byte JSON takes ~40 us to parse, 16 of them < 1 ms, half
@@ -445,8 +457,10 @@ class LivePedals:
         timeout_s: float = 0.2,
         safe_brake_rate: float = 0.5,
         safe_brake_max: float = 0.4,
+        calibration: PedalCalibration | None = None,
     ) -> None:
         self.link, self.pacer = link, pacer
+        self.calibration = calibration
         self.timeout_s = timeout_s
         self.safe_brake_rate, self.safe_brake_max = safe_brake_rate, safe_brake_max
         self.in_control = True
@@ -476,6 +490,8 @@ class LivePedals:
                 self.timeouts[-1]["end_t_sim_s"] = t_s
                 log.warning("t = %.2f s: pedal datagrams again: driver in control", t_s)
             self.accelerator, self.brake = inp.accelerator, inp.brake
+            if self.calibration is not None:
+                self.accelerator, self.brake = self.calibration.apply(inp.accelerator, inp.brake)
             self.accelerator_force_n, self.brake_force_n = (
                 inp.accelerator_force_n,
                 inp.brake_force_n,
@@ -491,10 +507,36 @@ class LiveSession:
     command. The input's age (its arrival to its use) is at most one sub-step by design.
     """
 
-    def __init__(self, link: UdpPedalLink, pacer: Pacer) -> None:
+    def __init__(self, link: UdpPedalLink, pacer: Pacer, scene: tuple[str, int] | None = None,
+                 scene_hz: float = 50.0) -> None:  # fmt: skip
         self.link, self.pacer = link, pacer
         self.seq = 0
         self.latency_s: list[float] = []
+        self.scene_to, self.scene_dt_s = scene, 1.0 / scene_hz
+        self.scene_seq, self.scene_next_s, self.scene_bytes = 0, -math.inf, 0
+        self.road = None
+        self._scene_sock = None
+        if scene is not None:
+            self._scene_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._scene_sock.setblocking(False)
+
+    def attach(self, road) -> None:
+        """The session's road (its poses feed the scene stream)."""
+        self.road = road
+
+    def send_scene(self, car, t_s: float) -> None:
+        """The scene at ``t_s``, if one is due (at most ``scene_hz`` a second)."""
+        if self._scene_sock is None or self.road is None or t_s < self.scene_next_s - 1e-9:
+            return
+        self.scene_next_s = t_s + self.scene_dt_s
+        ids, poses = self.road.poses(t_s, car.speed_mps)
+        data = encode_scene(self.scene_seq, t_s, ids, poses, self.road.loop_m / (2.0 * math.pi))
+        try:
+            self._scene_sock.sendto(data, self.scene_to)
+            self.scene_seq += 1
+            self.scene_bytes = max(self.scene_bytes, len(data))
+        except OSError:  # a renderer that is gone never stops the session
+            pass
 
     def on_substep(self, car, t_s: float, gap_m: float) -> None:
         """Send the command of the sub-step just computed (``car``: a ``SingleCar``)."""
@@ -512,6 +554,7 @@ class LiveSession:
         self.link.send(payload)
         self.seq += 1
         self.latency_s.append(time.perf_counter() - car.pedal_input.taken_wall_s)
+        self.send_scene(car, t_s)
 
     def info(self, car) -> dict:
         lat = np.asarray(self.latency_s)
@@ -526,4 +569,119 @@ class LiveSession:
             "pacing": self.pacer.summary(),
             "pedal_timeouts": {"count": len(pedals.timeouts), "events": pedals.timeouts},
             "intervention_t_s": getattr(pedals, "intervened_s", math.nan),
-        }
+            "scene": None if self.scene_to is None else {
+                "to": list(self.scene_to), "datagrams": self.scene_seq,
+                "max_bytes": self.scene_bytes},
+            "calibration": None if getattr(pedals, "calibration", None) is None
+            else asdict(pedals.calibration),
+        }  # fmt: skip
+
+
+def encode_scene(
+    seq: int, t_sim_s: float, ids: Sequence[str], poses: np.ndarray, radius_m: float
+) -> bytes:
+    """A scene datagram of ``poses`` (rows ``x, y, yaw, speed, length``, the ego first and
+    the others nearest first) on a ring of ``radius_m`` centred on the origin, cut to
+    :data:`MAX_SCENE_BYTES` from the far end."""
+    rows = [[vid, *(round(float(x), 3) for x in p)] for vid, p in zip(ids, poses, strict=True)]
+    head = {"v": PROTOCOL_VERSION, "type": "scene", "seq": seq, "t_sim_s": round(t_sim_s, 4),
+            "ego": ids[0] if ids else None, "road": {"radius_m": round(radius_m, 3)}}  # fmt: skip
+    n = len(rows)
+    while True:
+        data = json.dumps({**head, "vehicles": rows[:n]}, separators=(",", ":")).encode()
+        if len(data) <= MAX_SCENE_BYTES or n <= 1:
+            return data
+        n -= 1
+
+
+def parse_scene(data: bytes) -> dict | None:
+    """A scene datagram's content (``vehicles`` as a list of rows), or None if it is not one."""
+    try:
+        obj = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(obj, dict) or obj.get("type") != "scene" or obj.get("v") != 1:
+        return None
+    rows = obj.get("vehicles")
+    if not isinstance(rows, list) or not all(
+        isinstance(r, list) and len(r) == 6 and isinstance(r[0], str)
+        and all(isinstance(x, (int, float)) and math.isfinite(x) for x in r[1:])
+        for r in rows
+    ):  # fmt: skip
+        return None
+    return obj
+
+
+@dataclass(frozen=True)
+class PedalCalibration:
+    """Rest and full-travel readings of each pedal (``hsc-cosim pedal-check``).
+
+    A live reading ``r`` becomes ``(r - rest) / (full - rest)``, clipped to [0, 1]: game
+    pedals rest above 0 or never reach 1, and some read backwards (full below rest).
+    """
+
+    accelerator_rest: float = 0.0
+    accelerator_full: float = 1.0
+    brake_rest: float = 0.0
+    brake_full: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("accelerator", "brake"):
+            rest, full = getattr(self, f"{name}_rest"), getattr(self, f"{name}_full")
+            if not (math.isfinite(rest) and math.isfinite(full)) or abs(full - rest) < 0.05:
+                raise ValueError(f"{name}: rest {rest:g} and full {full:g} must be finite and "
+                                 "at least 0.05 apart")  # fmt: skip
+
+    def apply(self, accelerator: float, brake: float) -> tuple[float, float]:
+        def one(r: float, rest: float, full: float) -> float:
+            return min(max((r - rest) / (full - rest), 0.0), 1.0)
+
+        return (one(accelerator, self.accelerator_rest, self.accelerator_full),
+                one(brake, self.brake_rest, self.brake_full))  # fmt: skip
+
+    @classmethod
+    def load(cls, path) -> PedalCalibration:
+        """Read a calibration file; ``ValueError`` (one line) if it is not one."""
+        from pathlib import Path
+
+        try:
+            obj = json.loads(Path(path).read_text(encoding="utf-8"))
+            return cls(**{k: float(obj[k]) for k in (
+                "accelerator_rest", "accelerator_full", "brake_rest", "brake_full")})  # fmt: skip
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"{path}: not a pedal calibration ({err})") from None
+
+    def save(self, path, source: str) -> None:
+        from pathlib import Path
+
+        from hsc_cosim.files import write_json
+
+        write_json({"version": 1, "source": source, **asdict(self)}, Path(path))
+
+
+def wait_for_pedal(link, wait_s: float) -> bool:
+    """Wait up to ``wait_s`` for the first valid pedal reading; whether one came."""
+    give_up = time.perf_counter() + wait_s
+    while link.latest is None and time.perf_counter() < give_up:
+        link.wait_until(min(time.perf_counter() + 0.05, give_up))
+    return link.latest is not None
+
+
+def drive_live(scn, condition: str, out, link, timeout_s: float = 0.2, *, fmt: str = "parquet",
+               force: bool = False, overrides: Sequence[str] = (), gui: bool = False,
+               scene: tuple[str, int] | None = None, scene_hz: float = 50.0,
+               calibration: PedalCalibration | None = None, stop=None):  # fmt: skip
+    """One paced session on an open pedal link (``hsc-cosim live`` and ``experiment``).
+
+    Automated sessions supervise the live pedals (a press takes over); ``scene``
+    receives the scene stream. Returns :class:`hsc_cosim.runner.RunResult`.
+    """
+    from hsc_cosim.pedal_sources import Supervised
+    from hsc_cosim.runner import SessionHooks, run_session
+
+    pacer = Pacer()
+    live = LivePedals(link, pacer, timeout_s, calibration=calibration)
+    source = Supervised(live) if condition == "automated" else live
+    session = LiveSession(link, pacer, scene, scene_hz)
+    hooks = SessionHooks(session.on_substep, stop, session.info, gui, session.attach)
+    return run_session(scn, condition, out, fmt, source, hooks, force, overrides)

@@ -60,6 +60,7 @@ def make_profile(spec: str) -> Profile:
 class EmulatorStats:
     sent: int = 0
     received: int = 0
+    scenes: int = 0
     last_command: dict = field(default_factory=dict)
 
 
@@ -71,8 +72,10 @@ def run_emulator(
     pause: tuple[float, float] | None = None,
     on_command: Callable[[dict], None] | None = None,
     stop: Callable[[], bool] | None = None,
+    on_scene: Callable[[dict], None] | None = None,
 ) -> EmulatorStats:
-    """Send pedal datagrams for ``duration_s`` (paced to deadlines) and read the commands."""
+    """Send pedal datagrams for ``duration_s`` (paced to deadlines) and read the commands
+    (and the scene stream, when ``hsc-cosim live --scene peer`` sends it here)."""
     stats = EmulatorStats()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -96,13 +99,19 @@ def run_emulator(
                     pass
             while True:
                 try:
-                    data = sock.recv(4096)
+                    data = sock.recv(65536)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # nothing listening yet
                     break
+                obj = json.loads(data)
+                if isinstance(obj, dict) and obj.get("type") == "scene":
+                    stats.scenes += 1
+                    if on_scene is not None:
+                        on_scene(obj)
+                    continue
                 stats.received += 1
-                stats.last_command = json.loads(data)
+                stats.last_command = obj
                 if on_command is not None:
                     on_command(stats.last_command)
             delay = t0 + (n + 1) * dt - time.perf_counter()

@@ -46,7 +46,7 @@ from hsc_cosim.files import (
 from hsc_cosim.pedal_sources import PedalInput
 from hsc_cosim.sumo_bridge import SPEED_MODE_EXACT, SumoBridge, SumoError, sumo_version
 from hsc_cosim.trajectory import EGO_COLUMNS, leader_of, ring_gaps
-from sumo_net.ring import RingNetwork, build_ring
+from sumo_net.ring import RingNetwork, build_ring, ring_pose
 
 if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up stays short)
     import pandas as pd
@@ -68,6 +68,8 @@ class SessionHooks:
     stop: threading.Event | None = None
     info: Callable[[SingleCar], dict] | None = None
     gui: bool = False
+    attach: Callable[[RingRoad], None] | None = None
+    """Called with the session's road once it is built (the scene stream reads it)."""
 
 
 @dataclass(frozen=True)
@@ -274,6 +276,10 @@ def _run(
         try:
             road = RingRoad(scn, ring, placement.veh_ids, bridge, fleet,
                             session_rows(scn, failure_s))  # fmt: skip
+            if hooks.attach is not None:
+                hooks.attach(road)
+            if hooks.gui:
+                bridge.track(EGO_ID)
             plan = None
             if failure_s is not None:
                 fc = scn.failure
@@ -364,6 +370,7 @@ class RingRoad:
         self.dist0_m = self.dist_m[0].copy()
         self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
         self.ego["failure"][:] = 0.0
+        self.k, self.t_s = 0, 0.0  # the row sensed last
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         if fleet is not None:
             fleet.add(EGO_ID, 0)
@@ -374,6 +381,7 @@ class RingRoad:
         cars (the ego) and their gaps."""
         d = self.dist_m[k]
         self.bridge.distances(self.ids, d)
+        self.k, self.t_s = k, t
         ring = (self.ring0_m + d - self.dist0_m) % self.loop_m
         gap, j = leader_of(ring, self.lengths_m, self.loop_m, 0)
         lead = self.bridge.speed_mps(self.ids[j])
@@ -389,6 +397,24 @@ class RingRoad:
 
     def leader_id(self, vid: str) -> str:
         return self.leader
+
+    def poses(self, t_s: float, ego_speed_mps: float) -> tuple[list[str], np.ndarray]:
+        """Every car's pose at ``t_s``, the ego first, then the others nearest first.
+
+        From the last sensed step, each car moved on at its speed over that step (the
+        ego at ``ego_speed_mps``, the chain's). Rows ``x, y, yaw, speed, length``: the
+        front bumper's position (SUMO's) and :func:`sumo_net.ring.ring_pose`'s yaw.
+        """
+        k = self.k
+        d = self.dist_m[k]
+        speed = (d - self.dist_m[k - 1]) / self.dt_s if k else np.zeros(self.n_veh)
+        speed[0] = ego_speed_mps
+        ring = (self.ring0_m + d - self.dist0_m + speed * max(t_s - self.t_s, 0.0)) % self.loop_m
+        ahead = (ring - ring[0]) % self.loop_m
+        order = np.argsort(np.minimum(ahead, self.loop_m - ahead), kind="stable")
+        x, y, yaw = ring_pose(ring[order], self.loop_m / (2.0 * np.pi))
+        rows = np.column_stack([x, y, yaw, speed[order], self.lengths_m[order]])
+        return [self.ids[i] for i in order], rows
 
     def record(self, k: int, fleet: Fleet, speeds: np.ndarray, failed: bool) -> None:
         """The ego table's row ``k``: the chain's signals and the applied speed."""

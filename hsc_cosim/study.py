@@ -59,7 +59,7 @@ SESSION_COLUMNS = ("session", "participant", "condition", "status", "reason", "w
 MANIFEST = "study.json"
 FIGURES = tuple(f"{name}.{ext}" for name in (
     "participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
-    "min_gap_after_failure", "time_space",  # the ring study's (analysis.figures)
+    "min_gap_after_failure", "time_space", "acceptance",  # the ring study's
     "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s",
     "stop_and_go_share", "fuel_ml_per_km", "collisions", "emergency_brakings",
     "equipped_emergency_brakings", "safety_interventions", "collisions_after_failure",
@@ -68,7 +68,8 @@ FIGURES = tuple(f"{name}.{ext}" for name in (
 ) for ext in ("png", "pdf"))  # fmt: skip
 PROVENANCE = "provenance.json"
 STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv",
-               "summary.csv", "report.md", "report.html", ".lock")  # fmt: skip
+               "summary.csv", "report.md", "report.html", "protocol.json", "acceptance.csv",
+               "acceptance_stats.csv", ".lock")  # fmt: skip
 STUDY_TREE: Tree = {
     **dict.fromkeys(STUDY_FILES),
     "figures": dict.fromkeys(FIGURES),
@@ -559,6 +560,27 @@ def _same_study(plan: dict, out: Path) -> None:
     if diff:
         more = f" (+{len(diff) - 1} more)" if len(diff) > 1 else ""
         raise StudyError(f"--resume: {out} is another study: {diff[0]}{more}")
+
+
+def add_participant(out: Path, scn: AnyScenario, participant: int,
+                    conditions: Sequence[str]) -> dict:  # fmt: skip
+    """The study of ``out`` with ``participant``'s sessions in it (a human study grows one
+    participant at a time): created if new, else checked to be the same scenario and
+    build (:class:`StudyError` naming the first difference) and extended."""
+    mine = [Session(participant, c) for c in conditions]
+    plan = make_plan(scn.model_copy(update={"participant": 1}), mine)  # each session sets its own
+    if (Path(out) / MANIFEST).exists():
+        stored = read_plan(out)
+        diff = [d for key in ("kind", "scenario", "versions")
+                for d in _differences(plan.get(key), stored.get(key), key)]  # fmt: skip
+        if diff:
+            raise StudyError(f"{out}: another study ({diff[0].removeprefix('scenario.')}); "
+                             "use another --out")  # fmt: skip
+        known = {s.name for s in plan_sessions(stored)}
+        stored["sessions"] += [asdict(s) for s in mine if s.name not in known]
+        plan = stored
+    write_json(plan, Path(out) / MANIFEST)
+    return plan
 
 
 def _execute(

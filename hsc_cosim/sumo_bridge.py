@@ -118,6 +118,12 @@ class SumoBridge:
         self.max_running = 0
 
     @staticmethod
+    def track(vid: str, zoom: float = 800.0) -> None:
+        """sumo-gui's main view follows ``vid``, zoomed in on it (a driver's chase view)."""
+        libsumo.gui.trackVehicle("View #0", vid)
+        libsumo.gui.setZoom("View #0", zoom)
+
+    @staticmethod
     def time_s() -> float:
         """SUMO's time: that of the step to come (one step after FCD's label of the state)."""
         return libsumo.simulation.getTime()

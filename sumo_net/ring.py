@@ -66,6 +66,16 @@ def edge_ids(edges: int) -> tuple[str, ...]:
     return EDGE_IDS if edges == 2 else tuple(f"arc{i}" for i in range(edges))
 
 
+def ring_pose(ring_m, radius_m: float):
+    """``(x, y, yaw)`` of ring coordinates ``ring_m`` (arrays or floats): the ring is
+    centred on the origin, starts at its bottom ``(0, -R)`` and runs counter-clockwise;
+    ``yaw`` is the direction of travel, counter-clockwise from the x axis [rad]."""
+    import numpy as np
+
+    a = np.asarray(ring_m) / radius_m - math.pi / 2
+    return radius_m * np.cos(a), radius_m * np.sin(a), (a + math.pi / 2) % (2 * math.pi)
+
+
 def _xy(radius_m: float, a: float) -> tuple[str, str]:
     """A node's coordinates: the two half circles' nodes as written before (0, -R), (0, R)."""
     x, y = radius_m * math.cos(a), radius_m * math.sin(a)
