@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -535,7 +536,6 @@ class _LiveSetup:
     def __init__(self, args: argparse.Namespace) -> None:
         import os
         import socket
-        import subprocess
 
         from hsc_cosim.live import PedalCalibration, parse_address
 
@@ -569,8 +569,12 @@ class _LiveSetup:
 
     def close(self) -> None:
         self.link.close()
-        if self.viewer is not None:
+        if self.viewer is not None:  # the view says how many frames it drew, then ends
             self.viewer.terminate()
+            try:
+                self.viewer.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.viewer.kill()
 
 
 def _wait_pedal(setup: _LiveSetup, wait_s: float) -> bool:

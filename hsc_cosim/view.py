@@ -186,8 +186,13 @@ def run_view(
     duration_s: float | None = None,
     screenshot: str | None = None,
 ) -> dict:
-    """Draw the scenes arriving on ``listen`` at ``fps`` until the window closes (or
-    ``duration_s``); return the frames drawn, the scenes received and the frame rate."""
+    """Draw the scenes arriving on ``listen`` at ``fps`` until the window closes, SIGTERM
+    (the live session ends) or ``duration_s``; return the frames drawn, the scenes
+    received and the frame rate."""
+    import signal
+
+    ended: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, _: ended.append(signum))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(listen)
     sock.setblocking(False)
@@ -196,7 +201,7 @@ def run_view(
     t0 = time.perf_counter()
     period = 1.0 / fps
     try:
-        while view.pump():
+        while view.pump() and not ended:
             now = time.perf_counter()
             if duration_s is not None and now - t0 >= duration_s:
                 break

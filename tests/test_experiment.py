@@ -209,6 +209,65 @@ def test_pedal_check_writes_a_calibration(tmp_path, monkeypatch, capsys):
     assert main(["pedal-check", "--sample", "99"]) == 2
 
 
+def test_pedal_check_calibrates_a_pedal_that_moves(tmp_path, monkeypatch):
+    """The emulated pedal rests at (0.1, 0.05) for 1 s, then holds the accelerator at 0.9
+    for 1 s, then the brake at 0.8: each Enter comes in the middle of its phase."""
+    from hsc_cosim.cli import main
+
+    trace = tmp_path / "moves.csv"
+    trace.write_text("t_s,accelerator,brake\n0,0.1,0.05\n0.999,0.1,0.05\n1,0.9,0.05\n"
+                     "1.999,0.9,0.05\n2,0.1,0.8\n30,0.1,0.8\n")  # fmt: skip
+    port = free_port()
+    t0 = time.perf_counter()
+    done, t = emulator(port, f"trace:{trace}", 30.0)
+    presses = iter((0.3, 1.3, 2.3))
+
+    def enter(prompt: str) -> str:
+        time.sleep(max(0.0, t0 + next(presses) - time.perf_counter()))
+        return ""
+
+    monkeypatch.setattr("builtins.input", enter)
+    out = tmp_path / "cal.json"
+    try:
+        rc = main(["pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(out),
+                   "--sample", "0.2"])  # fmt: skip
+    finally:
+        done.set()
+        t.join(5)
+    assert rc == 0
+    cal = PedalCalibration.load(out)
+    got = (cal.accelerator_rest, cal.accelerator_full, cal.brake_rest, cal.brake_full)
+    assert got == pytest.approx((0.1, 0.9, 0.05, 0.8))
+    assert json.loads(out.read_text())["source"] == "udp"
+
+
+@pytest.mark.sumo
+def test_live_with_the_drivers_view_in_its_own_process(tmp_path):
+    """``--view window`` starts ``hsc-cosim view`` (here off-screen), streams the scene
+    to it and ends it with the session; the view reports what it drew."""
+    pytest.importorskip("pygame")
+    port = free_port()
+    done, t = emulator(port, "constant:0.2", 60.0)
+    env = {**os.environ, "DISPLAY": os.environ.get("DISPLAY", ":fake"),
+           "SDL_VIDEODRIVER": "dummy", "PYTHONUNBUFFERED": "1"}  # fmt: skip
+    try:
+        r = subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "live", str(RING_YAML),
+                            "--condition", "haptic", "--listen", f"127.0.0.1:{port}",
+                            "--duration", "4", "--view", "window", "--out",
+                            str(tmp_path / "run")], capture_output=True, text=True,
+                           timeout=120, env=env)  # fmt: skip
+    finally:
+        done.set()
+        t.join(5)
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("view:"))
+    frames, scenes = int(line.split()[1]), int(line.split(",")[1].split()[0])
+    assert frames > 10 and scenes > 50, line
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["live"]["scene"]["datagrams"] == 200  # 4 s at 50 Hz
+    assert run["live"]["pacing"]["substeps"] == 200
+
+
 def experiment(study, k: int, stdin: str, port: int, extra=()) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "hsc_cosim.cli", "experiment", str(RING_YAML),
            "--participant", str(k), "--out", str(study), "--listen", f"127.0.0.1:{port}",

@@ -462,12 +462,13 @@ def test_live_bad_input(capsys, monkeypatch):
     args = ["live", str(RING_YAML), "--condition", "manual"]
     assert main([*args, "--listen", "0.0.0.0:5999"]) == 2
     assert main([*args, "--listen", "nonsense"]) == 2
-    assert main([*args, "--pedal", "joystick"]) == 2  # pygame is an optional extra
+    assert main([*args, "--pedal", "joystick"]) == 2  # no game controller on this machine
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main([*args, "--gui"]) == 2  # checked before sumo-gui could kill the process
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 4 and "allow-remote" in err[0] and "pygame" in err[2]
+    assert len(err) == 4 and "allow-remote" in err[0]
+    assert "pygame" in err[2] or "game controller" in err[2]
     assert "display" in err[3]
 
 
