@@ -21,12 +21,12 @@ from hsc_cosim import acceptance
 
 SCORES = ("usefulness", "satisfaction")
 PAPER = {  # (t, p) as printed: one-sample against 0, and haptic versus automated
-    ("usefulness", "haptic"): (8.0656, "< 0.0001"),
-    ("usefulness", "automated"): (4.5859, "0.0001"),
-    ("satisfaction", "haptic"): (3.1855, "0.0041"),
-    ("satisfaction", "automated"): (2.7080, "0.0125"),
-    ("usefulness", "haptic vs automated"): (2.030, "0.0541"),
-    ("satisfaction", "haptic vs automated"): (0.044, "0.9650"),
+    ("usefulness", "haptic"): ("8.0656", "< 0.0001"),
+    ("usefulness", "automated"): ("4.5859", "0.0001"),
+    ("satisfaction", "haptic"): ("3.1855", "0.0041"),
+    ("satisfaction", "automated"): ("2.7080", "0.0125"),
+    ("usefulness", "haptic vs automated"): ("2.030", "0.0541"),
+    ("satisfaction", "haptic vs automated"): ("0.044", "0.9650"),
 }
 
 

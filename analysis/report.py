@@ -206,6 +206,50 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
     return "\n".join(lines), notes
 
 
+def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
+    """Markdown: this study's participants beside another study's (human beside synthetic,
+    say), per metric and condition: mean [95 % CI] (n) and Welch's t-test; the scenario
+    keys in which the studies differ are listed first."""
+    from scipy import stats as sps
+
+    from hsc_cosim.study import scenario_differences
+
+    theirs = collect_metrics(Path(other))
+    theirs = theirs[theirs["status"] == "ok"]
+    diff = scenario_differences(read_plan(study)["scenario"], read_plan(Path(other))["scenario"])
+    lines = [f"## Compared with `{Path(other).name}`", "",
+             f"This study ({ok['participant'].nunique()} participants) beside `{other}` "
+             f"({theirs['participant'].nunique()} participants); Welch's t-test per metric and "
+             "condition (unpaired: different people).", ""]  # fmt: skip
+    if diff:
+        lines += [
+            f"The scenarios differ in: {'; '.join(diff[:5])}"
+            + (f" (+{len(diff) - 5} more)" if len(diff) > 5 else "")
+            + ".",
+            "",
+        ]
+    lines += [f"| metric | condition | this study | `{Path(other).name}` | t | p |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+
+    def cell(v: pd.Series) -> str:
+        lo, hi = mean_ci(v)
+        ci = f" [{fmt_cell(lo)}, {fmt_cell(hi)}]" if np.isfinite(lo) else ""
+        return f"{fmt_cell(v.mean() if len(v) else None)}{ci} ({len(v)})"
+
+    for key, label in SUMMARY:
+        if key not in ok or key not in theirs:
+            continue
+        for c in _conds(ok):
+            a = pd.to_numeric(ok.loc[ok["condition"] == c, key], errors="coerce").dropna()
+            b = pd.to_numeric(theirs.loc[theirs["condition"] == c, key], errors="coerce").dropna()
+            t = p = np.nan
+            if len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0):
+                t, p = sps.ttest_ind(a, b, equal_var=False)
+            lines.append(f"| {label} | {c} | {cell(a)} | {cell(b)} | {fmt_cell(t)} | "
+                         f"{_p(p) if np.isfinite(p) else '-'} |")  # fmt: skip
+    return [*lines, ""]
+
+
 def _flags(d: pd.DataFrame, key: str) -> pd.Series:
     """An event column as nullable booleans (an undefined metric stays NA)."""
     return d[key].astype("boolean")
@@ -290,15 +334,16 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     return title, lines
 
 
-def analyze(study: str | Path, recompute: bool = False) -> Path:
+def analyze(study: str | Path, recompute: bool = False, compare: Path | None = None) -> Path:
     """Write ``metrics.csv``, ``stats.csv``, ``figures/``, ``report.md`` and ``report.html``;
-    return the Markdown report's path.
+    return the Markdown report's path. With ``compare`` (another ring study) the report
+    puts this study's participants beside that study's (:func:`compare_section`).
 
     Holds the study's lock: a study directory that is being written is refused.
     """
     study = Path(study)
     with locked(study, "study"):
-        return _analyze(study, recompute)
+        return _analyze(study, recompute, compare)
 
 
 def remove_derived(study: Path) -> None:
@@ -327,7 +372,7 @@ FIGURE_CAPTIONS = {
 }
 
 
-def _analyze(study: Path, recompute: bool) -> Path:
+def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
     remove_derived(study)
     plan = read_plan(study)
     metrics = collect_metrics(study, recompute)
@@ -394,6 +439,8 @@ def _analyze(study: Path, recompute: bool) -> Path:
     ]
     captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
     tail, accept_fig = acceptance_section(study)
+    if compare is not None:
+        tail = [*compare_section(study, compare, ok), *tail]
     if accept_fig is not None:
         figures["acceptance"] = accept_fig
         captions[accept_fig] = ("Acceptance (paper fig. 15): every participant's score per "

@@ -132,6 +132,9 @@ def _parser() -> argparse.ArgumentParser:
 
     an = cmd("analyze", "rebuild metrics, statistics, figures and report of a study")
     an.add_argument("study_dir", type=Path, help="a study directory (with study.json)")
+    an.add_argument("--compare", type=Path, metavar="STUDY_DIR",
+                    help="ring studies: put another study's participants beside these "
+                    "(human beside synthetic)")  # fmt: skip
 
     lv = cmd("live", "drive a session with a live pedal, paced to wall-clock time")
     _scenario_args(lv, live=True)
@@ -494,6 +497,8 @@ def _analyze(args: argparse.Namespace) -> int:
     from hsc_cosim.study import read_plan, read_populations
 
     seeds = read_populations(args.study_dir)
+    if seeds is not None and args.compare is not None:
+        return _fail("--compare: a single study, not a --population-seeds validation")
     if seeds is not None:
         from analysis.pooled import analyze_populations
         from analysis.report import analyze
@@ -505,10 +510,17 @@ def _analyze(args: argparse.Namespace) -> int:
         return 0
     plan = read_plan(args.study_dir)
     if plan["kind"] == "highway":
-        from analysis.highway_report import analyze_highway as analyzer
-    else:
-        from analysis.report import analyze as analyzer
-    print(f"report: {analyzer(args.study_dir, recompute=True)}")
+        from analysis.highway_report import analyze_highway
+
+        if args.compare is not None:
+            return _fail("--compare: ring studies only")
+        print(f"report: {analyze_highway(args.study_dir, recompute=True)}")
+        return 0
+    from analysis.report import analyze
+
+    if args.compare is not None and read_plan(args.compare)["kind"] != "ring":
+        return _fail(f"--compare: {args.compare} is not a ring study")
+    print(f"report: {analyze(args.study_dir, recompute=True, compare=args.compare)}")
     return 0
 
 
@@ -671,6 +683,8 @@ def _experiment(args: argparse.Namespace) -> int:
         return _fail(f"--participant: must lie in 1-{MAX_PARTICIPANTS}")
     if not 1 <= args.practice <= 3600:
         return _fail("--practice: must lie in [1, 3600] s")
+    if args.force:
+        return _fail("--force: an experiment resumes what is done; use another --out to start over")
     try:
         order = xp.participant_order(args.participant, args.order, scn.population.seed)
     except xp.ProtocolError as err:

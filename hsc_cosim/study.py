@@ -264,6 +264,11 @@ def _differences(a: object, b: object, key: str = "") -> list[str]:
     return [] if a == b else [f"{key} {_short(a)} (the study's: {_short(b)})"]
 
 
+def scenario_differences(a: dict, b: dict) -> list[str]:
+    """The dotted scenario keys in which ``a`` differs from ``b`` (the participant aside)."""
+    return [d for d in _differences({**a, "participant": 0}, {**b, "participant": 0})]
+
+
 def _short(x: object) -> str:
     text = str(x)
     return text if len(text) <= 40 else f"{len(x)} items" if hasattr(x, "__len__") else text[:40]

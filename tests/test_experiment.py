@@ -102,7 +102,7 @@ def test_acceptance_tests_are_scipys_with_the_papers_beside():
         sps.ttest_1samp(h["usefulness"], 0).statistic)  # fmt: skip
     assert tests.loc[("satisfaction", "haptic vs automated"), "p"] == pytest.approx(
         sps.ttest_rel(h["satisfaction"], a["satisfaction"]).pvalue)  # fmt: skip
-    assert tests.loc[("usefulness", "haptic"), "paper_t"] == 8.0656
+    assert tests.loc[("usefulness", "haptic"), "paper_t"] == "8.0656"
     assert (tests["n"] == 12).all()
 
 
@@ -340,6 +340,16 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
     assert (study / "figures" / "acceptance.png").exists()
     metrics = pd.read_csv(study / "metrics.csv")
     assert len(metrics) == 6 and (metrics["status"] == "ok").all()  # practice not analysed
+    # human beside synthetic participants, in one report
+    synth = tmp_path / "synthetic"
+    assert main(["study", str(RING_YAML), "--participants", "3", "--duration", "6", "--set",
+                 "failure.time_s=3", "--set", "failure.observe_s=1", "--set",
+                 "failure.max_after_s=2", "--set", "failure.end_after_reaction_s=1",
+                 "--out", str(synth)]) == 0  # fmt: skip
+    assert main(["analyze", str(study), "--compare", str(synth)]) == 0
+    report = (study / "report.md").read_text()
+    assert "## Compared with `synthetic`" in report and "The scenarios differ" not in report
+    assert "(2) |" in report and "(3) |" in report  # this study's n, the other's n
     other = tmp_path / "other.yaml"
     other.write_text(RING_YAML.read_text().replace("seed: 1", "seed: 2", 1))
     bad = subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "experiment", str(other),
