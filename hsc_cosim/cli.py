@@ -1,4 +1,5 @@
-"""Command line: hsc-cosim run | study | analyze | live | pedal-emulator | net.
+"""Command line: hsc-cosim run | study | analyze | live | experiment | view | pedal-check |
+pedal-emulator | net.
 
 Bad input (a wrong scenario key, value, file, flag or output directory) ends with one
 line on stderr naming the problem and exit status 2, never a traceback. A session that
