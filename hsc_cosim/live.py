@@ -595,19 +595,27 @@ def encode_scene(
 
 
 def parse_scene(data: bytes) -> dict | None:
-    """A scene datagram's content (``vehicles`` as a list of rows), or None if it is not one."""
+    """A scene datagram's content, or None if it is not a valid one: at least the ego's
+    row, every number finite, the road's radius (if any) a positive number."""
+
+    def number(x: object) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
     try:
         obj = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return None
-    if not isinstance(obj, dict) or obj.get("type") != "scene" or obj.get("v") != 1:
+    if not isinstance(obj, dict) or obj.get("type") != "scene" or obj.get("v") != 1 or (
+            isinstance(obj.get("v"), bool)):  # fmt: skip
         return None
-    rows = obj.get("vehicles")
-    if not isinstance(rows, list) or not all(
-        isinstance(r, list) and len(r) == 6 and isinstance(r[0], str)
-        and all(isinstance(x, (int, float)) and math.isfinite(x) for x in r[1:])
+    rows, road = obj.get("vehicles"), obj.get("road", {})
+    if not isinstance(rows, list) or not rows or not all(
+        isinstance(r, list) and len(r) == 6 and isinstance(r[0], str) and all(map(number, r[1:]))
         for r in rows
     ):  # fmt: skip
+        return None
+    if not isinstance(road, dict) or ("radius_m" in road and not (
+            number(road["radius_m"]) and road["radius_m"] > 0)):  # fmt: skip
         return None
     return obj
 

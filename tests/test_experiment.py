@@ -120,7 +120,12 @@ def test_scene_datagrams_are_bounded_and_parse():
     assert scene["vehicles"][1][1:3] == pytest.approx([x[1], y[1]], abs=1e-3)
     assert parse_scene(b'{"v": 1, "seq": 3}') is None  # a command, not a scene
     assert parse_scene(b"\xff") is None
-    assert parse_scene(b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,"x"]]}') is None
+    for bad in (b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,"x"]]}',
+                b'{"v":1,"type":"scene","vehicles":[]}', b'{"v":true,"type":"scene"}',
+                b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,1e999]]}',
+                b'{"v":1,"type":"scene","road":{"radius_m":-1},"vehicles":[["a",1,2,3,4,5]]}',
+                b"[" * 100000):  # fmt: skip
+        assert parse_scene(bad) is None
     # ring poses: counter-clockwise from the bottom, yaw along the travel
     px, py, pyaw = ring_pose(np.array([0.0, math.pi * 42.0 / 2]), 42.0)
     assert px == pytest.approx([0.0, 42.0], abs=1e-9) and py == pytest.approx([-42.0, 0.0])
