@@ -690,15 +690,15 @@ def _experiment(args: argparse.Namespace) -> int:
         order = xp.participant_order(args.participant, args.order, scn.population.seed)
     except xp.ProtocolError as err:
         return _fail(str(err))
-    with locked(args.out, "study"):
-        plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS)
-        try:
-            order = xp.record_order(args.out, args.participant, order, args.order)
-        except xp.ProtocolError as err:
-            return _fail(str(err))
-        print(f"participant {args.participant}: order {', '.join(order)}")
-        setup = _LiveSetup(args)
-        try:
+    setup = _LiveSetup(args)  # bad pedal or view options are refused before anything is written
+    try:
+        with locked(args.out, "study"):
+            plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS)
+            try:
+                order = xp.record_order(args.out, args.participant, order, args.order)
+            except xp.ProtocolError as err:
+                return _fail(str(err))
+            print(f"participant {args.participant}: order {', '.join(order)}")
             warm_up(scn)
             ready: list[bool] = []
 
@@ -727,8 +727,8 @@ def _experiment(args: argparse.Namespace) -> int:
                                        lambda msg: input(msg), input)  # fmt: skip
             except _NoPedal:
                 return 1
-        finally:
-            setup.close()
+    finally:
+        setup.close()
     if not done:
         return 130
     print(f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out}")

@@ -362,3 +362,20 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert bad.returncode == 2 and "another study" in bad.stderr
     time.sleep(0)
+
+
+def test_experiment_and_view_bad_input(tmp_path, capsys):
+    from hsc_cosim.cli import main
+
+    base = ["experiment", str(RING_YAML), "--out", str(tmp_path / "lab")]
+    for bad in (["--participant", "0"], ["--participant", "1", "--order", "M,M,A"],
+                ["--participant", "1", "--practice", "0"], ["--participant", "1", "--force"],
+                ["--participant", "1", "--scene-hz", "0"]):  # fmt: skip
+        assert main([*base, *bad]) == 2
+    highway = RING_YAML.parent / "phantom_highway.yaml"
+    assert main(["experiment", str(highway), "--participant", "1", "--out", str(tmp_path)]) == 2
+    for bad in (["--size", "12x"], ["--size", "100000x10"], ["--fps", "0"], ["--duration", "-1"]):
+        assert main(["view", *bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 10 and all(line.startswith("hsc-cosim: error:") for line in err)
+    assert not (tmp_path / "lab").exists()  # nothing written for bad input
