@@ -362,17 +362,22 @@ class Chain:
         params: drv.DriverParams | None = None,
         rng: np.random.Generator | None = None,
         speed_limit_mps: float = math.nan,
+        mean_speed_mps: float | None = None,
     ) -> None:
         """Start ``slot`` afresh at ``speed_mps``, every memory cleared.
 
         ``DRIVER`` and ``SUPERVISED`` slots seat participant ``params`` (desired speed a
-        factor of ``speed_limit_mps``); ``rng`` then draws their noise.
+        factor of ``speed_limit_mps``); ``rng`` then draws their noise. ``mean_speed_mps``
+        starts the car's running mean speed (the adaptive U and the PI's U) where the car
+        has a history (its chain takes over a car that drove before); default its speed.
         """
         self.slots[slot] = np.zeros((), dtype=SLOT)
         s = self.slots[slot]
         s["kind"] = KINDS[kind]
         s["active"], s["haptic"], s["controller"] = True, haptic, controller
         s["speed_mps"] = s["mean_speed_mps"] = s["law_cmd_mps"] = speed_mps
+        if mean_speed_mps is not None:
+            s["mean_speed_mps"] = mean_speed_mps
         for name in ("acc_prev", "brk_prev", "detected_s", "intervene_s", "v_cmd_mps",
                      "sensed_gap_m", "accelerator_force_n", "brake_pedal_force_n"):  # fmt: skip
             s[name] = math.nan

@@ -353,8 +353,8 @@ class OpenRoad:
             )
             info["jam_trigger_vehicle"] = slowed or ""
         if self.waiting and t >= self.scn.controller.start_s - 1e-9:  # the chains take over
-            for vid in self.waiting:
-                self._seat(fleet, vid, self.bridge.speed_mps(vid))
+            for vid in self.waiting:  # each car's mean speed so far starts its running mean
+                self._seat(fleet, vid, self.bridge.speed_mps(vid), self.bridge.mean_speed_mps(vid))
             self.waiting.clear()
         n = len(fleet.ids)
         if n:
@@ -384,8 +384,9 @@ class OpenRoad:
             else:
                 self._seat(fleet, vid, v0)
 
-    def _seat(self, fleet: Fleet, vid: str, v0: float) -> None:
-        """Give ``vid`` a slot of the chain, its participant and the control of its speed."""
+    def _seat(self, fleet: Fleet, vid: str, v0: float, mean_mps: float | None = None) -> None:
+        """Give ``vid`` a slot of the chain, its participant and the control of its speed
+        (``mean_mps``: its mean speed so far, if it drove before)."""
         scn, info = self.scn, self.info
         slot = fleet.add(vid)
         if slot is None:
@@ -401,7 +402,7 @@ class OpenRoad:
             rng = np.random.default_rng([scn.population.seed, k, scn.seed, self.cond_index, n_eq])
         fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
                              scn.condition != "manual", params, rng,
-                             scn.network.speed_limit_mps)  # fmt: skip
+                             scn.network.speed_limit_mps, mean_mps)  # fmt: skip
 
     def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,

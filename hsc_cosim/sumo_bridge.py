@@ -118,6 +118,12 @@ class SumoBridge:
         self.max_running = 0
 
     @staticmethod
+    def mean_speed_mps(vid: str) -> float:
+        """``vid``'s mean speed since it departed: its odometer over the time since."""
+        elapsed = libsumo.simulation.getTime() - libsumo.vehicle.getDeparture(vid)
+        return libsumo.vehicle.getDistance(vid) / elapsed if elapsed > 0 else _get_speed(vid)
+
+    @staticmethod
     def track(vid: str, zoom: float = 800.0) -> None:
         """sumo-gui's main view follows ``vid``, zoomed in on it (a driver's chase view)."""
         libsumo.gui.trackVehicle("View #0", vid)

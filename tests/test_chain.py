@@ -83,3 +83,17 @@ def test_external_pedals_and_haptic_stiffness():
     k, kh, travel = 100.0, 300.0, scn.pedals.travel_rad
     assert car.accelerator_stiffness_n_per_rad == pytest.approx(k + kh * 0.8 * travel)
     assert car.speed_mps > 5.0
+
+
+def test_a_chain_that_takes_over_starts_from_the_cars_mean_speed():
+    """A car SUMO drove before keeps its history: its running mean (the PI's and the
+    adaptive U) starts at its mean speed so far, not at its speed at the take-over."""
+    scn = Scenario(controller={"kind": "pi_saturation", "window_s": 180.0})
+    fresh, taken = Chain(scn, 1), Chain(scn, 1)
+    fresh.activate(0, "automated", 1.0)
+    taken.activate(0, "automated", 1.0, mean_speed_mps=9.0)
+    assert fresh.slots[0]["mean_speed_mps"] == 1.0 and taken.slots[0]["mean_speed_mps"] == 9.0
+    gap, lead = np.array([25.0]), np.array([1.0])
+    for chain in (fresh, taken):
+        chain.step(0.0, gap, lead, np.array([False]), np.array([30.0]))
+    assert taken.slots[0]["v_cmd_mps"] > fresh.slots[0]["v_cmd_mps"] + 3.0
