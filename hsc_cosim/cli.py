@@ -385,6 +385,9 @@ def _study(args: argparse.Namespace) -> int:
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
         return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT")
     scn, overrides = _load(args)
+    if args.force and (args.out / "protocol.json").exists():
+        return _fail(f"--force: {args.out} holds a study with participants (protocol.json): "
+                     "their sessions and answers cannot be made again; use another --out")  # fmt: skip
     pops = _seeds(args.population_seeds) if args.population_seeds else None
     if pops is not None and (scn.kind == "highway" or args.population_seed is not None
                              or args.scheduler):  # fmt: skip

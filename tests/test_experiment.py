@@ -357,6 +357,8 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
     assert "(2) |" in report and "(3) |" in report  # this study's n, the other's n
     other = tmp_path / "other.yaml"
     other.write_text(RING_YAML.read_text().replace("seed: 1", "seed: 2", 1))
+    assert main(["study", str(RING_YAML), "--out", str(study), "--force"]) == 2  # human data
+    assert len(acceptance.read(study)) == 4
     bad = subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "experiment", str(other),
                           "--participant", "3", "--out", str(study)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
