@@ -387,7 +387,7 @@ def _study(args: argparse.Namespace) -> int:
     scn, overrides = _load(args)
     if args.force and (args.out / "protocol.json").exists():
         return _fail(f"--force: {args.out} holds a study with participants (protocol.json): "
-                     "their drives and answers cannot be made again; use another --out")  # fmt: skip
+                     "their drives and answers cannot be redone; use another --out")  # fmt: skip
     pops = _seeds(args.population_seeds) if args.population_seeds else None
     if pops is not None and (scn.kind == "highway" or args.population_seed is not None
                              or args.scheduler):  # fmt: skip
