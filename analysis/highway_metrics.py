@@ -15,7 +15,8 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
   emission output converted to ``emissions.csv``: HBEFA, mg) per kilometre driven then (every car's
   speed samples times the step), taking 745 g of gasoline per litre;
 - ``collisions``: contacts of equipped cars with their leaders (gap at most 0, our
-  sensor) and collisions SUMO saw of plain cars, after the warm-up;
+  sensor) and collisions SUMO saw of plain cars (one per pair of cars: SUMO reports a
+  collision every step while the cars overlap), after the warm-up;
 - ``emergency_brakings``: brakings of plain cars at their emergency deceleration after
   the warm-up (SUMO's "performs emergency braking" warnings, one per braking);
   ``equipped_emergency_brakings`` the same of equipped cars;
@@ -43,23 +44,25 @@ GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
 
 
-def emergency_brakings(log_file: Path, apart_s: float = 1.0) -> list[tuple[str, float]]:
-    """``(vehicle, time_s)`` of every emergency braking in SUMO's log, each at its start.
+def starts(events: list[tuple[str, float]], apart_s: float = 1.0) -> list[tuple[str, float]]:
+    """The first of every run of ``(key, time_s)`` events of one key less than ``apart_s``
+    apart, in time order: SUMO repeats a warning every step while its cause lasts."""
+    out: list[tuple[str, float]] = []
+    last: dict[str, float] = {}
+    for key, t in sorted(events):
+        if t - last.get(key, -math.inf) >= apart_s:
+            out.append((key, t))
+        last[key] = t
+    return sorted(out, key=lambda e: (e[1], e[0]))
 
-    SUMO warns once per step while a car brakes at its emergency deceleration; warnings
-    of one car less than ``apart_s`` apart are one braking.
-    """
+
+def emergency_brakings(log_file: Path) -> list[tuple[str, float]]:
+    """``(vehicle, time_s)`` of every emergency braking in SUMO's log, each at its start
+    (SUMO warns once per step while a car brakes at its emergency deceleration)."""
     if not log_file.exists():
         return []
     with log_file.open(encoding="utf-8", errors="replace") as f:
-        warnings = sorted((m[1], float(m[2])) for line in f if (m := _EMERGENCY.search(line)))
-    out: list[tuple[str, float]] = []
-    last: dict[str, float] = {}
-    for vid, t in warnings:
-        if t - last.get(vid, -math.inf) >= apart_s:
-            out.append((vid, t))
-        last[vid] = t
-    return sorted(out, key=lambda e: (e[1], e[0]))
+        return starts([(m[1], float(m[2])) for line in f if (m := _EMERGENCY.search(line))])
 
 
 def road_fuel_mg(emissions_csv: Path) -> float | None:
@@ -137,8 +140,9 @@ def highway_metrics(
     fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None
     fail_s = info.get("failure_time_s")
     contacts = [c["t_s"] for c in info.get("ego_contacts", [])]  # equipped cars: our sensor's
-    contacts += [c["t_s"] for c in info.get("sumo_collisions", [])
-                 if not seen.get(c["collider"], False)]  # plain cars: SUMO's  # fmt: skip
+    plain = [(f"{c['collider']}>{c['victim']}", c["t_s"]) for c in info.get("sumo_collisions", [])
+             if not seen.get(c["collider"], False)]  # fmt: skip
+    contacts += [t for _, t in starts(plain)]  # plain cars: SUMO's, once per collision
     brakings = emergency_brakings(run_dir / "sumo" / "sumo.log")
     events = {
         "collisions": contacts,
