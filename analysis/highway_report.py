@@ -100,7 +100,9 @@ def summarize(ok: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
                     "change": np.nanmean(rel) if np.isfinite(rel).any() else np.nan,
                     "change_ci_low": clo, "change_ci_high": chi,
                 })  # fmt: skip
-    return pd.DataFrame(rows)
+    columns = ["condition", "controller", "penetration", "metric", "n", "mean", "ci_low",
+               "ci_high", "change", "change_ci_low", "change_ci_high"]  # fmt: skip
+    return pd.DataFrame(rows, columns=columns)
 
 
 def _cell(r: pd.Series, pct: bool = False) -> str:
@@ -143,7 +145,7 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     write_csv(metrics, study / "metrics.csv")
     ok = metrics[metrics["status"] == "ok"]
     keys = [k for k, _ in METRICS if k in ok and ok[k].notna().any()]
-    summary = summarize(ok, keys) if len(ok) else pd.DataFrame(columns=["metric"])
+    summary = summarize(ok, keys)
     write_csv(summary, study / "summary.csv")
     labels = dict(METRICS)
     figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png") for k in keys]
