@@ -12,8 +12,8 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
 - ``travel_time_s``: mean trip duration of the cars that finished after the warm-up
   (None on the closed ring, where no trip ends);
 - ``fuel_ml_per_km``: fuel burnt on the road after the warm-up (SUMO's edge-based
-  emission output converted to ``emissions.csv``: HBEFA, mg) per kilometre driven then (every car's
-  speed samples times the step), taking 745 g of gasoline per litre;
+  emission output converted to ``emissions.csv``: HBEFA, mg) per kilometre driven then
+  (every car's speed samples times the step), taking 745 g of gasoline per litre;
 - ``collisions``: contacts of equipped cars with their leaders (gap at most 0, our
   sensor) and collisions SUMO saw of plain cars (one per pair of cars: SUMO reports a
   collision every step while the cars overlap), after the warm-up;
@@ -23,8 +23,9 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
 - ``safety_interventions``: steps in which the safety layer capped an equipped car's
   command (the whole session);
 - ``equipped_share``: share of equipped cars among those seen;
-- with ``failure.enabled``: ``collisions_after_failure`` and
-  ``emergency_brakings_after_failure``, counted from the silent failure on.
+- with ``failure.enabled``: the same three counts from the silent failure on
+  (``collisions_after_failure``, ``emergency_brakings_after_failure``,
+  ``equipped_emergency_brakings_after_failure``).
 """
 
 from __future__ import annotations

@@ -187,21 +187,19 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
             if len(v) > 1 and sd == 0:
                 notes.append(f"{label}, {c}: every one of the {len(v)} sessions gave "
                              f"{fmt_cell(v.iloc[0])} (no spread, no interval).")  # fmt: skip
-    events = (  # undefined (NaN) is neither: left out of the count and of n
-        ("jam not dissipated", lambda d: int(_flags(d, "jam_dissipated").eq(False).sum())),
-        ("collision after the failure",
-         lambda d: int(_flags(d, "collision_after_failure").eq(True).sum())),
-    )  # fmt: skip
+    events = (  # label, flag column, the flag's value that is the event
+        ("jam not dissipated", "jam_dissipated", False),
+        ("collision after the failure", "collision_after_failure", True),
+    )
     lines += ["", "| event | " + " | ".join(_conds(ok)) + " |", "|---|" + "---|" * len(_conds(ok))]
-    for label, count in events:
+    for label, key, value in events:
         cells = []
         for c in _conds(ok):
-            d = ok[ok["condition"] == c]
-            key = "jam_dissipated" if label == "jam not dissipated" else "collision_after_failure"
-            n = int(_flags(d, key).notna().sum())
+            flags = _flags(ok[ok["condition"] == c], key)  # undefined (NA): not counted, not in n
             paper = PAPER_COUNTS[label].get(c)
             paper_text = "" if paper is None else f" (paper {paper}/24)"
-            cells.append("-" if paper is None else f"{count(d)}/{n}{paper_text}")
+            count, n = int(flags.eq(value).sum()), int(flags.notna().sum())
+            cells.append("-" if paper is None else f"{count}/{n}{paper_text}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines), notes
 

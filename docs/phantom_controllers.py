@@ -22,24 +22,30 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def law(kind: str, window_s: float | None = None, headway_s: float | None = None) -> tuple:
+    """A configuration at 5 % equipped: its name (with the window or headway), the rate and
+    the ``controller`` keys it sets."""
+    keys = {"kind": kind} | ({"window_s": window_s} if window_s else {}) | (
+        {"headway_s": headway_s} if headway_s else {})  # fmt: skip
+    span = window_s or headway_s
+    return (f"{kind} ({span:g} s)" if span else kind, 0.05, keys)
+
+
 CONFIGS = (
     ("none (0 %)", 0.0, {}),
-    ("follower_stopper", 0.05, {"kind": "follower_stopper"}),
-    ("adaptive_follower_stopper (60 s)", 0.05, {"kind": "adaptive_follower_stopper",
-                                                "window_s": 60.0}),
-    ("headway_follower_stopper (1.2 s)", 0.05, {"kind": "headway_follower_stopper",
-                                                "headway_s": 1.2}),
-    ("adaptive_follower_stopper (120 s)", 0.05, {"kind": "adaptive_follower_stopper",
-                                                 "window_s": 120.0}),
-    ("pi_saturation (38 s)", 0.05, {"kind": "pi_saturation", "window_s": 38.0}),
-    ("pi_saturation (120 s)", 0.05, {"kind": "pi_saturation", "window_s": 120.0}),
-    ("adaptive_follower_stopper (180 s)", 0.05, {"kind": "adaptive_follower_stopper",
-                                                 "window_s": 180.0}),
-    ("adaptive_follower_stopper (240 s)", 0.05, {"kind": "adaptive_follower_stopper",
-                                                 "window_s": 240.0}),
-    ("pi_saturation (240 s)", 0.05, {"kind": "pi_saturation", "window_s": 240.0}),
-    ("pi_saturation (180 s)", 0.05, {"kind": "pi_saturation", "window_s": 180.0}),
-)  # fmt: skip
+    law("follower_stopper"),
+    law("adaptive_follower_stopper", 60.0),
+    law("headway_follower_stopper", headway_s=1.2),
+    law("adaptive_follower_stopper", 120.0),
+    law("pi_saturation", 38.0),
+    law("pi_saturation", 120.0),
+    law("adaptive_follower_stopper", 180.0),
+    law("adaptive_follower_stopper", 240.0),
+    law("pi_saturation", 240.0),
+    law("pi_saturation", 180.0),
+)
 
 
 def one(name: str, penetration: float, controller: dict, seed: int) -> dict:

@@ -567,9 +567,10 @@ class _LiveSetup:
                 self.calibration = PedalCalibration.load(args.calibration)
             except ValueError as err:
                 raise UsageError(f"--calibration: {err}") from None
-        self.scene_hz = args.scene_hz
+        self.scene_hz, self.timeout_s = args.scene_hz, args.timeout
         self.scene = None if args.scene in (None, "peer") else parse_address(args.scene)
         self.scene_to_peer = args.scene == "peer"
+        self.link = _open_link(args)  # before the view: a refused link leaves no process behind
         self.viewer = None
         if self.view == "window":
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -578,10 +579,18 @@ class _LiveSetup:
             self.viewer = subprocess.Popen([sys.executable, "-m", "hsc_cosim.cli", "view",
                                             "--listen", f"127.0.0.1:{port}"])  # fmt: skip
             self.scene = ("127.0.0.1", port)
-        self.link = _open_link(args)
 
-    def scene_target(self):
-        return self.link.peer if self.scene_to_peer else self.scene
+    def drive(self, scn, condition: str, out: Path, what: str, **run_args):
+        """One live session (``hsc_cosim.live.drive_live``) with this set-up's pedal, view,
+        scene stream and calibration; Ctrl-C or SIGTERM ends it with everything written."""
+        from hsc_cosim.live import drive_live
+
+        print(f"driving {what} for {scn.duration_s:g} s; Ctrl-C ends the session")
+        scene = self.link.peer if self.scene_to_peer else self.scene
+        with _stopping() as stop:
+            return drive_live(scn, condition, out, self.link, self.timeout_s,
+                              gui=self.view == "sumo-gui", scene=scene, scene_hz=self.scene_hz,
+                              calibration=self.calibration, stop=stop, **run_args)  # fmt: skip
 
     def close(self) -> None:
         self.link.close()
@@ -640,7 +649,6 @@ def _live(args: argparse.Namespace) -> int:
     import logging
 
     from hsc_cosim.chain import warm_up
-    from hsc_cosim.live import drive_live
     from hsc_cosim.runner import default_out_dir
 
     logging.basicConfig(level=logging.INFO, format="hsc-cosim live: %(message)s")
@@ -653,13 +661,8 @@ def _live(args: argparse.Namespace) -> int:
         warm_up(scn)  # the chain's kernel is compiled before the clock starts
         if not _wait_pedal(setup, args.wait):
             return 1
-        print(f"driving {args.condition} for {scn.duration_s:g} s; Ctrl-C ends the session")
-        with _stopping() as stop:
-            result = drive_live(scn, args.condition, out, setup.link, args.timeout,
-                                fmt=args.format, force=args.force, overrides=overrides,
-                                gui=setup.view == "sumo-gui", scene=setup.scene_target(),
-                                scene_hz=setup.scene_hz, calibration=setup.calibration,
-                                stop=stop)  # fmt: skip
+        result = setup.drive(scn, args.condition, out, args.condition, fmt=args.format,
+                             force=args.force, overrides=overrides)  # fmt: skip
     finally:
         setup.close()
     _live_summary(result)
@@ -676,7 +679,6 @@ def _experiment(args: argparse.Namespace) -> int:
     from hsc_cosim import experiment as xp
     from hsc_cosim.chain import warm_up
     from hsc_cosim.config import validate_scenario
-    from hsc_cosim.live import drive_live
     from hsc_cosim.study import Session, add_participant, session_scenario
 
     logging.basicConfig(level=logging.INFO, format="hsc-cosim experiment: %(message)s")
@@ -714,14 +716,8 @@ def _experiment(args: argparse.Namespace) -> int:
                 mine = session_scenario(plan["scenario"], Session(args.participant, condition))
                 if practice:
                     mine["duration_s"] = args.practice
-                session = validate_scenario(mine)
-                print(f"driving {what} for {session.duration_s:g} s; Ctrl-C ends the session")
-                with _stopping() as stop:
-                    result = drive_live(session, condition, out, setup.link, args.timeout,
-                                        force=True, overrides=overrides,
-                                        gui=setup.view == "sumo-gui", scene=setup.scene_target(),
-                                        scene_hz=setup.scene_hz, calibration=setup.calibration,
-                                        stop=stop)  # fmt: skip
+                result = setup.drive(validate_scenario(mine), condition, out, what, force=True,
+                                     overrides=overrides)  # fmt: skip
                 _live_summary(result)
                 return not result.run_info["interrupted"]
 

@@ -266,7 +266,7 @@ def _differences(a: object, b: object, key: str = "") -> list[str]:
 
 def scenario_differences(a: dict, b: dict) -> list[str]:
     """The dotted scenario keys in which ``a`` differs from ``b`` (the participant aside)."""
-    return [d for d in _differences({**a, "participant": 0}, {**b, "participant": 0})]
+    return _differences({**a, "participant": 0}, {**b, "participant": 0})
 
 
 def _short(x: object) -> str:

@@ -196,19 +196,26 @@ def emulator(port: int, profile: str, seconds: float, scenes: list | None = None
     return done, t
 
 
-def test_pedal_check_writes_a_calibration(tmp_path, monkeypatch, capsys):
+def pedal_check(profile: str, out, sample_s: float) -> int:
+    """``hsc-cosim pedal-check`` against an emulator thread playing ``profile``."""
     from hsc_cosim.cli import main
 
     port = free_port()
-    done, t = emulator(port, "constant:0.2,0.1", 30.0)
-    monkeypatch.setattr("sys.stdin", io.StringIO("\n\n\n"))
-    out = tmp_path / "cal.json"
+    done, t = emulator(port, profile, 30.0)
     try:
-        rc = main(["pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(out),
-                   "--sample", "0.1"])  # fmt: skip
+        return main(["pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(out),
+                     "--sample", str(sample_s)])  # fmt: skip
     finally:
         done.set()
         t.join(5)
+
+
+def test_pedal_check_writes_a_calibration(tmp_path, monkeypatch, capsys):
+    from hsc_cosim.cli import main
+
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n\n\n"))
+    out = tmp_path / "cal.json"
+    rc = pedal_check("constant:0.2,0.1", out, 0.1)
     # a pedal that never moves gives no calibration, and says so
     assert rc == 1 and not out.exists() and "did not move" in capsys.readouterr().err
     assert main(["pedal-check", "--sample", "99"]) == 2
@@ -217,14 +224,10 @@ def test_pedal_check_writes_a_calibration(tmp_path, monkeypatch, capsys):
 def test_pedal_check_calibrates_a_pedal_that_moves(tmp_path, monkeypatch):
     """The emulated pedal rests at (0.1, 0.05) for 1 s, then holds the accelerator at 0.9
     for 1 s, then the brake at 0.8: each Enter comes in the middle of its phase."""
-    from hsc_cosim.cli import main
-
     trace = tmp_path / "moves.csv"
     trace.write_text("t_s,accelerator,brake\n0,0.1,0.05\n0.999,0.1,0.05\n1,0.9,0.05\n"
                      "1.999,0.9,0.05\n2,0.1,0.8\n30,0.1,0.8\n")  # fmt: skip
-    port = free_port()
-    t0 = time.perf_counter()
-    done, t = emulator(port, f"trace:{trace}", 30.0)
+    t0 = time.perf_counter()  # the emulator starts about now: its phases follow
     presses = iter((0.3, 1.3, 2.3))
 
     def enter(prompt: str) -> str:
@@ -233,13 +236,7 @@ def test_pedal_check_calibrates_a_pedal_that_moves(tmp_path, monkeypatch):
 
     monkeypatch.setattr("builtins.input", enter)
     out = tmp_path / "cal.json"
-    try:
-        rc = main(["pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(out),
-                   "--sample", "0.2"])  # fmt: skip
-    finally:
-        done.set()
-        t.join(5)
-    assert rc == 0
+    assert pedal_check(f"trace:{trace}", out, 0.2) == 0
     cal = PedalCalibration.load(out)
     got = (cal.accelerator_rest, cal.accelerator_full, cal.brake_rest, cal.brake_full)
     assert got == pytest.approx((0.1, 0.9, 0.05, 0.8))
