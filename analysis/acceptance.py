@@ -9,6 +9,7 @@ participant's scores and each system's mean with its 95 % interval.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -81,9 +82,11 @@ def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
     return save_figure(fig, out)
 
 
-def acceptance_section(study: Path) -> tuple[list[str], Path | None]:
-    """The report's acceptance section and figure (none without ``acceptance.csv``)."""
-    table = acceptance.read(study)
+def acceptance_section(study: Path, participants: Sequence[int] | None = None,
+                       ) -> tuple[list[str], Path | None]:  # fmt: skip
+    """The report's acceptance section and figure (none without ``acceptance.csv``);
+    answers of anyone but the study's ``participants`` are refused."""
+    table = acceptance.read(study, participants)
     if table.empty:
         return ([
             "## Acceptance (Van der Laan)", "",

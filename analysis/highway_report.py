@@ -19,11 +19,11 @@ import numpy as np
 import pandas as pd
 
 from analysis.highway_metrics import highway_metrics
-from analysis.report import collect_metrics, fmt_cell, remove_derived, write_csv, write_report
+from analysis.report import collect_metrics, fmt_cell, write_csv, write_report
 from analysis.stats import mean_ci, poisson_ci
 from analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 from hsc_cosim.files import locked, read_json
-from hsc_cosim.study import read_plan
+from hsc_cosim.study import read_plan, remove_derived
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),

@@ -25,7 +25,13 @@ from analysis.figures import all_figures, representative
 from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
 from analysis.stats import ALPHA, comparisons, mean_ci
 from hsc_cosim.files import locked, read_json, write_csv, write_text
-from hsc_cosim.study import FIGURES, PROVENANCE, check_session, plan_sessions, read_plan
+from hsc_cosim.study import (
+    PROVENANCE,
+    check_session,
+    plan_sessions,
+    read_plan,
+    remove_derived,
+)
 
 PAPER_COUNTS = {  # section IV: out of 24 participants
     "jam not dissipated": {"manual": 9, "haptic": 2, "automated": 0},
@@ -324,12 +330,38 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     else:
         lines.append(f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
                      "provenance was kept)")  # fmt: skip
-    lines.append(
-        "- **Rerun**: save the appendix as `scenario.json` and run `hsc-cosim study "
-        f"scenario.json --participants {len(participants)} --conditions "
-        f"{','.join(conditions)} --out NEW_DIR` (the same seeds give identical files)"
-    )
+    synthetic = (f"`hsc-cosim study scenario.json --participants {len(participants)} "
+                 f"--conditions {','.join(conditions)} --out NEW_DIR`")  # fmt: skip
+    if plan["drivers"] == "live":
+        lines.append(
+            "- **Rerun**: people's drives cannot be rerun; the same protocol with each "
+            "participant in the scenario's own order, per participant `hsc-cosim experiment "
+            "scenario.json --participant K --out NEW_DIR` (the appendix saved as "
+            f"`scenario.json`); synthetic participants in their place: {synthetic}"
+        )
+    else:
+        lines.append("- **Rerun**: save the appendix as `scenario.json` and run "
+                     f"{synthetic} (the same seeds give identical files)")  # fmt: skip
     return title, lines
+
+
+def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:
+    """Human studies: the pedal link of every analysed drive (timeouts, time without a
+    pedal, interventions), so a reader sees what the drives went through."""
+    rows = []
+    for name in ok["session"]:
+        live = read_json(study / "runs" / str(name) / "run.json").get("live") or {}
+        lost = live.get("pedal_timeouts") or {}
+        if lost.get("count"):
+            rows.append(f"`{name}` {lost['count']} ({lost.get('lost_s') or 0:.2f} s)")
+    from hsc_cosim.live import PEDAL_LOSS_LIMIT_S
+
+    limit = (f"a drive ends, incomplete and never analysed, once its pedal is lost for more "
+             f"than {PEDAL_LOSS_LIMIT_S:g} s in all")  # fmt: skip
+    if not rows:
+        return [f"- **Pedal link**: no pedal timeout in an analysed drive ({limit}).", ""]
+    return [f"- **Pedal link**: pedal timeouts (time without pedal datagrams) in "
+            f"{', '.join(rows)}; {limit}.", ""]  # fmt: skip
 
 
 def analyze(study: str | Path, recompute: bool = False, compare: Path | None = None) -> Path:
@@ -342,15 +374,6 @@ def analyze(study: str | Path, recompute: bool = False, compare: Path | None = N
     study = Path(study)
     with locked(study, "study"):
         return _analyze(study, recompute, compare)
-
-
-def remove_derived(study: Path) -> None:
-    """Delete the analysis's files first (its figures too), so a failed analysis never
-    leaves a stale report or figure."""
-    for name in ("metrics.csv", "stats.csv", "acceptance_stats.csv", "report.md", "report.html"):
-        (study / name).unlink(missing_ok=True)
-    for name in FIGURES:
-        (study / "figures" / name).unlink(missing_ok=True)
 
 
 FIGURE_CAPTIONS = {
@@ -396,7 +419,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         f"{len(failed)} failed. "
         + (
             "Human participants (`hsc-cosim experiment`, live pedal; orders in `protocol.json`); "
-            if (study / "protocol.json").exists()
+            if plan["drivers"] == "live"
             else "Synthetic participants (the driver model of hsc-cosim); "
         )
         + "the paper's values are from its section IV.",
@@ -405,6 +428,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
         *prov,
         "",
+        *(live_lines(study, ok) if plan["drivers"] == "live" else []),
         *warning_lines(ok),
         "## Metrics per condition",
         "",
@@ -436,7 +460,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
     ]
     captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
-    tail, accept_fig = acceptance_section(study)
+    tail, accept_fig = acceptance_section(study, {s.participant for s in plan_sessions(plan)})
     if compare is not None:
         tail = [*compare_section(study, compare, ok), *tail]
     if accept_fig is not None:

@@ -9,11 +9,14 @@ satisfaction the mean of items 2, 4, 6 and 8 (``../shared/SPEC-NOTES.md``).
 
 Answers are stored per participant and system in the study directory's
 ``acceptance.csv`` (the raw ratings as given, both scores), one row per participant and
-system; a new answer replaces the old row, written atomically.
+system, written atomically; an answer given is never replaced. Every row is checked
+again when the file is read: a participant number, a rated system, nine integer ratings
+from -2 to 2 and the scores they give, no row twice.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -43,16 +46,16 @@ class AnswerError(ValueError):
     """An answer that is not a rating; the message is one line."""
 
 
+RATING = re.compile(r"[+-]?[0-2]")  # ASCII digits only: int() would take '٢' and '２'
+
+
 def parse_rating(text: str) -> int:
-    """One rating: an integer from -2 to +2 (``+2``, ``2``, ``-1`` ...)."""
-    t = text.strip()
-    try:
-        value = int(t)
-    except ValueError:
-        raise AnswerError(f"{t!r} is not a rating: an integer from -2 to 2") from None
-    if not -2 <= value <= 2:
-        raise AnswerError(f"{value} is not a rating: an integer from -2 to 2")
-    return value
+    """One rating: an integer from -2 to +2 written in ASCII (``+2``, ``2``, ``-1`` ...)."""
+    t = str(text).strip()
+    if not RATING.fullmatch(t):
+        shown = repr(t) if len(t) <= 12 else f"{t[:8]!r}... ({len(t)} characters)"
+        raise AnswerError(f"{shown} is not a rating: an integer from -2 to 2")
+    return int(t)
 
 
 def scores(ratings: Sequence[int]) -> tuple[float, float]:
@@ -92,39 +95,62 @@ def row(participant: int, system: str, ratings: Sequence[int]) -> dict:
             "satisfaction": sat}  # fmt: skip
 
 
-def read(study: Path):
-    """The study's answers as a table (empty with the columns when there are none)."""
+def read(study: Path, participants: Sequence[int] | None = None):
+    """The study's answers as a table (empty with the columns when there are none).
+
+    :class:`AnswerError` (one line naming the file) for a file that is not answers: other
+    columns, a row that is not an answer, a row twice, or (with ``participants``) a
+    participant who is not one of the study's.
+    """
     import pandas as pd
 
     path = Path(study) / FILE
     if not path.exists():
         return pd.DataFrame(columns=list(COLUMNS))
-    table = pd.read_csv(path)
+    try:
+        table = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except (ValueError, OSError, UnicodeDecodeError) as err:
+        raise AnswerError(f"{path}: not readable CSV ({str(err).splitlines()[0]})") from None
     if tuple(table.columns) != COLUMNS:
         raise AnswerError(f"{path}: columns are not {', '.join(COLUMNS)}")
-    for r in table.to_dict("records"):  # every stored row is checked again on reading
+    rows = []
+    for line, r in enumerate(table.to_dict("records"), 2):  # every row is checked again
         try:
-            again = row(int(r["participant"]), str(r["system"]),
-                        [r[f"item_{i}"] for i in range(1, 10)])  # fmt: skip
+            who = r["participant"].strip()
+            if not (who.isascii() and who.isdigit() and 1 <= int(who) <= 100_000):
+                raise AnswerError(f"participant {who[:12]!r} is not a number 1-100000")
+            if participants is not None and int(who) not in participants:
+                raise AnswerError(f"participant {who} is not one of the study's")
+            again = row(int(who), r["system"], [r[f"item_{i}"] for i in range(1, 10)])
+            given = [float(r[k]) for k in ("usefulness", "satisfaction")]
         except (AnswerError, ValueError) as err:
-            raise AnswerError(f"{path}: a row is not an answer ({err})") from None
-        if any(abs(again[k] - float(r[k])) > 1e-9 for k in ("usefulness", "satisfaction")):
-            raise AnswerError(f"{path}: participant {r['participant']}'s scores do not match "
+            raise AnswerError(f"{path} line {line}: not an answer ({err})") from None
+        if any(not abs(again[k] - v) <= 1e-9 for k, v in zip(
+                ("usefulness", "satisfaction"), given, strict=True)):  # fmt: skip
+            raise AnswerError(f"{path} line {line}: participant {who}'s scores do not match "
                               "their items")  # fmt: skip
-    return table
+        rows.append(again)
+    out = pd.DataFrame(rows, columns=list(COLUMNS))
+    twice = out.duplicated(["participant", "system"])
+    if twice.any():
+        r = out[twice].iloc[0]
+        raise AnswerError(f"{path}: participant {r['participant']} rated {r['system']} twice")
+    return out
 
 
 def store(study: Path, entry: dict) -> None:
-    """Add (or replace) one participant's answers for one system in ``acceptance.csv``."""
+    """Add one participant's answers for one system to ``acceptance.csv``; an answer
+    already given is never replaced (:class:`AnswerError`)."""
     import pandas as pd
 
     from hsc_cosim.files import write_csv
 
     old = read(study)
-    same = (old["participant"] == entry["participant"]) & (old["system"] == entry["system"])
-    rows = [*old[~same].to_dict("records"), entry]
+    if ((old["participant"] == entry["participant"]) & (old["system"] == entry["system"])).any():
+        raise AnswerError(f"participant {entry['participant']} has rated {entry['system']} "
+                          "already: an answer is never replaced")  # fmt: skip
     table = (
-        pd.DataFrame(rows, columns=list(COLUMNS))
+        pd.DataFrame([*old.to_dict("records"), entry], columns=list(COLUMNS))
         .sort_values(["participant", "system"])
         .reset_index(drop=True)
     )

@@ -30,7 +30,7 @@ from hsc_cosim.config import (
     load_scenario,
     parse_set,
 )
-from hsc_cosim.files import FORMATS, locked
+from hsc_cosim.files import COMPLETE_ENDINGS, FORMATS, RUN_TREE, clear, locked
 
 EPILOG = "Quick start and every option: README.md. Scenario keys: the README's reference table."
 STUDY_CONDITIONS = ("manual", "haptic", "automated")
@@ -168,6 +168,10 @@ def _parser() -> argparse.ArgumentParser:
     vw.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT [px]")
     vw.add_argument("--duration", type=float, help="close after this many seconds")
     vw.add_argument("--screenshot", type=Path, help="save the last frame as PNG")
+    vw.add_argument("--peer", metavar="HOST:PORT", help="draw only this sender's scenes "
+                    "(default: the first sender's; live --view window sets it)")  # fmt: skip
+    vw.add_argument("--parent-pid", type=int, help="end when this process ends (live "
+                    "--view window sets it to its own)")  # fmt: skip
 
     pc = cmd("pedal-check", "show a pedal's live positions and write its calibration")
     _pedal_args(pc, calibration=False)
@@ -177,7 +181,9 @@ def _parser() -> argparse.ArgumentParser:
 
     em = cmd("pedal-emulator", "play a pedal over the live protocol")
     em.add_argument("--target", default="127.0.0.1:5005", help="HOST:PORT of hsc-cosim live")
-    em.add_argument("--profile", default="drive", help="drive | constant:A[,B] | trace:FILE")
+    em.add_argument("--profile", default="drive", help="drive | lab | constant:A[,B] | "
+                    "trace:FILE (lab: rests while the automation drives, brakes after the "
+                    "failure, else drives: every condition of an experiment)")  # fmt: skip
     em.add_argument("--rate", type=float, default=100.0, help="datagrams per second")
     em.add_argument("--duration", type=float, default=60.0, help="[s]")
     em.add_argument("--pause", help="START:LENGTH [s] without datagrams")
@@ -229,9 +235,12 @@ FLAG_KEYS = (("seed", "seed"), ("duration", "duration_s"), ("participant", "part
 
 
 def _overrides(args: argparse.Namespace) -> tuple[Override, ...]:
-    """The flags and ``--set`` values that replace scenario keys, flags first."""
+    """The flags and ``--set`` values that replace scenario keys, flags first (an
+    experiment's ``--participant`` names whose drives these are: every session sets it)."""
+    flags = [(a, k) for a, k in FLAG_KEYS if not (a == "participant" and
+                                                  args.command == "experiment")]  # fmt: skip
     ovs = [Override(key, getattr(args, attr), "--" + attr.replace("_", "-"))
-           for attr, key in FLAG_KEYS if getattr(args, attr, None) is not None]  # fmt: skip
+           for attr, key in flags if getattr(args, attr, None) is not None]  # fmt: skip
     return (*ovs, *(parse_set(text) for text in args.set))
 
 
@@ -530,7 +539,8 @@ def _analyze(args: argparse.Namespace) -> int:
 
 def _open_link(args: argparse.Namespace):
     """The pedal link of ``--pedal`` (UDP socket or joystick); UsageError if it cannot open."""
-    from hsc_cosim.live import JoystickInput, UdpPedalLink, parse_address
+    from hsc_cosim.live import JoystickInput, UdpPedalLink
+    from hsc_cosim.wire import parse_address
 
     if not (0 < args.timeout <= 10) or not (0 < args.wait <= 3600):
         raise UsageError("--timeout must lie in (0, 10] s and --wait in (0, 3600] s")
@@ -546,14 +556,19 @@ def _open_link(args: argparse.Namespace):
     return JoystickInput(int(axes[0]), int(axes[1]), args.invert_axes)
 
 
+class _NoPedal(Exception):
+    """No pedal reading came before a drive (already said on stderr)."""
+
+
 class _LiveSetup:
-    """What ``live`` and ``experiment`` share: the link, the calibration, the view."""
+    """What ``live`` and ``experiment`` share: the link, the calibration, the view, the
+    scene stream (one socket for every drive, so the view hears one sender)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         import os
-        import socket
 
-        from hsc_cosim.live import PedalCalibration, parse_address
+        from hsc_cosim.live import PedalCalibration, SceneStream
+        from hsc_cosim.wire import resolve_address
 
         self.view = "sumo-gui" if args.gui else args.view
         has_display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
@@ -567,33 +582,59 @@ class _LiveSetup:
                 self.calibration = PedalCalibration.load(args.calibration)
             except ValueError as err:
                 raise UsageError(f"--calibration: {err}") from None
-        self.scene_hz, self.timeout_s = args.scene_hz, args.timeout
-        self.scene = None if args.scene in (None, "peer") else parse_address(args.scene)
+        self.timeout_s, self.wait_s = args.timeout, args.wait
+        to = None if args.scene in (None, "peer") else resolve_address(args.scene, "--scene")
         self.scene_to_peer = args.scene == "peer"
         self.link = _open_link(args)  # before the view: a refused link leaves no process behind
+        self.scene = None
+        if args.scene is not None or self.view == "window":
+            self.scene = SceneStream(to, args.scene_hz)
         self.viewer = None
         if self.view == "window":
+            import socket
+
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
                 probe.bind(("127.0.0.1", 0))
                 port = probe.getsockname()[1]
+            src = self.scene.address
             self.viewer = subprocess.Popen([sys.executable, "-m", "hsc_cosim.cli", "view",
-                                            "--listen", f"127.0.0.1:{port}"])  # fmt: skip
-            self.scene = ("127.0.0.1", port)
+                                            "--listen", f"127.0.0.1:{port}",
+                                            "--peer", f"{src[0]}:{src[1]}",
+                                            "--parent-pid", str(os.getpid())])  # fmt: skip
+            self.scene.to = ("127.0.0.1", port)
+
+    def wait_pedal(self) -> None:
+        """A new drive's pedal: the link's counters from zero and the peer learnt again,
+        then wait for a datagram (:class:`_NoPedal` if none comes within ``--wait``)."""
+        from hsc_cosim.live import wait_for_pedal
+
+        self.link.reset()
+        a = self.link.address
+        print(f"waiting for the pedal on {a[0]}:{a[1]} ...", flush=True)
+        if not wait_for_pedal(self.link, self.wait_s):
+            print(f"hsc-cosim: error: no pedal datagram within {self.wait_s:g} s",
+                  file=sys.stderr)  # fmt: skip
+            raise _NoPedal
 
     def drive(self, scn, condition: str, out: Path, what: str, **run_args):
         """One live session (``hsc_cosim.live.drive_live``) with this set-up's pedal, view,
-        scene stream and calibration; Ctrl-C or SIGTERM ends it with everything written."""
+        scene stream and calibration, started once the pedal is there; Ctrl-C or SIGTERM
+        ends it with everything written, as a pedal lost for too long does."""
         from hsc_cosim.live import drive_live
 
-        print(f"driving {what} for {scn.duration_s:g} s; Ctrl-C ends the session")
-        scene = self.link.peer if self.scene_to_peer else self.scene
+        self.wait_pedal()
+        if self.scene_to_peer:
+            self.scene.to = self.link.peer
+        print(f"driving {what} for {scn.duration_s:g} s; Ctrl-C ends the session", flush=True)
         with _stopping() as stop:
             return drive_live(scn, condition, out, self.link, self.timeout_s,
-                              gui=self.view == "sumo-gui", scene=scene, scene_hz=self.scene_hz,
+                              gui=self.view == "sumo-gui", scene=self.scene,
                               calibration=self.calibration, stop=stop, **run_args)  # fmt: skip
 
     def close(self) -> None:
         self.link.close()
+        if self.scene is not None:
+            self.scene.close()
         if self.viewer is not None:  # the view says how many frames it drew, then ends
             self.viewer.terminate()
             try:
@@ -602,27 +643,17 @@ class _LiveSetup:
                 self.viewer.kill()
 
 
-def _wait_pedal(setup: _LiveSetup, wait_s: float) -> bool:
-    from hsc_cosim.live import wait_for_pedal
-
-    a = setup.link.address
-    print(f"waiting for the pedal on {a[0]}:{a[1]} ...", flush=True)
-    if wait_for_pedal(setup.link, wait_s):
-        return True
-    print(f"hsc-cosim: error: no pedal datagram within {wait_s:g} s", file=sys.stderr)
-    return False
-
-
 @contextlib.contextmanager
 def _stopping():
     """While a live session drives: Ctrl-C and SIGTERM end it after the current step
     (everything recorded is written), instead of interrupting the command."""
     import signal
-    import threading
 
-    stop = threading.Event()
+    from hsc_cosim.runner import StopRequest
+
+    stop = StopRequest()
     signals = (signal.SIGINT, signal.SIGTERM)
-    before = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
+    before = {sig: signal.signal(sig, lambda *_: stop.request()) for sig in signals}
     try:
         yield stop
     finally:
@@ -630,19 +661,35 @@ def _stopping():
             signal.signal(sig, handler)
 
 
-def _live_summary(result) -> None:
+def _live_summary(result) -> str:
+    """Print how a live drive went; return how it ended (``run.json`` ``ended_by``)."""
     info = result.run_info["live"]
     pacing = info["pacing"]
-    interrupted = result.run_info["interrupted"]
-    print(f"wrote {result.out_dir}" + (" (interrupted)" if interrupted else ""))
+    ended = result.run_info["ended_by"]
+    print(f"wrote {result.out_dir}" + ("" if ended in COMPLETE_ENDINGS else f" ({ended})"))
     dropped = sum(v for k, v in info["link"].items()
                   if k not in ("received", "accepted", "clipped", "commands_sent"))  # fmt: skip
+    lost = info["pedal_timeouts"]
     print(
         f"latency p50 {1e3 * info['latency_p50_s']:.3f} ms, p99 {1e3 * info['latency_p99_s']:.3f}"
         f" ms; late sub-steps {pacing['late_substeps']}/{pacing['substeps']}; drift "
-        f"{1e3 * pacing['drift_s_per_min']:.3f} ms/min; pedal timeouts "
-        f"{info['pedal_timeouts']['count']}; dropped datagrams {dropped}"
+        f"{1e3 * pacing['drift_s_per_min']:.3f} ms/min; pedal timeouts {lost['count']} "
+        f"({lost['lost_s']:.2f} s without the pedal); dropped datagrams {dropped}"
     )
+    if ended == "pedal_lost":
+        print(f"hsc-cosim: error: PEDAL LOST: no pedal for more than {lost['limit_s']:g} s in "
+              f"all; {result.out_dir} is incomplete (never analysed)", file=sys.stderr)  # fmt: skip
+    return ended
+
+
+def _failure_warning(scn, conditions: tuple[str, ...]) -> None:
+    """Warn when drives that should meet the silent failure end before it."""
+    failing = [c for c in conditions if scn.failure_in(c)]
+    if failing and scn.failure.time_s >= scn.duration_s:
+        _warn(f"the drives last {scn.duration_s:g} s and the silent failure is at "
+              f"{scn.failure.time_s:g} s: no {'/'.join(failing)} drive will meet it")  # fmt: skip
+    elif scn.failure.enabled is False and any(c != "manual" for c in conditions):
+        _warn("failure.enabled is false: no drive meets the silent failure")
 
 
 def _live(args: argparse.Namespace) -> int:
@@ -656,21 +703,20 @@ def _live(args: argparse.Namespace) -> int:
     if scn.kind != "ring":
         return _fail(f"{args.scenario}: live sessions run on the ring")
     out = args.out or default_out_dir(scn, f"live-{args.condition}")
+    clear(out, RUN_TREE, args.force, "run", delete=False)  # before waiting for the pedal
     setup = _LiveSetup(args)
+    _failure_warning(scn, (args.condition,))
     try:
         warm_up(scn)  # the chain's kernel is compiled before the clock starts
-        if not _wait_pedal(setup, args.wait):
+        try:
+            result = setup.drive(scn, args.condition, out, args.condition, fmt=args.format,
+                                 force=args.force, overrides=overrides)  # fmt: skip
+        except _NoPedal:
             return 1
-        result = setup.drive(scn, args.condition, out, args.condition, fmt=args.format,
-                             force=args.force, overrides=overrides)  # fmt: skip
     finally:
         setup.close()
-    _live_summary(result)
-    return 130 if result.run_info["interrupted"] else 0
-
-
-class _NoPedal(Exception):
-    """No pedal reading came before the first drive (already said on stderr)."""
+    ended = _live_summary(result)
+    return 130 if ended == "interrupted" else 0 if ended in COMPLETE_ENDINGS else 1
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -679,7 +725,14 @@ def _experiment(args: argparse.Namespace) -> int:
     from hsc_cosim import experiment as xp
     from hsc_cosim.chain import warm_up
     from hsc_cosim.config import validate_scenario
-    from hsc_cosim.study import Session, add_participant, session_scenario
+    from hsc_cosim.study import (
+        Session,
+        add_participant,
+        check_lab_directory,
+        invocation,
+        record_invocation,
+        session_scenario,
+    )
 
     logging.basicConfig(level=logging.INFO, format="hsc-cosim experiment: %(message)s")
     scn, overrides = _load(args)
@@ -693,50 +746,71 @@ def _experiment(args: argparse.Namespace) -> int:
         return _fail("--force: an experiment resumes what is done; use another --out to start over")
     try:
         order = xp.participant_order(args.participant, args.order, scn.population.seed)
+        xp.read_protocol(args.out)
     except xp.ProtocolError as err:
         return _fail(str(err))
+    check_lab_directory(args.out)  # nothing is written into a directory that is not ours
     setup = _LiveSetup(args)  # bad pedal or view options are refused before anything is written
+    _failure_warning(scn, xp.CONDITIONS)
+    step = ["the start"]
     try:
         with locked(args.out, "study"):
-            plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS)
+            plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS, overrides)
+            record_invocation(args.out, invocation(args.argv, args.scenario),
+                              resumed=True)  # fmt: skip
             try:
                 order = xp.record_order(args.out, args.participant, order, args.order)
             except xp.ProtocolError as err:
                 return _fail(str(err))
             print(f"participant {args.participant}: order {', '.join(order)}")
             warm_up(scn)
-            ready: list[bool] = []
 
-            def drive(what: str, out: Path, practice: bool) -> bool:
-                if not ready:  # the pedal must be there before the first drive
-                    if not _wait_pedal(setup, args.wait):
-                        raise _NoPedal
-                    ready.append(True)
+            def drive(what: str, out: Path, practice: bool) -> str:
+                step[0] = f"the {what} drive"
                 condition = "manual" if practice else what
                 mine = session_scenario(plan["scenario"], Session(args.participant, condition))
                 if practice:
                     mine["duration_s"] = args.practice
-                result = setup.drive(validate_scenario(mine), condition, out, what, force=True,
+                result = setup.drive(validate_scenario(mine), condition, out, what,
                                      overrides=overrides)  # fmt: skip
-                _live_summary(result)
-                return not result.run_info["interrupted"]
+                ended = _live_summary(result)
+                return ("done" if ended in COMPLETE_ENDINGS else
+                        "void" if ended == "pedal_lost" else "interrupted")  # fmt: skip
+
+            def confirm(msg: str) -> None:
+                step[0] = "a prompt"
+                input(msg)
 
             try:
                 done = xp.run_protocol(args.out, plan, args.participant, order, drive,
-                                       lambda msg: input(msg), input)  # fmt: skip
+                                       confirm, input)  # fmt: skip
             except _NoPedal:
                 return 1
+    except KeyboardInterrupt:
+        print(f"hsc-cosim: interrupted at {step[0]}; what was recorded is written; run the "
+              "same command again to resume", file=sys.stderr)  # fmt: skip
+        return 130
     finally:
         setup.close()
-    if not done:
-        return 130
-    print(f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out}")
+    if done != "complete":
+        return 130 if done == "interrupted" else 1
+    print(f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out} "
+          "builds the study's report")  # fmt: skip
     return 0
 
 
+def _writable_file(path: Path, flag: str) -> None:
+    """A file that can be written at the end of a command: checked at its start."""
+    import os
+
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir() or not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise UsageError(f"{flag} {path}: not a file in a writable directory")
+
+
 def _view(args: argparse.Namespace) -> int:
-    from hsc_cosim.live import parse_address
     from hsc_cosim.view import Camera, run_view
+    from hsc_cosim.wire import parse_address, resolve_address
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
@@ -746,12 +820,18 @@ def _view(args: argparse.Namespace) -> int:
         return _fail(f"--size: WIDTHxHEIGHT within 160x120-7680x4320, not {args.size!r}")
     if not 1 <= args.fps <= 240 or (args.duration is not None and not 0 < args.duration <= 86400):
         return _fail("--fps must lie in [1, 240] and --duration in (0, 86400]")
+    if args.screenshot is not None:
+        _writable_file(args.screenshot, "--screenshot")
+        if args.screenshot.suffix.lower() != ".png":
+            return _fail(f"--screenshot {args.screenshot}: a .png file")
+    peer = resolve_address(args.peer, "--peer") if args.peer else None
     try:
         stats = run_view(parse_address(args.listen), Camera(w, h), args.fps, args.duration,
-                         args.screenshot)  # fmt: skip
+                         args.screenshot, peer, args.parent_pid)  # fmt: skip
     except OSError as err:
         return _fail(f"--listen {args.listen}: {err.strerror or err}")
-    print(f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes")
+    print(f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes, "
+          f"{stats['dropped']} datagrams dropped")  # fmt: skip
     return 0
 
 
@@ -760,6 +840,7 @@ def _pedal_check(args: argparse.Namespace) -> int:
 
     if not 0.05 <= args.sample <= 10:
         return _fail("--sample: must lie in [0.05, 10] s")
+    _writable_file(args.out, "--out")
     link = _open_link(args)
     try:
         a = link.address
@@ -781,9 +862,13 @@ def _pedal_check(args: argparse.Namespace) -> int:
             print(f"  accelerator {m[0]:.3f}  brake {m[1]:.3f}  (range seen: {seen})")
             return m
 
-        rest = reading("Release both pedals, then press Enter: ")
-        acc_full = reading("Hold the accelerator fully down, then press Enter: ")[0]
-        brk_full = reading("Release it, hold the brake fully down, then press Enter: ")[1]
+        try:
+            rest = reading("Release both pedals, then press Enter: ")
+            acc_full = reading("Hold the accelerator fully down, then press Enter: ")[0]
+            brk_full = reading("Release it, hold the brake fully down, then press Enter: ")[1]
+        except EOFError:
+            return _fail("pedal-check: the input ended at a prompt (it needs a terminal); "
+                         "nothing written")  # fmt: skip
         try:
             cal = PedalCalibration(rest[0], acc_full, rest[1], brk_full)
         except ValueError as err:
@@ -799,16 +884,11 @@ def _pedal_check(args: argparse.Namespace) -> int:
 
 def _emulator(args: argparse.Namespace) -> int:
     import math
-    import socket
 
-    from hsc_cosim.live import parse_address
     from hsc_cosim.pedal_emulator import make_profile, run_emulator
+    from hsc_cosim.wire import resolve_address
 
-    target = parse_address(args.target)
-    try:
-        target = (socket.gethostbyname(target[0]), target[1])
-    except OSError:
-        return _fail(f"--target {args.target}: unknown host")
+    target = resolve_address(args.target, "--target")
     profile = make_profile(args.profile)
     pause = None
     if args.pause:
@@ -823,7 +903,7 @@ def _emulator(args: argparse.Namespace) -> int:
         return _fail("--rate must lie in (0, 10000], --duration in (0, 86400], --every >= 1")
 
     def show(cmd: dict) -> None:
-        if cmd.get("seq", 0) % args.every == 0:
+        if cmd["seq"] % args.every == 0:
             print(json.dumps(cmd), flush=True)
 
     print(f"sending {args.profile} to {target[0]}:{target[1]} at {args.rate:g} Hz", flush=True)
@@ -838,7 +918,7 @@ def _emulator(args: argparse.Namespace) -> int:
         stats = run_emulator(target, profile, args.rate, args.duration, pause, show,
                              on_scene=record)  # fmt: skip
     print(f"sent {stats.sent} datagrams, received {stats.received} commands, {stats.scenes} "
-          "scenes")  # fmt: skip
+          f"scenes, dropped {stats.dropped} stray datagrams")  # fmt: skip
     return 0
 
 
@@ -860,7 +940,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         args.argv = list(sys.argv[1:] if argv is None else argv)
-        if args.command in ("run", "study"):
+        if args.command != "view":  # the view ends on SIGTERM itself, with its count
             previous = signal.signal(signal.SIGTERM, _interrupt)
         from hsc_cosim.runner import SessionError
         from hsc_cosim.study import StudyError

@@ -96,28 +96,61 @@ def steps(order: Sequence[str]) -> list[Step]:
     return out
 
 
+def read_protocol(study: Path) -> dict[int, dict]:
+    """The participants of ``protocol.json``: ``{participant: {"order": (...), "how": ...}}``.
+
+    :class:`ProtocolError` (one line naming the file) for one that is not a protocol: a
+    version other than 1, participants that are not numbers 1-100000, an order that is
+    not the three conditions once each.
+    """
+    path = Path(study) / PROTOCOL
+    if not path.exists():
+        return {}
+    try:
+        doc = read_json(path)
+        if doc.get("version") != 1 or isinstance(doc.get("version"), bool):
+            raise ValueError("version is not 1")
+        entries = doc.get("participants")
+        if not isinstance(entries, dict):
+            raise ValueError("'participants' is not an object")
+        out = {}
+        for key, entry in entries.items():
+            if not (key.isascii() and key.isdigit() and 1 <= int(key) <= 100_000):
+                raise ValueError(f"participant {key[:20]!r} is not a number 1-100000")
+            order = entry.get("order") if isinstance(entry, dict) else None
+            if not isinstance(order, list) or sorted(map(str, order)) != sorted(CONDITIONS):
+                raise ValueError(f"participant {key}'s order is not the three conditions once")
+            out[int(key)] = {"order": tuple(order), "how": str(entry.get("how", ""))}
+    except ValueError as err:
+        raise ProtocolError(f"{path}: not a participant protocol ({err})") from None
+    return out
+
+
 def record_order(study: Path, participant: int, order: Sequence[str], how: str) -> tuple[str, ...]:
     """The participant's order in ``protocol.json``; a participant keeps their first one."""
-    path = Path(study) / PROTOCOL
-    doc = read_json(path) if path.exists() else {"version": 1, "participants": {}}
-    known = doc["participants"].get(str(participant))
-    if known is not None:
-        if tuple(known["order"]) != tuple(order) and how not in ("latin", "random"):
+    known = read_protocol(study)
+    if participant in known:
+        first = known[participant]["order"]
+        if first != tuple(order) and how not in ("latin", "random"):
             raise ProtocolError(f"participant {participant} was started in the order "
-                                f"{','.join(known['order'])}, not {','.join(order)}")  # fmt: skip
-        return tuple(known["order"])
-    doc["participants"][str(participant)] = {"order": list(order), "how": how}
-    write_json(doc, path)
+                                f"{','.join(first)}, not {','.join(order)}")  # fmt: skip
+        return first
+    known[participant] = {"order": tuple(order), "how": how}
+    doc = {"version": 1, "participants": {str(k): {"order": list(v["order"]), "how": v["how"]}
+                                          for k, v in sorted(known.items())}}  # fmt: skip
+    write_json(doc, Path(study) / PROTOCOL)
     return tuple(order)
 
 
 def is_done(study: Path, plan: dict, participant: int, step: Step) -> bool:
-    from hsc_cosim.study import Session, check_session
+    from hsc_cosim.study import Session, check_session, driven_by
 
     if step.kind == "questionnaire":
         return acceptance.answered(study, participant, step.what)
     if step.what == PRACTICE:
-        return verify_run(practice_dir(study, participant))[1] is None
+        path = practice_dir(study, participant)
+        info, reason = verify_run(path)
+        return reason is None and driven_by(path, info, "live") is None
     return check_session(study, plan, Session(participant, step.what))[1] is None
 
 
@@ -125,21 +158,42 @@ def practice_dir(study: Path, participant: int) -> Path:
     return Path(study) / "runs" / f"{participant:02d}-{PRACTICE}"
 
 
+def set_aside(run: Path) -> Path | None:
+    """Move an unfinished drive's directory to ``<run>.attempt<N>`` (the first free N)
+    before the step is driven again, so a participant's record is never overwritten;
+    None if there is nothing to move. The study analyses only its sessions' own
+    directories, so an attempt is kept and never counted."""
+    run = Path(run)
+    if not run.exists() or not any(p.name != ".lock" for p in run.iterdir()):
+        return None
+    n = 1
+    while run.with_name(f"{run.name}.attempt{n}").exists():
+        n += 1
+    target = run.with_name(f"{run.name}.attempt{n}")
+    run.rename(target)
+    return target
+
+
 def run_protocol(
     study: Path,
     plan: dict,
     participant: int,
     order: Sequence[str],
-    drive: Callable[[str, Path, bool], bool],
+    drive: Callable[[str, Path, bool], str],
     confirm: Callable[[str], None],
     ask_line: Callable[[str], str],
     say: Callable[[str], None] = print,
-) -> bool:
-    """Run the participant's steps not yet done; whether the protocol is complete.
+) -> str:
+    """Run the participant's steps not yet done; how it ended: ``complete``,
+    ``input_ended`` or ``interrupted``.
 
-    ``drive(what, run_dir, practice)`` runs one drive (False: it was interrupted, and
-    the protocol stops there); ``confirm(message)`` waits for the operator before each
-    drive; ``ask_line`` reads the participant's answers.
+    ``drive(what, run_dir, practice)`` runs one drive and says how it ended: ``done``,
+    ``interrupted`` (the protocol stops there) or ``void`` (the pedal was lost: the
+    operator is asked to start the step again); ``confirm(message)`` waits for the
+    operator before each drive; ``ask_line`` reads the participant's answers. A step's
+    unfinished directory is set aside (:func:`set_aside`) before it is driven again.
+    ``EOFError`` (the operator's input ended) stops the protocol; it is resumed by
+    running it again.
     """
     from hsc_cosim.study import Session, run_dir
 
@@ -148,21 +202,30 @@ def run_protocol(
         if is_done(study, plan, participant, step):
             say(f"[{i}/{len(todo)}] {step}: done")
             continue
-        try:
-            if step.kind == "questionnaire":
-                say(f"[{i}/{len(todo)}] {step}")
-                ratings = acceptance.ask(step.what, ask_line, say)
-                acceptance.store(study, acceptance.row(participant, step.what, ratings))
-                continue
-            practice = step.what == PRACTICE
-            out = practice_dir(study, participant) if practice else run_dir(
-                study, Session(participant, step.what))  # fmt: skip
-            confirm(f"[{i}/{len(todo)}] participant {participant}: {step}. Press Enter to "
-                    "start.")  # fmt: skip
-        except EOFError:  # the operator's input ended (a closed terminal, a script's end)
-            say(f"{step}: no more input; run the same command again to resume here")
-            return False
-        if not drive(step.what, out, practice):
-            say(f"{step}: interrupted; run the same command again to resume here")
-            return False
-    return True
+        while True:
+            try:
+                if step.kind == "questionnaire":
+                    say(f"[{i}/{len(todo)}] {step}")
+                    ratings = acceptance.ask(step.what, ask_line, say)
+                    acceptance.store(study, acceptance.row(participant, step.what, ratings))
+                    break
+                practice = step.what == PRACTICE
+                out = practice_dir(study, participant) if practice else run_dir(
+                    study, Session(participant, step.what))  # fmt: skip
+                confirm(f"[{i}/{len(todo)}] participant {participant}: {step}. Press Enter to "
+                        "start.")  # fmt: skip
+            except EOFError:  # the operator's input ended (a closed terminal, a script's end)
+                say(f"{step}: no more input; run the same command again to resume here")
+                return "input_ended"
+            kept = set_aside(out)
+            if kept is not None:
+                say(f"{step}: the unfinished drive is kept in {kept}; driving it again")
+            ended = drive(step.what, out, practice)
+            if ended == "done":
+                break
+            if ended != "void":
+                say(f"{step}: interrupted; run the same command again to resume here")
+                return "interrupted"
+            say(f"{step}: VOID - the pedal was lost; the drive is incomplete (kept, never "
+                "analysed). Check the pedal; the step starts again.")  # fmt: skip
+    return "complete"

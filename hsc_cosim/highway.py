@@ -201,6 +201,7 @@ def _run_highway(
         "seed": scn.seed,
         "penetration": scn.penetration,
         "condition": scn.condition,
+        "driver": "synthetic",  # the equipped cars' drivers (the others are SUMO's)
         "versions": versions(),
     }
     fcd = sumo_dir / "fcd.parquet"

@@ -1,36 +1,30 @@
 """Live pedals: a real pedal in the loop over UDP, paced to wall-clock time.
 
-Protocol, version 1: JSON, one object per datagram (UTF-8, at most 1024 bytes).
-
-- in, from the pedal bridge: ``{"v": 1, "seq": n, "t_s": sender time, "accelerator":
-  0..1, "brake": 0..1}``, optionally ``"accelerator_force_n"`` and ``"brake_force_n"``;
-- out, to the sender's address after every co-simulation sub-step: ``{"v": 1, "seq": n,
-  "t_sim_s", "accelerator_stiffness", "accelerator_target", "speed_mps", "gap_m",
-  "v_cmd_mps", "failure"}``: the stiffness ``K_hc`` of eq. 4 in N/rad and the target as a
-  pedal fraction (null where not defined), for the hardware's pedal mechanics.
-
-Bad input never stops a session: a datagram that is not UTF-8 JSON, not an object, too
-long, or has a field out of its type is dropped as ``malformed`` (``seq`` must be an
-integer in ``[0, 2**63)``; the positions, ``t_s`` and the forces must be numbers a float
-holds finitely); one whose ``v`` is not the integer 1 is dropped as ``version``; a pedal
-position outside ``[0, 1]`` is clipped. Datagrams are accepted from one peer: the
-configured one, or the first that sends a valid datagram (others: ``foreign_peer``). A
-valid datagram whose ``seq`` is not above the last accepted one (a replay, a duplicate or
-a reordered datagram) is dropped as ``stale``, so an old position never overrides a newer
-one. All of it is counted (:class:`LinkStats`, ``run.json`` ``live.link``) and logged at
-a limited rate: the first of a kind at once, then at most one line per kind every
+The wire protocols (pedal datagrams, commands, the scene stream) are
+:mod:`hsc_cosim.wire`'s. Bad input never stops a session: a datagram that is not UTF-8
+JSON, not an object, too long, or has a field out of its type is dropped as
+``malformed`` (``seq`` must be an integer in ``[0, 2**63)``; the positions, ``t_s`` and
+the forces must be numbers a float holds finitely); one whose ``v`` is not the integer 1
+is dropped as ``version``; a pedal position outside ``[0, 1]`` is clipped. Datagrams are
+accepted from one peer (:class:`hsc_cosim.wire.Peer`: the configured one, or the first
+that sends a valid datagram; others: ``foreign_peer``). A valid datagram whose ``seq``
+is not above the last accepted one (a replay, a duplicate or a reordered datagram) is
+dropped as ``stale``, so an old position never overrides a newer one. All of it is
+counted per drive (:class:`LinkStats`, ``run.json`` ``live.link``) and logged at a
+limited rate: the first of a kind at once, then at most one line per kind every
 ``DROP_LOG_INTERVAL_S`` with the number seen since. Datagrams the kernel drops because
 the socket's receive buffer is full are never seen, so they cannot be counted.
 
-Scene stream, version 1 (opt-in, ``hsc-cosim live --scene HOST:PORT``): after every
-sub-step (at most ``scene_hz`` a second) ``{"v": 1, "type": "scene", "seq": n,
-"t_sim_s", "ego": id, "road": {"radius_m"}, "vehicles": [[id, x_m, y_m, yaw_rad, speed_mps,
-length_m], ...]}``: the ring (centred on the origin, counter-clockwise) and
-the poses of the cars nearest the ego along the ring (the ego first, then by distance),
-``x, y`` in SUMO's network coordinates, ``yaw`` counter-clockwise from the x axis, each
-car's position extrapolated from SUMO's last step to the sub-step's time. A datagram
-holds at most :data:`MAX_SCENE_BYTES` bytes: the farthest cars are left out first.
-Commands carry no ``type``; a renderer reads datagrams whose ``type`` is ``scene``.
+Without a pedal datagram for ``timeout_s`` (0.2 s) the ego goes to a safe state
+(accelerator released, braking). A drive whose pedal is lost for more than
+:data:`PEDAL_LOSS_LIMIT_S` in all ends at once as ``pedal_lost``: it is incomplete, so
+it is never analysed and an experiment drives it again.
+
+Scene stream (opt-in, ``hsc-cosim live --scene HOST:PORT``): after every sub-step (at
+most ``scene_hz`` a second) the ring (centred on the origin, counter-clockwise) and the
+poses of the cars nearest the ego along the ring, ``x, y`` in SUMO's network
+coordinates, ``yaw`` counter-clockwise from the x axis, each car's position
+extrapolated from SUMO's last step to the sub-step's time.
 
 Pacing: sub-step ``n`` of the session starts at ``wall0 + n dt`` (absolute deadlines, so
 lateness never accumulates); the wait listens to the socket, so datagrams are read as
@@ -48,129 +42,33 @@ import select
 import socket
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-PROTOCOL_VERSION = 1
-MAX_DATAGRAM_BYTES = 1024
-MAX_SCENE_BYTES = 1400  # one Ethernet frame's payload: a scene never fragments
-MAX_SEQ = 2**63  # seq lies in [0, MAX_SEQ): the range of a signed 64-bit counter
+from hsc_cosim.wire import (
+    MAX_DATAGRAM_BYTES,
+    PROTOCOL_VERSION,
+    DatagramError,
+    PedalDatagram,
+    Peer,
+    encode_command,
+    encode_scene,
+    is_number,
+    parse_pedal,
+)
+
 # The wait reads again as long as time remains, so the bound only caps the work done past
 # a deadline: the costliest 1024-byte JSON takes ~40 us to parse, 16 of them < 1 ms, half
 # the 2 ms late tolerance. A bridge at 100 Hz to 1 kHz sends 2 to 20 datagrams per 0.02 s
 # sub-step, read one by one as they arrive, so the bound never holds back a real peer.
 MAX_DATAGRAMS_PER_POLL = 16
 DROP_LOG_INTERVAL_S = 1.0  # at most one log line per kind of dropped datagram per interval
+PEDAL_LOSS_LIMIT_S = 1.0
+"""The most a drive may spend without pedal datagrams, in all, from the last datagram
+before each loss to the first after it: at the ring's 7 m/s the car covers 7 m with the
+participant out of the loop, so a longer loss no longer measures the participant."""
 log = logging.getLogger("hsc_cosim.live")
-
-
-class DatagramError(ValueError):
-    """A datagram that is dropped; ``kind`` is the counter it goes to."""
-
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(message)
-        self.kind = kind
-
-
-@dataclass(frozen=True, slots=True)
-class PedalInput:
-    """One valid pedal datagram (positions clipped to [0, 1])."""
-
-    seq: int
-    t_s: float
-    accelerator: float
-    brake: float
-    accelerator_force_n: float = math.nan
-    brake_force_n: float = math.nan
-    clipped: bool = False
-
-
-def _number(obj: dict, key: str, required: bool = True) -> float:
-    """Field ``key`` as a finite float (NaN if optional and absent); else ``malformed``."""
-    value = obj.get(key)
-    if value is None and not required:
-        return math.nan
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        try:
-            x = float(value)
-        except OverflowError:  # an integer beyond the float range
-            x = math.inf
-        if math.isfinite(x):
-            return x
-    raise DatagramError("malformed", f"field {key!r} is not a finite number")
-
-
-def parse_pedal(data: bytes) -> PedalInput:
-    """Decode a pedal datagram, raising :class:`DatagramError` for one to drop.
-
-    ``v`` must be the integer 1 (else ``version``); ``seq`` an integer in ``[0, 2**63)``
-    and the numeric fields finite in a float (else ``malformed``).
-    """
-    if len(data) > MAX_DATAGRAM_BYTES:
-        raise DatagramError("malformed", f"{len(data)} bytes, more than {MAX_DATAGRAM_BYTES}")
-    try:
-        obj = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError):  # RecursionError: "[" * 1024
-        raise DatagramError("malformed", "not UTF-8 JSON") from None
-    if not isinstance(obj, dict):
-        raise DatagramError("malformed", "not a JSON object")
-    v = obj.get("v")
-    if type(v) is not int or v != PROTOCOL_VERSION:  # not bool: True == 1
-        raise DatagramError("version", f"protocol version {v!r:.20}, expected 1")
-    seq = obj.get("seq")
-    if type(seq) is not int or not 0 <= seq < MAX_SEQ:
-        raise DatagramError("malformed", "field 'seq' is not an integer in [0, 2**63)")
-    acc, brk = _number(obj, "accelerator"), _number(obj, "brake")
-    acc_c, brk_c = min(max(acc, 0.0), 1.0), min(max(brk, 0.0), 1.0)
-    return PedalInput(
-        seq,
-        _number(obj, "t_s"),
-        acc_c,
-        brk_c,
-        _number(obj, "accelerator_force_n", required=False),
-        _number(obj, "brake_force_n", required=False),
-        clipped=(acc_c, brk_c) != (acc, brk),
-    )
-
-
-def _json_value(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), 6)
-
-
-def encode_command(
-    seq: int,
-    t_sim_s: float,
-    accelerator_stiffness: float,
-    accelerator_target: float,
-    speed_mps: float,
-    gap_m: float,
-    v_cmd_mps: float,
-    failure: bool,
-) -> bytes:
-    """The command datagram sent back to the pedal bridge (NaN becomes null)."""
-    return json.dumps(
-        {
-            "v": PROTOCOL_VERSION,
-            "seq": seq,
-            "t_sim_s": round(t_sim_s, 6),
-            "accelerator_stiffness": _json_value(accelerator_stiffness),
-            "accelerator_target": _json_value(accelerator_target),
-            "speed_mps": _json_value(speed_mps),
-            "gap_m": _json_value(gap_m),
-            "v_cmd_mps": _json_value(v_cmd_mps),
-            "failure": bool(failure),
-        },
-        separators=(",", ":"),
-    ).encode()
-
-
-def parse_address(text: str) -> tuple[str, int]:
-    """``HOST:PORT`` -> ``(host, port)``; ``ValueError`` with one line otherwise."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"{text!r} is not HOST:PORT")
-    return host, int(port)
 
 
 @dataclass
@@ -256,11 +154,34 @@ class UdpPedalLink:
             except OSError:
                 self.sock.close()
                 raise ValueError(f"--peer {peer[0]}: unknown host") from None
-        self.peer = peer
-        self.latest: PedalInput | None = None
+        self.sender = Peer(peer)
+        self.latest: PedalDatagram | None = None
         self.last_rx_wall_s = -math.inf
         self.stats = LinkStats()
         self._log = _RateLimitedLog()
+
+    @property
+    def peer(self) -> tuple | None:
+        """The pedal bridge's address (None until it has sent a valid datagram)."""
+        return self.sender.address
+
+    def reset(self) -> None:
+        """A new drive: counters from zero, no reading yet, and a peer that is not
+        configured learnt again (the bridge may have restarted from another port)."""
+        self.sender.reset()
+        self.latest, self.last_rx_wall_s = None, -math.inf
+        self.stats = LinkStats()
+        self._drain()
+
+    def _drain(self) -> None:
+        """Discard what waits in the socket (datagrams from before the reset)."""
+        while True:
+            try:
+                self.sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
+            except BlockingIOError:
+                return
+            except OSError:
+                continue
 
     def poll(self) -> None:
         """Read up to ``MAX_DATAGRAMS_PER_POLL`` waiting datagrams; never raises for one.
@@ -286,7 +207,7 @@ class UdpPedalLink:
 
     def _take(self, data: bytes, addr: tuple) -> None:
         """Count one datagram; keep it in ``latest`` if it is valid, new and the peer's."""
-        if self.peer is not None and addr != self.peer:
+        if self.sender.refuse(addr) is not None:
             self._count("foreign_peer", "datagram dropped: from %s:%d, not the peer", *addr[:2])
             return
         try:
@@ -297,12 +218,11 @@ class UdpPedalLink:
         except Exception as err:  # a bug in parsing must not end the session
             self._count("malformed", "datagram dropped: %s: %s", type(err).__name__, err)
             return
-        if self.latest is not None and inp.seq <= self.latest.seq:
+        if self.sender.refuse(addr, inp.seq) is not None:
             msg = "datagram dropped: seq %d, not after the accepted %d"
-            self._count("stale", msg, inp.seq, self.latest.seq)
+            self._count("stale", msg, inp.seq, self.sender.seq)
             return
-        if self.peer is None:
-            self.peer = addr
+        if self.sender.accept(addr, inp.seq):
             log.info("pedal peer is %s:%d", *addr[:2])
         self.stats.accepted += 1
         if inp.clipped:
@@ -371,10 +291,14 @@ class JoystickInput:
             raise ValueError(f"the controller has {self.js.get_numaxes()} axes")
         self.axes, self.invert = (accelerator_axis, brake_axis), invert
         self.address, self.peer = ("joystick", device), None
-        self.latest: PedalInput | None = None
+        self._seq = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """A new drive: counters from zero, no reading yet."""
+        self.latest: PedalDatagram | None = None
         self.last_rx_wall_s = -math.inf
         self.stats = LinkStats()
-        self._seq = 0
 
     def wait_until(self, deadline_s: float, spin_s: float = 0.0005) -> None:
         remaining = deadline_s - time.perf_counter()
@@ -385,7 +309,7 @@ class JoystickInput:
         self._pg.event.pump()
         acc, brk = (axis_fraction(self.js.get_axis(a), self.invert) for a in self.axes)
         self._seq += 1
-        self.latest = PedalInput(self._seq, time.perf_counter(), acc, brk)
+        self.latest = PedalDatagram(self._seq, time.perf_counter(), acc, brk)
         self.last_rx_wall_s = time.perf_counter()
         self.stats.received += 1
         self.stats.accepted += 1
@@ -447,8 +371,13 @@ class LivePedals:
     mechanics run on the hardware). Without a valid datagram for ``timeout_s`` the ego
     goes to a safe state: accelerator released, brake applied progressively at
     ``safe_brake_rate`` per second up to ``safe_brake_max``; each such timeout is
-    counted, timed and logged.
+    counted, timed and logged. Once the pedal has been lost for more than
+    ``loss_limit_s`` in all (each loss from the last datagram before it to the first
+    after it), ``stop`` is requested with the reason ``pedal_lost``: the drive ends at
+    once, incomplete.
     """
+
+    kind = "live"
 
     def __init__(
         self,
@@ -458,18 +387,29 @@ class LivePedals:
         safe_brake_rate: float = 0.5,
         safe_brake_max: float = 0.4,
         calibration: PedalCalibration | None = None,
+        loss_limit_s: float = PEDAL_LOSS_LIMIT_S,
+        stop=None,
     ) -> None:
         self.link, self.pacer = link, pacer
         self.calibration = calibration
-        self.timeout_s = timeout_s
+        self.timeout_s, self.loss_limit_s, self.stop = timeout_s, loss_limit_s, stop
         self.safe_brake_rate, self.safe_brake_max = safe_brake_rate, safe_brake_max
         self.in_control = True
         self.in_timeout = False
         self.timeouts: list[dict] = []
+        self.lost_before_s = 0.0  # the losses that have ended
+        self.lost = False
         self.taken_wall_s = math.nan
         self.accelerator = self.brake = 0.0
         self.accelerator_force_n = self.brake_force_n = math.nan
         self.driver_brake = 0.0
+
+    def lost_s(self, now: float | None = None) -> float:
+        """Time without pedal datagrams so far, in all (the current loss included)."""
+        if not self.in_timeout:
+            return self.lost_before_s
+        now = time.perf_counter() if now is None else now
+        return self.lost_before_s + now - self.timeouts[-1]["_since"]
 
     def read(self, t_s: float, dt_s: float) -> tuple[float, float]:
         deadline = self.pacer.deadline(t_s)
@@ -479,16 +419,28 @@ class LivePedals:
         if inp is None or now - self.link.last_rx_wall_s > self.timeout_s:
             if not self.in_timeout:
                 self.in_timeout = True
-                self.timeouts.append({"t_sim_s": t_s, "wall_s": now - self.pacer.wall0_s})
+                since = self.link.last_rx_wall_s if inp is not None else self.pacer.wall0_s
+                self.timeouts.append({"t_sim_s": t_s, "wall_s": now - self.pacer.wall0_s,
+                                      "_since": since})  # fmt: skip
                 msg = "t = %.2f s: no pedal datagram for %.0f ms: safe state"
                 log.warning(msg + " (accelerator released, braking)", t_s, 1e3 * self.timeout_s)
+            if not self.lost and self.lost_s(now) > self.loss_limit_s:
+                self.lost = True
+                log.error("t = %.2f s: PEDAL LOST for more than %g s: the drive ends, "
+                          "incomplete", t_s, self.loss_limit_s)  # fmt: skip
+                if self.stop is not None:
+                    self.stop.request("pedal_lost")
             self.accelerator = 0.0
             self.brake = min(self.brake + self.safe_brake_rate * dt_s, self.safe_brake_max)
         else:
             if self.in_timeout:
                 self.in_timeout = False
-                self.timeouts[-1]["end_t_sim_s"] = t_s
-                log.warning("t = %.2f s: pedal datagrams again: driver in control", t_s)
+                event = self.timeouts[-1]
+                event["end_t_sim_s"] = t_s
+                event["lost_s"] = self.link.last_rx_wall_s - event["_since"]
+                self.lost_before_s += event["lost_s"]
+                log.warning("t = %.2f s: pedal datagrams again after %.2f s: driver in control",
+                            t_s, event["lost_s"])  # fmt: skip
             self.accelerator, self.brake = inp.accelerator, inp.brake
             if self.calibration is not None:
                 self.accelerator, self.brake = self.calibration.apply(inp.accelerator, inp.brake)
@@ -499,6 +451,43 @@ class LivePedals:
         self.driver_brake = self.brake if not self.in_timeout else 0.0
         return self.accelerator, self.brake
 
+    def loss_record(self) -> dict:
+        """``run.json``'s ``live.pedal_timeouts``: each loss and the time lost in all."""
+        events = [{k: v for k, v in e.items() if not k.startswith("_")} for e in self.timeouts]
+        return {"count": len(events), "events": events, "lost_s": self.lost_s(),
+                "limit_s": self.loss_limit_s, "lost": self.lost}  # fmt: skip
+
+
+class SceneStream:
+    """The scene datagrams of a live set-up: one socket for all its drives, so they come
+    from one address (a view accepts that sender only) with one increasing ``seq``.
+
+    ``to`` is where they go (set per drive when it is the pedal's address).
+    """
+
+    def __init__(self, to: tuple[str, int] | None = None, hz: float = 50.0) -> None:
+        self.to, self.dt_s = to, 1.0 / hz
+        self.seq = 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind(("", 0))
+        self.address = ("127.0.0.1", self.sock.getsockname()[1])
+
+    def send(self, t_s: float, ids: Sequence[str], poses: np.ndarray, radius_m: float) -> int:
+        """Send one scene; its size in bytes (0: not sent)."""
+        if self.to is None:
+            return 0
+        data = encode_scene(self.seq, t_s, ids, poses, radius_m)
+        try:
+            self.sock.sendto(data, self.to)
+        except OSError:  # a renderer that is gone never stops the session
+            return 0
+        self.seq += 1
+        return len(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
 
 class LiveSession:
     """Sends the command after every sub-step and measures the loop latency.
@@ -507,18 +496,14 @@ class LiveSession:
     command. The input's age (its arrival to its use) is at most one sub-step by design.
     """
 
-    def __init__(self, link: UdpPedalLink, pacer: Pacer, scene: tuple[str, int] | None = None,
-                 scene_hz: float = 50.0) -> None:  # fmt: skip
+    def __init__(self, link: UdpPedalLink, pacer: Pacer,
+                 scene: SceneStream | None = None) -> None:  # fmt: skip
         self.link, self.pacer = link, pacer
         self.seq = 0
         self.latency_s: list[float] = []
-        self.scene_to, self.scene_dt_s = scene, 1.0 / scene_hz
-        self.scene_seq, self.scene_next_s, self.scene_bytes = 0, -math.inf, 0
+        self.scene = scene
+        self.scene_next_s, self.scene_sent, self.scene_bytes = -math.inf, 0, 0
         self.road = None
-        self._scene_sock = None
-        if scene is not None:
-            self._scene_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._scene_sock.setblocking(False)
 
     def attach(self, road) -> None:
         """The session's road (its poses feed the scene stream)."""
@@ -526,17 +511,14 @@ class LiveSession:
 
     def send_scene(self, car, t_s: float) -> None:
         """The scene at ``t_s``, if one is due (at most ``scene_hz`` a second)."""
-        if self._scene_sock is None or self.road is None or t_s < self.scene_next_s - 1e-9:
+        if self.scene is None or self.road is None or t_s < self.scene_next_s - 1e-9:
             return
-        self.scene_next_s = t_s + self.scene_dt_s
+        self.scene_next_s = t_s + self.scene.dt_s
         ids, poses = self.road.poses(t_s, car.speed_mps)
-        data = encode_scene(self.scene_seq, t_s, ids, poses, self.road.loop_m / (2.0 * math.pi))
-        try:
-            self._scene_sock.sendto(data, self.scene_to)
-            self.scene_seq += 1
-            self.scene_bytes = max(self.scene_bytes, len(data))
-        except OSError:  # a renderer that is gone never stops the session
-            pass
+        size = self.scene.send(t_s, ids, poses, self.road.loop_m / (2.0 * math.pi))
+        if size:
+            self.scene_sent += 1
+            self.scene_bytes = max(self.scene_bytes, size)
 
     def on_substep(self, car, t_s: float, gap_m: float) -> None:
         """Send the command of the sub-step just computed (``car``: a ``SingleCar``)."""
@@ -550,6 +532,7 @@ class LiveSession:
             gap_m,
             car.v_cmd_mps,
             car.failed,
+            automation=not car.pedal_input.in_control,
         )
         self.link.send(payload)
         self.seq += 1
@@ -567,57 +550,14 @@ class LiveSession:
             "latency_p50_s": float(np.percentile(lat, 50)) if lat.size else math.nan,
             "latency_p99_s": float(np.percentile(lat, 99)) if lat.size else math.nan,
             "pacing": self.pacer.summary(),
-            "pedal_timeouts": {"count": len(pedals.timeouts), "events": pedals.timeouts},
+            "pedal_timeouts": pedals.loss_record(),
             "intervention_t_s": getattr(pedals, "intervened_s", math.nan),
-            "scene": None if self.scene_to is None else {
-                "to": list(self.scene_to), "datagrams": self.scene_seq,
+            "scene": None if self.scene is None or self.scene.to is None else {
+                "to": list(self.scene.to), "datagrams": self.scene_sent,
                 "max_bytes": self.scene_bytes},
             "calibration": None if getattr(pedals, "calibration", None) is None
             else asdict(pedals.calibration),
         }  # fmt: skip
-
-
-def encode_scene(
-    seq: int, t_sim_s: float, ids: Sequence[str], poses: np.ndarray, radius_m: float
-) -> bytes:
-    """A scene datagram of ``poses`` (rows ``x, y, yaw, speed, length``, the ego first and
-    the others nearest first) on a ring of ``radius_m`` centred on the origin, cut to
-    :data:`MAX_SCENE_BYTES` from the far end."""
-    rows = [[vid, *(round(float(x), 3) for x in p)] for vid, p in zip(ids, poses, strict=True)]
-    head = {"v": PROTOCOL_VERSION, "type": "scene", "seq": seq, "t_sim_s": round(t_sim_s, 4),
-            "ego": ids[0] if ids else None, "road": {"radius_m": round(radius_m, 3)}}  # fmt: skip
-    n = len(rows)
-    while True:
-        data = json.dumps({**head, "vehicles": rows[:n]}, separators=(",", ":")).encode()
-        if len(data) <= MAX_SCENE_BYTES or n <= 1:
-            return data
-        n -= 1
-
-
-def parse_scene(data: bytes) -> dict | None:
-    """A scene datagram's content, or None if it is not a valid one: at least the ego's
-    row, every number finite, the road's radius (if any) a positive number."""
-
-    def number(x: object) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-    try:
-        obj = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError):
-        return None
-    if not isinstance(obj, dict) or obj.get("type") != "scene" or obj.get("v") != 1 or (
-            isinstance(obj.get("v"), bool)):  # fmt: skip
-        return None
-    rows, road = obj.get("vehicles"), obj.get("road", {})
-    if not isinstance(rows, list) or not rows or not all(
-        isinstance(r, list) and len(r) == 6 and isinstance(r[0], str) and all(map(number, r[1:]))
-        for r in rows
-    ):  # fmt: skip
-        return None
-    if not isinstance(road, dict) or ("radius_m" in road and not (
-            number(road["radius_m"]) and road["radius_m"] > 0)):  # fmt: skip
-        return None
-    return obj
 
 
 @dataclass(frozen=True)
@@ -636,9 +576,9 @@ class PedalCalibration:
     def __post_init__(self) -> None:
         for name in ("accelerator", "brake"):
             rest, full = getattr(self, f"{name}_rest"), getattr(self, f"{name}_full")
-            if not (math.isfinite(rest) and math.isfinite(full)) or abs(full - rest) < 0.05:
-                raise ValueError(f"{name}: rest {rest:g} and full {full:g} must be finite and "
-                                 "at least 0.05 apart")  # fmt: skip
+            if not (0.0 <= rest <= 1.0 and 0.0 <= full <= 1.0) or abs(full - rest) < 0.05:
+                raise ValueError(f"{name}: rest {rest:g} and full {full:g} must lie in [0, 1] "
+                                 "(the readings are fractions) at least 0.05 apart")  # fmt: skip
 
     def apply(self, accelerator: float, brake: float) -> tuple[float, float]:
         def one(r: float, rest: float, full: float) -> float:
@@ -652,12 +592,23 @@ class PedalCalibration:
         """Read a calibration file; ``ValueError`` (one line) if it is not one."""
         from pathlib import Path
 
+        keys = [f.name for f in fields(cls)]
         try:
+            if Path(path).is_dir() or Path(path).stat().st_size > 65536:
+                raise ValueError("a directory or larger than 64 KiB")
             obj = json.loads(Path(path).read_text(encoding="utf-8"))
-            return cls(**{k: float(obj[k]) for k in (
-                "accelerator_rest", "accelerator_full", "brake_rest", "brake_full")})  # fmt: skip
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise ValueError(f"{path}: not a pedal calibration ({err})") from None
+            if not isinstance(obj, dict):
+                raise ValueError("not a JSON object")
+            missing = [k for k in keys if k not in obj]
+            if missing:
+                raise ValueError(f"no {missing[0]}")
+            bad = [k for k in keys if not is_number(obj[k])]
+            if bad:
+                raise ValueError(f"{bad[0]} is {str(obj[bad[0]])[:20]!r}, not a finite number")
+            return cls(**{k: float(obj[k]) for k in keys})
+        except (OSError, ValueError, RecursionError) as err:
+            reason = getattr(err, "strerror", None) or str(err).splitlines()[0]
+            raise ValueError(f"{path}: not a pedal calibration ({reason})") from None
 
     def save(self, path, source: str) -> None:
         from pathlib import Path
@@ -677,19 +628,22 @@ def wait_for_pedal(link, wait_s: float) -> bool:
 
 def drive_live(scn, condition: str, out, link, timeout_s: float = 0.2, *, fmt: str = "parquet",
                force: bool = False, overrides: Sequence[str] = (), gui: bool = False,
-               scene: tuple[str, int] | None = None, scene_hz: float = 50.0,
-               calibration: PedalCalibration | None = None, stop=None):  # fmt: skip
+               scene: SceneStream | None = None, calibration: PedalCalibration | None = None,
+               stop=None):  # fmt: skip
     """One paced session on an open pedal link (``hsc-cosim live`` and ``experiment``).
 
     Automated sessions supervise the live pedals (a press takes over); ``scene``
-    receives the scene stream. Returns :class:`hsc_cosim.runner.RunResult`.
+    sends the scene stream. ``stop`` (:class:`hsc_cosim.runner.StopRequest`) ends the
+    session after its current step: Ctrl-C, or a pedal lost (``pedal_lost``). Returns
+    :class:`hsc_cosim.runner.RunResult`.
     """
     from hsc_cosim.pedal_sources import Supervised
-    from hsc_cosim.runner import SessionHooks, run_session
+    from hsc_cosim.runner import SessionHooks, StopRequest, run_session
 
+    stop = stop if stop is not None else StopRequest()
     pacer = Pacer()
-    live = LivePedals(link, pacer, timeout_s, calibration=calibration)
+    live = LivePedals(link, pacer, timeout_s, calibration=calibration, stop=stop)
     source = Supervised(live) if condition == "automated" else live
-    session = LiveSession(link, pacer, scene, scene_hz)
+    session = LiveSession(link, pacer, scene)
     hooks = SessionHooks(session.on_substep, stop, session.info, gui, session.attach)
     return run_session(scn, condition, out, fmt, source, hooks, force, overrides)

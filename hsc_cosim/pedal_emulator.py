@@ -1,28 +1,34 @@
 """A pedal bridge emulator: plays a pedal profile over the live protocol.
 
 ``hsc-cosim pedal-emulator [--target 127.0.0.1:5005] [--profile drive]`` sends pedal
-datagrams (protocol version 1, :mod:`hsc_cosim.live`) at ``--rate`` Hz to a running
-``hsc-cosim live`` and prints the commands it receives. Profiles:
+datagrams (:mod:`hsc_cosim.wire`) at ``--rate`` Hz to a running ``hsc-cosim live`` or
+``experiment`` and prints the commands it receives. Profiles:
 
 - ``drive``: a synthetic driver cycle: accelerator around 0.2 with a slow oscillation
   and a brake press of 1.5 s every 25 s;
+- ``lab``: a participant for rehearsing an experiment in every condition: the pedals
+  rest while the commands say the automation drives (automated, before an
+  intervention), the brake is pressed 1.5 s after a command reports the silent failure
+  (0.5 for 3 s), and otherwise the ``drive`` cycle plays;
 - ``constant:A[,B]``: accelerator ``A`` and brake ``B`` held;
 - ``trace:FILE``: a recorded CSV ``t_s, accelerator, brake`` (as ``--pedal-trace``).
 
 ``--pause START:LENGTH`` stops sending for a while (to see the co-simulation's timeout).
+Only the target's commands are read (valid ones: :func:`hsc_cosim.wire.parse_command`)
+and only one sender's scenes; anything else that reaches the emulator's port is counted
+as dropped, never fatal.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from hsc_cosim.live import PROTOCOL_VERSION
 from hsc_cosim.pedal_sources import TracePedals
+from hsc_cosim.wire import DatagramError, Peer, encode_pedal, parse_command, parse_scene
 
 Profile = Callable[[float], tuple[float, float]]
 
@@ -34,11 +40,41 @@ def drive_profile(t_s: float) -> tuple[float, float]:
     return 0.2 + 0.08 * math.sin(2.0 * math.pi * t_s / 40.0), 0.0
 
 
+class LabProfile:
+    """The ``lab`` profile: what the commands say decides the pedals.
+
+    Rest before the first command and while ``automation`` is true; ``reaction_s``
+    after the first command with ``failure`` true, the brake at ``brake`` for
+    ``press_s``; otherwise :func:`drive_profile`.
+    """
+
+    def __init__(self, reaction_s: float = 1.5, brake: float = 0.5, press_s: float = 3.0):
+        self.reaction_s, self.brake, self.press_s = reaction_s, brake, press_s
+        self.automation: bool | None = None
+        self.failure_s = math.inf
+
+    def observe(self, command: dict, t_s: float) -> None:
+        """Take one command, received at emulator time ``t_s``."""
+        self.automation = bool(command.get("automation"))
+        if command.get("failure") and not math.isfinite(self.failure_s):
+            self.failure_s = t_s
+
+    def __call__(self, t_s: float) -> tuple[float, float]:
+        press = self.failure_s + self.reaction_s
+        if press <= t_s < press + self.press_s:
+            return 0.0, self.brake
+        if self.automation is None or (self.automation and t_s < press):
+            return 0.0, 0.0
+        return drive_profile(t_s)
+
+
 def make_profile(spec: str) -> Profile:
     """A profile from its command-line spelling; ``ValueError`` with one line if bad."""
     name, _, arg = spec.partition(":")
     if name == "drive" and not arg:
         return drive_profile
+    if name == "lab" and not arg:
+        return LabProfile()
     if name == "constant":
         try:
             values = [float(x) for x in arg.split(",")]
@@ -53,7 +89,7 @@ def make_profile(spec: str) -> Profile:
     if name == "trace" and arg:
         trace = TracePedals.from_csv(arg)
         return lambda t: trace.read(t)
-    raise ValueError(f"profile {spec!r}: expected drive, constant:A[,B] or trace:FILE")
+    raise ValueError(f"profile {spec!r}: expected drive, lab, constant:A[,B] or trace:FILE")
 
 
 @dataclass
@@ -61,6 +97,7 @@ class EmulatorStats:
     sent: int = 0
     received: int = 0
     scenes: int = 0
+    dropped: int = 0
     last_command: dict = field(default_factory=dict)
 
 
@@ -75,13 +112,45 @@ def run_emulator(
     on_scene: Callable[[dict], None] | None = None,
 ) -> EmulatorStats:
     """Send pedal datagrams for ``duration_s`` (paced to deadlines) and read the commands
-    (and the scene stream, when ``hsc-cosim live --scene peer`` sends it here)."""
+    (and the scene stream, when ``hsc-cosim live --scene peer`` sends it here).
+
+    ``target`` is an address (a resolved host). Commands are taken from ``target`` only,
+    scenes from one sender; the rest is counted in ``dropped``. A profile with an
+    ``observe(command, t_s)`` method sees every command (:class:`LabProfile`).
+    """
     stats = EmulatorStats()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
+    observe = getattr(profile, "observe", None)
+    scenes = Peer()
     dt = 1.0 / rate_hz
     t0 = time.perf_counter()
+
+    def take(data: bytes, addr: tuple) -> None:
+        """One datagram: the target's command, one sender's scene, or dropped."""
+        if addr == target:
+            try:
+                cmd = parse_command(data)
+            except DatagramError:
+                cmd = None
+            if cmd is not None:
+                stats.received += 1
+                stats.last_command = cmd
+                if observe is not None:
+                    observe(cmd, time.perf_counter() - t0)
+                if on_command is not None:
+                    on_command(cmd)
+                return
+        scene = parse_scene(data)
+        if scene is None or scenes.refuse(addr, scene["seq"]) is not None:
+            stats.dropped += 1
+            return
+        scenes.accept(addr, scene["seq"])
+        stats.scenes += 1
+        if on_scene is not None:
+            on_scene(scene)
+
     try:
         for n in range(round(duration_s * rate_hz)):
             if stop is not None and stop():
@@ -90,30 +159,19 @@ def run_emulator(
             paused = pause is not None and pause[0] <= t < pause[0] + pause[1]
             if not paused:
                 acc, brk = profile(t)
-                msg = {"v": PROTOCOL_VERSION, "seq": n, "t_s": round(t, 6),
-                       "accelerator": acc, "brake": brk}  # fmt: skip
                 try:
-                    sock.sendto(json.dumps(msg).encode(), target)
+                    sock.sendto(encode_pedal(n, t, acc, brk), target)
                     stats.sent += 1
                 except OSError:
                     pass
-            while True:
+            for _ in range(256):  # bounded: a flood never stops the sending
                 try:
-                    data = sock.recv(65536)
+                    data, addr = sock.recvfrom(65536)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # nothing listening yet
                     break
-                obj = json.loads(data)
-                if isinstance(obj, dict) and obj.get("type") == "scene":
-                    stats.scenes += 1
-                    if on_scene is not None:
-                        on_scene(obj)
-                    continue
-                stats.received += 1
-                stats.last_command = obj
-                if on_command is not None:
-                    on_command(stats.last_command)
+                take(data, tuple(addr[:2]))
             delay = t0 + (n + 1) * dt - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)

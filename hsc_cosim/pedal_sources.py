@@ -39,6 +39,8 @@ class PedalInput(Protocol):
 class ConstantPedals:
     """Pedals held at fixed positions (tests, coast-down and full-brake experiments)."""
 
+    kind = "constant"
+
     def __init__(self, accelerator: float = 0.0, brake: float = 0.0) -> None:
         self.accelerator, self.brake = accelerator, brake
         self.in_control = True
@@ -62,6 +64,7 @@ class TracePedals:
     """
 
     name = "TracePedals"
+    kind = "trace"
 
     def __init__(self, t_s: np.ndarray, accelerator: np.ndarray, brake: np.ndarray) -> None:
         self.t_s, self.acc, self.brk = t_s, accelerator, brake
@@ -146,6 +149,7 @@ class Supervised:
     def __init__(self, inner: PedalInput, threshold: float = 0.05) -> None:
         self.inner, self.threshold = inner, threshold
         self.name = f"Supervised{getattr(inner, 'name', type(inner).__name__)}"
+        self.kind = getattr(inner, "kind", "constant")
         self.in_control = False
         self.intervened_s = math.nan
         self.accelerator_force_n = self.brake_force_n = math.nan

@@ -57,6 +57,21 @@ RING_FCD = ("x", "y", "speed", "acceleration")
 """What SUMO records of every car on the ring; the rest is the sensor's (distance)."""
 
 
+class StopRequest(threading.Event):
+    """A request to end a session after its current step, and why (its ``ended_by``):
+    ``interrupted`` (Ctrl-C, SIGTERM) unless another reason is given (``pedal_lost``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = "interrupted"
+
+    def request(self, reason: str = "interrupted") -> None:
+        """End the session after its current step (the first reason given stands)."""
+        if not self.is_set():
+            self.reason = reason
+            self.set()
+
+
 @dataclass
 class SessionHooks:
     """What a live session adds to a run: a per-sub-step callback, a stop request, a GUI.
@@ -172,6 +187,20 @@ def pedal_source_name(condition: str, pedal_input: PedalInput | None) -> str | N
     return "SupervisedAutomation" if condition == "automated" else "SyntheticDriver"
 
 
+DRIVERS = ("sumo", "synthetic", "live", "trace", "constant")
+"""Who drove a run (``run.json`` ``driver``): SUMO's car-following model (``idm``), the
+synthetic participant, a person on a live pedal, a recorded pedal trace, fixed pedals."""
+
+
+def driver_kind(condition: str, pedal_input: PedalInput | None) -> str:
+    """Who drives the ego (:data:`DRIVERS`); a supervised input is its inner one's."""
+    if condition == "idm":
+        return "sumo"
+    if pedal_input is None:
+        return "synthetic"
+    return getattr(pedal_input, "kind", "constant")
+
+
 def run_session(
     scn: Scenario,
     condition: str | None = None,
@@ -245,6 +274,7 @@ def _run(
         "participant": None if sumo_ego or pedal_input is not None else scn.participant,
         "population_seed": None if sumo_ego else scn.population.seed,
         "pedal_source": pedal_source_name(condition, pedal_input),
+        "driver": driver_kind(condition, pedal_input),
         "failure_time_s": failure_s,
         "format": fmt,
         "step_length_s": scn.step_length_s,
@@ -681,7 +711,7 @@ def step_loop(
     record = getattr(road, "record", None)
     for k in range(n_rows):
         if stop is not None and stop.is_set():
-            state.ended_by = "interrupted"
+            state.ended_by = getattr(stop, "reason", "interrupted")
             return
         t = bridge.time_s()
         if input_end_s is not None and t > input_end_s + 1e-9:

@@ -78,6 +78,9 @@ STUDY_TREE: Tree = {
 """Everything a study directory may hold: what ``--force`` may replace."""
 DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "summary.csv", "report.md", "report.html")
 """Files rebuilt by every study run and analysis (removed first, so none is ever stale)."""
+ANALYSIS = ("metrics.csv", "stats.csv", "summary.csv", "acceptance_stats.csv", "report.md",
+            "report.html")  # fmt: skip
+"""The files of a study's analysis (with its figures)."""
 RESUME_HINT = "use --resume to continue it, --force to replace it, or another --out"
 _SUMO_LOCK = threading.Lock()  # one libsumo simulation per process, even with worker threads
 
@@ -152,10 +155,17 @@ def session_scenario(scenario: dict, s: Session) -> dict:
     return out
 
 
-def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str] = ()) -> dict:
+STUDY_DRIVERS = ("synthetic", "live")
+"""Who drives a study's sessions: synthetic participants (``hsc-cosim study``) or people on
+a live pedal (``hsc-cosim experiment``, a human study). Each takes only its own runs."""
+
+
+def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str] = (),
+              drivers: str = "synthetic") -> dict:  # fmt: skip
     """What a study is: its ``study.json`` (compared on ``--resume``)."""
     return {
         "kind": scn.kind,
+        "drivers": drivers,
         "scenario": scn.model_dump(mode="json"),
         "overrides": list(overrides),
         "sessions": [asdict(s) for s in todo],
@@ -230,6 +240,11 @@ def read_plan(out: Path) -> dict:
         raise StudyError(f"{out}: not a study directory (no {MANIFEST})")
     try:
         plan = read_json(path)
+        # a study made before the key: human if it holds a participant protocol
+        plan.setdefault("drivers", "live" if (Path(out) / "protocol.json").exists()
+                        else "synthetic")  # fmt: skip
+        if plan["drivers"] not in STUDY_DRIVERS:
+            raise ValueError(f"drivers {str(plan['drivers'])[:20]!r}")
         scn = validate_scenario(plan["scenario"], f"{path}: scenario")
         if plan["kind"] != scn.kind or not plan["versions"]["source_digest"]:
             raise ValueError("kind or build does not match its scenario")
@@ -284,6 +299,9 @@ def check_session(out: Path, plan: dict, s: Session) -> tuple[dict | None, str |
     info, reason = verify_run(path)
     if reason is not None:
         return info, reason
+    reason = driven_by(path, info, plan["drivers"])
+    if reason is not None:
+        return info, reason
     expected = validate_scenario(session_scenario(plan["scenario"], s)).model_dump(mode="json")
     if info.get("scenario") != expected or info.get("condition", s.condition) != s.condition:
         first = (_differences(info.get("scenario"), expected) or ["condition"])[0]
@@ -292,6 +310,26 @@ def check_session(out: Path, plan: dict, s: Session) -> tuple[dict | None, str |
     if build != plan["versions"]["source_digest"]:
         return info, f"{path}: made by another build of hsc-cosim ({build})"
     return info, None
+
+
+def driven_by(path: Path, info: dict, drivers: str) -> str | None:
+    """Why run ``path`` is not one of a ``drivers`` study's (None: it is): a human study
+    takes drives on a live pedal only, a synthetic study synthetic participants only
+    (the highway's equipped drivers are synthetic)."""
+    driver = info.get("driver")
+    if driver != drivers:
+        study = "human" if drivers == "live" else "synthetic"
+        return f"{path}: driven by {driver or 'an unrecorded driver'}, not a {study} study's run"
+    return None
+
+
+def remove_derived(out: Path) -> None:
+    """Delete a study's analysis (tables, report, figures), so that none is ever stale:
+    rebuilt by ``hsc-cosim analyze``."""
+    for name in ANALYSIS:
+        (Path(out) / name).unlink(missing_ok=True)
+    for name in FIGURES:
+        (Path(out) / "figures" / name).unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -535,6 +573,7 @@ def run_study(
     todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
     job = job or (run_one_highway if scn.kind == "highway" else run_one)
     plan = make_plan(scn, todo, overrides)
+    refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()
     if not resuming:  # refused before the scheduler is reached or anything written
         clear(out, STUDY_TREE, force, "study", RESUME_HINT, delete=False)
@@ -556,10 +595,24 @@ def run_study(
             client.close()
 
 
+def refuse_human(out: Path, command: str) -> None:
+    """:class:`StudyError` if ``out`` holds a human study: people's drives and answers are
+    never replaced, resumed or filled by synthetic sessions."""
+    if (Path(out) / MANIFEST).exists() or (Path(out) / "protocol.json").exists():
+        drivers = "live" if (Path(out) / "protocol.json").exists() else None
+        if drivers is None:
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                drivers = read_json(Path(out) / MANIFEST).get("drivers")
+        if drivers == "live":
+            raise StudyError(f"{out}: a human study (hsc-cosim experiment): {command} never "
+                             "writes into it (its drives and answers cannot be redone or "
+                             "filled by synthetic sessions); use another --out")  # fmt: skip
+
+
 def _same_study(plan: dict, out: Path) -> None:
     """Refuse (one line, the first difference) to resume ``out`` as another study."""
     stored = read_plan(out)
-    diff = [d for key in ("kind", "scenario", "sessions", "versions")
+    diff = [d for key in ("kind", "drivers", "scenario", "sessions", "versions")
             for d in _differences(plan.get(key), stored.get(key), key)]  # fmt: skip
     diff = [d.removeprefix("scenario.") for d in diff]
     if diff:
@@ -567,13 +620,41 @@ def _same_study(plan: dict, out: Path) -> None:
         raise StudyError(f"--resume: {out} is another study: {diff[0]}{more}")
 
 
+def check_lab_directory(out: Path) -> None:
+    """Refuse (:class:`StudyError`, one line) an ``experiment --out`` that is not a human
+    study or a new directory: a synthetic study, a run, a validation directory, or one
+    holding anything a study does not (a user's notes). Nothing is written."""
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise StudyError(f"{out}: exists and is not a directory")
+    entries = [p for p in out.iterdir() if p.name != ".lock"]
+    if not entries:
+        return
+    if not (out / MANIFEST).exists():
+        raise StudyError(f"{out}: holds {entries[0].name!r} and is not a study; a human study "
+                         "needs a new directory (choose another --out)")  # fmt: skip
+    plan = read_plan(out)
+    if plan["drivers"] != "live":
+        raise StudyError(f"{out}: a synthetic study (hsc-cosim study); people's drives go "
+                         "into a human study of their own (choose another --out)")  # fmt: skip
+    try:
+        clear(out, STUDY_TREE, True, "study", delete=False)  # anything a study does not hold
+    except OSError as err:
+        raise StudyError(str(err)) from None
+
+
 def add_participant(out: Path, scn: AnyScenario, participant: int,
-                    conditions: Sequence[str]) -> dict:  # fmt: skip
-    """The study of ``out`` with ``participant``'s sessions in it (a human study grows one
-    participant at a time): created if new, else checked to be the same scenario and
-    build (:class:`StudyError` naming the first difference) and extended."""
+                    conditions: Sequence[str], overrides: Sequence[str] = ()) -> dict:  # fmt: skip
+    """The human study of ``out`` with ``participant``'s sessions in it (it grows one
+    participant at a time): created if new, else checked to be a human study of the same
+    scenario and build (:class:`StudyError` naming the first difference) and extended.
+    The study's analysis is removed: it no longer covers every participant."""
+    check_lab_directory(out)
     mine = [Session(participant, c) for c in conditions]
-    plan = make_plan(scn.model_copy(update={"participant": 1}), mine)  # each session sets its own
+    plan = make_plan(scn.model_copy(update={"participant": 1}), mine,  # each session sets its own
+                     overrides, drivers="live")  # fmt: skip
     if (Path(out) / MANIFEST).exists():
         stored = read_plan(out)
         diff = [d for key in ("kind", "scenario", "versions")
@@ -585,6 +666,7 @@ def add_participant(out: Path, scn: AnyScenario, participant: int,
         stored["sessions"] += [asdict(s) for s in mine if s.name not in known]
         plan = stored
     write_json(plan, Path(out) / MANIFEST)
+    remove_derived(out)
     return plan
 
 

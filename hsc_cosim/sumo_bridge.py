@@ -10,7 +10,9 @@ on an open road each equipped car's leader (``getLeader``).
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,6 +22,8 @@ import numpy as np
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
 _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
 _get_acceleration = _lib.vehicle_getAcceleration
+_sim = libsumo  # the simulation's API: libsumo, or TraCI to a sumo-gui process
+GUI_CLOSE_TIMEOUT_S = 10.0
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
 # open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
 SPEED_MODE_RIGHT_OF_WAY = 8
@@ -105,9 +109,12 @@ class SumoBridge:
             args += ["--additional-files", ",".join(str(f) for f in additional_files)]
         if gui:
             args += ["--start", "true", "--quit-on-end", "true"]
+            _use_traci(args)
+        else:
+            _use_libsumo()
         try:
-            libsumo.start(args)
-        except libsumo.TraCIException as err:  # pragma: no cover - SUMO's own message
+            _sim.start(args)
+        except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
             raise SumoError(f"SUMO did not start: {err}") from None
         self.equipped_type = equipped_type
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
@@ -120,25 +127,25 @@ class SumoBridge:
     @staticmethod
     def mean_speed_mps(vid: str) -> float:
         """``vid``'s mean speed since it departed: its odometer over the time since."""
-        elapsed = libsumo.simulation.getTime() - libsumo.vehicle.getDeparture(vid)
-        return libsumo.vehicle.getDistance(vid) / elapsed if elapsed > 0 else _get_speed(vid)
+        elapsed = _sim.simulation.getTime() - _sim.vehicle.getDeparture(vid)
+        return _sim.vehicle.getDistance(vid) / elapsed if elapsed > 0 else _get_speed(vid)
 
     @staticmethod
     def track(vid: str, zoom: float = 800.0) -> None:
         """sumo-gui's main view follows ``vid``, zoomed in on it (a driver's chase view)."""
-        libsumo.gui.trackVehicle("View #0", vid)
-        libsumo.gui.setZoom("View #0", zoom)
+        _sim.gui.trackVehicle("View #0", vid)
+        _sim.gui.setZoom("View #0", zoom)
 
     @staticmethod
     def time_s() -> float:
         """SUMO's time: that of the step to come (one step after FCD's label of the state)."""
-        return libsumo.simulation.getTime()
+        return _sim.simulation.getTime()
 
     def step(self) -> tuple[list[str], list[float], list[str]]:
         """Advance one step; return the equipped cars that departed (with their insertion
         speeds) and the cars that arrived. Teleports and SUMO's collisions are counted."""
-        libsumo.simulationStep()
-        sim, veh = libsumo.simulation, libsumo.vehicle
+        _sim.simulationStep()
+        sim, veh = _sim.simulation, _sim.vehicle
         self.teleports += sim.getStartingTeleportNumber()
         if sim.getCollidingVehiclesNumber():
             t = sim.getTime()
@@ -158,15 +165,15 @@ class SumoBridge:
         """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
         before (its car-following model)."""
         if self.speed_mode is not None:
-            libsumo.vehicle.setSpeedMode(vid, self.speed_mode)
+            _sim.vehicle.setSpeedMode(vid, self.speed_mode)
 
     @staticmethod
     def distances(ids: Sequence[str], out: np.ndarray) -> None:
         """Fill ``out`` with the distance each car has driven (odometer, in ``ids`` order)."""
         try:
             out[:] = [_get_distance(v) for v in ids]
-        except libsumo.TraCIException as err:
-            raise SumoError(f"SUMO lost a car at t={libsumo.simulation.getTime():.1f} s: "
+        except _sim.TraCIException as err:
+            raise SumoError(f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: "
                             f"{err}") from None  # fmt: skip
 
     @staticmethod
@@ -180,7 +187,7 @@ class SumoBridge:
     @staticmethod
     def road_positions(ids: Sequence[str]) -> tuple[list[str], np.ndarray, np.ndarray]:
         """Road ids, lane positions and lengths of ``ids`` (the ring's start)."""
-        veh = libsumo.vehicle
+        veh = _sim.vehicle
         roads = [veh.getRoadID(v) for v in ids]
         return (
             roads,
@@ -190,7 +197,7 @@ class SumoBridge:
 
     @staticmethod
     def running() -> set[str]:
-        return set(libsumo.vehicle.getIDList())
+        return set(_sim.vehicle.getIDList())
 
     def leaders(
         self, ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
@@ -205,7 +212,7 @@ class SumoBridge:
         acceleration lane, in ``dead_end_lanes`` with its length) its end counts as a
         standing obstacle.
         """
-        veh = libsumo.vehicle
+        veh = _sim.vehicle
         min_gaps = self.min_gaps_m
         for j, vid in enumerate(ids):
             speed_mps[j] = _get_speed(vid)
@@ -230,14 +237,14 @@ class SumoBridge:
     @staticmethod
     def leader_id(vid: str, look_m: float) -> str:
         """SUMO's leader of ``vid`` within ``look_m`` ("" if none)."""
-        leader = libsumo.vehicle.getLeader(vid, look_m)
+        leader = _sim.vehicle.getLeader(vid, look_m)
         return leader[0] if leader else ""
 
     @staticmethod
     def set_speeds(ids: Sequence[str], speed_mps: np.ndarray) -> None:
         """The cars move at exactly these speeds during the next step (their speed mode)."""
         for vid, v in zip(ids, speed_mps, strict=True):
-            libsumo.vehicle.setSpeed(vid, float(v))
+            _sim.vehicle.setSpeed(vid, float(v))
 
     @staticmethod
     def slow_down_nearest(
@@ -248,10 +255,10 @@ class SumoBridge:
         offsets_m: dict[str, float],
     ) -> str | None:
         """Make the car nearest ``position_m`` on the main road slow down; return its id."""
-        veh = libsumo.vehicle
+        veh = _sim.vehicle
         best, best_d = None, float("inf")
         for e in edge_ids:
-            for vid in libsumo.edge.getLastStepVehicleIDs(e):
+            for vid in _sim.edge.getLastStepVehicleIDs(e):
                 d = abs(offsets_m[e] + veh.getLanePosition(vid) - position_m)
                 if d < best_d:
                     best, best_d = vid, d
@@ -261,7 +268,39 @@ class SumoBridge:
 
     @staticmethod
     def close() -> None:
-        try:
-            libsumo.close()
-        except libsumo.FatalTraCIError:  # pragma: no cover - already closed
-            pass
+        """End the simulation (its output files complete). sumo-gui is given
+        ``GUI_CLOSE_TIMEOUT_S`` to quit, then killed."""
+        if _sim is libsumo:
+            with contextlib.suppress(libsumo.FatalTraCIError):
+                libsumo.close()
+            return
+        process = getattr(_sim.getConnection(), "_process", None)
+        with contextlib.suppress(_sim.FatalTraCIError, OSError):
+            _sim.close(wait=False)
+        if process is not None:
+            try:
+                process.wait(GUI_CLOSE_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def _use_libsumo() -> None:
+    global _sim, _get_distance, _get_speed, _get_acceleration
+    _sim = libsumo
+    _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
+    _get_acceleration = _lib.vehicle_getAcceleration
+
+
+def _use_traci(args: list[str]) -> None:
+    """sumo-gui runs as its own process, driven over TraCI: libsumo's built-in GUI (1.28)
+    hangs for ever in ``close`` once the window has been up for a while (it joins its
+    GUI thread), so a GUI session could never write its records."""
+    global _sim, _get_distance, _get_speed, _get_acceleration
+    import sumo
+    import traci
+
+    args[0] = str(Path(sumo.SUMO_HOME) / "bin" / "sumo-gui")
+    _sim = traci
+    v = traci.vehicle
+    _get_distance, _get_speed, _get_acceleration = v.getDistance, v.getSpeed, v.getAcceleration

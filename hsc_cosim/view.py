@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hsc_cosim.live import parse_scene
+from hsc_cosim.wire import Peer, parse_scene
 
 CAR_WIDTH_M, CAR_HEIGHT_M = 1.8, 1.45
 EYE_HEIGHT_M = 1.2
@@ -31,6 +31,14 @@ EYE_BEHIND_FRONT_M = 2.5  # the driver sits this far behind the ego's front bump
 LANE_WIDTH_M = 3.5
 SKY, GROUND, ROAD, MARKING = (170, 200, 235), (96, 140, 80), (70, 70, 75), (235, 235, 235)
 CAR_COLOUR, EGO_TEXT = (200, 40, 40), (250, 250, 250)
+DIALS_KMH = (60, 120, 180, 240, 300)  # the ring runs below 30 km/h: the first dial
+MAX_READS_PER_FRAME = 64  # a flood on the port never starves the frames or the signals
+
+
+def dial_kmh(kmh: float, current: float = DIALS_KMH[0]) -> float:
+    """The speedometer's full scale: the smallest dial at or above every speed shown so
+    far (it never shrinks, so the needle's scale stays put)."""
+    return float(next((d for d in DIALS_KMH if d >= max(kmh, current)), DIALS_KMH[-1]))
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,7 @@ class DriverView:
         pygame.display.set_caption(title)
         self.font = pygame.font.Font(None, max(18, cam.height_px // 14))
         self.small = pygame.font.Font(None, max(14, cam.height_px // 30))
+        self.dial_kmh = DIALS_KMH[0]
 
     def draw(self, scene: dict | None) -> None:
         pg, cam, sc = self.pg, self.cam, self.screen
@@ -156,13 +165,14 @@ class DriverView:
         pg.draw.circle(sc, (25, 25, 30), (cx, cy), r)
         pg.draw.circle(sc, (200, 200, 200), (cx, cy), r, 2)
         kmh = 3.6 * speed_mps
-        full = 60.0  # km/h at the end of the dial: the ring runs below 30 km/h
+        self.dial_kmh = dial_kmh(kmh, self.dial_kmh)
+        full = self.dial_kmh
 
         def at(value_kmh: float, frac: float) -> tuple[float, float]:
             a = math.radians(225 - 270 * min(max(value_kmh, 0.0), full) / full)
             return cx + frac * r * math.cos(a), cy - frac * r * math.sin(a)
 
-        for tick in range(0, int(full) + 1, 10):
+        for tick in range(0, int(full) + 1, int(full) // 6):
             pg.draw.line(sc, (220, 220, 220), at(tick, 0.8), at(tick, 0.95), 2)
         pg.draw.line(sc, (255, 90, 40), (cx, cy), at(kmh, 0.85), 4)
         text = self.font.render(f"{kmh:4.0f} km/h", True, EGO_TEXT)
@@ -185,10 +195,18 @@ def run_view(
     fps: float = 60.0,
     duration_s: float | None = None,
     screenshot: str | None = None,
+    peer: tuple[str, int] | None = None,
+    parent_pid: int | None = None,
 ) -> dict:
     """Draw the scenes arriving on ``listen`` at ``fps`` until the window closes, SIGTERM
-    (the live session ends) or ``duration_s``; return the frames drawn, the scenes
-    received and the frame rate."""
+    (the live session ends), ``duration_s``, or the process ``parent_pid`` ends; return
+    the frames drawn, the scenes received and dropped, and the frame rate.
+
+    Only one sender's scenes are drawn (:class:`hsc_cosim.wire.Peer`: ``peer``, or the
+    first sender of a valid scene), each newer than the last; at most
+    ``MAX_READS_PER_FRAME`` datagrams are read per frame, so a flood on the port costs
+    frames nothing and never delays the end.
+    """
     import signal
 
     ended: list[int] = []
@@ -197,7 +215,8 @@ def run_view(
     sock.bind(listen)
     sock.setblocking(False)
     view = DriverView(cam)
-    scene, frames, scenes = None, 0, 0
+    sender = Peer(peer)
+    scene, frames, scenes, dropped = None, 0, 0, 0
     t0 = time.perf_counter()
     period = 1.0 / fps
     try:
@@ -205,14 +224,21 @@ def run_view(
             now = time.perf_counter()
             if duration_s is not None and now - t0 >= duration_s:
                 break
-            while True:
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break  # the live session is gone (even kill -9): so is its view
+            for _ in range(MAX_READS_PER_FRAME):
                 try:
-                    data = sock.recv(65536)
+                    data, addr = sock.recvfrom(65536)
                 except BlockingIOError:
                     break
+                except OSError:
+                    continue
                 got = parse_scene(data)
-                if got is not None:
-                    scene, scenes = got, scenes + 1
+                if got is None or sender.refuse(addr, got["seq"]) is not None:
+                    dropped += 1
+                    continue
+                sender.accept(addr, got["seq"])
+                scene, scenes = got, scenes + 1
             view.draw(scene)
             frames += 1
             time.sleep(max(0.0, t0 + frames * period - time.perf_counter()))
@@ -222,4 +248,5 @@ def run_view(
         view.close()
         sock.close()
     wall = time.perf_counter() - t0
-    return {"frames": frames, "scenes": scenes, "fps": frames / wall if wall > 0 else 0.0}
+    return {"frames": frames, "scenes": scenes, "dropped": dropped,
+            "fps": frames / wall if wall > 0 else 0.0}  # fmt: skip

@@ -26,7 +26,8 @@ from hsc_cosim.experiment import (
     participant_order,
     steps,
 )
-from hsc_cosim.live import MAX_SCENE_BYTES, PedalCalibration, encode_scene, parse_scene
+from hsc_cosim.live import PedalCalibration
+from hsc_cosim.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from hsc_cosim.pedal_emulator import make_profile, run_emulator
 from sumo_net.ring import ring_pose
 from tests.conftest import RING_YAML
@@ -75,13 +76,14 @@ def test_van_der_laan_scoring_worked_example(tmp_path):
     assert sum("not a rating" in s for s in said) == 3  # each bad answer asked again
     acceptance.store(tmp_path, acceptance.row(2, "haptic", ratings))
     acceptance.store(tmp_path, acceptance.row(1, "automated", [0] * 9))
-    acceptance.store(tmp_path, acceptance.row(2, "haptic", [1] * 9))  # replaces the first
+    with pytest.raises(acceptance.AnswerError, match="never replaced"):
+        acceptance.store(tmp_path, acceptance.row(2, "haptic", [1] * 9))
     table = acceptance.read(tmp_path)
     assert list(zip(table["participant"], table["system"], strict=True)) == [
         (1, "automated"), (2, "haptic")]  # fmt: skip
-    assert table.loc[1, "item_1"] == 1 and acceptance.answered(tmp_path, 2, "haptic")
+    assert table.loc[1, "item_1"] == 2 and acceptance.answered(tmp_path, 2, "haptic")
     path = tmp_path / acceptance.FILE
-    path.write_text(path.read_text().replace(",0.6,0.0", ",0.9,0.0"))  # a score edited by hand
+    path.write_text(path.read_text().replace(",1.6,1.25", ",1.9,1.25"))  # a score edited by hand
     with pytest.raises(acceptance.AnswerError, match="do not match"):
         acceptance.read(tmp_path)
     with pytest.raises(acceptance.AnswerError):
@@ -308,7 +310,7 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
         try:
             if k == 2:  # the operator's input ends after the practice and the first drive
                 cut = experiment(study, k, "\n".join(lines[:2]) + "\n", port)
-                assert cut.returncode == 130, cut.stderr
+                assert cut.returncode == 1, cut.stderr  # the input ended: not an interrupt
                 assert "resume" in cut.stdout + cut.stderr
                 first = study / "runs" / f"02-{order[0]}" / "run.json"
                 stamp = first.stat().st_mtime_ns

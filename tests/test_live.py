@@ -16,16 +16,10 @@ import pytest
 
 from hsc_cosim import live
 from hsc_cosim.cli import main
-from hsc_cosim.files import read_table
+from hsc_cosim.files import read_table, verify_run
 from hsc_cosim.haptic_pedal import haptic_stiffness
-from hsc_cosim.live import (
-    DatagramError,
-    UdpPedalLink,
-    axis_fraction,
-    encode_command,
-    parse_address,
-    parse_pedal,
-)
+from hsc_cosim.live import UdpPedalLink, axis_fraction
+from hsc_cosim.wire import DatagramError, encode_command, parse_address, parse_pedal
 from hsc_cosim.pedal_emulator import make_profile, run_emulator
 
 from .conftest import RING_YAML
@@ -73,7 +67,7 @@ def test_command_encoding_and_addresses():
     cmd = json.loads(encode_command(3, 1.5, 93.0, math.nan, 4.2, 7.0, math.nan, True))
     assert cmd == {"v": 1, "seq": 3, "t_sim_s": 1.5, "accelerator_stiffness": 93.0,
                    "accelerator_target": None, "speed_mps": 4.2, "gap_m": 7.0,
-                   "v_cmd_mps": None, "failure": True}  # fmt: skip
+                   "v_cmd_mps": None, "failure": True, "automation": False}  # fmt: skip
     assert parse_address("127.0.0.1:5005") == ("127.0.0.1", 5005)
     for bad in ("5005", "host:", "host:99999", ":1"):
         with pytest.raises(ValueError):
@@ -289,7 +283,8 @@ while time.perf_counter() < end:
 
 @pytest.mark.sumo
 def test_a_flooding_peer_still_gets_the_safe_state(tmp_path):
-    """Garbage as fast as the peer can send: the timeout fires and pacing holds."""
+    """Garbage as fast as the peer can send: the timeout fires, pacing holds, and once
+    the pedal has been gone for more than a second the drive ends as ``pedal_lost``."""
     # the chain compiles on its first use (numba caches it): not inside the paced loop
     warm_up = ["run", str(RING_YAML), "--condition", "manual", "--duration", "0.2",
                "--out", str(tmp_path / "warm-up")]  # fmt: skip
@@ -306,10 +301,13 @@ def test_a_flooding_peer_still_gets_the_safe_state(tmp_path):
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         pedal.kill()
         pedal.wait()
-    assert rc == 0
-    info = json.loads((out / "run.json").read_text())["live"]
+    assert rc == 1  # the pedal was lost: an incomplete drive
+    run = json.loads((out / "run.json").read_text())
+    info = run["live"]
+    assert run["ended_by"] == "pedal_lost" and verify_run(out)[1] is not None
     assert info["link"]["malformed"] > 1000 and info["link"]["accepted"] > 10, info["link"]
-    assert info["pedal_timeouts"]["count"] >= 1
+    assert info["pedal_timeouts"]["count"] >= 1 and info["pedal_timeouts"]["lost"]
+    assert 1.0 < info["pedal_timeouts"]["lost_s"] < 1.3  # ended at once past the limit
     assert info["pacing"]["lateness_max_s"] < 0.3, info["pacing"]  # ~5 ms; was > 0.7 s
 
 
@@ -359,7 +357,8 @@ def test_haptic_session_end_to_end(tmp_path):
     assert live["link"]["commands_sent"] == 150 and live["link"]["malformed"] == 0
     assert len(commands) > 100
     assert {"v", "seq", "t_sim_s", "accelerator_stiffness", "accelerator_target", "speed_mps",
-            "gap_m", "v_cmd_mps", "failure"} == set(commands[0])  # fmt: skip
+            "gap_m", "v_cmd_mps", "failure", "automation"} == set(commands[0])  # fmt: skip
+    assert run["driver"] == "live" and not any(c["automation"] for c in commands)
     # the stiffness is eq. 4 of the pedal position the emulator sent and the target
     checked = 0
     softer = [c for c in commands if c["accelerator_target"] == 1.0]
@@ -396,13 +395,15 @@ def test_release_side_stiffens(tmp_path):
 
 @pytest.mark.sumo
 def test_timeout_puts_the_ego_in_a_safe_state(tmp_path):
-    out, _, run = live_session(tmp_path, "manual", "constant:0.4", 3.0, pause=(1.0, 1.0))
+    out, _, run = live_session(tmp_path, "manual", "constant:0.4", 3.0, pause=(1.0, 0.7))
     timeouts = run["live"]["pedal_timeouts"]
-    assert timeouts["count"] == 1
+    assert timeouts["count"] == 1 and not timeouts["lost"]  # 0.7 s: below the 1 s limit
+    assert run["ended_by"] == "duration"
     event = timeouts["events"][0]
     # the emulator's clock runs ahead of the session's by SUMO's start-up: check durations
     assert 0.0 < event["t_sim_s"] < 2.5
-    assert 0.6 < event["end_t_sim_s"] - event["t_sim_s"] < 1.0  # 1 s pause minus the 0.2 s
+    assert 0.3 < event["end_t_sim_s"] - event["t_sim_s"] < 0.7  # 0.7 s pause minus the 0.2 s
+    assert 0.6 < event["lost_s"] < 0.8 and timeouts["lost_s"] == event["lost_s"]
     ego = read_table(out, "ego")
     # a row at t holds the pedals of its step's last sub-step (t + 0.08 s)
     t0, t1 = event["t_sim_s"], event["end_t_sim_s"]
