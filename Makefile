@@ -31,12 +31,13 @@ validate: install
 	$(BIN)/hsc-cosim study $(SCENARIO) --participants 24 --population-seeds 11-20 \
 	  --workers $(WORKERS) --out results/validation --force
 
-# the report's browser test renders report.html in Debian's Chromium (driven by Playwright)
+# Debian packages the tests use: Chromium renders report.html (driven by Playwright),
+# Xvfb is the virtual screen of the sumo-gui test (apt-get, with sudo when not root)
 browser:
-	@command -v chromium >/dev/null 2>&1 || { \
+	@{ command -v chromium && command -v Xvfb; } >/dev/null 2>&1 || { \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
-	  $$SUDO apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
+	  $$SUDO apt-get install -y -qq --no-install-recommends chromium xvfb xauth >/dev/null; }
 
 test: install browser
 	$(BIN)/ruff check .

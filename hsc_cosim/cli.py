@@ -394,9 +394,6 @@ def _study(args: argparse.Namespace) -> int:
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
         return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT")
     scn, overrides = _load(args)
-    if args.force and (args.out / "protocol.json").exists():
-        return _fail(f"--force: {args.out} holds a study with participants (protocol.json): "
-                     "their drives and answers cannot be redone; use another --out")  # fmt: skip
     pops = _seeds(args.population_seeds) if args.population_seeds else None
     if pops is not None and (scn.kind == "highway" or args.population_seed is not None
                              or args.scheduler):  # fmt: skip
@@ -684,8 +681,8 @@ def _live_summary(result) -> str:
 
 def _failure_warning(scn, conditions: tuple[str, ...]) -> None:
     """Warn when drives that should meet the silent failure end before it."""
-    failing = [c for c in conditions if scn.failure_in(c)]
-    if failing and scn.failure.time_s >= scn.duration_s:
+    failing = [c for c in conditions if c in ("haptic", "automated")]
+    if failing and scn.failure.enabled and not scn.failure_in(failing[0]):
         _warn(f"the drives last {scn.duration_s:g} s and the silent failure is at "
               f"{scn.failure.time_s:g} s: no {'/'.join(failing)} drive will meet it")  # fmt: skip
     elif scn.failure.enabled is False and any(c != "manual" for c in conditions):

@@ -43,27 +43,38 @@ def drive_profile(t_s: float) -> tuple[float, float]:
 class LabProfile:
     """The ``lab`` profile: what the commands say decides the pedals.
 
-    Rest before the first command and while ``automation`` is true; ``reaction_s``
-    after the first command with ``failure`` true, the brake at ``brake`` for
-    ``press_s``; otherwise :func:`drive_profile`.
+    Rest before the first command of a drive (none for ``idle_s``: between drives) and
+    while ``automation`` is true; ``reaction_s`` after the first command with
+    ``failure`` true, the brake at ``brake`` for ``press_s``; otherwise
+    :func:`drive_profile`.
     """
+
+    idle_s = 0.05  # 2.5 commands missed (a drive sends one every 0.02 s): between drives
 
     def __init__(self, reaction_s: float = 1.5, brake: float = 0.5, press_s: float = 3.0):
         self.reaction_s, self.brake, self.press_s = reaction_s, brake, press_s
         self.automation: bool | None = None
         self.failure_s = math.inf
+        self.t_sim_s = -math.inf
+        self.heard_s = -math.inf
 
     def observe(self, command: dict, t_s: float) -> None:
-        """Take one command, received at emulator time ``t_s``."""
+        """Take one command, received at emulator time ``t_s``; a simulated time that
+        goes back is a new drive (an experiment's next step): the failure is forgotten."""
+        if command["t_sim_s"] < self.t_sim_s:
+            self.failure_s = math.inf
+        self.t_sim_s, self.heard_s = command["t_sim_s"], t_s
         self.automation = bool(command.get("automation"))
         if command.get("failure") and not math.isfinite(self.failure_s):
             self.failure_s = t_s
 
     def __call__(self, t_s: float) -> tuple[float, float]:
+        if t_s - self.heard_s > self.idle_s:  # no drive, or one whose commands are to come
+            return 0.0, 0.0
         press = self.failure_s + self.reaction_s
         if press <= t_s < press + self.press_s:
             return 0.0, self.brake
-        if self.automation is None or (self.automation and t_s < press):
+        if self.automation and t_s < press:
             return 0.0, 0.0
         return drive_profile(t_s)
 
@@ -110,17 +121,19 @@ def run_emulator(
     on_command: Callable[[dict], None] | None = None,
     stop: Callable[[], bool] | None = None,
     on_scene: Callable[[dict], None] | None = None,
+    bind: tuple[str, int] = ("127.0.0.1", 0),
 ) -> EmulatorStats:
     """Send pedal datagrams for ``duration_s`` (paced to deadlines) and read the commands
     (and the scene stream, when ``hsc-cosim live --scene peer`` sends it here).
 
     ``target`` is an address (a resolved host). Commands are taken from ``target`` only,
     scenes from one sender; the rest is counted in ``dropped``. A profile with an
-    ``observe(command, t_s)`` method sees every command (:class:`LabProfile`).
+    ``observe(command, t_s)`` method sees every command (:class:`LabProfile`). ``bind``
+    is the emulator's own address (its source port).
     """
     stats = EmulatorStats()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
+    sock.bind(bind)
     sock.setblocking(False)
     observe = getattr(profile, "observe", None)
     scenes = Peer()

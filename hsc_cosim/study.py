@@ -652,6 +652,7 @@ def add_participant(out: Path, scn: AnyScenario, participant: int,
     scenario and build (:class:`StudyError` naming the first difference) and extended.
     The study's analysis is removed: it no longer covers every participant."""
     check_lab_directory(out)
+    Path(out).mkdir(parents=True, exist_ok=True)
     mine = [Session(participant, c) for c in conditions]
     plan = make_plan(scn.model_copy(update={"participant": 1}), mine,  # each session sets its own
                      overrides, drivers="live")  # fmt: skip

@@ -27,8 +27,8 @@ from hsc_cosim.experiment import (
     steps,
 )
 from hsc_cosim.live import PedalCalibration
-from hsc_cosim.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from hsc_cosim.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from sumo_net.ring import ring_pose
 from tests.conftest import RING_YAML
 from tests.test_live import free_port

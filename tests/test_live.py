@@ -19,8 +19,8 @@ from hsc_cosim.cli import main
 from hsc_cosim.files import read_table, verify_run
 from hsc_cosim.haptic_pedal import haptic_stiffness
 from hsc_cosim.live import UdpPedalLink, axis_fraction
-from hsc_cosim.wire import DatagramError, encode_command, parse_address, parse_pedal
 from hsc_cosim.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.wire import DatagramError, encode_command, parse_address, parse_pedal
 
 from .conftest import RING_YAML
 
