@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from hsc_cosim.files import read_json
+from hsc_cosim.files import listed, read_json
 
 GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
@@ -64,6 +64,16 @@ def emergency_brakings(log_file: Path) -> list[tuple[str, float]]:
         return []
     with log_file.open(encoding="utf-8", errors="replace") as f:
         return starts([(m[1], float(m[2])) for line in f if (m := _EMERGENCY.search(line))])
+
+
+def _listed(run_dir: Path, name: str, info: dict, warnings: list[str]) -> Path | None:
+    """The run's file ``name`` if its manifest lists it, else None and a warning (what
+    it feeds is then unknown, never zero)."""
+    try:
+        return listed(run_dir, name, info)
+    except FileNotFoundError:
+        warnings.append(f"run.json lists no {name}: what it gives is undefined")
+        return None
 
 
 def road_fuel_mg(emissions_csv: Path) -> float | None:
@@ -98,7 +108,7 @@ def highway_metrics(
     n = s1 = s2 = slow = 0.0
     first_past: dict[str, float] = {}
     seen: dict[str, bool] = {}
-    pf = pq.ParquetFile(run_dir / "trajectories.parquet")
+    pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
     cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
     for batch in pf.iter_batches(columns=cols, batch_size=500_000):
         b = batch.to_pandas()
@@ -126,17 +136,22 @@ def highway_metrics(
     std = float(np.sqrt(max(s2 / n - mean * mean, 0.0)))
     passed = sum(1 for t in first_past.values() if t >= warmup_s)
     hours = max(end - warmup_s, 1e-9) / 3600.0
-    flow = passed / hours
+    flow: float | None = passed / hours
     if info.get("layout") == "ring":
         flow = len(seen) * float(mean) / length * 3600.0
+    elif not first_past:  # nobody got there: the flow is unknown, not zero
+        flow = None
+        warnings.append(f"no car reached the flow detector at {x_det:g} m in the session: "
+                        "flow_veh_per_h is undefined")  # fmt: skip
     durations = []
-    tripinfo = run_dir / "tripinfo.xml"
-    if tripinfo.exists():
+    tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
+    if tripinfo is not None:
         for _, el in ET.iterparse(tripinfo):
             if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
                 durations.append(float(el.get("duration")))
             el.clear()
-    fuel_mg = road_fuel_mg(run_dir / "emissions.csv")
+    emissions = _listed(run_dir, "emissions.csv", info, warnings)
+    fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
     km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
     fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None
     fail_s = info.get("failure_time_s")
@@ -144,15 +159,20 @@ def highway_metrics(
     plain = [(f"{c['collider']}>{c['victim']}", c["t_s"]) for c in info.get("sumo_collisions", [])
              if not seen.get(c["collider"], False)]  # fmt: skip
     contacts += [t for _, t in starts(plain)]  # plain cars: SUMO's, once per collision
-    brakings = emergency_brakings(run_dir / "sumo" / "sumo.log")
+    log = _listed(run_dir, "sumo/sumo.log", info, warnings)
+    brakings = emergency_brakings(log) if log is not None else None
     events = {
         "collisions": contacts,
-        "emergency_brakings": [t for vid, t in brakings if not seen.get(vid, False)],
-        "equipped_emergency_brakings": [t for vid, t in brakings if seen.get(vid, False)],
-    }
-    counts = {k: sum(t >= warmup_s for t in ts) for k, ts in events.items()}
+        "emergency_brakings": None if brakings is None else [
+            t for vid, t in brakings if not seen.get(vid, False)],
+        "equipped_emergency_brakings": None if brakings is None else [
+            t for vid, t in brakings if seen.get(vid, False)],
+    }  # fmt: skip
+    counts = {k: None if ts is None else sum(t >= warmup_s for t in ts)
+              for k, ts in events.items()}  # fmt: skip
     if fail_s is not None:
-        counts |= {f"{k}_after_failure": sum(t >= fail_s for t in ts) for k, ts in events.items()}
+        counts |= {f"{k}_after_failure": None if ts is None else sum(t >= fail_s for t in ts)
+                   for k, ts in events.items()}  # fmt: skip
     return {
         "penetration": info["penetration"],
         "speed_std_mps": std,

@@ -55,7 +55,7 @@ def _scenario_args(p: argparse.ArgumentParser, live: bool = False) -> None:
                    "(the scenario's seed)")  # fmt: skip
     p.add_argument("--duration", type=float, help="session length [s] (the scenario's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="set any scenario key, e.g. --set traffic.sigma=0.2 --set "
+                   help="set any scenario key, e.g. --set traffic.tau_s=1.2 --set "
                    "failure.enabled=false (repeatable; recorded in run.json)")  # fmt: skip
     p.add_argument("--force", action="store_true",
                    help="replace an earlier run or study in --out")  # fmt: skip
@@ -371,7 +371,7 @@ def _conditions(text: str) -> tuple[str, ...]:
 
 def _penetrations(text: str) -> list[float]:
     try:
-        pens = [float(x) for x in text.split(",")]
+        pens = [float(x) + 0.0 for x in text.split(",")]  # + 0.0: -0 is 0
     except ValueError:
         pens = []
     if not pens or not all(0 <= x <= 1 for x in pens) or len(set(pens)) < len(pens):
@@ -896,8 +896,8 @@ def _emulator(args: argparse.Namespace) -> int:
             pause = (math.nan, math.nan)
         if not (math.isfinite(pause[0]) and pause[0] >= 0 and 0 < pause[1] < 86_400):
             return _fail("--pause: START:LENGTH in seconds, START >= 0, LENGTH in (0, 86400)")
-    if not (0 < args.rate <= 10_000) or not (0 < args.duration <= 86_400) or args.every < 1:
-        return _fail("--rate must lie in (0, 10000], --duration in (0, 86400], --every >= 1")
+    if not (1 <= args.rate <= 10_000) or not (0 < args.duration <= 86_400) or args.every < 1:
+        return _fail("--rate must lie in [1, 10000] Hz, --duration in (0, 86400] s, --every >= 1")
 
     def show(cmd: dict) -> None:
         if cmd["seq"] % args.every == 0:

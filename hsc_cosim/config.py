@@ -72,7 +72,6 @@ class TrafficConfig(_Model):
     min_gap_m: float = Field(2.0, ge=0, le=50)
     length_m: float = Field(5.0, gt=0, le=30)
     delta: float = Field(4.0, gt=0, le=20, description="IDM acceleration exponent")
-    sigma: float = Field(0.0, ge=0, le=1, description="SUMO driver imperfection")
     speed_factor_dev: float = Field(0.02, ge=0, lt=0.5, description="std of speedFactor")
     accel_dev_mps2: float = Field(0.01, ge=0, le=5, description="per-car std of accel")
     placement: Literal["bunched", "uniform"] = "bunched"
@@ -466,7 +465,6 @@ class HighwayTrafficConfig(_Model):
     min_gap_m: float = Field(2.0, ge=0, le=50)
     length_m: float = Field(5.0, gt=0, le=30)
     speed_factor_dev: float = Field(0.1, ge=0, lt=0.5)
-    sigma: float = Field(0.2, ge=0, le=1, description="SUMO driver imperfection")
     density_veh_per_km_lane: float = Field(35.0, gt=0, le=140, description="ring layout")
     placement_jitter_m: float = Field(3.0, ge=0, le=50, description="ring layout: +- m")
 
@@ -512,6 +510,11 @@ class HighwayScenario(_Timing):
     duration_s: float = Field(900.0, gt=0, le=MAX_DURATION_S)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
     condition: Literal["manual", "haptic", "automated"] = "automated"
+
+    @field_validator("penetration")
+    @classmethod
+    def _no_negative_zero(cls, value: float) -> float:
+        return value + 0.0  # -0.0 is 0.0: one rate, one name
     participants: int = Field(24, ge=1, le=MAX_PARTICIPANTS, description="car k: k mod N")
     max_equipped: int = Field(400, ge=1, le=5000, description="slots of the chain")
     network: HighwayNetConfig = HighwayNetConfig()
@@ -532,6 +535,12 @@ class HighwayScenario(_Timing):
             raise ValueError("network.ramp_at_m: the on-ramp must lie on the road")
         if self.jam_trigger.enabled and self.jam_trigger.position_m > n.length_m:
             raise ValueError("jam_trigger.position_m: beyond the end of the road")
+        t = self.traffic
+        most = 1000.0 / (t.length_m + t.min_gap_m)  # bumper to bumper, minGap apart
+        if n.layout == "ring" and t.density_veh_per_km_lane > most:
+            raise ValueError(f"traffic.density_veh_per_km_lane: {t.density_veh_per_km_lane:g} "
+                             f"cars per km and lane do not fit: at most {most:.1f}, each taking "
+                             f"length_m + min_gap_m = {t.length_m + t.min_gap_m:g} m")  # fmt: skip
         if self.failure.enabled and not self.controller.start_s <= self.failure.time_s < (
             self.duration_s
         ):
@@ -562,6 +571,13 @@ class Override:
     def __str__(self) -> str:
         return f"{self.key}={json.dumps(self.value)}"
 
+
+IGNORED_BY_SUMO = {
+    "sigma": "not a key: SUMO's IDM and EIDM ignore sigma (measured: identical trajectories at "
+    "sigma 0 and 0.5 on the ring and the highway); EIDM's own driver errors are "
+    "traffic.eidm_params (sigmaleader, sigmagap, sigmaerror)",
+}
+"""Keys that once existed and did nothing: their refusal says why."""
 
 KEY_PATTERN = r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*"
 
@@ -672,7 +688,8 @@ def _one_line(err: ValidationError, source: str, overrides: tuple[Override, ...]
     loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
-        msg = "not a key of this scenario (see the README's scenario reference)"
+        msg = IGNORED_BY_SUMO.get(str(first["loc"][-1]),
+                                  "not a key of this scenario (see the scenario reference)")
     if not loc:  # a model-level check names its key at the start of the message
         m = re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg)
         loc, msg = (m.group(1), m.group(2)) if m else ("scenario", msg)

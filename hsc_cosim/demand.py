@@ -81,7 +81,7 @@ def write_routes(
             f'  <vType id="{vid}" carFollowModel="{t.car_follow_model}" accel="{a:.6f}" '
             f'decel="{t.decel_mps2}" emergencyDecel="{t.emergency_decel_mps2}" '
             f'tau="{t.tau_s}" minGap="{min_gap}" length="{length}" delta="{t.delta}" '
-            f'sigma="{t.sigma}" speedFactor="{sf:.6f}" speedDev="0" '
+            f'sigma="0" speedFactor="{sf:.6f}" speedDev="0" '
             f'maxSpeed="{fastest_mps}"{extra}/>\n'
         )
 

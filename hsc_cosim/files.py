@@ -24,6 +24,9 @@ import hashlib
 import json
 import os
 import shutil
+import signal
+import sys
+import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -59,6 +62,32 @@ class DirectoryError(OSError):
 def temporary(path: Path) -> Path:
     """A temporary name beside ``path``, unique to this process."""
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+@contextlib.contextmanager
+def shielded(what: str) -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM while ``what`` is written, so a second interrupt never
+    loses it; one that came is raised (``KeyboardInterrupt``) once the body is done.
+    Outside the main thread (where signals cannot be handled) the body just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        if not held:
+            print(f"hsc-cosim: writing {what}; the interrupt acts once it is written",
+                  file=sys.stderr, flush=True)  # fmt: skip
+        held.append(signum)
+
+    before = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+    if held:
+        raise KeyboardInterrupt
 
 
 def write_text(text: str, path: Path) -> None:
@@ -135,17 +164,30 @@ class TableStream:
         self.tmp.unlink(missing_ok=True)
 
 
-def read_table(run_dir: Path, name: str) -> pd.DataFrame:
-    """Read ``run_dir/name.parquet`` or ``run_dir/name.csv``, whichever exists."""
+def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) -> Path:
+    """The file of ``run_dir`` that its manifest lists for ``name`` (``name.parquet``,
+    ``name.csv``, or ``name`` itself); ``FileNotFoundError`` if it lists none. Only what
+    ``run.json`` lists (and hashes) is ever read: a stray or copied file never is.
+    ``run_info`` is ``run.json``'s content (read from ``run_dir`` when None)."""
+    run_dir = Path(run_dir)
+    info = read_json(run_dir / "run.json") if run_info is None else run_info
+    files = info.get("files") or {}
+    for candidate in (*(f"{name}.{fmt}" for fmt in FORMATS), name):
+        if candidate in files:
+            return run_dir / candidate
+    raise FileNotFoundError(f"{run_dir}/run.json: lists no {name} file")
+
+
+def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = None,
+               ) -> pd.DataFrame:  # fmt: skip
+    """Read the run's table ``name`` (``trajectories``, ``ego``): the file its ``run.json``
+    lists (:func:`listed`), Parquet or CSV."""
     import pandas as pd
 
-    for fmt in FORMATS:
-        path = run_dir / f"{name}.{fmt}"
-        if path.exists():
-            if fmt == "parquet":
-                return pd.read_parquet(path)
-            return pd.read_csv(path, dtype={"veh_id": str, "leader_id": str})
-    raise FileNotFoundError(f"{run_dir}: no {name}.parquet or {name}.csv")
+    path = listed(run_dir, name, run_info)
+    if path.suffix == ".parquet":
+        return pd.read_parquet(path)
+    return pd.read_csv(path, dtype={"veh_id": str, "leader_id": str})
 
 
 def _finite(obj: object) -> object:

@@ -34,7 +34,7 @@ import sumolib
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import HighwayScenario
 from hsc_cosim.driver import participant
-from hsc_cosim.files import RUN_TREE, claimed, write_text
+from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
 from hsc_cosim.runner import (
     FailurePlan,
     Fleet,
@@ -68,7 +68,7 @@ def _vtypes(scn: HighwayScenario) -> list[str]:
     )
     return [
         '  <vTypeDistribution id="mix">\n',
-        f'    <vType id="{PLAIN}" {common} sigma="{t.sigma}" speedDev="{t.speed_factor_dev}" '
+        f'    <vType id="{PLAIN}" {common} sigma="0" speedDev="{t.speed_factor_dev}" '
         f'probability="{1.0 - p}"/>\n',
         f'    <vType id="{EQUIPPED}" {common} sigma="0" speedDev="0" '
         f'maxSpeed="{scn.vehicle.max_speed_mps}" color="0,0,1" probability="{p}"/>\n',
@@ -228,30 +228,31 @@ def _run_highway(
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()
-            record_bridge(info, bridge)
+            with shielded(f"what was recorded in {out}"):
+                record_bridge(info, bridge)
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
-    files = []
-    if road is not None and fcd.exists():
+    with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
+        files = []
+        if road is not None and fcd.exists():
+            try:
+                table = road.trajectories(scn.step_length_s)
+                files.append(convert_fcd(fcd, out / "trajectories", "parquet", table, 500_000).name)
+                info["trajectory_rows"] = road.rows
+            except Exception as err:  # SUMO's file is incomplete after a crash
+                error = error or err
+        fcd.unlink(missing_ok=True)  # converted (or unusable)
+        files += [name for name in ("tripinfo.xml", "sumo/sumo.log") if (out / name).exists()]
         try:
-            table = road.trajectories(scn.step_length_s)
-            files.append(convert_fcd(fcd, out / "trajectories", "parquet", table, 500_000).name)
-            info["trajectory_rows"] = road.rows
-        except Exception as err:  # SUMO's file is incomplete after a crash
+            if convert_emissions(sumo_dir / "emissions.xml", out / "emissions.csv"):
+                files.append("emissions.csv")
+        except (ET.ParseError, OSError, TypeError) as err:  # incomplete after a crash
             error = error or err
-    fcd.unlink(missing_ok=True)  # converted (or unusable)
-    if (out / "tripinfo.xml").exists():
-        files.append("tripinfo.xml")
-    try:
-        if convert_emissions(sumo_dir / "emissions.xml", out / "emissions.csv"):
-            files.append("emissions.csv")
-    except (ET.ParseError, OSError, TypeError) as err:  # SUMO's file is incomplete after a crash
-        error = error or err
-    wall = time.perf_counter() - wall0
-    t = state.end_time_s or 0.0
-    info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
-             "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
-    metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
+        wall = time.perf_counter() - wall0
+        t = state.end_time_s or 0.0
+        info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
+                 "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
+        metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
     return HighwayResult(out, info, metrics)
 
 

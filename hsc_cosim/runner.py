@@ -40,6 +40,7 @@ from hsc_cosim.files import (
     TableStream,
     claimed,
     manifest,
+    shielded,
     write_json,
     write_table,
 )
@@ -319,32 +320,36 @@ def _run(
                       getattr(pedal_input, "end_s", None),
                       scn.collision_action == "stop")  # fmt: skip
         finally:
-            record_bridge(info, bridge)
+            with shielded(f"what was recorded in {out}"):
+                record_bridge(info, bridge)
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
-    files = []
-    if road is not None and state.rows:
-        try:
-            chunk_rows = (scn.output.chunk_steps or state.rows) * road.n_veh
-            table = road.trajectories(state.rows)
-            files.append(convert_fcd(fcd, out / "trajectories", fmt, table, chunk_rows).name)
-            files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
-        except Exception as err:  # e.g. a full disk: the files are incomplete
-            files.clear()
-            error = error or err
-    fcd.unlink(missing_ok=True)  # converted (or unusable): its space is run.json's
-    info |= {
-        "steps": state.rows,
-        "end_time_s": state.end_time_s,
-        "ego_contacts": state.contacts,
-        "wall_time_s": time.perf_counter() - wall0,
-    }
-    if hooks.info is not None and car is not None:
-        info["live"] = hooks.info(car)
-    ended_by = state.ended_by if road is not None else "error"
-    from analysis.metrics import compute_metrics  # after the loop: pandas is not on its path
+    with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
+        files = []
+        if road is not None and state.rows:
+            try:
+                chunk_rows = (scn.output.chunk_steps or state.rows) * road.n_veh
+                table = road.trajectories(state.rows)
+                files.append(convert_fcd(fcd, out / "trajectories", fmt, table, chunk_rows).name)
+                files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
+            except Exception as err:  # e.g. a full disk: the files are incomplete
+                files.clear()
+                error = error or err
+        fcd.unlink(missing_ok=True)  # converted (or unusable): its space is run.json's
+        if files and (sumo_dir / "sumo.log").exists():
+            files.append("sumo/sumo.log")  # SUMO's warnings and collisions, hashed like the rest
+        info |= {
+            "steps": state.rows,
+            "end_time_s": state.end_time_s,
+            "ego_contacts": state.contacts,
+            "wall_time_s": time.perf_counter() - wall0,
+        }
+        if hooks.info is not None and car is not None:
+            info["live"] = hooks.info(car)
+        ended_by = state.ended_by if road is not None else "error"
+        from analysis.metrics import compute_metrics  # after the loop: pandas is not on its path
 
-    metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
+        metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
     return RunResult(out, info, metrics)
 
 
@@ -547,6 +552,10 @@ def finish_run(
         info["error"] = f"{type(error).__name__}: {error}"
     info |= {"ended_by": ended_by, "interrupted": ended_by == "interrupted"}
     metrics: dict = {}
+    try:
+        info["files"] = manifest(out, files)  # the metrics read only what is listed
+    except OSError as err:
+        raise_session_error(err, out, False)
     if files:  # the tables were written
         try:
             metrics = metrics_of(out, info)
@@ -557,8 +566,7 @@ def finish_run(
     try:
         if files:
             write_json(metrics, out / "metrics.json")
-            files.append("metrics.json")
-        info["files"] = manifest(out, files)
+            info["files"] |= manifest(out, ["metrics.json"])
         write_json(info, out / "run.json")
     except OSError as err:  # a full disk: say so, naming the run
         raise_session_error(err, out, False)

@@ -47,6 +47,7 @@ from hsc_cosim.files import (
     clear,
     locked,
     read_json,
+    shielded,
     verify_run,
     write_csv,
     write_json,
@@ -105,9 +106,16 @@ class Session:
     def name(self) -> str:
         if self.penetration is None:
             return f"{self.participant:02d}-{self.condition}"
-        parts = [f"p{self.penetration:g}", self.condition, self.controller]
+        parts = [f"p{rate_label(self.penetration)}", self.condition, self.controller]
         return "-".join([p for p in parts if p] + ([f"s{self.seed}"] if self.seed is not None
                                                    else []))  # fmt: skip
+
+
+def rate_label(rate: float) -> str:
+    """A penetration rate as a directory name: the shortest spelling that reads back as
+    the same number (``0.05``, ``0.1234567``), so distinct rates never share a name."""
+    short = f"{rate:g}"
+    return short if float(short) == rate else repr(float(rate))
 
 
 def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
@@ -130,12 +138,13 @@ def highway_sessions(
     """
     conds = tuple(conditions)
     ctrls = tuple(controllers) if controllers else (None,)
-    todo = []
+    todo: list[Session] = []
     for p in penetrations:
         baseline = p == 0 and (len(conds) > 1 or controllers)
         for c in conds[:1] if baseline else conds:
             for k in (None,) if baseline else ctrls:
-                todo += [Session(len(todo) + 1, c, p, k, s) for s in seeds or (None,)]
+                for s in seeds or (None,):
+                    todo.append(Session(len(todo) + 1, c, p, k, s))
     return todo
 
 
@@ -407,8 +416,8 @@ def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
     Ctrl-C (SIGINT) or SIGTERM interrupts the session a worker is running (it writes what
     it recorded and is incomplete); an idle worker ignores SIGINT (the study shuts the pool
     down) and exits on SIGTERM. A killed study (``kill -9``) cannot stop its workers: they
-    notice the parent's death (``getppid`` changes) and exit, leaving their session
-    incomplete.
+    notice the parent's death (``getppid`` changes), end the session they are running
+    as Ctrl-C would (what it recorded is written, incomplete) and exit.
     """
 
     def on_signal(signum: int, frame: object) -> None:
@@ -421,8 +430,15 @@ def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
     signal.signal(signal.SIGTERM, on_signal)
 
     def watch() -> None:
+        import _thread
+
         while os.getppid() == parent_pid:
             time.sleep(period_s)
+        if _IN_SESSION.is_set():  # the session writes what it recorded, then the worker ends
+            _thread.interrupt_main(signal.SIGINT)
+            give_up = time.monotonic() + 600.0
+            while _IN_SESSION.is_set() and time.monotonic() < give_up:
+                time.sleep(period_s)
         os._exit(1)
 
     threading.Thread(target=watch, name="watch-parent", daemon=True).start()
@@ -459,6 +475,8 @@ def _local(
                     for process in list(getattr(pool, "_processes", {}).values()):
                         with contextlib.suppress(OSError):
                             os.kill(process.pid, signal.SIGINT)
+                    with shielded("the interrupted sessions"):  # each writes what it recorded
+                        wait(futures, timeout=600.0)
                     raise
                 for f in done:
                     s = futures.pop(f)
@@ -696,17 +714,30 @@ def _execute(
             if progress is not None:
                 progress(row)
     finally:
-        seen = {r["session"] for r in rows}
-        for s in todo:  # an interrupted study: what is on disk, not what was reported
-            if s.name not in seen:
-                done = check_session(out, plan, s)[1] is None
-                rows.append(_failed(s, "" if done else "not run", "ok" if done else "interrupted"))
-        import pandas as pd
+        with shielded(f"{out}/sessions.csv"):
+            table = _session_table(out, plan, todo, rows)
+    return table
 
-        table = pd.DataFrame(rows, columns=list(SESSION_COLUMNS))
-        order = {s.name: i for i, s in enumerate(todo)}
-        table = table.sort_values("session", key=lambda c: c.map(order)).reset_index(drop=True)
-        write_csv(table, out / "sessions.csv")
+
+def _session_table(out: Path, plan: dict, todo: list[Session], rows: list[dict]):
+    """Write ``sessions.csv``: the rows reported, and for the sessions never reported (an
+    interrupted study) what is on disk: complete, unfinished (it ran: the reason), or
+    not started."""
+    import pandas as pd
+
+    seen = {r["session"] for r in rows}
+    for s in todo:
+        if s.name not in seen:
+            info, reason = check_session(out, plan, s)
+            if reason is None:
+                rows.append(_failed(s, "", "ok"))
+            else:
+                ran = info is not None or run_dir(out, s).exists()
+                rows.append(_failed(s, reason if ran else "not started", "interrupted"))
+    table = pd.DataFrame(rows, columns=list(SESSION_COLUMNS))
+    order = {s.name: i for i, s in enumerate(todo)}
+    table = table.sort_values("session", key=lambda c: c.map(order)).reset_index(drop=True)
+    write_csv(table, out / "sessions.csv")
     return table
 
 

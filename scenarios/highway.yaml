@@ -26,7 +26,6 @@ traffic:
   tau_s: 1.2
   min_gap_m: 2.0
   speed_factor_dev: 0.1
-  sigma: 0.2
 
 jam_trigger:
   time_s: 300.0

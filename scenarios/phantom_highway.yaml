@@ -30,7 +30,6 @@ traffic:
   min_gap_m: 2.0
   length_m: 5.0
   speed_factor_dev: 0.1
-  sigma: 0.0
 
 jam_trigger:
   enabled: false

@@ -106,12 +106,14 @@ def test_fixed_and_defaulted_scenarios(tmp_path):
 
 
 def test_set_overrides_are_validated_and_name_the_flag(tmp_path):
-    ov = parse_set("traffic.sigma=0.2")
-    assert (ov.key, ov.value, ov.source) == ("traffic.sigma", 0.2, "--set traffic.sigma")
-    assert load_scenario(RING_YAML, ov).traffic.sigma == 0.2
+    ov = parse_set("traffic.tau_s=1.2")
+    assert (ov.key, ov.value, ov.source) == ("traffic.tau_s", 1.2, "--set traffic.tau_s")
+    assert load_scenario(RING_YAML, ov).traffic.tau_s == 1.2
     assert load_scenario(RING_YAML, parse_set("failure.enabled=false")).failure.enabled is False
-    for text, needle in (("traffic.sigma=2", "--set traffic.sigma: Input should be less"),
-                         ("traffic.sigmaa=0.1", "--set traffic.sigmaa: not a key"),
+    for text, needle in (("traffic.tau_s=20", "--set traffic.tau_s: Input should be less"),
+                         ("traffic.tau_ss=0.1", "--set traffic.tau_ss: not a key"),
+                         ("traffic.sigma=0.3", "--set traffic.sigma: not a key: SUMO's IDM and "
+                          "EIDM ignore sigma"),
                          ("seed.x=1", "--set seed.x: seed is a value"),
                          ("seed", "expected KEY=VALUE"), ("seed=", "no value"),
                          ("../x=1", "expected KEY=VALUE"),

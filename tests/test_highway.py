@@ -186,7 +186,7 @@ def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
         duration_s=300.0, penetration=0.1, condition="automated",
         network={"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
         traffic={"density_veh_per_km_lane": 35.0, "accel_mps2": 0.5, "decel_mps2": 1.5,
-                 "tau_s": 1.5, "sigma": 0.0},
+                 "tau_s": 1.5},
         jam_trigger={"enabled": False}, controller={"u_mps": 30.0},
     )  # fmt: skip
     r = run_highway_session(scn, tmp_path / "ring")
@@ -247,7 +247,7 @@ def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
     ring = {
         "duration_s": 200.0, "penetration": 0.1,
         "network": {"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
-        "traffic": {"accel_mps2": 0.5, "decel_mps2": 1.5, "tau_s": 1.5, "sigma": 0.0},
+        "traffic": {"accel_mps2": 0.5, "decel_mps2": 1.5, "tau_s": 1.5},
         "jam_trigger": {"enabled": False},
     }  # fmt: skip
     late = HighwayScenario(**ring, controller={"kind": "pi_saturation", "start_s": 150.0})

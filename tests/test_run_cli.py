@@ -293,7 +293,7 @@ def test_command_line_errors_are_one_line(capsys):
 
 def test_set_errors_name_the_flag(capsys):
     for value, needle in (("a.b.c.d.e=1", "--set a.b.c.d.e: not a key"),
-                          ("traffic.sigma.x=1", "--set traffic.sigma.x"),
+                          ("traffic.tau_s.x=1", "--set traffic.tau_s.x"),
                           ("kind=highway", "--set kind: the kind of a scenario")):  # fmt: skip
         assert main([*RUN, "--set", value]) == 2
         one_error_line(capsys, needle)

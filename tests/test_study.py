@@ -151,7 +151,7 @@ def test_a_study_directory_refuses_other_settings(tmp_path, capsys):
     assert main(study_cli(out)) == 0
     capsys.readouterr()
     for extra, needle in ((["--seed", "9"], "seed 9"), (["--duration", "30"], "duration_s 30"),
-                          (["--set", "traffic.sigma=0.1"], "traffic.sigma"),
+                          (["--set", "traffic.tau_s=1.1"], "traffic.tau_s"),
                           (["--population-seed", "3"], "population.seed 3")):  # fmt: skip
         args = study_cli(out, "--resume", *extra)
         if extra[0] == "--duration":
