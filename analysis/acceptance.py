@@ -51,7 +51,7 @@ def acceptance_tests(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def _row(score: str, test: str, v: np.ndarray, t: float, p: float) -> dict:
-    lo, hi = mean_ci(v)
+    lo, hi = mean_ci(v, metric=score if test in acceptance.SYSTEMS else None)
     paper_t, paper_p = PAPER[(score, test)]
     return {"score": score, "test": test, "n": int(v.size),
             "mean": float(np.mean(v)) if v.size else np.nan, "ci_low": lo, "ci_high": hi,
@@ -71,7 +71,7 @@ def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
             ax.scatter(x + rng.uniform(-0.12, 0.12, v.size), v, s=10, color=colour, alpha=0.6,
                        label=system if k == 0 else None)  # fmt: skip
             if v.size:
-                lo, hi = mean_ci(v)
+                lo, hi = mean_ci(v, metric=score)
                 err = [[v.mean() - lo], [hi - v.mean()]] if np.isfinite(lo) else None
                 ax.errorbar(x + 0.3, v.mean(), yerr=err, fmt="D", color=colour, capsize=3)
     ax.axhline(0.0, color="black", lw=0.6)

@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from analysis.stats import kaplan_meier
 from analysis.style import (
     COLLISION_STYLE,
     CONDITION_COLOURS,
@@ -147,10 +148,13 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
 
     Boxes with every participant's value beside them. A jam still alive at the window's
     end has no lifetime, only a lower bound (the window length): those sessions are
-    drawn as open triangles at that bound and left out of the lifetime box.
+    drawn as open triangles at that bound and left out of the lifetime box; the last
+    panel shows the whole distribution, censored lifetimes included: the Kaplan-Meier
+    share of jams still alive against time (crosses: censored).
     """
     conds = [c for c in CONDITIONS if c in set(metrics["condition"])]
-    fig, axes = plt.subplots(1, len(BOXES), figsize=(2.3 * len(BOXES), 3.2))
+    fig, axes = plt.subplots(1, len(BOXES) + 1, figsize=(2.3 * (len(BOXES) + 1), 3.2))
+    survival_ax, axes = axes[-1], axes[:-1]
     for ax, (key, label) in zip(axes, BOXES, strict=True):
         data, censored = [], []
         for c in conds:
@@ -176,8 +180,30 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
         ax.set_ylabel(label)
         if key == "jam_lifetime_s" and any(cv.size for cv in censored):
             ax.legend(loc="center right", fontsize=6)
+        if key == "jam_lifetime_s":
+            _survival(survival_ax, conds, data, censored)
     fig.suptitle("Stability and efficiency per condition (one dot per participant)")
     return save_figure(fig, out)
+
+
+def _survival(ax: plt.Axes, conds: list[str], ended: list[np.ndarray],
+              censored: list[np.ndarray]) -> None:  # fmt: skip
+    """Kaplan-Meier curves of jam lifetime per condition, censored lifetimes marked."""
+    for c, e, cv in zip(conds, ended, censored, strict=True):
+        times = np.concatenate([e, cv])
+        if not times.size:
+            continue
+        flags = np.concatenate([np.zeros(e.size, bool), np.ones(cv.size, bool)])
+        t, surv = kaplan_meier(times, flags)
+        ax.step(t, surv, where="post", color=CONDITION_COLOURS[c], label=c)
+        if cv.size:  # a censored lifetime: the curve's value where it leaves the risk set
+            at = surv[np.searchsorted(t, cv, side="right") - 1]
+            ax.plot(cv, at, "+", color=CONDITION_COLOURS[c], ms=7)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("jam lifetime [s]")
+    ax.set_ylabel("share of jams still alive")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="upper right")
 
 
 def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float = 30.0) -> Path:
@@ -290,23 +316,30 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
 
 
 def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None = None) -> Path:
-    """Time-space diagram of one lane of a closed highway ring (``network.layout: ring``).
+    """Time-space diagram of one lane of a highway session.
 
-    Ring positions from the cars' x-y (the ring is centred on the origin and starts at
-    its bottom, counter-clockwise), the speed field of :func:`_speed_field` over the cars
-    in lane ``lane`` each second, the equipped cars' tracks thin black, and a dashed line
-    where their chains take over (``start_s``).
+    Positions along the road: on a closed ring (``network.layout: ring``) from the cars'
+    x-y (the ring is centred on the origin and starts at its bottom, counter-clockwise);
+    on the on-ramp road its x (the main road runs along x from 0; the ramp's cars, off
+    the main road's line, are left out). The speed field of :func:`_speed_field` over the
+    cars in lane ``lane`` each second, the equipped cars' tracks thin black, and a dashed
+    line where their chains take over (``start_s``).
     """
     info = read_json(run / "run.json")
     loop_m = float(info["road_length_m"])
-    radius = loop_m / (2.0 * np.pi)
-    traj = read_table(run, "trajectories")
+    closed = info.get("layout") == "ring"
+    traj = read_table(run, "trajectories", info)
     traj = traj[traj["lane"].astype(str).str.rsplit("_", n=1).str[-1] == str(lane)].copy()
-    traj["ring_m"] = (np.arctan2(traj["y_m"], traj["x_m"]) + np.pi / 2) % (2 * np.pi) * radius
+    if closed:
+        radius = loop_m / (2.0 * np.pi)
+        traj["ring_m"] = (np.arctan2(traj["y_m"], traj["x_m"]) + np.pi / 2) % (2 * np.pi) * radius
+    else:
+        traj = traj[np.abs(traj["y_m"]) < 50.0]  # the main road (as the flow detector)
+        traj["ring_m"] = traj["x_m"].clip(0.0, loop_m - 1e-6)
     # a car that changes lane leaves one lane's field and joins another's: per second, the
     # cars then in the lane
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
-    grid, t0, t1 = _speed_field(traj, loop_m, 2.0, 1.0)
+    grid, t0, t1 = _speed_field(traj, loop_m, 2.0, 1.0, closed)
     image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis",
                       extent=(t0, t1, 0.0, loop_m), vmin=0.0, interpolation="nearest")  # fmt: skip
     for _, car in traj[traj["is_ego"]].groupby("veh_id"):
@@ -319,20 +352,22 @@ def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None =
         ax.legend(loc="upper right", framealpha=0.9)
     ax.grid(False)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"position on the ring, lane {lane} [m]")
+    ax.set_ylabel(f"position {'on the ring' if closed else 'along the road'}, lane {lane} [m]")
     fig.colorbar(image, ax=ax, label="speed [m/s]")
     ax.set_title(f"{info['scenario']['name']}: {100 * info['penetration']:g} % equipped "
                  f"({info['scenario']['controller']['kind']}), seed {info['seed']}")  # fmt: skip
     return save_figure(fig, out)
 
 
-def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float):
+def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float,
+                 closed: bool = True):  # fmt: skip
     """Speed on a (time, ring position) grid, every ``dt_s`` and ``cell_m``.
 
     Each cell takes the speed of the first car whose front bumper (``ring_m``) is at or
     ahead of it (the car driving over that stretch of road next): a continuous field in
     which a stop-and-go wave is a band, without the stripes of individual cars' bodies.
-    The cars may differ from one sample to the next (a lane's, with lane changes).
+    The cars may differ from one sample to the next (a lane's, with lane changes). On an
+    open road (``closed`` False) the cells ahead of the first car are empty.
     """
     t = traj["t_s"].to_numpy()
     t0 = float(t.min())
@@ -348,7 +383,10 @@ def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float):
     for i in range(rows.max() + 1):
         p, s = pos[bounds[i] : bounds[i + 1]], v[bounds[i] : bounds[i + 1]]
         if p.size:
-            grid[i] = s[np.searchsorted(p, cells) % p.size]
+            ahead = np.searchsorted(p, cells)
+            grid[i] = s[ahead % p.size]
+            if not closed:
+                grid[i, ahead >= p.size] = np.nan
     return grid, t0, t0 + grid.shape[0] * dt_s
 
 

@@ -19,7 +19,15 @@ import numpy as np
 import pandas as pd
 
 from analysis.highway_metrics import highway_metrics
-from analysis.report import collect_metrics, fmt_cell, write_csv, write_report
+from analysis.report import (
+    appendix,
+    collect_metrics,
+    fmt_cell,
+    provenance,
+    small_n_lines,
+    write_csv,
+    write_report,
+)
 from analysis.stats import mean_ci, poisson_ci
 from analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 from hsc_cosim.files import locked, read_json
@@ -89,7 +97,7 @@ def summarize(ok: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
                 rel = np.where(np.isfinite(b) & (b != 0), v / np.where(b != 0, b, 1.0) - 1.0,
                                np.nan)  # fmt: skip
                 finite = v[np.isfinite(v)]
-                lo, hi = mean_ci(finite)
+                lo, hi = mean_ci(finite, metric=key)
                 if key in EVENTS and finite.size:
                     lo, hi = (x / finite.size for x in poisson_ci(int(finite.sum())))
                 clo, chi = mean_ci(rel)
@@ -122,14 +130,18 @@ def _figure(summary: pd.DataFrame, key: str, label: str, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(4.8, 3.4))
     d = summary[summary["metric"] == key]
     several = d["controller"].nunique() > 1
-    for (cond, ctrl), line in d.groupby(["condition", "controller"], sort=True):
+    groups = list(d.groupby(["condition", "controller"], sort=True))
+    rates = np.unique(100 * d["penetration"])
+    gap = np.min(np.diff(rates)) if rates.size > 1 else 1.0
+    for j, ((cond, ctrl), line) in enumerate(groups):
         line = line.sort_values("penetration")
         colour = CONTROLLER_COLOURS.get(ctrl) if several else CONDITION_COLOURS.get(cond)
         err = np.vstack([line["mean"] - line["ci_low"], line["ci_high"] - line["mean"]])
-        ax.errorbar(100 * line["penetration"], line["mean"], yerr=np.nan_to_num(err),
+        dodge = (j - (len(groups) - 1) / 2) * 0.12 * gap  # the lines' bars side by side
+        ax.errorbar(100 * line["penetration"] + dodge, line["mean"], yerr=np.nan_to_num(err),
                     color=colour, ls=LINE_STYLES.get(cond, "-"), marker="o", ms=3, capsize=2,
                     label=f"{ctrl}, {cond}" if several else cond)  # fmt: skip
-    ax.set_xlabel("equipped cars [%]")
+    ax.set_xlabel("equipped cars [%] (the lines' points set apart to show their bars)")
     ax.set_ylabel(label)
     if ax.lines:
         ax.legend(fontsize=6)
@@ -151,11 +163,16 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png") for k in keys]
     caption = "against the share of equipped cars: mean over traffic seeds with 95 % intervals"
     captions = {f: f"{labels[k]} {caption}" for f, k in zip(figures, keys, strict=True)}
-    seeds = sorted(int(s) for s in ok["seed"].unique()) if len(ok) else []
-    parts = [f"# Highway study: {study.name}", "",
-             f"Traffic seeds: {', '.join(map(str, seeds)) if seeds != [-1] else 'one'}; "
-             "mean over seeds [95 % confidence interval]. Every line starts at 0 %, the "
-             "sessions without equipped cars.", ""]  # fmt: skip
+    plan = read_plan(study)
+    title, prov = provenance(study, plan, ok)
+    parts = [f"# {title}", "",
+             f"{len(ok)} sessions complete, {len(metrics) - len(ok)} failed; mean over "
+             "traffic seeds [95 % confidence interval]. Every line starts at 0 %, the "
+             "sessions without equipped cars.", "", "## Provenance", "", *prov, "",
+             *small_n_lines(ok, ("condition", "controller", "penetration"))]  # fmt: skip
+    if len(ok) and not (ok["penetration"] > 0).any():
+        parts += ["> **Only the 0 % sessions are complete**: no line has an equipped rate, "
+                  "so the tables below are empty (see the failed sessions).", ""]
     tables = (
         ("Traffic", [k for k in keys if k in TRAFFIC], False),
         ("Safety (counts per session)", [k for k in keys if k not in TRAFFIC], False),
@@ -175,13 +192,34 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             cells = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
             lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {int(by['n'].max())} | {cells} |")
         parts += [*lines, ""]
-    figures += _time_space(study, ok)
+    lane = _time_space(study, ok)
+    if lane:
+        captions[lane[0]] = ("Speed along the rightmost lane of the session at the highest "
+                             "rate; thin black: the equipped cars")  # fmt: skip
+    figures += lane
+    parts += ["## Definitions", "", *_definitions(), ""]
     failed = metrics[metrics["status"] == "failed"]
-    return write_report(study, parts, figures, failed, captions)
+    return write_report(study, parts, figures, failed, captions, title, appendix(plan))
+
+
+def _definitions() -> list[str]:
+    """The metrics' definitions, from :mod:`analysis.highway_metrics` (one source)."""
+    import analysis.highway_metrics as hm
+
+    text = hm.__doc__.split("\n\n", 1)[1]
+    items, current = [], ""
+    for line in text.splitlines():
+        if line.startswith("- "):
+            if current:
+                items.append(current)
+            current = line
+        elif line.strip() and current:
+            current += " " + line.strip()
+    return [*items, current] if current else items
 
 
 def _time_space(study: Path, ok: pd.DataFrame) -> list[Path]:
-    """One lane of one closed-ring session at the study's highest rate."""
+    """The rightmost lane of one session at the study's highest rate (any layout)."""
     from analysis.figures import lane_time_space
 
     equipped = ok[ok["penetration"] > 0].sort_values(["penetration", "session"])
@@ -189,7 +227,5 @@ def _time_space(study: Path, ok: pd.DataFrame) -> list[Path]:
         return []
     run = study / "runs" / equipped.iloc[-1]["session"]
     info = read_json(run / "run.json")
-    if info.get("layout") != "ring":
-        return []
     start = info["scenario"]["controller"].get("start_s") or None
     return [lane_time_space(run, study / "figures" / "lane_time_space.png", 0, start)]

@@ -95,7 +95,7 @@ def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
             v = pd.to_numeric(ok.loc[ok["condition"] == c, metric], errors="coerce").to_numpy()
             v = v[np.isfinite(v)]
             m = float(v.mean()) if v.size else float("nan")
-            lo, hi = mean_ci(v)
+            lo, hi = mean_ci(v, metric=metric)
             rows.append({"metric": metric, "condition": c, "value": m, "ci_low": lo,
                          "ci_high": hi, "count": ""})  # fmt: skip
     return pd.DataFrame(rows)
@@ -107,9 +107,20 @@ def load(study: Path) -> pd.DataFrame:
     return metrics[metrics["status"] == "ok"]
 
 
+POOLED = ("populations.csv", "pooled.csv", "pooled_stats.csv", "report.md")
+"""A validation directory's pooled files (rebuilt, never left stale)."""
+
+
+def remove_pooled(out: Path) -> None:
+    """Delete the pooled files first, so a failed pooling never leaves an old report."""
+    for name in POOLED:
+        (Path(out) / name).unlink(missing_ok=True)
+
+
 def analyze_populations(out: Path, seeds: list[int]) -> Path:
     """``populations.csv``, ``pooled.csv``, ``pooled_stats.csv``, ``report.md`` of ``out``."""
     out = Path(out)
+    remove_pooled(out)
     per, frames = [], []
     for seed in seeds:
         ok = load(out / f"pop{seed}")
@@ -147,9 +158,15 @@ def _pooled_markdown(summary: pd.DataFrame) -> str:
              "|---|---|---|---|---|---|"]  # fmt: skip
     for r in summary.to_dict("records"):
         rate = bool(r["count"])
-        value = f"{r['count']} ({100 * r['value']:.0f} %)" if rate else fmt_cell(r["value"], 3)
-        ci = (f"{100 * r['ci_low']:.0f}-{100 * r['ci_high']:.0f} %" if rate
-              else f"{fmt_cell(r['ci_low'], 3)} to {fmt_cell(r['ci_high'], 3)}")  # fmt: skip
+        if rate and r["count"].endswith("/0"):  # no session defines it: nothing to pool
+            value = ci = "- (no sessions)"
+        elif rate:
+            value = f"{r['count']} ({100 * r['value']:.0f} %)"
+            ci = f"{100 * r['ci_low']:.0f}-{100 * r['ci_high']:.0f} %"
+        else:
+            value = fmt_cell(r["value"], 3)
+            ci = (f"{fmt_cell(r['ci_low'], 3)} to {fmt_cell(r['ci_high'], 3)}"
+                  if np.isfinite(r["ci_low"]) else "-")  # fmt: skip
         paper = f"{100 * r['paper']:.0f} %" if rate else "-"
         pci = (f"{100 * r['paper_ci_low']:.0f}-{100 * r['paper_ci_high']:.0f} %" if rate
                else "-")  # fmt: skip

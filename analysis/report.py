@@ -23,7 +23,7 @@ import pandas as pd
 from analysis.acceptance import acceptance_section
 from analysis.figures import all_figures, representative
 from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from analysis.stats import ALPHA, comparisons, mean_ci
+from analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 from hsc_cosim.files import locked, read_json, write_csv, write_text
 from hsc_cosim.study import (
     PROVENANCE,
@@ -89,14 +89,18 @@ DEFINITIONS = (
 )
 STATISTICS = (
     "**mean ± SD** is the mean and the sample standard deviation (n - 1) over sessions; the "
-    "**95 % CI** is Student's t interval of the mean.",
+    "**95 % CI** is Student's t interval of the mean, truncated to the values the quantity "
+    "can take (a spread, a count, a time or a speed is not negative). With fewer than 10 "
+    "sessions per condition the intervals and tests are fragile: the report says so.",
     "Continuous metrics: **paired t-test** over participants (each in every condition). "
     "The statistic is given as |t|, the paper's convention; its sign is that of the "
     "difference A - B, shown with its 95 % CI. **Effect size**: Cohen's d_z, the mean "
     "difference over the SD of the differences.",
     "Events: **McNemar's test** with continuity correction, chi-square = "
     "(|b - c| - 1)^2 / (b + c) from the discordant pairs (b: event in A only, c: in B "
-    "only). **Effect size**: the odds ratio b / c of the discordant pairs (inf when c = 0).",
+    "only). **Effect size**: the odds ratio b / c of the discordant pairs (inf when c = 0). "
+    "Without discordant pairs (b = c = 0) the test is undefined: shown as -, and not "
+    "counted among the tests Holm adjusts.",
     "**Multiple comparisons**: the table makes {m} tests at alpha = {alpha:g}; were every "
     "null hypothesis true, about {expected:.1f} would still come out significant. The "
     "**Holm** column adjusts the p-values step-down (Holm 1979) so that the chance of any "
@@ -186,7 +190,7 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
         for c in _conds(ok):
             v = pd.to_numeric(ok.loc[ok["condition"] == c, key], errors="coerce").dropna()
             sd = v.std(ddof=1) if len(v) > 1 else np.nan
-            lo, hi = mean_ci(v)
+            lo, hi = mean_ci(v, metric=key)
             ci = f"[{fmt_cell(lo)}, {fmt_cell(hi)}]" if np.isfinite(lo) else "-"
             lines.append(f"| {label} | {c} | {len(v)} | {fmt_cell(v.mean() if len(v) else None)}"
                          f" | {fmt_cell(sd)} | {ci} |")  # fmt: skip
@@ -220,11 +224,16 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
 
     theirs = collect_metrics(Path(other))
     theirs = theirs[theirs["status"] == "ok"]
-    diff = scenario_differences(read_plan(study)["scenario"], read_plan(Path(other))["scenario"])
+    mine_plan, their_plan = read_plan(study), read_plan(Path(other))
+    diff = scenario_differences(mine_plan["scenario"], their_plan["scenario"])
+    paired = same_people(mine_plan, their_plan)
+    how = ("paired t-test per metric and condition over the participants both have (the "
+           "same synthetic people and traffic: the studies differ only in their settings)"
+           if paired else "Welch's t-test per metric and condition (unpaired: different "
+           "people)")  # fmt: skip
     lines = [f"## Compared with `{Path(other).name}`", "",
              f"This study ({ok['participant'].nunique()} participants) beside `{other}` "
-             f"({theirs['participant'].nunique()} participants); Welch's t-test per metric and "
-             "condition (unpaired: different people).", ""]  # fmt: skip
+             f"({theirs['participant'].nunique()} participants); {how}.", ""]  # fmt: skip
     if diff:
         lines += [
             f"The scenarios differ in: {'; '.join(diff[:5])}"
@@ -236,7 +245,7 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
               "|---|---|---|---|---|---|"]  # fmt: skip
 
     def cell(v: pd.Series) -> str:
-        lo, hi = mean_ci(v)
+        lo, hi = mean_ci(v, metric=key)
         ci = f" [{fmt_cell(lo)}, {fmt_cell(hi)}]" if np.isfinite(lo) else ""
         return f"{fmt_cell(v.mean() if len(v) else None)}{ci} ({len(v)})"
 
@@ -244,14 +253,31 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
         if key not in ok or key not in theirs:
             continue
         for c in _conds(ok):
-            a = pd.to_numeric(ok.loc[ok["condition"] == c, key], errors="coerce").dropna()
-            b = pd.to_numeric(theirs.loc[theirs["condition"] == c, key], errors="coerce").dropna()
+            a, b = (pd.to_numeric(d[d["condition"] == c].set_index("participant")[key],
+                                  errors="coerce").dropna() for d in (ok, theirs))  # fmt: skip
             t = p = np.nan
-            if len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0):
+            if paired:
+                both = a.index.intersection(b.index)
+                res = paired_t(a[both].to_numpy(), b[both].to_numpy())
+                t, p = res.statistic, res.pvalue
+            elif len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0):
                 t, p = sps.ttest_ind(a, b, equal_var=False)
             lines.append(f"| {label} | {c} | {cell(a)} | {cell(b)} | {fmt_cell(t)} | "
                          f"{_p(p) if np.isfinite(p) else '-'} |")  # fmt: skip
     return [*lines, ""]
+
+
+def same_people(a: dict, b: dict) -> bool:
+    """Whether two study plans drive the same people in the same traffic: both synthetic,
+    the same population and traffic seeds, some participant in common (then a comparison
+    is paired by participant)."""
+
+    def key(plan: dict) -> tuple:
+        scn = plan["scenario"]
+        return plan["drivers"], scn["population"]["seed"], scn["seed"]
+
+    people = {s.participant for s in plan_sessions(a)} & {s.participant for s in plan_sessions(b)}
+    return a["drivers"] == "synthetic" and key(a) == key(b) and bool(people)
 
 
 def _flags(d: pd.DataFrame, key: str) -> pd.Series:
@@ -296,6 +322,17 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     conditions = list(dict.fromkeys(s.condition for s in sessions))
     title = (f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
              "(haptic shared control against phantom jams)")  # fmt: skip
+    highway = plan["kind"] == "highway"
+    if highway:
+        rates = sorted({s.penetration for s in sessions})
+        seeds = sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions})
+        controllers = list(dict.fromkeys(s.controller or scn["controller"]["kind"]
+                                         for s in sessions))  # fmt: skip
+        title = (f"Highway study {study.name}: {len(rates)} rates x {len(conditions)} "
+                 f"conditions x {len(controllers)} controllers x {len(seeds)} traffic seeds")
+        flags = (f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
+                 f"{','.join(conditions)} --controllers {','.join(controllers)} "
+                 f"--traffic-seeds {','.join(map(str, seeds))}")  # fmt: skip
     versions = plan["versions"]
     if len(ok):
         versions = read_json(study / "runs" / str(ok["session"].iloc[0]) / "run.json")["versions"]
@@ -308,9 +345,14 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
         f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
         + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
-        f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's noise "
-        f"from it and the participant), population seed {scn['population']['seed']}, "
-        f"participants {participants[0]}-{participants[-1]}, conditions {', '.join(conditions)}",
+        (f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} (SUMO's and the demand's), "
+         f"population seed {scn['population']['seed']}; rates "
+         f"{', '.join(f'{100 * r:g} %' for r in rates)}, conditions {', '.join(conditions)}, "
+         f"controllers {', '.join(controllers)}" if highway else
+         f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's noise "
+         f"from it and the participant), population seed {scn['population']['seed']}, "
+         f"participants {participants[0]}-{participants[-1]}, conditions "
+         f"{', '.join(conditions)}"),
         f"- **Build**: hsc-cosim {versions.get('hsc_cosim')} (source digest "
         f"`{versions.get('source_digest')}`), SUMO {versions.get('sumo', '-')}, Python "
         f"{versions.get('python', '-')}, numpy {versions.get('numpy', '-')}",
@@ -332,6 +374,8 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
                      "provenance was kept)")  # fmt: skip
     synthetic = (f"`hsc-cosim study scenario.json --participants {len(participants)} "
                  f"--conditions {','.join(conditions)} --out NEW_DIR`")  # fmt: skip
+    if highway:
+        synthetic = f"`hsc-cosim study scenario.json {flags} --out NEW_DIR`"
     if plan["drivers"] == "live":
         lines.append(
             "- **Rerun**: people's drives cannot be rerun; the same protocol with each "
@@ -343,6 +387,23 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         lines.append("- **Rerun**: save the appendix as `scenario.json` and run "
                      f"{synthetic} (the same seeds give identical files)")  # fmt: skip
     return title, lines
+
+
+def small_n_lines(ok: pd.DataFrame, by: tuple[str, ...] = ("condition",)) -> list[str]:
+    """A warning when a group (a condition; a highway's line and rate) has fewer than
+    :data:`analysis.stats.SMALL_N` sessions."""
+    from analysis.stats import SMALL_N
+
+    counts = ok.groupby(list(by)).size() if len(ok) else pd.Series(dtype=int)
+    few = {c: int(n) for c, n in counts.items() if n < SMALL_N}
+    if not few:
+        return []
+    name = (lambda c: c) if len(by) == 1 else (lambda c: " ".join(map(str, c)))
+    listing = ", ".join(f"{name(c)} {n}" for c, n in list(few.items())[:6])
+    listing += f" and {len(few) - 6} more" if len(few) > 6 else ""
+    return [f"> **Few sessions** ({listing}; fewer than {SMALL_N}): the intervals and tests "
+            "below are fragile; read them as a check that the study runs, not as results.",
+            ""]  # fmt: skip
 
 
 def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:
@@ -383,7 +444,9 @@ FIGURE_CAPTIONS = {
     "(paper fig. 7).",
     "boxplots": "Stability and efficiency per condition (paper figs. 8-12): boxes (median, "
     "quartiles, whiskers to 1.5 IQR) with every participant's value; open triangles: jams "
-    "alive at the window's end, whose lifetime is censored (left out of the box).",
+    "alive at the window's end, whose lifetime is censored (left out of the box); last "
+    "panel: the Kaplan-Meier share of jams still alive against time, censored lifetimes "
+    "included (crosses).",
     "gap_after_failure": "Every participant's gap around the silent failure (paper fig. 13); "
     "crosses: collisions; rings: gaps below 3 m before the failure.",
     "min_gap_after_failure": "Minimum gap in the {observe_s:g} s after the failure (paper fig. "
@@ -429,6 +492,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         *prov,
         "",
         *(live_lines(study, ok) if plan["drivers"] == "live" else []),
+        *small_n_lines(ok),
         *warning_lines(ok),
         "## Metrics per condition",
         "",

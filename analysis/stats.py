@@ -103,14 +103,33 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
                       float(np.mean(d)) / sd, float(np.mean(d)), (lo, hi))  # fmt: skip
 
 
-def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
-    """The ``level`` confidence interval of the mean (Student's t; NaN below two values)."""
+BOUNDS: dict[str, tuple[float, float]] = {
+    **dict.fromkeys(("ego_speed_std_mps", "platoon_speed_std_mps", "braking_instances",
+                     "jam_lifetime_s", "throughput_veh_per_min", "mean_speed_mps",
+                     "reaction_time_s", "speed_std_mps", "flow_veh_per_h", "travel_time_s",
+                     "fuel_ml_per_km"), (0.0, np.inf)),
+    "stop_and_go_share": (0.0, 1.0),
+    "equipped_share": (0.0, 1.0),
+    "usefulness": (-2.0, 2.0),
+    "satisfaction": (-2.0, 2.0),
+}  # fmt: skip
+"""The values a quantity can take: its interval never reaches beyond them."""
+SMALL_N = 10
+"""Below this many values an interval or a test is fragile: the reports say so."""
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95, metric: str | None = None,
+            ) -> tuple[float, float]:  # fmt: skip
+    """The ``level`` confidence interval of the mean (Student's t; NaN below two values),
+    truncated to the values ``metric`` can take (:data:`BOUNDS`: a speed's spread is not
+    negative, a share not above 1): a truncated t interval, as the reports state."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size < 2:
         return float("nan"), float("nan")
     half = sps.t.ppf(0.5 + level / 2, v.size - 1) * np.std(v, ddof=1) / np.sqrt(v.size)
-    return float(np.mean(v) - half), float(np.mean(v) + half)
+    lo, hi = BOUNDS.get(metric or "", (-np.inf, np.inf))
+    return float(max(np.mean(v) - half, lo)), float(min(np.mean(v) + half, hi))
 
 
 def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -128,6 +147,26 @@ def poisson_ci(k: int, level: float = 0.95) -> tuple[float, float]:
     a = (1.0 - level) / 2.0
     lo = 0.0 if k == 0 else float(sps.chi2.ppf(a, 2 * k) / 2.0)
     return lo, float(sps.chi2.ppf(1.0 - a, 2 * k + 2) / 2.0)
+
+
+def kaplan_meier(times: Sequence[float], censored: Sequence[bool]) -> tuple[np.ndarray,
+                                                                           np.ndarray]:  # fmt: skip
+    """The Kaplan-Meier estimate of survival (Kaplan & Meier 1958): ``(t, S)`` with
+    ``S[i]`` the share still alive just after ``t[i]`` (``t[0] = 0``, ``S[0] = 1``), each
+    observed end multiplying by ``1 - d / n_at_risk``; a censored value (only known to
+    exceed its time) leaves the risk set without an end."""
+    t = np.asarray(times, dtype=float)
+    c = np.asarray(censored, dtype=bool)
+    ok = np.isfinite(t)
+    t, c = t[ok], c[ok]
+    out_t, out_s, s = [0.0], [1.0], 1.0
+    for u in np.unique(t[~c]):
+        at_risk = np.count_nonzero(t >= u)
+        ended = np.count_nonzero((t == u) & ~c)
+        s *= 1.0 - ended / at_risk
+        out_t.append(float(u))
+        out_s.append(s)
+    return np.asarray(out_t), np.asarray(out_s)
 
 
 def holm(pvalues: Sequence[float]) -> np.ndarray:
@@ -151,13 +190,15 @@ def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
 
     ``a[i]``, ``b[i]``: whether the event happened for participant ``i`` in condition A, B.
     With ``b_ = #(a and not b)`` and ``c_ = #(b and not a)``, the statistic is
-    ``(|b_ - c_| - 1)^2 / (b_ + c_)`` (0 without discordant pairs), chi-square with 1 dof.
+    ``(|b_ - c_| - 1)^2 / (b_ + c_)``, chi-square with 1 dof. Without discordant pairs
+    the test is undefined (no information on a difference): statistic and p-value NaN,
+    so it is printed as such and never counted among the tests Holm adjusts.
     """
     x, y = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
     b_ = int(np.count_nonzero(x & ~y))
     c_ = int(np.count_nonzero(~x & y))
     if b_ + c_ == 0:
-        return TestResult(0.0, 1.0, int(x.size), diff=0.0)
+        return TestResult(float("nan"), float("nan"), int(x.size), diff=0.0)
     chi2 = (abs(b_ - c_) - 1.0) ** 2 / (b_ + c_)
     odds = b_ / c_ if c_ else float("inf")
     return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size), odds,
@@ -208,7 +249,7 @@ def comparisons(table: pd.DataFrame) -> pd.DataFrame:
                         "statistic": res.statistic,
                         "abs_statistic": abs(res.statistic),
                         "pvalue": res.pvalue,
-                        "significant": bool(res.pvalue < ALPHA),
+                        "significant": bool(res.pvalue < ALPHA),  # NaN: False
                         "effect": res.effect,
                         "difference": res.diff,
                         "ci_low": res.ci[0],

@@ -391,8 +391,9 @@ def _study(args: argparse.Namespace) -> int:
         return _fail("--workers: must lie in 1-256")
     if args.resume and args.force:
         return _fail("--resume and --force: choose one")
-    if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://")):
-        return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT")
+    if args.scheduler is not None and not args.scheduler.startswith("tcp://"):
+        return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT (tls:// needs "
+                     "certificates, which hsc-cosim does not configure)")  # fmt: skip
     scn, overrides = _load(args)
     pops = _seeds(args.population_seeds) if args.population_seeds else None
     if pops is not None and (scn.kind == "highway" or args.population_seed is not None
@@ -428,6 +429,14 @@ def _study(args: argparse.Namespace) -> int:
         bars[0].update(1)
         bars[0].set_postfix(done=counts["ok"] + counts["skipped"], failed=counts["failed"])
 
+    if args.scheduler is not None:  # distributed's own tracebacks never flood the console
+        import logging
+
+        import distributed  # noqa: F401  (it configures its loggers on import)
+
+        for name in ["tornado", *logging.root.manager.loggerDict]:
+            if name.split(".")[0] in ("distributed", "tornado"):
+                logging.getLogger(name).setLevel(logging.CRITICAL + 1)
     try:
         if pops is not None:
             return _validate(args, scn, pops, conditions, overrides, progress, bars)
@@ -439,7 +448,9 @@ def _study(args: argparse.Namespace) -> int:
                 bar.close()
             report = analyzer(args.out)
     except KeyboardInterrupt:
-        done, n = complete_sessions(args.out)
+        dirs = [args.out / f"pop{seed}" for seed in pops] if pops else [args.out]
+        counts = [complete_sessions(d) for d in dirs if (d / "study.json").exists()]
+        done, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
         print(f"\nhsc-cosim: interrupted; {done} of {n} sessions complete in {args.out}; "
               "rerun with --resume to finish", file=sys.stderr)  # fmt: skip
         return 130
@@ -510,10 +521,11 @@ def _analyze(args: argparse.Namespace) -> int:
     if seeds is not None and args.compare is not None:
         return _fail("--compare: a single study, not a --population-seeds validation")
     if seeds is not None:
-        from analysis.pooled import analyze_populations
+        from analysis.pooled import analyze_populations, remove_pooled
         from analysis.report import analyze
 
         with locked(args.study_dir, "validation"):
+            remove_pooled(args.study_dir)  # a population that fails leaves no old pooling
             for seed in seeds:
                 analyze(args.study_dir / f"pop{seed}", recompute=True)
             print(f"report: {analyze_populations(args.study_dir, seeds)}")

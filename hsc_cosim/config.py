@@ -10,6 +10,7 @@ Every number has physical bounds, so no accepted scenario can overflow or exhaus
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import re
@@ -732,6 +733,8 @@ def load_scenario(path: str | Path, *overrides: Override, **keys: object) -> Any
     data = _read_yaml(path)
     extra = tuple(Override(k, v, k) for k, v in keys.items() if v is not None)
     ovs = (*extra, *overrides)
+    if ovs:  # the file is valid on its own: a flag never hides a bad value in it
+        validate_scenario(copy.deepcopy(data), str(path))
     for ov in ovs:
         _apply(data, ov)
     return validate_scenario(data, str(path), ovs)

@@ -21,6 +21,7 @@ so memory stays flat.
 from __future__ import annotations
 
 import math
+import threading
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
@@ -169,8 +170,10 @@ def run_highway_session(
     bare: bool = False,
     force: bool = False,
     overrides: Sequence[str] = (),
+    stop: threading.Event | None = None,
 ) -> HighwayResult:
-    """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO.
+    """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO;
+    a set ``stop`` ends it after the current step (``interrupted``).
 
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
@@ -182,12 +185,13 @@ def run_highway_session(
     """
     out = Path(out_dir)
     with claimed(out, RUN_TREE, force, "run"):
-        return _run_highway(scn, out, bare, tuple(overrides))
+        return _run_highway(scn, out, bare, tuple(overrides), stop)
 
 
 def _run_highway(
-    scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...]
-) -> HighwayResult:
+    scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...],
+    stop: threading.Event | None = None,
+) -> HighwayResult:  # fmt: skip
     from analysis.highway_metrics import highway_metrics
 
     sumo_dir = out / "sumo"
@@ -224,7 +228,7 @@ def _run_highway(
             if scn.failure.enabled:  # every equipped sensor fails; the session runs on
                 failure = FailurePlan(scn.failure.time_s, math.inf, 0.0, math.inf, math.inf)
                 info["failure_time_s"] = scn.failure.time_s
-            step_loop(bridge, road, fleet, scn.n_steps, state, failure)
+            step_loop(bridge, road, fleet, scn.n_steps, state, failure, stop)
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()

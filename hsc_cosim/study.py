@@ -366,21 +366,29 @@ def _quiet_console() -> Iterator[None]:
             os.close(fd)
 
 
-def _guarded(s: Session, work: Callable[[], object]) -> dict:
-    """The session's row after ``work()`` (one libsumo at a time); never raises."""
+def _guarded(s: Session, work: Callable[[threading.Event], object]) -> dict:
+    """The session's row after ``work(stop)`` (one libsumo at a time); never raises.
+
+    ``stop`` is this process's stop request (:data:`_STOP`): a Dask study's Ctrl-C sets
+    it (:func:`_dask_job`), and the session ends after its step with what it recorded.
+    """
     t0 = time.perf_counter()
     row = {"session": s.name, "participant": s.participant, "condition": s.condition}
     try:
         with _SUMO_LOCK, _quiet_console():
             _IN_SESSION.set()
             try:
-                work()
+                if _STOP.is_set():
+                    raise KeyboardInterrupt("the study was interrupted before it started")
+                work(_STOP)
             finally:
                 _IN_SESSION.clear()
         row |= {"status": "ok", "reason": ""}
     except Exception as err:  # a bad session is data, not the end of the study
         last = traceback.extract_tb(err.__traceback__)[-1]
         row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
+    except KeyboardInterrupt as err:  # the study was interrupted: the run says how far
+        row |= {"status": "interrupted", "reason": str(err) or "interrupted"}
     row["wall_time_s"] = time.perf_counter() - t0
     return row
 
@@ -389,9 +397,12 @@ def run_one(scenario: dict, s: Session, out: str, overrides: Sequence[str] = ())
     """Run one ring session in this process; never raises (the reason goes into the row)."""
     from hsc_cosim.runner import run_session
 
-    def work() -> None:
+    def work(stop: threading.Event) -> None:
+        from hsc_cosim.runner import SessionHooks
+
         scn = validate_scenario(session_scenario(scenario, s))
-        run_session(scn, s.condition, run_dir(Path(out), s), force=True, overrides=overrides)
+        run_session(scn, s.condition, run_dir(Path(out), s), hooks=SessionHooks(stop=stop),
+                    force=True, overrides=overrides)  # fmt: skip
 
     return _guarded(s, work)
 
@@ -400,14 +411,16 @@ def run_one_highway(scenario: dict, s: Session, out: str, overrides: Sequence[st
     """Run one highway session at ``s.penetration`` (with its ``metrics.json``)."""
     from hsc_cosim.highway import run_highway_session
 
-    def work() -> None:
+    def work(stop: threading.Event) -> None:
         scn = validate_scenario(session_scenario(scenario, s))
-        run_highway_session(scn, run_dir(Path(out), s), force=True, overrides=overrides)
+        run_highway_session(scn, run_dir(Path(out), s), force=True, overrides=overrides,
+                            stop=stop)  # fmt: skip
 
     return _guarded(s, work)
 
 
 _IN_SESSION = threading.Event()  # a worker is running a session (signals interrupt it)
+_STOP = threading.Event()  # this worker's sessions end (a Dask study was interrupted)
 
 
 def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
@@ -518,19 +531,60 @@ def _connect(address: str, timeout_s: float | None = None) -> object:
         raise StudyError(f"--scheduler {address}: cannot reach the scheduler ({err})") from None
 
 
+def _dask_job(job: Callable, stop_name: str, scenario: dict, s: Session, out: str,
+              overrides: Sequence[str]) -> dict:  # fmt: skip
+    """``job`` on a Dask worker, ended (what it recorded written) once the study's
+    distributed event ``stop_name`` is set: the study's Ctrl-C."""
+    from distributed import Event
+
+    stop = Event(stop_name)
+    _STOP.clear()  # a stop of an earlier study on this worker is not this one's
+    if stop.is_set():
+        return _failed(s, "the study was interrupted before it started", "interrupted")
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            with contextlib.suppress(Exception):  # a lost scheduler: the session runs on
+                if stop.wait(0.5):
+                    _STOP.set()
+                    return
+
+    watcher = threading.Thread(target=watch, name="watch-study", daemon=True)
+    watcher.start()
+    try:
+        return job(scenario, s, out, overrides)
+    finally:
+        done.set()
+
+
 def _dask(
     jobs: list[Session], scenario: dict, out: str, client: object, job: Callable,
     overrides: Sequence[str],
 ) -> Iterator[dict]:  # fmt: skip
-    """Rows as sessions finish on the Dask cluster of ``client``."""
-    from distributed import as_completed
+    """Rows as sessions finish on the Dask cluster of ``client``. Ctrl-C sets the study's
+    stop event: running sessions end and write what they recorded, the others never
+    start, and the study waits for them before it returns."""
+    import uuid
 
-    futures = {client.submit(job, scenario, s, out, overrides, pure=False): s for s in jobs}
-    for f in as_completed(futures):
-        try:
-            yield f.result()
-        except Exception as err:  # the worker was lost
-            yield _failed(futures[f], f"{type(err).__name__}: {err}")
+    from distributed import Event, as_completed, wait
+
+    name = f"hsc-cosim-stop-{uuid.uuid4().hex}"
+    stop = Event(name, client=client)
+    futures = {client.submit(_dask_job, job, name, scenario, s, out, overrides, pure=False): s
+               for s in jobs}  # fmt: skip
+    try:
+        for f in as_completed(futures):
+            try:
+                yield f.result()
+            except Exception as err:  # the worker or the scheduler was lost
+                yield _failed(futures[f], f"{type(err).__name__}: {err}".splitlines()[0])
+    except KeyboardInterrupt:
+        with shielded("the interrupted sessions"):  # each writes what it recorded
+            with contextlib.suppress(Exception):
+                stop.set()
+                wait(list(futures), timeout=600.0)
+        raise
 
 
 def run_study(
@@ -704,8 +758,8 @@ def _execute(
             pending.append(s)
     scenario, overrides = plan["scenario"], plan["overrides"]
     try:
-        stream = (
-            _dask(pending, scenario, str(out), client, job, overrides)
+        stream = (  # a worker elsewhere writes where this process means: an absolute path
+            _dask(pending, scenario, str(Path(out).resolve()), client, job, overrides)
             if client is not None
             else _local(pending, scenario, str(out), max(1, workers), job, overrides)
         )
@@ -725,6 +779,11 @@ def _session_table(out: Path, plan: dict, todo: list[Session], rows: list[dict])
     not started."""
     import pandas as pd
 
+    for r in rows:  # a lost result (a lost scheduler) of a session that is complete on disk
+        if r["status"] == "failed":
+            s = next(s for s in todo if s.name == r["session"])
+            if check_session(out, plan, s)[1] is None:
+                r |= {"status": "ok", "reason": f"complete on disk ({r['reason'][:80]})"}
     seen = {r["session"] for r in rows}
     for s in todo:
         if s.name not in seen:

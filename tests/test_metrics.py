@@ -73,7 +73,7 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
     """A run directory written by hand: every metric has a known answer."""
     from analysis.metrics import compute_metrics
     from hsc_cosim.config import Scenario
-    from hsc_cosim.files import write_json, write_table
+    from hsc_cosim.files import manifest, write_json, write_table
 
     dt, loop = 0.1, 100.0
     t = np.round(np.arange(1, 2001) * dt, 1)  # 0.1 .. 200 s
@@ -106,6 +106,7 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
         "ring_length_m": loop,
         "teleports": 0,
         "failure_time_s": 150.0,
+        "files": manifest(tmp_path, ["trajectories.parquet", "ego.parquet"]),
     }
     write_json(info, tmp_path / "run.json")
     m = compute_metrics(tmp_path)

@@ -136,7 +136,8 @@ def test_a_session_that_breaks_writes_what_it_recorded(ring_scenario, tmp_path, 
         run_session(scn, "manual", out, pedal_input=FailingPedal(12.0, error))
     info, reason = verify_run(out)
     assert info["ended_by"] == ended and "did not finish" in reason
-    assert set(info["files"]) == {"trajectories.parquet", "ego.parquet", "metrics.json"}
+    assert set(info["files"]) == {"trajectories.parquet", "ego.parquet", "metrics.json",
+                                  "sumo/sumo.log"}
     for name, rec in info["files"].items():  # every recorded file is whole
         assert (out / name).stat().st_size == rec["bytes"]
     ego = read_table(out, "ego")

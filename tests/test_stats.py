@@ -1,11 +1,13 @@
 """Statistics against independent computations, and the comparison table."""
 
+import math
+
 import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from analysis.stats import comparisons, mcnemar, paired_t
+from analysis.stats import comparisons, holm, mcnemar, paired_t
 
 
 def test_paired_t_matches_scipy_and_a_hand_computation():
@@ -61,7 +63,23 @@ def test_mcnemar_worked_example_and_no_discordance():
     res = mcnemar(a, bb)
     assert res.statistic == pytest.approx(25 / 14)
     assert res.pvalue == pytest.approx(sps.chi2.sf(25 / 14, 1))
-    assert mcnemar(*pairs(0, 0, both=3, neither=3)).pvalue == 1.0
+    none = mcnemar(*pairs(0, 0, both=3, neither=3))  # no discordant pair: undefined
+    assert math.isnan(none.statistic) and math.isnan(none.pvalue) and none.diff == 0.0
+    adjusted = holm([0.01, none.pvalue, 0.04])  # not one of the tests Holm counts
+    assert math.isnan(adjusted[1]) and adjusted[0] == pytest.approx(0.02)
+
+
+def test_bounded_intervals_and_kaplan_meier():
+    from analysis.stats import kaplan_meier, mean_ci
+
+    lo, hi = mean_ci([0.0, 0.0, 0.627], metric="stop_and_go_share")  # t: [-0.69, 1.11]
+    assert lo == 0.0 and hi == 1.0
+    lo, hi = mean_ci([0.5, 0.9, 21.4], metric="reaction_time_s")
+    assert lo == 0.0 and hi > 30
+    assert mean_ci([0.5, 0.9, 21.4])[0] < 0  # unbounded: Student's t as it is
+    # Kaplan-Meier: 4 jams, ends at 10 and 30, two censored at 20 and 40
+    t, surv = kaplan_meier([10, 20, 30, 40], [False, True, False, True])
+    assert t.tolist() == [0, 10, 30] and surv == pytest.approx([1, 0.75, 0.375])
 
 
 def test_comparisons_cover_the_papers_tests():
@@ -90,4 +108,7 @@ def test_comparisons_cover_the_papers_tests():
     assert row["value_a"].item() == 3 and row["statistic"].item() == pytest.approx(4 / 3)
     gap = st[st.metric == "min_gap_after_failure_m"]
     assert gap["n"].item() == 6 and gap["paper_pvalue"].item() == pytest.approx(1e-4)
-    assert st["pvalue"].notna().all()
+    undefined = st[st["pvalue"].isna()]  # haptic vs automated: no jam survives either
+    assert undefined[["metric", "a", "b"]].values.tolist() == [
+        ["jam_not_dissipated", "haptic", "automated"]]  # fmt: skip
+    assert undefined["pvalue_holm"].isna().all() and not undefined["significant"].any()
