@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.stats import mean_ci
+from hsc_cosim.analysis.style import CONDITION_COLOURS, plt, save_figure
 from scipy import stats as sps
 
-from analysis.stats import mean_ci
-from analysis.style import CONDITION_COLOURS, plt, save_figure
 from hsc_cosim import acceptance
 
 SCORES = ("usefulness", "satisfaction")

@@ -2,7 +2,7 @@
 
 Every function reads run directories (``DIR/runs/<participant>-<condition>``) and the
 study's ``metrics.csv`` table and writes one figure as PNG and PDF
-(:func:`analysis.style.save_figure`), in one style: condition colours as in every other
+(:func:`hsc_cosim.analysis.style.save_figure`), in one style: condition colours as in every other
 figure, units on the axes, n per group, the silent failure marked, collisions marked,
 censored values (a jam still alive at the window's end) drawn as censored.
 """
@@ -14,9 +14,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-
-from analysis.stats import kaplan_meier
-from analysis.style import (
+from hsc_cosim.analysis.stats import kaplan_meier
+from hsc_cosim.analysis.style import (
     COLLISION_STYLE,
     CONDITION_COLOURS,
     FAILURE_STYLE,
@@ -24,6 +23,7 @@ from analysis.style import (
     PEDAL_COLOURS,
     save_figure,
 )
+
 from hsc_cosim.files import read_json, read_table
 
 CONDITIONS = ("manual", "haptic", "automated")

@@ -2,7 +2,7 @@
 
 Reads the run directories of ``DIR/runs/p<rate>-<condition>[-<controller>][-s<seed>]/``
 (their ``metrics.json``, written by the study, or recomputed from the exported files)
-without SUMO, through the ring study's :func:`analysis.report.collect_metrics`.
+without SUMO, through the ring study's :func:`hsc_cosim.analysis.report.collect_metrics`.
 
 A *line* is one condition with one ``controller.kind``; every line starts at 0 %, the
 study's sessions without equipped cars (the same traffic seeds). Per line and rate,
@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-from analysis.highway_metrics import highway_metrics
-from analysis.report import (
+from hsc_cosim.analysis.highway_metrics import highway_metrics
+from hsc_cosim.analysis.report import (
     appendix,
     collect_metrics,
     fmt_cell,
@@ -28,8 +27,9 @@ from analysis.report import (
     write_csv,
     write_report,
 )
-from analysis.stats import mean_ci, poisson_ci
-from analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
+from hsc_cosim.analysis.stats import mean_ci, poisson_ci
+from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
+
 from hsc_cosim.files import locked, read_json
 from hsc_cosim.study import read_plan, remove_derived
 
@@ -203,8 +203,8 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
 
 
 def _definitions() -> list[str]:
-    """The metrics' definitions, from :mod:`analysis.highway_metrics` (one source)."""
-    import analysis.highway_metrics as hm
+    """The metrics' definitions, from :mod:`hsc_cosim.analysis.highway_metrics` (one source)."""
+    import hsc_cosim.analysis.highway_metrics as hm
 
     text = hm.__doc__.split("\n\n", 1)[1]
     items, current = [], ""
@@ -220,7 +220,7 @@ def _definitions() -> list[str]:
 
 def _time_space(study: Path, ok: pd.DataFrame) -> list[Path]:
     """The rightmost lane of one session at the study's highest rate (any layout)."""
-    from analysis.figures import lane_time_space
+    from hsc_cosim.analysis.figures import lane_time_space
 
     equipped = ok[ok["penetration"] > 0].sort_values(["penetration", "session"])
     if not len(equipped):

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.report import fmt_cell, stats_table
+from hsc_cosim.analysis.stats import ALPHA, PAPER, binomial_ci, comparisons, mean_ci
 
-from analysis.report import fmt_cell, stats_table
-from analysis.stats import ALPHA, PAPER, binomial_ci, comparisons, mean_ci
 from hsc_cosim.files import write_csv, write_text
 
 CONDITIONS = ("manual", "haptic", "automated")

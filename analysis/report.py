@@ -1,7 +1,7 @@
 """A study's results section: ``metrics.csv``, ``stats.csv``, ``figures/``, ``report.md``
 and the same report as a self-contained ``report.html``.
 
-``python -m analysis.report DIR`` (or ``hsc-cosim analyze DIR``) rebuilds all of them from
+``python -m hsc_cosim.analysis.report DIR`` (or ``hsc-cosim analyze DIR``) rebuilds all of them from
 the exported files in ``DIR`` (``study.json``, ``provenance.json``, the run directories
 in ``DIR/runs``) without SUMO. The report says how to rerun the study from it alone: the
 command, the seeds, the build, the machine and, in its appendix, the resolved scenario.
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.acceptance import acceptance_section
+from hsc_cosim.analysis.figures import all_figures, representative
+from hsc_cosim.analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
+from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
-from analysis.acceptance import acceptance_section
-from analysis.figures import all_figures, representative
-from analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 from hsc_cosim.files import locked, read_json, write_csv, write_text
 from hsc_cosim.study import (
     PROVENANCE,
@@ -391,8 +391,8 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
 
 def small_n_lines(ok: pd.DataFrame, by: tuple[str, ...] = ("condition",)) -> list[str]:
     """A warning when a group (a condition; a highway's line and rate) has fewer than
-    :data:`analysis.stats.SMALL_N` sessions."""
-    from analysis.stats import SMALL_N
+    :data:`hsc_cosim.analysis.stats.SMALL_N` sessions."""
+    from hsc_cosim.analysis.stats import SMALL_N
 
     counts = ok.groupby(list(by)).size() if len(ok) else pd.Series(dtype=int)
     few = {c: int(n) for c, n in counts.items() if n < SMALL_N}

@@ -1,6 +1,6 @@
 """Headline metrics of run directories as a plain-text table.
 
-``python -m analysis.summary RUN_DIR [RUN_DIR ...]`` prints one row per run.
+``python -m hsc_cosim.analysis.summary RUN_DIR [RUN_DIR ...]`` prints one row per run.
 """
 
 from __future__ import annotations

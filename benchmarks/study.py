@@ -15,7 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from analysis.report import analyze
+from hsc_cosim.analysis.report import analyze
+
 from hsc_cosim.config import load_scenario
 from hsc_cosim.study import run_study
 

@@ -3,7 +3,7 @@
 ``scenarios/phantom_highway.yaml`` as it stands (the PI with saturation over 180 s under
 the safety layer, SUMO driving the equipped cars until ``controller.start_s``, 600 s),
 traffic seed 1, 5 % equipped, 1500 s: ``docs/figures/phantom_lane_time_space.png`` (and
-its PDF), lane 0, from :func:`analysis.figures.lane_time_space`.
+its PDF), lane 0, from :func:`hsc_cosim.analysis.figures.lane_time_space`.
 
 Run: ``.venv/bin/python docs/phantom_time_space.py`` (about a minute).
 """
@@ -13,7 +13,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from analysis.figures import lane_time_space
+from hsc_cosim.analysis.figures import lane_time_space
+
 from hsc_cosim.config import load_scenario
 from hsc_cosim.highway import run_highway_session
 

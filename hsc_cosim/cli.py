@@ -269,8 +269,8 @@ def _net_config(model: type, **values: object) -> None:
 
 def _net(args: argparse.Namespace) -> int:
     from hsc_cosim.config import HighwayNetConfig, NetworkConfig
-    from sumo_net.highway import build_highway, build_osm
-    from sumo_net.ring import build_ring
+    from hsc_cosim.sumo_net.highway import build_highway, build_osm
+    from hsc_cosim.sumo_net.ring import build_ring
 
     name = {"ring": "ring.net.xml", "highway": "highway.net.xml"}.get(args.kind)
     if args.kind == "osm":
@@ -302,7 +302,7 @@ def _print_warnings(metrics: dict) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from analysis.summary import summary_table
+    from hsc_cosim.analysis.summary import summary_table
 
     scn, overrides = _load(args)
     if scn.kind == "highway":
@@ -328,7 +328,7 @@ def _run(args: argparse.Namespace) -> int:
             source = Supervised(source)
             print("automated with a pedal trace: the automation drives until the trace "
                   "presses a pedal beyond 5 %, then the trace drives")  # fmt: skip
-    out = args.out or default_out_dir(scn, condition, args.pedal_trace)
+    out = args.out or default_out_dir(scn, condition, args.pedal_trace, overrides)
     result = run_session(scn, condition, out, args.format, source, force=args.force,
                          overrides=overrides)  # fmt: skip
     print(f"wrote {result.out_dir} ({result.run_info['ended_by']})")
@@ -348,8 +348,11 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     for flag in ("participant", "pedal_trace"):
         if getattr(args, flag) is not None:
             return _fail(f"--{flag.replace('_', '-')}: does not apply to a highway scenario")
+    from hsc_cosim.runner import settings_label
+
+    label = settings_label(overrides)
     default = f"{scn.name}-{scn.condition}-pen{scn.penetration:g}-seed{scn.seed}"
-    out = args.out or Path("results") / default
+    out = args.out or Path("results") / (f"{default}-{label}" if label else default)
     result = run_highway_session(scn, out, force=args.force, overrides=overrides)
     info, m = result.run_info, result.metrics
     print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
@@ -402,7 +405,7 @@ def _study(args: argparse.Namespace) -> int:
                      "--scheduler")  # fmt: skip
     todo = None
     if scn.kind == "highway":
-        from analysis.highway_report import analyze_highway as analyzer
+        from hsc_cosim.analysis.highway_report import analyze_highway as analyzer
 
         todo = highway_sessions(
             _penetrations(args.penetrations or DEFAULT_PENETRATIONS), conditions,
@@ -412,7 +415,7 @@ def _study(args: argparse.Namespace) -> int:
         if args.traffic_seeds and args.seed is not None:
             return _fail("--seed and --traffic-seeds: choose one")
     else:
-        from analysis.report import analyze as analyzer
+        from hsc_cosim.analysis.report import analyze as analyzer
 
         for flag in ("penetrations", "controllers", "traffic_seeds"):
             if getattr(args, flag) is not None:
@@ -494,8 +497,8 @@ def _validate(
     overrides: list[str], progress: Callable[[dict], None], bars: list,
 ) -> int:  # fmt: skip
     """``study --population-seeds``: a study per population, each analysed, then pooled."""
-    from analysis.pooled import analyze_populations
-    from analysis.report import analyze
+    from hsc_cosim.analysis.pooled import analyze_populations
+    from hsc_cosim.analysis.report import analyze
     from hsc_cosim.study import complete_sessions, invocation, run_populations
 
     with locked(args.out, "validation"):
@@ -521,8 +524,8 @@ def _analyze(args: argparse.Namespace) -> int:
     if seeds is not None and args.compare is not None:
         return _fail("--compare: a single study, not a --population-seeds validation")
     if seeds is not None:
-        from analysis.pooled import analyze_populations, remove_pooled
-        from analysis.report import analyze
+        from hsc_cosim.analysis.pooled import analyze_populations, remove_pooled
+        from hsc_cosim.analysis.report import analyze
 
         with locked(args.study_dir, "validation"):
             remove_pooled(args.study_dir)  # a population that fails leaves no old pooling
@@ -532,13 +535,13 @@ def _analyze(args: argparse.Namespace) -> int:
         return 0
     plan = read_plan(args.study_dir)
     if plan["kind"] == "highway":
-        from analysis.highway_report import analyze_highway
+        from hsc_cosim.analysis.highway_report import analyze_highway
 
         if args.compare is not None:
             return _fail("--compare: ring studies only")
         print(f"report: {analyze_highway(args.study_dir, recompute=True)}")
         return 0
-    from analysis.report import analyze
+    from hsc_cosim.analysis.report import analyze
 
     if args.compare is not None and read_plan(args.compare)["kind"] != "ring":
         return _fail(f"--compare: {args.compare} is not a ring study")
@@ -711,7 +714,7 @@ def _live(args: argparse.Namespace) -> int:
     scn, overrides = _load(args)
     if scn.kind != "ring":
         return _fail(f"{args.scenario}: live sessions run on the ring")
-    out = args.out or default_out_dir(scn, f"live-{args.condition}")
+    out = args.out or default_out_dir(scn, f"live-{args.condition}", overrides=overrides)
     clear(out, RUN_TREE, args.force, "run", delete=False)  # before waiting for the pedal
     setup = _LiveSetup(args)
     _failure_warning(scn, (args.condition,))

@@ -440,9 +440,10 @@ class Scenario(_Timing):
 class HighwayNetConfig(_Model):
     """The road of a highway session.
 
-    ``onramp``: a straight highway with an on-ramp (:func:`sumo_net.highway.build_highway`),
-    fed by flows: the bottleneck case. ``ring``: a closed multi-lane ring of
-    circumference ``length_m`` (:func:`sumo_net.ring.build_ring`), filled at the start
+    ``onramp``: a straight highway with an on-ramp
+    (:func:`hsc_cosim.sumo_net.highway.build_highway`), fed by flows: the bottleneck case.
+    ``ring``: a closed multi-lane ring of circumference ``length_m``
+    (:func:`hsc_cosim.sumo_net.ring.build_ring`), filled at the start
     at ``traffic.density_veh_per_km_lane``: no bottleneck, nobody enters or leaves.
     """
 
@@ -482,7 +483,7 @@ class JamTriggerConfig(_Model):
 
 class HighwayMetricsConfig(_Model):
     """The highway metrics' window and stop-and-go threshold
-    (:func:`analysis.highway_metrics.highway_metrics`)."""
+    (:func:`hsc_cosim.analysis.highway_metrics.highway_metrics`)."""
 
     warmup_s: float = Field(120.0, ge=0, le=MAX_DURATION_S, description="metrics start here")
     slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")
@@ -670,17 +671,31 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
-def _apply(data: dict, ov: Override) -> None:
-    """Set ``ov.key`` (dotted) in the nested mapping ``data``."""
+def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
+    """Set ``ov.key`` (dotted) in the nested mapping ``data``.
+
+    A section the file leaves out starts as its default (``defaults``, the model's), so
+    a key into it changes that one value: ``population.reaction_time_s.center=1.3`` keeps
+    the distribution's other fields.
+    """
     *parents, leaf = ov.key.split(".")
-    node = data
+    node, default = data, defaults
     for i, part in enumerate(parents):
-        child = node.setdefault(part, {})
+        default = default.get(part) if isinstance(default, dict) else None
+        child = node.setdefault(part, copy.deepcopy(default) if isinstance(default, dict)
+                                else {})  # fmt: skip
         if not isinstance(child, dict):
             where = ".".join(parents[: i + 1])
             raise ScenarioError(f"{ov.source}: {where} is a value, not a section")
         node = child
     node[leaf] = ov.value
+
+
+def model_defaults(data: dict) -> dict:
+    """The default scenario (JSON) of ``data``'s kind (every key with its default)."""
+    model = MODELS.get(data.get("kind", "ring")) if isinstance(data.get("kind", "ring"),
+                                                               str) else None  # fmt: skip
+    return model().model_dump(mode="json") if model is not None else {}
 
 
 def _one_line(err: ValidationError, source: str, overrides: tuple[Override, ...]) -> str:
@@ -735,6 +750,7 @@ def load_scenario(path: str | Path, *overrides: Override, **keys: object) -> Any
     ovs = (*extra, *overrides)
     if ovs:  # the file is valid on its own: a flag never hides a bad value in it
         validate_scenario(copy.deepcopy(data), str(path))
+    defaults = model_defaults(data)
     for ov in ovs:
-        _apply(data, ov)
+        _apply(data, ov, defaults)
     return validate_scenario(data, str(path), ovs)

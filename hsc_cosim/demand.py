@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim.config import Scenario
-from sumo_net.ring import RingNetwork
+from hsc_cosim.sumo_net.ring import RingNetwork
 
 EGO_ID = "ego"
 

@@ -46,9 +46,9 @@ from hsc_cosim.runner import (
     step_loop,
     versions,
 )
-from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge
-from sumo_net.highway import HighwayNetwork, build_highway
-from sumo_net.ring import RingNetwork, build_ring
+from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge, sumo_path
+from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
+from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -178,12 +178,12 @@ def run_highway_session(
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
     warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
-    (:func:`analysis.highway_metrics.highway_metrics`) and ``run.json`` (last). An
+    (:func:`hsc_cosim.analysis.highway_metrics.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
     re-raised as :class:`hsc_cosim.runner.SessionError`.
     """
-    out = Path(out_dir)
+    out = sumo_path(Path(out_dir))
     with claimed(out, RUN_TREE, force, "run"):
         return _run_highway(scn, out, bare, tuple(overrides), stop)
 
@@ -192,7 +192,7 @@ def _run_highway(
     scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...],
     stop: threading.Event | None = None,
 ) -> HighwayResult:  # fmt: skip
-    from analysis.highway_metrics import highway_metrics
+    from hsc_cosim.analysis.highway_metrics import highway_metrics
 
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()

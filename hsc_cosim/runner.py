@@ -45,9 +45,15 @@ from hsc_cosim.files import (
     write_table,
 )
 from hsc_cosim.pedal_sources import PedalInput
-from hsc_cosim.sumo_bridge import SPEED_MODE_EXACT, SumoBridge, SumoError, sumo_version
+from hsc_cosim.sumo_bridge import (
+    SPEED_MODE_EXACT,
+    SumoBridge,
+    SumoError,
+    sumo_path,
+    sumo_version,
+)
+from hsc_cosim.sumo_net.ring import RingNetwork, build_ring, ring_pose
 from hsc_cosim.trajectory import EGO_COLUMNS, leader_of, ring_gaps
-from sumo_net.ring import RingNetwork, build_ring, ring_pose
 
 if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up stays short)
     import pandas as pd
@@ -105,18 +111,41 @@ CHAIN_COLUMNS = (
 """The ego table's columns copied from the chain's slot every step (same names)."""
 
 
-def default_out_dir(scn: Scenario, condition: str, trace: Path | None = None) -> Path:
-    """``results/<name>-<condition>-seed<S>[-p<K>-pop<P> | -trace-<file>]``: one per session.
+NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
+"""Settings every default run directory's name already carries."""
+
+
+def settings_label(overrides: Sequence[str]) -> str:
+    """The command line's other settings as part of a directory name: ``key=value`` joined
+    by ``+`` when short and plain, else ``set-`` and 8 hex digits of their SHA-256 (the
+    full list is ``run.json``'s ``overrides``); empty without any. (No comma: SUMO reads
+    one in a file name as a list separator.)"""
+    import hashlib
+
+    rest = [o for o in overrides if o.split("=", 1)[0] not in NAMED_KEYS]
+    if not rest:
+        return ""
+    plain = "+".join(rest)
+    if len(plain) <= 48 and re.fullmatch(r"[A-Za-z0-9._=+-]+", plain):
+        return plain
+    return "set-" + hashlib.sha256("\n".join(rest).encode()).hexdigest()[:8]
+
+
+def default_out_dir(scn: Scenario, condition: str, trace: Path | None = None,
+                    overrides: Sequence[str] = ()) -> Path:  # fmt: skip
+    """``results/<name>-<condition>-seed<S>[-p<K>-pop<P> | -trace-<file>][-<settings>]``:
+    one per session.
 
     Every setting that makes a different session names a different directory (the ``idm``
-    baseline has no participant).
+    baseline has no participant; other command-line settings: :func:`settings_label`).
     """
     parts = [scn.name, condition, f"seed{scn.seed}"]
     if trace is not None:
         parts.append("trace-" + re.sub(r"[^A-Za-z0-9._-]", "_", trace.stem)[:40])
     elif condition != "idm":
         parts += [f"p{scn.participant}", f"pop{scn.population.seed}"]
-    return Path("results") / "-".join(parts)
+    label = settings_label(overrides)
+    return Path("results") / "-".join([*parts, label] if label else parts)
 
 
 def sumo_seed(scn: Scenario) -> int:
@@ -248,6 +277,7 @@ def run_session(
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
     out = Path(out_dir) if out_dir is not None else default_out_dir(scn, condition)
+    sumo_path(out)
     with claimed(out, RUN_TREE, force, "run"):
         return _run(scn, condition, out, fmt, pedal_input, hooks, tuple(overrides))
 
@@ -347,7 +377,9 @@ def _run(
         if hooks.info is not None and car is not None:
             info["live"] = hooks.info(car)
         ended_by = state.ended_by if road is not None else "error"
-        from analysis.metrics import compute_metrics  # after the loop: pandas is not on its path
+        from hsc_cosim.analysis.metrics import (
+            compute_metrics,  # after the loop: pandas is not on its path
+        )
 
         metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
     return RunResult(out, info, metrics)
@@ -438,7 +470,7 @@ class RingRoad:
 
         From the last sensed step, each car moved on at its speed over that step (the
         ego at ``ego_speed_mps``, the chain's). Rows ``x, y, yaw, speed, length``: the
-        front bumper's position (SUMO's) and :func:`sumo_net.ring.ring_pose`'s yaw.
+        front bumper's position (SUMO's) and :func:`hsc_cosim.sumo_net.ring.ring_pose`'s yaw.
         """
         k = self.k
         d = self.dist_m[k]

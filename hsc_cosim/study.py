@@ -641,7 +641,9 @@ def run_study(
         or the scheduler cannot be reached. ``DirectoryError`` if another process is
         writing ``out``. ``KeyboardInterrupt`` after writing ``sessions.csv``.
     """
-    out = Path(out)
+    from hsc_cosim.sumo_bridge import sumo_path
+
+    out = sumo_path(Path(out))
     todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
     job = job or (run_one_highway if scn.kind == "highway" else run_one)
     plan = make_plan(scn, todo, overrides)
@@ -723,7 +725,9 @@ def add_participant(out: Path, scn: AnyScenario, participant: int,
     participant at a time): created if new, else checked to be a human study of the same
     scenario and build (:class:`StudyError` naming the first difference) and extended.
     The study's analysis is removed: it no longer covers every participant."""
-    check_lab_directory(out)
+    from hsc_cosim.sumo_bridge import sumo_path
+
+    check_lab_directory(sumo_path(out))
     Path(out).mkdir(parents=True, exist_ok=True)
     mine = [Session(participant, c) for c in conditions]
     plan = make_plan(scn.model_copy(update={"participant": 1}), mine,  # each session sets its own

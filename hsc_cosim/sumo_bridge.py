@@ -33,6 +33,15 @@ class SumoError(RuntimeError):
     """SUMO refused to start or lost a vehicle."""
 
 
+def sumo_path(path: Path) -> Path:
+    """``path`` if SUMO can be given files inside it; ``ValueError`` (one line) if not:
+    SUMO reads a comma in a file option as a separator of several files."""
+    if "," in str(Path(path).absolute()):
+        raise ValueError(f"{path}: SUMO cannot use a directory whose path has a comma (it "
+                         "separates file lists); choose another --out")  # fmt: skip
+    return Path(path)
+
+
 def sumo_version() -> str:
     """Version of the SUMO wheels in use."""
     return importlib.metadata.version("eclipse-sumo")

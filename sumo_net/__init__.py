@@ -1,5 +1,5 @@
 """Builders that write SUMO plain XML and call netconvert, and the generated default networks."""
 
-from sumo_net.ring import RingNetwork, build_ring, read_ring
+from hsc_cosim.sumo_net.ring import RingNetwork, build_ring, read_ring
 
 __all__ = ["RingNetwork", "build_ring", "read_ring"]

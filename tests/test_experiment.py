@@ -15,9 +15,10 @@ from collections import Counter
 import numpy as np
 import pandas as pd
 import pytest
+from hsc_cosim.analysis.acceptance import acceptance_tests
+from hsc_cosim.sumo_net.ring import ring_pose
 from scipy import stats as sps
 
-from analysis.acceptance import acceptance_tests
 from hsc_cosim import acceptance
 from hsc_cosim.experiment import (
     ProtocolError,
@@ -29,7 +30,6 @@ from hsc_cosim.experiment import (
 from hsc_cosim.live import PedalCalibration
 from hsc_cosim.pedal_emulator import make_profile, run_emulator
 from hsc_cosim.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
-from sumo_net.ring import ring_pose
 from tests.conftest import RING_YAML
 from tests.test_live import free_port
 

@@ -168,7 +168,7 @@ def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
 
 
 def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
-    from analysis.highway_metrics import emergency_brakings
+    from hsc_cosim.analysis.highway_metrics import emergency_brakings
 
     log = tmp_path / "sumo.log"
     line = ("Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "
@@ -207,9 +207,9 @@ def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
 def test_open_road_sensor_measures_bumper_to_bumper(tmp_path):
     """``getLeader`` leaves out the follower's minGap; the sensor adds it back."""
     import libsumo
+    from hsc_cosim.sumo_net.ring import build_ring
 
     from hsc_cosim.sumo_bridge import SumoBridge
-    from sumo_net.ring import build_ring
 
     ring = build_ring(tmp_path, 100.0, 1, 10.0)
     routes = tmp_path / "r.rou.xml"

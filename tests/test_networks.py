@@ -7,9 +7,8 @@ from pathlib import Path
 
 import pytest
 import sumolib
-
-from sumo_net.highway import MAIN_EDGES, RAMP_EDGE, build_highway, build_osm
-from sumo_net.ring import EDGE_IDS, build_ring
+from hsc_cosim.sumo_net.highway import MAIN_EDGES, RAMP_EDGE, build_highway, build_osm
+from hsc_cosim.sumo_net.ring import EDGE_IDS, build_ring
 
 pytestmark = pytest.mark.sumo
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hsc_cosim.analysis.stats import holm, mcnemar, mean_ci, paired_t
 from scipy import stats as sps
 
-from analysis.stats import holm, mcnemar, mean_ci, paired_t
 from hsc_cosim.cli import main
 
 from .conftest import RING_YAML

@@ -10,11 +10,11 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from hsc_cosim.sumo_net.ring import build_ring
 
 from hsc_cosim.files import read_table
 from hsc_cosim.pedal_sources import ConstantPedals
 from hsc_cosim.runner import run_session
-from sumo_net.ring import build_ring
 
 from .conftest import RING_YAML, ROOT
 

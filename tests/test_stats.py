@@ -5,9 +5,8 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from hsc_cosim.analysis.stats import comparisons, holm, mcnemar, paired_t
 from scipy import stats as sps
-
-from analysis.stats import comparisons, holm, mcnemar, paired_t
 
 
 def test_paired_t_matches_scipy_and_a_hand_computation():
@@ -70,7 +69,7 @@ def test_mcnemar_worked_example_and_no_discordance():
 
 
 def test_bounded_intervals_and_kaplan_meier():
-    from analysis.stats import kaplan_meier, mean_ci
+    from hsc_cosim.analysis.stats import kaplan_meier, mean_ci
 
     lo, hi = mean_ci([0.0, 0.0, 0.627], metric="stop_and_go_share")  # t: [-0.69, 1.11]
     assert lo == 0.0 and hi == 1.0

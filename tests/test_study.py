@@ -482,7 +482,7 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
 
 
 def test_binomial_and_t_intervals():
-    from analysis.stats import binomial_ci, mean_ci, poisson_ci
+    from hsc_cosim.analysis.stats import binomial_ci, mean_ci, poisson_ci
 
     lo, hi = binomial_ci(9, 24)  # the paper's manual count: 19-59 % (SPEC-NOTES)
     assert (round(100 * lo), round(100 * hi)) == (19, 59)
