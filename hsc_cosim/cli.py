@@ -1,5 +1,5 @@
 """Command line: hsc-cosim run | study | analyze | live | experiment | view | pedal-check |
-pedal-emulator | net.
+pedal-emulator | replay | net.
 
 Bad input (a wrong scenario key, value, file, flag or output directory) ends with one
 line on stderr naming the problem and exit status 2, never a traceback. A session that
@@ -32,13 +32,23 @@ from hsc_cosim.config import (
 )
 from hsc_cosim.files import COMPLETE_ENDINGS, FORMATS, RUN_TREE, clear, locked
 
-EPILOG = "Quick start and every option: README.md. Scenario keys: the README's reference table."
+EPILOG = ("Quick start: README.md; every command, option and scenario key: the documentation "
+          "site (docs/, mkdocs serve).")
 STUDY_CONDITIONS = ("manual", "haptic", "automated")
 DEFAULT_PENETRATIONS = "0,0.01,0.02,0.05,0.1"
 
 
-class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults shown, descriptions kept as written."""
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Descriptions kept as written; a default shown once, only when there is one (not for
+    a flag, a required option or a value the scenario gives)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (default in (None, False, [], argparse.SUPPRESS) or action.required
+                or "default" in text or not action.option_strings):  # fmt: skip
+            return text
+        return f"{text} (default: %(default)s)"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -191,6 +201,14 @@ def _parser() -> argparse.ArgumentParser:
     em.add_argument("--record-scene", type=Path, metavar="FILE",
                     help="write every scene datagram received as a JSON line")  # fmt: skip
 
+    rp = cmd("replay", "play a recorded run back in SUMO (sumo-gui with --gui)")
+    rp.add_argument("run_dir", type=Path, help="a run directory (hsc-cosim run, or a study's "
+                    "runs/NAME)")  # fmt: skip
+    rp.add_argument("--gui", action="store_true", help="watch it in sumo-gui (needs a display)")
+    rp.add_argument("--speed", type=float, default=1.0,
+                    help="with --gui: times real time")  # fmt: skip
+    rp.add_argument("--every", type=int, default=1, help="play every N-th recorded step")
+
     n = cmd("net", "build a SUMO network to open in sumo-gui or netedit")
     nsub = n.add_subparsers(dest="kind", required=True, metavar="KIND")
     ring = nsub.add_parser("ring", help="circular road, as a ring session builds it",
@@ -329,8 +347,12 @@ def _run(args: argparse.Namespace) -> int:
             print("automated with a pedal trace: the automation drives until the trace "
                   "presses a pedal beyond 5 %, then the trace drives")  # fmt: skip
     out = args.out or default_out_dir(scn, condition, args.pedal_trace, overrides)
-    result = run_session(scn, condition, out, args.format, source, force=args.force,
-                         overrides=overrides)  # fmt: skip
+    from hsc_cosim.runner import SessionHooks
+
+    with _progress_bar(scn.duration_s) as progress:
+        result = run_session(scn, condition, out, args.format, source,
+                             SessionHooks(progress=progress), force=args.force,
+                             overrides=overrides)  # fmt: skip
     print(f"wrote {result.out_dir} ({result.run_info['ended_by']})")
     print(summary_table([(f"{condition} seed {scn.seed}", result.metrics)]))
     _print_warnings(result.metrics)
@@ -353,7 +375,9 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     label = settings_label(overrides)
     default = f"{scn.name}-{scn.condition}-pen{scn.penetration:g}-seed{scn.seed}"
     out = args.out or Path("results") / (f"{default}-{label}" if label else default)
-    result = run_highway_session(scn, out, force=args.force, overrides=overrides)
+    with _progress_bar(scn.duration_s) as progress:
+        result = run_highway_session(scn, out, force=args.force, overrides=overrides,
+                                     progress=progress)  # fmt: skip
     info, m = result.run_info, result.metrics
     print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
           f"({info['equipped_inserted']} equipped), {info['real_time_factor']:.1f} x real time, "
@@ -361,6 +385,28 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     print("  ".join(f"{k} {v:.3g}" for k, v in m.items() if isinstance(v, float)))
     _print_warnings(m)
     return 0
+
+
+@contextlib.contextmanager
+def _progress_bar(duration_s: float, least_s: float = 600.0):
+    """A progress bar of simulated time on stderr for a session of ``least_s`` or longer
+    (a short one ends before a bar helps); yields the session's progress callback."""
+    if duration_s < least_s:
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(duration_s), unit="sim s", desc="session", file=sys.stderr,
+               leave=False)  # fmt: skip
+
+    def progress(t_s: float, end_s: float) -> None:
+        bar.total = max(bar.total, round(end_s))
+        bar.update(round(t_s) - bar.n)
+
+    try:
+        yield progress
+    finally:
+        bar.close()
 
 
 def _conditions(text: str) -> tuple[str, ...]:
@@ -934,9 +980,25 @@ def _emulator(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    import os
+
+    from hsc_cosim.replay import replay
+
+    if args.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return _fail("--gui needs a display (DISPLAY is not set)")
+    if not (0 < args.speed <= 1000) or not 1 <= args.every <= 10_000:
+        return _fail("--speed must lie in (0, 1000] and --every in [1, 10000]")
+    done = replay(args.run_dir, args.gui, args.speed if args.gui else None, args.every)
+    err = done["max_position_error_m"]
+    print(f"replayed {done['steps']} steps of {args.run_dir}" + (
+        "" if err is None else f"; every car within {err:.3g} m of its recorded position"))
+    return 0
+
+
 COMMANDS = {"run": _run, "study": _study, "analyze": _analyze, "live": _live,
             "experiment": _experiment, "view": _view, "pedal-check": _pedal_check,
-            "pedal-emulator": _emulator, "net": _net}  # fmt: skip
+            "pedal-emulator": _emulator, "replay": _replay, "net": _net}  # fmt: skip
 
 
 def _interrupt(signum: int, frame: object) -> None:

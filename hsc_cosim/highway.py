@@ -171,9 +171,11 @@ def run_highway_session(
     force: bool = False,
     overrides: Sequence[str] = (),
     stop: threading.Event | None = None,
+    progress: Callable[[float, float], None] | None = None,
 ) -> HighwayResult:
     """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO;
-    a set ``stop`` ends it after the current step (``interrupted``).
+    a set ``stop`` ends it after the current step (``interrupted``); ``progress`` as in
+    :func:`hsc_cosim.runner.step_loop`.
 
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
@@ -185,12 +187,12 @@ def run_highway_session(
     """
     out = sumo_path(Path(out_dir))
     with claimed(out, RUN_TREE, force, "run"):
-        return _run_highway(scn, out, bare, tuple(overrides), stop)
+        return _run_highway(scn, out, bare, tuple(overrides), stop, progress)
 
 
 def _run_highway(
     scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...],
-    stop: threading.Event | None = None,
+    stop: threading.Event | None = None, progress: Callable | None = None,
 ) -> HighwayResult:  # fmt: skip
     from hsc_cosim.analysis.highway_metrics import highway_metrics
 
@@ -228,7 +230,8 @@ def _run_highway(
             if scn.failure.enabled:  # every equipped sensor fails; the session runs on
                 failure = FailurePlan(scn.failure.time_s, math.inf, 0.0, math.inf, math.inf)
                 info["failure_time_s"] = scn.failure.time_s
-            step_loop(bridge, road, fleet, scn.n_steps, state, failure, stop)
+            step_loop(bridge, road, fleet, scn.n_steps, state, failure, stop,
+                      progress=progress)
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()

@@ -92,6 +92,12 @@ class SessionHooks:
     gui: bool = False
     attach: Callable[[RingRoad], None] | None = None
     """Called with the session's road once it is built (the scene stream reads it)."""
+    progress: Callable[[float, float], None] | None = None
+    """Called every :data:`PROGRESS_STEPS` steps with the simulated time and the end."""
+
+
+PROGRESS_STEPS = 1000
+"""Steps between two calls of a session's progress callback."""
 
 
 @dataclass(frozen=True)
@@ -348,7 +354,7 @@ def _run(
                                    fc.max_after_s, scn.metrics.brake_threshold_frac)  # fmt: skip
             step_loop(bridge, road, fleet, road.n_rows, state, plan, hooks.stop,
                       getattr(pedal_input, "end_s", None),
-                      scn.collision_action == "stop")  # fmt: skip
+                      scn.collision_action == "stop", hooks.progress)  # fmt: skip
         finally:
             with shielded(f"what was recorded in {out}"):
                 record_bridge(info, bridge)
@@ -731,6 +737,7 @@ def step_loop(
     stop: threading.Event | None = None,
     input_end_s: float | None = None,
     stop_on_contact: bool = False,
+    progress: Callable[[float, float], None] | None = None,
 ) -> None:
     """The one step loop of every session (ring, open road, live, trace replay).
 
@@ -743,7 +750,8 @@ def step_loop(
     A set ``stop`` event ends the loop after the current step (``interrupted``); a
     pedal input that ends at ``input_end_s`` ends it there (``trace_end``); with
     ``stop_on_contact`` the first contact ends it (``collision``). A non-finite
-    speed from the chain raises ``FloatingPointError``.
+    speed from the chain raises ``FloatingPointError``. ``progress(t_s, end_s)`` is
+    called every :data:`PROGRESS_STEPS` steps.
     """
     reaction_s = None
     end_s = failure.time_s + failure.max_after_s if failure is not None else math.inf
@@ -759,6 +767,8 @@ def step_loop(
             return
         watched, gaps = road.sense(k, t, fleet)
         state.rows, state.end_time_s = k + 1, t
+        if progress is not None and k % PROGRESS_STEPS == 0:
+            progress(t, t + (n_rows - k) * bridge.step_length_s)
         if (gaps <= 0.0).any() or in_contact:
             touching = {v for v, g in zip(watched, gaps, strict=True) if g <= 0.0}
             for vid in sorted(touching - in_contact):

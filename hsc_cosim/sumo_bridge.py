@@ -24,6 +24,7 @@ _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
 _get_acceleration = _lib.vehicle_getAcceleration
 _sim = libsumo  # the simulation's API: libsumo, or TraCI to a sumo-gui process
 GUI_CLOSE_TIMEOUT_S = 10.0
+INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lane's angle
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
 # open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
 SPEED_MODE_RIGHT_OF_WAY = 8
@@ -126,6 +127,7 @@ class SumoBridge:
         except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
             raise SumoError(f"SUMO did not start: {err}") from None
         self.equipped_type = equipped_type
+        self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
         self.speed_mode = speed_mode
         self.teleports = 0
@@ -313,3 +315,61 @@ def _use_traci(args: list[str]) -> None:
     _sim = traci
     v = traci.vehicle
     _get_distance, _get_speed, _get_acceleration = v.getDistance, v.getSpeed, v.getAcceleration
+
+
+class ReplayBridge:
+    """SUMO playing a recorded session back (``hsc-cosim replay``): every car put each
+    step where the run recorded it (``moveToXY``, front bumper, any lane), at its recorded
+    speed; cars appear and go as they did. In sumo-gui (TraCI, as :class:`SumoBridge`)
+    or headless (libsumo, for checks).
+    """
+
+    def __init__(self, net_file: Path, step_length_s: float, log_file: Path,
+                 gui: bool = False) -> None:  # fmt: skip
+        args = ["sumo-gui" if gui else "sumo", "--net-file", str(net_file), "--step-length",
+                repr(step_length_s), "--no-step-log", "true", "--log", str(log_file),
+                "--collision.action", "none", "--time-to-teleport", "-1",
+                "--duration-log.disable", "true"]  # fmt: skip
+        if gui:
+            args += ["--start", "true", "--quit-on-end", "true"]
+            _use_traci(args)
+        else:
+            _use_libsumo()
+        try:
+            _sim.start(args)
+        except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
+            raise SumoError(f"SUMO did not start: {err}") from None
+        edges = [e for e in _sim.edge.getIDList() if not e.startswith(":")]
+        _sim.route.add("replay", edges[:1])
+        _sim.vehicletype.setSpeedFactor("DEFAULT_VEHTYPE", 1.0)
+        self.present: set[str] = set()
+
+    def place(self, ids: Sequence[str], x: np.ndarray, y: np.ndarray, angle_deg: np.ndarray,
+              speed: np.ndarray, length_m: dict[str, float]) -> None:  # fmt: skip
+        """Put the cars of the next step where they were (an angle NaN: the lane's); remove
+        the ones gone."""
+        veh = _sim.vehicle
+        for vid in self.present - set(ids):
+            veh.remove(vid)
+        for i, vid in enumerate(ids):
+            if vid not in self.present:
+                veh.add(vid, "replay", departSpeed="0")
+                veh.setSpeedMode(vid, 0)
+                veh.setLaneChangeMode(vid, 0)
+                if vid in length_m:
+                    veh.setLength(vid, length_m[vid])
+            angle = float(angle_deg[i]) if np.isfinite(angle_deg[i]) else INVALID_ANGLE
+            veh.moveToXY(vid, "", -1, float(x[i]), float(y[i]), angle, 2)
+            veh.setSpeed(vid, float(speed[i]))
+        self.present = set(ids)
+
+    @staticmethod
+    def step() -> None:
+        _sim.simulationStep()
+
+    @staticmethod
+    def positions(ids: Sequence[str]) -> np.ndarray:
+        """Where SUMO has the cars (front bumpers), ``ids`` order."""
+        return np.array([_sim.vehicle.getPosition(v) for v in ids])
+
+    close = staticmethod(SumoBridge.close)
