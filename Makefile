@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/ring.yaml
 SEED ?= 1
 
-.PHONY: install browser run validate test test-fast lint bench net clean
+.PHONY: install browser run validate test test-fast lint docs bench net clean
 
 install: $(STAMP)
 
@@ -39,13 +39,20 @@ browser:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
 	  $$SUDO apt-get install -y -qq --no-install-recommends chromium xvfb xauth >/dev/null; }
 
+# ruff, the documentation site built strictly (a broken link, a stale generated page or a
+# scenario key that does not exist fails), then every test on two processes
 test: install browser
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet --site-dir .site
+	$(BIN)/python -m pytest -q -n $(WORKERS)
 
 # the pure models and parsers only (no SUMO): well under a minute
 test-fast: install
 	$(BIN)/python -m pytest -q -m "not sumo"
+
+# the documentation site at http://127.0.0.1:8000 (docs/*.md, generated reference pages)
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
 
 lint: install
 	$(BIN)/ruff check .
@@ -62,4 +69,4 @@ net: install
 	$(BIN)/hsc-cosim net ring --radius 42 --lanes 1 --out sumo_net
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .ruff_cache
+	rm -rf $(VENV) results .pytest_cache .ruff_cache .site site

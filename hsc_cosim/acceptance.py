@@ -5,7 +5,7 @@ acceptance of advanced transport telematics*, Transportation Research Part C 5(1
 nine pairs of adjectives, each rated on five points from +2 (the left one) to -2 (the
 right one). Items 3, 6 and 8 are printed mirrored (the negative adjective left); their
 sign is flipped before scoring. Usefulness is the mean of items 1, 3, 5, 7 and 9,
-satisfaction the mean of items 2, 4, 6 and 8 (``../shared/SPEC-NOTES.md``).
+satisfaction the mean of items 2, 4, 6 and 8 (docs/reading-the-paper.md).
 
 Answers are stored per participant and system in the study directory's
 ``acceptance.csv`` (the raw ratings as given, both scores), one row per participant and

@@ -45,7 +45,7 @@ def follower_stopper_speed(
     -----
     Eq. 2: ``Δx_k = Δx_k^0 + Δv_**2 / (2 d_k)`` with ``Δv_ = min(v_lead - v, 0)``.
     Eq. 1 with ``r = min(max(v_lead, 0), U)`` in the two ramps, as Stern et al.
-    (SPEC-NOTES): ``0`` below ``Δx_1``, ``r (Δx-Δx_1)/(Δx_2-Δx_1)`` up to ``Δx_2``,
+    (docs/reading-the-paper.md): ``0`` below ``Δx_1``, ``r (Δx-Δx_1)/(Δx_2-Δx_1)`` up to ``Δx_2``,
     ``r + (U-r)(Δx-Δx_2)/(Δx_3-Δx_2)`` up to ``Δx_3``, ``U`` beyond. This makes
     ``v_cmd`` continuous in the gap at every threshold.
     """

@@ -1,6 +1,6 @@
 """Accelerator pedal mechanics with stiffness feedback (paper eq. 4 and 5).
 
-Interpretation of the paper's units (SPEC-NOTES): the pedal position ``S`` is the pedal
+Interpretation of the paper's units (docs/reading-the-paper.md): the pedal position ``S`` is the pedal
 **angle** in rad (0 = released, ``travel_rad`` = floor); the passive stiffness ``K`` is in
 N/rad, so eq. 5 gives the pedal's force on the foot in N (a force at the foot plate, per
 radian of rotation); the feedback gains ``K_h`` are in N/rad², so ``K_h (S_p - S_target)``

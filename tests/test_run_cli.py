@@ -57,9 +57,15 @@ def test_default_directories_are_unique_per_participant_and_population(tmp_path,
     for extra in ([], ["--participant", "3"], ["--population-seed", "2"], ["--seed", "4"]):
         assert main([*RUN, "--condition", "manual", *extra]) == 0
     assert main([*RUN, "--condition", "idm"]) == 0
+    # the command line's other settings name the directory too (a second value is not refused)
+    assert main([*RUN, "--condition", "idm", "--set", "traffic.tau_s=1.2"]) == 0
+    assert main([*RUN, "--condition", "idm", "--set", "traffic.tau_s=1.3"]) == 0
     names = sorted(p.name for p in (tmp_path / "results").iterdir())
-    assert names == ["ring-idm-seed1", "ring-manual-seed1-p1-pop1", "ring-manual-seed1-p1-pop2",
-                     "ring-manual-seed1-p3-pop1", "ring-manual-seed4-p1-pop1"]  # fmt: skip
+    d = "duration_s=20.0"
+    assert names == [f"ring-idm-seed1-{d}", f"ring-idm-seed1-{d}+traffic.tau_s=1.2",
+                     f"ring-idm-seed1-{d}+traffic.tau_s=1.3", f"ring-manual-seed1-p1-pop1-{d}",
+                     f"ring-manual-seed1-p1-pop2-{d}", f"ring-manual-seed1-p3-pop1-{d}",
+                     f"ring-manual-seed4-p1-pop1-{d}"]  # fmt: skip
 
 
 @pytest.mark.parametrize(
