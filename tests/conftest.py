@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -32,3 +35,21 @@ def session_runs(tmp_path_factory, ring_scenario) -> dict[tuple[str, int], RunRe
         for condition in ("idm", "automated"):
             runs[condition, seed] = run_session(scn, condition, out / f"{condition}-{seed}")
     return runs
+
+
+@pytest.fixture
+def xvfb():
+    """A virtual screen (Debian's xvfb, installed by ``make test``) on a free display."""
+    binary = shutil.which("Xvfb")
+    assert binary, "Xvfb is missing: make test installs it (apt package xvfb)"
+    display = next(n for n in range(90, 200) if not Path(f"/tmp/.X11-unix/X{n}").exists()
+                   and not Path(f"/tmp/.X{n}-lock").exists())  # fmt: skip
+    proc = subprocess.Popen([binary, f":{display}", "-screen", "0", "1280x1024x24",
+                             "-nolisten", "tcp"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.time() + 10
+    while not Path(f"/tmp/.X11-unix/X{display}").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    yield f":{display}"
+    proc.terminate()
+    proc.wait(10)

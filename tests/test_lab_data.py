@@ -563,24 +563,6 @@ def test_study_errors_name_human_studies(tmp_path):
         run_study(load_scenario(RING_YAML), human, 1, ("manual",), resume=True)
 
 
-@pytest.fixture
-def xvfb():
-    """A virtual screen (Debian's xvfb, installed by ``make test``) on a free display."""
-    binary = shutil.which("Xvfb")
-    assert binary, "Xvfb is missing: make test installs it (apt package xvfb)"
-    display = next(n for n in range(90, 200) if not Path(f"/tmp/.X11-unix/X{n}").exists()
-                   and not Path(f"/tmp/.X{n}-lock").exists())  # fmt: skip
-    proc = subprocess.Popen([binary, f":{display}", "-screen", "0", "1280x1024x24",
-                             "-nolisten", "tcp"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
-    deadline = time.time() + 10
-    while not Path(f"/tmp/.X11-unix/X{display}").exists() and time.time() < deadline:
-        time.sleep(0.1)
-    yield f":{display}"
-    proc.terminate()
-    proc.wait(10)
-
-
 @pytest.mark.sumo
 def test_live_in_sumo_gui_ends_and_writes_its_records(tmp_path, xvfb):
     """``live --gui`` under a virtual screen: sumo-gui follows the ego, the session ends
