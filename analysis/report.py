@@ -328,8 +328,12 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         seeds = sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions})
         controllers = list(dict.fromkeys(s.controller or scn["controller"]["kind"]
                                          for s in sessions))  # fmt: skip
-        title = (f"Highway study {study.name}: {len(rates)} rates x {len(conditions)} "
-                 f"conditions x {len(controllers)} controllers x {len(seeds)} traffic seeds")
+        def n(k: int, what: str) -> str:
+            return f"{k} {what}" if k != 1 else f"1 {what.removesuffix('s')}"
+
+        title = (f"Highway study {study.name}: {n(len(rates), 'rates')} x "
+                 f"{n(len(conditions), 'conditions')} x {n(len(controllers), 'controllers')} x "
+                 f"{n(len(seeds), 'traffic seeds')}")
         flags = (f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
                  f"{','.join(conditions)} --controllers {','.join(controllers)} "
                  f"--traffic-seeds {','.join(map(str, seeds))}")  # fmt: skip

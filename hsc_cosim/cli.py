@@ -205,8 +205,8 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("run_dir", type=Path, help="a run directory (hsc-cosim run, or a study's "
                     "runs/NAME)")  # fmt: skip
     rp.add_argument("--gui", action="store_true", help="watch it in sumo-gui (needs a display)")
-    rp.add_argument("--speed", type=float, default=1.0,
-                    help="with --gui: times real time")  # fmt: skip
+    rp.add_argument("--speed", type=float, default=1.0, help="with --gui: times real time "
+                    "(a 480 s session takes 8 minutes at 1)")  # fmt: skip
     rp.add_argument("--every", type=int, default=1, help="play every N-th recorded step")
 
     n = cmd("net", "build a SUMO network to open in sumo-gui or netedit")
@@ -472,8 +472,9 @@ def _study(args: argparse.Namespace) -> int:
     bars: list = []  # made at the first finished session, after the directory was accepted
 
     def progress(row: dict) -> None:
-        if not bars:
-            bars.append(tqdm(total=total, unit="run", desc="study", file=sys.stderr))
+        if not bars:  # no rate: resumed sessions come at once, and would make one up
+            bars.append(tqdm(total=total, unit="run", desc="study", file=sys.stderr,
+                             bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"))
         counts[row["status"]] = counts.get(row["status"], 0) + 1
         bars[0].update(1)
         bars[0].set_postfix(done=counts["ok"] + counts["skipped"], failed=counts["failed"])

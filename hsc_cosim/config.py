@@ -34,9 +34,11 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"  # a directory name, never a
 EIDM_ATTRIBUTES = (
     "stepping", "tpreview", "tPersDrive", "treaction", "tPersEstimate", "ccoolness",
     "sigmaleader", "sigmagap", "sigmaerror", "jerkmax", "epsilonacc", "taccmax", "Mflatness",
-    "Mbegin", "vehdynamics", "maxvehpreview", "actionStepLength",
+    "Mbegin", "actionStepLength",
 )  # fmt: skip
-"""SUMO's EIDM vType attributes beyond those of every IDM (SUMOXMLDefinitions, SUMO 1.28)."""
+"""SUMO's EIDM vType attributes beyond those of every IDM (SUMOXMLDefinitions, SUMO 1.28)
+that act: ``vehdynamics`` and ``maxvehpreview`` are read by SUMO and change nothing
+(identical trajectories at 1, 2 and 3; ``docs/key_audit.py``), so they are refused."""
 
 
 class ScenarioError(ValueError):
@@ -86,10 +88,14 @@ class TrafficConfig(_Model):
     @field_validator("eidm_params")
     @classmethod
     def _attribute_names(cls, value: dict[str, float]) -> dict[str, float]:
-        bad = [k for k in value if k not in EIDM_ATTRIBUTES]
+        bad = [k for k in value if k not in EIDM_ATTRIBUTES and k not in (
+            "vehdynamics", "maxvehpreview")]  # fmt: skip
         if bad:
             raise ValueError(f"{bad[0]!r} is not one of SUMO's EIDM attributes (the common "
                              "vType ones are keys of traffic.*)")  # fmt: skip
+        if "vehdynamics" in value or "maxvehpreview" in value:
+            raise ValueError("vehdynamics and maxvehpreview change nothing in SUMO's EIDM "
+                             "(identical trajectories, measured)")  # fmt: skip
         if any(abs(v) > 1e6 for v in value.values()):
             raise ValueError("values must lie in [-1e6, 1e6]")
         return value
@@ -430,8 +436,14 @@ class Scenario(_Timing):
                 f"traffic.n_vehicles: {t.n_vehicles + 1} cars need {occupied_m:.1f} m "
                 f"but the ring is {self.ring_length_m:.1f} m"
             )
-        if t.placement == "bunched" and t.bunched_spacing_m < t.length_m:
-            raise ValueError("traffic.bunched_spacing_m: shorter than a car")
+        longest = max(t.length_m, self.vehicle.length_m)
+        if t.placement == "bunched" and t.bunched_spacing_m < longest + t.min_gap_m:
+            raise ValueError(f"traffic.bunched_spacing_m: SUMO inserts cars at least a car "
+                             f"and traffic.min_gap_m apart ({longest + t.min_gap_m:g} m)")
+        if self.vehicle.max_speed_mps != VehicleConfig().max_speed_mps:
+            raise ValueError("vehicle.max_speed_mps: does nothing on the ring (the chain's "
+                             "speed is set exactly; the car's top speed is its powertrain's: "
+                             "max_power_w, drag_area_m2); it acts on highways")  # fmt: skip
         if t.placement == "bunched" and t.n_vehicles * t.bunched_spacing_m > self.ring_length_m:
             raise ValueError("traffic.bunched_spacing_m: the bunch is longer than the ring")
         return self

@@ -1,10 +1,11 @@
 """Accelerator pedal mechanics with stiffness feedback (paper eq. 4 and 5).
 
-Interpretation of the paper's units (docs/reading-the-paper.md): the pedal position ``S`` is the pedal
-**angle** in rad (0 = released, ``travel_rad`` = floor); the passive stiffness ``K`` is in
-N/rad, so eq. 5 gives the pedal's force on the foot in N (a force at the foot plate, per
-radian of rotation); the feedback gains ``K_h`` are in N/rad², so ``K_h (S_p - S_target)``
-is a stiffness change in N/rad. The co-simulation's pedal fraction is ``S / travel_rad``.
+Interpretation of the paper's units (docs/reading-the-paper.md): the pedal position ``S``
+is the pedal **angle** in rad (0 = released, ``travel_rad`` = floor); the passive
+stiffness ``K`` is in N/rad, so eq. 5 gives the pedal's force on the foot in N (a force at
+the foot plate, per radian of rotation); the feedback gains ``K_h`` are in N/rad², so
+``K_h (S_p - S_target)`` is a stiffness change in N/rad. The co-simulation's pedal
+fraction is ``S / travel_rad``.
 
 The foot acts on the pedal as a neuromuscular admittance around the driver's intended
 angle: ``F_foot = F_ff + k_f (S_int - S) - b_f v``, where the feedforward ``F_ff = K S_int``

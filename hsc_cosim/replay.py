@@ -5,12 +5,14 @@ Running a run's ``sumo/`` network and routes again plays plain SUMO, not the ses
 where the run recorded it (its ``trajectories`` table, as the manifest lists it) in a
 SUMO of the run's own network (:class:`hsc_cosim.sumo_bridge.ReplayBridge`): in sumo-gui
 to watch it (paced by ``speed`` times real time), or headless to check that SUMO has
-every car where it was recorded.
+every car where it was recorded. Nothing is written into the run directory (its manifest
+stays whole, and ``--force`` can still replace it).
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -45,7 +47,8 @@ def replay(run_dir: str | os.PathLike, gui: bool = False, speed: float | None = 
             lengths[str(vid)] = scn["vehicle" if ego else "traffic"]["length_m"]
     times = np.sort(traj["t_s"].unique())[::max(1, every)]
     step_s = float(scn["step_length_s"]) * max(1, every)
-    bridge = ReplayBridge(nets[0], step_s, run / "sumo" / "replay.log", gui)
+    scratch = tempfile.TemporaryDirectory(prefix="hsc-cosim-replay-")  # never the run's
+    bridge = ReplayBridge(nets[0], step_s, Path(scratch.name) / "replay.log", gui)
     worst, wall0 = 0.0, time.perf_counter()
     try:
         groups = traj[traj["t_s"].isin(times)].groupby("t_s", sort=True)
@@ -61,4 +64,5 @@ def replay(run_dir: str | os.PathLike, gui: bool = False, speed: float | None = 
                 time.sleep(max(0.0, wall0 + (k + 1) * step_s / speed - time.perf_counter()))
     finally:
         bridge.close()
+        scratch.cleanup()
     return {"steps": len(times), "max_position_error_m": None if gui else worst}

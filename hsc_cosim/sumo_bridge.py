@@ -329,7 +329,7 @@ class ReplayBridge:
         args = ["sumo-gui" if gui else "sumo", "--net-file", str(net_file), "--step-length",
                 repr(step_length_s), "--no-step-log", "true", "--log", str(log_file),
                 "--collision.action", "none", "--time-to-teleport", "-1",
-                "--duration-log.disable", "true"]  # fmt: skip
+                "--duration-log.disable", "true", "--no-warnings", "true"]  # fmt: skip
         if gui:
             args += ["--start", "true", "--quit-on-end", "true"]
             _use_traci(args)

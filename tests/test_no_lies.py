@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -209,6 +210,12 @@ def test_the_file_is_valid_on_its_own_and_dotted_keys_keep_defaults(tmp_path):
     assert (rt.center, rt.spread, rt.lo, rt.hi) == (1.3, 0.25, 0.5, 1.6)
     with pytest.raises(ScenarioError, match=r"^--set population\.reaction_time_s\.center"):
         load_scenario(RING_YAML, parse_set("population.reaction_time_s.center=9"))
+    for text, needle in (("vehicle.max_speed_mps=30", "does nothing on the ring"),
+                         ("traffic.length_m=6", "at least a car and traffic.min_gap_m apart"),
+                         ("traffic.eidm_params={vehdynamics: 1}", "change nothing")):
+        with pytest.raises(ScenarioError, match=re.escape(needle)):
+            load_scenario(RING_YAML, parse_set("traffic.car_follow_model=EIDM"),
+                          parse_set(text))  # fmt: skip
     with pytest.raises(ScenarioError, match="do not fit"):
         load_scenario(ROOT / "scenarios" / "phantom_highway.yaml",
                       parse_set("traffic.density_veh_per_km_lane=140"),
@@ -244,9 +251,12 @@ def test_a_replay_puts_every_car_where_it_was(tmp_path, xvfb):
     run = tmp_path / "run"
     assert main(["run", str(RING_YAML), "--condition", "haptic", "--duration", "30",
                  "--out", str(run)]) == 0  # fmt: skip
+    listing = sorted(p.relative_to(run) for p in run.rglob("*"))
     r = cli("replay", run)
     assert r.returncode == 0 and "replayed 300 steps" in r.stdout, r.stderr
     assert "within 0 m" in r.stdout  # headless: SUMO has every car where it was recorded
+    assert sorted(p.relative_to(run) for p in run.rglob("*")) == listing  # nothing written
+    assert verify_run(run)[1] is None
     r = subprocess.run([*CLI, "replay", str(run), "--gui", "--speed", "20"], capture_output=True,
                        text=True, timeout=120, env={**os.environ, "DISPLAY": xvfb})  # fmt: skip
     assert r.returncode == 0 and "replayed 300 steps" in r.stdout, r.stderr
