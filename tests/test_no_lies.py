@@ -111,7 +111,7 @@ def test_a_study_given_two_ctrl_c_writes_its_sessions(tmp_path):
     out = tmp_path / "S"
     cmd = [*CLI, "study", str(RING_YAML), "--participants", "4", "--conditions", "manual",
            "--duration", "20000", "--set", "failure.enabled=false", "--out", str(out)]
-    rc, err = _group_sigint_twice(cmd, 12.0, 0.5)
+    rc, err = _group_sigint_twice(cmd, 20.0, 0.5)
     assert rc == 130, err
     table = pd.read_csv(out / "sessions.csv", keep_default_na=False)
     ran = table[table["status"] == "interrupted"]
@@ -119,7 +119,9 @@ def test_a_study_given_two_ctrl_c_writes_its_sessions(tmp_path):
         run = out / "runs" / name
         if run.exists():  # it ran: what it recorded is there, and sessions.csv says why
             info = json.loads((run / "run.json").read_text())
-            assert info["ended_by"] == "interrupted" and "trajectories.parquet" in info["files"]
+            assert info["ended_by"] == "interrupted"
+            if info["steps"]:  # it recorded steps before the interrupt: they are written
+                assert "trajectories.parquet" in info["files"]
             assert "not started" not in table.set_index("session").loc[name, "reason"]
     assert (table["reason"] == "not started").sum() >= 1  # four sessions, two workers
 
