@@ -333,3 +333,20 @@ def test_pooled_rates_without_sessions_and_paired_comparisons():
     assert same_people(plan(), plan(people=(2, 3)))
     assert not same_people(plan(), plan(pop=2)) and not same_people(plan(), plan(seed=2))
     assert not same_people(plan("live"), plan("live"))  # people: never paired by number
+
+
+def test_penetration_figures_set_their_lines_apart(tmp_path, monkeypatch):
+    """Two lines at the same rates: their points (and error bars) do not overlap."""
+    import hsc_cosim.analysis.highway_report as hr
+
+    drawn = {}
+    monkeypatch.setattr(hr, "save_figure", lambda fig, out: drawn.setdefault("fig", fig) and out)
+    rows = [{"condition": c, "controller": "pi_saturation", "penetration": p,
+             "metric": "speed_std_mps", "n": 3, "mean": 1.0, "ci_low": 0.5, "ci_high": 1.5,
+             "change": 0.0, "change_ci_low": 0.0, "change_ci_high": 0.0}
+            for c in ("haptic", "automated") for p in (0.0, 0.05, 0.1)]  # fmt: skip
+    hr._figure(pd.DataFrame(rows), "speed_std_mps", "speed std", tmp_path / "f.png")
+    lines = [ln for ln in drawn["fig"].axes[0].lines if len(ln.get_xdata()) == 3]
+    xs = sorted({tuple(ln.get_xdata()) for ln in lines})  # a line, its caps: one x each
+    assert len(xs) == 2 and xs[0] != xs[1]
+    assert all(abs(a - b) < 1 for a, b in zip(*xs, strict=True))  # apart, not elsewhere
