@@ -3,9 +3,10 @@
 :func:`step_loop` runs every session (the ring's ego, an open road's equipped cars, a
 live pedal, a pedal trace): a road's sensor reads what the equipped cars' chains need,
 the chain (:mod:`hsc_cosim.chain`) advances them, their speeds are set, SUMO steps.
-SUMO writes every car's trajectory itself (FCD output), converted after the session
-batch by batch (:func:`convert_fcd`). :func:`run_session` is the ring;
-:mod:`hsc_cosim.highway` the open road.
+The ring records every car from its sensor's own readings (:class:`RingRoad`); an open
+road's trajectories are SUMO's FCD output, converted after the session batch by batch
+(:func:`convert_fcd`). :func:`run_session` is the ring; :mod:`hsc_cosim.highway` the
+open road.
 
 Whatever ends a session (its duration, the driver's takeover, a collision, Ctrl-C, an
 error in SUMO or in our code), what was recorded is written and ``run.json`` says how
@@ -60,8 +61,6 @@ if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up st
     import pyarrow as pa
 
 EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.demand)
-RING_FCD = ("x", "y", "speed", "acceleration")
-"""What SUMO records of every car on the ring; the rest is the sensor's (distance)."""
 
 
 class StopRequest(threading.Event):
@@ -322,7 +321,6 @@ def _run(
     state = LoopState()
     road: RingRoad | None = None
     car = None
-    fcd = sumo_dir / "fcd.parquet"
     error: BaseException | None = None
     try:
         net = scn.network
@@ -337,7 +335,7 @@ def _run(
             car = make_ego(scn, condition, pedal_input, hooks.on_substep)
             fleet = Fleet(car.chain, car)
         bridge = SumoBridge(ring.net_file, sumo_dir / "ring.rou.xml", scn.step_length_s,
-                            info["sumo_seed"], sumo_dir / "sumo.log", fcd, RING_FCD,
+                            info["sumo_seed"], sumo_dir / "sumo.log", None,
                             equipped_type="" if sumo_ego else EGO_TYPE,
                             speed_mode=SPEED_MODE_EXACT, gui=hooks.gui)  # fmt: skip
         try:
@@ -364,14 +362,12 @@ def _run(
         files = []
         if road is not None and state.rows:
             try:
-                chunk_rows = (scn.output.chunk_steps or state.rows) * road.n_veh
-                table = road.trajectories(state.rows)
-                files.append(convert_fcd(fcd, out / "trajectories", fmt, table, chunk_rows).name)
+                files.append(road.write_trajectories(out / "trajectories", fmt, state.rows,
+                                                     scn.output.chunk_steps).name)  # fmt: skip
                 files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
             except Exception as err:  # e.g. a full disk: the files are incomplete
                 files.clear()
                 error = error or err
-        fcd.unlink(missing_ok=True)  # converted (or unusable): its space is run.json's
         if files and (sumo_dir / "sumo.log").exists():
             files.append("sumo/sumo.log")  # SUMO's warnings and collisions, hashed like the rest
         info |= {
@@ -407,13 +403,14 @@ def record_bridge(info: dict, bridge: SumoBridge) -> None:
 class RingRoad:
     """The single-lane ring: the sensor of its ego and its own trajectory columns.
 
-    Every step the distance every car has driven is read (one getter per car) and kept
-    (float64: it grows to kilometres and is checked to the bit against the applied
-    speeds); the ring coordinate of a car is its initial one plus that distance,
-    modulo the loop, and the ego's leader is the car whose front bumper is the
-    nearest ahead (:func:`leader_of`): geometry, exact even when the ego drives into
-    its leader. The rest of every car's trajectory (x, y, speed, acceleration) is
-    SUMO's own FCD output, joined after the session (:meth:`trajectories`).
+    Every step every car's odometer, speed and acceleration are read (SumoBridge.read_cars)
+    into preallocated rows and kept (float64: the distance grows to kilometres and is
+    checked to the bit against the applied speeds); the ring coordinate of a car is its
+    initial one plus that distance, modulo the loop, and the ego's leader is the car whose
+    front bumper is the nearest ahead (:func:`leader_of`): geometry, exact even when the
+    ego drives into its leader. The trajectories are these rows (:meth:`write_trajectories`),
+    positions from the ring's lane geometry (:meth:`RingNetwork.xy`): SUMO's FCD output,
+    which would cost SUMO half its step, is not needed.
     """
 
     def __init__(
@@ -437,9 +434,12 @@ class RingRoad:
         if missing:
             raise SumoError(f"SUMO could not insert {len(missing)} cars, e.g. {missing[0]}")
         roads, pos, self.lengths_m = bridge.road_positions(self.ids)
+        self.ring = ring
         self.ring0_m = np.array([ring.road_offsets_m[r] for r in roads]) + pos
         self.dist_m = np.full((n_rows, self.n_veh), np.nan)
-        bridge.distances(self.ids, self.dist_m[0])
+        self.speed_m = np.full((n_rows, self.n_veh), np.nan)
+        self.accel_m = np.full((n_rows, self.n_veh), np.nan)
+        bridge.read_cars(self.ids, self.dist_m[0], self.speed_m[0], self.accel_m[0])
         self.dist0_m = self.dist_m[0].copy()
         self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
         self.ego["failure"][:] = 0.0
@@ -452,16 +452,15 @@ class RingRoad:
     def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
         """Read row ``k``; fill the ego's gap, leader speed and ``U``; return the watched
         cars (the ego) and their gaps."""
-        d = self.dist_m[k]
-        self.bridge.distances(self.ids, d)
+        d, v, a = self.dist_m[k], self.speed_m[k], self.accel_m[k]
+        self.bridge.read_cars(self.ids, d, v, a)
         self.k, self.t_s = k, t
         ring = (self.ring0_m + d - self.dist0_m) % self.loop_m
         gap, j = leader_of(ring, self.lengths_m, self.loop_m, 0)
-        lead = self.bridge.speed_mps(self.ids[j])
+        lead = v[j]
         e = self.ego
         e["t_s"][k], e["gap_m"][k], e["leader_speed_mps"][k] = t, gap, lead
-        e["speed_mps"][k] = self.bridge.speed_mps(EGO_ID)
-        e["accel_mps2"][k] = self.bridge.accel_mps2(EGO_ID)
+        e["speed_mps"][k], e["accel_mps2"][k] = v[0], a[0]
         self.leader = self.ids[j]
         if fleet is not None:
             fleet.gap_m[0], fleet.leader_speed_mps[0], fleet.limit_mps[0] = gap, lead, self.u_mps
@@ -507,57 +506,45 @@ class RingRoad:
         df["failure"] = df["failure"].astype(bool)
         return df
 
-    def trajectories(self, rows: int) -> Callable[[pa.Table], pd.DataFrame | None]:
-        """Build the trajectory rows of whole steps from a batch of SUMO's FCD columns.
+    def write_trajectories(self, stem: Path, fmt: str, rows: int, chunk_steps: int) -> Path:
+        """Write the first ``rows`` rows as ``stem.fmt``, ``chunk_steps`` steps a chunk
+        (a Parquet row group or a CSV append: memory stays flat however long the run).
 
         Columns: ``t_s, veh_id, is_ego, s_m`` (distance driven since the start),
-        ``ring_m, x_m, y_m, speed_mps, accel_mps2, gap_m, leader_id``; rows by step,
-        the cars in placement order. Positions, speeds and gaps are float32 (about 7
-        significant digits: 30 micrometres at the ring's 264 m); time and ``s_m``
-        float64.
+        ``ring_m, x_m, y_m, speed_mps, accel_mps2, gap_m, leader_id``; rows by step, the
+        cars in placement order. Positions, speeds and gaps are float32 (about 7
+        significant digits: 30 micrometres at the ring's 264 m); time and ``s_m`` float64.
         """
         import pandas as pd
 
         ids = np.asarray(self.ids, dtype=object)
-        code = {v: i for i, v in enumerate(self.ids)}
         n, f32 = self.n_veh, np.float32
-
-        def table(fcd: pa.Table) -> pd.DataFrame | None:
-            b = {c: fcd.column(c).to_numpy() for c in fcd.column_names}
-            step = np.rint(b["timestep_time"] / self.dt_s).astype(np.int64)
-            keep = step < rows
-            if not keep.any():  # SUMO's state after a step the session did not record
-                return None
-            step, vi = step[keep], np.array([code[v] for v in b["vehicle_id"][keep]])
-            k0 = int(step.min())
-            m = int(step.max()) - k0 + 1
-            if step.size != m * n:
-                raise ValueError(f"SUMO's FCD lacks cars in steps {k0}..{k0 + m - 1}")
-            grid = {}
-            for col in ("vehicle_x", "vehicle_y", "vehicle_speed", "vehicle_acceleration"):
-                g = np.empty((m, n), dtype=f32)
-                g[step - k0, vi] = b[col][keep]
-                grid[col] = g
-            dist = self.dist_m[k0 : k0 + m]
-            ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
-            gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
-            return pd.DataFrame(
-                {
-                    "t_s": np.repeat(self.ego["t_s"][k0 : k0 + m], n),
-                    "veh_id": pd.Categorical(np.tile(ids, m), categories=list(self.ids)),
+        cats = list(self.ids)
+        stream = TableStream(stem, fmt)
+        try:
+            for k0 in range(0, rows, max(1, chunk_steps or rows)):
+                k1 = min(rows, k0 + (chunk_steps or rows))
+                m = k1 - k0
+                dist = self.dist_m[k0:k1]
+                ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
+                gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
+                x, y = self.ring.xy(ring)
+                stream.write(pd.DataFrame({
+                    "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
+                    "veh_id": pd.Categorical(np.tile(ids, m), categories=cats),
                     "is_ego": np.tile(np.arange(n) == 0, m),
                     "s_m": (dist - self.dist0_m).ravel(),
                     "ring_m": ring.ravel().astype(f32),
-                    "x_m": grid["vehicle_x"].ravel(),
-                    "y_m": grid["vehicle_y"].ravel(),
-                    "speed_mps": grid["vehicle_speed"].ravel(),
-                    "accel_mps2": grid["vehicle_acceleration"].ravel(),
+                    "x_m": x.ravel().astype(f32),
+                    "y_m": y.ravel().astype(f32),
+                    "speed_mps": self.speed_m[k0:k1].ravel().astype(f32),
+                    "accel_mps2": self.accel_m[k0:k1].ravel().astype(f32),
                     "gap_m": gap.ravel().astype(f32),
-                    "leader_id": pd.Categorical(ids[leader.ravel()], categories=list(self.ids)),
-                }
-            )
-
-        return table
+                    "leader_id": pd.Categorical(ids[leader.ravel()], categories=cats),
+                }))  # fmt: skip
+            return stream.close()
+        finally:
+            stream.abort()
 
 
 def versions() -> dict[str, str]:

@@ -1,11 +1,11 @@
 """The one module that talks to SUMO (through libsumo).
 
 libsumo runs one simulation per process; :class:`SumoBridge` owns it, for every network
-(the ring, an open road). SUMO writes every car's trajectory itself (FCD output, as
-Parquet); per step the session reads only what the equipped cars' chains need: on the
-single-lane ring the distance every car has driven (one getter per car; the gaps are
-geometry, exact even when the ego drives into its leader, where ``getLeader`` is not),
-on an open road each equipped car's leader (``getLeader``).
+(the ring, an open road). On the single-lane ring the session reads every car's odometer,
+speed and acceleration each step (three getters a car: the gaps are geometry, exact even
+when the ego drives into its leader, where ``getLeader`` is not, and the rows are the
+trajectories); on an open road SUMO writes every car's trajectory itself (FCD output, as
+Parquet) and the session reads each equipped car's leader (``getLeader``).
 """
 
 from __future__ import annotations
@@ -179,10 +179,15 @@ class SumoBridge:
             _sim.vehicle.setSpeedMode(vid, self.speed_mode)
 
     @staticmethod
-    def distances(ids: Sequence[str], out: np.ndarray) -> None:
-        """Fill ``out`` with the distance each car has driven (odometer, in ``ids`` order)."""
+    def read_cars(ids: Sequence[str], dist: np.ndarray, speed: np.ndarray,
+                  accel: np.ndarray) -> None:  # fmt: skip
+        """Fill ``dist``, ``speed`` and ``accel`` with every car's odometer, speed and
+        SUMO's acceleration over the last step (``ids`` order): three getters a car, what
+        SUMO's FCD output would write of them, without its cost."""
         try:
-            out[:] = [_get_distance(v) for v in ids]
+            dist[:] = [_get_distance(v) for v in ids]
+            speed[:] = [_get_speed(v) for v in ids]
+            accel[:] = [_get_acceleration(v) for v in ids]
         except _sim.TraCIException as err:
             raise SumoError(f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: "
                             f"{err}") from None  # fmt: skip

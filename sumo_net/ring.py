@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import importlib.metadata
+import itertools
 import math
 import os
 import shutil
@@ -42,6 +43,21 @@ class RingNetwork:
     road_offsets_m: dict[str, float]
     edge_ids: tuple[str, ...] = EDGE_IDS
     edge_lengths_m: tuple[float, ...] = ()
+    shape_s_m: tuple[float, ...] = ()
+    """Ring coordinate of every vertex of lane 0's shapes along the loop (junctions too)."""
+    shape_xy_m: tuple[tuple[float, float], ...] = ()
+    """The vertices' network coordinates: SUMO's lane geometry (chords, not the circle)."""
+
+    def xy(self, ring_m):
+        """Network coordinates ``(x, y)`` of ring coordinates ``ring_m`` (arrays): where
+        SUMO puts a car at that lane position, on lane 0's polyline, each lane's
+        shape scaled to its length as SUMO does."""
+        import numpy as np
+
+        s = np.asarray(self.shape_s_m)
+        xy = np.asarray(self.shape_xy_m)
+        r = np.asarray(ring_m) % self.length_m
+        return np.interp(r, s, xy[:, 0]), np.interp(r, s, xy[:, 1])
 
     def road_position(self, ring_m: float) -> tuple[str, float]:
         """Edge and lane position of ring coordinate ``ring_m`` on a normal edge (a point
@@ -196,12 +212,24 @@ def read_ring(net_file: str | Path, radius_m: float, edges: int = 2) -> RingNetw
     ids = edge_ids(edges)
     offsets: dict[str, float] = {}
     lengths: dict[str, float] = {}
+    shape_s: list[float] = []
+    shape_xy: list[tuple[float, float]] = []
     s = 0.0
     lane = net.getEdge(ids[0]).getLane(0)
     lanes = net.getEdge(ids[0]).getLaneNumber()
     while True:
         offsets[lane.getEdge().getID()] = s
         lengths[lane.getEdge().getID()] = lane.getLength()
+        pts = lane.getShape()
+        seg = [math.dist(a, b) for a, b in itertools.pairwise(pts)]
+        scale = lane.getLength() / sum(seg) if sum(seg) > 0 else 0.0
+        along = s
+        for k, pt in enumerate(pts):
+            if k:
+                along += seg[k - 1] * scale
+            if not shape_s or along > shape_s[-1] + 1e-9:
+                shape_s.append(along)
+                shape_xy.append((float(pt[0]), float(pt[1])))
         s += lane.getLength()
         conns = [c for c in lane.getOutgoing() if c.getToLane().getIndex() == 0]
         if not conns:
@@ -212,5 +240,7 @@ def read_ring(net_file: str | Path, radius_m: float, edges: int = 2) -> RingNetw
             break
         if len(offsets) > 4 * edges + 100:
             raise RuntimeError(f"{net_file}: the ring does not close")
+    shape_s.append(s)  # closed: the loop's end is its start
+    shape_xy.append(shape_xy[0])
     return RingNetwork(Path(net_file), radius_m, lanes, s, offsets, ids,
-                       tuple(lengths[e] for e in ids))  # fmt: skip
+                       tuple(lengths[e] for e in ids), tuple(shape_s), tuple(shape_xy))  # fmt: skip

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from hsc_cosim.sumo_net.ring import build_ring
 
+from hsc_cosim.config import Override, load_scenario
 from hsc_cosim.files import read_table
 from hsc_cosim.pedal_sources import ConstantPedals
 from hsc_cosim.runner import run_session
@@ -148,3 +149,35 @@ def test_eidm_traffic_runs_without_teleports(tmp_path, ring_scenario):
     assert routes.count('carFollowModel="EIDM"') == 21
     assert res.run_info["teleports"] == 0
     assert res.metrics["collisions"] == 0
+
+
+@pytest.mark.sumo
+def test_the_rings_own_rows_are_sumos_fcd(tmp_path):
+    """The ring records every car from its sensor (no FCD output): positions from the
+    lane geometry, speeds and accelerations from SUMO's getters. Against SUMO's own FCD
+    of the same network and routes (every car SUMO-driven, deterministic): positions to
+    1 cm, speeds and accelerations to float32."""
+    import subprocess
+
+    import pyarrow.parquet as pq
+    import sumolib
+
+    run = tmp_path / "idm"
+    scn = load_scenario(RING_YAML, Override("duration_s", 60.0, "test"))
+    info = run_session(scn, "idm", run).run_info
+    s = run / "sumo"
+    subprocess.run([sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
+                    str(s / "ring.rou.xml"), "--step-length", "0.1", "--end",
+                    str(info["end_time_s"]), "--seed", str(info["sumo_seed"]),
+                    "--time-to-teleport", "-1", "--no-step-log", "true", "--fcd-output",
+                    str(tmp_path / "fcd.parquet"), "--fcd-output.attributes",
+                    "x,y,speed,acceleration"], check=True, capture_output=True)  # fmt: skip
+    fcd = pq.read_table(tmp_path / "fcd.parquet").to_pandas()
+    fcd["t_s"] = (fcd["timestep_time"] + 0.1).round(6)
+    mine = read_table(run, "trajectories")
+    mine["t_s"] = mine["t_s"].round(6)
+    both = mine.merge(fcd, left_on=["t_s", "veh_id"], right_on=["t_s", "vehicle_id"])
+    assert len(both) == len(mine) == 21 * 600
+    assert np.hypot(both["x_m"] - both["vehicle_x"], both["y_m"] - both["vehicle_y"]).max() < 0.01
+    for ours, sumos in (("speed_mps", "vehicle_speed"), ("accel_mps2", "vehicle_acceleration")):
+        assert np.allclose(both[ours], both[sumos].astype(np.float32), rtol=0, atol=1e-6)
