@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from hsc_cosim.analysis.highway_metrics import highway_metrics
 from hsc_cosim.analysis.report import (
     appendix,
     collect_metrics,
@@ -31,7 +30,8 @@ from hsc_cosim.analysis.stats import mean_ci, poisson_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 
 from hsc_cosim.files import locked, read_json
-from hsc_cosim.study import read_plan, remove_derived
+from hsc_cosim.highway_metrics import highway_metrics
+from hsc_cosim.plan import read_plan, remove_derived
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
@@ -203,8 +203,8 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
 
 
 def _definitions() -> list[str]:
-    """The metrics' definitions, from :mod:`hsc_cosim.analysis.highway_metrics` (one source)."""
-    import hsc_cosim.analysis.highway_metrics as hm
+    """The metrics' definitions, from :mod:`hsc_cosim.highway_metrics` (one source)."""
+    import hsc_cosim.highway_metrics as hm
 
     text = hm.__doc__.split("\n\n", 1)[1]
     items, current = [], ""

@@ -21,17 +21,11 @@ import numpy as np
 import pandas as pd
 from hsc_cosim.analysis.acceptance import acceptance_section
 from hsc_cosim.analysis.figures import all_figures, representative
-from hsc_cosim.analysis.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
 from hsc_cosim.files import locked, read_json, write_csv, write_text
-from hsc_cosim.study import (
-    PROVENANCE,
-    check_session,
-    plan_sessions,
-    read_plan,
-    remove_derived,
-)
+from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
+from hsc_cosim.plan import PROVENANCE, check_session, plan_sessions, read_plan, remove_derived
 
 PAPER_COUNTS = {  # section IV: out of 24 participants
     "jam not dissipated": {"manual": 9, "haptic": 2, "automated": 0},
@@ -115,7 +109,7 @@ def collect_metrics(
     """One row per session of the study's ``study.json``, verified on disk.
 
     A session is ``ok`` only if its run directory is complete and the study's own
-    (:func:`hsc_cosim.study.check_session`); its metrics come from its ``metrics.json``
+    (:func:`hsc_cosim.plan.check_session`); its metrics come from its ``metrics.json``
     or, with ``recompute``, from its exported files by ``compute``. Every other session
     is ``failed`` with a reason naming the file (the failure recorded in
     ``sessions.csv``, if any, else what the check found), and a run whose files cannot
@@ -220,7 +214,7 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
     keys in which the studies differ are listed first."""
     from scipy import stats as sps
 
-    from hsc_cosim.study import scenario_differences
+    from hsc_cosim.plan import scenario_differences
 
     theirs = collect_metrics(Path(other))
     theirs = theirs[theirs["status"] == "ok"]

@@ -547,7 +547,7 @@ def threshold_value(run_dir: str, key: str, default: float, base: dict) -> tuple
     """A value of a metric threshold at which a 20 % move changes the run's metrics
     (recomputed from its files, no new session; values default x 1.2^i, x0.23-15):
     ``(value, moved value)``, or None."""
-    from analysis.metrics import compute_metrics
+    from hsc_cosim.metrics import compute_metrics
 
     info = json.loads((Path(run_dir) / "run.json").read_text())
     name = key.split(".")[1]

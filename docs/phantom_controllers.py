@@ -4,7 +4,7 @@
 calibration set), with no equipped car and with 5 % automated cars of each
 ``controller.kind`` (SUMO drives them until the scenario's ``controller.start_s``, 600 s;
 then the chain under the safety layer), 1500 s; measured by the scenario's metrics
-(900-1500 s, stop-and-go below 5 m/s, :mod:`hsc_cosim.analysis.highway_metrics`).
+(900-1500 s, stop-and-go below 5 m/s, :mod:`hsc_cosim.highway_metrics`).
 
 Run: ``.venv/bin/python docs/phantom_controllers.py [--seeds 1-3] [--workers 2]`` (about
 six minutes). The controllers and windows picked here are validated on other traffic
@@ -92,7 +92,7 @@ def main() -> None:
         "(3 m/s², 0.5 s, 2 m), 1500 s, metrics over 900-1500 s. Mean over the calibration "
         "seeds; the change is against no equipped car on the same seed. Collisions and "
         "emergency brakings of plain cars are totals over the seeds "
-        "(`analysis/highway_metrics.py`). The penetration study validates the choice on "
+        "(`hsc_cosim/highway_metrics.py`). The penetration study validates the choice on "
         "other seeds (README).",
         "",
         "| controller | speed std [m/s] (change) | stop-and-go < 5 m/s (change) | flow [veh/h] "

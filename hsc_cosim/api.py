@@ -30,7 +30,7 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False) -> Path
     >>> analyze_study("results/study")  # doctest: +SKIP
     PosixPath('results/study/report.md')
     """
-    from hsc_cosim.study import read_plan
+    from hsc_cosim.plan import read_plan
 
     if read_plan(Path(study_dir))["kind"] == "highway":
         from hsc_cosim.analysis.highway_report import analyze_highway
@@ -55,6 +55,6 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
         The metrics as ``metrics.json`` holds them (``None`` where the data cannot give
         one, with ``warnings`` saying why).
     """
-    from hsc_cosim.analysis.metrics import compute_metrics
+    from hsc_cosim.metrics import compute_metrics
 
     return compute_metrics(Path(run_dir))

@@ -431,7 +431,8 @@ def _penetrations(text: str) -> list[float]:
 def _study(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from hsc_cosim.study import complete_sessions, highway_sessions, invocation, run_study
+    from hsc_cosim.plan import complete_sessions, highway_sessions
+    from hsc_cosim.study import invocation, run_study
 
     conditions = _conditions(args.conditions)
     if not 1 <= args.participants <= MAX_PARTICIPANTS:
@@ -546,7 +547,8 @@ def _validate(
     """``study --population-seeds``: a study per population, each analysed, then pooled."""
     from hsc_cosim.analysis.pooled import analyze_populations
     from hsc_cosim.analysis.report import analyze
-    from hsc_cosim.study import complete_sessions, invocation, run_populations
+    from hsc_cosim.plan import complete_sessions
+    from hsc_cosim.study import invocation, run_populations
 
     with locked(args.out, "validation"):
         run_populations(scn, args.out, seeds, args.participants, conditions, args.workers,
@@ -565,7 +567,7 @@ def _validate(
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from hsc_cosim.study import read_plan, read_populations
+    from hsc_cosim.plan import read_plan, read_populations
 
     seeds = read_populations(args.study_dir)
     if seeds is not None and args.compare is not None:
@@ -784,14 +786,8 @@ def _experiment(args: argparse.Namespace) -> int:
     from hsc_cosim import experiment as xp
     from hsc_cosim.chain import warm_up
     from hsc_cosim.config import validate_scenario
-    from hsc_cosim.study import (
-        Session,
-        add_participant,
-        check_lab_directory,
-        invocation,
-        record_invocation,
-        session_scenario,
-    )
+    from hsc_cosim.plan import Session, session_scenario
+    from hsc_cosim.study import add_participant, check_lab_directory, invocation, record_invocation
 
     logging.basicConfig(level=logging.INFO, format="hsc-cosim experiment: %(message)s")
     scn, overrides = _load(args)
@@ -1017,8 +1013,8 @@ def main(argv: list[str] | None = None) -> int:
         args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command != "view":  # the view ends on SIGTERM itself, with its count
             previous = signal.signal(signal.SIGTERM, _interrupt)
+        from hsc_cosim.plan import StudyError
         from hsc_cosim.runner import SessionError
-        from hsc_cosim.study import StudyError
 
         try:
             return COMMANDS[args.command](args)

@@ -495,7 +495,7 @@ class JamTriggerConfig(_Model):
 
 class HighwayMetricsConfig(_Model):
     """The highway metrics' window and stop-and-go threshold
-    (:func:`hsc_cosim.analysis.highway_metrics.highway_metrics`)."""
+    (:func:`hsc_cosim.highway_metrics.highway_metrics`)."""
 
     warmup_s: float = Field(120.0, ge=0, le=MAX_DURATION_S, description="metrics start here")
     slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")

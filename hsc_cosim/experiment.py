@@ -8,7 +8,7 @@ study's sessions: never analysed), the orders to ``protocol.json`` and the answe
 ``acceptance.csv`` (:mod:`hsc_cosim.acceptance`).
 
 A step is done when its record is: a session whose run directory verifies and is the
-study's (:func:`hsc_cosim.study.check_session`), a practice drive that verifies, an
+study's (:func:`hsc_cosim.plan.check_session`), a practice drive that verifies, an
 answered questionnaire. Running the protocol again for a participant skips the steps
 done, so a crash or a Ctrl-C resumes with the first step not done.
 """
@@ -143,7 +143,7 @@ def record_order(study: Path, participant: int, order: Sequence[str], how: str) 
 
 
 def is_done(study: Path, plan: dict, participant: int, step: Step) -> bool:
-    from hsc_cosim.study import Session, check_session, driven_by
+    from hsc_cosim.plan import Session, check_session, driven_by
 
     if step.kind == "questionnaire":
         return acceptance.answered(study, participant, step.what)
@@ -195,7 +195,7 @@ def run_protocol(
     ``EOFError`` (the operator's input ended) stops the protocol; it is resumed by
     running it again.
     """
-    from hsc_cosim.study import Session, run_dir
+    from hsc_cosim.plan import Session, run_dir
 
     todo = steps(order)
     for i, step in enumerate(todo, 1):

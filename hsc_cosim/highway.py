@@ -180,7 +180,7 @@ def run_highway_session(
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
     warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
-    (:func:`hsc_cosim.analysis.highway_metrics.highway_metrics`) and ``run.json`` (last). An
+    (:func:`hsc_cosim.highway_metrics.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
     re-raised as :class:`hsc_cosim.runner.SessionError`.
@@ -194,7 +194,7 @@ def _run_highway(
     scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...],
     stop: threading.Event | None = None, progress: Callable | None = None,
 ) -> HighwayResult:  # fmt: skip
-    from hsc_cosim.analysis.highway_metrics import highway_metrics
+    from hsc_cosim.highway_metrics import highway_metrics
 
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()

@@ -379,7 +379,7 @@ def _run(
         if hooks.info is not None and car is not None:
             info["live"] = hooks.info(car)
         ended_by = state.ended_by if road is not None else "error"
-        from hsc_cosim.analysis.metrics import (
+        from hsc_cosim.metrics import (
             compute_metrics,  # after the loop: pandas is not on its path
         )
 

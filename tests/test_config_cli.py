@@ -154,7 +154,7 @@ def test_missing_file_and_bad_override(tmp_path):
 
 def test_analysis_never_imports_libsumo():
     code = (
-        "import sys, analysis.metrics, analysis.summary; "
+        "import sys, hsc_cosim.metrics, analysis.summary; "
         "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

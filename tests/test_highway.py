@@ -168,7 +168,7 @@ def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
 
 
 def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
-    from hsc_cosim.analysis.highway_metrics import emergency_brakings
+    from hsc_cosim.highway_metrics import emergency_brakings
 
     log = tmp_path / "sumo.log"
     line = ("Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "

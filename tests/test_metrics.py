@@ -3,8 +3,8 @@
 import numpy as np
 import pandas as pd
 import pytest
-from hsc_cosim.analysis.metrics import contact_events, jam_lifetimes, origin_crossings, rising_edges
 
+from hsc_cosim.metrics import contact_events, jam_lifetimes, origin_crossings, rising_edges
 from hsc_cosim.trajectory import ring_gaps
 
 T = np.round(np.arange(0.0, 480.05, 0.1), 1)
@@ -71,10 +71,9 @@ def test_leader_of_agrees_with_ring_gaps():
 
 def test_metrics_of_a_hand_made_run_directory(tmp_path):
     """A run directory written by hand: every metric has a known answer."""
-    from hsc_cosim.analysis.metrics import compute_metrics
-
     from hsc_cosim.config import Scenario
     from hsc_cosim.files import manifest, write_json, write_table
+    from hsc_cosim.metrics import compute_metrics
 
     dt, loop = 0.1, 100.0
     t = np.round(np.arange(1, 2001) * dt, 1)  # 0.1 .. 200 s

@@ -20,7 +20,7 @@ import pytest
 from hsc_cosim.cli import main
 from hsc_cosim.config import ScenarioError, load_scenario, parse_set
 from hsc_cosim.files import read_table, verify_run
-from hsc_cosim.study import Session, highway_sessions
+from hsc_cosim.plan import Session, highway_sessions
 from tests.conftest import RING_YAML
 
 ROOT = RING_YAML.parents[1]

@@ -15,15 +15,15 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.study import (
+from hsc_cosim.plan import (
     FIGURES,
     StudyError,
     check_session,
     complete_sessions,
     read_plan,
-    run_study,
     sessions,
 )
+from hsc_cosim.study import run_study
 
 from .conftest import RING_YAML, ROOT
 from .study_helpers import crash_participant_2
