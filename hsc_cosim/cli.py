@@ -347,7 +347,7 @@ def _run(args: argparse.Namespace) -> int:
             print("automated with a pedal trace: the automation drives until the trace "
                   "presses a pedal beyond 5 %, then the trace drives")  # fmt: skip
     out = args.out or default_out_dir(scn, condition, args.pedal_trace, overrides)
-    from hsc_cosim.runner import SessionHooks
+    from hsc_cosim.engine import SessionHooks
 
     with _progress_bar(scn.duration_s) as progress:
         result = run_session(scn, condition, out, args.format, source,
@@ -710,7 +710,7 @@ def _stopping():
     (everything recorded is written), instead of interrupting the command."""
     import signal
 
-    from hsc_cosim.runner import StopRequest
+    from hsc_cosim.engine import StopRequest
 
     stop = StopRequest()
     signals = (signal.SIGINT, signal.SIGTERM)
@@ -1013,8 +1013,8 @@ def main(argv: list[str] | None = None) -> int:
         args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command != "view":  # the view ends on SIGTERM itself, with its count
             previous = signal.signal(signal.SIGTERM, _interrupt)
+        from hsc_cosim.engine import SessionError
         from hsc_cosim.plan import StudyError
-        from hsc_cosim.runner import SessionError
 
         try:
             return COMMANDS[args.command](args)

@@ -13,7 +13,7 @@ the population (``manual``, ``haptic``; the k-th equipped car is participant k m
 ``participants``); SUMO keeps their lane changes (LC2013). A jam
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. The session runs on the engine of every
-network (:func:`hsc_cosim.runner.step_loop`): SUMO writes the FCD (every car, every
+network (:func:`hsc_cosim.engine.step_loop`): SUMO writes the FCD (every car, every
 step) as Parquet itself; ``trajectories.parquet`` is converted from it batch by batch,
 so memory stays flat.
 """
@@ -35,17 +35,17 @@ import sumolib
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import HighwayScenario
 from hsc_cosim.driver import participant
-from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
-from hsc_cosim.runner import (
+from hsc_cosim.engine import (
     FailurePlan,
     Fleet,
     LoopState,
-    convert_fcd,
     finish_run,
     record_bridge,
     step_loop,
     versions,
 )
+from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
+from hsc_cosim.recording import convert_fcd
 from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge, sumo_path
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
@@ -175,7 +175,7 @@ def run_highway_session(
 ) -> HighwayResult:
     """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO;
     a set ``stop`` ends it after the current step (``interrupted``); ``progress`` as in
-    :func:`hsc_cosim.runner.step_loop`.
+    :func:`hsc_cosim.engine.step_loop`.
 
     Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
@@ -183,7 +183,7 @@ def run_highway_session(
     (:func:`hsc_cosim.highway_metrics.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
-    re-raised as :class:`hsc_cosim.runner.SessionError`.
+    re-raised as :class:`hsc_cosim.engine.SessionError`.
     """
     out = sumo_path(Path(out_dir))
     with claimed(out, RUN_TREE, force, "run"):

@@ -633,12 +633,13 @@ def drive_live(scn, condition: str, out, link, timeout_s: float = 0.2, *, fmt: s
     """One paced session on an open pedal link (``hsc-cosim live`` and ``experiment``).
 
     Automated sessions supervise the live pedals (a press takes over); ``scene``
-    sends the scene stream. ``stop`` (:class:`hsc_cosim.runner.StopRequest`) ends the
+    sends the scene stream. ``stop`` (:class:`hsc_cosim.engine.StopRequest`) ends the
     session after its current step: Ctrl-C, or a pedal lost (``pedal_lost``). Returns
-    :class:`hsc_cosim.runner.RunResult`.
+    :class:`hsc_cosim.engine.RunResult`.
     """
+    from hsc_cosim.engine import SessionHooks, StopRequest
     from hsc_cosim.pedal_sources import Supervised
-    from hsc_cosim.runner import SessionHooks, StopRequest, run_session
+    from hsc_cosim.runner import run_session
 
     stop = stop if stop is not None else StopRequest()
     pacer = Pacer()

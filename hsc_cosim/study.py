@@ -188,7 +188,7 @@ def run_one(scenario: dict, s: Session, out: str, overrides: Sequence[str] = ())
     from hsc_cosim.runner import run_session
 
     def work(stop: threading.Event) -> None:
-        from hsc_cosim.runner import SessionHooks
+        from hsc_cosim.engine import SessionHooks
 
         scn = validate_scenario(session_scenario(scenario, s))
         run_session(scn, s.condition, run_dir(Path(out), s), hooks=SessionHooks(stop=stop),
