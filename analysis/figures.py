@@ -390,18 +390,14 @@ def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float,
     return grid, t0, t0 + grid.shape[0] * dt_s
 
 
-def all_figures(study: Path, metrics: pd.DataFrame) -> tuple[dict[str, Path], list[str]]:
-    """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
+FIGURE_MAKERS = ("participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
+                 "min_gap_after_failure", "time_space")  # fmt: skip
+"""The report's figures, in its order."""
 
-    A figure that cannot be drawn (a study without complete sessions of its kind) is
-    left out with a note saying why; it never stops the report.
-    """
-    study = Path(study)
-    fig_dir = study / "figures"
-    ok = metrics[metrics["status"] == "ok"] if "status" in metrics else metrics
-    if ok.empty:
-        return {}, []
-    k = representative(ok)  # verified by the analysis: not hashed again here
+
+def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple[str, str]:
+    """Draw figure ``name`` into ``path``; ``(path, "")`` or ``("", the reason)``: a figure's
+    data problem is reported, never fatal."""
     makers = {
         "participant_signals": lambda p: participant_signals(study, ok, k, p),
         "neighbour_speeds": lambda p: neighbour_speeds(study, ok, k, p),
@@ -410,11 +406,41 @@ def all_figures(study: Path, metrics: pd.DataFrame) -> tuple[dict[str, Path], li
         "min_gap_after_failure": lambda p: min_gap_after_failure(ok, p),
         "time_space": lambda p: time_space(study, ok, k, p),
     }
+    try:
+        return str(makers[name](path)), ""
+    except Exception as err:
+        plt.close("all")
+        return "", f"Figure {name} could not be drawn: {type(err).__name__}: {err}"
+
+
+def all_figures(study: Path, metrics: pd.DataFrame, workers: int = 2,
+                ) -> tuple[dict[str, Path], list[str]]:  # fmt: skip
+    """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
+
+    The figures are drawn on ``workers`` forked processes at once (drawing and saving
+    twelve PNG and PDF files is most of an analysis; each figure is independent). A
+    figure that cannot be drawn (a study without complete sessions of its kind) is left
+    out with a note saying why; it never stops the report.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    study = Path(study)
+    fig_dir = study / "figures"
+    ok = metrics[metrics["status"] == "ok"] if "status" in metrics else metrics
+    if ok.empty:
+        return {}, []
+    k = representative(ok)  # verified by the analysis: not hashed again here
+    jobs = [(name, study, ok, k, fig_dir / f"{name}.png") for name in FIGURE_MAKERS]
+    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            results = list(pool.map(_draw, *zip(*jobs, strict=True)))
+    else:
+        results = [_draw(*job) for job in jobs]
     figures, notes = {}, []
-    for name, make in makers.items():
-        try:
-            figures[name] = make(fig_dir / f"{name}.png")
-        except Exception as err:  # one figure's data problem is reported, never fatal
-            plt.close("all")
-            notes.append(f"Figure {name} could not be drawn: {type(err).__name__}: {err}")
+    for name, (path, note) in zip(FIGURE_MAKERS, results, strict=True):
+        if path:
+            figures[name] = Path(path)
+        else:
+            notes.append(note)
     return figures, notes
