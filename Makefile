@@ -43,7 +43,7 @@ browser:
 # scenario key that does not exist fails), then every test on two processes
 test: install browser
 	$(BIN)/ruff check .
-	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet --site-dir .site
+	$(BIN)/mkdocs build --strict --site-dir .site  # not --quiet: it hides the warnings strict counts
 	$(BIN)/python -m pytest -q -n $(WORKERS)
 
 # the pure models and parsers only (no SUMO): well under a minute
@@ -52,7 +52,7 @@ test-fast: install
 
 # the documentation site at http://127.0.0.1:8000 (docs/*.md, generated reference pages)
 docs: install
-	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
+	$(BIN)/mkdocs serve
 
 lint: install
 	$(BIN)/ruff check .

@@ -567,7 +567,7 @@ def _validate(
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from hsc_cosim.plan import read_plan, read_populations
+    from hsc_cosim.plan import read_populations
 
     seeds = read_populations(args.study_dir)
     if seeds is not None and args.compare is not None:
@@ -582,19 +582,9 @@ def _analyze(args: argparse.Namespace) -> int:
                 analyze(args.study_dir / f"pop{seed}", recompute=True)
             print(f"report: {analyze_populations(args.study_dir, seeds)}")
         return 0
-    plan = read_plan(args.study_dir)
-    if plan["kind"] == "highway":
-        from hsc_cosim.analysis.highway_report import analyze_highway
+    from hsc_cosim.api import analyze_study
 
-        if args.compare is not None:
-            return _fail("--compare: ring studies only")
-        print(f"report: {analyze_highway(args.study_dir, recompute=True)}")
-        return 0
-    from hsc_cosim.analysis.report import analyze
-
-    if args.compare is not None and read_plan(args.compare)["kind"] != "ring":
-        return _fail(f"--compare: {args.compare} is not a ring study")
-    print(f"report: {analyze(args.study_dir, recompute=True, compare=args.compare)}")
+    print(f"report: {analyze_study(args.study_dir, recompute=True, compare=args.compare)}")
     return 0
 
 

@@ -705,8 +705,7 @@ def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
 
 def model_defaults(data: dict) -> dict:
     """The default scenario (JSON) of ``data``'s kind (every key with its default)."""
-    model = MODELS.get(data.get("kind", "ring")) if isinstance(data.get("kind", "ring"),
-                                                               str) else None  # fmt: skip
+    model = MODELS.get(str(data.get("kind", "ring")))
     return model().model_dump(mode="json") if model is not None else {}
 
 

@@ -398,6 +398,7 @@ class LivePedals:
         self.in_timeout = False
         self.timeouts: list[dict] = []
         self.lost_before_s = 0.0  # the losses that have ended
+        self.loss_since_s = math.nan  # the last datagram before the current loss
         self.lost = False
         self.taken_wall_s = math.nan
         self.accelerator = self.brake = 0.0
@@ -409,7 +410,7 @@ class LivePedals:
         if not self.in_timeout:
             return self.lost_before_s
         now = time.perf_counter() if now is None else now
-        return self.lost_before_s + now - self.timeouts[-1]["_since"]
+        return self.lost_before_s + now - self.loss_since_s
 
     def read(self, t_s: float, dt_s: float) -> tuple[float, float]:
         deadline = self.pacer.deadline(t_s)
@@ -419,9 +420,9 @@ class LivePedals:
         if inp is None or now - self.link.last_rx_wall_s > self.timeout_s:
             if not self.in_timeout:
                 self.in_timeout = True
-                since = self.link.last_rx_wall_s if inp is not None else self.pacer.wall0_s
-                self.timeouts.append({"t_sim_s": t_s, "wall_s": now - self.pacer.wall0_s,
-                                      "_since": since})  # fmt: skip
+                self.loss_since_s = (self.link.last_rx_wall_s if inp is not None
+                                     else self.pacer.wall0_s)  # fmt: skip
+                self.timeouts.append({"t_sim_s": t_s, "wall_s": now - self.pacer.wall0_s})
                 msg = "t = %.2f s: no pedal datagram for %.0f ms: safe state"
                 log.warning(msg + " (accelerator released, braking)", t_s, 1e3 * self.timeout_s)
             if not self.lost and self.lost_s(now) > self.loss_limit_s:
@@ -437,7 +438,7 @@ class LivePedals:
                 self.in_timeout = False
                 event = self.timeouts[-1]
                 event["end_t_sim_s"] = t_s
-                event["lost_s"] = self.link.last_rx_wall_s - event["_since"]
+                event["lost_s"] = self.link.last_rx_wall_s - self.loss_since_s
                 self.lost_before_s += event["lost_s"]
                 log.warning("t = %.2f s: pedal datagrams again after %.2f s: driver in control",
                             t_s, event["lost_s"])  # fmt: skip
@@ -453,8 +454,7 @@ class LivePedals:
 
     def loss_record(self) -> dict:
         """``run.json``'s ``live.pedal_timeouts``: each loss and the time lost in all."""
-        events = [{k: v for k, v in e.items() if not k.startswith("_")} for e in self.timeouts]
-        return {"count": len(events), "events": events, "lost_s": self.lost_s(),
+        return {"count": len(self.timeouts), "events": self.timeouts, "lost_s": self.lost_s(),
                 "limit_s": self.loss_limit_s, "lost": self.lost}  # fmt: skip
 
 

@@ -319,9 +319,7 @@ def _run(
         if hooks.info is not None and car is not None:
             info["live"] = hooks.info(car)
         ended_by = state.ended_by if road is not None else "error"
-        from hsc_cosim.metrics import (
-            compute_metrics,  # after the loop: pandas is not on its path
-        )
+        from hsc_cosim.metrics import compute_metrics  # after the loop: pandas is not on its path
 
         metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
     return RunResult(out, info, metrics)
@@ -400,13 +398,13 @@ class RingRoad:
     def poses(self, t_s: float, ego_speed_mps: float) -> tuple[list[str], np.ndarray]:
         """Every car's pose at ``t_s``, the ego first, then the others nearest first.
 
-        From the last sensed step, each car moved on at its speed over that step (the
-        ego at ``ego_speed_mps``, the chain's). Rows ``x, y, yaw, speed, length``: the
+        From the last sensed step, each car moved on at the speed read then (the ego at
+        ``ego_speed_mps``, the chain's). Rows ``x, y, yaw, speed, length``: the
         front bumper's position (SUMO's) and :func:`hsc_cosim.sumo_net.ring.ring_pose`'s yaw.
         """
         k = self.k
         d = self.dist_m[k]
-        speed = (d - self.dist_m[k - 1]) / self.dt_s if k else np.zeros(self.n_veh)
+        speed = self.speed_m[k].copy()
         speed[0] = ego_speed_mps
         ring = (self.ring0_m + d - self.dist0_m + speed * max(t_s - self.t_s, 0.0)) % self.loop_m
         ahead = (ring - ring[0]) % self.loop_m
@@ -449,8 +447,9 @@ class RingRoad:
         cats = list(self.ids)
         stream = TableStream(stem, fmt)
         try:
-            for k0 in range(0, rows, max(1, chunk_steps or rows)):
-                k1 = min(rows, k0 + (chunk_steps or rows))
+            chunk = chunk_steps or rows
+            for k0 in range(0, rows, chunk):
+                k1 = min(rows, k0 + chunk)
                 m = k1 - k0
                 dist = self.dist_m[k0:k1]
                 ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m

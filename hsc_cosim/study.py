@@ -548,10 +548,10 @@ def _session_table(out: Path, plan: dict, todo: list[Session], rows: list[dict])
     not started."""
     import pandas as pd
 
+    by_name = {s.name: s for s in todo}
     for r in rows:  # a lost result (a lost scheduler) of a session that is complete on disk
         if r["status"] == "failed":
-            s = next(s for s in todo if s.name == r["session"])
-            if check_session(out, plan, s)[1] is None:
+            if check_session(out, plan, by_name[r["session"]])[1] is None:
                 r |= {"status": "ok", "reason": f"complete on disk ({r['reason'][:80]})"}
     seen = {r["session"] for r in rows}
     for s in todo:

@@ -117,15 +117,7 @@ class SumoBridge:
                      "--device.emissions.probability", "1"]  # fmt: skip
         if additional_files:
             args += ["--additional-files", ",".join(str(f) for f in additional_files)]
-        if gui:
-            args += ["--start", "true", "--quit-on-end", "true"]
-            _use_traci(args)
-        else:
-            _use_libsumo()
-        try:
-            _sim.start(args)
-        except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
-            raise SumoError(f"SUMO did not start: {err}") from None
+        _start(args, gui)
         self.equipped_type = equipped_type
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
@@ -301,6 +293,20 @@ class SumoBridge:
                 process.wait()
 
 
+def _start(args: list[str], gui: bool) -> None:
+    """Start SUMO with ``args``: libsumo, or sumo-gui over TraCI (started, quitting at the
+    end); :class:`SumoError` if it refuses."""
+    if gui:
+        args += ["--start", "true", "--quit-on-end", "true"]
+        _use_traci(args)
+    else:
+        _use_libsumo()
+    try:
+        _sim.start(args)
+    except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
+        raise SumoError(f"SUMO did not start: {err}") from None
+
+
 def _use_libsumo() -> None:
     global _sim, _get_distance, _get_speed, _get_acceleration
     _sim = libsumo
@@ -335,15 +341,7 @@ class ReplayBridge:
                 repr(step_length_s), "--no-step-log", "true", "--log", str(log_file),
                 "--collision.action", "none", "--time-to-teleport", "-1",
                 "--duration-log.disable", "true", "--no-warnings", "true"]  # fmt: skip
-        if gui:
-            args += ["--start", "true", "--quit-on-end", "true"]
-            _use_traci(args)
-        else:
-            _use_libsumo()
-        try:
-            _sim.start(args)
-        except _sim.TraCIException as err:  # pragma: no cover - SUMO's own message
-            raise SumoError(f"SUMO did not start: {err}") from None
+        _start(args, gui)
         edges = [e for e in _sim.edge.getIDList() if not e.startswith(":")]
         _sim.route.add("replay", edges[:1])
         _sim.vehicletype.setSpeedFactor("DEFAULT_VEHTYPE", 1.0)

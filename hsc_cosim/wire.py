@@ -164,11 +164,11 @@ def encode_command(
 
 
 def parse_command(data: bytes) -> dict:
-    """A command datagram's content; :class:`DatagramError` for one to drop (a scene is
-    ``kind`` ``scene``): the numeric fields numbers or null, the flags booleans."""
+    """A command datagram's content (the numeric fields numbers or null, the flags
+    booleans); :class:`DatagramError` for one to drop, a scene among them."""
     obj = _object(data, 65536)
     if "type" in obj:
-        raise DatagramError("scene" if obj["type"] == "scene" else "malformed", "not a command")
+        raise DatagramError("malformed", "not a command")
     if not is_number(obj.get("t_sim_s")):
         raise DatagramError("malformed", "field 't_sim_s' is not a finite number")
     for key in COMMAND_FIELDS:
