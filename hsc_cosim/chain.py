@@ -314,6 +314,17 @@ def _without_blas_probe(fn: Callable, *args):
             del sys.modules[name]
 
 
+def entry_point(dispatcher) -> Callable:
+    """The compiled function behind a numba ``dispatcher`` already called once.
+
+    Calling it skips the dispatcher's resolution of the argument types, which for the
+    chain's named-tuple constants (:class:`Params`, the powertrain's car) costs about
+    11 us a call, more than a ring step's whole kernel. It accepts only arguments of the
+    types of that first call (the caller passes the same arrays every step).
+    """
+    return dispatcher.overloads[dispatcher.signatures[-1]].entry_point
+
+
 class Chain:
     """The chain of ``n_slots`` equipped cars; ``slots[name]`` is a signal by slot.
 

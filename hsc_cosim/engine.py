@@ -15,7 +15,7 @@ import math
 import os
 import platform
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -233,6 +233,38 @@ class Fleet:
         return self.chain.speed_mps[slots]
 
 
+class Road:
+    """What a session's road does each step for the engine (:func:`step_loop`).
+
+    A road reads its sensor (``sense(k, t_s, fleet)``: the watched cars and their gaps,
+    the fleet's readings filled), may record the chain's row (``record``), seats and
+    frees cars (``traffic``) and names a car's leader (``leader_id``). :meth:`step` and
+    :meth:`command` are the engine's two calls; a road may do both in one (the ring's
+    compiled step).
+    """
+
+    def step(self, k: int, t_s: float, fleet: Fleet | None,
+             failed: bool) -> tuple[Sequence[str], np.ndarray, np.ndarray | None]:  # fmt: skip
+        """Sense row ``k``; unless a watched car is in contact (gap at most zero), also
+        advance the fleet (:meth:`command`). Returns the watched cars, their gaps and the
+        speeds to set (None: not commanded yet)."""
+        watched, gaps = self.sense(k, t_s, fleet)
+        if fleet is None or not fleet.ids or (gaps <= 0.0).any():
+            return watched, gaps, None
+        return watched, gaps, self.command(k, t_s, fleet, failed)
+
+    def command(self, k: int, t_s: float, fleet: Fleet, failed: bool) -> np.ndarray:
+        """Advance every equipped car one step, record row ``k``; return their speeds."""
+        speeds = fleet.command(t_s, failed)
+        record = getattr(self, "record", None)
+        if record is not None:
+            record(k, fleet, speeds, failed)
+        return speeds
+
+    def sense(self, k: int, t_s: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
+        raise NotImplementedError
+
+
 @dataclass
 class LoopState:
     """What the step loop has recorded so far (kept if the loop raises)."""
@@ -289,7 +321,6 @@ def step_loop(
     reaction_s = None
     end_s = failure.time_s + failure.max_after_s if failure is not None else math.inf
     in_contact: set[str] = set()
-    record = getattr(road, "record", None)
     for k in range(n_rows):
         if stop is not None and stop.is_set():
             state.ended_by = getattr(stop, "reason", "interrupted")
@@ -298,11 +329,12 @@ def step_loop(
         if input_end_s is not None and t > input_end_s + 1e-9:
             state.ended_by = "trace_end"
             return
-        watched, gaps = road.sense(k, t, fleet)
+        failed = failure is not None and t >= failure.time_s - 1e-9
+        watched, gaps, speeds = road.step(k, t, fleet, failed)
         state.rows, state.end_time_s = k + 1, t
         if progress is not None and k % PROGRESS_STEPS == 0:
             progress(t, t + (n_rows - k) * bridge.step_length_s)
-        if (gaps <= 0.0).any() or in_contact:
+        if in_contact or (speeds is None and (gaps <= 0.0).any()):  # commanded: no contact
             touching = {v for v, g in zip(watched, gaps, strict=True) if g <= 0.0}
             for vid in sorted(touching - in_contact):
                 gap = float(gaps[list(watched).index(vid)])
@@ -313,11 +345,9 @@ def step_loop(
                 return
             in_contact = touching
         if fleet is not None and fleet.ids:
-            failed = failure is not None and t >= failure.time_s - 1e-9
-            speeds = fleet.command(t, failed)
-            if record is not None:
-                record(k, fleet, speeds, failed)
-            if not np.isfinite(speeds).all():
+            if speeds is None:
+                speeds = road.command(k, t, fleet, failed)
+            if not math.isfinite(speeds.sum()):  # a NaN or an infinite speed
                 raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
             if failed:
                 brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])

@@ -39,6 +39,7 @@ from hsc_cosim.engine import (
     FailurePlan,
     Fleet,
     LoopState,
+    Road,
     finish_run,
     record_bridge,
     step_loop,
@@ -325,7 +326,7 @@ def dead_end_lanes(net: sumolib.net.Net) -> dict[str, float]:
     }
 
 
-class OpenRoad:
+class OpenRoad(Road):
     """An open road: its equipped cars' sensor (``getLeader``), its entries and exits.
 
     Each equipped car's ``U`` is the speed limit of its lane, and the end of an

@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
-from hsc_cosim.chain import Chain, SingleCar
+from hsc_cosim.chain import Chain, SingleCar, advance, entry_point
 from hsc_cosim.config import CONDITIONS, Scenario
 from hsc_cosim.demand import EGO_ID, write_routes
 from hsc_cosim.driver import participant
@@ -25,6 +26,7 @@ from hsc_cosim.engine import (
     FailurePlan,
     Fleet,
     LoopState,
+    Road,
     RunResult,
     SessionHooks,
     finish_run,
@@ -48,7 +50,7 @@ from hsc_cosim.sumo_bridge import (
     sumo_path,
 )
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring, ring_pose
-from hsc_cosim.trajectory import EGO_COLUMNS, leader_of, ring_gaps
+from hsc_cosim.trajectory import EGO_COLUMNS, ring_gaps
 
 if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up stays short)
     import pandas as pd
@@ -56,12 +58,8 @@ if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up st
 EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.demand)
 
 
-CHAIN_COLUMNS = (
-    "sensed_gap_m", "v_cmd_mps", "accelerator_target", "brake_target", "accelerator", "brake",
-    "accelerator_force_n", "brake_pedal_force_n", "drive_force_n", "brake_force_n",
-    "accel_mps2", "accelerator_stiffness_n_per_rad", "driver_brake",
-)  # fmt: skip
-"""The ego table's columns copied from the chain's slot every step (same names)."""
+EGO_ROW = np.dtype([(c, "f8") for c in EGO_COLUMNS])
+"""One row of the ego table as the session records it (``failure`` as 0.0 or 1.0)."""
 
 
 NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
@@ -325,17 +323,85 @@ def _run(
     return RunResult(out, info, metrics)
 
 
-class RingRoad:
+@njit(cache=True)
+def sense_ring(k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m, lengths_m,
+               loop_m, ego) -> tuple[float, int]:  # fmt: skip
+    """The ego's (car 0's) gap to and index of its leader at row ``k``, recorded in ``ego``.
+
+    A car's ring coordinate is its initial one plus its odometer since, modulo the loop;
+    the leader is the car whose front bumper is the nearest ahead and the gap that
+    distance minus the leader's length (at most zero in contact), as
+    :func:`hsc_cosim.trajectory.ring_gaps` gives for every car. Row ``k`` (from 1) of
+    every car's acceleration is SUMO's: its speed change over the step ``step_s``
+    (SUMO's Euler update, ``SPEED2ACCEL``; equal to ``getAcceleration`` to the bit).
+    """
+    d, v = dist_m[k], speed_mps[k]
+    if k > 0:
+        accel_mps2[k] = (v - speed_mps[k - 1]) / step_s
+    r0 = (ring0_m[0] + d[0] - dist0_m[0]) % loop_m
+    best, j = np.inf, 0
+    for i in range(1, d.shape[0]):
+        ahead = ((ring0_m[i] + d[i] - dist0_m[i]) % loop_m - r0) % loop_m
+        if ahead < best:
+            best, j = ahead, i
+    gap = best - lengths_m[j]
+    e = ego[k]
+    e.t_s, e.gap_m, e.leader_speed_mps = t_s, gap, v[j]
+    e.speed_mps, e.accel_mps2 = v[0], accel_mps2[k, 0]
+    return gap, j
+
+
+@njit(cache=True)
+def record_ring(k, slots, applied_speed_mps, failed, ego) -> None:
+    """The ego table's row ``k``: the chain's signals (slot 0) and the applied speed."""
+    s, e = slots[0], ego[k]
+    e.sensed_gap_m, e.v_cmd_mps = s.sensed_gap_m, s.v_cmd_mps
+    e.accelerator_target, e.brake_target = s.accelerator_target, s.brake_target
+    e.accelerator, e.brake = s.accelerator, s.brake
+    e.accelerator_force_n, e.brake_pedal_force_n = s.accelerator_force_n, s.brake_pedal_force_n
+    e.drive_force_n, e.brake_force_n = s.drive_force_n, s.brake_force_n
+    e.accel_mps2 = s.accel_mps2
+    e.accelerator_stiffness_n_per_rad, e.driver_brake = (s.accelerator_stiffness_n_per_rad,
+                                                         s.driver_brake)  # fmt: skip
+    e.applied_speed_mps = applied_speed_mps
+    e.failure = 1.0 if failed else 0.0
+
+
+@njit(cache=True)
+def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m,
+              lengths_m, loop_m, ego, slots, delay, noise, used, blocks, gap_m, lead_mps,
+              failed_a, u_mps, ext, n_sub, car, c) -> tuple[float, int, bool, bool]:  # fmt: skip
+    """One SUMO step of the ring's synthetic ego in one call: sense row ``k``
+    (:func:`sense_ring`), advance the chain's slot 0 through its ``n_sub`` sub-steps
+    (:func:`hsc_cosim.chain.advance`) and record the row (:func:`record_ring`).
+
+    Returns the gap, the leader's index, whether the chain's noise needs a refill, and
+    whether the ego is in contact: then the chain has not run (the engine decides).
+    """
+    gap, j = sense_ring(k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m,
+                        lengths_m, loop_m, ego)  # fmt: skip
+    if gap <= 0.0:
+        return gap, j, False, True
+    gap_m[0], lead_mps[0], failed_a[0] = gap, speed_mps[k, j], failed
+    refill = advance(slots, delay, noise, used, blocks, gap_m, lead_mps, failed_a, u_mps, ext,
+                     t_s, n_sub, n_sub, car, c, True)  # fmt: skip
+    record_ring(k, slots, slots[0].speed_mps, failed, ego)
+    return gap, j, refill, False
+
+
+class RingRoad(Road):
     """The single-lane ring: the sensor of its ego and its own trajectory columns.
 
     Every step every car's odometer, speed and acceleration are read (SumoBridge.read_cars)
     into preallocated rows and kept (float64: the distance grows to kilometres and is
     checked to the bit against the applied speeds); the ring coordinate of a car is its
     initial one plus that distance, modulo the loop, and the ego's leader is the car whose
-    front bumper is the nearest ahead (:func:`leader_of`): geometry, exact even when the
+    front bumper is the nearest ahead (:func:`sense_ring`): geometry, exact even when the
     ego drives into its leader. The trajectories are these rows (:meth:`write_trajectories`),
     positions from the ring's lane geometry (:meth:`RingNetwork.xy`): SUMO's FCD output,
-    which would cost SUMO half its step, is not needed.
+    which would cost SUMO half its step, is not needed. A synthetic ego's step (sensing,
+    the chain's sub-steps, the row) is one compiled call (:func:`ring_step`); a pedal
+    input (trace, live pedal) is read in Python every sub-step (:meth:`Road.command`).
     """
 
     def __init__(
@@ -353,7 +419,7 @@ class RingRoad:
         self.loop_m = ring.length_m
         self.bridge = bridge
         self.dt_s = scn.step_length_s
-        self.u_mps = scn.controller.u_mps
+        self.sumo_step_s = round(scn.step_length_s * 1000) / 1000  # SUMO's TS (ms resolution)
         bridge.step()  # inserts every car (all depart at t = 0)
         missing = [v for v in self.ids if v not in bridge.running()]
         if missing:
@@ -366,34 +432,59 @@ class RingRoad:
         self.accel_m = np.full((n_rows, self.n_veh), np.nan)
         bridge.read_cars(self.ids, self.dist_m[0], self.speed_m[0], self.accel_m[0])
         self.dist0_m = self.dist_m[0].copy()
-        self.ego = {c: np.full(n_rows, np.nan) for c in EGO_COLUMNS}
-        self.ego["failure"][:] = 0.0
-        self.k, self.t_s = 0, 0.0  # the row sensed last
+        self.ego = np.full(n_rows, np.nan, dtype=EGO_ROW)
+        self.ego["failure"] = 0.0
+        self.k, self.t_s, self.j = 0, 0.0, 0  # the row sensed last, its time, the leader
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
+        car = fleet.car if fleet is not None else None
+        self._compiled = car is not None and car.pedal_input is None
+        self._ring_step = ring_step  # its compiled entry point after the first call
+        self._sensor = (self.dist_m, self.speed_m, self.accel_m, self.sumo_step_s, self.ring0_m,
+                        self.dist0_m, self.lengths_m, self.loop_m, self.ego)  # fmt: skip
         if fleet is not None:
             fleet.add(EGO_ID, 0)
             bridge.take_control(EGO_ID)
 
-    def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
-        """Read row ``k``; fill the ego's gap, leader speed and ``U``; return the watched
-        cars (the ego) and their gaps."""
-        d, v, a = self.dist_m[k], self.speed_m[k], self.accel_m[k]
-        self.bridge.read_cars(self.ids, d, v, a)
+    def _read(self, k: int, t: float) -> tuple:
+        """Read row ``k``: every car's odometer and speed (accelerations: :func:`sense_ring`);
+        return the sensor kernel's arguments after ``k, t_s``."""
+        self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
         self.k, self.t_s = k, t
-        ring = (self.ring0_m + d - self.dist0_m) % self.loop_m
-        gap, j = leader_of(ring, self.lengths_m, self.loop_m, 0)
-        lead = v[j]
-        e = self.ego
-        e["t_s"][k], e["gap_m"][k], e["leader_speed_mps"][k] = t, gap, lead
-        e["speed_mps"][k], e["accel_mps2"][k] = v[0], a[0]
-        self.leader = self.ids[j]
+        return self._sensor
+
+    def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
+        """Read row ``k``; fill the ego's gap and leader speed; return the watched cars
+        (the ego) and their gaps."""
+        gap, self.j = sense_ring(k, t, *self._read(k, t))
         if fleet is not None:
-            fleet.gap_m[0], fleet.leader_speed_mps[0], fleet.limit_mps[0] = gap, lead, self.u_mps
+            fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]
         self._gap[0] = gap
         return (EGO_ID,), self._gap
 
+    def step(self, k: int, t: float, fleet: Fleet | None, failed: bool):
+        """Row ``k`` of a synthetic ego in one compiled call (:func:`ring_step`); else
+        :meth:`Road.step`."""
+        if not self._compiled:
+            return super().step(k, t, fleet, failed)
+        car, ch = fleet.car, fleet.chain
+        gap, self.j, refill, contact = self._ring_step(
+            k, t, failed, *self._read(k, t), ch.slots, ch.delay, ch.noise, ch.used, ch.blocks,
+            car._gap, car._lead, car._failed, ch._u, ch.ext, ch.substeps, ch.car, ch.c,
+        )  # fmt: skip
+        if self._ring_step is ring_step:
+            self._ring_step = entry_point(ring_step)
+        self._gap[0] = gap
+        if contact:  # the engine notes the contact, then asks for the command (or stops)
+            fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]
+            return (EGO_ID,), self._gap, None
+        if refill:
+            ch._refill(ch.substeps)
+        car.failed = failed
+        fleet.speed_mps[0] = ch.slots[0]["speed_mps"]
+        return (EGO_ID,), self._gap, fleet.speed_mps[:1]
+
     def leader_id(self, vid: str) -> str:
-        return self.leader
+        return self.ids[self.j]
 
     def poses(self, t_s: float, ego_speed_mps: float) -> tuple[list[str], np.ndarray]:
         """Every car's pose at ``t_s``, the ego first, then the others nearest first.
@@ -415,11 +506,7 @@ class RingRoad:
 
     def record(self, k: int, fleet: Fleet, speeds: np.ndarray, failed: bool) -> None:
         """The ego table's row ``k``: the chain's signals and the applied speed."""
-        s, e = fleet.chain.slots[0], self.ego
-        for name in CHAIN_COLUMNS:
-            e[name][k] = s[name]
-        e["applied_speed_mps"][k] = speeds[0]
-        e["failure"][k] = float(failed)
+        record_ring(k, fleet.chain.slots, float(speeds[0]), failed, self.ego)
 
     def traffic(self, fleet, departed, depart_speeds, arrived) -> None:
         """Nobody enters or leaves the ring."""
@@ -427,7 +514,7 @@ class RingRoad:
     def ego_table(self, rows: int) -> pd.DataFrame:
         import pandas as pd
 
-        df = pd.DataFrame({c: v[:rows] for c, v in self.ego.items()})
+        df = pd.DataFrame({c: self.ego[c][:rows] for c in EGO_COLUMNS})
         df["failure"] = df["failure"].astype(bool)
         return df
 

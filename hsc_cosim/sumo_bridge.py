@@ -172,14 +172,15 @@ class SumoBridge:
 
     @staticmethod
     def read_cars(ids: Sequence[str], dist: np.ndarray, speed: np.ndarray,
-                  accel: np.ndarray) -> None:  # fmt: skip
-        """Fill ``dist``, ``speed`` and ``accel`` with every car's odometer, speed and
-        SUMO's acceleration over the last step (``ids`` order): three getters a car, what
-        SUMO's FCD output would write of them, without its cost."""
+                  accel: np.ndarray | None = None) -> None:  # fmt: skip
+        """Fill ``dist`` and ``speed`` (and ``accel``: SUMO's acceleration over the last
+        step) with every car's odometer and speed, ``ids`` order: what SUMO's FCD output
+        would write of them, without its cost."""
         try:
             dist[:] = [_get_distance(v) for v in ids]
             speed[:] = [_get_speed(v) for v in ids]
-            accel[:] = [_get_acceleration(v) for v in ids]
+            if accel is not None:
+                accel[:] = [_get_acceleration(v) for v in ids]
         except _sim.TraCIException as err:
             raise SumoError(f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: "
                             f"{err}") from None  # fmt: skip
@@ -187,10 +188,6 @@ class SumoBridge:
     @staticmethod
     def speed_mps(vid: str) -> float:
         return _get_speed(vid)
-
-    @staticmethod
-    def accel_mps2(vid: str) -> float:
-        return _get_acceleration(vid)
 
     @staticmethod
     def road_positions(ids: Sequence[str]) -> tuple[list[str], np.ndarray, np.ndarray]:
