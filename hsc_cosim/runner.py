@@ -526,12 +526,17 @@ class RingRoad(Road):
         ``ring_m, x_m, y_m, speed_mps, accel_mps2, gap_m, leader_id``; rows by step, the
         cars in placement order. Positions, speeds and gaps are float32 (about 7
         significant digits: 30 micrometres at the ring's 264 m); time and ``s_m`` float64.
+        Built in Arrow, column by column (car ids as a dictionary of the ring's cars).
         """
-        import pandas as pd
+        import pyarrow as pa
 
-        ids = np.asarray(self.ids, dtype=object)
         n, f32 = self.n_veh, np.float32
-        cats = list(self.ids)
+        names = pa.array(self.ids, type=pa.string())
+        index = np.int8 if n < 128 else np.int16  # as pandas' categorical codes
+
+        def cars(i: np.ndarray) -> pa.DictionaryArray:
+            return pa.DictionaryArray.from_arrays(i.ravel().astype(index), names)
+
         stream = TableStream(stem, fmt)
         try:
             chunk = chunk_steps or rows
@@ -542,9 +547,9 @@ class RingRoad(Road):
                 ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
                 gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
                 x, y = self.ring.xy(ring)
-                stream.write(pd.DataFrame({
+                stream.write(pa.table({
                     "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
-                    "veh_id": pd.Categorical(np.tile(ids, m), categories=cats),
+                    "veh_id": cars(np.tile(np.arange(n), m)),
                     "is_ego": np.tile(np.arange(n) == 0, m),
                     "s_m": (dist - self.dist0_m).ravel(),
                     "ring_m": ring.ravel().astype(f32),
@@ -553,7 +558,7 @@ class RingRoad(Road):
                     "speed_mps": self.speed_m[k0:k1].ravel().astype(f32),
                     "accel_mps2": self.accel_m[k0:k1].ravel().astype(f32),
                     "gap_m": gap.ravel().astype(f32),
-                    "leader_id": pd.Categorical(ids[leader.ravel()], categories=cats),
+                    "leader_id": cars(leader),
                 }))  # fmt: skip
             return stream.close()
         finally:
