@@ -4,10 +4,16 @@ For each condition, ``hsc-cosim run scenarios/ring.yaml --condition C`` runs as 
 process (timed), its in-session time is ``run.json`` ``wall_time_s``, and the ``sumo``
 binary then runs the network and routes that session wrote (its ``sumo/`` folder) for the
 same duration with SUMO's native FCD output of every car as Parquet, also as a whole
-process. Best of ``--repeat``; ratios printed side by side. Issue 13's targets: in-session
-at most 1.3x, whole process at most 1.6x. With ``--study``, the default study (24 x 3, with
-analysis and figures, ``--workers 2``) against the same 72 SUMO-alone runs on two parallel
-processes (target at most 1.4x).
+process; so does the floor (``benchmarks/floor.py``: a plain libsumo loop reading every
+car's distance and speed and writing one Parquet file, and the same with the ring's
+compiled step). Warm: three sessions in one process, as a study's worker runs them (the
+best of the last two). Best of ``--repeat``; ratios printed side by side. Issue 23's
+targets: in-session at most 1.2x, whole process at most 2.0x SUMO alone with FCD.
+
+``--long``: the 3600 s automated session without the failure as a whole process against
+the plain loop on the same network and routes (target at most 1.5x). ``--study``: the
+default study (24 x 3, with analysis and figures, ``--workers 2``) against the same 72
+SUMO-alone runs on two parallel processes (target at most 1.4x).
 
 Run: ``make bench`` or ``.venv/bin/python benchmarks/sumo_alone.py [--repeat 3]``.
 """
@@ -31,6 +37,27 @@ def timed(cmd: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     return time.perf_counter() - t0
+
+
+FLOOR = str(ROOT / "benchmarks" / "floor.py")
+
+WARM = """
+import json, sys, tempfile
+from pathlib import Path
+from hsc_cosim.config import load_scenario
+from hsc_cosim.runner import run_session
+scn = load_scenario(Path(sys.argv[1]))
+with tempfile.TemporaryDirectory() as d:
+    print(json.dumps([run_session(scn, sys.argv[2], Path(d) / str(i)).run_info["wall_time_s"]
+                      for i in range(3)]))
+"""
+
+
+def warm(scenario: str, condition: str) -> float:
+    """The best in-session time of the second and third sessions of one process."""
+    out = subprocess.run([sys.executable, "-c", WARM, scenario, condition], check=True,
+                         capture_output=True, text=True).stdout  # fmt: skip
+    return min(json.loads(out)[1:])
 
 
 def sumo_alone(run: Path, fcd: Path) -> list[str]:
@@ -58,25 +85,48 @@ def study(scenario: str, tmp: Path) -> None:
           f"processes: {alone:.1f} s; ratio {t / alone:.2f} (target <= 1.4)")  # fmt: skip
 
 
+def long_session(scenario: str, tmp: Path, repeat: int) -> None:
+    out = tmp / "long"
+    cmd = [sys.executable, "-m", "hsc_cosim.cli", "run", scenario, "--condition", "automated",
+           "--duration", "3600", "--set", "failure.enabled=false", "--force", "--out", str(out)]
+    ours, plain = [], []
+    for _ in range(repeat):
+        ours.append(timed(cmd))
+        plain.append(timed([sys.executable, FLOOR, str(out), str(tmp / "floor.parquet")]))
+    o, p = min(ours), min(plain)
+    print(f"3600 s automated, whole process: {o:.2f} s; plain libsumo loop: {p:.2f} s; "
+          f"ratio {o / p:.2f} (target <= 1.5)")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "ring.yaml"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--long", action="store_true", help="also the 3600 s automated session")
     ap.add_argument("--study", action="store_true", help="also the whole default study")
     a = ap.parse_args()
     cli = [sys.executable, "-m", "hsc_cosim.cli", "run", a.scenario]
-    print("condition  process [s]  in-session [s]  SUMO+FCD process [s]  process ratio  "
-          "in-session ratio")  # fmt: skip
+    print("times [s], best of each; ratios to SUMO alone with FCD (a whole sumo process)")
+    print("condition  process  in-session  warm  SUMO+FCD  floor  floor+step  process  "
+          "in-session  warm  floor  floor+step")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for cond in ("manual", "haptic", "automated"):
-            proc, session, alone = [], [], []
+            t: dict[str, list[float]] = {k: [] for k in ("proc", "session", "alone", "floor",
+                                                         "step")}  # fmt: skip
             for i in range(a.repeat):
                 out = Path(tmp) / f"{cond}{i}"
-                proc.append(timed([*cli, "--condition", cond, "--out", str(out)]))
-                session.append(json.loads((out / "run.json").read_text())["wall_time_s"])
-                alone.append(timed(sumo_alone(out, Path(tmp) / "fcd.parquet")))
-            p, w, b = min(proc), min(session), min(alone)
-            print(f"{cond:9s}  {p:11.2f}  {w:14.2f}  {b:20.2f}  {p / b:13.2f}  {w / b:16.2f}")
+                t["proc"].append(timed([*cli, "--condition", cond, "--out", str(out)]))
+                t["session"].append(json.loads((out / "run.json").read_text())["wall_time_s"])
+                t["alone"].append(timed(sumo_alone(out, Path(tmp) / "fcd.parquet")))
+                f = [sys.executable, FLOOR, str(out), str(Path(tmp) / "floor.parquet")]
+                t["floor"].append(timed(f))
+                t["step"].append(timed([*f, "--kernel"]))
+            w = warm(a.scenario, cond)
+            p, s, b, f, k = (min(t[x]) for x in ("proc", "session", "alone", "floor", "step"))
+            print(f"{cond:9s}  {p:7.2f}  {s:10.2f}  {w:4.2f}  {b:8.2f}  {f:5.2f}  {k:10.2f}  "
+                  f"{p / b:7.2f}  {s / b:10.2f}  {w / b:4.2f}  {f / b:5.2f}  {k / b:10.2f}")
+        if a.long:
+            long_session(a.scenario, Path(tmp), a.repeat)
         if a.study:
             study(a.scenario, Path(tmp))
 

@@ -26,12 +26,10 @@ Each slot's pedals are worked by one of four kinds:
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from hsc_cosim import driver as drv
 from hsc_cosim.controllers import (
@@ -45,6 +43,7 @@ from hsc_cosim.controllers import (
 )
 from hsc_cosim.follower_stopper import follower_stopper_speed
 from hsc_cosim.haptic_pedal import haptic_stiffness
+from hsc_cosim.kernels import njit
 from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, pedal_mode
 from hsc_cosim.pedal_sources import PedalInput
 from hsc_cosim.pid import pid_update
@@ -129,7 +128,7 @@ def params_of(scn) -> Params:
         (c.safety_decel_mps2, c.safety_reaction_s, c.safety_min_gap_m), c.coast_band_mps,
         (c.accel_pid.kp, c.accel_pid.ki, c.accel_pid.kd),
         (c.brake_pid.kp, c.brake_pid.ki, c.brake_pid.kd),
-        lag_gain(dt, c.pedal_servo_tau_s),
+        lag_gain.py_func(dt, c.pedal_servo_tau_s),
         p.accelerator_stiffness_n_per_rad, p.accelerator_damping_n_s_per_rad,
         p.brake_stiffness_n_per_rad, p.brake_damping_n_s_per_rad, p.inertia_n_s2_per_rad,
         p.travel_rad, p.kh_release_n_per_rad2, p.kh_press_n_per_rad2, p.min_stiffness_n_per_rad,
@@ -294,37 +293,6 @@ def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, 
     return refill
 
 
-def _without_blas_probe(fn: Callable, *args):
-    """``fn(*args)`` with numba's BLAS probe answered "none" if it has not run yet.
-
-    numba's first compilation (or cache load) in a process imports its array
-    functions, which probe for BLAS by importing ``scipy.linalg`` (0.1-0.3 s of a
-    session's start here). The chain uses no linear algebra, so the probe is told
-    there is none (``sys.modules`` entry ``None``: an ``ImportError``); the entry is
-    removed afterwards, so scipy imports normally later (the analysis).
-    """
-    name = "scipy.linalg.cython_blas"
-    if name in sys.modules or "numba.np.arraymath" in sys.modules:
-        return fn(*args)
-    sys.modules[name] = None  # type: ignore[assignment]
-    try:
-        return fn(*args)
-    finally:
-        if sys.modules.get(name, 0) is None:
-            del sys.modules[name]
-
-
-def entry_point(dispatcher) -> Callable:
-    """The compiled function behind a numba ``dispatcher`` already called once.
-
-    Calling it skips the dispatcher's resolution of the argument types, which for the
-    chain's named-tuple constants (:class:`Params`, the powertrain's car) costs about
-    11 us a call, more than a ring step's whole kernel. It accepts only arguments of the
-    types of that first call (the caller passes the same arrays every step).
-    """
-    return dispatcher.overloads[dispatcher.signatures[-1]].entry_point
-
-
 class Chain:
     """The chain of ``n_slots`` equipped cars; ``slots[name]`` is a signal by slot.
 
@@ -340,7 +308,7 @@ class Chain:
     """
 
     def __init__(self, scn, n_slots: int) -> None:
-        self.c = _without_blas_probe(params_of, scn)
+        self.c = params_of(scn)
         self.car = car_of(scn.vehicle)
         self.substeps = scn.substeps
         self.dt_s = self.c.dt_s
@@ -417,8 +385,8 @@ class Chain:
         s["k"] = -1
         s["desired_speed_mps"] = p.desired_speed_factor * limit
         s["min_desired_speed_mps"] = min(self._min_desired_factor * limit, s["desired_speed_mps"])
-        s["foot_b_acc"] = drv.foot_damping(c.k_acc, c.b_acc, p.foot_stiffness_n_per_rad, c)
-        s["foot_b_brk"] = drv.foot_damping(c.k_brk, c.b_brk, p.foot_stiffness_n_per_rad, c)
+        s["foot_b_acc"] = drv.foot_damping.py_func(c.k_acc, c.b_acc, p.foot_stiffness_n_per_rad, c)
+        s["foot_b_brk"] = drv.foot_damping.py_func(c.k_brk, c.b_brk, p.foot_stiffness_n_per_rad, c)
 
     def deactivate(self, slot: int | np.ndarray) -> None:
         self.slots["active"][slot] = False

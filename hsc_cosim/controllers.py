@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from hsc_cosim.kernels import njit
 
 FOLLOWER_STOPPER, ADAPTIVE_FOLLOWER_STOPPER, HEADWAY_FOLLOWER_STOPPER, PI_SATURATION = 0, 1, 2, 3
 CONTROLLER_KINDS = {

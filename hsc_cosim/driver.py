@@ -27,10 +27,10 @@ import zlib
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
 
 from hsc_cosim.config import Dist, PopulationConfig
 from hsc_cosim.haptic_pedal import haptic_stiffness, pedal_step
+from hsc_cosim.kernels import njit
 from hsc_cosim.powertrain import pedals_for_accel
 
 

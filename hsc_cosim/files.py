@@ -27,7 +27,7 @@ import shutil
 import signal
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -105,8 +105,8 @@ def write_csv(df: pd.DataFrame, path: Path) -> None:
     write_text(df.to_csv(index=False), path)
 
 
-def write_table(df: pd.DataFrame, path_stem: Path, fmt: str) -> Path:
-    """Write ``df`` as ``path_stem.fmt`` atomically (Parquet, or CSV)."""
+def write_table(df: pd.DataFrame | pa.Table, path_stem: Path, fmt: str) -> Path:
+    """Write a table (pandas or Arrow) as ``path_stem.fmt`` atomically (Parquet, or CSV)."""
     stream = TableStream(path_stem, fmt)
     try:
         stream.write(df)
@@ -188,6 +188,24 @@ def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = No
     if path.suffix == ".parquet":
         return pd.read_parquet(path)
     return pd.read_csv(path, dtype={"veh_id": str, "leader_id": str})
+
+
+def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
+                 run_info: dict | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+    """``columns`` of the run's table ``name`` as NumPy arrays (the file :func:`listed`),
+    read by Arrow without a pandas frame: what the metrics need of a session."""
+    path = listed(run_dir, name, run_info)
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path, columns=list(columns))
+    else:
+        import pyarrow.csv as pv
+
+        table = pv.read_csv(path, convert_options=pv.ConvertOptions(
+            include_columns=list(columns),
+            column_types={"veh_id": "string", "leader_id": "string"}))  # fmt: skip
+    return {c: table.column(c).to_numpy() for c in columns}
 
 
 def _finite(obj: object) -> object:

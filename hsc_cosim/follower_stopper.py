@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from numba import njit
+from hsc_cosim.kernels import njit
 
 DX0_M: tuple[float, float, float] = (4.5, 5.25, 6.0)
 D_MPS2: tuple[float, float, float] = (1.5, 1.0, 0.5)

@@ -16,7 +16,7 @@ forces balance: a stiff foot overrules the pedal, a compliant foot follows it.
 
 from __future__ import annotations
 
-from numba import njit
+from hsc_cosim.kernels import njit
 
 KH_RELEASE_N_PER_RAD2 = 300.0  # pedal above target: must be released, it stiffens
 KH_PRESS_N_PER_RAD2 = 30.0  # pedal below target: must be pressed, it softens

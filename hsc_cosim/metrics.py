@@ -31,12 +31,16 @@ so old runs can be re-analysed without SUMO. Metric definitions and their parame
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
-from hsc_cosim.files import COMPLETE_ENDINGS, read_json, read_table
+from hsc_cosim.files import COMPLETE_ENDINGS, read_columns, read_json
+
+TRAJECTORY_COLUMNS = ("t_s", "veh_id", "speed_mps", "gap_m", "ring_m")
+EGO_METRIC_COLUMNS = ("t_s", "speed_mps", "brake", "accel_mps2", "gap_m", "driver_brake")
+"""The columns of ``trajectories`` and ``ego`` the metrics read."""
 
 METRIC_KEYS = (
     "ego_speed_std_mps",
@@ -98,15 +102,15 @@ def contact_events(gap_m: np.ndarray) -> int:
 
 
 def failure_metrics(
-    ego: pd.DataFrame, failure_s: float | None, scenario: dict, brake_threshold: float
+    ego: Mapping[str, np.ndarray], failure_s: float | None, scenario: dict, brake_threshold: float
 ) -> dict:
     """Safety metrics after the silent failure (all None without a failure)."""
     if failure_s is None:
         return dict.fromkeys(METRIC_KEYS[-4:])
-    t = ego["t_s"].to_numpy()
-    gap = ego["gap_m"].to_numpy()
+    t = ego["t_s"]
+    gap = ego["gap_m"]
     after = t >= failure_s - 1e-9
-    brake = np.nan_to_num(ego["driver_brake"].to_numpy()[after]) > brake_threshold
+    brake = np.nan_to_num(ego["driver_brake"][after]) > brake_threshold
     pressed = np.flatnonzero(brake)
     observe = after & (t <= failure_s + scenario["failure"]["observe_s"] + 1e-9)
     return {
@@ -122,17 +126,19 @@ def _stat(fn, values: np.ndarray) -> float | None:
     return float(fn(values)) if values.size else None
 
 
-def _wide(traj: pd.DataFrame, column: str, veh_ids: list[str]) -> np.ndarray:
+def _wide(traj: Mapping[str, np.ndarray], column: str, veh_ids: list[str]) -> np.ndarray:
     """``(steps, cars)`` array of a trajectory column, cars in run order.
 
     The files are written step by step with the cars in run order, so the column is a
     reshape; a table in any other order (edited, or from elsewhere) is pivoted.
     """
     n = len(veh_ids)
-    ids = traj["veh_id"].to_numpy()
+    ids = traj["veh_id"]
     if len(ids) % n == 0 and (ids.reshape(-1, n) == np.asarray(veh_ids, dtype=object)).all():
-        return traj[column].to_numpy(dtype=float).reshape(-1, n)
-    table = traj.pivot(index="t_s", columns="veh_id", values=column)
+        return traj[column].astype(float).reshape(-1, n)
+    import pandas as pd
+
+    table = pd.DataFrame(traj).pivot(index="t_s", columns="veh_id", values=column)
     return table[veh_ids].to_numpy(dtype=float)
 
 
@@ -149,10 +155,9 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         run_info = read_json(run_dir / "run.json")
     m = run_info["scenario"]["metrics"]
     veh_ids = run_info["vehicles"]
-    traj = read_table(run_dir, "trajectories", run_info)
-    traj["veh_id"] = traj["veh_id"].astype(str)
-    ego = read_table(run_dir, "ego", run_info)
-    t = np.sort(traj["t_s"].unique())
+    traj = read_columns(run_dir, "trajectories", TRAJECTORY_COLUMNS, run_info)
+    ego = read_columns(run_dir, "ego", EGO_METRIC_COLUMNS, run_info)
+    t = np.unique(traj["t_s"])
     speed = _wide(traj, "speed_mps", veh_ids)
     gap = _wide(traj, "gap_m", veh_ids)
     start = m["transient_s"]
@@ -167,16 +172,16 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     out |= {"collisions": contact_events(gap), "teleports": int(run_info["teleports"])}
     out |= failure_metrics(ego, failure_s, run_info["scenario"], m["brake_threshold_frac"])
     win = (t >= start) & (t <= end)
-    ego_t = ego["t_s"].to_numpy()
+    ego_t = ego["t_s"]
     ego_win = (ego_t >= start) & (ego_t <= end)
     if np.count_nonzero(win) < 2:
         warnings.append(f"no analysis window: the data end at {end:g} s, not after the "
                         f"{start:g} s transient; the paper's metrics are undefined")  # fmt: skip
         return out | {"warnings": warnings}
-    ego_speed = ego["speed_mps"].to_numpy()[ego_win]
-    brake = ego["brake"].to_numpy()[ego_win]
+    ego_speed = ego["speed_mps"][ego_win]
+    brake = ego["brake"][ego_win]
     if np.isnan(brake).all():
-        braking = ego["accel_mps2"].to_numpy()[ego_win] < -m["idm_brake_decel_mps2"]
+        braking = ego["accel_mps2"][ego_win] < -m["idm_brake_decel_mps2"]
     else:
         braking = brake > m["brake_threshold_frac"]
     minutes = (end - t[0] + run_info["step_length_s"]) / 60.0
@@ -189,7 +194,7 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         / minutes,
         "mean_speed_mps": _stat(np.mean, speed[win]),
         "ego_mean_speed_mps": _stat(np.mean, ego_speed),
-        "ego_mean_gap_m": _stat(np.mean, ego["gap_m"].to_numpy()[ego_win]),
+        "ego_mean_gap_m": _stat(np.mean, ego["gap_m"][ego_win]),
     }
     if end - start < m["sustained_window_s"]:
         warnings.append(f"the analysis window ({end - start:g} s) is shorter than "

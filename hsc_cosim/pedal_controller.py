@@ -6,7 +6,7 @@ run by :mod:`hsc_cosim.chain`.
 
 from __future__ import annotations
 
-from numba import njit
+from hsc_cosim.kernels import njit
 
 ACCELERATE, COAST, BRAKE = 1, 0, -1
 

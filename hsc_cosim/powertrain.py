@@ -16,9 +16,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
-
 from hsc_cosim.config import VehicleConfig
+from hsc_cosim.kernels import njit
 
 G_MPS2 = 9.81
 

@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
 
-from hsc_cosim.chain import Chain, SingleCar, advance, entry_point
+from hsc_cosim.chain import Chain, SingleCar, advance
 from hsc_cosim.config import CONDITIONS, Scenario
 from hsc_cosim.demand import EGO_ID, write_routes
 from hsc_cosim.driver import participant
@@ -42,6 +41,7 @@ from hsc_cosim.files import (
     shielded,
     write_table,
 )
+from hsc_cosim.kernels import ahead_of_time, entry_point, njit
 from hsc_cosim.pedal_sources import PedalInput
 from hsc_cosim.sumo_bridge import (
     SPEED_MODE_EXACT,
@@ -52,8 +52,8 @@ from hsc_cosim.sumo_bridge import (
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring, ring_pose
 from hsc_cosim.trajectory import EGO_COLUMNS, ring_gaps
 
-if TYPE_CHECKING:  # pandas and pyarrow are imported after the loop (start-up stays short)
-    import pandas as pd
+if TYPE_CHECKING:  # pyarrow is imported after the loop (start-up stays short)
+    import pyarrow as pa
 
 EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.demand)
 
@@ -317,7 +317,7 @@ def _run(
         if hooks.info is not None and car is not None:
             info["live"] = hooks.info(car)
         ended_by = state.ended_by if road is not None else "error"
-        from hsc_cosim.metrics import compute_metrics  # after the loop: pandas is not on its path
+        from hsc_cosim.metrics import compute_metrics
 
         metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
     return RunResult(out, info, metrics)
@@ -389,6 +389,19 @@ def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, di
     return gap, j, refill, False
 
 
+def sample_ring_args() -> list[tuple[object, tuple]]:
+    """Arguments of the default ring's kernels (:func:`ring_step`, :func:`sense_ring`),
+    from which :func:`hsc_cosim.kernels.build` compiles them ahead of time."""
+    car = make_ego(Scenario(), "haptic")
+    ch, n, rows = car.chain, 3, 2
+    ego = np.full(rows, np.nan, dtype=EGO_ROW)
+    sensor = (np.zeros((rows, n)), np.ones((rows, n)), np.zeros((rows, n)), 0.1,
+              np.array([0.0, 10.0, 20.0]), np.zeros(n), np.full(n, 4.0), 30.0, ego)  # fmt: skip
+    chain = (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead, car._failed,
+             ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+    return [(sense_ring, (1, 0.1, *sensor)), (ring_step, (1, 0.1, False, *sensor, *chain))]
+
+
 class RingRoad(Road):
     """The single-lane ring: the sensor of its ego and its own trajectory columns.
 
@@ -438,9 +451,17 @@ class RingRoad(Road):
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         car = fleet.car if fleet is not None else None
         self._compiled = car is not None and car.pedal_input is None
-        self._ring_step = ring_step  # its compiled entry point after the first call
         self._sensor = (self.dist_m, self.speed_m, self.accel_m, self.sumo_step_s, self.ring0_m,
                         self.dist0_m, self.lengths_m, self.loop_m, self.ego)  # fmt: skip
+        self._sense_ring = ahead_of_time(sense_ring, 0, 0.0, *self._sensor) or sense_ring
+        self._ring_step = ring_step  # compiled ahead of time, or numba's entry point
+        if self._compiled:
+            ch = fleet.chain
+            self._chain = (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead,
+                           car._failed, ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+            self._ring_step = ahead_of_time(ring_step, 0, 0.0, False, *self._sensor,
+                                            *self._chain) or ring_step  # fmt: skip
+        self.kernel = "numba" if self._sense_ring is sense_ring else "ahead of time"
         if fleet is not None:
             fleet.add(EGO_ID, 0)
             bridge.take_control(EGO_ID)
@@ -455,7 +476,7 @@ class RingRoad(Road):
     def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
         """Read row ``k``; fill the ego's gap and leader speed; return the watched cars
         (the ego) and their gaps."""
-        gap, self.j = sense_ring(k, t, *self._read(k, t))
+        gap, self.j = self._sense_ring(k, t, *self._read(k, t))
         if fleet is not None:
             fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]
         self._gap[0] = gap
@@ -467,10 +488,8 @@ class RingRoad(Road):
         if not self._compiled:
             return super().step(k, t, fleet, failed)
         car, ch = fleet.car, fleet.chain
-        gap, self.j, refill, contact = self._ring_step(
-            k, t, failed, *self._read(k, t), ch.slots, ch.delay, ch.noise, ch.used, ch.blocks,
-            car._gap, car._lead, car._failed, ch._u, ch.ext, ch.substeps, ch.car, ch.c,
-        )  # fmt: skip
+        gap, self.j, refill, contact = self._ring_step(k, t, failed, *self._read(k, t),
+                                                       *self._chain)  # fmt: skip
         if self._ring_step is ring_step:
             self._ring_step = entry_point(ring_step)
         self._gap[0] = gap
@@ -511,12 +530,12 @@ class RingRoad(Road):
     def traffic(self, fleet, departed, depart_speeds, arrived) -> None:
         """Nobody enters or leaves the ring."""
 
-    def ego_table(self, rows: int) -> pd.DataFrame:
-        import pandas as pd
+    def ego_table(self, rows: int) -> pa.Table:
+        """The ego table's first ``rows`` rows (:data:`EGO_COLUMNS`; ``failure`` bool)."""
+        import pyarrow as pa
 
-        df = pd.DataFrame({c: self.ego[c][:rows] for c in EGO_COLUMNS})
-        df["failure"] = df["failure"].astype(bool)
-        return df
+        e = self.ego[:rows]
+        return pa.table({c: e[c] != 0.0 if c == "failure" else e[c] for c in EGO_COLUMNS})
 
     def write_trajectories(self, stem: Path, fmt: str, rows: int, chunk_steps: int) -> Path:
         """Write the first ``rows`` rows as ``stem.fmt``, ``chunk_steps`` steps a chunk
