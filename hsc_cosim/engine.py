@@ -347,7 +347,7 @@ def step_loop(
         if fleet is not None and fleet.ids:
             if speeds is None:
                 speeds = road.command(k, t, fleet, failed)
-            if not math.isfinite(speeds.sum()):  # a NaN or an infinite speed
+            if not all(map(math.isfinite, speeds.tolist())):
                 raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
             if failed:
                 brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])

@@ -193,19 +193,87 @@ def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = No
 def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
                  run_info: dict | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """``columns`` of the run's table ``name`` as NumPy arrays (the file :func:`listed`),
-    read by Arrow without a pandas frame: what the metrics need of a session."""
+    read by Arrow without a pandas frame (:func:`numpy_columns`): what the metrics need
+    of a session."""
     path = listed(run_dir, name, run_info)
     if path.suffix == ".parquet":
         import pyarrow.parquet as pq
 
-        table = pq.read_table(path, columns=list(columns))
-    else:
-        import pyarrow.csv as pv
+        return numpy_columns(pq.ParquetFile(path).read(columns=list(columns)))
+    import pyarrow.csv as pv
 
-        table = pv.read_csv(path, convert_options=pv.ConvertOptions(
-            include_columns=list(columns),
-            column_types={"veh_id": "string", "leader_id": "string"}))  # fmt: skip
-    return {c: table.column(c).to_numpy() for c in columns}
+    table = pv.read_csv(path, convert_options=pv.ConvertOptions(
+        include_columns=list(columns), column_types={"veh_id": "string", "leader_id": "string"}))
+    return {c: table.column(c).to_numpy() for c in columns}  # fmt: skip
+
+
+# Arrow tables from and to NumPy through their buffers. pyarrow imports pandas (0.4-0.6 s
+# of a fresh process, more than the ring's whole Python loop) as soon as it converts a
+# NumPy array or a list (pa.array, pa.table, to_numpy: it probes for pandas objects);
+# building arrays from their buffers never does, so a session imports no pandas.
+
+
+def arrow_table(columns: dict[str, np.ndarray | tuple[np.ndarray, Sequence[str]]]) -> pa.Table:
+    """An Arrow table of NumPy columns; a ``(indices, names)`` pair is a dictionary column
+    (Parquet stores each name once: the car ids of a trajectory table)."""
+    import pyarrow as pa
+
+    def array(a: np.ndarray) -> pa.Array:
+        a = np.ascontiguousarray(a)
+        if a.dtype == bool:
+            bits = np.packbits(a, bitorder="little")
+            return pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(bits)])
+        return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size,
+                                     [None, pa.py_buffer(a)])  # fmt: skip
+
+    def strings(names: Sequence[str]) -> pa.Array:
+        data = [n.encode() for n in names]
+        offsets = np.concatenate([[0], np.cumsum([len(d) for d in data])]).astype(np.int32)
+        buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))]
+        return pa.Array.from_buffers(pa.string(), len(data), buffers)
+
+    arrays = [pa.DictionaryArray.from_arrays(array(c[0]), strings(c[1]))
+              if isinstance(c, tuple) else array(c) for c in columns.values()]  # fmt: skip
+    return pa.Table.from_arrays(arrays, names=list(columns))
+
+
+def numpy_columns(table: pa.Table) -> dict[str, np.ndarray]:
+    """Every column of an Arrow table as a NumPy array: numbers (nulls as NaN), booleans,
+    strings and dictionaries of strings (object arrays)."""
+    import pyarrow as pa
+
+    out = {}
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        a = col.combine_chunks() if col.num_chunks != 1 else col.chunk(0)
+        if pa.types.is_dictionary(a.type):
+            names = np.array(a.dictionary.to_pylist(), dtype=object)
+            out[name] = names[_numbers(a.indices)]
+        elif pa.types.is_string(a.type) or pa.types.is_large_string(a.type):
+            out[name] = np.array(a.to_pylist(), dtype=object)
+        else:
+            out[name] = _numbers(a)
+    return out
+
+
+def _numbers(a: pa.Array) -> np.ndarray:
+    """A numeric or boolean Arrow array as NumPy, its nulls NaN (numbers only)."""
+    import pyarrow as pa
+
+    n, buffers = len(a), a.buffers()
+    if pa.types.is_boolean(a.type):
+        bits = np.unpackbits(np.frombuffer(buffers[1], np.uint8), bitorder="little")
+        values = bits[a.offset : a.offset + n].astype(bool)
+    else:
+        kind = "f" if pa.types.is_floating(a.type) else "u" if pa.types.is_unsigned_integer(
+            a.type) else "i"  # fmt: skip
+        dtype = np.dtype(f"{kind}{a.type.bit_width // 8}")
+        values = np.frombuffer(buffers[1], dtype, count=n, offset=a.offset * dtype.itemsize)
+    if a.null_count:
+        bits = np.unpackbits(np.frombuffer(buffers[0], np.uint8), bitorder="little")
+        valid = bits[a.offset : a.offset + n].astype(bool)
+        values = values.astype(float)
+        values[~valid] = np.nan
+    return values
 
 
 def _finite(obj: object) -> object:

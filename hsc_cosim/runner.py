@@ -37,6 +37,7 @@ from hsc_cosim.files import (
     FORMATS,
     RUN_TREE,
     TableStream,
+    arrow_table,
     claimed,
     shielded,
     write_table,
@@ -532,10 +533,8 @@ class RingRoad(Road):
 
     def ego_table(self, rows: int) -> pa.Table:
         """The ego table's first ``rows`` rows (:data:`EGO_COLUMNS`; ``failure`` bool)."""
-        import pyarrow as pa
-
         e = self.ego[:rows]
-        return pa.table({c: e[c] != 0.0 if c == "failure" else e[c] for c in EGO_COLUMNS})
+        return arrow_table({c: e[c] != 0.0 if c == "failure" else e[c] for c in EGO_COLUMNS})
 
     def write_trajectories(self, stem: Path, fmt: str, rows: int, chunk_steps: int) -> Path:
         """Write the first ``rows`` rows as ``stem.fmt``, ``chunk_steps`` steps a chunk
@@ -547,14 +546,11 @@ class RingRoad(Road):
         significant digits: 30 micrometres at the ring's 264 m); time and ``s_m`` float64.
         Built in Arrow, column by column (car ids as a dictionary of the ring's cars).
         """
-        import pyarrow as pa
-
         n, f32 = self.n_veh, np.float32
-        names = pa.array(self.ids, type=pa.string())
         index = np.int8 if n < 128 else np.int16  # as pandas' categorical codes
 
-        def cars(i: np.ndarray) -> pa.DictionaryArray:
-            return pa.DictionaryArray.from_arrays(i.ravel().astype(index), names)
+        def cars(i: np.ndarray) -> tuple[np.ndarray, Sequence[str]]:
+            return i.ravel().astype(index), self.ids
 
         stream = TableStream(stem, fmt)
         try:
@@ -566,7 +562,7 @@ class RingRoad(Road):
                 ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
                 gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
                 x, y = self.ring.xy(ring)
-                stream.write(pa.table({
+                stream.write(arrow_table({
                     "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
                     "veh_id": cars(np.tile(np.arange(n), m)),
                     "is_ego": np.tile(np.arange(n) == 0, m),

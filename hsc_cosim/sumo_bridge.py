@@ -22,6 +22,7 @@ import numpy as np
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
 _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
 _get_acceleration = _lib.vehicle_getAcceleration
+_set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step  # no step listeners: ours
 _sim = libsumo  # the simulation's API: libsumo, or TraCI to a sumo-gui process
 GUI_CLOSE_TIMEOUT_S = 10.0
 INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lane's angle
@@ -147,7 +148,7 @@ class SumoBridge:
     def step(self) -> tuple[list[str], list[float], list[str]]:
         """Advance one step; return the equipped cars that departed (with their insertion
         speeds) and the cars that arrived. Teleports and SUMO's collisions are counted."""
-        _sim.simulationStep()
+        _step(0.0)
         sim, veh = _sim.simulation, _sim.vehicle
         self.teleports += sim.getStartingTeleportNumber()
         if sim.getCollidingVehiclesNumber():
@@ -177,10 +178,10 @@ class SumoBridge:
         step) with every car's odometer and speed, ``ids`` order: what SUMO's FCD output
         would write of them, without its cost."""
         try:
-            dist[:] = [_get_distance(v) for v in ids]
-            speed[:] = [_get_speed(v) for v in ids]
+            dist[:] = list(map(_get_distance, ids))
+            speed[:] = list(map(_get_speed, ids))
             if accel is not None:
-                accel[:] = [_get_acceleration(v) for v in ids]
+                accel[:] = list(map(_get_acceleration, ids))
         except _sim.TraCIException as err:
             raise SumoError(f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: "
                             f"{err}") from None  # fmt: skip
@@ -248,8 +249,8 @@ class SumoBridge:
     @staticmethod
     def set_speeds(ids: Sequence[str], speed_mps: np.ndarray) -> None:
         """The cars move at exactly these speeds during the next step (their speed mode)."""
-        for vid, v in zip(ids, speed_mps, strict=True):
-            _sim.vehicle.setSpeed(vid, float(v))
+        for vid, v in zip(ids, speed_mps.tolist(), strict=True):
+            _set_speed(vid, v)
 
     @staticmethod
     def slow_down_nearest(
@@ -305,17 +306,18 @@ def _start(args: list[str], gui: bool) -> None:
 
 
 def _use_libsumo() -> None:
-    global _sim, _get_distance, _get_speed, _get_acceleration
+    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
     _sim = libsumo
     _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
     _get_acceleration = _lib.vehicle_getAcceleration
+    _set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step
 
 
 def _use_traci(args: list[str]) -> None:
     """sumo-gui runs as its own process, driven over TraCI: libsumo's built-in GUI (1.28)
     hangs for ever in ``close`` once the window has been up for a while (it joins its
     GUI thread), so a GUI session could never write its records."""
-    global _sim, _get_distance, _get_speed, _get_acceleration
+    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
     import sumo
     import traci
 
@@ -323,6 +325,7 @@ def _use_traci(args: list[str]) -> None:
     _sim = traci
     v = traci.vehicle
     _get_distance, _get_speed, _get_acceleration = v.getDistance, v.getSpeed, v.getAcceleration
+    _set_speed, _step = v.setSpeed, traci.simulationStep
 
 
 class ReplayBridge:
