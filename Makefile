@@ -3,18 +3,24 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+AOT := hsc_cosim/_aot/ring_kernels.json
 SCENARIO ?= scenarios/ring.yaml
 SEED ?= 1
 
 .PHONY: install browser run validate test test-fast lint docs bench net clean
 
-install: $(STAMP)
+install: $(STAMP) $(AOT)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[dev,lab]"
 	touch $(STAMP)
+
+# the ring's kernels compiled ahead of time (a fresh process then imports no numba: 0.85 s);
+# rebuilt when a source changes (a stale build is never used: hsc_cosim/kernels.py)
+$(AOT): $(STAMP) $(wildcard hsc_cosim/*.py)
+	$(BIN)/python -m hsc_cosim.kernels
 
 PARTICIPANTS ?= 24
 WORKERS ?= 2

@@ -13,12 +13,17 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Literal, get_args
 
 import yaml
+
+# pydantic looks for plugins in every installed distribution's entry points (importlib.
+# metadata, 30 ms of each start here); the scenarios use none
+os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "1")
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 Condition = Literal["idm", "manual", "haptic", "automated"]

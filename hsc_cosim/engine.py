@@ -240,8 +240,11 @@ class Road:
     the fleet's readings filled), may record the chain's row (``record``), seats and
     frees cars (``traffic``) and names a car's leader (``leader_id``). :meth:`step` and
     :meth:`command` are the engine's two calls; a road may do both in one (the ring's
-    compiled step).
+    compiled step). ``sensed_k`` is the last row whose readings are in (a command that
+    then fails still leaves that row recorded).
     """
+
+    sensed_k = -1
 
     def step(self, k: int, t_s: float, fleet: Fleet | None,
              failed: bool) -> tuple[Sequence[str], np.ndarray, np.ndarray | None]:  # fmt: skip
@@ -330,8 +333,11 @@ def step_loop(
             state.ended_by = "trace_end"
             return
         failed = failure is not None and t >= failure.time_s - 1e-9
-        watched, gaps, speeds = road.step(k, t, fleet, failed)
-        state.rows, state.end_time_s = k + 1, t
+        try:
+            watched, gaps, speeds = road.step(k, t, fleet, failed)
+        finally:
+            if road.sensed_k == k:  # the readings are in, whatever the command did
+                state.rows, state.end_time_s = k + 1, t
         if progress is not None and k % PROGRESS_STEPS == 0:
             progress(t, t + (n_rows - k) * bridge.step_length_s)
         if in_contact or (speeds is None and (gaps <= 0.0).any()):  # commanded: no contact

@@ -371,6 +371,7 @@ class OpenRoad(Road):
             self.bridge.leaders(fleet.ids, LOOKAHEAD_M, fleet.speed_mps[:n], fleet.gap_m[:n],
                                 fleet.leader_speed_mps[:n], fleet.limit_mps[:n],
                                 self.dead_ends)  # fmt: skip
+        self.sensed_k = k
         return fleet.ids, fleet.gap_m[:n]
 
     def leader_id(self, vid: str) -> str:

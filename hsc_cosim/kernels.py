@@ -51,8 +51,8 @@ class Kernel:
             self._dispatcher = numba_njit(cache=True)(self.py_func)
         return self._dispatcher
 
-    def __call__(self, *args):
-        return _without_blas_probe(self.dispatcher, *args)
+    def __call__(self, *args, **kwargs):
+        return _without_blas_probe(self.dispatcher, *args, **kwargs)
 
 
 def njit(cache: bool = True) -> Callable[[Callable], Kernel]:
@@ -71,8 +71,8 @@ def _register_type() -> None:
         return types.Dispatcher(val.dispatcher)
 
 
-def _without_blas_probe(fn: Callable, *args):
-    """``fn(*args)`` with numba's BLAS probe answered "none" if it has not run yet.
+def _without_blas_probe(fn: Callable, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with numba's BLAS probe answered "none" if it has not run yet.
 
     numba's first compilation (or cache load) in a process imports its array
     functions, which probe for BLAS by importing ``scipy.linalg`` (0.1-0.3 s of a
@@ -82,10 +82,10 @@ def _without_blas_probe(fn: Callable, *args):
     """
     name = "scipy.linalg.cython_blas"
     if name in sys.modules or "numba.np.arraymath" in sys.modules:
-        return fn(*args)
+        return fn(*args, **kwargs)
     sys.modules[name] = None  # type: ignore[assignment]
     try:
-        return fn(*args)
+        return fn(*args, **kwargs)
     finally:
         if sys.modules.get(name, 0) is None:
             del sys.modules[name]

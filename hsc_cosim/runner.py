@@ -280,6 +280,7 @@ def _run(
         try:
             road = RingRoad(scn, ring, placement.veh_ids, bridge, fleet,
                             session_rows(scn, failure_s))  # fmt: skip
+            info["kernel"] = road.kernel
             if hooks.attach is not None:
                 hooks.attach(road)
             if hooks.gui:
@@ -471,7 +472,8 @@ class RingRoad(Road):
         """Read row ``k``: every car's odometer and speed (accelerations: :func:`sense_ring`);
         return the sensor kernel's arguments after ``k, t_s``."""
         self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
-        self.k, self.t_s = k, t
+        self.k = self.sensed_k = k
+        self.t_s = t
         return self._sensor
 
     def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:

@@ -70,13 +70,3 @@ def _ring_gaps_pairwise(
     leader = ahead.argmin(axis=-1)
     dist = np.take_along_axis(ahead, leader[..., None], axis=-1)[..., 0]
     return dist - lengths_m[leader], leader
-
-
-def leader_of(
-    ring_m: np.ndarray, lengths_m: np.ndarray, loop_m: float, follower: int
-) -> tuple[float, int]:
-    """Gap to and index of one car's leader: :func:`ring_gaps` for a single follower."""
-    ahead = (ring_m - ring_m[follower]) % loop_m
-    ahead[follower] = np.inf
-    j = int(ahead.argmin())
-    return float(ahead[j] - lengths_m[j]), j

@@ -55,18 +55,24 @@ def test_ring_gaps_bumper_to_bumper_and_overlap():
     assert gap[0, 0] == pytest.approx(-3.0)  # overlapping: a collision
 
 
-def test_leader_of_agrees_with_ring_gaps():
-    from hsc_cosim.trajectory import leader_of
+def test_the_ring_sensor_agrees_with_ring_gaps():
+    """The session's compiled sensor (the ego is car 0) finds every car's leader and gap
+    as the trajectory table's :func:`ring_gaps` does, from odometers past the loop."""
+    from hsc_cosim.runner import EGO_ROW, sense_ring
 
     rng = np.random.default_rng(3)
     ring = rng.uniform(0, 100.0, (50, 6))
     lengths = rng.uniform(3, 6, 6)
     gap, leader = ring_gaps(ring, lengths, 100.0)
+    ego = np.zeros(1, dtype=EGO_ROW)
     for row in range(50):
         for i in range(6):
-            g, j = leader_of(ring[row], lengths, 100.0, i)
-            assert j == leader[row, i]
-            assert g == pytest.approx(gap[row, i])
+            order = np.roll(np.arange(6), -i)  # car i is the sensor's car 0
+            dist = np.full((1, 6), 250.0)  # every car drove 2.5 loops since its start
+            g, j = sense_ring(0, 0.0, dist, np.ones((1, 6)), np.zeros((1, 6)), 0.1,
+                              ring[row, order], np.zeros(6), lengths[order], 100.0, ego)
+            assert order[j] == leader[row, i]
+            assert g == pytest.approx(gap[row, i]) and ego["gap_m"][0] == g
 
 
 def test_metrics_of_a_hand_made_run_directory(tmp_path):

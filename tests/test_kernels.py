@@ -1,0 +1,70 @@
+"""The compiled kernels: ahead of time (``make install``) and numba give the same files to
+the bit, a stale build is never used, and a ring session's process imports neither numba
+nor pandas (their start-up would cost more than SUMO's whole session)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hsc_cosim import kernels
+from hsc_cosim.runner import ring_step, sample_ring_args, sense_ring
+
+from .conftest import RING_YAML
+
+pytestmark = pytest.mark.sumo
+
+RUN = ["run", str(RING_YAML), "--duration", "120", "--set", "failure.time_s=60",
+       "--set", "failure.observe_s=10", "--set", "failure.max_after_s=30"]  # fmt: skip
+MODULES = "import sys; from hsc_cosim.cli import main; main({argv!r}); " \
+          "print(sorted(m for m in ('numba', 'pandas') if m in sys.modules))"  # fmt: skip
+
+
+def run(tmp_path, name: str, condition: str, jit: bool) -> tuple[dict, list[str]]:
+    out = tmp_path / name
+    env = os.environ | ({"HSC_COSIM_JIT": "1"} if jit else {})
+    argv = [*RUN, "--condition", condition, "--out", str(out)]
+    p = subprocess.run([sys.executable, "-c", MODULES.format(argv=argv)], env=env,
+                       capture_output=True, text=True, check=True)  # fmt: skip
+    return json.loads((out / "run.json").read_text()), json.loads(
+        p.stdout.strip().splitlines()[-1].replace("'", '"'))
+
+
+@pytest.mark.parametrize("condition", ["haptic", "automated", "idm"])
+def test_ahead_of_time_and_numba_write_the_same_files(tmp_path, condition):
+    aot, modules = run(tmp_path, "aot", condition, jit=False)
+    jit, _ = run(tmp_path, "jit", condition, jit=True)
+    assert aot["kernel"] == "ahead of time", "make install compiles the ring's kernels"
+    assert jit["kernel"] == "numba"
+    assert modules == [], f"a ring session imported {modules}"
+    assert aot["ended_by"] == jit["ended_by"]
+    for name in ("trajectories.parquet", "ego.parquet", "metrics.json"):
+        assert aot["files"][name]["sha256"] == jit["files"][name]["sha256"], name
+
+
+def test_a_build_for_other_sources_or_types_is_never_used(monkeypatch, tmp_path):
+    (kernel, args), = [(k, a) for k, a in sample_ring_args() if k is sense_ring]
+    assert kernels.ahead_of_time(kernel, *args) is not None  # built by make install
+    wrong = list(args)
+    wrong[4] = wrong[4].astype(np.float32)  # ring0_m of another dtype
+    assert kernels.ahead_of_time(kernel, *wrong) is None
+    monkeypatch.setattr(kernels, "sources_digest", lambda: "0" * 16)
+    kernels._aot_build.cache_clear()
+    try:
+        assert kernels.ahead_of_time(kernel, *args) is None
+        assert kernels.ahead_of_time(ring_step, *sample_ring_args()[1][1]) is None
+    finally:
+        kernels._aot_build.cache_clear()
+
+
+def test_the_type_key_tells_what_numba_would_tell():
+    a = np.zeros((2, 3))
+    assert kernels.type_key(a) != kernels.type_key(a.T)  # layout
+    assert kernels.type_key(a) != kernels.type_key(a[0])  # dimensions
+    assert kernels.type_key((1, 2.0)) != kernels.type_key((1.0, 2.0))
+    assert kernels.type_key(True) != kernels.type_key(1)
