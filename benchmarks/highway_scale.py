@@ -7,7 +7,8 @@ in the network at once, all the time; the chains drive from the start. Three run
 the same network, cars and seed, side by side:
 
 - SUMO alone: the ``sumo`` binary on the network and routes the co-simulation wrote,
-  with its native FCD output (the same attributes) as Parquet, as a whole process;
+  with its native FCD output (the same attributes) as Parquet, as a whole process; and
+  the same with the session's other outputs (trip information, edge emissions);
 - bare: ``run_highway_session(..., bare=True)``: the session engine with SUMO driving
   the equipped cars too (FCD converted into ``trajectories.parquet``);
 - co-simulation: the automated chain drives the equipped cars (one slot each).
@@ -36,7 +37,7 @@ from pathlib import Path
 import sumolib
 
 from hsc_cosim.config import HighwayScenario, load_scenario
-from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session
+from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session, write_emission_output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,7 +55,9 @@ def scenario(vehicles: int, duration_s: float, penetration: float) -> HighwaySce
     })  # fmt: skip
 
 
-def sumo_alone(run: Path, tmp: Path) -> float:
+def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
+    """The ``sumo`` process on the run's network and routes with FCD output (and with
+    ``same_outputs`` the session's others: trip information, edge emissions)."""
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
     cmd = [sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
@@ -62,6 +65,11 @@ def sumo_alone(run: Path, tmp: Path) -> float:
            "--end", str(info["end_time_s"]), "--time-to-teleport", "-1", "--no-step-log",
            "true", "--no-warnings", "true", "--fcd-output", str(tmp / "alone.parquet"),
            "--fcd-output.attributes", ",".join(OPEN_ROAD_FCD)]  # fmt: skip
+    if same_outputs:
+        emissions = write_emission_output(tmp / "alone.add.xml", info["scenario"]["metrics"][
+            "warmup_s"])  # fmt: skip
+        cmd += ["--tripinfo-output", str(tmp / "alone.tripinfo.xml"), "--additional-files",
+                str(emissions)]  # fmt: skip
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     return time.perf_counter() - t0
@@ -88,17 +96,21 @@ def main() -> None:
             out = Path(tmp) / ("bare" if bare else "cosim")
             runs[bare] = run_highway_session(scn, out, bare=bare).run_info
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
+        same = sumo_alone(Path(tmp) / "cosim", Path(tmp), same_outputs=True)
     b, c = runs[True], runs[False]
     print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
           f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "
           f"simulated, {c['max_vehicles_in_network']} cars in the network at once, "
           f"{c['equipped_inserted']} equipped")  # fmt: skip
     print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")
+    print(f"SUMO alone, the session's outputs (FCD, trips, edge emissions): {same:7.1f} s wall, "
+          f"{a.duration / same:5.2f} x real time")  # fmt: skip
     for name, r in (("bare session", b), ("co-simulation", c)):
         print(f"{name:16s}: {r['wall_time_s']:7.1f} s wall, {r['real_time_factor']:5.2f} x real "
               f"time, teleports {r['teleports']}, SUMO collisions {len(r['sumo_collisions'])}, "
               f"contacts {len(r['ego_contacts'])}")  # fmt: skip
-    print(f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3); "
+    print(f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3), "
+          f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "
           f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}")  # fmt: skip
 
 

@@ -83,7 +83,7 @@ for k in range(steps):
                      "lane": np.array([v.getLaneID(i) for i in ids], dtype=object),
                      "pos": np.fromiter(map(v.getLanePosition, ids), float, len(ids))})
     elif method == "subscriptions":
-            if k == 0:
+        if k == 0:
             for i in v.getIDList():
                 v.subscribe(i, VARS)
         for i in libsumo.simulation.getDepartedIDList():

@@ -65,7 +65,10 @@ class SumoBridge:
     fcd_file : Path, optional
         SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``.
     tripinfo_file : Path, optional
-        Trip information with emissions.
+        Trip information (each finished trip's duration). No emission device: SUMO's
+        edge-based emission output (``additional_files``) is the same without it, and the
+        device would compute every car's emissions a second time (a fifth of SUMO's step
+        with 10,000 cars).
     additional_files : sequence of Path
         SUMO additional files (detectors, edge-based emission output).
     equipped_type : str
@@ -113,9 +116,8 @@ class SumoBridge:
         if fcd_file is not None:
             args += ["--fcd-output", str(fcd_file),
                      "--fcd-output.attributes", ",".join(fcd_attributes)]  # fmt: skip
-        if tripinfo_file is not None:
-            args += ["--tripinfo-output", str(tripinfo_file),
-                     "--device.emissions.probability", "1"]  # fmt: skip
+        if tripinfo_file is not None:  # no emission device: the edges' output has them
+            args += ["--tripinfo-output", str(tripinfo_file)]
         if additional_files:
             args += ["--additional-files", ",".join(str(f) for f in additional_files)]
         _start(args, gui)
