@@ -66,9 +66,11 @@ lint: install
 
 bench: install
 	$(BIN)/python benchmarks/overhead.py
-	$(BIN)/python benchmarks/sumo_alone.py --study
+	$(BIN)/python benchmarks/sumo_alone.py --long --study
+	$(BIN)/python benchmarks/open_road_recording.py
 	$(BIN)/python benchmarks/study.py
 	$(BIN)/python benchmarks/live_latency.py
+	$(BIN)/python benchmarks/highway_scale.py --no-emissions
 	$(BIN)/python benchmarks/highway_scale.py
 
 net: install

@@ -42,7 +42,8 @@ from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session, write_emission
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def scenario(vehicles: int, duration_s: float, penetration: float) -> HighwayScenario:
+def scenario(vehicles: int, duration_s: float, penetration: float,
+             emissions: bool = True) -> HighwayScenario:  # fmt: skip
     base = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml")
     net, traffic = base.network, base.traffic
     length_m = vehicles / (traffic.density_veh_per_km_lane * net.lanes) * 1000.0
@@ -51,7 +52,7 @@ def scenario(vehicles: int, duration_s: float, penetration: float) -> HighwaySce
         "max_equipped": max(1, vehicles // 10),
         "network": net.model_copy(update={"length_m": length_m}),
         "controller": base.controller.model_copy(update={"start_s": 0.0}),
-        "metrics": base.metrics.model_copy(update={"warmup_s": 0.0}),
+        "metrics": base.metrics.model_copy(update={"warmup_s": 0.0, "emissions": emissions}),
     })  # fmt: skip
 
 
@@ -81,6 +82,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--penetration", type=float, default=0.05)
     ap.add_argument("--memory", action="store_true", help="60 simulated minutes: memory")
+    ap.add_argument("--no-emissions", action="store_true",
+                    help="metrics.emissions off (SUMO alone then has the same outputs)")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:  # a memory run: duration, directory
@@ -89,14 +92,14 @@ def main() -> None:
     if a.memory:
         memory(a)
         return
-    scn = scenario(a.vehicles, a.duration, a.penetration)
+    scn = scenario(a.vehicles, a.duration, a.penetration, not a.no_emissions)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for bare in (True, False):
             out = Path(tmp) / ("bare" if bare else "cosim")
             runs[bare] = run_highway_session(scn, out, bare=bare).run_info
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
-        same = sumo_alone(Path(tmp) / "cosim", Path(tmp), same_outputs=True)
+        same = alone if a.no_emissions else sumo_alone(Path(tmp) / "cosim", Path(tmp), True)
     b, c = runs[True], runs[False]
     print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
           f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "

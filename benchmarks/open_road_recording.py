@@ -4,7 +4,7 @@ For a layout (``phantom``: the closed three-lane ring of ``scenarios/phantom_hig
 every car in the network from the start; ``highway``: the on-ramp highway of
 ``scenarios/highway.yaml``, lengthened with its flows scaled so that about as many cars
 are in it once it has filled) and a number of cars, the co-simulation writes the network
-and routes (a bare session of one step); then three plain libsumo processes run them for
+and routes (:func:`hsc_cosim.highway.build_road`); then three plain libsumo processes run them for
 ``--duration`` seconds, SUMO driving every car, each recording what the open road's
 trajectories hold (x, y, speed, acceleration, lane, lane position) of every car every
 step in its own way:
@@ -14,6 +14,10 @@ step in its own way:
   row group per 100 steps;
 - ``subscriptions``: each car subscribed to the six variables when it departs, per step
   ``getAllSubscriptionResults`` into the same rows.
+
+The on-ramp highway is filled first in each process (untimed; SUMO's FCD is written from
+the start): filling 3,000 cars' worth of road takes about 6,000 simulated seconds, so by
+default it is measured at 300 cars only (``--highway-cars``).
 
 And ``none`` (SUMO stepping, nothing recorded) for scale. Prints each one's time per
 simulated second, best of ``--repeat``.
@@ -31,7 +35,7 @@ import time
 from pathlib import Path
 
 from hsc_cosim.config import load_scenario
-from hsc_cosim.highway import run_highway_session
+from hsc_cosim.highway import build_road
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("none", "fcd", "getters", "subscriptions")
@@ -43,21 +47,13 @@ import pyarrow as pa, pyarrow.parquet as pq
 net, routes, duration, method, out, state = sys.argv[1:7]
 args = ["sumo", "-n", net, "-r", routes, "--step-length", "0.1", "--no-step-log", "true",
         "--no-warnings", "true", "--time-to-teleport", "-1", "--collision.action", "warn"]
-if method == "warm":  # fill the road (about as many cars as it holds), save SUMO's state
-    libsumo.start(args)
-    target, end = float(duration), float(out)
-    while libsumo.vehicle.getIDCount() < target and libsumo.simulation.getTime() < end:
-        libsumo.simulationStep()
-    libsumo.simulation.saveState(state)
-    print(libsumo.simulation.getTime(), libsumo.vehicle.getIDCount())
-    libsumo.close()
-    sys.exit()
-if state != "-":
-    args += ["--load-state", state]
+warm_cars, warm_end = (float(x) for x in state.split(":")) if state != "-" else (0, 0)
 if method == "fcd":
     args += ["--fcd-output", out, "--fcd-output.attributes", "x,y,speed,acceleration,lane,pos"]
 libsumo.start(args)
 v = libsumo.vehicle
+while v.getIDCount() < warm_cars and libsumo.simulation.getTime() < warm_end:
+    libsumo.simulationStep()  # fill the road first (untimed; FCD written already)
 steps = round(float(duration) / 0.1)
 V = libsumo.constants
 VARS = (V.VAR_POSITION, V.VAR_SPEED, V.VAR_ACCELERATION, V.VAR_LANE_ID, V.VAR_LANEPOSITION)
@@ -126,17 +122,13 @@ def build(layout: str, cars: int, tmp: Path) -> tuple[Path, Path, str]:
                   "jam_trigger": base.jam_trigger.model_copy(update={"enabled": False}),
                   "duration_s": round(3.0 * length_m / 25.0)}  # fmt: skip
     scn = base.model_copy(update={"penetration": 0.0, **update})
-    out = tmp / f"{layout}{cars}"
-    run_highway_session(scn.model_copy(update={"duration_s": 0.1}), out, bare=True)
-    s = out / "sumo"
-    net_file, routes = next(s.glob("*.net.xml")), next(s.glob("*.rou.xml"))
-    state = "-"
-    if layout == "highway":  # SUMO fills it once (its time to the end of the road, at most)
-        state = str(tmp / f"{layout}{cars}.state.xml.gz")
-        p = subprocess.run([sys.executable, "-c", CHILD, str(net_file), str(routes),
-                            str(0.95 * cars), str(scn.duration_s), "warm", state],
-                           check=True, capture_output=True, text=True)  # fmt: skip
-        print(f"  ({layout} {cars}: filled at t = {p.stdout.split()[0]} s)", file=sys.stderr)
+    s = tmp / f"{layout}{cars}"
+    s.mkdir()
+    routes = s / "routes.rou.xml"
+    net_file = build_road(scn, s, routes, {}).net_file
+    state = "-"  # the closed ring holds every car from the start
+    if layout == "highway":  # fill it first: about as many cars as it holds, untimed
+        state = f"{0.95 * cars}:{scn.duration_s}"
     return net_file, routes, state
 
 
@@ -144,6 +136,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cars", type=int, nargs="+", default=[300, 3000, 10000])
     ap.add_argument("--layouts", nargs="+", default=["phantom", "highway"])
+    ap.add_argument("--highway-cars", type=int, nargs="+", default=[300])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=2)
     a = ap.parse_args()
@@ -151,7 +144,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for layout in a.layouts:
-            for cars in a.cars:
+            for cars in a.cars if layout == "phantom" else a.highway_cars:
                 net, routes, state = build(layout, cars, tmp)
                 best, n = {}, 0
                 for m in METHODS:

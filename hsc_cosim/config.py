@@ -504,6 +504,7 @@ class HighwayMetricsConfig(_Model):
 
     warmup_s: float = Field(120.0, ge=0, le=MAX_DURATION_S, description="metrics start here")
     slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")
+    emissions: bool = Field(True, description="SUMO's edge emissions (fuel; a fifth of its step)")
 
 
 class HighwayFailureConfig(_Model):

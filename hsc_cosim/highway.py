@@ -218,11 +218,13 @@ def _run_highway(
     try:
         hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
         mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
-        emissions = write_emission_output(sumo_dir / "emissions.add.xml", scn.metrics.warmup_s)
+        emissions = ([write_emission_output(sumo_dir / "emissions.add.xml",
+                                            scn.metrics.warmup_s)]
+                     if scn.metrics.emissions else [])  # fmt: skip
         bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
                             scn.seed, sumo_dir / "sumo.log", fcd, OPEN_ROAD_FCD,
                             out / "tripinfo.xml", EQUIPPED, mode,
-                            additional_files=[emissions])  # fmt: skip
+                            additional_files=emissions)  # fmt: skip
         try:
             road = OpenRoad(scn, hw, bridge, info, bare)
             fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)

@@ -150,7 +150,11 @@ def highway_metrics(
             if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
                 durations.append(float(el.get("duration")))
             el.clear()
-    emissions = _listed(run_dir, "emissions.csv", info, warnings)
+    emissions = None
+    if info["scenario"]["metrics"].get("emissions", True):
+        emissions = _listed(run_dir, "emissions.csv", info, warnings)
+    else:
+        warnings.append("metrics.emissions is false: no fuel_ml_per_km")
     fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
     km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
     fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None

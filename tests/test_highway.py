@@ -63,6 +63,23 @@ def test_equipped_cars_with_synthetic_drivers(tmp_path, condition):
     assert ego["speed_mps"].max() > 15.0  # the drivers drive at highway speeds
 
 
+def test_without_edge_emissions_the_fuel_is_unknown_and_trips_carry_none(tmp_path, short_run):
+    """``metrics.emissions: false`` spares SUMO its emission model (no edge output, no
+    emission device on any car): fuel is then undefined, never zero; the default run's
+    trips carry no per-car emissions either (the edge output has them)."""
+    scn = HighwayScenario(duration_s=60.0, penetration=0.2, metrics={"emissions": False},
+                          network={"length_m": 1500.0, "ramp_at_m": 600.0},
+                          jam_trigger={"enabled": False})  # fmt: skip
+    r = run_highway_session(scn, tmp_path / "run")
+    assert "emissions.csv" not in r.run_info["files"]
+    assert r.metrics["fuel_ml_per_km"] is None
+    assert "metrics.emissions is false: no fuel_ml_per_km" in r.metrics["warnings"]
+    _, default = short_run
+    assert "emissions.csv" in default.run_info["files"]
+    assert default.metrics["fuel_ml_per_km"] > 0
+    assert "<emissions" not in (default.out_dir / "tripinfo.xml").read_text()
+
+
 def test_highway_scenario_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("kind: highway\npenetration: 1.5\n")
