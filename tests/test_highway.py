@@ -67,7 +67,8 @@ def test_without_edge_emissions_the_fuel_is_unknown_and_trips_carry_none(tmp_pat
     """``metrics.emissions: false`` spares SUMO its emission model (no edge output, no
     emission device on any car): fuel is then undefined, never zero; the default run's
     trips carry no per-car emissions either (the edge output has them)."""
-    scn = HighwayScenario(duration_s=60.0, penetration=0.2, metrics={"emissions": False},
+    scn = HighwayScenario(duration_s=60.0, penetration=0.2,
+                          metrics={"emissions": False, "warmup_s": 20.0},
                           network={"length_m": 1500.0, "ramp_at_m": 600.0},
                           jam_trigger={"enabled": False})  # fmt: skip
     r = run_highway_session(scn, tmp_path / "run")
