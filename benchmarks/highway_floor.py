@@ -20,9 +20,9 @@ from pathlib import Path
 import sumolib
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from highway_scale import scenario  # noqa: E402
+from highway_scale import scenario
 
-from hsc_cosim.highway import build_road  # noqa: E402
+from hsc_cosim.highway import build_road
 
 FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
