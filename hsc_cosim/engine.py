@@ -309,9 +309,10 @@ def step_loop(
 ) -> None:
     """The one step loop of every session (ring, open road, live, trace replay).
 
-    Per step: the road's sensor reads what the equipped cars' chains need
-    (``road.sense``), contacts of the watched cars (gap at most zero) are noted, the
-    chain advances every equipped car and their speeds are set; then SUMO steps and
+    Per step: the road's sensor reads what the equipped cars' chains need and, unless a
+    watched car is in contact, the chain advances every equipped car (``road.step``, one
+    compiled call for the ring's synthetic ego); contacts (gap at most zero) are noted,
+    the chain advances if it has not (``road.command``) and the speeds are set; SUMO steps and
     the road seats cars that entered and frees those that left (``road.traffic``).
     Row ``k`` holds the state after ``k`` steps and the command for the next step.
     The session's ego is the fleet's first car: the failure (``failure``) acts on it.
