@@ -8,9 +8,10 @@ machine, ``benchmarks/sumo_alone.py``), as much as SUMO's whole ring session. So
 * :func:`njit` defers numba: a model module imports without it, and numba is imported
   on a kernel's first call (or when a kernel that calls it is compiled);
 * ``make install`` compiles the ring's kernels ahead of time (``python -m
-  hsc_cosim.kernels``, numba's ``pycc``) into an extension module under ``_aot/``
-  that imports without numba. :func:`ahead_of_time` returns one of its functions only
-  when the module was built from these sources and for the arguments' types; otherwise
+  hsc_cosim.kernels``, numba's ``pycc``, generic code for the machine's architecture)
+  into an extension module under ``_aot/`` that imports without numba.
+  :func:`ahead_of_time` returns one of its functions only when the module was built
+  from these sources, on this architecture, for the arguments' types; otherwise
   the caller uses the numba kernel (same code, same results: a test holds the two to
   the bit). ``HSC_COSIM_JIT=1`` forces numba.
 """
@@ -22,6 +23,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import platform
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -131,7 +133,7 @@ def _aot_build() -> tuple[object, dict] | None:
         key = json.loads(key_file.read_text())
     except (OSError, ValueError):
         return None
-    if key.get("sources") != sources_digest():
+    if key.get("sources") != sources_digest() or key.get("machine") != platform.machine():
         return None
     so = AOT_DIR / key.get("file", "")
     spec = importlib.util.spec_from_file_location(AOT_MODULE, so)
@@ -183,7 +185,7 @@ def build(out_dir: Path = AOT_DIR) -> Path:
     digest = sources_digest()
     cc.compile()
     (so,) = [p for p in out_dir.glob(f"{AOT_MODULE}*.so")]
-    key = {"sources": digest, "file": so.name, "types": types_of}
+    key = {"sources": digest, "machine": platform.machine(), "file": so.name, "types": types_of}
     (out_dir / f"{AOT_MODULE}.json").write_text(json.dumps(key, indent=1))
     return so
 
