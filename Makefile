@@ -59,7 +59,7 @@ test: install browser $(ACTIONLINT)
 	$(BIN)/python -m pytest -q -n $(WORKERS)
 
 # the pure models and parsers only (no SUMO): well under a minute
-test-fast: install
+test-fast: install $(ACTIONLINT)
 	$(BIN)/python -m pytest -q -m "not sumo"
 
 # the documentation site at http://127.0.0.1:8000 (docs/*.md, generated reference pages)

@@ -12,6 +12,8 @@ from hsc_cosim.config import HighwayScenario
 from hsc_cosim.highway import build_road
 from hsc_cosim.sumocfg import SumocfgError, equipped, read_sumocfg, stage
 
+pytestmark = pytest.mark.sumo  # the fixture builds its network with SUMO's netconvert
+
 
 @pytest.fixture
 def user_folder(tmp_path):
@@ -48,7 +50,6 @@ def test_a_configuration_is_read_as_sumo_reads_it(user_folder):
     assert all(p.is_absolute() and p.is_file() for p in cfg.input_files())
 
 
-@pytest.mark.sumo
 def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, tmp_path):
     before = sorted(p.name for p in user_folder.rglob("*"))
     staged, changes = stage(read_sumocfg(user_folder / "my.sumocfg"), tmp_path / "run" / "sumo")
