@@ -1,13 +1,96 @@
 """The few functions a script or a notebook needs, with the package's names.
 
-Every path may be a ``str`` or a ``Path``. The command line does the same through these
-modules (:mod:`hsc_cosim.cli`).
+Every path may be a ``str`` or a ``Path``. ``settings`` are scenario keys as ``--set`` takes
+them (dotted, e.g. ``{"traffic.tau_s": 1.2}``): :func:`run` and :func:`study` record them in
+``run.json`` and ``study.json`` exactly as the command line records its flags. The command
+line does the same through these modules (:mod:`hsc_cosim.cli`).
+
+Examples
+--------
+>>> from hsc_cosim import api
+>>> r = api.run("scenarios/ring.yaml", "haptic", "results/tau",
+...             {"traffic.tau_s": 1.2})  # doctest: +SKIP
+>>> r.metrics["platoon_speed_std_mps"]  # doctest: +SKIP
+>>> api.study("scenarios/ring.yaml", "results/s", participants=4)  # doctest: +SKIP
+>>> api.sessions("results/s").groupby("condition")["jam_dissipated"].mean()  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from hsc_cosim.config import AnyScenario
+    from hsc_cosim.engine import RunResult
+
+
+def scenario(
+    path: str | os.PathLike, settings: Mapping[str, object] | None = None
+) -> tuple[AnyScenario, list[str]]:
+    """Load a scenario file with ``settings`` applied and checked as ``--set`` would be.
+
+    Returns the scenario and the settings as ``KEY=VALUE`` strings (what ``run.json``
+    ``overrides`` holds). Raises :class:`hsc_cosim.config.ScenarioError` (one line) for
+    a key that does not exist or a value the scenario refuses.
+    """
+    from hsc_cosim.config import Override, load_scenario
+
+    ovs = [Override(str(k), v, f"settings[{k!r}]") for k, v in (settings or {}).items()]
+    return load_scenario(Path(path), *ovs), [str(ov) for ov in ovs]
+
+
+def run(path: str | os.PathLike, condition: str | None = None,
+        out: str | os.PathLike | None = None, settings: Mapping[str, object] | None = None,
+        force: bool = False) -> RunResult:  # fmt: skip
+    """Run one ring session (``hsc-cosim run``) of the scenario file with ``settings``.
+
+    ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
+    existing run there is refused unless ``force``. Returns where it was written, its
+    ``run.json`` content and its metrics.
+    """
+    from hsc_cosim.runner import default_out_dir, run_session
+
+    scn, overrides = scenario(path, settings)
+    condition = condition or scn.condition
+    target = Path(out) if out is not None else default_out_dir(scn, condition,
+                                                               overrides=overrides)  # fmt: skip
+    return run_session(scn, condition, target, force=force, overrides=overrides)
+
+
+def study(path: str | os.PathLike, out: str | os.PathLike,
+          settings: Mapping[str, object] | None = None, participants: int = 24,
+          conditions: Iterable[str] = ("manual", "haptic", "automated"), workers: int = 2,
+          resume: bool = False, force: bool = False) -> Path:  # fmt: skip
+    """Run a ring study (``hsc-cosim study``) and its analysis; return the report's path.
+
+    The sessions run in ``workers`` spawned processes, which import the calling script
+    again: call this under ``if __name__ == "__main__":`` in a script (a notebook needs
+    nothing). ``resume`` and ``force`` are the command line's ``--resume`` and ``--force``.
+    """
+    from hsc_cosim.analysis.report import analyze
+    from hsc_cosim.files import locked
+    from hsc_cosim.study import run_study
+
+    scn, overrides = scenario(path, settings)
+    out = Path(out)
+    with locked(out, "study"):
+        run_study(scn, out, participants, tuple(conditions), workers, resume, force=force,
+                  overrides=overrides)  # fmt: skip
+        return analyze(out)
+
+
+def sessions(study_dir: str | os.PathLike) -> pd.DataFrame:
+    """Every session of a ring study, one row each: its settings (session, participant,
+    condition, status and reason) and its metrics, verified on disk as the report reads
+    them (:func:`hsc_cosim.analysis.report.collect_metrics`)."""
+    from hsc_cosim.analysis.report import collect_metrics
+
+    return collect_metrics(Path(study_dir))
 
 
 def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
