@@ -140,6 +140,12 @@ def _parser() -> argparse.ArgumentParser:
                     "sessions per controller.kind (default: the scenario's)")  # fmt: skip
     st.add_argument("--traffic-seeds", metavar="A-B|A,B,...", help="highway scenarios: every "
                     "session once per traffic seed (default: the scenario's seed)")  # fmt: skip
+    st.add_argument("--expect", action="append", default=[], metavar="GROUP:METRIC>=BOUND",
+                    help="what the study must show, e.g. automated:jam_dissipated>=0.95 (a "
+                    "condition or a highway share; the mean over its sessions; repeatable): "
+                    "exit status 1 if one fails")  # fmt: skip
+    st.add_argument("--junit", type=Path, metavar="FILE",
+                    help="write the --expect results as JUnit XML (for CI systems)")  # fmt: skip
 
     an = cmd("analyze", "rebuild metrics, statistics, figures and report of a study")
     an.add_argument("study_dir", type=Path, help="a study directory (with study.json)")
@@ -467,6 +473,7 @@ def _study(args: argparse.Namespace) -> int:
         for flag in ("penetrations", "controllers", "traffic_seeds"):
             if getattr(args, flag) is not None:
                 return _fail(f"--{flag.replace('_', '-')}: applies to highway scenarios only")
+    expectations = _expectations(args, scn, conditions, todo, pops)
     total = len(todo) if todo is not None else args.participants * len(conditions)
     total *= len(pops) if pops else 1
     counts = {"ok": 0, "failed": 0, "skipped": 0}
@@ -511,7 +518,51 @@ def _study(args: argparse.Namespace) -> int:
     done, total = complete_sessions(args.out)  # verified on disk, as the report counts them
     print(f"{done}/{total} sessions complete, {total - done} failed")
     print(f"report: {report}")
-    return 0
+    return _check_expectations(args, expectations)
+
+
+def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[str, ...],
+                  todo: list | None, pops: list[int] | None) -> list:  # fmt: skip
+    """The study's ``--expect`` checked before anything runs (one line and exit 2 if not)."""
+    from hsc_cosim.expect import group_key, parse_expect
+
+    if not args.expect:
+        if args.junit is not None:
+            raise UsageError("--junit: needs at least one --expect")
+        return []
+    if pops is not None:
+        raise UsageError("--expect: not with --population-seeds (expect of one study)")
+    if args.junit is not None and not args.junit.parent.is_dir():
+        raise UsageError(f"--junit {args.junit}: no directory {args.junit.parent}")
+    groups = {group_key(c): "condition" for c in conditions}
+    if scn.kind == "highway":
+        from hsc_cosim.analysis.highway_report import METRICS
+
+        groups |= {group_key(str(s.penetration)): "penetration" for s in todo or []}
+        metrics = [k for k, _ in METRICS]
+    else:
+        from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS
+
+        metrics = [*METRIC_KEYS, *EXTRA_KEYS]
+    try:
+        return [parse_expect(text, groups, metrics) for text in args.expect]
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def _check_expectations(args: argparse.Namespace, expectations: list) -> int:
+    """Print each expectation's result, write ``--junit``; 1 if one fails, else 0."""
+    if not expectations:
+        return 0
+    from hsc_cosim.expect import check, write_junit
+
+    results = check(expectations, args.out / "metrics.csv")
+    for e, value, held, n in results:
+        got = "no complete session" if value is None else f"{value:.4g} over {n} sessions"
+        print(f"expect {e.text}: {got}: {'ok' if held else 'FAILED'}")
+    if args.junit is not None:
+        write_junit(results, args.junit, f"hsc-cosim study {args.out}")
+    return 0 if all(held for _, _, held, _ in results) else 1
 
 
 def _seeds(text: str, flag: str = "--population-seeds") -> list[int]:

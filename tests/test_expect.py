@@ -1,0 +1,56 @@
+"""A study that states what must hold (``--expect``) fails a CI job when it does not, with a
+JUnit XML report; a bad expectation is one line, exit 2, before anything runs (real SUMO)."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from hsc_cosim.cli import main
+
+from .conftest import RING_YAML
+
+STUDY = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
+         "--workers", "1", "--set", "duration_s=100", "--set", "failure.enabled=false"]
+
+
+def study(tmp_path, *extra):
+    return main([*STUDY, "--out", str(tmp_path / "s"), *extra])
+
+
+@pytest.mark.sumo
+def test_a_study_passes_and_fails_its_expectations_with_a_junit_report(tmp_path, capsys):
+    junit = tmp_path / "junit.xml"
+    code = study(tmp_path, "--expect", "automated:collisions<=0",
+                 "--expect", "automated:platoon_speed_std_mps<0.001", "--junit", str(junit))
+    out = capsys.readouterr().out
+    assert code == 1, out
+    assert "expect automated:collisions<=0: 0 over 2 sessions: ok" in out
+    assert "expect automated:platoon_speed_std_mps<0.001:" in out and "FAILED" in out
+    suite = ET.parse(junit).getroot()
+    assert suite.get("tests") == "2" and suite.get("failures") == "1"
+    failed = [c for c in suite if c.find("failure") is not None]
+    assert [c.get("name") for c in failed] == ["automated:platoon_speed_std_mps<0.001"]
+
+
+@pytest.mark.parametrize("expect, needle", [
+    ("automated:no_such_metric>=1", "'no_such_metric' is not a metric of this study"),
+    ("haptic:collisions<=0", "'haptic' is not one of this study's conditions"),
+    ("automated:collisions=>0", "GROUP:METRIC OP BOUND"),
+    ("automated:collisions<=nan", "is not a finite number"),
+    ("automated:collisions<=1e999", "is not a finite number"),
+])  # fmt: skip
+def test_a_bad_expectation_is_one_line_and_nothing_runs(tmp_path, capsys, expect, needle):
+    assert study(tmp_path, "--expect", expect) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "s").exists()
+
+
+def test_junit_needs_an_expectation_and_a_directory(tmp_path, capsys):
+    assert study(tmp_path, "--junit", str(tmp_path / "j.xml")) == 2
+    assert "--junit: needs at least one --expect" in capsys.readouterr().err
+    assert study(tmp_path, "--expect", "automated:collisions<=0",
+                 "--junit", str(tmp_path / "no" / "j.xml")) == 2  # fmt: skip
+    assert "no directory" in capsys.readouterr().err and not (tmp_path / "s").exists()
