@@ -38,16 +38,14 @@ def main(run: Path, out: Path, kernel: bool) -> None:
     if kernel:
         from hsc_cosim.config import Scenario
         from hsc_cosim.kernels import ahead_of_time, entry_point
-        from hsc_cosim.runner import EGO_ROW, make_ego, ring_step
+        from hsc_cosim.runner import EGO_ROW, chain_args, make_ego, ring_step
 
         car = make_ego(Scenario(), info["condition"])
         ch = car.chain
         ego = np.zeros(rows, dtype=EGO_ROW)
         accel = np.zeros_like(speed)
         fixed = (accel, 0.1, np.linspace(0, 250, len(ids)), np.zeros(len(ids)),
-                 np.full(len(ids), 4.5), 264.0, ego, ch.slots, ch.delay, ch.noise, ch.used,
-                 ch.blocks, car._gap, car._lead, car._failed, ch._u, ch.ext, ch.substeps,
-                 ch.car, ch.c)  # fmt: skip
+                 np.full(len(ids), 4.5), 264.0, ego, *chain_args(car))  # fmt: skip
         call = ahead_of_time(ring_step, 0, 0.0, False, dist, speed, *fixed)
         if call is None:
             ring_step(0, 0.0, False, dist, speed, *fixed)

@@ -204,7 +204,7 @@ def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
 
     table = pv.read_csv(path, convert_options=pv.ConvertOptions(
         include_columns=list(columns), column_types={"veh_id": "string", "leader_id": "string"}))
-    return {c: table.column(c).to_numpy() for c in columns}  # fmt: skip
+    return numpy_columns(table)  # fmt: skip
 
 
 # Arrow tables from and to NumPy through their buffers. pyarrow imports pandas (0.4-0.6 s

@@ -391,16 +391,21 @@ def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, di
     return gap, j, refill, False
 
 
+def chain_args(car: SingleCar) -> tuple:
+    """The ego's chain as :func:`ring_step` takes it, after the sensor's arguments."""
+    ch = car.chain
+    return (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead, car._failed,
+            ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+
+
 def sample_ring_args() -> list[tuple[object, tuple]]:
     """Arguments of the default ring's kernels (:func:`ring_step`, :func:`sense_ring`),
     from which :func:`hsc_cosim.kernels.build` compiles them ahead of time."""
-    car = make_ego(Scenario(), "haptic")
-    ch, n, rows = car.chain, 3, 2
+    n, rows = 3, 2
     ego = np.full(rows, np.nan, dtype=EGO_ROW)
     sensor = (np.zeros((rows, n)), np.ones((rows, n)), np.zeros((rows, n)), 0.1,
               np.array([0.0, 10.0, 20.0]), np.zeros(n), np.full(n, 4.0), 30.0, ego)  # fmt: skip
-    chain = (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead, car._failed,
-             ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+    chain = chain_args(make_ego(Scenario(), "haptic"))
     return [(sense_ring, (1, 0.1, *sensor)), (ring_step, (1, 0.1, False, *sensor, *chain))]
 
 
@@ -458,9 +463,7 @@ class RingRoad(Road):
         self._sense_ring = ahead_of_time(sense_ring, 0, 0.0, *self._sensor) or sense_ring
         self._ring_step = ring_step  # compiled ahead of time, or numba's entry point
         if self._compiled:
-            ch = fleet.chain
-            self._chain = (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead,
-                           car._failed, ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+            self._chain = chain_args(car)
             self._ring_step = ahead_of_time(ring_step, 0, 0.0, False, *self._sensor,
                                             *self._chain) or ring_step  # fmt: skip
         self.kernel = "numba" if self._sense_ring is sense_ring else "ahead of time"

@@ -20,10 +20,9 @@ import libsumo
 import numpy as np
 
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
-_get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
-_get_acceleration = _lib.vehicle_getAcceleration
-_set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step  # no step listeners: ours
-_sim = libsumo  # the simulation's API: libsumo, or TraCI to a sumo-gui process
+# the simulation's API (libsumo, or TraCI to a sumo-gui process) and the calls of the step
+# loop, set by _use_libsumo (below, and before each start) or _use_traci
+_sim = libsumo
 GUI_CLOSE_TIMEOUT_S = 10.0
 INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lane's angle
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
@@ -312,7 +311,10 @@ def _use_libsumo() -> None:
     _sim = libsumo
     _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
     _get_acceleration = _lib.vehicle_getAcceleration
-    _set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step
+    _set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step  # no step listeners: ours
+
+
+_use_libsumo()
 
 
 def _use_traci(args: list[str]) -> None:
