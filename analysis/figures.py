@@ -316,7 +316,8 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
 
 
 def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None = None) -> Path:
-    """Time-space diagram of one lane of a highway session.
+    """Time-space diagram of one lane of a highway session, or of the route of a session
+    on a SUMO configuration's network (``metrics.route``, every lane, positions along it).
 
     Positions along the road: on a closed ring (``network.layout: ring``) from the cars'
     x-y (the ring is centred on the origin and starts at its bottom, counter-clockwise);
@@ -329,11 +330,20 @@ def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None =
     loop_m = float(info["road_length_m"])
     closed = info.get("layout") == "ring"
     traj = read_table(run, "trajectories", info)
-    traj = traj[traj["lane"].astype(str).str.rsplit("_", n=1).str[-1] == str(lane)].copy()
+    route = info.get("route_offsets_m")
+    if route:  # a configuration's route (metrics.route): every lane of its edges
+        edge = traj["lane"].astype(str).str.rpartition("_")[0]
+        on = edge.isin(route)
+        traj = traj[on].copy()
+        traj["ring_m"] = edge[on].map(route).to_numpy() + traj["pos_m"].to_numpy()
+        where = "along the route, every lane"
+    else:
+        traj = traj[traj["lane"].astype(str).str.rsplit("_", n=1).str[-1] == str(lane)].copy()
+        where = f"{'on the ring' if closed else 'along the road'}, lane {lane}"
     if closed:
         radius = loop_m / (2.0 * np.pi)
         traj["ring_m"] = (np.arctan2(traj["y_m"], traj["x_m"]) + np.pi / 2) % (2 * np.pi) * radius
-    else:
+    elif not route:
         traj = traj[np.abs(traj["y_m"]) < 50.0]  # the main road (as the flow detector)
         traj["ring_m"] = traj["x_m"].clip(0.0, loop_m - 1e-6)
     # a car that changes lane leaves one lane's field and joins another's: per second, the
@@ -352,7 +362,7 @@ def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None =
         ax.legend(loc="upper right", framealpha=0.9)
     ax.grid(False)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"position {'on the ring' if closed else 'along the road'}, lane {lane} [m]")
+    ax.set_ylabel(f"position {where} [m]")
     fig.colorbar(image, ax=ax, label="speed [m/s]")
     ax.set_title(f"{info['scenario']['name']}: {100 * info['penetration']:g} % equipped "
                  f"({info['scenario']['controller']['kind']}), seed {info['seed']}")  # fmt: skip

@@ -23,6 +23,7 @@ from hsc_cosim.analysis.acceptance import acceptance_section
 from hsc_cosim.analysis.figures import all_figures, representative
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
+from hsc_cosim.config import OPEN_ROADS
 from hsc_cosim.files import locked, read_json, write_csv, write_text
 from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
 from hsc_cosim.plan import PROVENANCE, check_session, plan_sessions, read_plan, remove_derived
@@ -316,7 +317,7 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     conditions = list(dict.fromkeys(s.condition for s in sessions))
     title = (f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
              "(haptic shared control against phantom jams)")  # fmt: skip
-    highway = plan["kind"] == "highway"
+    highway = plan["kind"] in OPEN_ROADS
     if highway:
         rates = sorted({s.penetration for s in sessions})
         seeds = sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions})

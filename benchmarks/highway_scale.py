@@ -37,7 +37,7 @@ from pathlib import Path
 import sumolib
 
 from hsc_cosim.config import HighwayScenario, load_scenario
-from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session, write_emission_output
+from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session, write_edge_output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,8 +67,8 @@ def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
            "true", "--no-warnings", "true", "--fcd-output", str(tmp / "alone.parquet"),
            "--fcd-output.attributes", ",".join(OPEN_ROAD_FCD)]  # fmt: skip
     if same_outputs:
-        emissions = write_emission_output(tmp / "alone.add.xml", info["scenario"]["metrics"][
-            "warmup_s"])  # fmt: skip
+        emissions = write_edge_output(tmp / "alone.add.xml", info["scenario"]["metrics"][
+            "warmup_s"], traffic=False, emissions=True)  # fmt: skip
         cmd += ["--tripinfo-output", str(tmp / "alone.tripinfo.xml"), "--additional-files",
                 str(emissions)]  # fmt: skip
     t0 = time.perf_counter()

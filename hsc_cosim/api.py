@@ -121,9 +121,10 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
     >>> analyze_study("results/study")  # doctest: +SKIP
     PosixPath('results/study/report.md')
     """
+    from hsc_cosim.config import OPEN_ROADS
     from hsc_cosim.plan import StudyError, read_plan
 
-    if read_plan(Path(study_dir))["kind"] == "highway":
+    if read_plan(Path(study_dir))["kind"] in OPEN_ROADS:
         if compare is not None:
             raise StudyError("--compare: ring studies only")
         from hsc_cosim.analysis.highway_report import analyze_highway

@@ -24,6 +24,7 @@ from hsc_cosim.config import (
     CONTROLLER_KINDS,
     MAX_PARTICIPANTS,
     MAX_SEED,
+    OPEN_ROADS,
     AnyScenario,
     Override,
     ScenarioError,
@@ -329,7 +330,7 @@ def _run(args: argparse.Namespace) -> int:
     from hsc_cosim.analysis.summary import summary_table
 
     scn, overrides = _load(args)
-    if scn.kind == "highway":
+    if scn.kind in OPEN_ROADS:
         return _run_highway(args, scn, overrides)
     from hsc_cosim.pedal_sources import Supervised, TracePedals
     from hsc_cosim.runner import default_out_dir, run_session
@@ -452,12 +453,12 @@ def _study(args: argparse.Namespace) -> int:
                      "certificates, which hsc-cosim does not configure)")  # fmt: skip
     scn, overrides = _load(args)
     pops = _seeds(args.population_seeds) if args.population_seeds else None
-    if pops is not None and (scn.kind == "highway" or args.population_seed is not None
+    if pops is not None and (scn.kind in OPEN_ROADS or args.population_seed is not None
                              or args.scheduler):  # fmt: skip
         return _fail("--population-seeds: ring scenarios, without --population-seed or "
                      "--scheduler")  # fmt: skip
     todo = None
-    if scn.kind == "highway":
+    if scn.kind in OPEN_ROADS:
         from hsc_cosim.analysis.highway_report import analyze_highway as analyzer
 
         todo = highway_sessions(
@@ -535,7 +536,7 @@ def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[
     if args.junit is not None and not args.junit.parent.is_dir():
         raise UsageError(f"--junit {args.junit}: no directory {args.junit.parent}")
     groups = {group_key(c): "condition" for c in conditions}
-    if scn.kind == "highway":
+    if scn.kind in OPEN_ROADS:
         from hsc_cosim.analysis.highway_report import METRICS
 
         groups |= {group_key(str(s.penetration)): "penetration" for s in todo or []}

@@ -517,16 +517,14 @@ class HighwayFailureConfig(_Model):
     time_s: float = Field(1200.0, ge=0, le=MAX_DURATION_S, description="the sensors fail")
 
 
-class HighwayScenario(_Timing):
-    """An open-road session: SUMO traffic with a share of equipped cars.
+class _OpenRoad(_Timing):
+    """What every open-road session has: SUMO traffic with a share of equipped cars.
 
     Equipped cars take longitudinal control only (the chain of :mod:`hsc_cosim.chain`,
     one slot per car): automated, or a synthetic participant on a haptic or passive
-    pedal; SUMO keeps their lane changes (LC2013).
+    pedal; SUMO keeps their lane changes.
     """
 
-    kind: Literal["highway"] = "highway"
-    name: str = Field("highway", pattern=NAME_PATTERN)
     duration_s: float = Field(900.0, gt=0, le=MAX_DURATION_S)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
     condition: Literal["manual", "haptic", "automated"] = "automated"
@@ -537,9 +535,6 @@ class HighwayScenario(_Timing):
         return value + 0.0  # -0.0 is 0.0: one rate, one name
     participants: int = Field(24, ge=1, le=MAX_PARTICIPANTS, description="car k: k mod N")
     max_equipped: int = Field(400, ge=1, le=5000, description="slots of the chain")
-    network: HighwayNetConfig = HighwayNetConfig()
-    traffic: HighwayTrafficConfig = HighwayTrafficConfig()
-    jam_trigger: JamTriggerConfig = JamTriggerConfig()
     metrics: HighwayMetricsConfig = HighwayMetricsConfig()
     controller: HighwayControllerConfig = HighwayControllerConfig()
     failure: HighwayFailureConfig = HighwayFailureConfig()
@@ -547,6 +542,30 @@ class HighwayScenario(_Timing):
     pedals: PedalConfig = PedalConfig()
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
+
+    @model_validator(mode="after")
+    def _failure_in_session(self) -> _OpenRoad:
+        if self.failure.enabled and not self.controller.start_s <= self.failure.time_s < (
+            self.start_s + self.duration_s
+        ):
+            raise ValueError("failure.time_s: must lie between controller.start_s and the "
+                             "session's end")  # fmt: skip
+        return self
+
+    @property
+    def start_s(self) -> float:
+        """SUMO's time at the session's first step (a configuration's ``begin``)."""
+        return 0.0
+
+
+class HighwayScenario(_OpenRoad):
+    """An open-road session on a road the tool builds (``network.layout``)."""
+
+    kind: Literal["highway"] = "highway"
+    name: str = Field("highway", pattern=NAME_PATTERN)
+    network: HighwayNetConfig = HighwayNetConfig()
+    traffic: HighwayTrafficConfig = HighwayTrafficConfig()
+    jam_trigger: JamTriggerConfig = JamTriggerConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> HighwayScenario:
@@ -561,19 +580,55 @@ class HighwayScenario(_Timing):
             raise ValueError(f"traffic.density_veh_per_km_lane: {t.density_veh_per_km_lane:g} "
                              f"cars per km and lane do not fit: at most {most:.1f}, each taking "
                              f"length_m + min_gap_m = {t.length_m + t.min_gap_m:g} m")  # fmt: skip
-        if self.failure.enabled and not self.controller.start_s <= self.failure.time_s < (
-            self.duration_s
-        ):
-            raise ValueError("failure.time_s: must lie between controller.start_s and the "
-                             "session's end")  # fmt: skip
         return self
 
 
-AnyScenario = Scenario | HighwayScenario
-MODELS: dict[str, type[Scenario] | type[HighwayScenario]] = {
+class EquippedConfig(_Model):
+    """Which departing vehicles of a SUMO configuration may carry the chain: those of
+    these vType ids (empty: any) and of these SUMO vehicle classes (empty: any); of
+    them a share ``penetration``, drawn per vehicle id
+    (:func:`hsc_cosim.sumocfg.equipped`)."""
+
+    types: tuple[str, ...] = ()
+    classes: tuple[str, ...] = ("passenger",)
+
+
+class NetworkMetricsConfig(HighwayMetricsConfig):
+    """The metrics of a SUMO configuration's network; ``route``: the edges, in driving
+    order, of the time-space figure (``time_space.png`` in the run directory)."""
+
+    route: tuple[str, ...] = ()
+
+
+class SumocfgScenario(_OpenRoad):
+    """A researcher's own SUMO scenario (its ``.sumocfg``) with a share of equipped cars.
+
+    ``sumocfg`` is relative to the scenario file. The configuration's own options (step
+    length, begin and end, seed, routing, teleporting) are the defaults of ``step_length_s``,
+    ``duration_s`` (end minus begin) and ``seed``; what the scenario sets wins.
+    """
+
+    kind: Literal["sumocfg"] = "sumocfg"
+    name: str = Field("sumocfg", pattern=NAME_PATTERN)
+    sumocfg: str = Field(description="the SUMO configuration, relative to the scenario file")
+    begin_s: float = Field(0.0, ge=0, le=MAX_DURATION_S, description="the cfg's begin")
+    equipped: EquippedConfig = EquippedConfig()
+    metrics: NetworkMetricsConfig = NetworkMetricsConfig()
+
+    @property
+    def start_s(self) -> float:
+        return self.begin_s
+
+
+AnyScenario = Scenario | HighwayScenario | SumocfgScenario
+OpenRoadScenario = HighwayScenario | SumocfgScenario
+MODELS: dict[str, type[Scenario] | type[HighwayScenario] | type[SumocfgScenario]] = {
     "ring": Scenario,
     "highway": HighwayScenario,
+    "sumocfg": SumocfgScenario,
 }
+OPEN_ROADS = ("highway", "sumocfg")
+"""Scenario kinds of open roads (equipped shares, SUMO's traffic)."""
 
 
 @dataclass(frozen=True)
@@ -615,7 +670,8 @@ def parse_set(text: str) -> Override:
     if value is None:
         raise ScenarioError(f"--set {key}: no value")
     if key == "kind":
-        raise ScenarioError("--set kind: the kind of a scenario is its file's (ring or highway)")
+        raise ScenarioError("--set kind: the kind of a scenario is its file's (ring, highway, "
+                            "sumocfg)")
     return Override(key, value, f"--set {key}")
 
 
@@ -711,8 +767,10 @@ def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
 
 def model_defaults(data: dict) -> dict:
     """The default scenario (JSON) of ``data``'s kind (every key with its default)."""
-    model = MODELS.get(str(data.get("kind", "ring")))
-    return model().model_dump(mode="json") if model is not None else {}
+    kind = str(data.get("kind", "ring"))
+    model = MODELS.get(kind)
+    required = {"sumocfg": ""} if kind == "sumocfg" else {}  # a key without a default
+    return model(**required).model_dump(mode="json") if model is not None else {}
 
 
 def _one_line(err: ValidationError, source: str, overrides: tuple[Override, ...]) -> str:
@@ -756,18 +814,60 @@ def validate_scenario(
 
 
 def load_scenario(path: str | Path, *overrides: Override, **keys: object) -> AnyScenario:
-    """Read a YAML scenario file (``kind: ring``, the default, or ``highway``).
+    """Read a YAML scenario file (``kind: ring``, the default, ``highway`` or
+    ``sumocfg``), or a SUMO configuration (``.sumocfg``: a ``sumocfg`` scenario with the
+    defaults).
 
     ``overrides`` (from the command line) and ``keys`` (top-level keys; None is
     ignored) replace values of the file before validation.
     """
     path = Path(path)
-    data = _read_yaml(path)
+    if path.suffix == ".sumocfg":
+        data: dict = {"kind": "sumocfg", "sumocfg": path.name}
+    else:
+        data = _read_yaml(path)
     extra = tuple(Override(k, v, k) for k, v in keys.items() if v is not None)
     ovs = (*extra, *overrides)
     if ovs:  # the file is valid on its own: a flag never hides a bad value in it
-        validate_scenario(copy.deepcopy(data), str(path))
+        validate_scenario(_from_sumocfg(copy.deepcopy(data), path), str(path))
     defaults = model_defaults(data)
     for ov in ovs:
         _apply(data, ov, defaults)
-    return validate_scenario(data, str(path), ovs)
+    return validate_scenario(_from_sumocfg(data, path), str(path), ovs)
+
+
+def _from_sumocfg(data: dict, path: Path) -> dict:
+    """A ``sumocfg`` scenario's configuration path made absolute (relative to the scenario
+    file ``path``) and its SUMO options as the defaults of the keys the scenario leaves
+    out: ``step_length_s`` (and a ``substep_s`` that divides it), ``begin_s``,
+    ``duration_s`` (end minus begin) and ``seed``."""
+    from hsc_cosim.sumocfg import SumocfgError, check_equipped, check_route, read_sumocfg
+
+    if data.get("kind") != "sumocfg" or not isinstance(data.get("sumocfg"), str):
+        return data
+    where = "" if path.suffix == ".sumocfg" else f"{path}: sumocfg: "
+    try:
+        cfg = read_sumocfg(path.parent / data["sumocfg"])
+        data["sumocfg"] = str(cfg.path)
+        step, begin, end = cfg.number("step-length"), cfg.number("begin"), cfg.number("end")
+        seed = cfg.number("seed")
+        eq, metrics = data.get("equipped", {}), data.get("metrics", {})
+        if isinstance(eq, dict) and isinstance(metrics, dict):
+            d = EquippedConfig()
+            types, classes = eq.get("types", d.types), eq.get("classes", d.classes)
+            if all(isinstance(x, list | tuple) for x in (types, classes)):
+                check_equipped(cfg, [str(t) for t in types], [str(c) for c in classes])
+            if isinstance(metrics.get("route"), list | tuple):
+                check_route(cfg, [str(e) for e in metrics["route"]])
+    except SumocfgError as err:
+        raise ScenarioError(f"{where}{err}") from None
+    data.setdefault("step_length_s", 1.0 if step is None else step)  # SUMO's default: 1 s
+    step = data["step_length_s"]
+    if "substep_s" not in data and isinstance(step, float | int) and 0 < step <= 1:
+        data["substep_s"] = step / math.ceil(step / 0.02 - 1e-9)  # about 0.02 s, dividing
+    data.setdefault("begin_s", 0.0 if begin is None else begin)
+    if end is not None:
+        data.setdefault("duration_s", end - data["begin_s"])
+    if seed is not None and seed == int(seed):
+        data.setdefault("seed", int(seed))
+    return data

@@ -38,14 +38,18 @@ if TYPE_CHECKING:  # pandas is imported where a table is read (start-up stays sh
     import pyarrow as pa
 
 FORMATS = ("parquet", "csv")
-Tree = dict  # name (or "*": any name) -> None for a file, a Tree for a folder
-SUMO_TREE: Tree = dict.fromkeys(
-    ("ring.net.xml", "ring.rou.xml", "highway.net.xml", "highway.rou.xml", "fcd.parquet",
-     "emissions.add.xml", "emissions.xml", "sumo.log")
-)  # fmt: skip
+Tree = dict  # name (or "*": any name) -> None for a file, a Tree for a folder, ... for a
+# folder of anything (a SUMO configuration's inputs and outputs, staged by the run)
+SUMO_TREE: Tree = {
+    **dict.fromkeys(("ring.net.xml", "ring.rou.xml", "highway.net.xml", "highway.rou.xml",
+                     "fcd.parquet", "emissions.add.xml", "edges.add.xml", "emissions.xml",
+                     "edges.xml", "sumo.log", "scenario.sumocfg")),
+    "inputs": ..., "outputs": ...,
+}  # fmt: skip
 RUN_TREE: Tree = {
     **dict.fromkeys(("trajectories.parquet", "trajectories.csv", "ego.parquet", "ego.csv",
-                     "metrics.json", "run.json", "tripinfo.xml", "emissions.csv", ".lock")),
+                     "metrics.json", "run.json", "tripinfo.xml", "emissions.csv", "edges.csv",
+                     "time_space.png", ".lock")),
     "sumo": SUMO_TREE,
 }  # fmt: skip
 """Everything a run directory may hold (both formats): what ``--force`` may replace."""
@@ -343,7 +347,8 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
     if not isinstance(files, dict):
         return info, f"{run_dir}/run.json: lists no files"
     stems = {name.split(".")[0] for name in files}
-    needed = ("trajectories", "metrics") + (() if info.get("kind") == "highway" else ("ego",))
+    open_road = info.get("kind") in ("highway", "sumocfg")
+    needed = ("trajectories", "metrics") + (() if open_road else ("ego",))
     missing = [stem for stem in needed if stem not in stems]
     if missing:
         return info, f"{run_dir}/run.json: lists no {missing[0]} file"
@@ -404,6 +409,8 @@ def _foreign(path: Path, tree: Tree) -> Path | None:
         if sub is _MISSING:
             return child
         is_dir = child.is_dir() and not child.is_symlink()
+        if sub is ... and is_dir:
+            continue
         if isinstance(sub, dict):
             if not is_dir:
                 return child

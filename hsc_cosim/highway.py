@@ -33,7 +33,7 @@ import numpy as np
 import sumolib
 
 from hsc_cosim.chain import Chain
-from hsc_cosim.config import HighwayScenario
+from hsc_cosim.config import HighwayScenario, OpenRoadScenario, SumocfgScenario
 from hsc_cosim.driver import participant
 from hsc_cosim.engine import (
     FailurePlan,
@@ -45,17 +45,18 @@ from hsc_cosim.engine import (
     step_loop,
     versions,
 )
-from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
+from hsc_cosim.files import RUN_TREE, claimed, sha256, shielded, write_text
 from hsc_cosim.recording import convert_fcd
 from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge, sumo_path
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
+from hsc_cosim.sumocfg import SumoConfig, equipped, read_sumocfg, stage
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
 EQUIPPED, PLAIN = "equipped", "plain"
-LOOKAHEAD_M = 500.0
+LOOKAHEAD_M = 500.0  # the built roads' look-ahead (a stopping distance from 40 m/s and more)
 RING_EDGE_M = 1500.0  # a long ring is cut into edges of at most this (see sumo_net.ring)
 OPEN_ROAD_FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
@@ -166,7 +167,7 @@ class HighwayResult:
 
 
 def run_highway_session(
-    scn: HighwayScenario,
+    scn: OpenRoadScenario,
     out_dir: Path,
     bare: bool = False,
     force: bool = False,
@@ -192,7 +193,7 @@ def run_highway_session(
 
 
 def _run_highway(
-    scn: HighwayScenario, out: Path, bare: bool, overrides: tuple[str, ...],
+    scn: OpenRoadScenario, out: Path, bare: bool, overrides: tuple[str, ...],
     stop: threading.Event | None = None, progress: Callable | None = None,
 ) -> HighwayResult:  # fmt: skip
     from hsc_cosim.highway_metrics import highway_metrics
@@ -203,7 +204,7 @@ def _run_highway(
     info: dict = {
         "scenario": scn.model_dump(mode="json"),
         "overrides": list(overrides),
-        "kind": "highway",
+        "kind": scn.kind,
         "bare": bare,
         "seed": scn.seed,
         "penetration": scn.penetration,
@@ -216,17 +217,9 @@ def _run_highway(
     state = LoopState()
     road = fleet = None
     try:
-        hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
-        mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
-        emissions = ([write_emission_output(sumo_dir / "emissions.add.xml",
-                                            scn.metrics.warmup_s)]
-                     if scn.metrics.emissions else [])  # fmt: skip
-        bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
-                            scn.seed, sumo_dir / "sumo.log", fcd, OPEN_ROAD_FCD,
-                            out / "tripinfo.xml", EQUIPPED, mode,
-                            additional_files=emissions)  # fmt: skip
+        bridge, net_file, main_route = start_sumo(scn, out, sumo_dir, fcd, bare, info)
         try:
-            road = OpenRoad(scn, hw, bridge, info, bare)
+            road = OpenRoad(scn, net_file, main_route, bridge, info, bare)
             fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
             failure = None
@@ -253,11 +246,12 @@ def _run_highway(
                 error = error or err
         fcd.unlink(missing_ok=True)  # converted (or unusable)
         files += [name for name in ("tripinfo.xml", "sumo/sumo.log") if (out / name).exists()]
-        try:
-            if convert_emissions(sumo_dir / "emissions.xml", out / "emissions.csv"):
-                files.append("emissions.csv")
-        except (ET.ParseError, OSError, TypeError) as err:  # incomplete after a crash
-            error = error or err
+        for name, columns in (("emissions", EMISSION_COLUMNS), ("edges", TRAFFIC_COLUMNS)):
+            try:
+                if convert_edge_output(sumo_dir / f"{name}.xml", out / f"{name}.csv", columns):
+                    files.append(f"{name}.csv")
+            except (ET.ParseError, OSError, TypeError) as err:  # incomplete after a crash
+                error = error or err
         wall = time.perf_counter() - wall0
         t = state.end_time_s or 0.0
         info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
@@ -266,35 +260,118 @@ def _run_highway(
     return HighwayResult(out, info, metrics)
 
 
-def write_emission_output(path: Path, begin_s: float) -> Path:
-    """A SUMO additional file: edge-based emissions from ``begin_s`` to the end into
-    ``emissions.xml`` beside it (see :func:`convert_emissions`)."""
-    path.write_text(
-        "<additional>\n"
-        f'    <edgeData id="emissions" type="emissions" file="emissions.xml" '
-        f'begin="{begin_s!r}" excludeEmpty="true"/>\n'
-        "</additional>\n",
-        encoding="utf-8",
-    )
+def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare: bool,
+               info: dict) -> tuple[SumoBridge, Path, tuple[str, ...]]:  # fmt: skip
+    """Start SUMO for an open-road session: the highway's built road, or a researcher's
+    configuration staged into ``sumo_dir`` (:func:`hsc_cosim.sumocfg.stage`). Returns the
+    bridge, the network file and the main road's edges (the jam trigger's; none on a
+    configuration's network). ``info`` gets what was built, staged and added."""
+    mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
+    edges = write_edge_output(sumo_dir / "edges.add.xml", scn.metrics.warmup_s,
+                              traffic=scn.kind == "sumocfg", emissions=scn.metrics.emissions)
+    common = dict(fcd_file=fcd, fcd_attributes=OPEN_ROAD_FCD, tripinfo_file=out / "tripinfo.xml",
+                  speed_mode=mode)  # fmt: skip
+    if scn.kind == "sumocfg":
+        cfg = read_sumocfg(scn.sumocfg)
+        staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
+        bridge = SumoBridge(None, None, scn.step_length_s, scn.seed, sumo_dir / "sumo.log",
+                            equipped_type=equipping(scn), config_file=staged,
+                            keep=(set(cfg.options) - SESSION_OPTIONS) | {"time-to-teleport"},
+                            begin_s=scn.begin_s, end_s=scn.begin_s + scn.duration_s,
+                            **common)  # fmt: skip
+        info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}
+        info["inputs"] = input_digests(cfg)
+        return bridge, cfg.inputs["net-file"][0], scn.metrics.route
+    hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
+    bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
+                        scn.seed, sumo_dir / "sumo.log", equipped_type=EQUIPPED,
+                        additional_files=[edges] if edges else [], **common)  # fmt: skip
+    return bridge, hw.net_file, hw.main_route
+
+
+SESSION_OPTIONS = frozenset({"fcd-output", "fcd-output.attributes", "tripinfo-output", "log",
+                             "step-length", "seed", "begin", "end"})  # fmt: skip
+"""A configuration's options the session sets itself (its outputs, its timing)."""
+
+
+def write_edge_output(path: Path, begin_s: float, traffic: bool, emissions: bool) -> Path | None:
+    """A SUMO additional file of edge-based outputs from ``begin_s`` to the end, beside it:
+    ``edges.xml`` (each edge's sampled seconds, mean speed, entered and left: ``traffic``)
+    and ``emissions.xml`` (HBEFA: ``emissions``); None when neither is asked for (see
+    :func:`convert_edge_output`)."""
+    lines = []
+    if traffic:
+        lines.append(f'    <edgeData id="traffic" file="edges.xml" begin="{begin_s!r}" '
+                     'excludeEmpty="true"/>\n')  # fmt: skip
+    if emissions:
+        lines.append(f'    <edgeData id="emissions" type="emissions" file="emissions.xml" '
+                     f'begin="{begin_s!r}" excludeEmpty="true"/>\n')  # fmt: skip
+    if not lines:
+        return None
+    path.write_text("<additional>\n" + "".join(lines) + "</additional>\n", encoding="utf-8")
     return path
 
 
-def convert_emissions(xml_file: Path, csv_file: Path) -> bool:
-    """SUMO's edge-based emission output -> ``csv_file`` (``begin_s, end_s, edge,
-    sampled_s, fuel_mg, co2_mg``; HBEFA, SUMO's units); False if SUMO wrote none."""
+EMISSION_COLUMNS = {"sampledSeconds": "sampled_s", "fuel_abs": "fuel_mg", "CO2_abs": "co2_mg"}
+"""``emissions.csv``: SUMO's edge-based emissions (HBEFA, mg) by edge and interval."""
+TRAFFIC_COLUMNS = {"sampledSeconds": "sampled_s", "speed": "speed_mps",
+                   "density": "density_veh_per_km", "entered": "entered", "left": "left"}
+"""``edges.csv``: SUMO's edge-based traffic measures by edge and interval (a
+configuration's network; speed: distance driven over time spent, density per km of
+edge, all lanes)."""
+
+
+def convert_edge_output(xml_file: Path, csv_file: Path, columns: dict[str, str]) -> bool:
+    """SUMO's edge-based output -> ``csv_file`` (``begin_s, end_s, edge`` and ``columns``:
+    SUMO's attribute -> our column, SUMO's units); False if SUMO wrote none."""
     if not xml_file.exists():
         return False
-    rows = ["begin_s,end_s,edge,sampled_s,fuel_mg,co2_mg"]
+    rows = [",".join(["begin_s", "end_s", "edge", *columns.values()])]
     for _, el in ET.iterparse(xml_file):
         if el.tag == "interval":
             for e in el.iter("edge"):
                 rows.append(",".join([el.get("begin"), el.get("end"), e.get("id"),
-                                      e.get("sampledSeconds"), e.get("fuel_abs"),
-                                      e.get("CO2_abs")]))  # fmt: skip
+                                      *(e.get(a, "") for a in columns)]))  # fmt: skip
             el.clear()
     write_text("\n".join(rows) + "\n", csv_file)
     xml_file.unlink()
     return True
+
+
+def lookahead_m(scn: OpenRoadScenario, reaction_s: float = 2.0) -> float:
+    """How far ahead an equipped car's sensor looks for its leader (``getLeader``).
+
+    On the built roads :data:`LOOKAHEAD_M`; on a configuration's network the distance
+    in which the car stops from its top speed ``v`` (``vehicle.max_speed_mps``) at the
+    safety layer's deceleration ``b`` (3 m/s^2 when the layer is off) after
+    ``reaction_s``: ``v t + v^2 / (2 b)`` (a leader farther away cannot call for
+    braking yet), at least 100 m.
+    """
+    if scn.kind == "highway":
+        return LOOKAHEAD_M
+    v, b = scn.vehicle.max_speed_mps, scn.controller.safety_decel_mps2 or 3.0
+    return max(100.0, v * reaction_s + v * v / (2.0 * b))
+
+
+def equipping(scn: SumocfgScenario) -> Callable[[str, str, str], bool]:
+    """Whether a departing vehicle (id, vType, vClass) of a configuration is equipped:
+    its type and class among ``equipped.types`` and ``equipped.classes`` (empty: any),
+    and drawn at ``penetration`` per id and seed (:func:`hsc_cosim.sumocfg.equipped`:
+    the sets of two rates are nested)."""
+    types, classes = set(scn.equipped.types), set(scn.equipped.classes)
+    seed, share = scn.seed, scn.penetration
+
+    def is_equipped(vid: str, vtype: str, vclass: str) -> bool:
+        return ((not types or vtype in types) and (not classes or vclass in classes)
+                and equipped(vid, seed, share))  # fmt: skip
+
+    return is_equipped
+
+
+def input_digests(cfg: SumoConfig) -> dict[str, str]:
+    """SHA-256 of a configuration and of every input file it names (``run.json``
+    ``inputs``; a study's fingerprint), by absolute path."""
+    return {str(f): sha256(f) for f in (cfg.path, *cfg.input_files())}
 
 
 def build_road(scn: HighwayScenario, sumo_dir: Path, routes: Path, info: dict) -> HighwayNetwork:
@@ -337,16 +414,21 @@ class OpenRoad(Road):
     The jam trigger slows one car down once (:meth:`sense`).
     """
 
-    def __init__(self, scn: HighwayScenario, hw: HighwayNetwork, bridge: SumoBridge,
-                 info: dict, bare: bool = False) -> None:  # fmt: skip
-        net = sumolib.net.readNet(str(hw.net_file))
+    def __init__(self, scn: OpenRoadScenario, net_file: Path, main_route: Sequence[str],
+                 bridge: SumoBridge, info: dict, bare: bool = False) -> None:  # fmt: skip
+        net = sumolib.net.readNet(str(net_file), withInternal=False)
         self.dead_ends = dead_end_lanes(net)
         self.offsets: dict[str, float] = {}
         s = 0.0
-        for e in hw.main_route:
+        for e in main_route:
             self.offsets[e] = s
             s += net.getEdge(e).getLength()
-        self.scn, self.hw, self.bridge, self.info, self.bare = scn, hw, bridge, info, bare
+        self.main_route = tuple(main_route)
+        if scn.kind == "sumocfg":  # the route of the time-space figure (metrics.route)
+            info |= {"route_offsets_m": dict(self.offsets), "road_length_m": s}
+        self.jam_trigger = getattr(scn, "jam_trigger", None)
+        self.look_m = lookahead_m(scn)
+        self.scn, self.bridge, self.info, self.bare = scn, bridge, info, bare
         self.kind = "automated" if scn.condition == "automated" else "driver"
         self.cond_index = ("manual", "haptic", "automated").index(scn.condition)
         self.equipped: set[str] = set()
@@ -358,10 +440,10 @@ class OpenRoad(Road):
 
     def sense(self, k: int, t: float, fleet: Fleet) -> tuple[Sequence[str], np.ndarray]:
         """Trigger the jam when due; fill the equipped cars' readings (``fleet``)."""
-        jt, info = self.scn.jam_trigger, self.info
-        if jt.enabled and info["jam_trigger_vehicle"] is None and t >= jt.time_s:
+        jt, info = self.jam_trigger, self.info
+        if jt is not None and jt.enabled and info["jam_trigger_vehicle"] is None and t >= jt.time_s:
             slowed = self.bridge.slow_down_nearest(
-                self.hw.main_route, jt.position_m, jt.speed_mps, jt.duration_s, self.offsets
+                self.main_route, jt.position_m, jt.speed_mps, jt.duration_s, self.offsets
             )
             info["jam_trigger_vehicle"] = slowed or ""
         if self.waiting and t >= self.scn.controller.start_s - 1e-9:  # the chains take over
@@ -370,14 +452,14 @@ class OpenRoad(Road):
             self.waiting.clear()
         n = len(fleet.ids)
         if n:
-            self.bridge.leaders(fleet.ids, LOOKAHEAD_M, fleet.speed_mps[:n], fleet.gap_m[:n],
+            self.bridge.leaders(fleet.ids, self.look_m, fleet.speed_mps[:n], fleet.gap_m[:n],
                                 fleet.leader_speed_mps[:n], fleet.limit_mps[:n],
                                 self.dead_ends)  # fmt: skip
         self.sensed_k = k
         return fleet.ids, fleet.gap_m[:n]
 
     def leader_id(self, vid: str) -> str:
-        return self.bridge.leader_id(vid, LOOKAHEAD_M)
+        return self.bridge.leader_id(vid, self.look_m)
 
     def traffic(self, fleet: Fleet, departed, depart_speeds, arrived) -> None:
         """Free the slots of cars that left; seat the equipped cars that entered."""
@@ -413,9 +495,11 @@ class OpenRoad(Road):
             k = (n_eq - 1) % scn.participants + 1
             params = participant(scn.population, k)
             rng = np.random.default_rng([scn.population.seed, k, scn.seed, self.cond_index, n_eq])
+        limit_mps = (scn.network.speed_limit_mps if scn.kind == "highway"  # the desired speed's
+                     else self.bridge.allowed_speed_mps(vid))  # reference: the car's limit
         fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
                              scn.condition != "manual", params, rng,
-                             scn.network.speed_limit_mps, mean_mps)  # fmt: skip
+                             limit_mps, mean_mps)  # fmt: skip
 
     def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,

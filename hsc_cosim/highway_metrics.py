@@ -100,6 +100,8 @@ def highway_metrics(
     """
     run_dir = Path(run_dir)
     info = read_json(run_dir / "run.json") if run_info is None else run_info
+    if info.get("kind") == "sumocfg":
+        return network_metrics(run_dir, info)
     m = info["scenario"].get("metrics", {})
     warmup_s = m.get("warmup_s", 120.0) if warmup_s is None else warmup_s
     slow_mps = m.get("slow_mps", 10.0) if slow_mps is None else slow_mps
@@ -158,6 +160,27 @@ def highway_metrics(
     fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
     km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
     fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None
+    counts = event_counts(run_dir, info, seen, warmup_s, warnings)
+    return {
+        "penetration": info["penetration"],
+        "speed_std_mps": std,
+        "mean_speed_mps": float(mean),
+        "flow_veh_per_h": flow,
+        "stop_and_go_share": float(slow / n) if n else None,
+        "travel_time_s": float(np.mean(durations)) if durations else None,
+        "fuel_ml_per_km": fuel,
+        **counts,
+        "safety_interventions": info.get("safety_interventions", 0),
+        "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
+        "vehicles": len(seen),
+        "warnings": warnings,
+    }
+
+
+def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: float,
+                 warnings: list[str]) -> dict[str, int | None]:  # fmt: skip
+    """Collisions and emergency brakings after the warm-up (and after the failure), plain
+    and equipped cars apart (``seen``: each car's ``is_ego``); see the module docstring."""
     fail_s = info.get("failure_time_s")
     contacts = [c["t_s"] for c in info.get("ego_contacts", [])]  # equipped cars: our sensor's
     plain = [(f"{c['collider']}>{c['victim']}", c["t_s"]) for c in info.get("sumo_collisions", [])
@@ -177,17 +200,138 @@ def highway_metrics(
     if fail_s is not None:
         counts |= {f"{k}_after_failure": None if ts is None else sum(t >= fail_s for t in ts)
                    for k, ts in events.items()}  # fmt: skip
-    return {
-        "penetration": info["penetration"],
-        "speed_std_mps": std,
-        "mean_speed_mps": float(mean),
-        "flow_veh_per_h": flow,
-        "stop_and_go_share": float(slow / n) if n else None,
-        "travel_time_s": float(np.mean(durations)) if durations else None,
-        "fuel_ml_per_km": fuel,
-        **counts,
+    return counts
+
+
+class _Moments:
+    """Running count, sum, sum of squares and slow count of speed samples, by index."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.s1, self.s2, self.slow = (np.zeros(n) for _ in range(4))
+
+    def add(self, index: np.ndarray, v: np.ndarray, slow_mps: float, n: int) -> None:
+        self.n += np.bincount(index, minlength=n)[:n]
+        self.s1 += np.bincount(index, v, minlength=n)[:n]
+        self.s2 += np.bincount(index, v * v, minlength=n)[:n]
+        self.slow += np.bincount(index, v < slow_mps, minlength=n)[:n]
+
+    def summary(self, i: int) -> dict[str, float | None]:
+        """Mean, standard deviation and slow share of index ``i`` (None without samples)."""
+        n = self.n[i]
+        if not n:
+            return {"mean_speed_mps": None, "speed_std_mps": None, "stop_and_go_share": None}
+        mean = self.s1[i] / n
+        return {"mean_speed_mps": float(mean),
+                "speed_std_mps": float(np.sqrt(max(self.s2[i] / n - mean * mean, 0.0))),
+                "stop_and_go_share": float(self.slow[i] / n)}  # fmt: skip
+
+
+def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
+    """Metrics of a session on a SUMO configuration's network, after ``metrics.warmup_s``.
+
+    From SUMO's own outputs: every car's speed samples (FCD, ``trajectories.parquet``)
+    give the network's ``speed_std_mps``, ``mean_speed_mps`` and ``stop_and_go_share``
+    (slower than ``metrics.slow_mps``), for all cars and ``plain_``/``equipped_`` apart,
+    and the same by edge (``per_edge``, internal junction lanes left out); SUMO's
+    edge-based traffic output (``edges.csv``) each edge's ``flow_veh_per_h`` (density
+    times speed) and ``density_veh_per_km``, and the network's ``flow_veh_per_h``: the
+    edges' flows weighted by their lengths (distance driven over edge length and time,
+    Edie 1963); ``tripinfo.xml`` the mean ``travel_time_s`` and ``time_loss_s`` of trips
+    that departed after the warm-up (plain and equipped apart); ``emissions.csv``
+    ``fuel_ml_per_km`` and ``co2_g_per_km``; collisions, emergency brakings and
+    teleports as on the highway (:func:`event_counts`).
+    """
+    import pyarrow.compute as pc
+
+    run_dir = Path(run_dir)
+    info = read_json(run_dir / "run.json") if run_info is None else run_info
+    m = info["scenario"]["metrics"]
+    warmup_s, slow_mps, step_s = m["warmup_s"], m["slow_mps"], info["scenario"]["step_length_s"]
+    warnings: list[str] = []
+    groups = _Moments(3)  # all, plain, equipped
+    edge_ids: dict[str, int] = {}
+    edges = _Moments(0)
+    seen: dict[str, bool] = {}
+    pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
+    for batch in pf.iter_batches(columns=["t_s", "veh_id", "is_ego", "speed_mps", "lane"],
+                                 batch_size=500_000):  # fmt: skip
+        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().drop_duplicates("veh_id")
+        for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
+            seen.setdefault(vid, bool(ego))
+        keep = pc.greater_equal(batch["t_s"], warmup_s)
+        b = batch.filter(keep)
+        if not b.num_rows:
+            continue
+        v = b["speed_mps"].to_numpy(zero_copy_only=False).astype(float)
+        ego = b["is_ego"].to_numpy(zero_copy_only=False).astype(np.int64)
+        groups.add(np.zeros(v.size, dtype=np.int64), v, slow_mps, 3)
+        groups.add(1 + ego, v, slow_mps, 3)
+        lanes = pc.dictionary_encode(b["lane"])  # a record batch's column: one array
+        codes = []
+        for lane in lanes.dictionary.to_pylist():
+            edge = lane.rpartition("_")[0] if not lane.startswith(":") else ""
+            codes.append(edge_ids.setdefault(edge, len(edge_ids)) if edge else -1)
+        idx = np.asarray(codes, dtype=np.int64)[lanes.indices.to_numpy(zero_copy_only=False)]
+        if len(edge_ids) > edges.n.size:
+            grown = _Moments(len(edge_ids))
+            for name in ("n", "s1", "s2", "slow"):
+                getattr(grown, name)[: edges.n.size] = getattr(edges, name)
+            edges = grown
+        on = idx >= 0
+        edges.add(idx[on], v[on], slow_mps, len(edge_ids))
+    end = info.get("end_time_s") or (info["scenario"]["begin_s"] + info["scenario"]["duration_s"])
+    out: dict = {"penetration": info["penetration"]}
+    for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
+        out |= {prefix + k: v for k, v in groups.summary(i).items()}
+    if end <= warmup_s or not groups.n[0]:
+        warnings.append(f"no analysis window: the session ends at {end:g} s, not after the "
+                        f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
+    per_edge = {e: edges.summary(i) for e, i in edge_ids.items()}
+    hours = max(end - warmup_s, 1e-9) / 3600.0
+    driven_km = length_km = 0.0
+    table = _listed(run_dir, "edges.csv", info, warnings)
+    if table is not None:
+        with table.open(encoding="utf-8", newline="") as f:
+            for r in csv.DictReader(f):
+                sampled, speed, density = (
+                    float(r[k] or 0.0) for k in ("sampled_s", "speed_mps", "density_veh_per_km"))
+                if density <= 0:
+                    continue
+                span_h = (float(r["end_s"]) - float(r["begin_s"])) / 3600.0
+                driven_km += sampled * speed / 1000.0
+                length_km += sampled / 3600.0 / span_h / density  # L = time spent / (T k)
+                per_edge.setdefault(r["edge"], {}).update(
+                    flow_veh_per_h=density * speed * 3.6, density_veh_per_km=density)
+    out["flow_veh_per_h"] = driven_km / hours / length_km if length_km > 0 else None
+    trips: dict[str, list[tuple[float, float]]] = {"": [], "plain_": [], "equipped_": []}
+    tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
+    if tripinfo is not None:
+        for _, el in ET.iterparse(tripinfo):
+            if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
+                trip = (float(el.get("duration")), float(el.get("timeLoss", "nan")))
+                trips[""].append(trip)
+                trips["equipped_" if seen.get(el.get("id"), False) else "plain_"].append(trip)
+            el.clear()
+    for prefix, rows in trips.items():
+        a = np.array(rows).reshape(-1, 2)
+        out[prefix + "travel_time_s"] = float(a[:, 0].mean()) if rows else None
+        out[prefix + "time_loss_s"] = float(a[:, 1].mean()) if rows else None
+    km = groups.s1[0] * step_s / 1000.0
+    out["fuel_ml_per_km"] = out["co2_g_per_km"] = None
+    if m.get("emissions", True):
+        emissions = _listed(run_dir, "emissions.csv", info, warnings)
+        if emissions is not None and km > 0:
+            with emissions.open(encoding="utf-8", newline="") as f:
+                rows = list(csv.DictReader(f))
+            out["fuel_ml_per_km"] = sum(float(r["fuel_mg"]) for r in rows) / GASOLINE_G_PER_L / km
+            out["co2_g_per_km"] = sum(float(r["co2_mg"]) for r in rows) / 1000.0 / km
+    else:
+        warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
+    return out | event_counts(run_dir, info, seen, warmup_s, warnings) | {
+        "teleports": info.get("teleports"),
         "safety_interventions": info.get("safety_interventions", 0),
         "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
         "vehicles": len(seen),
+        "per_edge": dict(sorted(per_edge.items())),
         "warnings": warnings,
     }

@@ -20,6 +20,7 @@ from hsc_cosim.config import (
     CONDITIONS,
     CONTROLLER_KINDS,
     MAX_SEED,
+    OPEN_ROADS,
     AnyScenario,
     validate_scenario,
 )
@@ -174,7 +175,7 @@ def read_plan(out: Path) -> dict:
             highway = s.penetration is not None
             if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
                     or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
-                    or s.condition == "idm" or highway != (scn.kind == "highway")
+                    or s.condition == "idm" or highway != (scn.kind in OPEN_ROADS)
                     or (highway and not 0 <= s.penetration <= 1)
                     or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
                     or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))

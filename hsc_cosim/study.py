@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hsc_cosim.config import (
+    OPEN_ROADS,
     AnyScenario,
     validate_scenario,
 )
@@ -435,7 +436,7 @@ def run_study(
 
     out = sumo_path(Path(out))
     todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
-    job = job or (run_one_highway if scn.kind == "highway" else run_one)
+    job = job or (run_one_highway if scn.kind in OPEN_ROADS else run_one)
     plan = make_plan(scn, todo, overrides)
     refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()

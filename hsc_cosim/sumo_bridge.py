@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import subprocess
-from collections.abc import Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 
 import libsumo
@@ -28,6 +28,7 @@ INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lan
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
 # open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
 SPEED_MODE_RIGHT_OF_WAY = 8
+SPEED_MODE_SUMO = 31  # SUMO's default: every check on
 
 
 class SumoError(RuntimeError):
@@ -70,57 +71,73 @@ class SumoBridge:
         with 10,000 cars).
     additional_files : sequence of Path
         SUMO additional files (detectors, edge-based emission output).
-    equipped_type : str
-        Cars of this vType are reported when they depart; :meth:`take_control` switches
-        one to ``speed_mode`` when our chain starts to drive it.
+    equipped_type : str or callable
+        Cars of this vType (or for whose id, vType and vClass it returns True) are
+        reported when they depart; :meth:`take_control` switches one to ``speed_mode``
+        when our chain starts to drive it.
     speed_mode : int, optional
         :data:`SPEED_MODE_EXACT` (the ring: ``setSpeed`` applied as given, contacts
         detected by us) or :data:`SPEED_MODE_RIGHT_OF_WAY` (open roads); None leaves
         the equipped cars to SUMO (a bare run).
     gui : bool
         Run sumo-gui (the caller checks that a display exists).
+    config_file : Path, optional
+        A SUMO configuration (``-c``) with the network, demand and options; the options
+        above are given on the command line after it (SUMO lets them win), except those
+        named in ``keep`` (the configuration's own).
+    begin_s, end_s : float, optional
+        SUMO's ``--begin`` and ``--end`` (default: SUMO's, or the configuration's).
 
     SUMO runs without teleports (``--time-to-teleport -1``) and reports collisions
-    without resolving them (``--collision.action warn``).
+    without resolving them (``--collision.action warn``). A car that teleports (where a
+    configuration allows it) leaves the chain: it is reported as gone and SUMO drives it
+    from then on.
     """
 
     def __init__(
         self,
-        net_file: Path,
-        route_file: Path,
+        net_file: Path | None,
+        route_file: Path | None,
         step_length_s: float,
         seed: int,
         log_file: Path,
         fcd_file: Path | None = None,
         fcd_attributes: Sequence[str] = ("x", "y", "speed", "acceleration"),
         tripinfo_file: Path | None = None,
-        equipped_type: str = "equipped",
+        equipped_type: str | Callable[[str, str, str], bool] = "equipped",
         speed_mode: int | None = SPEED_MODE_RIGHT_OF_WAY,
         gui: bool = False,
         additional_files: Sequence[Path] = (),
+        config_file: Path | None = None,
+        keep: Collection[str] = (),
+        begin_s: float | None = None,
+        end_s: float | None = None,
     ) -> None:
-        args = [
-            "sumo-gui" if gui else "sumo",
-            "--net-file", str(net_file),
-            "--route-files", str(route_file),
-            "--step-length", repr(step_length_s),
-            "--seed", str(seed),
-            "--time-to-teleport", "-1",
-            "--collision.action", "warn",
-            "--collision.mingap-factor", "0",
-            "--no-step-log", "true",
-            "--log", str(log_file),
-            "--duration-log.disable", "true",
-        ]  # fmt: skip
+        options = {
+            "net-file": net_file, "route-files": route_file, "step-length": repr(step_length_s),
+            "seed": seed, "time-to-teleport": -1, "collision.action": "warn",
+            "collision.mingap-factor": 0, "no-step-log": "true", "log": log_file,
+            "duration-log.disable": "true",
+            "begin": None if begin_s is None else repr(begin_s),
+            "end": None if end_s is None else repr(end_s),
+        }  # fmt: skip
         if fcd_file is not None:
-            args += ["--fcd-output", str(fcd_file),
-                     "--fcd-output.attributes", ",".join(fcd_attributes)]  # fmt: skip
+            options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
         if tripinfo_file is not None:  # no emission device: the edges' output has them
-            args += ["--tripinfo-output", str(tripinfo_file)]
+            options["tripinfo-output"] = tripinfo_file
         if additional_files:
-            args += ["--additional-files", ",".join(str(f) for f in additional_files)]
+            options["additional-files"] = ",".join(str(f) for f in additional_files)
+        args = ["sumo-gui" if gui else "sumo"]
+        if config_file is not None:
+            args += ["-c", str(config_file)]
+        for name, value in options.items():
+            if value is not None and name not in keep:
+                args += [f"--{name}", str(value)]
+        self.args = args[1:]
+        """SUMO's command line (a configuration's run lists what the session added)."""
         _start(args, gui)
-        self.equipped_type = equipped_type
+        self.is_equipped = (equipped_type if callable(equipped_type)
+                            else lambda v, vtype, vclass: vtype == equipped_type)  # fmt: skip
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
         self.speed_mode = speed_mode
@@ -128,6 +145,7 @@ class SumoBridge:
         self.sumo_collisions: list[tuple[float, str, str]] = []
         self.inserted = 0
         self.max_running = 0
+        self.controlled: set[str] = set()
 
     @staticmethod
     def mean_speed_mps(vid: str) -> float:
@@ -148,29 +166,41 @@ class SumoBridge:
 
     def step(self) -> tuple[list[str], list[float], list[str]]:
         """Advance one step; return the equipped cars that departed (with their insertion
-        speeds) and the cars that arrived. Teleports and SUMO's collisions are counted."""
+        speeds) and the cars that arrived or started to teleport (given back to SUMO).
+        Teleports and SUMO's collisions are counted."""
         _step(0.0)
         sim, veh = _sim.simulation, _sim.vehicle
-        self.teleports += sim.getStartingTeleportNumber()
+        teleported = sim.getStartingTeleportNumber()
+        self.teleports += teleported
         if sim.getCollidingVehiclesNumber():
             t = sim.getTime()
             self.sumo_collisions.extend((t, c.collider, c.victim) for c in sim.getCollisions())
         departed = sim.getDepartedIDList()
-        if not departed and not sim.getArrivedNumber():
+        if not departed and not sim.getArrivedNumber() and not teleported:
             return [], [], []
         self.inserted += len(departed)
         self.max_running = max(self.max_running, veh.getIDCount())  # changes only here
-        equipped = [v for v in departed if veh.getTypeID(v) == self.equipped_type]
-        arrived = list(sim.getArrivedIDList())
-        for v in arrived:
+        equipped = [v for v in departed
+                    if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))]
+        gone = list(sim.getArrivedIDList())
+        if teleported:
+            jumping = list(sim.getStartingTeleportIDList())
+            for v in jumping:
+                if v in self.controlled:
+                    veh.setSpeedMode(v, SPEED_MODE_SUMO)
+                    veh.setSpeed(v, -1.0)  # SUMO's own speed again
+            gone += jumping
+        for v in gone:
             self.min_gaps_m.pop(v, None)
-        return equipped, [_get_speed(v) for v in equipped], arrived
+            self.controlled.discard(v)
+        return equipped, [_get_speed(v) for v in equipped], gone
 
     def take_control(self, vid: str) -> None:
         """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
         before (its car-following model)."""
         if self.speed_mode is not None:
             _sim.vehicle.setSpeedMode(vid, self.speed_mode)
+            self.controlled.add(vid)
 
     @staticmethod
     def read_cars(ids: Sequence[str], dist: np.ndarray, speed: np.ndarray,
@@ -190,6 +220,11 @@ class SumoBridge:
     @staticmethod
     def speed_mps(vid: str) -> float:
         return _get_speed(vid)
+
+    @staticmethod
+    def allowed_speed_mps(vid: str) -> float:
+        """The speed ``vid`` may drive on its lane (the limit times its speed factor)."""
+        return _sim.vehicle.getAllowedSpeed(vid)
 
     @staticmethod
     def road_positions(ids: Sequence[str]) -> tuple[list[str], np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import shutil
 import xml.etree.ElementTree as ET
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,13 +97,18 @@ def is_output(name: str) -> bool:
                                                  "save-state.files")  # fmt: skip
 
 
-def stage(cfg: SumoConfig, sumo_dir: Path, dropped: set[str] = frozenset()) -> tuple[Path, dict]:
+def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(),
+          additional: Sequence[Path] = ()) -> tuple[Path, dict]:  # fmt: skip
     """Write the configuration SUMO runs into ``sumo_dir`` (see the module docstring).
 
-    ``dropped`` names options the session sets itself (its own outputs, its timing).
+    ``dropped`` names options the session sets itself (its own outputs, its timing);
+    ``additional`` are the session's own additional files, loaded after the
+    configuration's.
     Returns the staged file and what was changed (``run.json`` ``sumocfg``): options
     dropped, outputs redirected, files copied.
     """
+    sumo_dir = sumo_dir.absolute()  # SUMO reads a configuration's paths relative to it
+    additional = [Path(f).absolute() for f in additional]
     sumo_dir.mkdir(parents=True, exist_ok=True)
     changes: dict = {"dropped": [], "redirected": {}, "copied": []}
     root = ET.Element("configuration")
@@ -125,10 +131,15 @@ def stage(cfg: SumoConfig, sumo_dir: Path, dropped: set[str] = frozenset()) -> t
                 files = staged
             value = ",".join(str(f) for f in files)
         elif is_output(name):
-            target = sumo_dir / Path(value).name
+            target = sumo_dir / "outputs" / Path(value).name
+            target.parent.mkdir(exist_ok=True)
             changes["redirected"][name] = str(target.relative_to(sumo_dir.parent))
             value = str(target)
+        if name == "additional-files" and additional:
+            value = ",".join([value, *map(str, additional)])
         ET.SubElement(section, name, value=value)
+    if additional and "additional-files" not in cfg.options:
+        ET.SubElement(section, "additional-files", value=",".join(map(str, additional)))
     staged_cfg = sumo_dir / "scenario.sumocfg"
     ET.ElementTree(root).write(staged_cfg, encoding="utf-8", xml_declaration=True)
     return staged_cfg, changes
@@ -152,3 +163,54 @@ def equipped(vehicle_id: str, seed: int, share: float) -> bool:
     """
     digest = hashlib.sha256(f"{seed}\0{vehicle_id}".encode()).digest()
     return int.from_bytes(digest[:8], "big") / 2.0**64 < share
+
+
+DEFAULT_TYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (passenger)
+
+
+def vehicle_types(cfg: SumoConfig) -> dict[str, str]:
+    """vType id -> vClass of every type the configuration's route and additional files
+    define (SUMO's default type, a passenger car, when a vehicle, flow or trip names
+    none); :class:`SumocfgError` if a file is not XML."""
+    types: dict[str, str] = {}
+    for f in cfg.inputs.get("route-files", []) + cfg.inputs.get("additional-files", []):
+        try:
+            for _, el in ET.iterparse(f):
+                if el.tag == "vType":
+                    types[el.get("id", "")] = el.get("vClass", "passenger")
+                elif el.tag in ("vehicle", "flow", "trip") and el.get("type") is None:
+                    types.setdefault(DEFAULT_TYPE, "passenger")
+                el.clear()
+        except ET.ParseError as err:
+            raise SumocfgError(f"{f}: not valid XML ({err})") from None
+    return types
+
+
+def check_equipped(cfg: SumoConfig, types: Sequence[str], classes: Sequence[str]) -> None:
+    """:class:`SumocfgError` (one line) unless some vehicle type of ``cfg`` is of one of
+    ``types`` and ``classes`` (empty: any), or when ``types`` names a type it lacks."""
+    known = vehicle_types(cfg)
+    missing = [t for t in types if t not in known]
+    if missing:
+        raise SumocfgError(f"{cfg.path}: equipped.types: no vType {missing[0]!r} in its route "
+                           f"or additional files (they define {', '.join(sorted(known))})")
+    if not any((not types or t in types) and (not classes or c in classes)
+               for t, c in known.items()):  # fmt: skip
+        raise SumocfgError(f"{cfg.path}: equipped: no vehicle type is of classes "
+                           f"{', '.join(classes)}" + (f" among {', '.join(types)}" if types
+                                                      else ""))  # fmt: skip
+
+
+def check_route(cfg: SumoConfig, route: Sequence[str]) -> None:
+    """:class:`SumocfgError` unless every edge of ``route`` is in the network and each
+    leads to the next (the time-space figure's road)."""
+    if not route:
+        return
+    import sumolib
+
+    net = sumolib.net.readNet(str(cfg.inputs["net-file"][0]))
+    for a, b in zip((None, *route), route, strict=False):
+        if not net.hasEdge(b):
+            raise SumocfgError(f"{cfg.path}: metrics.route: no edge {b!r} in its network")
+        if a is not None and net.getEdge(b) not in net.getEdge(a).getOutgoing():
+            raise SumocfgError(f"{cfg.path}: metrics.route: edge {b!r} does not follow {a!r}")

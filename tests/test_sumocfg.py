@@ -54,11 +54,11 @@ def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, t
     before = sorted(p.name for p in user_folder.rglob("*"))
     staged, changes = stage(read_sumocfg(user_folder / "my.sumocfg"), tmp_path / "run" / "sumo")
     assert set(changes["dropped"]) == {"gui-settings-file", "start"}
-    assert changes["redirected"] == {"tripinfo-output": "sumo/trips.xml"}
+    assert changes["redirected"] == {"tripinfo-output": "sumo/outputs/trips.xml"}
     subprocess.run([sumolib.checkBinary("sumo"), "-c", str(staged), "--no-step-log", "true"],
                    check=True, capture_output=True)  # fmt: skip
     run = tmp_path / "run" / "sumo"
-    assert (run / "trips.xml").is_file() and (run / "inputs" / "det_out.xml").is_file()
+    assert (run / "outputs" / "trips.xml").is_file() and (run / "inputs" / "det_out.xml").is_file()
     assert sorted(p.name for p in user_folder.rglob("*")) == before  # nothing written there
 
 
