@@ -40,10 +40,13 @@ METRICS = (
     ("mean_speed_mps", "mean speed [m/s]"),
     ("fuel_ml_per_km", "fuel [ml/km]"),
     ("travel_time_s", "travel time [s]"),
+    ("time_loss_s", "time loss per trip [s]"),
+    ("co2_g_per_km", "CO2 [g/km]"),
     ("collisions", "collisions [per session]"),
     ("emergency_brakings", "emergency brakings of plain cars [per session]"),
     ("equipped_emergency_brakings", "emergency brakings of equipped cars [per session]"),
     ("safety_interventions", "safety-layer interventions [steps per session]"),
+    ("teleports", "teleports [per session]"),
     ("collisions_after_failure", "collisions after the failure [per session]"),
     ("emergency_brakings_after_failure", "emergency brakings of plain cars after the failure"),
     (
@@ -52,8 +55,8 @@ METRICS = (
     ),
 )
 TRAFFIC = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "mean_speed_mps",
-           "fuel_ml_per_km", "travel_time_s")  # fmt: skip
-EVENTS = ("collisions", "emergency_brakings", "equipped_emergency_brakings",
+           "fuel_ml_per_km", "travel_time_s", "time_loss_s", "co2_g_per_km")  # fmt: skip
+EVENTS = ("collisions", "emergency_brakings", "equipped_emergency_brakings", "teleports",
           "collisions_after_failure", "emergency_brakings_after_failure",
           "equipped_emergency_brakings_after_failure")  # fmt: skip
 """Counts of events: their intervals are exact Poisson ones (Garwood) of the total."""

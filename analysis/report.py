@@ -138,7 +138,8 @@ def collect_metrics(
             try:
                 metrics = (compute(run, info) if recompute or "metrics.json" not in info["files"]
                            else read_json(run / "metrics.json"))  # fmt: skip
-                row |= {"status": "ok", "reason": ""} | metrics
+                flat = {k: v for k, v in metrics.items() if not isinstance(v, dict)}
+                row |= {"status": "ok", "reason": ""} | flat  # per_edge: in the run's files
             except Exception as err:  # one bad run is reported, never fatal
                 reason = f"{run}: cannot be analysed ({type(err).__name__}: {err})"
         if reason is not None:

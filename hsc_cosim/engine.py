@@ -87,6 +87,7 @@ def record_bridge(info: dict, bridge: SumoBridge) -> None:
         "teleports": bridge.teleports,
         "vehicles_inserted": bridge.inserted,
         "max_vehicles_in_network": bridge.max_running,
+        "equipped_teleported": bridge.released,
         "sumo_collisions": [
             {"t_s": t, "collider": a, "victim": b} for t, a, b in bridge.sumo_collisions
         ],

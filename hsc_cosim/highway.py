@@ -45,12 +45,12 @@ from hsc_cosim.engine import (
     step_loop,
     versions,
 )
-from hsc_cosim.files import RUN_TREE, claimed, sha256, shielded, write_text
+from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
 from hsc_cosim.recording import convert_fcd
 from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge, sumo_path
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
-from hsc_cosim.sumocfg import SumoConfig, equipped, read_sumocfg, stage
+from hsc_cosim.sumocfg import equipped, input_digests, read_sumocfg, stage
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -267,8 +267,11 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
     bridge, the network file and the main road's edges (the jam trigger's; none on a
     configuration's network). ``info`` gets what was built, staged and added."""
     mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
-    edges = write_edge_output(sumo_dir / "edges.add.xml", scn.metrics.warmup_s,
-                              traffic=scn.kind == "sumocfg", emissions=scn.metrics.emissions)
+    warm_s = scn.start_s + scn.metrics.warmup_s  # SUMO's time when the metrics start
+    edges = None
+    if warm_s < scn.start_s + scn.duration_s:  # else no window: the metrics say so
+        edges = write_edge_output(sumo_dir / "edges.add.xml", warm_s,
+                                  traffic=scn.kind == "sumocfg", emissions=scn.metrics.emissions)
     common = dict(fcd_file=fcd, fcd_attributes=OPEN_ROAD_FCD, tripinfo_file=out / "tripinfo.xml",
                   speed_mode=mode)  # fmt: skip
     if scn.kind == "sumocfg":
@@ -366,12 +369,6 @@ def equipping(scn: SumocfgScenario) -> Callable[[str, str, str], bool]:
                 and equipped(vid, seed, share))  # fmt: skip
 
     return is_equipped
-
-
-def input_digests(cfg: SumoConfig) -> dict[str, str]:
-    """SHA-256 of a configuration and of every input file it names (``run.json``
-    ``inputs``; a study's fingerprint), by absolute path."""
-    return {str(f): sha256(f) for f in (cfg.path, *cfg.input_files())}
 
 
 def build_road(scn: HighwayScenario, sumo_dir: Path, routes: Path, info: dict) -> HighwayNetwork:

@@ -227,7 +227,8 @@ class _Moments:
 
 
 def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
-    """Metrics of a session on a SUMO configuration's network, after ``metrics.warmup_s``.
+    """Metrics of a session on a SUMO configuration's network, ``metrics.warmup_s`` after
+    its begin on.
 
     From SUMO's own outputs: every car's speed samples (FCD, ``trajectories.parquet``)
     give the network's ``speed_std_mps``, ``mean_speed_mps`` and ``stop_and_go_share``
@@ -246,7 +247,9 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     run_dir = Path(run_dir)
     info = read_json(run_dir / "run.json") if run_info is None else run_info
     m = info["scenario"]["metrics"]
-    warmup_s, slow_mps, step_s = m["warmup_s"], m["slow_mps"], info["scenario"]["step_length_s"]
+    begin_s = info["scenario"]["begin_s"]
+    warmup_s, slow_mps = begin_s + m["warmup_s"], m["slow_mps"]  # SUMO's time
+    step_s = info["scenario"]["step_length_s"]
     warnings: list[str] = []
     groups = _Moments(3)  # all, plain, equipped
     edge_ids: dict[str, int] = {}
@@ -279,7 +282,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
             edges = grown
         on = idx >= 0
         edges.add(idx[on], v[on], slow_mps, len(edge_ids))
-    end = info.get("end_time_s") or (info["scenario"]["begin_s"] + info["scenario"]["duration_s"])
+    end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
     out: dict = {"penetration": info["penetration"]}
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}

@@ -31,7 +31,8 @@ MANIFEST = "study.json"
 FIGURES = tuple(f"{name}.{ext}" for name in (
     "participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
     "min_gap_after_failure", "time_space", "acceptance",  # the ring study's
-    "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s",
+    "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s", "time_loss_s",
+    "co2_g_per_km", "teleports",
     "stop_and_go_share", "fuel_ml_per_km", "collisions", "emergency_brakings",
     "equipped_emergency_brakings", "safety_interventions", "collisions_after_failure",
     "emergency_brakings_after_failure", "equipped_emergency_brakings_after_failure",
@@ -143,10 +144,24 @@ def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str
         "kind": scn.kind,
         "drivers": drivers,
         "scenario": scn.model_dump(mode="json"),
+        "inputs": scenario_inputs(scn.model_dump(mode="json")),
         "overrides": list(overrides),
         "sessions": [asdict(s) for s in todo],
         "versions": {"hsc_cosim": __version__, "source_digest": source_digest()},
     }
+
+
+def scenario_inputs(scenario: dict) -> dict[str, str]:
+    """The SHA-256 of a ``sumocfg`` scenario's configuration and input files (none for
+    the networks the tool builds): part of what a study and its runs are."""
+    if scenario.get("kind") != "sumocfg":
+        return {}
+    from hsc_cosim.sumocfg import SumocfgError, input_digests, read_sumocfg
+
+    try:
+        return input_digests(read_sumocfg(scenario["sumocfg"]))
+    except (SumocfgError, OSError) as err:
+        raise StudyError(f"{scenario['sumocfg']}: {err}") from None
 
 
 def plan_sessions(plan: dict) -> list[Session]:
@@ -226,6 +241,8 @@ def check_session(out: Path, plan: dict, s: Session) -> tuple[dict | None, str |
     if info.get("scenario") != expected or info.get("condition", s.condition) != s.condition:
         first = (differences(info.get("scenario"), expected) or ["condition"])[0]
         return info, f"{path}: made with other settings ({first})"
+    if info.get("inputs", {}) != plan.get("inputs", {}):
+        return info, f"{path}: made from other input files than the study's (edited since)"
     build = info.get("versions", {}).get("source_digest")
     if build != plan["versions"]["source_digest"]:
         return info, f"{path}: made by another build of hsc-cosim ({build})"
@@ -269,7 +286,7 @@ def refuse_human(out: Path, command: str) -> None:
 def same_study(plan: dict, out: Path) -> None:
     """Refuse (one line, the first difference) to resume ``out`` as another study."""
     stored = read_plan(out)
-    diff = [d for key in ("kind", "drivers", "scenario", "sessions", "versions")
+    diff = [d for key in ("kind", "drivers", "scenario", "inputs", "sessions", "versions")
             for d in differences(plan.get(key), stored.get(key), key)]  # fmt: skip
     diff = [d.removeprefix("scenario.") for d in diff]
     if diff:

@@ -145,7 +145,8 @@ class SumoBridge:
         self.sumo_collisions: list[tuple[float, str, str]] = []
         self.inserted = 0
         self.max_running = 0
-        self.controlled: set[str] = set()
+        self.controlled: set[str] = set()  # the cars our chain drives
+        self.released = 0  # of them, given back to SUMO when they teleported
 
     @staticmethod
     def mean_speed_mps(vid: str) -> float:
@@ -187,8 +188,10 @@ class SumoBridge:
             jumping = list(sim.getStartingTeleportIDList())
             for v in jumping:
                 if v in self.controlled:
-                    veh.setSpeedMode(v, SPEED_MODE_SUMO)
-                    veh.setSpeed(v, -1.0)  # SUMO's own speed again
+                    self.released += 1
+                    with contextlib.suppress(_sim.TraCIException):  # gone if it jumped off
+                        veh.setSpeedMode(v, SPEED_MODE_SUMO)  # its route's end
+                        veh.setSpeed(v, -1.0)  # SUMO's own speed again
             gone += jumping
         for v in gone:
             self.min_gaps_m.pop(v, None)

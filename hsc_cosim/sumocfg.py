@@ -20,6 +20,8 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hsc_cosim.files import sha256
+
 INPUT_OPTIONS = ("net-file", "route-files", "additional-files", "weight-files",
                  "load-state")  # fmt: skip
 """Options whose values are input files (comma-separated lists)."""
@@ -214,3 +216,10 @@ def check_route(cfg: SumoConfig, route: Sequence[str]) -> None:
             raise SumocfgError(f"{cfg.path}: metrics.route: no edge {b!r} in its network")
         if a is not None and net.getEdge(b) not in net.getEdge(a).getOutgoing():
             raise SumocfgError(f"{cfg.path}: metrics.route: edge {b!r} does not follow {a!r}")
+
+
+def input_digests(cfg: SumoConfig) -> dict[str, str]:
+    """SHA-256 of a configuration and of every input file it names, by absolute path
+    (``run.json`` ``inputs`` and a study's ``study.json``: an edited route file makes
+    another study)."""
+    return {str(f): sha256(f) for f in (cfg.path, *cfg.input_files())}

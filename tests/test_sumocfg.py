@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 
+import numpy as np
 import pytest
 import sumolib
 
@@ -17,9 +18,13 @@ pytestmark = pytest.mark.sumo  # the fixture builds its network with SUMO's netc
 
 @pytest.fixture
 def user_folder(tmp_path):
+    return make_user_folder(tmp_path)
+
+
+def make_user_folder(base):
     """A user's scenario folder: a network, routes, a detector writing beside itself, GUI
     settings and a tripinfo output named in the configuration."""
-    folder = tmp_path / "mine"
+    folder = base / "mine"
     (folder / "net").mkdir(parents=True)
     scn = HighwayScenario(duration_s=60.0, network={"length_m": 1500.0, "ramp_at_m": 600.0},
                           jam_trigger={"enabled": False})
@@ -92,3 +97,211 @@ def test_the_equipped_sets_are_nested_across_shares_and_near_the_share():
         assert abs(len(chosen) / len(ids) - share) < 4 * sd
     assert {v for v in ids if equipped(v, 8, 0.05)} != sets[0.05]  # another seed, other cars
     assert not any(equipped(v, 7, 0.0) for v in ids)
+
+
+# ---- sessions on a researcher's configuration -------------------------------------------
+
+def _run(cfg, out, **keys):
+    from hsc_cosim.config import Override, load_scenario
+    from hsc_cosim.highway import run_highway_session
+
+    ovs = [Override(k, v, k) for k, v in keys.items()]
+    return run_highway_session(load_scenario(cfg, *ovs), out)
+
+
+def _equipped_ids(run) -> set[str]:
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(run / "trajectories.parquet", columns=["veh_id", "is_ego"])
+    return set(pc.unique(t.filter(t["is_ego"])["veh_id"]).to_pylist())
+
+
+@pytest.fixture(scope="module")
+def rate_runs(tmp_path_factory):
+    """The highway builder's output written as a .sumocfg, run at three shares."""
+    folder = tmp_path_factory.mktemp("cfg")
+    user = make_user_folder(folder)
+    cfg = user / "my.sumocfg"
+    runs = {p: _run(cfg, folder / f"p{p}", penetration=p, max_equipped=6,
+                    **{"metrics.warmup_s": 10.0})
+            for p in (0.0, 0.1, 0.3)}  # fmt: skip
+    return user, runs
+
+
+def test_a_configuration_runs_with_its_own_options_and_lists_what_was_added(rate_runs):
+    user, runs = rate_runs
+    info = runs[0.1].run_info
+    assert info["kind"] == "sumocfg" and info["ended_by"] == "duration"
+    assert info["end_time_s"] == pytest.approx(60.0)  # the cfg's end
+    assert info["scenario"]["step_length_s"] == 0.1
+    added = info["sumocfg"]["added"]
+    assert "--collision.action" in added and "--fcd-output" in added
+    assert "--time-to-teleport" not in added  # the cfg's (SUMO's) teleporting is honoured
+    assert set(info["inputs"]) == {str(p) for p in (user / "my.sumocfg",
+                                   *read_sumocfg(user / "my.sumocfg").input_files())}  # fmt: skip
+    assert (runs[0.1].out_dir / "sumo" / "inputs" / "det_out.xml").is_file()
+
+
+def test_the_equipped_share_and_the_nested_sets_across_rates(rate_runs):
+    _, runs = rate_runs
+    sets = {p: _equipped_ids(r.out_dir) for p, r in runs.items()}
+    assert not sets[0.0] and sets[0.1] and sets[0.1] <= sets[0.3]
+    n = runs[0.3].metrics["vehicles"]
+    for p in (0.1, 0.3):  # binomial: 4 standard deviations
+        assert abs(len(sets[p]) / n - p) < 4 * (p * (1 - p) / n) ** 0.5
+        assert runs[p].run_info["equipped_inserted"] == len(sets[p])
+
+
+def test_slots_are_freed_when_equipped_cars_arrive(rate_runs):
+    _, runs = rate_runs
+    info = runs[0.3].run_info
+    assert info["equipped_seated"] > 6  # more cars than the chain's six slots drove in it
+    assert info["equipped_over_slots"] + info["equipped_seated"] == info["equipped_inserted"]
+    assert info["teleports"] == 0 and not info["sumo_collisions"]
+
+
+def test_network_metrics_come_from_sumo_outputs(rate_runs):
+    _, runs = rate_runs
+    m = runs[0.3].metrics
+    for key in ("speed_std_mps", "flow_veh_per_h", "travel_time_s", "fuel_ml_per_km",
+                "co2_g_per_km", "equipped_speed_std_mps", "plain_travel_time_s"):
+        assert m[key] is not None and m[key] > 0, key
+    assert m["collisions"] == 0 and m["teleports"] == 0
+    edges = m["per_edge"]
+    assert edges and all(not e.startswith(":") for e in edges)
+    assert all(0 <= e["stop_and_go_share"] <= 1 for e in edges.values() if "speed_std_mps" in e)
+
+
+def test_without_equipped_cars_a_session_is_plain_sumo_row_for_row(rate_runs, tmp_path):
+    import pyarrow.parquet as pq
+
+    user, runs = rate_runs
+    info = runs[0.0].run_info
+    added = info["sumocfg"]["added"]
+    plain = tmp_path / "plain.parquet"
+    args = [a for a in added]
+    args[args.index("--fcd-output") + 1] = str(plain)
+    args[args.index("--tripinfo-output") + 1] = str(tmp_path / "trips.xml")
+    args[args.index("--log") + 1] = str(tmp_path / "log.txt")
+    subprocess.run([sumolib.checkBinary("sumo"), "-c", str(user / "my.sumocfg"), *args,
+                    "--summary-output", str(tmp_path / "summary.xml")],
+                   check=True, capture_output=True, cwd=tmp_path)  # fmt: skip
+    ours = pq.read_table(runs[0.0].out_dir / "trajectories.parquet").to_pandas()
+    sumo = pq.read_table(plain).to_pandas()
+    sumo = sumo[sumo["timestep_time"] < info["end_time_s"] - 1e-9]
+    assert len(ours) == len(sumo) > 1000
+    assert (ours["veh_id"].to_numpy() == sumo["vehicle_id"].to_numpy()).all()
+    assert (ours["speed_mps"].to_numpy() == sumo["vehicle_speed"].to_numpy()).all()
+    assert (ours["pos_m"].to_numpy() == sumo["vehicle_pos"].to_numpy()).all()
+    assert (ours["lane"].to_numpy() == sumo["vehicle_lane"].to_numpy()).all()
+
+
+def test_bad_configurations_are_one_line_exit_2_and_nothing_written(user_folder, tmp_path,
+                                                                      capsys):  # fmt: skip
+    from hsc_cosim.cli import main
+
+    cfg = user_folder / "my.sumocfg"
+    for name, extra in (("eq", "equipped: {types: [truck]}"), ("cls", "equipped: {classes: [bus]}"),
+                        ("route", "metrics: {route: [nowhere]}")):  # fmt: skip
+        (user_folder / f"{name}.yaml").write_text(f"kind: sumocfg\nsumocfg: my.sumocfg\n{extra}\n")
+    bad = cfg.read_text().replace("<input>", '<input><remote-port value="1"/>')
+    (user_folder / "remote.sumocfg").write_text(bad)
+    for path, needle in ((tmp_path / "none.sumocfg", "no such SUMO configuration"),
+                         (user_folder / "eq.yaml", "no vType 'truck'"),
+                         (user_folder / "cls.yaml", "no vehicle type is of classes bus"),
+                         (user_folder / "route.yaml", "no edge 'nowhere'"),
+                         (user_folder / "remote.sumocfg", "remote-port")):  # fmt: skip
+        out = tmp_path / f"run-{path.stem}"
+        assert main(["run", str(path), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], err
+        assert not out.exists()
+
+
+def _junction_folder(base, routes: str, options: str = ""):
+    """A road of two edges through a priority junction, its demand and configuration."""
+    folder = base / "junction"
+    folder.mkdir()
+    (folder / "n.nod.xml").write_text(
+        '<nodes><node id="a" x="0" y="0"/><node id="b" x="300" y="0" type="priority"/>'
+        '<node id="c" x="600" y="0"/><node id="d" x="300" y="-300"/></nodes>\n')
+    (folder / "e.edg.xml").write_text(
+        '<edges><edge id="ab" from="a" to="b" numLanes="1" speed="15"/>'
+        '<edge id="bc" from="b" to="c" numLanes="1" speed="15"/>'
+        '<edge id="db" from="d" to="b" numLanes="1" speed="15"/></edges>\n')
+    subprocess.run([sumolib.checkBinary("netconvert"), "-n", "n.nod.xml", "-e", "e.edg.xml",
+                    "-o", "j.net.xml", "--no-turnarounds"], cwd=folder, check=True,
+                   capture_output=True)  # fmt: skip
+    (folder / "r.rou.xml").write_text(f"<routes>{routes}</routes>\n")
+    (folder / "j.sumocfg").write_text(
+        '<configuration><input><net-file value="j.net.xml"/><route-files value="r.rou.xml"/>'
+        f'</input><time><begin value="0"/><end value="120"/></time>{options}</configuration>\n')
+    return folder / "j.sumocfg"
+
+
+def test_the_sensor_sees_the_leader_across_a_junction(tmp_path):
+    import libsumo
+
+    from hsc_cosim.config import load_scenario
+    from hsc_cosim.highway import lookahead_m
+    from hsc_cosim.sumo_bridge import SumoBridge
+
+    cfg = _junction_folder(tmp_path, '<route id="r" edges="ab bc"/>'
+                           '<vehicle id="lead" route="r" depart="0" departSpeed="max"/>'
+                           '<vehicle id="follow" route="r" depart="4" departSpeed="max"/>')
+    scn = load_scenario(cfg)
+    look = lookahead_m(scn)
+    assert look >= 40.0**2 / (2 * 3.0)  # the stopping distance from the top speed
+    bridge = SumoBridge(None, None, 1.0, 1, tmp_path / "log.txt", config_file=cfg)
+    seen = 0
+    try:
+        for _ in range(60):
+            bridge.step()
+            ids = libsumo.vehicle.getIDList()
+            if "follow" not in ids or "lead" not in ids:
+                continue
+            on = libsumo.vehicle.getRoadID
+            rear = libsumo.vehicle.getLanePosition("lead") - libsumo.vehicle.getLength("lead")
+            if on("follow") == "ab" and on("lead") == "bc" and rear > 0:  # a junction between
+                z = [np.zeros(1) for _ in range(4)]
+                bridge.leaders(["follow"], look, *z, {})
+                want = libsumo.vehicle.getDrivingDistance("follow", "bc", rear)
+                assert z[1][0] == pytest.approx(want, abs=0.01) and z[2][0] > 0
+                seen += 1
+    finally:
+        bridge.close()
+    assert seen >= 2
+
+
+def test_a_car_that_teleports_leaves_the_chain_and_the_session_runs_on(tmp_path):
+    routes = ('<route id="r" edges="ab bc"/>'
+              '<vehicle id="blocker" route="r" depart="0"><stop lane="bc_0" endPos="100" '
+              'duration="300"/></vehicle>'
+              '<flow id="f" route="r" begin="2" end="30" period="3" departSpeed="max"/>')
+    cfg = _junction_folder(tmp_path, routes, '<processing><time-to-teleport value="8"/>'
+                           '</processing>')  # fmt: skip
+    r = _run(cfg, tmp_path / "run", penetration=1.0, duration_s=120.0, step_length_s=0.5)
+    info = r.run_info
+    assert info["ended_by"] == "duration", info.get("error")
+    assert info["teleports"] >= 1 and info["equipped_teleported"] >= 1
+    assert "--time-to-teleport" not in info["sumocfg"]["added"]  # the cfg's own
+
+
+def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(user_folder, tmp_path,
+                                                                        capsys):  # fmt: skip
+    from hsc_cosim.cli import main
+
+    cfg, out = user_folder / "my.sumocfg", tmp_path / "study"
+    args = ["study", str(cfg), "--penetrations", "0,0.2", "--conditions", "automated",
+            "--duration", "30", "--set", "metrics.warmup_s=5", "--out", str(out)]
+    assert main(args) == 0
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 3 and "per_edge" not in rows[0] and "teleports" in rows[0]
+    assert main([*args, "--resume"]) == 0  # the same inputs: nothing to do
+    routes = user_folder / "net" / "demand.rou.xml"
+    routes.write_text(routes.read_text() + "<!-- edited -->\n")
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "another study: inputs" in err and "demand.rou.xml" in err
