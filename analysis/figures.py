@@ -37,8 +37,10 @@ BOXES = (
 CLOSE_GAP_M = 3.0  # a gap this small before the failure is flagged in gap_after_failure
 
 
-def _run(study: Path, participant: int, condition: str) -> Path:
-    return study / "runs" / f"{participant:02d}-{condition}"
+def _run(study: Path, ok: pd.DataFrame, participant: int, condition: str) -> Path:
+    """The run directory of ``participant`` in ``condition`` (its first, in a grid)."""
+    rows = ok.loc[(ok["participant"] == participant) & (ok["condition"] == condition), "session"]
+    return study / "runs" / (rows.iloc[0] if len(rows) else f"{participant:02d}-{condition}")
 
 
 def representative(metrics: pd.DataFrame) -> int:
@@ -79,7 +81,7 @@ def participant_signals(
     fig, axes = plt.subplots(3, len(conds), figsize=(3.4 * len(conds), 5.6), squeeze=False,
                              sharex=True, sharey="row")  # fmt: skip
     for j, c in enumerate(conds):
-        ego = read_table(_run(study, participant, c), "ego")
+        ego = read_table(_run(study, ok, participant, c), "ego")
         ego = ego[ego["t_s"] >= start_s]
         t = ego["t_s"]
         axes[0, j].plot(t, ego["gap_m"], color=CONDITION_COLOURS[c])
@@ -105,7 +107,7 @@ def neighbour_speeds(
     conds = _conditions(ok, participant)
     fig, axes = plt.subplots(1, 3, figsize=(10, 3.0), sharey=True)
     for c in conds:
-        traj = read_table(_run(study, participant, c), "trajectories")
+        traj = read_table(_run(study, ok, participant, c), "trajectories")
         traj = traj[traj["t_s"] >= start_s]
         if traj.empty:
             continue  # the session ended before start_s
@@ -222,7 +224,7 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float 
         from_s = failure - before_s if failure is not None else 0.0
         crashes = close = 0
         for k in sessions:
-            ego = read_table(_run(study, int(k), c), "ego")
+            ego = read_table(_run(study, ok, int(k), c), "ego")
             ego = ego[ego["t_s"] >= from_s]
             ax.plot(ego["t_s"], ego["gap_m"], lw=0.6, color=CONDITION_COLOURS[c], alpha=0.6)
             hit = ego[ego["gap_m"] <= 0.0]
@@ -283,7 +285,7 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
                              sharey=True)  # fmt: skip
     image, vmax = None, 0.0
     for ax, c in zip(axes[0], conds, strict=True):
-        run = _run(study, participant, c)
+        run = _run(study, ok, participant, c)
         info = read_json(run / "run.json")
         loop_m = float(info["ring_length_m"])
         traj = read_table(run, "trajectories")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.grid import grid_section
 from hsc_cosim.analysis.report import (
     appendix,
     collect_metrics,
@@ -195,6 +196,10 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             cells = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
             lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {int(by['n'].max())} | {cells} |")
         parts += [*lines, ""]
+    lines, grid_figs, grid_caps = grid_section(study, ok, plan["grid"], list(METRICS))
+    parts += lines
+    figures += grid_figs
+    captions |= grid_caps
     lane = _time_space(study, ok)
     if lane:
         captions[lane[0]] = ("Speed along the rightmost lane of the session at the highest "

@@ -21,12 +21,20 @@ import numpy as np
 import pandas as pd
 from hsc_cosim.analysis.acceptance import acceptance_section
 from hsc_cosim.analysis.figures import all_figures, representative
+from hsc_cosim.analysis.grid import grid_section
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
 from hsc_cosim.config import OPEN_ROADS
 from hsc_cosim.files import locked, read_json, write_csv, write_text
 from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from hsc_cosim.plan import PROVENANCE, check_session, plan_sessions, read_plan, remove_derived
+from hsc_cosim.plan import (
+    PROVENANCE,
+    check_session,
+    plan_sessions,
+    read_plan,
+    remove_derived,
+    value_label,
+)
 
 PAPER_COUNTS = {  # section IV: out of 24 participants
     "jam not dissipated": {"manual": 9, "haptic": 2, "automated": 0},
@@ -131,7 +139,7 @@ def collect_metrics(
         rec = recorded.get(s.name, {})
         row = {"session": s.name, "participant": s.participant, "condition": s.condition,
                "penetration": s.penetration, "controller": s.controller, "seed": s.seed,
-               "wall_time_s": rec.get("wall_time_s")}  # fmt: skip
+               "wall_time_s": rec.get("wall_time_s"), **(s.grid or {})}  # fmt: skip
         info, reason = check_session(study, plan, s)
         if reason is None:
             run = study / "runs" / s.name
@@ -173,7 +181,7 @@ def _p(p: float) -> str:
 
 
 def _conds(ok: pd.DataFrame) -> list[str]:
-    return [c for c in ("manual", "haptic", "automated") if c in set(ok["condition"])]
+    return [c for c in ("idm", "manual", "haptic", "automated") if c in set(ok["condition"])]
 
 
 def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
@@ -205,7 +213,7 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
             paper = PAPER_COUNTS[label].get(c)
             paper_text = "" if paper is None else f" (paper {paper}/24)"
             count, n = int(flags.eq(value).sum()), int(flags.notna().sum())
-            cells.append("-" if paper is None else f"{count}/{n}{paper_text}")
+            cells.append(f"{count}/{n}{paper_text}")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines), notes
 
@@ -372,10 +380,12 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     else:
         lines.append(f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
                      "provenance was kept)")  # fmt: skip
+    grid = "".join(f" --grid {k}={','.join(map(value_label, vs))}"
+                   for k, vs in plan.get("grid", {}).items())  # fmt: skip
     synthetic = (f"`hsc-cosim study scenario.json --participants {len(participants)} "
-                 f"--conditions {','.join(conditions)} --out NEW_DIR`")  # fmt: skip
+                 f"--conditions {','.join(conditions)}{grid} --out NEW_DIR`")  # fmt: skip
     if highway:
-        synthetic = f"`hsc-cosim study scenario.json {flags} --out NEW_DIR`"
+        synthetic = f"`hsc-cosim study scenario.json {flags}{grid} --out NEW_DIR`"
     if plan["drivers"] == "live":
         lines.append(
             "- **Rerun**: people's drives cannot be rerun; the same protocol with each "
@@ -465,9 +475,16 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
             metrics[key] = np.nan
     write_csv(metrics, study / "metrics.csv")
     ok = metrics[metrics["status"] == "ok"]
-    stats = comparisons(ok)
+    grid = plan["grid"]
+    paired = ok
+    if grid:  # a pair: one participant in two conditions at the same grid values
+        paired = ok.assign(participant=ok["participant"].astype(str) + "|" + ok[list(grid)]
+                           .astype(str).agg("|".join, axis=1))  # fmt: skip
+    stats = comparisons(paired)
     write_csv(stats, study / "stats.csv")
-    figures, figure_notes = all_figures(study, metrics)
+    first = np.logical_and.reduce([metrics[k] == v[0] for k, v in grid.items()]) if grid else (
+        np.ones(len(metrics), dtype=bool))  # the figures: the grid's first cell
+    figures, figure_notes = all_figures(study, metrics[first])
     failed = metrics[metrics["status"] == "failed"]
     title, prov = provenance(study, plan, ok)
     table, spread_notes = metric_table(metrics)
@@ -524,6 +541,14 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
     ]
     captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
+    if grid:
+        cell = ", ".join(f"{k} = {v[0]}" for k, v in grid.items())
+        parts[-1:-1] = [f"- The figures above are of the grid's first cell ({cell}); the "
+                        "tables and comparisons pool every cell (pairs within a cell)."]
+        lines, grid_figs, grid_caps = grid_section(study, ok, grid, list(SUMMARY))
+        parts += lines
+        figures |= {p.stem: p for p in grid_figs}
+        captions |= grid_caps
     tail, accept_fig = acceptance_section(study, {s.participant for s in plan_sessions(plan)})
     if compare is not None:
         tail = [*compare_section(study, compare, ok), *tail]

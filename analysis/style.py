@@ -21,6 +21,7 @@ OKABE_ITO = {
     "blue": "#0072B2", "vermillion": "#D55E00", "purple": "#CC79A7", "black": "#000000",
 }  # fmt: skip
 CONDITION_COLOURS = {
+    "idm": OKABE_ITO["black"],
     "manual": OKABE_ITO["vermillion"],
     "haptic": OKABE_ITO["blue"],
     "automated": OKABE_ITO["green"],

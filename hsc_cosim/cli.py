@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import subprocess
 import sys
 import time
@@ -35,7 +36,8 @@ from hsc_cosim.files import COMPLETE_ENDINGS, FORMATS, RUN_TREE, clear, locked
 
 EPILOG = ("Quick start: README.md; every command, option and scenario key: the documentation "
           "site (docs/, mkdocs serve).")
-STUDY_CONDITIONS = ("manual", "haptic", "automated")
+LIVE_CONDITIONS = ("manual", "haptic", "automated")  # the paper's: a study's default
+STUDY_CONDITIONS = ("idm", *LIVE_CONDITIONS)  # idm: SUMO drives (the baseline)
 DEFAULT_PENETRATIONS = "0,0.01,0.02,0.05,0.1"
 
 
@@ -126,7 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--population-seeds", metavar="A-B|A,B,...",
                     help="one study per population seed into --out/pop<seed>/, then pooled "
                     "(rates and means with 95 %% intervals beside the paper's)")  # fmt: skip
-    st.add_argument("--conditions", default=",".join(STUDY_CONDITIONS),
+    st.add_argument("--conditions", default=",".join(LIVE_CONDITIONS),
                     help="comma-separated conditions of every participant")  # fmt: skip
     st.add_argument("--out", type=Path, default=Path("results") / "study",
                     help="study directory")  # fmt: skip
@@ -141,6 +143,10 @@ def _parser() -> argparse.ArgumentParser:
                     "sessions per controller.kind (default: the scenario's)")  # fmt: skip
     st.add_argument("--traffic-seeds", metavar="A-B|A,B,...", help="highway scenarios: every "
                     "session once per traffic seed (default: the scenario's seed)")  # fmt: skip
+    st.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="a parameter grid: every session once per value of scenario key KEY "
+                    "(repeatable: the cross product); the values are columns of metrics.csv "
+                    "and parts of the session names")  # fmt: skip
     st.add_argument("--expect", action="append", default=[], metavar="GROUP:METRIC>=BOUND",
                     help="what the study must show, e.g. automated:jam_dissipated>=0.95 (a "
                     "condition or a highway share; the mean over its sessions; repeatable): "
@@ -156,7 +162,7 @@ def _parser() -> argparse.ArgumentParser:
 
     lv = cmd("live", "drive a session with a live pedal, paced to wall-clock time")
     _scenario_args(lv, live=True)
-    lv.add_argument("--condition", choices=STUDY_CONDITIONS, required=True,
+    lv.add_argument("--condition", choices=LIVE_CONDITIONS, required=True,
                     help="who drives the ego")  # fmt: skip
     _pedal_args(lv)
     _view_args(lv)
@@ -369,8 +375,6 @@ def _run(args: argparse.Namespace) -> int:
 def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str]) -> int:
     from hsc_cosim.highway import run_highway_session
 
-    if args.condition == "idm":
-        return _fail("--condition: highway scenarios take manual, haptic or automated")
     if args.condition is not None:
         scn = load_scenario(args.scenario, *_overrides(args),
                             Override("condition", args.condition, "--condition"))  # fmt: skip
@@ -474,9 +478,14 @@ def _study(args: argparse.Namespace) -> int:
         for flag in ("penetrations", "controllers", "traffic_seeds"):
             if getattr(args, flag) is not None:
                 return _fail(f"--{flag.replace('_', '-')}: applies to highway scenarios only")
+    grid = _grid(args, overrides)
+    if grid and pops is not None:
+        return _fail("--grid: not with --population-seeds")
     expectations = _expectations(args, scn, conditions, todo, pops)
-    total = len(todo) if todo is not None else args.participants * len(conditions)
-    total *= len(pops) if pops else 1
+    from hsc_cosim.plan import sessions, with_grid
+
+    total = len(with_grid(todo if todo is not None else sessions(args.participants, conditions),
+                          grid)) * (len(pops) if pops else 1)  # fmt: skip
     counts = {"ok": 0, "failed": 0, "skipped": 0}
     bars: list = []  # made at the first finished session, after the directory was accepted
 
@@ -502,7 +511,7 @@ def _study(args: argparse.Namespace) -> int:
         with locked(args.out, "study"):  # held from the sessions to the report
             run_study(scn, args.out, args.participants, conditions, args.workers,
                       args.resume, args.scheduler, progress, None, todo, args.force,
-                      overrides, invocation(args.argv, args.scenario))  # fmt: skip
+                      overrides, invocation(args.argv, args.scenario), grid)  # fmt: skip
             for bar in bars:
                 bar.close()
             report = analyzer(args.out)
@@ -520,6 +529,40 @@ def _study(args: argparse.Namespace) -> int:
     print(f"{done}/{total} sessions complete, {total - done} failed")
     print(f"report: {report}")
     return _check_expectations(args, expectations)
+
+
+def _grid(args: argparse.Namespace, overrides: list[str]) -> dict[str, list]:
+    """``--grid KEY=V1,V2,...`` (repeatable) -> key -> values, each value checked on the
+    scenario as ``--set`` would be (one line and exit 2 if not)."""
+    import re
+
+    from hsc_cosim.plan import GRID_AXES, GRID_VALUE
+
+    grid: dict[str, list] = {}
+    for text in args.grid:
+        key, _, raw = text.partition("=")
+        key = key.strip()
+        parts = [v.strip() for v in raw.split(",")]
+        if not key or not raw.strip() or not all(parts):
+            raise UsageError(f"--grid {text}: expected KEY=V1,V2,... with at least one value")
+        if key in grid:
+            raise UsageError(f"--grid {key}: given twice")
+        axis = GRID_AXES.get(key) or ("--traffic-seeds" if key == "seed" and args.traffic_seeds
+                                      else None) or (
+            "--controllers" if key == "controller.kind" and args.controllers else None)
+        if axis:
+            raise UsageError(f"--grid {key}: the study varies it itself ({axis})")
+        bad = next((v for v in parts if not re.fullmatch(GRID_VALUE, v)), None)
+        if bad is not None:
+            raise UsageError(f"--grid {key}: {bad!r} cannot name a directory (letters, digits, "
+                             "._+- only)")  # fmt: skip
+        if len(set(parts)) < len(parts):
+            raise UsageError(f"--grid {key}: a value twice")
+        values = [parse_set(f"{key}={v}").value for v in parts]
+        for v in values:  # each value on the scenario, as the sessions will run it
+            load_scenario(args.scenario, *_overrides(args), Override(key, v, f"--grid {key}"))
+        grid[key] = values
+    return grid
 
 
 def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[str, ...],
@@ -980,7 +1023,6 @@ def _pedal_check(args: argparse.Namespace) -> int:
 
 
 def _emulator(args: argparse.Namespace) -> int:
-    import math
 
     from hsc_cosim.pedal_emulator import make_profile, run_emulator
     from hsc_cosim.wire import resolve_address

@@ -527,7 +527,7 @@ class _OpenRoad(_Timing):
 
     duration_s: float = Field(900.0, gt=0, le=MAX_DURATION_S)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
-    condition: Literal["manual", "haptic", "automated"] = "automated"
+    condition: Condition = Field("automated", description="idm: SUMO drives the equipped too")
 
     @field_validator("penetration")
     @classmethod
@@ -763,6 +763,11 @@ def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
             raise ScenarioError(f"{ov.source}: {where} is a value, not a section")
         node = child
     node[leaf] = ov.value
+
+
+def set_key(data: dict, key: str, value: object) -> None:
+    """Set dotted ``key`` of a complete scenario mapping (a study's grid value)."""
+    _apply(data, Override(key, value, f"--grid {key}"))
 
 
 def model_defaults(data: dict) -> dict:

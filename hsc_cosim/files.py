@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import fnmatch
 import hashlib
 import json
 import os
@@ -403,7 +404,10 @@ _MISSING = object()
 def _foreign(path: Path, tree: Tree) -> Path | None:
     """The first entry below ``path`` that ``tree`` does not know (own temporary files aside)."""
     for child in sorted(path.iterdir()):
-        sub = tree.get(child.name, tree.get("*", _MISSING))
+        sub = tree.get(child.name, _MISSING)
+        if sub is _MISSING:  # a pattern: "*" (any name), "grid-*.png"
+            sub = next((v for k, v in tree.items() if "*" in k and fnmatch.fnmatchcase(
+                child.name, k)), _MISSING)  # fmt: skip
         if child.name.endswith(".tmp") and child.is_file() and not child.is_symlink():
             continue
         if sub is _MISSING:

@@ -188,8 +188,9 @@ def run_highway_session(
     re-raised as :class:`hsc_cosim.engine.SessionError`.
     """
     out = sumo_path(Path(out_dir))
-    with claimed(out, RUN_TREE, force, "run"):
-        return _run_highway(scn, out, bare, tuple(overrides), stop, progress)
+    with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
+        return _run_highway(scn, out, bare or scn.condition == "idm", tuple(overrides), stop,
+                            progress)  # fmt: skip
 
 
 def _run_highway(
@@ -427,7 +428,7 @@ class OpenRoad(Road):
         self.look_m = lookahead_m(scn)
         self.scn, self.bridge, self.info, self.bare = scn, bridge, info, bare
         self.kind = "automated" if scn.condition == "automated" else "driver"
-        self.cond_index = ("manual", "haptic", "automated").index(scn.condition)
+        self.cond_index = ("manual", "haptic", "automated", "idm").index(scn.condition)
         self.equipped: set[str] = set()
         self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
         self.number: dict[str, int] = {}  # each equipped car's place in the order of entry

@@ -11,8 +11,10 @@ import it, and it imports neither.
 from __future__ import annotations
 
 import contextlib
+import copy
+import itertools
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from hsc_cosim import __version__, source_digest
@@ -22,6 +24,7 @@ from hsc_cosim.config import (
     MAX_SEED,
     OPEN_ROADS,
     AnyScenario,
+    set_key,
     validate_scenario,
 )
 from hsc_cosim.files import RUN_TREE, Tree, read_json, verify_run
@@ -44,7 +47,7 @@ STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv",
                "acceptance_stats.csv", ".lock")  # fmt: skip
 STUDY_TREE: Tree = {
     **dict.fromkeys(STUDY_FILES),
-    "figures": dict.fromkeys(FIGURES),
+    "figures": {**dict.fromkeys(FIGURES), "grid-*.png": None, "grid-*.pdf": None},
     "runs": {"*": RUN_TREE},
 }
 """Everything a study directory may hold: what ``--force`` may replace."""
@@ -69,14 +72,17 @@ class Session:
     penetration: float | None = None
     controller: str | None = None
     seed: int | None = None
+    grid: dict[str, object] | None = None
+    """The session's values of the study's parameter grid (``study --grid``), by key."""
 
     @property
     def name(self) -> str:
+        cells = [f"{k}={value_label(v)}" for k, v in (self.grid or {}).items()]
         if self.penetration is None:
-            return f"{self.participant:02d}-{self.condition}"
+            return "-".join([f"{self.participant:02d}-{self.condition}", *cells])
         parts = [f"p{rate_label(self.penetration)}", self.condition, self.controller]
         return "-".join([p for p in parts if p] + ([f"s{self.seed}"] if self.seed is not None
-                                                   else []))  # fmt: skip
+                                                   else []) + cells)  # fmt: skip
 
 
 def rate_label(rate: float) -> str:
@@ -86,9 +92,41 @@ def rate_label(rate: float) -> str:
     return short if float(short) == rate else repr(float(rate))
 
 
+def value_label(value: object) -> str:
+    """A grid value in a directory name: numbers as :func:`rate_label`, booleans as
+    ``true``/``false``, strings as they are (:data:`GRID_VALUE` keeps them names)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return rate_label(float(value)) if isinstance(value, float) else str(value)
+    return str(value)
+
+
+GRID_VALUE = r"[A-Za-z0-9_.+-]{1,40}"
+"""What a grid value may be spelt as (it names directories)."""
+GRID_AXES = {"kind": "the scenario file's", "condition": "--conditions",
+             "participant": "--participants", "penetration": "--penetrations"}  # fmt: skip
+"""Keys a grid cannot vary: a study's own axes (and the flag that varies them)."""
+
+
+def with_grid(todo: Sequence[Session], grid: dict[str, list]) -> list[Session]:
+    """Every session once per combination of the grid's values (the cross product, the
+    first key outermost); open-road sessions are numbered again."""
+    if not grid:
+        return list(todo)
+    combos = [dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())]
+    out = [replace(s, grid=g) for g in combos for s in todo]
+    if any(s.penetration is not None for s in out):
+        out = [replace(s, participant=i) for i, s in enumerate(out, 1)]
+    return out
+
+
 def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
-    """Participants 1..N, each in every condition."""
-    return [Session(k, c) for k in range(1, participants + 1) for c in conditions]
+    """Participants 1..N, each in every condition; ``idm`` (SUMO drives the ego: nobody's
+    drive) once, as participant 1."""
+    conds = tuple(conditions)
+    return ([Session(1, "idm")] if "idm" in conds else []) + [
+        Session(k, c) for k in range(1, participants + 1) for c in conds if c != "idm"]
 
 
 def highway_sessions(
@@ -121,7 +159,11 @@ def run_dir(out: Path, s: Session) -> Path:
 
 
 def session_scenario(scenario: dict, s: Session) -> dict:
-    """The study's scenario (a JSON mapping) for session ``s``."""
+    """The study's scenario (a JSON mapping) for session ``s``, its grid values set."""
+    if s.grid:
+        scenario = copy.deepcopy(scenario)
+        for key, value in s.grid.items():
+            set_key(scenario, key, value)
     if s.penetration is None:
         return {**scenario, "participant": s.participant}
     out = {**scenario, "penetration": s.penetration, "condition": s.condition}
@@ -138,12 +180,13 @@ a live pedal (``hsc-cosim experiment``, a human study). Each takes only its own 
 
 
 def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str] = (),
-              drivers: str = "synthetic") -> dict:  # fmt: skip
+              drivers: str = "synthetic", grid: dict[str, list] | None = None) -> dict:  # fmt: skip
     """What a study is: its ``study.json`` (compared on ``--resume``)."""
     return {
         "kind": scn.kind,
         "drivers": drivers,
         "scenario": scn.model_dump(mode="json"),
+        "grid": dict(grid or {}),
         "inputs": scenario_inputs(scn.model_dump(mode="json")),
         "overrides": list(overrides),
         "sessions": [asdict(s) for s in todo],
@@ -178,6 +221,7 @@ def read_plan(out: Path) -> dict:
         # a study made before the key: human if it holds a participant protocol
         plan.setdefault("drivers", "live" if (Path(out) / "protocol.json").exists()
                         else "synthetic")  # fmt: skip
+        plan.setdefault("grid", {})
         if plan["drivers"] not in STUDY_DRIVERS:
             raise ValueError(f"drivers {str(plan['drivers'])[:20]!r}")
         scn = validate_scenario(plan["scenario"], f"{path}: scenario")
@@ -190,10 +234,11 @@ def read_plan(out: Path) -> dict:
             highway = s.penetration is not None
             if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
                     or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
-                    or s.condition == "idm" or highway != (scn.kind in OPEN_ROADS)
+                    or highway != (scn.kind in OPEN_ROADS)
                     or (highway and not 0 <= s.penetration <= 1)
                     or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
                     or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
+                    or not (s.grid is None or isinstance(s.grid, dict))
                     ):  # fmt: skip
                 raise ValueError(f"session {s.name!r} is not one of this study's kind")
     except (ValueError, KeyError, TypeError) as err:
@@ -254,6 +299,8 @@ def driven_by(path: Path, info: dict, drivers: str) -> str | None:
     takes drives on a live pedal only, a synthetic study synthetic participants only
     (the highway's equipped drivers are synthetic)."""
     driver = info.get("driver")
+    if driver == "sumo" and drivers == "synthetic":  # idm: nobody's drive, the baseline
+        return None
     if driver != drivers:
         study = "human" if drivers == "live" else "synthetic"
         return f"{path}: driven by {driver or 'an unrecorded driver'}, not a {study} study's run"
@@ -267,6 +314,8 @@ def remove_derived(out: Path) -> None:
         (Path(out) / name).unlink(missing_ok=True)
     for name in FIGURES:
         (Path(out) / "figures" / name).unlink(missing_ok=True)
+    for grid_figure in (Path(out) / "figures").glob("grid-*.p[nd][gf]"):
+        grid_figure.unlink()
 
 
 def refuse_human(out: Path, command: str) -> None:
@@ -286,7 +335,8 @@ def refuse_human(out: Path, command: str) -> None:
 def same_study(plan: dict, out: Path) -> None:
     """Refuse (one line, the first difference) to resume ``out`` as another study."""
     stored = read_plan(out)
-    diff = [d for key in ("kind", "drivers", "scenario", "inputs", "sessions", "versions")
+    diff = [d for key in ("kind", "drivers", "scenario", "grid", "inputs", "sessions",
+                          "versions")
             for d in differences(plan.get(key), stored.get(key), key)]  # fmt: skip
     diff = [d.removeprefix("scenario.") for d in diff]
     if diff:

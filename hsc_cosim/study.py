@@ -68,6 +68,7 @@ from hsc_cosim.plan import (
     same_study,
     session_scenario,
     sessions,
+    with_grid,
 )
 
 if TYPE_CHECKING:  # pandas is imported where a table is built
@@ -392,6 +393,7 @@ def run_study(
     force: bool = False,
     overrides: Sequence[str] = (),
     started: dict | None = None,
+    grid: dict[str, list] | None = None,
 ) -> pd.DataFrame:
     """Run the study into ``out`` and write ``out/sessions.csv``; return that table.
 
@@ -424,6 +426,9 @@ def run_study(
         The command line's ``KEY=VALUE`` settings (recorded).
     started : dict, optional
         How the study was started (:func:`invocation`), kept in ``provenance.json``.
+    grid : dict, optional
+        A parameter grid (dotted scenario key -> values): every session once per
+        combination (:func:`hsc_cosim.plan.with_grid`).
 
     Raises
     ------
@@ -436,8 +441,9 @@ def run_study(
 
     out = sumo_path(Path(out))
     todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
+    todo = with_grid(todo, grid or {})
     job = job or (run_one_highway if scn.kind in OPEN_ROADS else run_one)
-    plan = make_plan(scn, todo, overrides)
+    plan = make_plan(scn, todo, overrides, grid=grid)
     refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()
     if not resuming:  # refused before the scheduler is reached or anything written
