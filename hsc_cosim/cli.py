@@ -242,8 +242,16 @@ def _parser() -> argparse.ArgumentParser:
     hw.add_argument("--force", action="store_true", help="replace an existing network file")
     osm = nsub.add_parser("osm", help="import a local OpenStreetMap file (offline)",
                           formatter_class=_Help)  # fmt: skip
-    osm.add_argument("osm_file", type=Path, help=".osm file")
+    osm.add_argument("osm_file", type=Path, help=".osm or .osm.gz file")
     osm.add_argument("--out", type=Path, default=Path("."), help="directory")
+    osm.add_argument("--no-demand", action="store_true",
+                     help="the network only (no demand, configuration or scenario)")  # fmt: skip
+    osm.add_argument("--seed", type=int, default=1, help="randomTrips.py's seed")
+    osm.add_argument("--period", type=float, default=3.0,
+                     help="mean time between two departures [s]")  # fmt: skip
+    osm.add_argument("--end", type=float, default=1800.0, help="departures and session end [s]")
+    osm.add_argument("--fringe-factor", type=float, default=5.0,
+                     help="trips start and end on the fringe this many times as often")  # fmt: skip
     osm.add_argument("--force", action="store_true", help="replace an existing network file")
     return p
 
@@ -300,14 +308,21 @@ def _net_config(model: type, **values: object) -> None:
 
 def _net(args: argparse.Namespace) -> int:
     from hsc_cosim.config import HighwayNetConfig, NetworkConfig
-    from hsc_cosim.sumo_net.highway import build_highway, build_osm
+    from hsc_cosim.sumo_net.highway import build_highway
+    from hsc_cosim.sumo_net.osm import build_osm, write_demand, write_osm_scenario
     from hsc_cosim.sumo_net.ring import build_ring
 
     name = {"ring": "ring.net.xml", "highway": "highway.net.xml"}.get(args.kind)
+    names = [name]
     if args.kind == "osm":
-        name = f"{args.osm_file.name.split('.')[0]}.net.xml"
-    if (args.out / name).exists() and not args.force:
-        return _fail(f"{args.out / name}: exists; use --force to replace it, or another --out")
+        stem = args.osm_file.name.split(".")[0]
+        name = f"{stem}.net.xml"
+        names = [name] + ([] if args.no_demand else [
+            f"{stem}{x}" for x in (".rou.xml", ".sumocfg", ".yaml", ".demand.json")])
+        _osm_demand_flags(args)
+    for n in names:
+        if (args.out / n).exists() and not args.force:
+            return _fail(f"{args.out / n}: exists; use --force to replace it, or another --out")
     if args.kind == "ring":
         _net_config(NetworkConfig, radius_m=args.radius, lanes=args.lanes,
                     speed_limit_mps=args.speed_limit)  # fmt: skip
@@ -324,7 +339,25 @@ def _net(args: argparse.Namespace) -> int:
     else:
         net = build_osm(args.osm_file, args.out)
         print(f"{net.net_file}: {net.edges} edges, {net.length_m / 1000:.2f} km of road")
+        if not args.no_demand:
+            routes = net.net_file.with_name(names[1])
+            demand = write_demand(net.net_file, routes, args.seed, args.period, args.end,
+                                  args.fringe_factor)  # fmt: skip
+            cfg, scenario = write_osm_scenario(net, demand, args.end)
+            print(f"{routes}: {demand.vehicles} vehicles (randomTrips.py, seed {args.seed})")
+            print(f"{cfg}, {scenario}: hsc-cosim run {scenario} | hsc-cosim study {scenario}")
     return 0
+
+
+def _osm_demand_flags(args: argparse.Namespace) -> None:
+    """``net osm``'s demand flags: finite and in range (:class:`UsageError` if not)."""
+    for flag, lo, hi in (("period", 0.01, 3600.0), ("end", 1.0, 86_400.0),
+                         ("fringe_factor", 1.0, 1e6)):  # fmt: skip
+        value = getattr(args, flag)
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise UsageError(f"--{flag.replace('_', '-')}: must lie in {lo:g}-{hi:g}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed: must lie in 0-{MAX_SEED}")
 
 
 def _print_warnings(metrics: dict) -> None:

@@ -47,7 +47,12 @@ from hsc_cosim.engine import (
 )
 from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
 from hsc_cosim.recording import convert_fcd
-from hsc_cosim.sumo_bridge import SPEED_MODE_RIGHT_OF_WAY, SumoBridge, sumo_path
+from hsc_cosim.sumo_bridge import (
+    SPEED_MODE_RIGHT_OF_WAY,
+    SPEED_MODE_SAFE_RIGHT_OF_WAY,
+    SumoBridge,
+    sumo_path,
+)
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
 from hsc_cosim.sumocfg import equipped, input_digests, read_sumocfg, stage
@@ -268,6 +273,8 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
     bridge, the network file and the main road's edges (the jam trigger's; none on a
     configuration's network). ``info`` gets what was built, staged and added."""
     mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
+    if scn.kind == "sumocfg" and not bare:  # junction foes, which getLeader cannot see
+        mode = SPEED_MODE_SAFE_RIGHT_OF_WAY
     warm_s = scn.start_s + scn.metrics.warmup_s  # SUMO's time when the metrics start
     edges = None
     if warm_s < scn.start_s + scn.duration_s:  # else no window: the metrics say so

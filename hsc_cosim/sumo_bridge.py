@@ -28,6 +28,9 @@ INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lan
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
 # open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
 SPEED_MODE_RIGHT_OF_WAY = 8
+# a configuration's network: also SUMO's safe speed (its car-following model's, with the
+# foes merging at junctions, which no gap sensor of ours sees) caps the command
+SPEED_MODE_SAFE_RIGHT_OF_WAY = 9
 SPEED_MODE_SUMO = 31  # SUMO's default: every check on
 
 

@@ -1,11 +1,10 @@
-"""Open-road networks: a straight multi-lane highway with an on-ramp, and OpenStreetMap import.
+"""Open-road networks: a straight multi-lane highway with an on-ramp.
 
 The highway is written as plain XML and built with netconvert. Its on-ramp joins the
 main road at ``ramp_at_m``; netconvert's ramp support (``--ramps.guess``) adds an
 acceleration lane of ``accel_lane_m`` to the main road after the merge, where merging
 cars change lanes (LC2013). Edges: ``in`` (start to the merge), ``out`` (merge to end,
 its first ``accel_lane_m`` with one more lane after netconvert's split) and ``ramp``.
-OpenStreetMap files are converted offline with netconvert's OSM import.
 """
 
 from __future__ import annotations
@@ -33,7 +32,8 @@ class HighwayNetwork:
     ramp_route: tuple[str, ...]
 
 
-def _netconvert(args: list[str]) -> None:
+def netconvert(args: list[str]) -> None:
+    """Run SUMO's netconvert; ``RuntimeError`` with its first error line if it fails."""
     cmd = [sumolib.checkBinary("netconvert"), "--no-warnings", "true", *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
@@ -91,7 +91,7 @@ def build_highway(
         nod, edg = Path(tmp) / "hw.nod.xml", Path(tmp) / "hw.edg.xml"
         nod.write_text(nodes, encoding="utf-8")
         edg.write_text(edges, encoding="utf-8")
-        _netconvert([
+        netconvert([
             "--node-files", str(nod),
             "--edge-files", str(edg),
             "--output-file", str(net_file),
@@ -129,50 +129,3 @@ def read_highway(net_file: str | Path, lanes: int, ramp_at_m: float) -> HighwayN
         raise RuntimeError(f"{net_file}: the main road does not have {lanes} lanes")
     length = sum(net.getEdge(e).getLength() for e in main_route)
     return HighwayNetwork(Path(net_file), length, lanes, ramp_at_m, main_route, ramp_route)
-
-
-@dataclass(frozen=True)
-class OsmNetwork:
-    """An imported OpenStreetMap network: net file, edge count and drivable length."""
-
-    net_file: Path
-    edges: int
-    length_m: float
-
-
-def build_osm(osm_file: str | Path, out_dir: str | Path) -> OsmNetwork:
-    """Convert a local ``.osm`` file (offline) with netconvert's OSM import.
-
-    Car roads only, ramps and junction clusters guessed as SUMO's OSM guide recommends.
-    """
-    osm_file = Path(osm_file)
-    if not osm_file.is_file():
-        raise ValueError(f"{osm_file}: no such OpenStreetMap file")
-    out = Path(out_dir)
-    made = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    net_file = out / f"{osm_file.name.split('.')[0]}.net.xml"
-    try:
-        _import_osm(osm_file, net_file)
-    except RuntimeError as err:  # the file is not a map netconvert can read
-        if made and not any(out.iterdir()):
-            out.rmdir()
-        raise ValueError(f"{osm_file}: not an OpenStreetMap file netconvert can import "
-                         f"({err})") from None  # fmt: skip
-    net = sumolib.net.readNet(str(net_file))
-    edges = [e for e in net.getEdges() if not e.getID().startswith(":")]
-    if not edges:
-        raise ValueError(f"{osm_file}: no drivable road in the file")
-    return OsmNetwork(net_file, len(edges), sum(e.getLength() for e in edges))
-
-
-def _import_osm(osm_file: Path, net_file: Path) -> None:
-    _netconvert([
-        "--osm-files", str(osm_file),
-        "--output-file", str(net_file),
-        "--keep-edges.by-vclass", "passenger",
-        "--ramps.guess", "true",
-        "--junctions.join", "true",
-        "--roundabouts.guess", "true",
-        "--geometry.remove", "true",
-    ])  # fmt: skip

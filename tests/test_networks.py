@@ -1,5 +1,6 @@
 """Network builders: lengths, lanes and connectivity of the ring, the highway and OSM imports."""
 
+import json
 import math
 import subprocess
 import sys
@@ -7,7 +8,8 @@ from pathlib import Path
 
 import pytest
 import sumolib
-from hsc_cosim.sumo_net.highway import MAIN_EDGES, RAMP_EDGE, build_highway, build_osm
+from hsc_cosim.sumo_net.highway import MAIN_EDGES, RAMP_EDGE, build_highway
+from hsc_cosim.sumo_net.osm import build_osm
 from hsc_cosim.sumo_net.ring import EDGE_IDS, build_ring
 
 pytestmark = pytest.mark.sumo
@@ -97,3 +99,42 @@ def test_long_ring_of_many_edges(tmp_path):
         assert ring.road_offsets_m[edge] + pos == pytest.approx(ring_m, abs=0.02)
     routes = ring.route_lines(3)
     assert len(routes) == 7 and 'edges="arc3 arc4 arc5 arc6 arc0 arc1 arc2" repeat="3"' in routes[3]
+
+
+def test_osm_to_a_study_in_one_step(tmp_path, capsys):
+    from hsc_cosim.cli import main
+
+    out = tmp_path / "osm"
+    args = ["net", "osm", str(DATA / "tiny.osm"), "--out", str(out), "--end", "300",
+            "--period", "4"]  # fmt: skip
+    assert main(args) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"tiny.net.xml", "tiny.rou.xml", "tiny.sumocfg", "tiny.yaml",
+            "tiny.demand.json"} <= names  # fmt: skip
+    demand = json.loads((out / "tiny.demand.json").read_text())
+    assert demand["tool"] == "randomTrips.py" and "--seed" in demand["options"]
+    routes = (out / "tiny.rou.xml").read_bytes()
+    assert main([*args, "--force"]) == 0 and (out / "tiny.rou.xml").read_bytes() == routes
+    assert main([*args, "--force", "--seed", "2"]) == 0
+    assert (out / "tiny.rou.xml").read_bytes() != routes  # another seed, other trips
+    capsys.readouterr()
+    assert main(args) == 2  # the files exist: refused
+    assert "exists; use --force" in capsys.readouterr().err
+    run = tmp_path / "run"
+    assert main(["run", str(out / "tiny.yaml"), "--penetration", "0.5", "--out", str(run),
+                 "--set", "metrics.warmup_s=30"]) == 0  # fmt: skip
+    info = json.loads((run / "run.json").read_text())
+    assert info["kind"] == "sumocfg" and info["equipped_seated"] > 0
+    assert info["route_offsets_m"] and info["ended_by"] == "duration"
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["flow_veh_per_h"] > 0 and m["collisions"] == 0
+
+
+@pytest.mark.parametrize("flag, value", [("--period", "0"), ("--end", "nan"),
+                                         ("--fringe-factor", "0.5"), ("--seed", "-1")])
+def test_osm_demand_flags_are_checked(tmp_path, capsys, flag, value):
+    from hsc_cosim.cli import main
+
+    out = tmp_path / "osm"
+    assert main(["net", "osm", str(DATA / "tiny.osm"), "--out", str(out), flag, value]) == 2
+    assert flag in capsys.readouterr().err and not out.exists()
