@@ -13,6 +13,12 @@ Examples
 >>> r.metrics["platoon_speed_std_mps"]  # doctest: +SKIP
 >>> api.study("scenarios/ring.yaml", "results/s", participants=4)  # doctest: +SKIP
 >>> api.sessions("results/s").groupby("condition")["jam_dissipated"].mean()  # doctest: +SKIP
+>>> api.study("my.sumocfg", "results/net", conditions=["automated"],
+...           penetrations=[0, 0.05], grid={"controller.kind": ["follower_stopper",
+...           "pi_saturation"]})  # doctest: +SKIP
+
+A researcher's own libsumo or TraCI script attaches the equipped cars as a step
+listener: :class:`hsc_cosim.listener.EquippedCars`.
 """
 
 from __future__ import annotations
@@ -47,15 +53,24 @@ def scenario(
 def run(path: str | os.PathLike, condition: str | None = None,
         out: str | os.PathLike | None = None, settings: Mapping[str, object] | None = None,
         force: bool = False) -> RunResult:  # fmt: skip
-    """Run one ring session (``hsc-cosim run``) of the scenario file with ``settings``.
+    """Run one session (``hsc-cosim run``) of the scenario file (ring, highway or a
+    ``.sumocfg``) with ``settings``.
 
     ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
     existing run there is refused unless ``force``. Returns where it was written, its
     ``run.json`` content and its metrics.
     """
+    from hsc_cosim.config import OPEN_ROADS
     from hsc_cosim.runner import default_out_dir, run_session
 
     scn, overrides = scenario(path, settings)
+    if scn.kind in OPEN_ROADS:  # the condition is a key of the scenario, as --condition sets
+        if condition is not None:
+            scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
+        from hsc_cosim.highway import open_road_out_dir, run_highway_session
+
+        target = Path(out) if out is not None else open_road_out_dir(scn, overrides)
+        return run_highway_session(scn, target, force=force, overrides=overrides)
     condition = condition or scn.condition
     target = Path(out) if out is not None else default_out_dir(scn, condition,
                                                                overrides=overrides)  # fmt: skip
@@ -65,29 +80,47 @@ def run(path: str | os.PathLike, condition: str | None = None,
 def study(path: str | os.PathLike, out: str | os.PathLike,
           settings: Mapping[str, object] | None = None, participants: int = 24,
           conditions: Iterable[str] = ("manual", "haptic", "automated"), workers: int = 2,
-          resume: bool = False, force: bool = False) -> Path:  # fmt: skip
-    """Run a ring study (``hsc-cosim study``) and its analysis; return the report's path.
+          resume: bool = False, force: bool = False,
+          penetrations: Iterable[float] = (0.0, 0.02, 0.05, 0.1),
+          traffic_seeds: Iterable[int] | None = None,
+          grid: Mapping[str, Iterable[object]] | None = None) -> Path:  # fmt: skip
+    """Run a study (``hsc-cosim study``) and its analysis; return the report's path.
 
-    The sessions run in ``workers`` spawned processes, which import the calling script
-    again: call this under ``if __name__ == "__main__":`` in a script (a notebook needs
-    nothing). ``resume`` and ``force`` are the command line's ``--resume`` and ``--force``.
+    A ring scenario: ``participants`` x ``conditions``; an open road (highway, a
+    ``.sumocfg``): ``penetrations`` x ``conditions`` x ``traffic_seeds`` (default: the
+    scenario's seed). ``grid`` (scenario key -> values) runs every session once per
+    combination (``--grid``). The sessions run in ``workers`` spawned processes, which
+    import the calling script again: call this under ``if __name__ == "__main__":`` in
+    a script (a notebook needs nothing). ``resume`` and ``force`` are the command line's
+    ``--resume`` and ``--force``.
     """
-    from hsc_cosim.analysis.report import analyze
+    from hsc_cosim.config import OPEN_ROADS
     from hsc_cosim.files import locked
+    from hsc_cosim.plan import highway_sessions
     from hsc_cosim.study import run_study
 
     scn, overrides = scenario(path, settings)
+    grid_values = {str(k): list(v) for k, v in (grid or {}).items()}
+    for key, values in grid_values.items():  # each value checked as the sessions run it
+        for v in values:
+            scenario(path, {**(settings or {}), key: v})
+    todo = None
+    if scn.kind in OPEN_ROADS:
+        seeds = list(traffic_seeds) if traffic_seeds is not None else None
+        todo = highway_sessions([float(p) for p in penetrations], tuple(conditions), None,
+                                seeds)  # fmt: skip
     out = Path(out)
     with locked(out, "study"):
         run_study(scn, out, participants, tuple(conditions), workers, resume, force=force,
-                  overrides=overrides)  # fmt: skip
-        return analyze(out)
+                  overrides=overrides, todo=todo, grid=grid_values)  # fmt: skip
+    return analyze_study(out)
 
 
 def sessions(study_dir: str | os.PathLike) -> pd.DataFrame:
-    """Every session of a ring study, one row each: its settings (session, participant,
-    condition, status and reason) and its metrics, verified on disk as the report reads
-    them (:func:`hsc_cosim.analysis.report.collect_metrics`)."""
+    """Every session of a study, one row each: its settings (session, participant,
+    condition, penetration, seed, its grid values, status and reason) and its metrics,
+    verified on disk as the report reads them
+    (:func:`hsc_cosim.analysis.report.collect_metrics`)."""
     from hsc_cosim.analysis.report import collect_metrics
 
     return collect_metrics(Path(study_dir))

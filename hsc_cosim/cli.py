@@ -414,11 +414,9 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     for flag in ("participant", "pedal_trace"):
         if getattr(args, flag) is not None:
             return _fail(f"--{flag.replace('_', '-')}: does not apply to a highway scenario")
-    from hsc_cosim.runner import settings_label
+    from hsc_cosim.highway import open_road_out_dir
 
-    label = settings_label(overrides)
-    default = f"{scn.name}-{scn.condition}-pen{scn.penetration:g}-seed{scn.seed}"
-    out = args.out or Path("results") / (f"{default}-{label}" if label else default)
+    out = args.out or open_road_out_dir(scn, overrides)
     with _progress_bar(scn.duration_s) as progress:
         result = run_highway_session(scn, out, force=args.force, overrides=overrides,
                                      progress=progress)  # fmt: skip

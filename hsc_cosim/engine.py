@@ -80,9 +80,11 @@ class SessionError(RuntimeError):
         self.out_dir = out_dir
 
 
-def record_bridge(info: dict, bridge: SumoBridge) -> None:
-    """Close SUMO (its output files complete) and note its teleports and collisions."""
-    bridge.close()
+def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
+    """Close SUMO (its output files complete; not a script's simulation: ``close``
+    False) and note its teleports and collisions."""
+    if close:
+        bridge.close()
     info |= {
         "teleports": bridge.teleports,
         "vehicles_inserted": bridge.inserted,
@@ -310,22 +312,21 @@ def step_loop(
 ) -> None:
     """The one step loop of every session (ring, open road, live, trace replay).
 
-    Per step: the road's sensor reads what the equipped cars' chains need and, unless a
-    watched car is in contact, the chain advances every equipped car (``road.step``, one
-    compiled call for the ring's synthetic ego); contacts (gap at most zero) are noted,
-    the chain advances if it has not (``road.command``) and the speeds are set; SUMO steps and
-    the road seats cars that entered and frees those that left (``road.traffic``).
-    Row ``k`` holds the state after ``k`` steps and the command for the next step.
-    The session's ego is the fleet's first car: the failure (``failure``) acts on it.
-    A set ``stop`` event ends the loop after the current step (``interrupted``); a
-    pedal input that ends at ``input_end_s`` ends it there (``trace_end``); with
-    ``stop_on_contact`` the first contact ends it (``collision``). A non-finite
-    speed from the chain raises ``FloatingPointError``. ``progress(t_s, end_s)`` is
-    called every :data:`PROGRESS_STEPS` steps.
+    Per step, :meth:`Stepper.advance`: the road's sensor reads what the equipped cars'
+    chains need and, unless a watched car is in contact, the chain advances every
+    equipped car (``road.step``, one compiled call for the ring's synthetic ego);
+    contacts (gap at most zero) are noted, the chain advances if it has not
+    (``road.command``) and the speeds are set; then SUMO steps and the road seats cars
+    that entered and frees those that left (``road.traffic``). Row ``k`` holds the
+    state after ``k`` steps and the command for the next step. The session's ego is the
+    fleet's first car: the failure (``failure``) acts on it. A set ``stop`` event ends
+    the loop after the current step (``interrupted``); a pedal input that ends at
+    ``input_end_s`` ends it there (``trace_end``); with ``stop_on_contact`` the first
+    contact ends it (``collision``). A non-finite speed from the chain raises
+    ``FloatingPointError``. ``progress(t_s, end_s)`` is called every
+    :data:`PROGRESS_STEPS` steps.
     """
-    reaction_s = None
-    end_s = failure.time_s + failure.max_after_s if failure is not None else math.inf
-    in_contact: set[str] = set()
+    stepper = Stepper(bridge, road, fleet, state, failure, stop_on_contact)
     for k in range(n_rows):
         if stop is not None and stop.is_set():
             state.ended_by = getattr(stop, "reason", "interrupted")
@@ -334,24 +335,48 @@ def step_loop(
         if input_end_s is not None and t > input_end_s + 1e-9:
             state.ended_by = "trace_end"
             return
+        if progress is not None and k % PROGRESS_STEPS == 0:
+            progress(t, t + (n_rows - k) * bridge.step_length_s)
+        if not stepper.advance(k, t):
+            return
+        if k + 1 < n_rows:
+            road.traffic(fleet, *bridge.step())
+
+
+class Stepper:
+    """One step of a session for the engine, whoever steps SUMO: :func:`step_loop`, or
+    a researcher's own script through :class:`hsc_cosim.listener.EquippedCars`."""
+
+    def __init__(self, bridge: SumoBridge, road, fleet: Fleet | None, state: LoopState,
+                 failure: FailurePlan | None = None,
+                 stop_on_contact: bool = False) -> None:  # fmt: skip
+        self.bridge, self.road, self.fleet, self.state = bridge, road, fleet, state
+        self.failure, self.stop_on_contact = failure, stop_on_contact
+        self.reaction_s: float | None = None
+        self.end_s = failure.time_s + failure.max_after_s if failure is not None else math.inf
+        self.in_contact: set[str] = set()
+
+    def advance(self, k: int, t: float) -> bool:
+        """Sense row ``k`` at SUMO time ``t``, note contacts, command and set the equipped
+        cars' speeds; False when the session ends here (``state.ended_by`` says why)."""
+        road, fleet, state, failure = self.road, self.fleet, self.state, self.failure
         failed = failure is not None and t >= failure.time_s - 1e-9
         try:
             watched, gaps, speeds = road.step(k, t, fleet, failed)
         finally:
             if road.sensed_k == k:  # the readings are in, whatever the command did
                 state.rows, state.end_time_s = k + 1, t
-        if progress is not None and k % PROGRESS_STEPS == 0:
-            progress(t, t + (n_rows - k) * bridge.step_length_s)
+        in_contact = self.in_contact
         if in_contact or (speeds is None and (gaps <= 0.0).any()):  # commanded: no contact
             touching = {v for v, g in zip(watched, gaps, strict=True) if g <= 0.0}
             for vid in sorted(touching - in_contact):
                 gap = float(gaps[list(watched).index(vid)])
                 state.contacts.append({"t_s": t, "vehicle": vid,
                                        "leader": road.leader_id(vid), "gap_m": gap})  # fmt: skip
-            if touching - in_contact and stop_on_contact:
+            if touching - in_contact and self.stop_on_contact:
                 state.ended_by = "collision"
-                return
-            in_contact = touching
+                return False
+            self.in_contact = touching
         if fleet is not None and fleet.ids:
             if speeds is None:
                 speeds = road.command(k, t, fleet, failed)
@@ -359,13 +384,12 @@ def step_loop(
                 raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
             if failed:
                 brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])
-                if reaction_s is None and brake > failure.brake_on:
-                    reaction_s = t
-                    end_s = max(failure.time_s + failure.observe_s,
-                                t + failure.end_after_reaction_s)  # fmt: skip
-                if t >= end_s - 1e-9:
-                    state.ended_by = "takeover" if reaction_s is not None else "no_takeover"
-                    return
-            bridge.set_speeds(fleet.ids, speeds)
-        if k + 1 < n_rows:
-            road.traffic(fleet, *bridge.step())
+                if self.reaction_s is None and brake > failure.brake_on:
+                    self.reaction_s = t
+                    self.end_s = max(failure.time_s + failure.observe_s,
+                                     t + failure.end_after_reaction_s)  # fmt: skip
+                if t >= self.end_s - 1e-9:
+                    state.ended_by = "takeover" if self.reaction_s is not None else "no_takeover"
+                    return False
+            self.bridge.set_speeds(fleet.ids, speeds)
+        return True

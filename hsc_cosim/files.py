@@ -54,7 +54,8 @@ RUN_TREE: Tree = {
     "sumo": SUMO_TREE,
 }  # fmt: skip
 """Everything a run directory may hold (both formats): what ``--force`` may replace."""
-COMPLETE_ENDINGS = ("duration", "takeover", "no_takeover", "collision", "trace_end")
+COMPLETE_ENDINGS = ("duration", "takeover", "no_takeover", "collision", "trace_end",
+                    "script_end")  # fmt: skip
 """``run.json`` ``ended_by`` values of a session that ran to its end."""
 LOCK_NAME = ".lock"
 _HELD: set[Path] = set()  # directories this process has locked

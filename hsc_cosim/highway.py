@@ -349,6 +349,15 @@ def convert_edge_output(xml_file: Path, csv_file: Path, columns: dict[str, str])
     return True
 
 
+def open_road_out_dir(scn: OpenRoadScenario, overrides: Sequence[str] = ()) -> Path:
+    """``results/<name>-<condition>-pen<share>-seed<S>[-<settings>]``: one per session."""
+    from hsc_cosim.runner import settings_label
+
+    label = settings_label(overrides)
+    default = f"{scn.name}-{scn.condition}-pen{scn.penetration:g}-seed{scn.seed}"
+    return Path("results") / (f"{default}-{label}" if label else default)
+
+
 def lookahead_m(scn: OpenRoadScenario, reaction_s: float = 2.0) -> float:
     """How far ahead an equipped car's sensor looks for its leader (``getLeader``).
 

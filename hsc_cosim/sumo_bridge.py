@@ -139,6 +139,22 @@ class SumoBridge:
         self.args = args[1:]
         """SUMO's command line (a configuration's run lists what the session added)."""
         _start(args, gui)
+        self._setup(step_length_s, equipped_type, speed_mode)
+
+    @classmethod
+    def attached(cls, equipped_type: str | Callable[[str, str, str], bool],
+                 speed_mode: int | None = SPEED_MODE_RIGHT_OF_WAY) -> SumoBridge:  # fmt: skip
+        """The simulation a researcher's script has started (libsumo, or TraCI's current
+        connection), stepped by that script (:class:`hsc_cosim.listener.EquippedCars`);
+        :class:`SumoError` if none runs."""
+        _use_running()
+        bridge = cls.__new__(cls)
+        bridge.args = []
+        bridge._setup(_sim.simulation.getDeltaT(), equipped_type, speed_mode)
+        return bridge
+
+    def _setup(self, step_length_s: float, equipped_type: str | Callable[[str, str, str], bool],
+               speed_mode: int | None) -> None:  # fmt: skip
         self.is_equipped = (equipped_type if callable(equipped_type)
                             else lambda v, vtype, vclass: vtype == equipped_type)  # fmt: skip
         self.step_length_s = step_length_s
@@ -173,6 +189,10 @@ class SumoBridge:
         speeds) and the cars that arrived or started to teleport (given back to SUMO).
         Teleports and SUMO's collisions are counted."""
         _step(0.0)
+        return self.stepped()
+
+    def stepped(self) -> tuple[list[str], list[float], list[str]]:
+        """What the step just made changed: :meth:`step`'s return, whoever stepped."""
         sim, veh = _sim.simulation, _sim.vehicle
         teleported = sim.getStartingTeleportNumber()
         self.teleports += teleported
@@ -242,6 +262,17 @@ class SumoBridge:
             np.array([veh.getLanePosition(v) for v in ids]),
             np.array([veh.getLength(v) for v in ids]),
         )
+
+    @staticmethod
+    def every_car() -> tuple[list[str], list, list, list, list, list, list]:
+        """Ids, x, y, speed, acceleration, lane and lane position of every car: what
+        SUMO's FCD output writes, where a script's own simulation writes none."""
+        veh = _sim.vehicle
+        ids = list(veh.getIDList())
+        xy = list(map(veh.getPosition, ids))
+        return (ids, [p[0] for p in xy], [p[1] for p in xy], list(map(_get_speed, ids)),
+                list(map(_get_acceleration, ids)), list(map(veh.getLaneID, ids)),
+                list(map(veh.getLanePosition, ids)))  # fmt: skip
 
     @staticmethod
     def running() -> set[str]:
@@ -362,11 +393,31 @@ def _use_traci(args: list[str]) -> None:
     """sumo-gui runs as its own process, driven over TraCI: libsumo's built-in GUI (1.28)
     hangs for ever in ``close`` once the window has been up for a while (it joins its
     GUI thread), so a GUI session could never write its records."""
-    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
     import sumo
-    import traci
 
     args[0] = str(Path(sumo.SUMO_HOME) / "bin" / "sumo-gui")
+    _use_traci_calls()
+
+
+def _use_running() -> None:
+    """The calls of the simulation a script has started: libsumo's, else TraCI's."""
+    if libsumo.simulation.isLoaded():
+        _use_libsumo()
+        return
+    import traci
+
+    try:
+        traci.getConnection()
+    except traci.TraCIException:
+        raise SumoError("no SUMO simulation is running: start it (libsumo.start or "
+                        "traci.start) before attaching the equipped cars") from None
+    _use_traci_calls()
+
+
+def _use_traci_calls() -> None:
+    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
+    import traci
+
     _sim = traci
     v = traci.vehicle
     _get_distance, _get_speed, _get_acceleration = v.getDistance, v.getSpeed, v.getAcceleration

@@ -38,3 +38,22 @@ def test_a_study_and_its_sessions_as_one_table(tmp_path):
     assert (table["status"] == "ok").all() and table["platoon_speed_std_mps"].notna().all()
     plan = json.loads((tmp_path / "s" / "study.json").read_text())
     assert plan["overrides"] == ["duration_s=100", "failure.enabled=false"]
+
+
+def test_a_configuration_study_with_a_grid_from_python(tmp_path):
+    from .test_sumocfg import make_user_folder
+
+    cfg = make_user_folder(tmp_path) / "my.sumocfg"
+    r = api.run(cfg, "automated", tmp_path / "one", {"penetration": 0.2, "duration_s": 30.0})
+    assert r.run_info["kind"] == "sumocfg" and r.run_info["overrides"] == [
+        "penetration=0.2", "duration_s=30.0", 'condition="automated"']
+    report = api.study(cfg, tmp_path / "s", {"duration_s": 30.0, "metrics.warmup_s": 5.0},
+                       conditions=["automated"], workers=1, penetrations=[0, 0.2],
+                       grid={"controller.kind": ["follower_stopper", "pi_saturation"]})
+    assert report.is_file()
+    table = api.sessions(tmp_path / "s")
+    assert len(table) == 4 and (table["status"] == "ok").all()
+    assert set(table["controller.kind"]) == {"follower_stopper", "pi_saturation"}
+    with pytest.raises(ScenarioError, match="controller.kind"):
+        api.study(cfg, tmp_path / "t", grid={"controller.kind": ["nope"]})
+    assert not (tmp_path / "t").exists()

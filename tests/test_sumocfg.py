@@ -3,6 +3,7 @@ run by the real SUMO without writing into the user's folder; the equipped draw i
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import numpy as np
@@ -305,3 +306,40 @@ def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(user_folde
     assert main([*args, "--resume"]) == 2
     err = capsys.readouterr().err
     assert "another study: inputs" in err and "demand.rou.xml" in err
+
+
+def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, tmp_path):
+    """The step listener in a script's own loop drives and records as our session does:
+    the same options give the same trajectories, row for row."""
+    import libsumo
+    import pandas as pd
+
+    from hsc_cosim.listener import EquippedCars
+
+    user, runs = rate_runs
+    ours = runs[0.3]
+    added = list(ours.run_info["sumocfg"]["added"])
+    for flag in ("--fcd-output", "--fcd-output.attributes", "--tripinfo-output", "--log"):
+        i = added.index(flag)
+        del added[i : i + 2]
+    libsumo.start(["sumo", "-c", str(user / "my.sumocfg"), *added])
+    try:
+        cars = EquippedCars(user / "my.sumocfg", tmp_path / "script",
+                            {"penetration": 0.3, "max_equipped": 6, "metrics.warmup_s": 10.0})
+        libsumo.addStepListener(cars)
+        while libsumo.simulation.getTime() < 60.0 - 1e-9:
+            libsumo.simulationStep()
+        metrics = cars.close()
+    finally:
+        libsumo.close()
+    info = json.loads((tmp_path / "script" / "run.json").read_text())
+    assert info["listener"] and info["ended_by"] == "script_end"
+    assert info["equipped_seated"] == ours.run_info["equipped_seated"] > 6
+    key = ["t_s", "veh_id"]
+    a = pd.read_parquet(tmp_path / "script" / "trajectories.parquet").sort_values(key)
+    b = pd.read_parquet(ours.out_dir / "trajectories.parquet").sort_values(key)
+    b = b[b["t_s"] <= a["t_s"].max() + 1e-9]
+    assert len(a) == len(b) > 1000
+    for col in ("veh_id", "is_ego", "speed_mps", "pos_m", "lane"):
+        assert (a[col].to_numpy() == b[col].to_numpy()).all(), col
+    assert metrics["speed_std_mps"] == pytest.approx(ours.metrics["speed_std_mps"], rel=1e-9)
