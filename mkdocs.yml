@@ -41,6 +41,7 @@ nav:
   - Live pedals: live.md
   - Experiments with participants: experiment.md
   - Highways: highway.md
+  - Your own SUMO scenario: networks.md
   - Reference:
       - Scenario reference: scenarios.md
       - Command reference: cli.md

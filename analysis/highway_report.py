@@ -13,6 +13,7 @@ paired by seed, the relative change against 0 % with its 95 % interval
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 import numpy as np
@@ -202,19 +203,24 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     captions |= grid_caps
     lane = _time_space(study, ok)
     if lane:
-        captions[lane[0]] = ("Speed along the rightmost lane of the session at the highest "
-                             "rate; thin black: the equipped cars")  # fmt: skip
+        where = ("every lane along the scenario's route" if plan["kind"] == "sumocfg"
+                 else "the rightmost lane")  # fmt: skip
+        captions[lane[0]] = (f"Speed along {where} in the session at the highest rate; thin "
+                             "black: the equipped cars")  # fmt: skip
     figures += lane
-    parts += ["## Definitions", "", *_definitions(), ""]
+    parts += ["## Definitions", "", *_definitions(plan["kind"]), ""]
     failed = metrics[metrics["status"] == "failed"]
     return write_report(study, parts, figures, failed, captions, title, appendix(plan))
 
 
-def _definitions() -> list[str]:
-    """The metrics' definitions, from :mod:`hsc_cosim.highway_metrics` (one source)."""
+def _definitions(kind: str = "highway") -> list[str]:
+    """The metrics' definitions, from :mod:`hsc_cosim.highway_metrics` (one source: the
+    module's docstring, or :func:`~hsc_cosim.highway_metrics.network_metrics`' on a
+    configuration's network)."""
     import hsc_cosim.highway_metrics as hm
 
-    text = hm.__doc__.split("\n\n", 1)[1]
+    doc = hm.network_metrics.__doc__ if kind == "sumocfg" else hm.__doc__
+    text = inspect.cleandoc(doc).split("\n\n", 1)[1]
     items, current = [], ""
     for line in text.splitlines():
         if line.startswith("- "):

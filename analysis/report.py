@@ -353,7 +353,9 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
         f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
         + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
-        (f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} (SUMO's and the demand's), "
+        (f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} ("
+         + ("SUMO's and the equipped cars' draw; the demand is the configuration's"
+            if plan["kind"] == "sumocfg" else "SUMO's and the demand's") + "), "
          f"population seed {scn['population']['seed']}; rates "
          f"{', '.join(f'{100 * r:g} %' for r in rates)}, conditions {', '.join(conditions)}, "
          f"controllers {', '.join(controllers)}" if highway else

@@ -2,8 +2,8 @@
 the pages name must exist, so a stale page fails ``mkdocs build --strict``.
 
 - ``<!-- generated: cli-reference -->``: every command's ``--help``;
-- ``<!-- generated: scenario-keys -->``: every scenario key of the ring and the highway
-  models with its default, bounds and description;
+- ``<!-- generated: scenario-keys -->``: every scenario key of the ring, highway and
+  sumocfg models with its default, bounds and description;
 - any backticked dotted key of a scenario section (```traffic.tau_s```) that is not a key
   of either model is logged as a warning (an error under ``--strict``).
 """
@@ -59,11 +59,12 @@ def _leaves(model: type, prefix: str = "") -> list[tuple[str, object, str, str]]
 
 
 def _keys_table() -> str:
-    from hsc_cosim.config import HighwayScenario, Scenario
+    from hsc_cosim.config import HighwayScenario, Scenario, SumocfgScenario
 
     out = []
     for title, model in (("Ring scenarios (`kind: ring`)", Scenario),
-                         ("Highway scenarios (`kind: highway`)", HighwayScenario)):  # fmt: skip
+                         ("Highway scenarios (`kind: highway`)", HighwayScenario),
+                         ("SUMO configurations (`kind: sumocfg`)", SumocfgScenario)):  # fmt: skip
         out += [f"### {title}", "", "| key | default | bounds | meaning |", "|---|---|---|---|"]
         for key, default, bounds, text in _leaves(model):
             shown = str(default).replace("|", "\\|")
@@ -73,7 +74,7 @@ def _keys_table() -> str:
 
 
 def _known_keys() -> set[str]:
-    from hsc_cosim.config import HighwayScenario, Scenario
+    from hsc_cosim.config import HighwayScenario, Scenario, SumocfgScenario
 
     keys: set[str] = set()
 
@@ -83,8 +84,9 @@ def _known_keys() -> set[str]:
             if isinstance(v, dict):
                 walk(v, prefix + k + ".")
 
-    for model in (Scenario, HighwayScenario):
-        walk(model().model_dump(mode="json"), "")
+    for model in (Scenario, HighwayScenario, SumocfgScenario):
+        required = {"sumocfg": ""} if model is SumocfgScenario else {}
+        walk(model(**required).model_dump(mode="json"), "")
     return keys
 
 

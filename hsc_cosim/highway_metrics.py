@@ -228,19 +228,23 @@ class _Moments:
 
 def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     """Metrics of a session on a SUMO configuration's network, ``metrics.warmup_s`` after
-    its begin on.
+    its begin on, from SUMO's own outputs.
 
-    From SUMO's own outputs: every car's speed samples (FCD, ``trajectories.parquet``)
-    give the network's ``speed_std_mps``, ``mean_speed_mps`` and ``stop_and_go_share``
-    (slower than ``metrics.slow_mps``), for all cars and ``plain_``/``equipped_`` apart,
-    and the same by edge (``per_edge``, internal junction lanes left out); SUMO's
-    edge-based traffic output (``edges.csv``) each edge's ``flow_veh_per_h`` (density
-    times speed) and ``density_veh_per_km``, and the network's ``flow_veh_per_h``: the
-    edges' flows weighted by their lengths (distance driven over edge length and time,
-    Edie 1963); ``tripinfo.xml`` the mean ``travel_time_s`` and ``time_loss_s`` of trips
-    that departed after the warm-up (plain and equipped apart); ``emissions.csv``
-    ``fuel_ml_per_km`` and ``co2_g_per_km``; collisions, emergency brakings and
-    teleports as on the highway (:func:`event_counts`).
+    - ``speed_std_mps``, ``mean_speed_mps``, ``stop_and_go_share``: every car's speed
+      samples (SUMO's FCD, ``trajectories.parquet``), car-time slower than
+      ``metrics.slow_mps`` the last; ``plain_`` and ``equipped_`` the same of each group,
+      and by edge in ``per_edge`` (internal junction lanes left out);
+    - ``flow_veh_per_h``: the edges' flows (SUMO's edge-based traffic output,
+      ``edges.csv``: density times speed, also in ``per_edge`` with the density) weighted
+      by their lengths, i.e. the distance driven over the edges' length and the time
+      (Edie 1963);
+    - ``travel_time_s``, ``time_loss_s``: mean duration and time loss of the trips that
+      departed after the warm-up (SUMO's ``tripinfo.xml``), all, ``plain_`` and
+      ``equipped_``;
+    - ``fuel_ml_per_km``, ``co2_g_per_km``: SUMO's edge-based emissions
+      (``emissions.csv``, HBEFA) per kilometre driven, 745 g of gasoline per litre;
+    - ``collisions``, ``emergency_brakings``, ``equipped_emergency_brakings``: as on the
+      highway (:func:`event_counts`); ``teleports``: SUMO's, the whole session.
     """
     import pyarrow.compute as pc
 

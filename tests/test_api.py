@@ -54,6 +54,6 @@ def test_a_configuration_study_with_a_grid_from_python(tmp_path):
     table = api.sessions(tmp_path / "s")
     assert len(table) == 4 and (table["status"] == "ok").all()
     assert set(table["controller.kind"]) == {"follower_stopper", "pi_saturation"}
-    with pytest.raises(ScenarioError, match="controller.kind"):
+    with pytest.raises(ScenarioError, match=r"controller\.kind"):
         api.study(cfg, tmp_path / "t", grid={"controller.kind": ["nope"]})
     assert not (tmp_path / "t").exists()
