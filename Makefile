@@ -78,6 +78,7 @@ bench: install
 	$(BIN)/python benchmarks/live_latency.py
 	$(BIN)/python benchmarks/highway_scale.py --no-emissions
 	$(BIN)/python benchmarks/highway_scale.py
+	$(BIN)/python benchmarks/sumocfg_scale.py
 
 net: install
 	$(BIN)/hsc-cosim net ring --radius 42 --lanes 1 --out sumo_net

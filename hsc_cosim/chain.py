@@ -43,7 +43,7 @@ from hsc_cosim.controllers import (
 )
 from hsc_cosim.follower_stopper import follower_stopper_speed
 from hsc_cosim.haptic_pedal import haptic_stiffness
-from hsc_cosim.kernels import njit
+from hsc_cosim.kernels import entry_point, njit
 from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, pedal_mode
 from hsc_cosim.pedal_sources import PedalInput
 from hsc_cosim.pid import pid_update
@@ -325,6 +325,7 @@ class Chain:
         self.ext = np.zeros((n_slots, 2))
         self._u = np.full(n_slots, scn.controller.u_mps)
         self._no_failure = np.zeros(n_slots, dtype=bool)
+        self._advance = advance  # its compiled entry point after the first call
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -426,10 +427,16 @@ class Chain:
         """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
-        if advance(self.slots, self.delay, self.noise, self.used, self.blocks, gap_m,
-                   leader_speed_mps, failed, u, self.ext, t_s, n_sub, self.substeps, self.car,
-                   self.c, start):  # fmt: skip
+        # the entry point takes exactly the first call's types (numba's dispatcher spends
+        # ~0.3 ms a call resolving the named tuples): plain floats and ints, the same arrays
+        plain = type(t_s) is float and type(n_sub) is int
+        args = (self.slots, self.delay, self.noise, self.used, self.blocks, gap_m,
+                leader_speed_mps, failed, u, self.ext, t_s, n_sub, self.substeps, self.car,
+                self.c, start)  # fmt: skip
+        if (self._advance if plain else advance)(*args):
             self._refill(self.substeps)
+        if self._advance is advance and plain:
+            self._advance = entry_point(advance, *args)
 
 
 class SingleCar:

@@ -93,17 +93,18 @@ def _without_blas_probe(fn: Callable, *args, **kwargs):
             del sys.modules[name]
 
 
-def entry_point(kernel: Kernel) -> Callable:
-    """The compiled function behind a kernel already called once.
+def entry_point(kernel: Kernel, *args: object) -> Callable:
+    """The compiled function behind a kernel already called with ``args``.
 
     Calling it skips the dispatcher's resolution of the argument types, which for the
     chain's named-tuple constants (:class:`hsc_cosim.chain.Params`, the powertrain's
     car) costs about 11 us a call, more than a ring step's whole kernel. It accepts
-    only arguments of the types of that first call (the caller passes the same arrays
-    every step).
+    only arguments of the types of ``args`` (the caller passes the same arrays every
+    step); the overload is looked up by their types, so another caller's compilation
+    in the same process is never taken.
     """
     d = kernel.dispatcher
-    return d.overloads[d.signatures[-1]].entry_point
+    return d.overloads[tuple(d.typeof_pyval(a) for a in args)].entry_point
 
 
 def type_key(value: object) -> object:

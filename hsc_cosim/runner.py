@@ -494,10 +494,10 @@ class RingRoad(Road):
         if not self._compiled:
             return super().step(k, t, fleet, failed)
         car, ch = fleet.car, fleet.chain
-        gap, self.j, refill, contact = self._ring_step(k, t, failed, *self._read(k, t),
-                                                       *self._chain)  # fmt: skip
+        args = (k, t, failed, *self._read(k, t), *self._chain)
+        gap, self.j, refill, contact = self._ring_step(*args)
         if self._ring_step is ring_step:
-            self._ring_step = entry_point(ring_step)
+            self._ring_step = entry_point(ring_step, *args)
         self._gap[0] = gap
         if contact:  # the engine notes the contact, then asks for the command (or stops)
             fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]

@@ -151,6 +151,7 @@ class SumoBridge:
         bridge = cls.__new__(cls)
         bridge.args = []
         bridge._setup(_sim.simulation.getDeltaT(), equipped_type, speed_mode)
+        bridge.in_network = bridge.max_running = _sim.vehicle.getIDCount()  # there already
         return bridge
 
     def _setup(self, step_length_s: float, equipped_type: str | Callable[[str, str, str], bool],
@@ -163,7 +164,7 @@ class SumoBridge:
         self.teleports = 0
         self.sumo_collisions: list[tuple[float, str, str]] = []
         self.inserted = 0
-        self.max_running = 0
+        self.max_running = self.in_network = 0
         self.controlled: set[str] = set()  # the cars our chain drives
         self.released = 0  # of them, given back to SUMO when they teleported
 
@@ -203,7 +204,9 @@ class SumoBridge:
         if not departed and not sim.getArrivedNumber() and not teleported:
             return [], [], []
         self.inserted += len(departed)
-        self.max_running = max(self.max_running, veh.getIDCount())  # changes only here
+        arrived = sim.getArrivedNumber()  # departed, arrived: the count changes only so
+        self.in_network += len(departed) - arrived
+        self.max_running = max(self.max_running, self.in_network)
         equipped = [v for v in departed
                     if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))]
         gone = list(sim.getArrivedIDList())
