@@ -1,8 +1,10 @@
-"""A highway session: SUMO traffic on a multi-lane road with a share of equipped cars.
+"""An open-road session: SUMO traffic with a share of equipped cars.
 
-Two layouts (``network.layout``): ``onramp``, an open road with an on-ramp fed by flows
-(the bottleneck case), and ``ring``, a closed multi-lane ring filled at the start
-(no bottleneck: waves that form there are phantom jams).
+On a road the tool builds (``kind: highway``, two layouts, ``network.layout``):
+``onramp``, an open road with an on-ramp fed by flows (the bottleneck case), and
+``ring``, a closed multi-lane ring filled at the start (no bottleneck: waves that form
+there are phantom jams). Or on a researcher's own SUMO configuration (``kind: sumocfg``,
+:func:`start_sumo` stages it; :func:`equipping` draws its equipped vehicles).
 
 A share ``penetration`` of the cars is equipped (on the on-ramp road the flows draw
 from a SUMO ``vTypeDistribution``, following SUMO's seed; on the ring each placed car is
