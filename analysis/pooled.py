@@ -12,6 +12,12 @@ participants, with its interval, beside the paper) and ``report.md``.
 - The paper's tests are repeated on the pooled participants (paired over each population's
   participant), and per population the number of the paper's 20 comparisons whose
   significance at 0.05 agrees with the paper's.
+- The predictive check (:func:`predictive_check`): is the paper's experiment one draw of
+  ours? For each of the paper's 20 statistics (|t| of its paired t-tests, McNemar's
+  chi-square) and its five event rates, the 5th, 50th and 95th percentile of the
+  populations' studies' values, the paper's value, its percentile among them and whether it
+  lies inside their central 90 % (``predictive.csv``, ``predictive_check.png``). The paper
+  gives its means only as box plots, so they are not checked.
 """
 
 from __future__ import annotations
@@ -107,7 +113,8 @@ def load(study: Path) -> pd.DataFrame:
     return metrics[metrics["status"] == "ok"]
 
 
-POOLED = ("populations.csv", "pooled.csv", "pooled_stats.csv", "report.md")
+POOLED = ("populations.csv", "pooled.csv", "pooled_stats.csv", "predictive.csv",
+          "predictive_check.png", "predictive_check.pdf", "report.md")  # fmt: skip
 """A validation directory's pooled files (rebuilt, never left stale)."""
 
 
@@ -121,9 +128,10 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
     """``populations.csv``, ``pooled.csv``, ``pooled_stats.csv``, ``report.md`` of ``out``."""
     out = Path(out)
     remove_pooled(out)
-    per, frames = [], []
+    per, frames, studies = [], [], []
     for seed in seeds:
         ok = load(out / f"pop{seed}")
+        studies.append(ok)
         per.append(population_row(seed, ok))
         frames.append(ok.assign(participant=ok["participant"] + 100_000 * seed,
                                 population_seed=seed))  # fmt: skip
@@ -134,6 +142,9 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
     write_csv(summary, out / "pooled.csv")
     tests = comparisons(pooled)
     write_csv(tests, out / "pooled_stats.csv")
+    check = predictive_check(studies)
+    write_csv(check, out / "predictive.csv")
+    strips(check, out / "predictive_check.png")
     n = pooled["participant"].nunique()
     lines = [f"# Validation: {len(seeds)} populations of synthetic participants", "",
              f"Population seeds {', '.join(map(str, seeds))}: {n} participants, {len(pooled)} "
@@ -141,7 +152,7 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
              "intervals; the paper's counts are of 24.", "", "## Per population", "",
              _markdown(table), "", "## Pooled", "", _pooled_markdown(summary), "",
              "## The paper's tests on the pooled participants", "",
-             stats_table(tests), ""]  # fmt: skip
+             stats_table(tests), "", *_predictive_markdown(check, len(seeds))]  # fmt: skip
     report = out / "report.md"
     write_text("\n".join(lines) + "\n", report)
     return report
@@ -172,3 +183,88 @@ def _pooled_markdown(summary: pd.DataFrame) -> str:
                else "-")  # fmt: skip
         lines.append(f"| {r['metric']} | {r['condition']} | {value} | {ci} | {paper} | {pci} |")
     return "\n".join(lines)
+
+
+def percentile_of(value: float, values: np.ndarray) -> float:
+    """Where ``value`` falls among ``values``, in percent: the share below it, ties
+    counted half (the mid-rank)."""
+    v = np.asarray(values, dtype=float)
+    return float(100.0 * (np.sum(v < value) + 0.5 * np.sum(v == value)) / v.size)
+
+
+def predictive_check(studies: list[pd.DataFrame]) -> pd.DataFrame:
+    """The paper's 20 statistics and five rates among those of our studies (one per
+    population), each: the 5th, 50th and 95th percentile of ours, the paper's value, its
+    percentile among ours and whether it lies inside our central 90 % (the 5th to 95th
+    percentile, bounds included)."""
+    values: dict[tuple[str, str, str, str], list[float]] = {}
+    paper: dict[tuple[str, str, str, str], float] = {}
+    for ok in studies:
+        for r in comparisons(ok).to_dict("records"):
+            key = ("statistic", r["metric"], r["a"], r["b"])
+            if (r["metric"], r["a"], r["b"]) in PAPER and np.isfinite(r["abs_statistic"]):
+                values.setdefault(key, []).append(float(r["abs_statistic"]))
+                paper[key] = abs(PAPER[r["metric"], r["a"], r["b"]][0])
+        ev = events(ok)
+        for metric, conds in PAPER_EVENTS.items():
+            for c, k in conds.items():
+                d = ev.loc[ev["condition"] == c, metric].dropna().astype(bool)
+                if len(d):
+                    key = ("rate", metric, c, "")
+                    values.setdefault(key, []).append(float(d.mean()))
+                    paper[key] = k / 24
+    rows = []
+    for key, vs in values.items():
+        v = np.array(vs)
+        p5, p50, p95 = np.percentile(v, [5, 50, 95])
+        rows.append({"kind": key[0], "metric": key[1], "a": key[2], "b": key[3],
+                     "studies": v.size, "p5": p5, "p50": p50, "p95": p95,
+                     "paper": paper[key], "paper_percentile": percentile_of(paper[key], v),
+                     "inside": bool(p5 <= paper[key] <= p95)})  # fmt: skip
+    return pd.DataFrame(rows, columns=["kind", "metric", "a", "b", "studies", "p5", "p50",
+                                       "p95", "paper", "paper_percentile", "inside"])
+
+
+def strips(check: pd.DataFrame, png: Path) -> Path:
+    """One strip per statistic and rate: our studies' central 90 % (a bar), their median
+    (a tick) and the paper's value (a diamond, filled when inside)."""
+    from hsc_cosim.analysis.style import OKABE_ITO, plt, save_figure
+
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 6.4), width_ratios=(3, 1.3))
+    for ax, kind, label in ((axes[0], "statistic", "|t| or McNemar chi-square"),
+                            (axes[1], "rate", "rate")):  # fmt: skip
+        rows = check[check["kind"] == kind].reset_index(drop=True)
+        y = np.arange(len(rows))[::-1]
+        ax.hlines(y, rows["p5"], rows["p95"], color=OKABE_ITO["sky"], lw=5, label="ours: 5-95 %")
+        ax.plot(rows["p50"], y, "|", color=OKABE_ITO["blue"], ms=10, label="ours: median")
+        for yi, r in zip(y, rows.to_dict("records"), strict=True):
+            ax.plot(r["paper"], yi, "D", ms=6, color=OKABE_ITO["vermillion"],
+                    mfc=OKABE_ITO["vermillion"] if r["inside"] else "white")  # fmt: skip
+        names = [f"{r['metric']} {r['a'][0].upper()}{'-' + r['b'][0].upper() if r['b'] else ''}"
+                 for r in rows.to_dict("records")]  # fmt: skip
+        ax.set_yticks(y, names, fontsize=7)
+        ax.set_xlabel(label)
+        ax.grid(axis="y", visible=False)
+    axes[0].plot([], [], "D", color=OKABE_ITO["vermillion"], label="paper (open: outside)")
+    axes[0].legend(fontsize=7, loc="lower right")
+    n = int(check["studies"].max()) if len(check) else 0
+    fig.suptitle(f"Is the paper one draw of ours? {n} studies of 24 participants")
+    fig.tight_layout()
+    return save_figure(fig, png)
+
+
+def _predictive_markdown(check: pd.DataFrame, n: int) -> list[str]:
+    stats, rates = check[check["kind"] == "statistic"], check[check["kind"] == "rate"]
+    lines = ["## Predictive check: is the paper one draw of ours?", "",
+             f"Over {n} studies of 24 participants, one per population: the paper's value "
+             f"lies inside our central 90 % for **{int(stats['inside'].sum())} of "
+             f"{len(stats)}** statistics and {int(rates['inside'].sum())} of {len(rates)} "
+             "rates (`predictive.csv`, `predictive_check.png`).", "",
+             "| kind | metric | conditions | ours: 5 % | 50 % | 95 % | paper | paper's percentile "
+             "| inside |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in check.to_dict("records"):
+        conds = f"{r['a']} vs {r['b']}" if r["b"] else r["a"]
+        lines.append(f"| {r['kind']} | {r['metric']} | {conds} | {r['p5']:.3g} | {r['p50']:.3g}"
+                     f" | {r['p95']:.3g} | {r['paper']:.3g} | {r['paper_percentile']:.0f} | "
+                     f"{'yes' if r['inside'] else 'no'} |")  # fmt: skip
+    return [*lines, "", "![predictive check](predictive_check.png)", ""]

@@ -354,6 +354,7 @@ def complete_sessions(out: Path) -> tuple[int, int]:
 POPULATIONS = "populations.json"
 POPULATIONS_TREE: Tree = {
     **dict.fromkeys((POPULATIONS, "populations.csv", "pooled.csv", "pooled_stats.csv",
+                     "predictive.csv", "predictive_check.png", "predictive_check.pdf",
                      "report.md", ".lock")),
     "*": STUDY_TREE,
 }  # fmt: skip

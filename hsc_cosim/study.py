@@ -103,9 +103,8 @@ def invocation(argv: Sequence[str], scenario_file: str | Path | None) -> dict:
                                text=True, timeout=5).stdout.strip()  # fmt: skip
         commit = head + (" (dirty)" if dirty else "")
     cpu = ""
-    with contextlib.suppress(OSError):
-        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").open()
-                    if ln.startswith("model name")), "")  # fmt: skip
+    with contextlib.suppress(OSError), Path("/proc/cpuinfo").open() as f:
+        cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
     return {
         "command": shlex.join(["hsc-cosim", *argv]),
         "cwd": os.getcwd(),

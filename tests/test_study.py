@@ -323,7 +323,7 @@ def test_study_cli_bad_input(tmp_path, capsys):
     assert main(["study", str(RING_YAML), "--conditions", "manual,bogus"]) == 2
     assert main(["study", str(RING_YAML), "--participants", "0"]) == 2
     assert main(["study", str(RING_YAML), "--participants", "1000000000"]) == 2
-    assert main(["study", str(RING_YAML), "--conditions", "idm"]) == 2
+    assert main(["study", str(RING_YAML), "--conditions", "idm,idm"]) == 2  # idm: a condition
     assert main(["analyze", str(tmp_path)]) == 2
     (tmp_path / "study.json").write_text('{"truncated": ')
     assert main(["analyze", str(tmp_path)]) == 2
@@ -474,6 +474,12 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
     assert std["ci_low"] <= std["value"] <= std["ci_high"]
     report = (out / "report.md").read_text()
     assert "Per population" in report and "19-59 %" in report  # the paper's 9/24 interval
+    check = pd.read_csv(out / "predictive.csv", keep_default_na=False)
+    rates = check[check["kind"] == "rate"]
+    assert set(rates["metric"]) == {"jam_not_dissipated"}  # 120 s: no failure, no collision
+    assert len(rates) == 3 and (rates["studies"] == 2).all()
+    assert (check["p5"].astype(float) <= check["p95"].astype(float)).all()
+    assert "Predictive check" in report and (out / "predictive_check.png").is_file()
     assert main(["analyze", str(out)]) == 0  # rebuilt from the runs
     assert main([*args, "--resume"]) == 0  # same seeds: every session skipped
     capsys.readouterr()
@@ -492,3 +498,30 @@ def test_binomial_and_t_intervals():
     assert poisson_ci(0) == (0.0, pytest.approx(3.689, abs=1e-3))  # the "rule of 3.7"
     lo, hi = poisson_ci(10)  # Garwood's table: 4.795-18.39
     assert lo == pytest.approx(4.795, abs=1e-3) and hi == pytest.approx(18.39, abs=1e-2)
+
+
+def test_the_predictive_check_places_the_paper_among_our_studies():
+    """Synthetic tables: the statistics and rates of each study, their percentiles, and the
+    paper's place among them (its percentile a mid-rank, inside the central 90 % or not)."""
+    from hsc_cosim.analysis.pooled import percentile_of, predictive_check
+
+    assert percentile_of(2.0, np.array([1.0, 2.0, 3.0, 4.0])) == 37.5
+    assert percentile_of(9.0, np.array([1.0, 2.0])) == 100.0
+    rng = np.random.default_rng(0)
+    studies = []
+    for k in range(10):
+        rows = []
+        for p in range(1, 25):
+            for c, shift in (("manual", 1.0), ("haptic", 0.5), ("automated", 0.0)):
+                rows.append({"participant": p, "condition": c,
+                             "ego_speed_std_mps": shift + rng.normal(0, 0.5),
+                             "jam_dissipated": bool(rng.random() > 0.4 * shift),
+                             "collision_after_failure": c == "automated" and p <= k})
+        studies.append(pd.DataFrame(rows))
+    check = predictive_check(studies).set_index(["kind", "metric", "a", "b"])
+    t = check.loc[("statistic", "ego_speed_std_mps", "manual", "automated")]
+    assert t["studies"] == 10 and t["p5"] <= t["p50"] <= t["p95"]
+    assert t["paper"] == 4.8916 and t["inside"] == (t["p5"] <= 4.8916 <= t["p95"])
+    crash = check.loc[("rate", "collision_after_failure", "automated", "")]
+    assert crash["paper"] == 5 / 24 and crash["p50"] == pytest.approx(4.5 / 24)
+    assert crash["inside"] and 40 < crash["paper_percentile"] < 70
