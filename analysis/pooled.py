@@ -249,7 +249,6 @@ def strips(check: pd.DataFrame, png: Path) -> Path:
     axes[0].legend(fontsize=7, loc="lower right")
     n = int(check["studies"].max()) if len(check) else 0
     fig.suptitle(f"Is the paper one draw of ours? {n} studies of 24 participants")
-    fig.tight_layout()
     return save_figure(fig, png)
 
 
