@@ -33,11 +33,12 @@ import numpy as np
 from traci import StepListener
 
 from hsc_cosim.chain import Chain
+from hsc_cosim.config import SumocfgScenario
 from hsc_cosim.engine import Fleet, LoopState, Stepper, finish_run, record_bridge, versions
 from hsc_cosim.files import RUN_TREE, claimed, shielded
 from hsc_cosim.highway import equipping
 from hsc_cosim.sumo_bridge import SPEED_MODE_SAFE_RIGHT_OF_WAY, SumoBridge
-from hsc_cosim.sumocfg import input_digests, read_sumocfg
+from hsc_cosim.sumocfg import SumoConfig, input_digests, read_sumocfg
 
 BATCH_ROWS = 200_000  # trajectory rows written at once
 
@@ -68,7 +69,6 @@ class EquippedCars(StepListener):
                  force: bool = False) -> None:  # fmt: skip
         from hsc_cosim.api import scenario as load
         from hsc_cosim.config import ScenarioError
-        from hsc_cosim.highway import OpenRoad
 
         scn, overrides = load(scenario, settings)
         if scn.kind != "sumocfg":
@@ -78,9 +78,20 @@ class EquippedCars(StepListener):
             raise ScenarioError(f"{scenario}: step_length_s {scn.step_length_s:g} s, but the "
                                 f"simulation steps {bridge.step_length_s:g} s")  # fmt: skip
         self.out = Path(out)
-        self._claim = claimed(self.out, RUN_TREE, force, "run")
-        self._claim.__enter__()
         cfg = read_sumocfg(scn.sumocfg)
+        self._claim = claimed(self.out, RUN_TREE, force, "run")
+        self._claim.__enter__()  # released by close()
+        try:
+            self._start(scn, overrides, cfg, bridge)
+        except BaseException:
+            self._claim.__exit__(None, None, None)
+            raise
+
+    def _start(self, scn: SumocfgScenario, overrides: list[str], cfg: SumoConfig,
+               bridge: SumoBridge) -> None:  # fmt: skip
+        """Everything else the listener holds (its directory is claimed)."""
+        from hsc_cosim.highway import OpenRoad
+
         self.info: dict = {"scenario": scn.model_dump(mode="json"), "overrides": overrides,
                            "kind": "sumocfg", "listener": True, "bare": False,
                            "seed": scn.seed, "penetration": scn.penetration,
