@@ -443,12 +443,13 @@ def test_sigterm_at_a_prompt_ends_the_experiment_with_a_message(tmp_path):
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=ENV)  # fmt: skip
     try:
-        line = ""
-        deadline = time.time() + 120
-        while "order" not in line and time.time() < deadline:
-            line = p.stdout.readline()
-        time.sleep(1.0)  # at the first prompt (the practice's)
-        p.send_signal(signal.SIGTERM)
+        seen = ""  # up to the first prompt (the practice's), written without a newline
+        while "Press Enter" not in seen:
+            char = p.stdout.read(1)
+            if not char:
+                break
+            seen += char
+        p.send_signal(signal.SIGTERM)  # input() wrote its prompt: it waits for the operator
         _, err = p.communicate(timeout=30)
     finally:
         done.set()
