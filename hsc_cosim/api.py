@@ -96,14 +96,12 @@ def study(path: str | os.PathLike, out: str | os.PathLike,
     """
     from hsc_cosim.config import OPEN_ROADS
     from hsc_cosim.files import locked
-    from hsc_cosim.plan import highway_sessions
+    from hsc_cosim.plan import check_grid, highway_sessions
     from hsc_cosim.study import run_study
 
     scn, overrides = scenario(path, settings)
     grid_values = {str(k): list(v) for k, v in (grid or {}).items()}
-    for key, values in grid_values.items():  # each value checked as the sessions run it
-        for v in values:
-            scenario(path, {**(settings or {}), key: v})
+    check_grid(scn.model_dump(mode="json"), grid_values)  # as the sessions will run them
     todo = None
     if scn.kind in OPEN_ROADS:
         seeds = list(traffic_seeds) if traffic_seeds is not None else None

@@ -509,7 +509,7 @@ def _study(args: argparse.Namespace) -> int:
         for flag in ("penetrations", "controllers", "traffic_seeds"):
             if getattr(args, flag) is not None:
                 return _fail(f"--{flag.replace('_', '-')}: applies to highway scenarios only")
-    grid = _grid(args, overrides)
+    grid = _grid(args, scn)
     if grid and pops is not None:
         return _fail("--grid: not with --population-seeds")
     expectations = _expectations(args, scn, conditions, todo, pops)
@@ -562,12 +562,12 @@ def _study(args: argparse.Namespace) -> int:
     return _check_expectations(args, expectations)
 
 
-def _grid(args: argparse.Namespace, overrides: list[str]) -> dict[str, list]:
+def _grid(args: argparse.Namespace, scn: AnyScenario) -> dict[str, list]:
     """``--grid KEY=V1,V2,...`` (repeatable) -> key -> values, each value checked on the
     scenario as ``--set`` would be (one line and exit 2 if not)."""
     import re
 
-    from hsc_cosim.plan import GRID_AXES, GRID_VALUE
+    from hsc_cosim.plan import GRID_AXES, GRID_VALUE, check_grid
 
     grid: dict[str, list] = {}
     for text in args.grid:
@@ -589,10 +589,8 @@ def _grid(args: argparse.Namespace, overrides: list[str]) -> dict[str, list]:
                              "._+- only)")  # fmt: skip
         if len(set(parts)) < len(parts):
             raise UsageError(f"--grid {key}: a value twice")
-        values = [parse_set(f"{key}={v}").value for v in parts]
-        for v in values:  # each value on the scenario, as the sessions will run it
-            load_scenario(args.scenario, *_overrides(args), Override(key, v, f"--grid {key}"))
-        grid[key] = values
+        grid[key] = [parse_set(f"{key}={v}").value for v in parts]
+    check_grid(scn.model_dump(mode="json"), grid)  # as the sessions will run them
     return grid
 
 

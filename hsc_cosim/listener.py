@@ -106,7 +106,7 @@ class EquippedCars(StepListener):
         self.stepper = Stepper(bridge, self.road, self.fleet, self.state)
         self.k = 0
         self.rows: list[tuple] = []
-        self.n_rows = 0
+        self.n_rows = self._written = 0  # rows recorded, rows in the file
         self._writer = None
         self._wall0 = time.perf_counter()
         self.closed = False
@@ -119,7 +119,7 @@ class EquippedCars(StepListener):
         ids, *cols = self.bridge.every_car()
         self.rows.append((now, ids, *cols))
         self.n_rows += len(ids)
-        if sum(len(r[1]) for r in self.rows) >= BATCH_ROWS:
+        if self.n_rows - self._written >= BATCH_ROWS:
             self._flush()
         self.stepper.advance(self.k, now)
         self.k += 1
@@ -151,6 +151,7 @@ class EquippedCars(StepListener):
         if self._writer is None:
             self._writer = pq.ParquetWriter(self.out / "trajectories.parquet", table.schema)
         self._writer.write_table(table)
+        self._written += table.num_rows
         self.rows.clear()
 
     def close(self) -> dict:

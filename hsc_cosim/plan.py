@@ -24,6 +24,7 @@ from hsc_cosim.config import (
     MAX_SEED,
     OPEN_ROADS,
     AnyScenario,
+    Override,
     set_key,
     validate_scenario,
 )
@@ -119,6 +120,17 @@ def with_grid(todo: Sequence[Session], grid: dict[str, list]) -> list[Session]:
     if any(s.penetration is not None for s in out):
         out = [replace(s, participant=i) for i, s in enumerate(out, 1)]
     return out
+
+
+def check_grid(scenario: dict, grid: dict[str, list]) -> None:
+    """Every grid value set on the study's scenario (a JSON mapping) and validated as its
+    sessions will run it; a one-line :class:`~hsc_cosim.config.ScenarioError` naming
+    ``--grid KEY`` if one is refused."""
+    for key, values in grid.items():
+        for value in values:
+            data = copy.deepcopy(scenario)
+            set_key(data, key, value)
+            validate_scenario(data, f"--grid {key}", (Override(key, value, f"--grid {key}"),))
 
 
 def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:

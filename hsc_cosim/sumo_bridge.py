@@ -201,15 +201,15 @@ class SumoBridge:
             t = sim.getTime()
             self.sumo_collisions.extend((t, c.collider, c.victim) for c in sim.getCollisions())
         departed = sim.getDepartedIDList()
-        if not departed and not sim.getArrivedNumber() and not teleported:
+        arrived = sim.getArrivedNumber()
+        if not departed and not arrived and not teleported:
             return [], [], []
         self.inserted += len(departed)
-        arrived = sim.getArrivedNumber()  # departed, arrived: the count changes only so
-        self.in_network += len(departed) - arrived
+        self.in_network += len(departed) - arrived  # the count changes only so
         self.max_running = max(self.max_running, self.in_network)
         equipped = [v for v in departed
                     if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))]
-        gone = list(sim.getArrivedIDList())
+        gone = list(sim.getArrivedIDList()) if arrived else []
         if teleported:
             jumping = list(sim.getStartingTeleportIDList())
             for v in jumping:

@@ -121,13 +121,14 @@ def write_demand(net_file: Path, route_file: Path, seed: int, period_s: float, e
     def length_m(edges: tuple[str, ...]) -> float:
         return sum(net.getEdge(e).getLength() for e in edges)
 
-    n, longest = 0, ()
+    n, longest, longest_m = 0, (), 0.0
     for _, el in ET.iterparse(route_file):
         if el.tag == "vehicle":
             n += 1
             edges = tuple(el.find("route").get("edges").split())
-            if length_m(edges) > length_m(longest):
-                longest = edges
+            m = length_m(edges)
+            if m > longest_m:
+                longest, longest_m = edges, m
             el.clear()
     if not n:
         raise ValueError(f"{net_file.name}: randomTrips.py found no route on the network")
