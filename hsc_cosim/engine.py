@@ -91,9 +91,20 @@ def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
         "max_vehicles_in_network": bridge.max_running,
         "equipped_teleported": bridge.released,
         "sumo_collisions": [
-            {"t_s": t, "collider": a, "victim": b} for t, a, b in bridge.sumo_collisions
+            {"t_s": t, "collider": a, "victim": b, "lane": lane}
+            for t, a, b, lane in bridge.sumo_collisions
         ],
     }
+
+
+def write_signals(out: Path, bridge: SumoBridge) -> list[str]:
+    """``signals.json``: every traffic light's controlled links (per link index, its
+    ``[from, to, via]`` lanes) and its state changes (``[SUMO's time, state]``), which
+    the red-light counts read; nothing (an empty list) on a network without lights."""
+    if not bridge.signal_links:
+        return []
+    write_json({"links": bridge.signal_links, "states": bridge.signals}, out / "signals.json")
+    return ["signals.json"]
 
 
 def versions() -> dict[str, str]:
@@ -173,11 +184,15 @@ class Fleet:
     its one slot sub-step by sub-step with a pedal input and live callbacks.
     ``sync_speed``: the chain continues from SUMO's speed of each car (open roads,
     where SUMO may not realise a command: a lane end, yielding at a merge).
+    ``track_limits``: a driver's desired speed follows the car's speed limit (a user's
+    network, whose limits change along the way: the same share of the limit).
     """
 
-    def __init__(self, chain: Chain, car: SingleCar | None = None, sync_speed: bool = False):
+    def __init__(self, chain: Chain, car: SingleCar | None = None, sync_speed: bool = False,
+                 track_limits: bool = False) -> None:  # fmt: skip
         n = chain.slots.shape[0]
         self.chain, self.car, self.sync_speed = chain, car, sync_speed
+        self.track_limits = track_limits
         self.ids: list[str] = []
         self.slot_of: dict[str, int] = {}
         self.free = list(range(n - 1, -1, -1))
@@ -203,6 +218,7 @@ class Fleet:
             slot = self.free.pop()
         elif slot in self.free:
             self.free.remove(slot)
+        self._limit[slot] = np.nan  # a new car: no limit of its own yet
         self.slot_of[vid] = slot
         self._index()
         return slot
@@ -228,12 +244,25 @@ class Fleet:
             return self.speed_mps[:1]
         slots = self._slots
         self._gap[slots], self._lead[slots] = self.gap_m[:k], self.leader_speed_mps[:k]
+        if self.track_limits:
+            self._follow_limits(slots, self.limit_mps[:k])
         self._limit[slots] = self.limit_mps[:k]
         self._failed[:] = failed
         if self.sync_speed:
             self.chain.speed_mps[slots] = self.speed_mps[:k]
         self.chain.step(t_s, self._gap, self._lead, self._failed, self._limit)
         return self.chain.speed_mps[slots]
+
+
+    def _follow_limits(self, slots: np.ndarray, limit_mps: np.ndarray) -> None:
+        """Scale each driver's desired speed (and its floor) by the change of its car's
+        speed limit since the last step."""
+        ratio = limit_mps / self._limit[slots]
+        changed = np.isfinite(ratio) & (ratio != 1.0)
+        if changed.any():
+            moved, r = slots[changed], ratio[changed]
+            for name in ("desired_speed_mps", "min_desired_speed_mps"):
+                self.chain.slots[name][moved] *= r
 
 
 class Road:

@@ -46,12 +46,13 @@ from hsc_cosim.engine import (
     record_bridge,
     step_loop,
     versions,
+    write_signals,
 )
 from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
 from hsc_cosim.recording import convert_fcd
 from hsc_cosim.sumo_bridge import (
     SPEED_MODE_RIGHT_OF_WAY,
-    SPEED_MODE_SAFE_RIGHT_OF_WAY,
+    SPEED_MODE_RULES,
     SumoBridge,
     sumo_path,
 )
@@ -223,12 +224,13 @@ def _run_highway(
     fcd = sumo_dir / "fcd.parquet"
     error: BaseException | None = None
     state = LoopState()
-    road = fleet = None
+    road = fleet = bridge = None
     try:
         bridge, net_file, main_route = start_sumo(scn, out, sumo_dir, fcd, bare, info)
         try:
             road = OpenRoad(scn, net_file, main_route, bridge, info, bare)
-            fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
+            fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True,
+                          track_limits=scn.kind == "sumocfg")  # fmt: skip
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
             failure = None
             if scn.failure.enabled:  # every equipped sensor fails; the session runs on
@@ -244,7 +246,7 @@ def _run_highway(
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
     with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
-        files = []
+        files = write_signals(out, bridge) if bridge is not None else []
         if road is not None and fcd.exists():
             try:
                 table = road.trajectories(scn.step_length_s)
@@ -276,7 +278,7 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
     configuration's network). ``info`` gets what was built, staged and added."""
     mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
     if scn.kind == "sumocfg" and not bare:  # junction foes, which getLeader cannot see
-        mode = SPEED_MODE_SAFE_RIGHT_OF_WAY
+        mode = SPEED_MODE_RULES
     warm_s = scn.start_s + scn.metrics.warmup_s  # SUMO's time when the metrics start
     edges = None
     if warm_s < scn.start_s + scn.duration_s:  # else no window: the metrics say so
@@ -294,6 +296,7 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
                             **common)  # fmt: skip
         info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}
         info["inputs"] = input_digests(cfg)
+        bridge.watch_signals()
         return bridge, cfg.inputs["net-file"][0], scn.metrics.route
     hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
     bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
@@ -303,8 +306,10 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
 
 
 SESSION_OPTIONS = frozenset({"fcd-output", "fcd-output.attributes", "tripinfo-output", "log",
-                             "step-length", "seed", "begin", "end"})  # fmt: skip
-"""A configuration's options the session sets itself (its outputs, its timing)."""
+                             "step-length", "seed", "begin", "end",
+                             "collision.check-junctions"})  # fmt: skip
+"""A configuration's options the session sets itself (its outputs, its timing, the
+collision checks its metrics count)."""
 
 
 def write_edge_output(path: Path, begin_s: float, traffic: bool, emissions: bool) -> Path | None:
@@ -444,6 +449,7 @@ class OpenRoad(Road):
             info |= {"route_offsets_m": dict(self.offsets), "road_length_m": s}
         self.jam_trigger = getattr(scn, "jam_trigger", None)
         self.look_m = lookahead_m(scn)
+        self.stop_lines = scn.kind == "sumocfg"  # signals, stop signs, junction foes
         self.scn, self.bridge, self.info, self.bare = scn, bridge, info, bare
         self.kind = "automated" if scn.condition == "automated" else "driver"
         self.cond_index = ("manual", "haptic", "automated", "idm").index(scn.condition)
@@ -470,7 +476,7 @@ class OpenRoad(Road):
         if n:
             self.bridge.leaders(fleet.ids, self.look_m, fleet.speed_mps[:n], fleet.gap_m[:n],
                                 fleet.leader_speed_mps[:n], fleet.limit_mps[:n],
-                                self.dead_ends)  # fmt: skip
+                                self.dead_ends, self.stop_lines)  # fmt: skip
         self.sensed_k = k
         return fleet.ids, fleet.gap_m[:n]
 

@@ -37,9 +37,11 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from hsc_cosim.files import listed, read_json
+from hsc_cosim.traffic_rules import link_table, signal_passes
 
 GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
@@ -183,9 +185,15 @@ def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: flo
     and equipped cars apart (``seen``: each car's ``is_ego``); see the module docstring."""
     fail_s = info.get("failure_time_s")
     contacts = [c["t_s"] for c in info.get("ego_contacts", [])]  # equipped cars: our sensor's
-    plain = [(f"{c['collider']}>{c['victim']}", c["t_s"]) for c in info.get("sumo_collisions", [])
-             if not seen.get(c["collider"], False)]  # fmt: skip
-    contacts += [t for _, t in starts(plain)]  # plain cars: SUMO's, once per collision
+    sumo = {True: [], False: []}  # SUMO's collisions by the collider's group, once a pair
+    junction = {True: [], False: []}  # of them, those on a junction
+    for c in info.get("sumo_collisions", []):
+        ego = seen.get(c["collider"], False)
+        sumo[ego].append((f"{c['collider']}>{c['victim']}", c["t_s"]))
+        if c.get("lane", "").startswith(":"):
+            junction[ego].append((f"{c['collider']}>{c['victim']}", c["t_s"]))
+    contacts += [t for _, t in starts(sumo[False])]  # plain cars: SUMO's, once per collision
+    contacts += [t for _, t in starts(junction[True])]  # equipped: SUMO's foes at junctions
     log = _listed(run_dir, "sumo/sumo.log", info, warnings)
     brakings = emergency_brakings(log) if log is not None else None
     events = {
@@ -195,6 +203,9 @@ def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: flo
         "equipped_emergency_brakings": None if brakings is None else [
             t for vid, t in brakings if seen.get(vid, False)],
     }  # fmt: skip
+    if info.get("kind") == "sumocfg":  # SUMO checks a configuration's junctions
+        events |= {"junction_collisions": [t for _, t in starts(junction[False])],
+                   "equipped_junction_collisions": [t for _, t in starts(junction[True])]}
     counts = {k: None if ts is None else sum(t >= warmup_s for t in ts)
               for k, ts in events.items()}  # fmt: skip
     if fail_s is not None:
@@ -224,6 +235,56 @@ class _Moments:
         return {"mean_speed_mps": float(mean),
                 "speed_std_mps": float(np.sqrt(max(self.s2[i] / n - mean * mean, 0.0))),
                 "stop_and_go_share": float(self.slow[i] / n)}  # fmt: skip
+
+
+class _Moves:
+    """Every car's moves from a normal lane to another lane (its first row there), from
+    trajectory batches in time order; only moves from ``from_lanes`` are kept."""
+
+    def __init__(self, from_lanes: set[str]) -> None:
+        self.from_lanes = from_lanes
+        self.last: dict[str, str] = {}  # each car's lane in its latest row
+        self.moves: list[tuple[str, str, float, bool]] = []
+
+    def add(self, batch: pa.RecordBatch) -> None:
+        import pyarrow.compute as pc
+
+        if not self.from_lanes:
+            return
+        batch = batch.filter(pc.is_valid(batch["lane"]))
+        if not batch.num_rows:
+            return
+        cars, lanes = pc.dictionary_encode(batch["veh_id"]), pc.dictionary_encode(batch["lane"])
+        car_of = cars.indices.to_numpy(zero_copy_only=False)
+        order = np.argsort(car_of, kind="stable")  # each car's rows together, in time order
+        car, lane = car_of[order], lanes.indices.to_numpy(zero_copy_only=False)[order]
+        t = batch["t_s"].to_numpy(zero_copy_only=False)[order]
+        ego = batch["is_ego"].to_numpy(zero_copy_only=False)[order]
+        names, lane_names = cars.dictionary.to_pylist(), lanes.dictionary.to_pylist()
+        watched = np.array([n in self.from_lanes for n in lane_names], dtype=bool)
+        first = np.r_[True, car[1:] != car[:-1]]
+        for i in np.flatnonzero(~first & np.r_[False, lane[1:] != lane[:-1]]
+                                & np.r_[False, watched[lane[:-1]]]):  # fmt: skip
+            self.moves.append((lane_names[lane[i - 1]], lane_names[lane[i]], float(t[i]),
+                               bool(ego[i])))  # fmt: skip
+        for i in np.flatnonzero(first):  # a car's first row here: from its last one before
+            before = self.last.get(names[car[i]])
+            if before in self.from_lanes and before != lane_names[lane[i]]:
+                self.moves.append((before, lane_names[lane[i]], float(t[i]), bool(ego[i])))
+        for i in np.flatnonzero(np.r_[car[1:] != car[:-1], True]):
+            self.last[names[car[i]]] = lane_names[lane[i]]
+
+
+def _signals(run_dir: Path, info: dict, warnings: list[str]) -> tuple[dict, dict] | None:
+    """The run's traffic lights (``signals.json``): the link table
+    (:func:`hsc_cosim.traffic_rules.link_table`) and each light's state changes; None
+    on a network without lights (no file listed)."""
+    if "signals.json" not in info.get("files", {}):
+        return None
+    data = read_json(listed(run_dir, "signals.json", info))
+    states = {k: [(float(t), str(s)) for t, s in v] for k, v in data["states"].items()}
+    return link_table({k: [[tuple(c) for c in link] for link in v]
+                       for k, v in data["links"].items()}), states  # fmt: skip
 
 
 def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
@@ -259,9 +320,12 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     edge_ids: dict[str, int] = {}
     edges = _Moments(0)
     seen: dict[str, bool] = {}
+    signals = _signals(run_dir, info, warnings)
+    moves = _Moves({a for a, _ in signals[0]} if signals else set())
     pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
     for batch in pf.iter_batches(columns=["t_s", "veh_id", "is_ego", "speed_mps", "lane"],
                                  batch_size=500_000):  # fmt: skip
+        moves.add(batch)
         firsts = batch.select(["veh_id", "is_ego"]).to_pandas().drop_duplicates("veh_id")
         for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
             seen.setdefault(vid, bool(ego))
@@ -334,8 +398,13 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
             out["co2_g_per_km"] = sum(float(r["co2_mg"]) for r in rows) / 1000.0 / km
     else:
         warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
+    if signals is not None:
+        out |= signal_passes(moves.moves, *signals, after_s=warmup_s)
+    out |= {"plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
+            "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0}  # fmt: skip
     return out | event_counts(run_dir, info, seen, warmup_s, warnings) | {
         "teleports": info.get("teleports"),
+        "equipped_teleports": info.get("equipped_teleported"),
         "safety_interventions": info.get("safety_interventions", 0),
         "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
         "vehicles": len(seen),

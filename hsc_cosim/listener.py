@@ -34,10 +34,18 @@ from traci import StepListener
 
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import SumocfgScenario
-from hsc_cosim.engine import Fleet, LoopState, Stepper, finish_run, record_bridge, versions
+from hsc_cosim.engine import (
+    Fleet,
+    LoopState,
+    Stepper,
+    finish_run,
+    record_bridge,
+    versions,
+    write_signals,
+)
 from hsc_cosim.files import RUN_TREE, claimed, shielded
 from hsc_cosim.highway import equipping
-from hsc_cosim.sumo_bridge import SPEED_MODE_SAFE_RIGHT_OF_WAY, SumoBridge
+from hsc_cosim.sumo_bridge import SPEED_MODE_RULES, SumoBridge
 from hsc_cosim.sumocfg import SumoConfig, input_digests, read_sumocfg
 
 BATCH_ROWS = 200_000  # trajectory rows written at once
@@ -73,7 +81,7 @@ class EquippedCars(StepListener):
         scn, overrides = load(scenario, settings)
         if scn.kind != "sumocfg":
             raise ScenarioError(f"{scenario}: a step listener takes a sumocfg scenario")
-        bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_SAFE_RIGHT_OF_WAY)
+        bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_RULES)
         if abs(bridge.step_length_s - scn.step_length_s) > 1e-9:
             raise ScenarioError(f"{scenario}: step_length_s {scn.step_length_s:g} s, but the "
                                 f"simulation steps {bridge.step_length_s:g} s")  # fmt: skip
@@ -101,9 +109,10 @@ class EquippedCars(StepListener):
         self.bridge, self.scn = bridge, scn
         self.road = OpenRoad(scn, cfg.inputs["net-file"][0], scn.metrics.route, bridge,
                              self.info)  # fmt: skip
-        self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
+        self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True, track_limits=True)
         self.state = LoopState(ended_by="script_end")
         self.stepper = Stepper(bridge, self.road, self.fleet, self.state)
+        bridge.watch_signals()
         self.k = 0
         self.rows: list[tuple] = []
         self.n_rows = self._written = 0  # rows recorded, rows in the file
@@ -172,6 +181,7 @@ class EquippedCars(StepListener):
                 if self._writer is not None:
                     self._writer.close()
                     files.append("trajectories.parquet")
+                files += write_signals(self.out, self.bridge)
                 info |= {"trajectory_rows": self.n_rows,
                          "safety_interventions": self.fleet.safety_interventions()}
                 record_bridge(info, self.bridge, close=False)  # the script closes SUMO

@@ -12,12 +12,20 @@ from __future__ import annotations
 
 import contextlib
 import importlib.metadata
+import math
 import subprocess
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 
 import libsumo
 import numpy as np
+
+from hsc_cosim.traffic_rules import (
+    TLS_YELLOW_MIN_DECEL_MPS2,
+    approach_speed_mps,
+    stop_decel_mps2,
+    stop_line_ahead,
+)
 
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
 # the simulation's API (libsumo, or TraCI to a sumo-gui process) and the calls of the step
@@ -28,9 +36,10 @@ INVALID_ANGLE = libsumo.constants.INVALID_DOUBLE_VALUE  # moveToXY: take the lan
 SPEED_MODE_EXACT = 32  # every check off: setSpeed is applied as given
 # open roads: setSpeed as given, but junction right of way (merges) stays SUMO's
 SPEED_MODE_RIGHT_OF_WAY = 8
-# a configuration's network: also SUMO's safe speed (its car-following model's, with the
-# foes merging at junctions, which no gap sensor of ours sees) caps the command
-SPEED_MODE_SAFE_RIGHT_OF_WAY = 9
+# a configuration's network: every rule SUMO's own drivers keep caps the command: the safe
+# speed (bit 0: leaders, lane ends, foes at junctions, which no gap sensor of ours sees),
+# right of way (bit 3) and red lights (bit 4); acceleration and deceleration stay the chain's
+SPEED_MODE_RULES = 25
 SPEED_MODE_SUMO = 31  # SUMO's default: every check on
 
 
@@ -121,6 +130,8 @@ class SumoBridge:
             "seed": seed, "time-to-teleport": -1, "collision.action": "warn",
             "collision.mingap-factor": 0, "no-step-log": "true", "log": log_file,
             "duration-log.disable": "true",
+            # a configuration's junctions: collisions there are counted too
+            "collision.check-junctions": "true" if config_file is not None else None,
             "begin": None if begin_s is None else repr(begin_s),
             "end": None if end_s is None else repr(end_s),
         }  # fmt: skip
@@ -160,9 +171,14 @@ class SumoBridge:
                             else lambda v, vtype, vclass: vtype == equipped_type)  # fmt: skip
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
+        self.cars: dict[str, tuple[float, float, float, float]] = {}  # decels, top speed, factor
+        self.lanes: dict[str, tuple[float, float, frozenset[str]]] = {}  # length, limit, next
+        self.signals: dict[str, list[tuple[float, str]]] = {}  # each light's state changes
+        self.signal_links: dict[str, list] = {}
+        self.yellow_min_decel = TLS_YELLOW_MIN_DECEL_MPS2
         self.speed_mode = speed_mode
         self.teleports = 0
-        self.sumo_collisions: list[tuple[float, str, str]] = []
+        self.sumo_collisions: list[tuple[float, str, str, str]] = []
         self.inserted = 0
         self.max_running = self.in_network = 0
         self.controlled: set[str] = set()  # the cars our chain drives
@@ -195,11 +211,14 @@ class SumoBridge:
     def stepped(self) -> tuple[list[str], list[float], list[str]]:
         """What the step just made changed: :meth:`step`'s return, whoever stepped."""
         sim, veh = _sim.simulation, _sim.vehicle
+        if self.signals:
+            self._read_signals()
         teleported = sim.getStartingTeleportNumber()
         self.teleports += teleported
         if sim.getCollidingVehiclesNumber():
             t = sim.getTime()
-            self.sumo_collisions.extend((t, c.collider, c.victim) for c in sim.getCollisions())
+            self.sumo_collisions.extend((t, c.collider, c.victim, c.lane)
+                                        for c in sim.getCollisions())  # fmt: skip
         departed = sim.getDepartedIDList()
         arrived = sim.getArrivedNumber()
         if not departed and not arrived and not teleported:
@@ -221,8 +240,27 @@ class SumoBridge:
             gone += jumping
         for v in gone:
             self.min_gaps_m.pop(v, None)
+            self.cars.pop(v, None)
             self.controlled.discard(v)
         return equipped, [_get_speed(v) for v in equipped], gone
+
+    def watch_signals(self) -> None:
+        """Record every traffic light's links and, from now on, its state after each step
+        (:attr:`signals`: ``(SUMO's time, state)`` at each change, timed as the rows of a
+        step: the state the step's moves saw); read SUMO's ``tls.yellow.min-decel``."""
+        tl = _sim.trafficlight
+        t = _sim.simulation.getTime()
+        self.yellow_min_decel = float(_sim.simulation.getOption("tls.yellow.min-decel"))
+        for tls in tl.getIDList():
+            self.signal_links[tls] = [list(map(list, link)) for link in tl.getControlledLinks(tls)]
+            self.signals[tls] = [(t, tl.getRedYellowGreenState(tls))]
+
+    def _read_signals(self) -> None:
+        t, state_of = _sim.simulation.getTime(), _sim.trafficlight.getRedYellowGreenState
+        for tls, changes in self.signals.items():
+            state = state_of(tls)
+            if state != changes[-1][1]:
+                changes.append((t, state))
 
     def take_control(self, vid: str) -> None:
         """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
@@ -284,6 +322,7 @@ class SumoBridge:
     def leaders(
         self, ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
         leader_speed_mps: np.ndarray, limit_mps: np.ndarray, dead_end_lanes: dict[str, float],
+        stop_lines: bool = False,
     ) -> None:  # fmt: skip
         """Fill speeds, gaps, leader speeds and lane speed limits of ``ids`` in place.
 
@@ -292,7 +331,8 @@ class SumoBridge:
         leader within ``look_m`` the gap reads ``look_m`` and the leader speed the
         car's allowed speed there (the lane's limit). On a lane that ends (an
         acceleration lane, in ``dead_end_lanes`` with its length) its end counts as a
-        standing obstacle.
+        standing obstacle; with ``stop_lines`` so does the stop line ahead where SUMO's
+        driver would stop, and the speed limits ahead lower ``limit_mps`` (:meth:`ahead`).
         """
         veh = _sim.vehicle
         min_gaps = self.min_gaps_m
@@ -315,6 +355,62 @@ class SumoBridge:
                     to_end = dead_end_lanes[lane] - veh.getLanePosition(vid)
                     if to_end < gap_m[j]:
                         gap_m[j], leader_speed_mps[j] = to_end, 0.0
+            if stop_lines:
+                to_line, limit_mps[j] = self.ahead(vid, float(speed_mps[j]), float(gap_m[j]),
+                                                   float(limit_mps[j]))  # fmt: skip
+                if to_line < gap_m[j]:
+                    gap_m[j], leader_speed_mps[j] = to_line, 0.0
+
+    def ahead(self, vid: str, speed_mps: float, gap_m: float,
+              limit_mps: float) -> tuple[float, float]:  # fmt: skip
+        """What a car keeps ahead on its way, as SUMO's drivers do: the distance from its
+        front to the first stop line nearer than ``gap_m`` where SUMO's own driver would
+        stop now (:func:`hsc_cosim.traffic_rules.stop_line_ahead`: red and yellow lights,
+        stop signs, foes with right of way), or to the end of its lane when the lane does
+        not lead on along its route (it must change lanes first), ``inf`` if none; and
+        its speed limit ``limit_mps`` here lowered for the limits ahead, the junctions'
+        turning speeds among them (:func:`hsc_cosim.traffic_rules.approach_speed_mps`,
+        braking at half its ``decel``, so the chain's pedals keep up).
+        """
+        veh = _sim.vehicle
+        lane = veh.getLaneID(vid)
+        if not lane or lane[0] == ":":  # on a junction: past the line
+            return math.inf, limit_mps
+        length, _, leads_to = self._lane(lane)
+        seen = length - veh.getLanePosition(vid)
+        car = self.cars.get(vid)
+        if car is None:  # a car's decelerations, top speed and speed factor: read once
+            d, e = veh.getDecel(vid), veh.getEmergencyDecel(vid)
+            car = self.cars[vid] = (d, stop_decel_mps2(d, e, self.yellow_min_decel),
+                                    veh.getMaxSpeed(vid), veh.getSpeedFactor(vid))  # fmt: skip
+        decel, stop_decel, top_mps, factor = car
+        horizon = limit_mps * limit_mps / decel  # where a lower limit can matter (b/2)
+        stop, step = math.inf, self.step_length_s
+        for k, (to_lane, _, opened, _, via, state, _, link_m) in enumerate(veh.getNextLinks(vid)):
+            if k == 0 and to_lane not in leads_to:  # the route goes on from another lane
+                return min(seen, gap_m), limit_mps
+            if stop == math.inf and seen < gap_m and stop_line_ahead(
+                state, opened, seen, speed_mps, decel, stop_decel, step
+            ):
+                stop = seen
+            for ahead_lane, at_m in ((via, seen), (to_lane, seen + link_m)):
+                if ahead_lane:
+                    v = min(top_mps, self._lane(ahead_lane)[1] * factor)
+                    if v < limit_mps:
+                        limit_mps = min(limit_mps, approach_speed_mps(v, at_m, 0.5 * decel))
+            seen += link_m + self._lane(to_lane)[0]
+            if seen > max(gap_m, horizon):
+                break
+        return stop, limit_mps
+
+    def _lane(self, lane: str) -> tuple[float, float, frozenset[str]]:
+        """A lane's length, speed limit and the lanes its links lead to (read once)."""
+        known = self.lanes.get(lane)
+        if known is None:
+            lanes = _sim.lane
+            leads_to = frozenset(link[0] for link in lanes.getLinks(lane))
+            known = self.lanes[lane] = (lanes.getLength(lane), lanes.getMaxSpeed(lane), leads_to)
+        return known
 
     @staticmethod
     def leader_id(vid: str, look_m: float) -> str:
