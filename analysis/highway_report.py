@@ -28,6 +28,7 @@ from hsc_cosim.analysis.report import (
     write_csv,
     write_report,
 )
+from hsc_cosim.analysis.rules import rules_section
 from hsc_cosim.analysis.stats import mean_ci, poisson_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 
@@ -175,6 +176,8 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
              "traffic seeds [95 % confidence interval]. Every line starts at 0 %, the "
              "sessions without equipped cars.", "", "## Provenance", "", *prov, "",
              *small_n_lines(ok, ("condition", "controller", "penetration"))]  # fmt: skip
+    rules, broken = rules_section(ok)
+    parts += broken
     if len(ok) and not (ok["penetration"] > 0).any():
         parts += ["> **Only the 0 % sessions are complete**: no line has an equipped rate, "
                   "so the tables below are empty (see the failed sessions).", ""]
@@ -197,6 +200,7 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             cells = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
             lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {int(by['n'].max())} | {cells} |")
         parts += [*lines, ""]
+    parts += rules
     lines, grid_figs, grid_caps = grid_section(study, ok, plan["grid"], list(METRICS))
     parts += lines
     figures += grid_figs

@@ -21,10 +21,18 @@ import libsumo
 import numpy as np
 
 from hsc_cosim.traffic_rules import (
+    HALTING_SPEED_MPS,
+    RED_STATES,
+    STOP_SIGN_REACH_M,
+    STOP_SIGN_WAIT_S,
+    STOP_STATES,
     TLS_YELLOW_MIN_DECEL_MPS2,
+    YELLOW_STATES,
     approach_speed_mps,
+    foe_blocks,
     stop_decel_mps2,
     stop_line_ahead,
+    time_to_cover_s,
 )
 
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
@@ -171,7 +179,8 @@ class SumoBridge:
                             else lambda v, vtype, vclass: vtype == equipped_type)  # fmt: skip
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
-        self.cars: dict[str, tuple[float, float, float, float]] = {}  # decels, top speed, factor
+        self.cars: dict[str, tuple[float, ...]] = {}  # decels, top speed, factor, accel, length
+        self.halts: dict[str, tuple[str, float]] = {}  # lane of a stop sign, halted since
         self.lanes: dict[str, tuple[float, float, frozenset[str]]] = {}  # length, limit, next
         self.signals: dict[str, list[tuple[float, str]]] = {}  # each light's state changes
         self.signal_links: dict[str, list] = {}
@@ -241,6 +250,7 @@ class SumoBridge:
         for v in gone:
             self.min_gaps_m.pop(v, None)
             self.cars.pop(v, None)
+            self.halts.pop(v, None)
             self.controlled.discard(v)
         return equipped, [_get_speed(v) for v in equipped], gone
 
@@ -332,19 +342,17 @@ class SumoBridge:
         car's allowed speed there (the lane's limit). On a lane that ends (an
         acceleration lane, in ``dead_end_lanes`` with its length) its end counts as a
         standing obstacle; with ``stop_lines`` so does the stop line ahead where SUMO's
-        driver would stop, and the speed limits ahead lower ``limit_mps`` (:meth:`ahead`).
+        driver would stop (the rear of a car standing one minGap beyond it: SUMO's drivers
+        stop at the line, our laws keep their standstill gap behind a leader), and the
+        speed limits ahead lower ``limit_mps`` (:meth:`ahead`).
         """
         veh = _sim.vehicle
-        min_gaps = self.min_gaps_m
         for j, vid in enumerate(ids):
             speed_mps[j] = _get_speed(vid)
             limit_mps[j] = veh.getAllowedSpeed(vid)
             leader = veh.getLeader(vid, look_m)
             if leader and leader[0]:
-                mg = min_gaps.get(vid)
-                if mg is None:  # a car's minGap is its vType's: read once
-                    mg = min_gaps[vid] = veh.getMinGap(vid)
-                gap_m[j] = leader[1] + mg
+                gap_m[j] = leader[1] + self.min_gap(vid)
                 leader_speed_mps[j] = _get_speed(leader[0])
             else:
                 gap_m[j] = look_m
@@ -358,15 +366,24 @@ class SumoBridge:
             if stop_lines:
                 to_line, limit_mps[j] = self.ahead(vid, float(speed_mps[j]), float(gap_m[j]),
                                                    float(limit_mps[j]))  # fmt: skip
+                to_line += self.min_gap(vid)  # seen as a car standing a minGap beyond it
                 if to_line < gap_m[j]:
                     gap_m[j], leader_speed_mps[j] = to_line, 0.0
+
+    def min_gap(self, vid: str) -> float:
+        """``vid``'s minGap (its vType's: read once)."""
+        mg = self.min_gaps_m.get(vid)
+        if mg is None:
+            mg = self.min_gaps_m[vid] = _sim.vehicle.getMinGap(vid)
+        return mg
 
     def ahead(self, vid: str, speed_mps: float, gap_m: float,
               limit_mps: float) -> tuple[float, float]:  # fmt: skip
         """What a car keeps ahead on its way, as SUMO's drivers do: the distance from its
         front to the first stop line nearer than ``gap_m`` where SUMO's own driver would
         stop now (:func:`hsc_cosim.traffic_rules.stop_line_ahead`: red and yellow lights,
-        stop signs, foes with right of way), or to the end of its lane when the lane does
+        stop signs, foes with right of way in its way: ``getJunctionFoes`` and
+        :func:`hsc_cosim.traffic_rules.foe_blocks`), or to the end of its lane when the lane does
         not lead on along its route (it must change lanes first), ``inf`` if none; and
         its speed limit ``limit_mps`` here lowered for the limits ahead, the junctions'
         turning speeds among them (:func:`hsc_cosim.traffic_rules.approach_speed_mps`,
@@ -379,20 +396,31 @@ class SumoBridge:
         length, _, leads_to = self._lane(lane)
         seen = length - veh.getLanePosition(vid)
         car = self.cars.get(vid)
-        if car is None:  # a car's decelerations, top speed and speed factor: read once
+        if car is None:  # a car's vType and speed factor: read once
             d, e = veh.getDecel(vid), veh.getEmergencyDecel(vid)
             car = self.cars[vid] = (d, stop_decel_mps2(d, e, self.yellow_min_decel),
-                                    veh.getMaxSpeed(vid), veh.getSpeedFactor(vid))  # fmt: skip
-        decel, stop_decel, top_mps, factor = car
+                                    veh.getMaxSpeed(vid), veh.getSpeedFactor(vid),
+                                    veh.getAccel(vid), veh.getLength(vid))  # fmt: skip
+        decel, stop_decel, top_mps, factor, accel, length_m = car
         horizon = limit_mps * limit_mps / decel  # where a lower limit can matter (b/2)
-        stop, step = math.inf, self.step_length_s
-        for k, (to_lane, _, opened, _, via, state, _, link_m) in enumerate(veh.getNextLinks(vid)):
+        stop, step, foes = math.inf, self.step_length_s, None
+        for k, (to_lane, prio, opened, _, via, state, _, link_m) in enumerate(
+            veh.getNextLinks(vid)
+        ):
             if k == 0 and to_lane not in leads_to:  # the route goes on from another lane
                 return min(seen, gap_m), limit_mps
-            if stop == math.inf and seen < gap_m and stop_line_ahead(
-                state, opened, seen, speed_mps, decel, stop_decel, step
-            ):
-                stop = seen
+            if k == 0 and state in STOP_STATES:
+                opened = opened or self._halted(vid, lane, seen, speed_mps)
+            if stop == math.inf and seen < gap_m:
+                blocked = False
+                if not prio and state not in RED_STATES and state not in YELLOW_STATES:
+                    if foes is None:  # the junctions' foes within the look-ahead
+                        foes = veh.getJunctionFoes(vid, gap_m)
+                    passage = (seen, seen + link_m + length_m)
+                    blocked = self._blocked(via, passage, speed_mps, accel, limit_mps, foes)
+                if stop_line_ahead(state, opened, blocked, seen, speed_mps, decel, stop_decel,
+                                   step):  # fmt: skip
+                    stop = seen
             for ahead_lane, at_m in ((via, seen), (to_lane, seen + link_m)):
                 if ahead_lane:
                     v = min(top_mps, self._lane(ahead_lane)[1] * factor)
@@ -402,6 +430,35 @@ class SumoBridge:
             if seen > max(gap_m, horizon):
                 break
         return stop, limit_mps
+
+    def _halted(self, vid: str, lane: str, seen_m: float, speed_mps: float) -> bool:
+        """Whether ``vid`` has halted at the stop sign at the end of ``lane`` (at most
+        :data:`~hsc_cosim.traffic_rules.STOP_SIGN_REACH_M` short of the line, for
+        :data:`~hsc_cosim.traffic_rules.STOP_SIGN_WAIT_S`): then it need not halt there
+        again, as SUMO remembers a halt (``myHaveStoppedFor``), however it creeps on."""
+        t = _sim.simulation.getTime()
+        lane_was, since = self.halts.get(vid, ("", math.inf))
+        if lane_was != lane:
+            since = math.inf
+        if speed_mps < HALTING_SPEED_MPS and seen_m <= STOP_SIGN_REACH_M:
+            since = min(since, t)
+        self.halts[vid] = (lane, since)
+        return t - since >= STOP_SIGN_WAIT_S - 1e-9
+
+    def _blocked(self, via: str, passage_m: tuple[float, float], speed_mps: float,
+                 accel_mps2: float, limit_mps: float, foes: Sequence[tuple]) -> bool:  # fmt: skip
+        """Whether a foe the car must yield to on the junction of ``via`` is in its way
+        (:func:`hsc_cosim.traffic_rules.foe_blocks`): ``foes`` from ``getJunctionFoes``;
+        the car, speeding up from ``speed_mps``, enters the junction and has left it
+        after ``passage_m`` (SUMO's link times: a foe must keep clear of the whole
+        passage)."""
+        here = _junction(via)
+        mine = [f for f in foes if f[7] and _junction(f[5]) == here]
+        if not mine:
+            return False
+        accel = accel_mps2 if speed_mps < 1.0 else 0.0  # moving: it keeps its speed
+        ego = tuple(time_to_cover_s(d, max(speed_mps, 1e-3), accel, limit_mps) for d in passage_m)
+        return any(foe_blocks(ego, (f[2], f[4]), self.speed_mps(f[0])) for f in mine)
 
     def _lane(self, lane: str) -> tuple[float, float, frozenset[str]]:
         """A lane's length, speed limit and the lanes its links lead to (read once)."""
@@ -461,6 +518,11 @@ class SumoBridge:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+
+
+def _junction(internal_lane: str) -> str:
+    """The junction of an internal lane (``:<junction>_<link>_<lane>``)."""
+    return internal_lane.rsplit("_", 2)[0]
 
 
 def _start(args: list[str], gui: bool) -> None:

@@ -48,35 +48,76 @@ def stop_decel_mps2(decel_mps2: float, emergency_decel_mps2: float,
     return max(min(yellow_min_decel_mps2, emergency_decel_mps2), decel_mps2)
 
 
-FOE_VISIBILITY_M = 4.5
-"""SUMO's default visibility of a minor link's foes from its stop line (netconvert)."""
 STOP_STATES = frozenset("sw")
 """Stop signs (``s``) and all-way stops (``w``): SUMO opens them after a halt."""
+HALTING_SPEED_MPS = 0.1
+"""SUMO's halting speed: slower, a car stands (``SUMO_const_haltingSpeed``)."""
+STOP_SIGN_WAIT_S = 1.0
+"""SUMO's ``jmStopSignWait`` default: how long a car halts at a stop sign."""
+STOP_SIGN_REACH_M = 10.0
+"""A halt this near a stop sign's line counts as the halt there (our laws stop a few
+metres short of a line; SUMO's drivers at it)."""
 
 
-def stop_line_ahead(state: str, opened: bool, distance_m: float, speed_mps: float,
-                    decel_mps2: float, stop_decel_mps2: float, step_s: float) -> bool:  # fmt: skip
+def stop_line_ahead(state: str, opened: bool, blocked: bool, distance_m: float,
+                    speed_mps: float, decel_mps2: float, stop_decel_mps2: float,
+                    step_s: float) -> bool:  # fmt: skip
     """Whether the car must stop at the stop line ``distance_m`` ahead (its front to the
     line) of a link in SUMO's link ``state`` that SUMO would (``opened``) or would not
-    open to it now.
+    open to it were it there now, and on which a foe with right of way would be in its
+    way (``blocked``, :func:`foe_blocks`).
 
     Yellow: only if the car can still stop before the line at ``stop_decel_mps2``
     (SUMO's drivers drive on otherwise); red or red-yellow: always (SUMO's driver brakes,
-    hard if it must); a stop sign: until SUMO opens it (after a halt, to a car no foe
-    hinders); any other link SUMO does not open now (a foe with right of way): once the
-    car is within its brake gap at ``decel_mps2`` and the foes' visibility distance of
-    the line, where SUMO's driver decides to wait (farther away the foe may be gone
-    when the car arrives).
+    hard if it must); a stop sign: until SUMO opens it (after a halt); a foe in the way
+    of a stop sign's or any other link's car: while the car can still stop in comfort
+    (at ``decel_mps2``; nearer, it has gone and SUMO's right of way takes care of the
+    rest).
     """
     if state in YELLOW_STATES:
         return distance_m >= brake_gap_m(speed_mps, stop_decel_mps2, step_s)
     if state in RED_STATES:
         return True
-    if opened:
-        return False
-    if state in STOP_STATES:
+    if state in STOP_STATES and not opened:
         return True
-    return distance_m <= brake_gap_m(speed_mps, decel_mps2, step_s) + FOE_VISIBILITY_M
+    return blocked and distance_m >= brake_gap_m(speed_mps, decel_mps2, step_s)
+
+
+FOE_TIME_GAP_S = 1.0
+"""SUMO's ``jmTimegapMinor`` default: the time a car yielding keeps clear of a foe."""
+
+
+def time_to_cover_s(distance_m: float, speed_mps: float, accel_mps2: float,
+                    limit_mps: float) -> float:  # fmt: skip
+    """When a car at ``speed_mps`` that speeds up at ``accel_mps2`` to ``limit_mps`` has
+    driven ``distance_m`` (0 for a distance behind it)."""
+    if distance_m <= 0.0:
+        return 0.0
+    v, a = speed_mps, accel_mps2
+    if v >= limit_mps or a <= 0.0:
+        return distance_m / v if v > 0.0 else math.inf
+    to_limit = (limit_mps * limit_mps - v * v) / (2.0 * a)
+    if distance_m <= to_limit:
+        return (math.sqrt(v * v + 2.0 * a * distance_m) - v) / a
+    return (limit_mps - v) / a + (distance_m - to_limit) / limit_mps
+
+
+def foe_blocks(ego_s: tuple[float, float], foe_m: tuple[float, float], foe_speed_mps: float,
+               gap_s: float = FOE_TIME_GAP_S) -> bool:  # fmt: skip
+    """Whether a foe with right of way blocks the car's way through a junction: the time
+    it occupies the conflict area (``foe_m``: its distances to entering and to leaving
+    it, at its speed) overlaps the car's passage (``ego_s``: when it would enter and
+    leave the junction) or begins less than ``gap_s`` after it, or it is in the area now
+    (as SUMO's foe check, ``MSLink::blockedByFoe``, keeps a minor link's cars clear: a
+    foe gone before the car arrives does not block it)."""
+    enter_m, leave_m = foe_m
+    if leave_m <= 0.0:  # it has left
+        return False
+    if enter_m <= 0.0:  # it is in the conflict area
+        return True
+    if foe_speed_mps <= 0.0:  # it waits short of it
+        return False
+    return enter_m / foe_speed_mps < ego_s[1] + gap_s and leave_m / foe_speed_mps > ego_s[0]
 
 
 def approach_speed_mps(limit_mps: float, distance_m: float, decel_mps2: float) -> float:
