@@ -305,7 +305,17 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     - ``fuel_ml_per_km``, ``co2_g_per_km``: SUMO's edge-based emissions
       (``emissions.csv``, HBEFA) per kilometre driven, 745 g of gasoline per litre;
     - ``collisions``, ``emergency_brakings``, ``equipped_emergency_brakings``: as on the
-      highway (:func:`event_counts`); ``teleports``: SUMO's, the whole session.
+      highway (:func:`event_counts`), the collisions of equipped cars with foes on a
+      junction among them; ``junction_collisions``, ``equipped_junction_collisions``:
+      SUMO's collisions on junctions (``collision.check-junctions``) by plain and by
+      equipped colliders; ``teleports``: SUMO's, the whole session, ``equipped_teleports``
+      of them equipped cars';
+    - ``signal_passes``, ``red_light_passes`` and their ``equipped_`` counterparts: the
+      crossings of a stop line a traffic light controls, and those on red or red-yellow
+      (the light's state in the step that moved the car onto the junction,
+      ``signals.json``; :func:`hsc_cosim.traffic_rules.signal_passes`);
+    - ``plain_vehicle_h``, ``equipped_vehicle_h``: the hours each group drove (the
+      exposure of the rules' rates in a study's report).
     """
     import pyarrow.compute as pc
 
