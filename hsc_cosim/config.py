@@ -644,6 +644,13 @@ class NetworkMetricsConfig(HighwayMetricsConfig):
     route: tuple[str, ...] = ()
 
 
+class NetworkControllerConfig(HighwayControllerConfig):
+    """The controller on a configuration's network: the PI with saturation of Stern et al.
+    (2018), as ``net osm`` writes it (the open road's wave damper, ``docs/networks.md``)."""
+
+    kind: ControllerKind = "pi_saturation"
+
+
 class SumocfgScenario(_OpenRoad):
     """A researcher's own SUMO scenario (its ``.sumocfg``) with a share of equipped cars.
 
@@ -658,6 +665,7 @@ class SumocfgScenario(_OpenRoad):
     begin_s: float = Field(0.0, ge=0, le=MAX_DURATION_S, description="the cfg's begin")
     equipped: EquippedConfig = EquippedConfig()
     metrics: NetworkMetricsConfig = NetworkMetricsConfig()
+    controller: NetworkControllerConfig = NetworkControllerConfig()
 
     @property
     def start_s(self) -> float:
@@ -810,8 +818,22 @@ def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
 
 
 def set_key(data: dict, key: str, value: object) -> None:
-    """Set dotted ``key`` of a complete scenario mapping (a study's grid value)."""
+    """Set dotted ``key`` of a complete scenario mapping (a study's grid value); on a
+    configuration's network a sub-step derived from the step follows a new step."""
+    old_step = data.get("step_length_s")
     _apply(data, Override(key, value, f"--grid {key}"))
+    if (key == "step_length_s" and data.get("kind") == "sumocfg" and _is_step(old_step)
+            and _is_step(value) and data.get("substep_s") == derived_substep_s(old_step)):  # fmt: skip
+        data["substep_s"] = derived_substep_s(value)
+
+
+def _is_step(value: object) -> bool:
+    return isinstance(value, float | int) and not isinstance(value, bool) and 0 < value <= 1
+
+
+def derived_substep_s(step_s: float) -> float:
+    """The co-simulation sub-step of a configuration's step: about 0.02 s, dividing it."""
+    return step_s / math.ceil(step_s / 0.02 - 1e-9)
 
 
 def model_defaults(data: dict) -> dict:
@@ -871,18 +893,55 @@ def load_scenario(path: str | Path, *overrides: Override, **keys: object) -> Any
     ignored) replace values of the file before validation.
     """
     path = Path(path)
-    if path.suffix == ".sumocfg":
+    if is_sumocfg(path):
         data: dict = {"kind": "sumocfg", "sumocfg": path.name}
     else:
         data = _read_yaml(path)
     extra = tuple(Override(k, v, k) for k, v in keys.items() if v is not None)
     ovs = (*extra, *overrides)
     if ovs:  # the file is valid on its own: a flag never hides a bad value in it
-        validate_scenario(_from_sumocfg(copy.deepcopy(data), path), str(path))
+        alone = copy.deepcopy(data)
+        # a configuration's options and the defaults are no value of the file: the flags
+        # that set the keys the file leaves out apply (a trucks-only cfg and
+        # --set equipped.classes=[truck], a 2 s step and --set step_length_s=0.5)
+        outer = tuple(ov for ov in ovs if data.get("kind") == "sumocfg"
+                      and not _sets(data, ov.key))  # fmt: skip
+        alone_defaults = model_defaults(alone)
+        for ov in outer:
+            _apply(alone, ov, alone_defaults)
+        validate_scenario(_from_sumocfg(alone, path), str(path), outer)
     defaults = model_defaults(data)
     for ov in ovs:
         _apply(data, ov, defaults)
     return validate_scenario(_from_sumocfg(data, path), str(path), ovs)
+
+
+def is_sumocfg(path: Path) -> bool:
+    """Whether ``path`` is read as a SUMO configuration: named ``.sumocfg`` (any case), or
+    a regular file whose text starts as XML (SUMO takes any name; YAML never starts
+    with ``<``)."""
+    if path.suffix.lower() == ".sumocfg":
+        return True
+    try:
+        if not path.is_file():
+            return False
+        with open(path, "rb") as f:
+            head = f.read(64).lstrip(b"\xef\xbb\xbf \t\r\n")
+    except OSError:
+        return False
+    return head.startswith(b"<")
+
+
+def _sets(data: dict, key: str) -> bool:
+    """Whether the mapping ``data`` sets dotted ``key`` (or a section above it)."""
+    node: object = data
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+        if not isinstance(node, dict):
+            return True
+    return True
 
 
 def _from_sumocfg(data: dict, path: Path) -> dict:
@@ -894,12 +953,14 @@ def _from_sumocfg(data: dict, path: Path) -> dict:
 
     if data.get("kind") != "sumocfg" or not isinstance(data.get("sumocfg"), str):
         return data
-    where = "" if path.suffix == ".sumocfg" else f"{path}: sumocfg: "
+    where = "" if is_sumocfg(path) else f"{path}: sumocfg: "
     try:
         cfg = read_sumocfg(path.parent / data["sumocfg"])
         data["sumocfg"] = str(cfg.path)
         step, begin, end = cfg.number("step-length"), cfg.number("begin"), cfg.number("end")
         seed = cfg.number("seed")
+        if end is not None and end < 0:  # SUMO's -1: until every vehicle has left
+            end = None
         eq, metrics = data.get("equipped", {}), data.get("metrics", {})
         if isinstance(eq, dict) and isinstance(metrics, dict):
             d = EquippedConfig()
@@ -912,8 +973,8 @@ def _from_sumocfg(data: dict, path: Path) -> dict:
         raise ScenarioError(f"{where}{err}") from None
     data.setdefault("step_length_s", 1.0 if step is None else step)  # SUMO's default: 1 s
     step = data["step_length_s"]
-    if "substep_s" not in data and isinstance(step, float | int) and 0 < step <= 1:
-        data["substep_s"] = step / math.ceil(step / 0.02 - 1e-9)  # about 0.02 s, dividing
+    if "substep_s" not in data and _is_step(step):
+        data["substep_s"] = derived_substep_s(step)  # about 0.02 s, dividing
     data.setdefault("begin_s", 0.0 if begin is None else begin)
     if end is not None:
         data.setdefault("duration_s", end - data["begin_s"])

@@ -22,7 +22,9 @@ so memory stays flat.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import shutil
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -47,17 +49,25 @@ from hsc_cosim.engine import (
     step_loop,
     versions,
 )
-from hsc_cosim.files import RUN_TREE, claimed, shielded, write_text
+from hsc_cosim.files import LOCK_NAME, RUN_TREE, claimed, shielded, write_text
 from hsc_cosim.recording import convert_fcd
 from hsc_cosim.sumo_bridge import (
     SPEED_MODE_RIGHT_OF_WAY,
     SPEED_MODE_SAFE_RIGHT_OF_WAY,
     SumoBridge,
+    SumoError,
     sumo_path,
 )
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
-from hsc_cosim.sumocfg import equipped, input_digests, read_sumocfg, stage
+from hsc_cosim.sumocfg import (
+    SumocfgError,
+    equipped,
+    input_digests,
+    read_sumocfg,
+    stage,
+    sumo_errors,
+)
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -181,28 +191,44 @@ def run_highway_session(
     overrides: Sequence[str] = (),
     stop: threading.Event | None = None,
     progress: Callable[[float, float], None] | None = None,
+    fmt: str = "parquet",
 ) -> HighwayResult:
     """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO;
     a set ``stop`` ends it after the current step (``interrupted``); ``progress`` as in
-    :func:`hsc_cosim.engine.step_loop`.
+    :func:`hsc_cosim.engine.step_loop`; ``fmt``: the trajectories' format.
 
-    Writes ``trajectories.parquet`` (every car every step, ``is_ego`` marking equipped
+    Writes ``trajectories.FMT`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
     warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
     (:func:`hsc_cosim.highway_metrics.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
-    re-raised as :class:`hsc_cosim.engine.SessionError`.
+    re-raised as :class:`hsc_cosim.engine.SessionError`. A configuration SUMO refuses to
+    load is :class:`hsc_cosim.sumocfg.SumocfgError` (SUMO's reason, one line), and nothing
+    of the run is left.
     """
     out = sumo_path(Path(out_dir))
-    with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
-        return _run_highway(scn, out, bare or scn.condition == "idm", tuple(overrides), stop,
-                            progress)  # fmt: skip
+    existed = out.exists()
+    try:
+        with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
+            try:
+                return _run_highway(scn, out, bare or scn.condition == "idm", tuple(overrides),
+                                    stop, progress, fmt)  # fmt: skip
+            except SumocfgError:  # before the first step: what was staged goes
+                shutil.rmtree(out / "sumo", ignore_errors=True)
+                raise
+    except SumocfgError:
+        if not existed:
+            (out / LOCK_NAME).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
 
 
 def _run_highway(
     scn: OpenRoadScenario, out: Path, bare: bool, overrides: tuple[str, ...],
     stop: threading.Event | None = None, progress: Callable | None = None,
+    fmt: str = "parquet",
 ) -> HighwayResult:  # fmt: skip
     from hsc_cosim.highway_metrics import highway_metrics
 
@@ -241,6 +267,8 @@ def _run_highway(
                 info["safety_interventions"] = fleet.safety_interventions()
             with shielded(f"what was recorded in {out}"):
                 record_bridge(info, bridge)
+    except SumocfgError:  # SUMO refused the configuration: nothing ran
+        raise
     except BaseException as err:  # write what was recorded, then re-raise
         error = err
     with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
@@ -248,7 +276,7 @@ def _run_highway(
         if road is not None and fcd.exists():
             try:
                 table = road.trajectories(scn.step_length_s)
-                files.append(convert_fcd(fcd, out / "trajectories", "parquet", table, 500_000).name)
+                files.append(convert_fcd(fcd, out / "trajectories", fmt, table, 500_000).name)
                 info["trajectory_rows"] = road.rows
             except Exception as err:  # SUMO's file is incomplete after a crash
                 error = error or err
@@ -277,23 +305,31 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
     mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
     if scn.kind == "sumocfg" and not bare:  # junction foes, which getLeader cannot see
         mode = SPEED_MODE_SAFE_RIGHT_OF_WAY
-    warm_s = scn.start_s + scn.metrics.warmup_s  # SUMO's time when the metrics start
+    warm_s = edge_output_begin_s(scn)  # SUMO's time when the metrics start
     edges = None
     if warm_s < scn.start_s + scn.duration_s:  # else no window: the metrics say so
         edges = write_edge_output(sumo_dir / "edges.add.xml", warm_s,
                                   traffic=scn.kind == "sumocfg", emissions=scn.metrics.emissions)
+        info["edge_output_begin_s"] = warm_s
     common = dict(fcd_file=fcd, fcd_attributes=OPEN_ROAD_FCD, tripinfo_file=out / "tripinfo.xml",
                   speed_mode=mode)  # fmt: skip
     if scn.kind == "sumocfg":
         cfg = read_sumocfg(scn.sumocfg)
-        staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
-        bridge = SumoBridge(None, None, scn.step_length_s, scn.seed, sumo_dir / "sumo.log",
-                            equipped_type=equipping(scn), config_file=staged,
-                            keep=(set(cfg.options) - SESSION_OPTIONS) | {"time-to-teleport"},
-                            begin_s=scn.begin_s, end_s=scn.begin_s + scn.duration_s,
-                            **common)  # fmt: skip
-        info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}
         info["inputs"] = input_digests(cfg)
+        staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
+        keep = set(cfg.options) - SESSION_OPTIONS - set(changes["dropped"]) - set(
+            changes["overridden"])
+        try:
+            bridge = SumoBridge(None, None, scn.step_length_s, scn.seed, sumo_dir / "sumo.log",
+                                equipped_type=equipping(scn), config_file=staged,
+                                keep=keep | {"time-to-teleport"}, begin_s=scn.begin_s,
+                                end_s=scn.begin_s + scn.duration_s, **common)  # fmt: skip
+        except SumoError:  # SUMO refused to load it: its reason is in its log
+            log = sumo_dir / "sumo.log"
+            reason = sumo_errors(log.read_text(errors="replace")) if log.exists() else ""
+            raise SumocfgError(f"{cfg.path}: SUMO refuses it: "
+                               f"{reason or 'it did not start'}") from None  # fmt: skip
+        info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}
         return bridge, cfg.inputs["net-file"][0], scn.metrics.route
     hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
     bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
@@ -305,6 +341,14 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
 SESSION_OPTIONS = frozenset({"fcd-output", "fcd-output.attributes", "tripinfo-output", "log",
                              "step-length", "seed", "begin", "end"})  # fmt: skip
 """A configuration's options the session sets itself (its outputs, its timing)."""
+
+
+def edge_output_begin_s(scn: OpenRoadScenario) -> float:
+    """SUMO's time at which the edge outputs start: the first step at or after the metrics'
+    warm-up (SUMO's edge data begins on a step: at a time between two steps it wrote
+    nothing, so flow and fuel were empty)."""
+    steps = math.ceil(scn.metrics.warmup_s / scn.step_length_s - 1e-9)
+    return round(scn.start_s + steps * scn.step_length_s, 6)
 
 
 def write_edge_output(path: Path, begin_s: float, traffic: bool, emissions: bool) -> Path | None:

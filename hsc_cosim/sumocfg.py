@@ -1,37 +1,124 @@
-"""A researcher's own SUMO scenario: its ``.sumocfg`` read, checked and run from a run directory.
+"""A researcher's own SUMO scenario: its ``.sumocfg`` read as SUMO reads it, checked and staged.
 
-:func:`read_sumocfg` reads a configuration as SUMO does (an XML file of sections whose
-elements are options with a ``value``; relative paths are relative to the file) and refuses
-what cannot be run here in one line (:class:`SumocfgError`): a missing or unreadable file,
-an input file it names that does not exist, options a co-simulation cannot honour (a
-remote port: SUMO would wait for another client). :func:`stage` writes the copy SUMO runs:
-inputs by absolute path, additional files copied into the run directory (their own outputs
-land there, never beside the user's files), the configuration's own outputs redirected
-into the run directory, GUI-only options dropped. :func:`equipped` draws which vehicles
-carry the chain, per vehicle id, so that the equipped sets of two shares are nested.
+:func:`read_sumocfg` lets SUMO itself read the configuration: ``sumo -c FILE
+--save-configuration OUT`` writes every option the file sets under its full name (file
+options absolute, relative to the file), or fails with SUMO's own reason (an unknown or
+duplicated option, a value of the wrong type). So whatever SUMO accepts is read as SUMO
+reads it (any root element, ``value`` or ``v`` attributes or the element's text,
+synonyms such as ``n``, ``net``, ``r`` and ``routes``, options at any depth), and what it
+refuses is refused with its reason, in one line (:class:`SumocfgError`). Before SUMO sees
+it the file must be a regular file of at most :data:`MAX_SUMOCFG_BYTES` without external
+entities or runaway entity expansion (SUMO's XML reader expands entities without a limit).
+The route and additional files are read once, streamed (:func:`scan`): their vehicle
+types, the files they include and the outputs their detectors write. Options a
+co-simulation cannot honour are refused (:data:`REFUSED_OPTIONS`).
+
+:func:`stage` writes the configuration SUMO runs into the run directory: inputs by
+absolute path; every output (the configuration's own and the ``file``, ``dest`` and
+``output`` of the detectors and edge data its additional files define, at any include
+depth) redirected into ``sumo/outputs/``, one file per distinct original path; the
+additional files that name outputs copied, rewritten, into ``sumo/inputs/``; GUI-only
+options dropped; the options that would change the session's own recording overridden
+(:data:`OVERRIDDEN_OPTIONS`). :func:`equipped` draws which vehicles carry the chain, per
+vehicle id, so that the equipped sets of two shares are nested.
 """
 
 from __future__ import annotations
 
+import gzip
 import hashlib
-import shutil
+import os
+import re
+import stat
+import subprocess
+import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
+from xml.parsers import expat
 
 from hsc_cosim.files import sha256
 
-INPUT_OPTIONS = ("net-file", "route-files", "additional-files", "weight-files",
-                 "load-state")  # fmt: skip
-"""Options whose values are input files (comma-separated lists)."""
-COPIED_OPTIONS = ("additional-files",)
-"""Inputs copied into the run directory: an additional file names its own outputs,
-relative to itself."""
-REFUSED_OPTIONS = {"remote-port": "SUMO would wait for a TraCI client",
-                   "num-clients": "SUMO would wait for TraCI clients"}  # fmt: skip
-GUI_ONLY = ("gui-settings-file", "start", "quit-on-end", "game", "window-size",
-            "window-pos", "registry-viewport", "demo", "tracker-interval")  # fmt: skip
+MAX_SUMOCFG_BYTES = 1_000_000
+"""The largest configuration read (SUMO's own are a few kB; a bigger one is refused
+before anything parses it)."""
+
+INPUT_OPTIONS = ("net-file", "route-files", "additional-files", "weight-files", "load-state",
+                 "device.ssm.filter-edges.input-file", "device.fcd-replay.files",
+                 "astar.all-distances", "astar.landmark-distances",
+                 "phemlight-path")  # fmt: skip
+"""SUMO 1.28's file options that SUMO reads (comma-separated lists; ``phemlight-path`` is a
+folder). Options of the ``gui_only`` section are dropped, inputs or not."""
+OUTPUT_OPTIONS = ("netstate-dump", "emission-output", "battery-output", "elechybrid-output",
+                  "chargingstations-output", "overheadwiresegments-output",
+                  "substations-output", "fcd-output", "person-fcd-output", "full-output",
+                  "queue-output", "vtk-output", "amitran-output", "summary-output",
+                  "person-summary-output", "tripinfo-output", "personinfo-output",
+                  "vehroute-output", "personroute-output", "link-output",
+                  "railsignal-block-output", "railsignal-vehicle-output", "bt-output",
+                  "lanechange-output", "stop-output", "collision-output", "edgedata-output",
+                  "lanedata-output", "statistic-output", "deadlock-output", "save-state.prefix",
+                  "save-state.files", "pedestrian.jupedsim.wkt", "pedestrian.jupedsim.py",
+                  "device.rerouting.output", "log", "message-log", "error-log",
+                  "device.taxi.dispatch-algorithm.output", "device.taxi.idle-algorithm.output",
+                  "device.ssm.file", "device.toc.file")  # fmt: skip
+"""SUMO 1.28's options that name files SUMO writes: every other file option
+(``sumo --save-template``'s type ``FILE``), and ``device.ssm.file`` and ``device.toc.file``
+(strings SUMO opens relative to the working directory)."""
+META_OPTIONS = ("configuration-file", "save-configuration", "save-template", "save-schema")
+"""Options about configurations themselves (never a simulation's)."""
+CWD_RELATIVE = ("device.ssm.file", "device.toc.file")
+"""Output options SUMO does not resolve against the configuration's folder."""
+UNWRITTEN = ("stdout", "stderr", "/dev/null")
+"""Output names SUMO writes no file for (SUMO writes ``-`` as stdout, ``NUL`` as /dev/null)."""
+
+REFUSED_OPTIONS = {
+    "remote-port": "SUMO would wait for a TraCI client",
+    "num-clients": "SUMO would wait for TraCI clients",
+    "mesosim": "a mesoscopic simulation moves no car by its speed: the equipped cars' "
+    "speeds need SUMO's microscopic model",
+}
+"""Options a co-simulation cannot honour (``mesosim`` only when true)."""
+OVERRIDDEN_OPTIONS = {
+    "random": "the run's seed is recorded: SUMO's seed is the session's",
+    "emissions.volumetric-fuel": "fuel_ml_per_km reads SUMO's fuel in mg",
+    "human-readable-time": "the session reads SUMO's times in seconds",
+    "tripinfo-output.write-unfinished": "the trip metrics read finished trips only",
+    "tripinfo-output.write-undeparted": "the trip metrics read finished trips only",
+    "output-prefix": "it would rename and move the session's own outputs",
+    "output-suffix": "it would rename the session's own outputs",
+    **dict.fromkeys(("device.fcd.probability", "device.fcd.explicit", "device.fcd.deterministic",
+                     "device.fcd.begin", "device.fcd.period", "device.fcd.radius",
+                     "fcd-output.geo", "fcd-output.utm", "fcd-output.signals",
+                     "fcd-output.distance", "fcd-output.acceleration",
+                     "fcd-output.speed-relative", "fcd-output.max-leader-distance",
+                     "fcd-output.params", "fcd-output.filter-edges.input-file",
+                     "fcd-output.filter-shapes", "fcd-output.skip-empty"),
+                    "the session records every car every step (its FCD)"),
+}  # fmt: skip
+"""Options that would change the session's own recording and metrics: left at SUMO's
+defaults, each listed with its reason in ``run.json`` ``sumocfg.overridden``."""
+
+DETECTOR_OUTPUTS = {"inductionLoop": "file", "e1Detector": "file", "instantInductionLoop": "file",
+                    "laneAreaDetector": "file", "e2Detector": "file", "entryExitDetector": "file",
+                    "e3Detector": "file", "edgeData": "file", "laneData": "file",
+                    "routeProbe": "file", "vTypeProbe": "file", "timedEvent": "dest",
+                    "calibrator": "output"}  # fmt: skip
+"""Elements of an additional file that write a file, and the attribute naming it (relative
+to the additional file: SUMO's ``NLHandler``)."""
+FILE_INPUTS = {"include": "href", "xi:include": "href", "variableSpeedSign": "file",
+               "rerouter": "file", "calibrator": "file"}  # fmt: skip
+"""Elements that name a file SUMO reads, relative to the file that holds them
+(``GenericSAXHandler``'s include, ``NLTriggerBuilder::getFileName``)."""
+CWD_INPUTS = {"edgeData": "edgesFile", "laneData": "edgesFile"}
+"""Input files SUMO opens as named, relative to the working directory."""
+INCLUDES = ("include", "xi:include")
+DEFAULT_TYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (passenger)
+TRUE, FALSE = ("1", "yes", "true", "on", "x", "t"), ("0", "no", "false", "off", "-", "f")
+"""SUMO's spellings of a boolean (``StringUtils::toBool``, any case)."""
+CHUNK_BYTES = 1 << 16
 
 
 class SumocfgError(ValueError):
@@ -39,64 +126,353 @@ class SumocfgError(ValueError):
 
 
 @dataclass(frozen=True)
+class FileScan:
+    """What one route or additional file holds (:func:`scan`)."""
+
+    types: dict[str, str]
+    """vType id -> vClass (SUMO's default type when a vehicle, trip or flow names none)."""
+    outputs: list[tuple[str, str, str, str]]
+    """(element, id, attribute, value as written) of each file a detector writes."""
+    inputs: list[tuple[str, str, Path]]
+    """(element, attribute, absolute path) of each file an element reads (includes first
+    resolved as SUMO resolves them)."""
+
+
+@dataclass(frozen=True)
 class SumoConfig:
-    """A ``.sumocfg``: its path, its options (name -> value as written) and its inputs."""
+    """A ``.sumocfg`` as SUMO read it: its path, its options (SUMO's full name -> value,
+    file options absolute) and each option's section, and its inputs."""
 
     path: Path
     options: dict[str, str]
+    sections: dict[str, str] = field(default_factory=dict)
     inputs: dict[str, list[Path]] = field(default_factory=dict)
     """Each input option's files, absolute."""
 
     def number(self, name: str) -> float | None:
-        """An option's value as a number (SUMO's ``begin``, ``end``, ``step-length``)."""
+        """An option's value as a number: SUMO's times (``begin``, ``end``,
+        ``step-length``: seconds, ``h:m:s`` or ``d:h:m:s``, to the millisecond), else a
+        float; None when the file leaves it out."""
         value = self.options.get(name)
+        if value is None:
+            return None
         try:
-            return None if value is None else float(value)
+            return sumo_time_s(value) if name in ("begin", "end", "step-length") else float(value)
         except ValueError:
-            raise SumocfgError(f"{self.path}: {name}: not a number ({value!r})") from None
+            raise SumocfgError(f"{self.path}: {name}: {value!r} is not a time SUMO reads "
+                               f"(SUMO: Invalid Number Format (double) {value})") from None
+
+    def flag(self, name: str) -> bool:
+        """A boolean option as SUMO reads it (false when left out)."""
+        return self.options.get(name, "false").strip().lower() in TRUE
 
     def input_files(self) -> list[Path]:
-        """Every input file, in option order (hashed into the run's manifest)."""
+        """Every input file the options name, in option order."""
         return [p for files in self.inputs.values() for p in files]
 
+    def xml_inputs(self) -> list[Path]:
+        """The route and additional files (the XML files :func:`scan` reads)."""
+        return self.inputs.get("route-files", []) + self.inputs.get("additional-files", [])
 
-def read_sumocfg(path: str | Path) -> SumoConfig:
+
+def sumo_time_s(text: str) -> float:
+    """A time as SUMO's ``string2time`` reads it: seconds, ``h:m:s`` or ``d:h:m:s`` (each part
+    itself a time), rounded to SUMO's millisecond; ``ValueError`` if SUMO would refuse it."""
+    if ":" not in text:
+        return round(_sumo_double(text) * 1000.0) / 1000.0
+    parts = [p for p in text.split(":") if p]  # SUMO's StringTokenizer skips empty tokens
+    if len(parts) not in (3, 4):
+        raise ValueError(text)
+    scale = (86400.0, 3600.0, 60.0, 1.0)[4 - len(parts):]
+    return round(sum(s * sumo_time_s(p) for s, p in zip(scale, parts, strict=True)) * 1000) / 1000
+
+
+_DOUBLE = re.compile(r"\s*[+-]?(\d+\.?\d*([eE][+-]?\d+)?|\.\d+([eE][+-]?\d+)?|inf(inity)?|nan)",
+                     re.IGNORECASE)  # fmt: skip
+
+
+def _sumo_double(text: str) -> float:
+    """``StringUtils::toDouble``: C's strtod over the whole string (leading blanks only)."""
+    if not _DOUBLE.fullmatch(text):
+        raise ValueError(text)
+    return float(text)
+
+
+_NORMALISED: dict[tuple[str, str], list[tuple[str, str, str]]] = {}
+"""SUMO's reading of a configuration, by path and content (one ``sumo`` process each)."""
+_SCANS: dict[tuple[str, int, int], FileScan] = {}
+"""Each route and additional file's scan, by path, size and modification time."""
+
+
+def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
     """Read and check ``path`` (see the module docstring); :class:`SumocfgError` if not."""
     path = Path(path)
-    if not path.is_file():
-        raise SumocfgError(f"{path}: no such SUMO configuration file")
-    try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError, UnicodeDecodeError) as err:
-        raise SumocfgError(f"{path}: not a SUMO configuration ({err})") from None
-    if root.tag != "configuration":
-        raise SumocfgError(f"{path}: not a SUMO configuration (its root is <{root.tag}>)")
-    options: dict[str, str] = {}
-    for section in root:
-        for el in section if len(section) else [section]:
-            if "value" in el.attrib:
-                options[el.tag] = el.attrib["value"]
+    data = _read_bounded(path)
+    _screen(data, path)
+    path = path.resolve()
+    rows = _sumo_options(path, data)
+    options = {name: value for _, name, value in rows}
+    sections = {name: section for section, name, _ in rows}
     for name, why in REFUSED_OPTIONS.items():
-        if name in options:
+        if name in options and (name != "mesosim" or _true(options[name])):
             raise SumocfgError(f"{path}: {name}: cannot be honoured ({why})")
     if "net-file" not in options:
         raise SumocfgError(f"{path}: names no net-file")
     inputs = {}
     for name in INPUT_OPTIONS:
-        if name in options:
-            files = [(path.parent / f.strip()).resolve() for f in options[name].split(",")
-                     if f.strip()]  # fmt: skip
+        if name in options and sections.get(name) != "gui_only":
+            files = [Path(f) for f in split_files(options[name])]
             for f in files:
-                if not f.is_file():
+                if not (f.is_dir() if name == "phemlight-path" else f.is_file()):
                     raise SumocfgError(f"{path}: {name}: {f} does not exist")
             inputs[name] = files
-    return SumoConfig(path.resolve(), options, inputs)
+    cfg = SumoConfig(path, options, sections, inputs)
+    for f in cfg.inputs["net-file"]:
+        _check_root(f)
+    for f in cfg.xml_inputs():
+        for inc in included(f):
+            for _, attr, target in scan(inc).inputs:
+                if not target.exists():
+                    raise SumocfgError(f"{inc}: {attr}: {target} does not exist")
+    return cfg
+
+
+def _read_bounded(path: Path) -> bytes:
+    """The bytes of the configuration ``path``: a regular file (a FIFO or a device may never
+    end) of at most :data:`MAX_SUMOCFG_BYTES`."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise SumocfgError(f"{path}: no such SUMO configuration file") from None
+    except OSError as err:
+        raise SumocfgError(f"{path}: cannot read ({err.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SumocfgError(f"{path}: not a regular file (a SUMO configuration is a file)")
+    if st.st_size > MAX_SUMOCFG_BYTES:
+        raise SumocfgError(f"{path}: larger than {MAX_SUMOCFG_BYTES} bytes ({st.st_size}); a "
+                           "SUMO configuration is a few kB")  # fmt: skip
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_SUMOCFG_BYTES + 1)
+    except OSError as err:
+        raise SumocfgError(f"{path}: cannot read ({err.strerror})") from None
+    if len(data) > MAX_SUMOCFG_BYTES:
+        raise SumocfgError(f"{path}: larger than {MAX_SUMOCFG_BYTES} bytes")
+    return data
+
+
+def _screen(data: bytes, path: Path) -> None:
+    """Refuse external entities and runaway entity expansion (expat's amplification limit)
+    before SUMO's XML reader, which has no limit, sees the file; anything else malformed
+    is left to SUMO, whose reason is reported."""
+    if b"<!" not in data:  # no DOCTYPE, no entity: nothing to screen
+        return
+    parser = _parser(path)
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as err:
+        if err.code == expat.errors.codes.get(expat.errors.XML_ERROR_AMPLIFICATION_LIMIT_BREACH):
+            raise SumocfgError(f"{path}: its entities expand beyond any configuration "
+                               f"({err}); refused before SUMO reads it") from None
+        # malformed otherwise: SUMO says why
+
+
+def _parser(where: Path) -> expat.XMLParserType:
+    """An expat parser that refuses external entities (their text is never read)."""
+    parser = expat.ParserCreate()
+    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+
+    def entity(name, is_parameter, value, base, system_id, public_id, notation):  # type: ignore[no-untyped-def]
+        if system_id is not None or public_id is not None:
+            raise SumocfgError(f"{where}: external entity {name!r} ({system_id}): not read")
+
+    parser.EntityDeclHandler = entity
+    return parser
+
+
+def _sumo_options(path: Path, data: bytes) -> list[tuple[str, str, str]]:
+    """(section, option, value) of every option SUMO reads in ``path`` (its
+    ``--save-configuration``: full names, file options absolute); SUMO's errors refused
+    in one line. Cached by path and content (about 0.07 s a call)."""
+    key = (str(path), hashlib.sha256(data).hexdigest())
+    if key in _NORMALISED:
+        return _NORMALISED[key]
+    import sumolib
+
+    with tempfile.TemporaryDirectory(prefix="hsc-cosim-sumocfg-") as tmp:
+        out = Path(tmp) / "read.sumocfg"
+        proc = subprocess.run([sumolib.checkBinary("sumo"), "-c", str(path),
+                               "--save-configuration", str(out)], cwd=tmp,
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                              errors="replace")  # fmt: skip
+        reason = sumo_errors(proc.stdout + proc.stderr)
+        if reason or proc.returncode or not out.is_file():
+            raise SumocfgError(f"{path}: SUMO refuses it: "
+                               f"{reason or f'exit status {proc.returncode}'}")  # fmt: skip
+        rows = [(section.tag, el.tag, el.get("value", ""))
+                for section in ET.parse(out).getroot() for el in section]  # fmt: skip
+    _NORMALISED[key] = rows
+    return rows
+
+
+def sumo_errors(text: str) -> str:
+    """SUMO's error messages in ``text`` (its output or log) as one line, without the
+    generic lines that follow them ("Could not load configuration", "Quitting")."""
+    lines, keep = [], False
+    for line in text.splitlines():
+        if line.startswith("Error: "):
+            keep = not re.match(r"Error: (Could not load configuration|Could not parse "
+                                r"commandline options)", line)  # fmt: skip
+            if keep:
+                lines.append(line.removeprefix("Error: ").strip())
+        elif keep and line.startswith(" ") and line.strip():
+            lines[-1] += " " + line.strip()
+        else:
+            keep = False
+    return "; ".join(lines)
+
+
+def split_files(value: str) -> list[str]:
+    """A file option's list (SUMO separates files by commas)."""
+    return [f.strip() for f in value.split(",") if f.strip()]
+
+
+def _true(value: str) -> bool:
+    return value.strip().lower() in TRUE
+
+
+def _open_xml(f: Path) -> BinaryIO:
+    """``f`` for reading, decompressed when gzipped (SUMO reads either, by content)."""
+    raw = open(f, "rb")  # noqa: SIM115 - returned
+    if raw.read(2) == b"\x1f\x8b":
+        raw.seek(0)
+        return gzip.GzipFile(fileobj=raw)  # type: ignore[return-value]
+    raw.seek(0)
+    return raw
+
+
+def _feed(parser: expat.XMLParserType, f: Path) -> None:
+    """Stream ``f`` through ``parser``: chunks that grow (a long token, a huge comment, is
+    scanned again with each chunk: growing chunks keep that linear) up to 16 MiB, Python
+    between them (Ctrl-C and SIGTERM are honoured)."""
+    size = CHUNK_BYTES
+    with _open_xml(f) as stream:
+        while chunk := stream.read(size):
+            parser.Parse(chunk, False)
+            size = min(size * 2, 1 << 24)
+        parser.Parse(b"", True)
+
+
+def _check_root(f: Path) -> None:
+    """:class:`SumocfgError` unless ``f`` begins as XML (its root element; the network is
+    read to its first element only: SUMO reads the rest)."""
+
+    class Root(Exception):
+        pass
+
+    parser = _parser(f)
+
+    def start(name, attrs):  # type: ignore[no-untyped-def]
+        raise Root
+
+    parser.StartElementHandler = start
+    try:
+        _feed(parser, f)
+    except Root:
+        return
+    except (expat.ExpatError, OSError, EOFError, gzip.BadGzipFile) as err:
+        raise SumocfgError(f"{f}: not valid XML ({err})") from None
+
+
+def scan(f: Path) -> FileScan:
+    """The vehicle types, the outputs and the inputs of the route or additional file ``f``
+    (streamed; cached by path, size and modification time); :class:`SumocfgError` if it is
+    not XML."""
+    st = f.stat()
+    key = (str(f), st.st_size, st.st_mtime_ns)
+    if key in _SCANS:
+        return _SCANS[key]
+    types: dict[str, str] = {}
+    outputs: list[tuple[str, str, str, str]] = []
+    inputs: list[tuple[str, str, Path]] = []
+    parser = _parser(f)
+    parser.buffer_text = True
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        if name == "vType":
+            types[attrs.get("id", "")] = attrs.get("vClass", "passenger")
+        elif name in ("vehicle", "flow", "trip") and attrs.get("type") is None:
+            types.setdefault(DEFAULT_TYPE, "passenger")
+        if name in DETECTOR_OUTPUTS and DETECTOR_OUTPUTS[name] in attrs:
+            outputs.append((name, attrs.get("id", ""), DETECTOR_OUTPUTS[name],
+                            attrs[DETECTOR_OUTPUTS[name]]))  # fmt: skip
+        if name in FILE_INPUTS and attrs.get(FILE_INPUTS[name]):
+            inputs.append((name, FILE_INPUTS[name], f.parent / attrs[FILE_INPUTS[name]]))
+        if name in CWD_INPUTS and attrs.get(CWD_INPUTS[name]):
+            inputs.append((name, CWD_INPUTS[name], Path(attrs[CWD_INPUTS[name]]).absolute()))
+
+    parser.StartElementHandler = start
+    try:
+        _feed(parser, f)
+    except (expat.ExpatError, EOFError, gzip.BadGzipFile) as err:
+        raise SumocfgError(f"{f}: not valid XML ({err})") from None
+    inputs = [(e, a, Path(os.path.normpath(p))) for e, a, p in inputs]
+    result = FileScan(types, outputs, inputs)
+    _SCANS[key] = result
+    return result
+
+
+def included(f: Path, _seen: tuple[Path, ...] = ()) -> Iterator[Path]:
+    """``f`` and every file it includes, at any depth (SUMO parses an include where it
+    stands); :class:`SumocfgError` for a file that includes itself or a missing one."""
+    if f in _seen:
+        raise SumocfgError(f"{_seen[-1]}: includes {f}, which includes it again")
+    yield f
+    for element, _, target in scan(f).inputs:
+        if element in INCLUDES:
+            if not target.is_file():
+                raise SumocfgError(f"{f}: include: {target} does not exist")
+            yield from included(target, (*_seen, f))
+
+
+def vehicle_types(cfg: SumoConfig) -> dict[str, str]:
+    """vType id -> vClass of every type the configuration's route and additional files
+    (and the files they include) define (SUMO's default type, a passenger car, when a
+    vehicle, flow or trip names none); :class:`SumocfgError` if a file is not XML."""
+    types: dict[str, str] = {}
+    for f in cfg.xml_inputs():
+        for inc in included(f):
+            types |= scan(inc).types
+    return types
 
 
 def is_output(name: str) -> bool:
-    """Whether option ``name`` names an output file (``*-output``, ``log``, ...)."""
-    return name.endswith("-output") or name in ("log", "message-log", "error-log",
-                                                 "save-state.files")  # fmt: skip
+    """Whether option ``name`` names an output file."""
+    return name in OUTPUT_OPTIONS
+
+
+class _Outputs:
+    """Where each output goes: ``sumo/outputs/NAME``, one file per distinct original path
+    (SUMO writes two outputs of one path into one file), names made unique."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.targets: dict[str, Path] = {}
+
+    def target(self, original: str) -> str:
+        if original in UNWRITTEN:
+            return original
+        if original not in self.targets:
+            name = Path(original).name or "output"
+            taken = {t.name for t in self.targets.values()}
+            stem, dot, suffix = name.partition(".")
+            k = 1
+            while name in taken:
+                k += 1
+                name = f"{stem}-{k}{dot}{suffix}"
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self.targets[original] = self.folder / name
+        return str(self.targets[original])
 
 
 def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(),
@@ -105,54 +481,145 @@ def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(
 
     ``dropped`` names options the session sets itself (its own outputs, its timing);
     ``additional`` are the session's own additional files, loaded after the
-    configuration's.
+    configuration's. Nothing is written outside ``sumo_dir``.
     Returns the staged file and what was changed (``run.json`` ``sumocfg``): options
-    dropped, outputs redirected, files copied.
+    ``dropped`` and ``overridden`` (with the reason), outputs ``redirected`` (each to its
+    file in the run directory) and additional files ``copied`` (rewritten).
     """
     sumo_dir = sumo_dir.absolute()  # SUMO reads a configuration's paths relative to it
-    additional = [Path(f).absolute() for f in additional]
+    run_dir = sumo_dir.parent
     sumo_dir.mkdir(parents=True, exist_ok=True)
-    changes: dict = {"dropped": [], "redirected": {}, "copied": []}
+    changes: dict = {"dropped": [], "overridden": {}, "redirected": {}, "copied": {}}
+    outputs = _Outputs(sumo_dir / "outputs")
     root = ET.Element("configuration")
     section = ET.SubElement(root, "options")
+    files = [*_stage_additional(cfg, sumo_dir / "inputs", outputs, changes, run_dir),
+             *(str(Path(f).absolute()) for f in additional)]  # fmt: skip
     for name, value in cfg.options.items():
-        if name in GUI_ONLY or name in dropped:
+        if cfg.sections.get(name) == "gui_only" or name in dropped or name in META_OPTIONS:
             changes["dropped"].append(name)
             continue
-        if name in cfg.inputs:
-            files = cfg.inputs[name]
-            if name in COPIED_OPTIONS:
-                staged = []
-                for f in files:
-                    rel = _relative(f, cfg.path.parent)
-                    target = sumo_dir / "inputs" / rel
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(f, target)
-                    changes["copied"].append(str(rel))
-                    staged.append(target)
-                files = staged
-            value = ",".join(str(f) for f in files)
-        elif is_output(name):
-            target = sumo_dir / "outputs" / Path(value).name
-            target.parent.mkdir(exist_ok=True)
-            changes["redirected"][name] = str(target.relative_to(sumo_dir.parent))
-            value = str(target)
-        if name == "additional-files" and additional:
-            value = ",".join([value, *map(str, additional)])
+        if name in OVERRIDDEN_OPTIONS:
+            changes["overridden"][name] = f"{value} -> SUMO's default: {OVERRIDDEN_OPTIONS[name]}"
+            continue
+        if name == "additional-files":
+            value = ",".join(files)
+        elif name in OUTPUT_OPTIONS:
+            base = Path.cwd() if name in CWD_RELATIVE else cfg.path.parent
+            names = [outputs.target(str(base / f) if f not in UNWRITTEN else f)
+                     for f in split_files(value)]  # fmt: skip
+            value = ",".join(names)
+            changes["redirected"][name] = ",".join(_rel(n, run_dir) for n in names)
         ET.SubElement(section, name, value=value)
-    if additional and "additional-files" not in cfg.options:
-        ET.SubElement(section, "additional-files", value=",".join(map(str, additional)))
+    if files and "additional-files" not in cfg.options:
+        ET.SubElement(section, "additional-files", value=",".join(files))
     staged_cfg = sumo_dir / "scenario.sumocfg"
     ET.ElementTree(root).write(staged_cfg, encoding="utf-8", xml_declaration=True)
     return staged_cfg, changes
 
 
-def _relative(f: Path, base: Path) -> Path:
-    """``f`` relative to ``base`` when inside it, else under ``outside/`` by its name."""
-    try:
-        return f.relative_to(base.resolve())
-    except ValueError:
-        return Path("outside") / f.name
+def _rel(name: str, run_dir: Path) -> str:
+    return name if name in UNWRITTEN else str(Path(name).relative_to(run_dir))
+
+
+def _stage_additional(cfg: SumoConfig, folder: Path, outputs: _Outputs, changes: dict,
+                      run_dir: Path) -> list[str]:  # fmt: skip
+    """The additional files SUMO loads: each original (by absolute path) unless it or a
+    file it includes writes an output, else its rewritten copy in ``folder``."""
+    staged: dict[Path, Path] = {}
+
+    def needs_copy(f: Path) -> bool:
+        return any(scan(inc).outputs for inc in included(f))
+
+    def copy(f: Path) -> Path:
+        if f not in staged:
+            name, k = f.name.removesuffix(".gz"), 1
+            while (folder / name).exists():
+                k += 1
+                name = f"{k}-{f.name.removesuffix('.gz')}"
+            folder.mkdir(parents=True, exist_ok=True)
+            staged[f] = folder / name
+            _rewrite(f, staged[f], outputs, changes, run_dir, copy, needs_copy)
+            changes["copied"][str(f)] = str(staged[f].relative_to(run_dir))
+        return staged[f]
+
+    return [str(copy(f) if needs_copy(f) else f) for f in cfg.inputs.get("additional-files", [])]
+
+
+def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Path,
+             copy: Callable[[Path], Path], needs_copy: Callable[[Path], bool]) -> None:  # fmt: skip
+    """Copy the additional file ``src`` to ``dst`` element by element (streamed): outputs
+    into the run, inputs by absolute path (an include that writes outputs: its copy)."""
+    parser = _parser(src)
+    parser.ordered_attributes = True
+    parser.buffer_text = True
+    with open(dst, "w", encoding="utf-8") as out:
+        out.write('<?xml version="1.0" encoding="UTF-8"?>\n')
+        pending = False  # a start tag written without its ">"
+
+        def close_tag() -> None:
+            nonlocal pending
+            if pending:
+                out.write(">")
+                pending = False
+
+        def start(name: str, attrs: list[str]) -> None:
+            nonlocal pending
+            close_tag()
+            values = dict(zip(attrs[::2], attrs[1::2], strict=True))
+            for i in range(0, len(attrs), 2):
+                attr, value = attrs[i], attrs[i + 1]
+                if DETECTOR_OUTPUTS.get(name) == attr and value:
+                    target = outputs.target(value if value in UNWRITTEN
+                                            else os.path.normpath(src.parent / value))  # fmt: skip
+                    ident = values.get("id")
+                    where = f"{src}: {name}" + (f" {ident}" if ident else "") + f" {attr}"
+                    changes["redirected"][where] = _rel(target, run_dir)
+                    attrs[i + 1] = target
+                elif FILE_INPUTS.get(name) == attr and value:
+                    target_in = Path(os.path.normpath(src.parent / value))
+                    if name in INCLUDES and needs_copy(target_in):
+                        target_in = copy(target_in)
+                    attrs[i + 1] = str(target_in)
+                elif CWD_INPUTS.get(name) == attr and value:
+                    attrs[i + 1] = str(Path(value).absolute())
+            out.write(f"<{name}" + "".join(f' {a}="{_attr(v)}"' for a, v in
+                                           zip(attrs[::2], attrs[1::2], strict=True)))  # fmt: skip
+            pending = True
+
+        def end(name: str) -> None:
+            nonlocal pending
+            if pending:
+                out.write("/>")
+                pending = False
+            else:
+                out.write(f"</{name}>")
+
+        def text(data: str) -> None:
+            close_tag()
+            out.write(data.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;"))
+
+        def comment(data: str) -> None:
+            close_tag()
+            out.write(f"<!--{data}-->")
+
+        parser.StartElementHandler = start
+        parser.EndElementHandler = end
+        parser.CharacterDataHandler = text
+        parser.CommentHandler = comment
+        try:
+            _feed(parser, src)
+        except (expat.ExpatError, EOFError, gzip.BadGzipFile) as err:
+            raise SumocfgError(f"{src}: not valid XML ({err})") from None
+        out.write("\n")
+
+
+def _attr(value: str) -> str:
+    """An attribute value escaped for double quotes (white space kept as written)."""
+    for a, b in (("&", "&amp;"), ("<", "&lt;"), (">", "&gt;"), ('"', "&quot;"), ("\n", "&#10;"),
+                 ("\r", "&#13;"), ("\t", "&#9;")):  # fmt: skip
+        value = value.replace(a, b)
+    return value
 
 
 def equipped(vehicle_id: str, seed: int, share: float) -> bool:
@@ -165,27 +632,6 @@ def equipped(vehicle_id: str, seed: int, share: float) -> bool:
     """
     digest = hashlib.sha256(f"{seed}\0{vehicle_id}".encode()).digest()
     return int.from_bytes(digest[:8], "big") / 2.0**64 < share
-
-
-DEFAULT_TYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (passenger)
-
-
-def vehicle_types(cfg: SumoConfig) -> dict[str, str]:
-    """vType id -> vClass of every type the configuration's route and additional files
-    define (SUMO's default type, a passenger car, when a vehicle, flow or trip names
-    none); :class:`SumocfgError` if a file is not XML."""
-    types: dict[str, str] = {}
-    for f in cfg.inputs.get("route-files", []) + cfg.inputs.get("additional-files", []):
-        try:
-            for _, el in ET.iterparse(f):
-                if el.tag == "vType":
-                    types[el.get("id", "")] = el.get("vClass", "passenger")
-                elif el.tag in ("vehicle", "flow", "trip") and el.get("type") is None:
-                    types.setdefault(DEFAULT_TYPE, "passenger")
-                el.clear()
-        except ET.ParseError as err:
-            raise SumocfgError(f"{f}: not valid XML ({err})") from None
-    return types
 
 
 def check_equipped(cfg: SumoConfig, types: Sequence[str], classes: Sequence[str]) -> None:
@@ -218,8 +664,23 @@ def check_route(cfg: SumoConfig, route: Sequence[str]) -> None:
             raise SumocfgError(f"{cfg.path}: metrics.route: edge {b!r} does not follow {a!r}")
 
 
+def input_files(cfg: SumoConfig) -> list[Path]:
+    """Every file SUMO reads for ``cfg``: the configuration, the files its options name
+    (a folder's files), and the files the route and additional files include or name."""
+    files: list[Path] = [cfg.path]
+    for name, paths in cfg.inputs.items():
+        for p in paths:
+            files += sorted(q for q in p.rglob("*") if q.is_file()) if name == "phemlight-path" \
+                else [p]  # fmt: skip
+    for f in cfg.xml_inputs():
+        for inc in included(f):
+            files += [inc] + [p for e, _, p in scan(inc).inputs if e not in INCLUDES]
+    return list(dict.fromkeys(files))
+
+
 def input_digests(cfg: SumoConfig) -> dict[str, str]:
-    """SHA-256 of a configuration and of every input file it names, by absolute path
-    (``run.json`` ``inputs`` and a study's ``study.json``: an edited route file makes
-    another study)."""
-    return {str(f): sha256(f) for f in (cfg.path, *cfg.input_files())}
+    """SHA-256 of a configuration and of every file SUMO reads for it (:func:`input_files`),
+    by absolute path (``run.json`` ``inputs`` and a study's ``study.json``: an edited route
+    file makes another study)."""
+    return {str(f): sha256(f) for f in input_files(cfg)}
+

@@ -60,11 +60,14 @@ def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, t
     before = sorted(p.name for p in user_folder.rglob("*"))
     staged, changes = stage(read_sumocfg(user_folder / "my.sumocfg"), tmp_path / "run" / "sumo")
     assert set(changes["dropped"]) == {"gui-settings-file", "start"}
-    assert changes["redirected"] == {"tripinfo-output": "sumo/outputs/trips.xml"}
+    assert changes["redirected"] == {
+        "tripinfo-output": "sumo/outputs/trips.xml",
+        f"{user_folder / 'det.add.xml'}: inductionLoop d0 file": "sumo/outputs/det_out.xml"}
+    assert changes["copied"] == {str(user_folder / "det.add.xml"): "sumo/inputs/det.add.xml"}
     subprocess.run([sumolib.checkBinary("sumo"), "-c", str(staged), "--no-step-log", "true"],
                    check=True, capture_output=True)  # fmt: skip
     run = tmp_path / "run" / "sumo"
-    assert (run / "outputs" / "trips.xml").is_file() and (run / "inputs" / "det_out.xml").is_file()
+    assert (run / "outputs" / "trips.xml").is_file() and (run / "outputs" / "det_out.xml").is_file()
     assert sorted(p.name for p in user_folder.rglob("*")) == before  # nothing written there
 
 
@@ -72,9 +75,11 @@ def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, t
     (lambda t: t.replace('"det.add.xml"', '"gone.add.xml"'), "gone.add.xml does not exist"),
     (lambda t: t.replace("<input>", '<input><remote-port value="8813"/>'),
      "remote-port: cannot be honoured"),
-    (lambda t: t[:40], "not a SUMO configuration"),
-    (lambda t: t.replace("configuration", "additional"), "its root is <additional>"),
-    (lambda t: t.replace('<end value="60"/>', '<end value="soon"/>'), "end: not a number"),
+    (lambda t: t[:40], "SUMO refuses it: "),
+    (lambda t: t.replace("<input>", '<input><n value="other.net.xml"/>'),
+     "SUMO refuses it: Could not set option 'net-file' (probably defined twice)."),
+    (lambda t: t.replace('<end value="60"/>', '<end value="soon"/>'),
+     "end: 'soon' is not a time SUMO reads"),
 ])  # fmt: skip
 def test_a_configuration_that_cannot_run_is_refused_in_one_line(user_folder, edit, needle):
     cfg = user_folder / "my.sumocfg"
@@ -141,7 +146,7 @@ def test_a_configuration_runs_with_its_own_options_and_lists_what_was_added(rate
     assert "--time-to-teleport" not in added  # the cfg's (SUMO's) teleporting is honoured
     assert set(info["inputs"]) == {str(p) for p in (user / "my.sumocfg",
                                    *read_sumocfg(user / "my.sumocfg").input_files())}  # fmt: skip
-    assert (runs[0.1].out_dir / "sumo" / "inputs" / "det_out.xml").is_file()
+    assert (runs[0.1].out_dir / "sumo" / "outputs" / "det_out.xml").is_file()
 
 
 def test_the_equipped_share_and_the_nested_sets_across_rates(rate_runs):
