@@ -63,7 +63,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _scenario_args(p: argparse.ArgumentParser, live: bool = False) -> None:
     """The scenario and the flags that override its keys (validated like the file)."""
-    p.add_argument("scenario", type=Path, help="scenario YAML file (ring, or kind: highway)")
+    p.add_argument("scenario", type=Path, help="scenario YAML file (ring, or kind: highway)"
+                   if live else "scenario YAML file (ring, kind: highway or kind: sumocfg), or "
+                   "a SUMO configuration (.sumocfg: your own network, read as sumo -c reads "
+                   "it)")  # fmt: skip
     p.add_argument("--seed", type=int, help="traffic seed: SUMO's --seed and the cars' draws "
                    "(the scenario's seed)")  # fmt: skip
     p.add_argument("--duration", type=float, help="session length [s] (the scenario's)")
@@ -115,7 +118,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--condition", choices=CONDITIONS,
                    help="who drives the ego (the scenario's condition)")  # fmt: skip
     r.add_argument("--out", type=Path, help="run directory (results/<name>-<condition>-...)")
-    r.add_argument("--format", choices=FORMATS, default="parquet", help="table format")
+    r.add_argument("--format", choices=FORMATS, default="parquet",
+                   help="table format (the trajectories of every scenario)")  # fmt: skip
     r.add_argument("--participant", type=int, help="participant K of the population, 1-based")
     r.add_argument("--pedal-trace", type=Path,
                    help="CSV with columns t_s,accelerator,brake (fractions 0-1) replacing "
@@ -419,7 +423,7 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     out = args.out or open_road_out_dir(scn, overrides)
     with _progress_bar(scn.duration_s) as progress:
         result = run_highway_session(scn, out, force=args.force, overrides=overrides,
-                                     progress=progress)  # fmt: skip
+                                     progress=progress, fmt=args.format)  # fmt: skip
     info, m = result.run_info, result.metrics
     print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
           f"({info['equipped_inserted']} equipped), {info['real_time_factor']:.1f} x real time, "

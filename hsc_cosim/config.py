@@ -822,8 +822,10 @@ def set_key(data: dict, key: str, value: object) -> None:
     configuration's network a sub-step derived from the step follows a new step."""
     old_step = data.get("step_length_s")
     _apply(data, Override(key, value, f"--grid {key}"))
-    if (key == "step_length_s" and data.get("kind") == "sumocfg" and _is_step(old_step)
-            and _is_step(value) and data.get("substep_s") == derived_substep_s(old_step)):  # fmt: skip
+    if key != "step_length_s" or data.get("kind") != "sumocfg":
+        return
+    derived = _is_step(old_step) and data.get("substep_s") == derived_substep_s(old_step)
+    if derived and _is_step(value):
         data["substep_s"] = derived_substep_s(value)
 
 

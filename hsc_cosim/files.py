@@ -213,6 +213,25 @@ def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
     return numpy_columns(table)  # fmt: skip
 
 
+def table_batches(path: Path, columns: Sequence[str], batch_rows: int) -> Iterator[pa.RecordBatch]:
+    """``columns`` of the table file ``path`` (Parquet or CSV) as Arrow record batches of
+    about ``batch_rows`` rows (an open road's trajectories, read in bounded memory)."""
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        yield from pq.ParquetFile(path).iter_batches(columns=list(columns), batch_size=batch_rows)
+        return
+    import pyarrow as pa
+    import pyarrow.csv as pv
+
+    types = {"veh_id": pa.string(), "lane": pa.string(), "leader_id": pa.string(),
+             "is_ego": pa.bool_()}  # fmt: skip
+    reader = pv.open_csv(path, read_options=pv.ReadOptions(block_size=64 * batch_rows),
+                         convert_options=pv.ConvertOptions(include_columns=list(columns),
+                                                           column_types=types))  # fmt: skip
+    yield from reader
+
+
 # Arrow tables from and to NumPy through their buffers. pyarrow imports pandas (0.4-0.6 s
 # of a fresh process, more than the ring's whole Python loop) as soon as it converts a
 # NumPy array or a list (pa.array, pa.table, to_numpy: it probes for pandas objects);

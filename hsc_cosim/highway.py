@@ -317,8 +317,7 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
         cfg = read_sumocfg(scn.sumocfg)
         info["inputs"] = input_digests(cfg)
         staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
-        keep = set(cfg.options) - SESSION_OPTIONS - set(changes["dropped"]) - set(
-            changes["overridden"])
+        keep = set(cfg.options) - SESSION_OPTIONS - {*changes["dropped"], *changes["overridden"]}
         try:
             bridge = SumoBridge(None, None, scn.step_length_s, scn.seed, sumo_dir / "sumo.log",
                                 equipped_type=equipping(scn), config_file=staged,

@@ -37,9 +37,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
-from hsc_cosim.files import listed, read_json
+from hsc_cosim.files import listed, read_json, table_batches
 
 GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
@@ -110,9 +109,8 @@ def highway_metrics(
     n = s1 = s2 = slow = 0.0
     first_past: dict[str, float] = {}
     seen: dict[str, bool] = {}
-    pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
     cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
-    for batch in pf.iter_batches(columns=cols, batch_size=500_000):
+    for batch in table_batches(listed(run_dir, "trajectories", info), cols, 500_000):
         b = batch.to_pandas()
         firsts = b.drop_duplicates("veh_id")
         seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
@@ -259,9 +257,8 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     edge_ids: dict[str, int] = {}
     edges = _Moments(0)
     seen: dict[str, bool] = {}
-    pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
-    for batch in pf.iter_batches(columns=["t_s", "veh_id", "is_ego", "speed_mps", "lane"],
-                                 batch_size=500_000):  # fmt: skip
+    columns = ["t_s", "veh_id", "is_ego", "speed_mps", "lane"]
+    for batch in table_batches(listed(run_dir, "trajectories", info), columns, 500_000):
         firsts = batch.select(["veh_id", "is_ego"]).to_pandas().drop_duplicates("veh_id")
         for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
             seen.setdefault(vid, bool(ego))

@@ -32,6 +32,7 @@ import re
 import stat
 import subprocess
 import tempfile
+import urllib.parse
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -67,6 +68,11 @@ OUTPUT_OPTIONS = ("netstate-dump", "emission-output", "battery-output", "elechyb
 """SUMO 1.28's options that name files SUMO writes: every other file option
 (``sumo --save-template``'s type ``FILE``), and ``device.ssm.file`` and ``device.toc.file``
 (strings SUMO opens relative to the working directory)."""
+FILE_OPTIONS = frozenset({*INPUT_OPTIONS, *OUTPUT_OPTIONS, "fcd-output.filter-edges.input-file",
+                          "gui-settings-file", "edgedata-files", "alternative-net-file",
+                          "selection-file", "gui-testing.setting-output"}) - {
+    "device.ssm.file", "device.toc.file"}  # fmt: skip
+"""The options SUMO types ``FILE`` (their values are written escaped)."""
 META_OPTIONS = ("configuration-file", "save-configuration", "save-template", "save-schema")
 """Options about configurations themselves (never a simulation's)."""
 CWD_RELATIVE = ("device.ssm.file", "device.toc.file")
@@ -159,8 +165,10 @@ class SumoConfig:
         try:
             return sumo_time_s(value) if name in ("begin", "end", "step-length") else float(value)
         except ValueError:
-            raise SumocfgError(f"{self.path}: {name}: {value!r} is not a time SUMO reads "
-                               f"(SUMO: Invalid Number Format (double) {value})") from None
+            raise SumocfgError(
+                f"{self.path}: {name}: {value!r} is not a time SUMO reads "
+                f"(SUMO: Invalid Number Format (double) {value})"
+            ) from None
 
     def flag(self, name: str) -> bool:
         """A boolean option as SUMO reads it (false when left out)."""
@@ -183,7 +191,7 @@ def sumo_time_s(text: str) -> float:
     parts = [p for p in text.split(":") if p]  # SUMO's StringTokenizer skips empty tokens
     if len(parts) not in (3, 4):
         raise ValueError(text)
-    scale = (86400.0, 3600.0, 60.0, 1.0)[4 - len(parts):]
+    scale = (86400.0, 3600.0, 60.0, 1.0)[4 - len(parts) :]
     return round(sum(s * sumo_time_s(p) for s, p in zip(scale, parts, strict=True)) * 1000) / 1000
 
 
@@ -211,7 +219,8 @@ def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
     _screen(data, path)
     path = path.resolve()
     rows = _sumo_options(path, data)
-    options = {name: value for _, name, value in rows}
+    options = {name: _unescaped(value) if name in FILE_OPTIONS else value
+               for _, name, value in rows}  # fmt: skip
     sections = {name: section for section, name, _ in rows}
     for name, why in REFUSED_OPTIONS.items():
         if name in options and (name != "mesosim" or _true(options[name])):
@@ -221,7 +230,7 @@ def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
     inputs = {}
     for name in INPUT_OPTIONS:
         if name in options and sections.get(name) != "gui_only":
-            files = [Path(f) for f in split_files(options[name])]
+            files = [read_path(f) for f in split_files(options[name])]
             for f in files:
                 if not (f.is_dir() if name == "phemlight-path" else f.is_file()):
                     raise SumocfgError(f"{path}: {name}: {f} does not exist")
@@ -235,6 +244,18 @@ def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
                 if not target.exists():
                     raise SumocfgError(f"{inc}: {attr}: {target} does not exist")
     return cfg
+
+
+def _unescaped(value: str) -> str:
+    """A file option as the configuration gave it: SUMO writes spaces, ``;`` and ``%`` of
+    file names as ``%20``, ``%3b`` and ``%25`` (``Option_FileName::getValueString``)."""
+    return re.sub(r"%(20|25|3[bB])", lambda m: {"20": " ", "25": "%"}.get(m[1], ";"), value)
+
+
+def read_path(name: str) -> Path:
+    """The file SUMO reads for file name ``name``: percent escapes decoded (SUMO reads a
+    configuration's ``q%20r.net.xml`` from ``q r.net.xml``)."""
+    return Path(urllib.parse.unquote(name) if "%" in name else name)
 
 
 def _read_bounded(path: Path) -> bytes:
@@ -272,8 +293,10 @@ def _screen(data: bytes, path: Path) -> None:
         parser.Parse(data, True)
     except expat.ExpatError as err:
         if err.code == expat.errors.codes.get(expat.errors.XML_ERROR_AMPLIFICATION_LIMIT_BREACH):
-            raise SumocfgError(f"{path}: its entities expand beyond any configuration "
-                               f"({err}); refused before SUMO reads it") from None
+            raise SumocfgError(
+                f"{path}: its entities expand beyond any configuration "
+                f"({err}); refused before SUMO reads it"
+            ) from None
         # malformed otherwise: SUMO says why
 
 
@@ -343,7 +366,7 @@ def _true(value: str) -> bool:
 
 def _open_xml(f: Path) -> BinaryIO:
     """``f`` for reading, decompressed when gzipped (SUMO reads either, by content)."""
-    raw = open(f, "rb")  # noqa: SIM115 - returned
+    raw = open(f, "rb")  # returned open
     if raw.read(2) == b"\x1f\x8b":
         raw.seek(0)
         return gzip.GzipFile(fileobj=raw)  # type: ignore[return-value]
@@ -407,7 +430,7 @@ def scan(f: Path) -> FileScan:
             outputs.append((name, attrs.get("id", ""), DETECTOR_OUTPUTS[name],
                             attrs[DETECTOR_OUTPUTS[name]]))  # fmt: skip
         if name in FILE_INPUTS and attrs.get(FILE_INPUTS[name]):
-            inputs.append((name, FILE_INPUTS[name], f.parent / attrs[FILE_INPUTS[name]]))
+            inputs.append((name, FILE_INPUTS[name], f.parent / read_path(attrs[FILE_INPUTS[name]])))
         if name in CWD_INPUTS and attrs.get(CWD_INPUTS[name]):
             inputs.append((name, CWD_INPUTS[name], Path(attrs[CWD_INPUTS[name]]).absolute()))
 
@@ -543,7 +566,11 @@ def _stage_additional(cfg: SumoConfig, folder: Path, outputs: _Outputs, changes:
             changes["copied"][str(f)] = str(staged[f].relative_to(run_dir))
         return staged[f]
 
-    return [str(copy(f) if needs_copy(f) else f) for f in cfg.inputs.get("additional-files", [])]
+    names = split_files(cfg.options.get("additional-files", ""))
+    return [
+        str(copy(f)) if needs_copy(f) else name  # the name as given: SUMO decodes it
+        for name, f in zip(names, cfg.inputs.get("additional-files", []), strict=True)
+    ]
 
 
 def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Path,
@@ -640,8 +667,10 @@ def check_equipped(cfg: SumoConfig, types: Sequence[str], classes: Sequence[str]
     known = vehicle_types(cfg)
     missing = [t for t in types if t not in known]
     if missing:
-        raise SumocfgError(f"{cfg.path}: equipped.types: no vType {missing[0]!r} in its route "
-                           f"or additional files (they define {', '.join(sorted(known))})")
+        raise SumocfgError(
+            f"{cfg.path}: equipped.types: no vType {missing[0]!r} in its route "
+            f"or additional files (they define {', '.join(sorted(known))})"
+        )
     if not any((not types or t in types) and (not classes or c in classes)
                for t, c in known.items()):  # fmt: skip
         raise SumocfgError(f"{cfg.path}: equipped: no vehicle type is of classes "
@@ -683,4 +712,3 @@ def input_digests(cfg: SumoConfig) -> dict[str, str]:
     by absolute path (``run.json`` ``inputs`` and a study's ``study.json``: an edited route
     file makes another study)."""
     return {str(f): sha256(f) for f in input_files(cfg)}
-

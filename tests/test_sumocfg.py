@@ -62,7 +62,8 @@ def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, t
     assert set(changes["dropped"]) == {"gui-settings-file", "start"}
     assert changes["redirected"] == {
         "tripinfo-output": "sumo/outputs/trips.xml",
-        f"{user_folder / 'det.add.xml'}: inductionLoop d0 file": "sumo/outputs/det_out.xml"}
+        f"{user_folder / 'det.add.xml'}: inductionLoop d0 file": "sumo/outputs/det_out.xml",
+    }
     assert changes["copied"] == {str(user_folder / "det.add.xml"): "sumo/inputs/det.add.xml"}
     subprocess.run([sumolib.checkBinary("sumo"), "-c", str(staged), "--no-step-log", "true"],
                    check=True, capture_output=True)  # fmt: skip
