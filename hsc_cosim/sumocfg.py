@@ -124,7 +124,7 @@ INCLUDES = ("include", "xi:include")
 DEFAULT_TYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (passenger)
 TRUE, FALSE = ("1", "yes", "true", "on", "x", "t"), ("0", "no", "false", "off", "-", "f")
 """SUMO's spellings of a boolean (``StringUtils::toBool``, any case)."""
-CHUNK_BYTES = 1 << 16
+CHUNK_BYTES = 1 << 20
 
 
 class SumocfgError(ValueError):
@@ -374,16 +374,66 @@ def _open_xml(f: Path) -> BinaryIO:
     return raw
 
 
+_OPENERS = re.compile(rb"<!--|<!\[CDATA\[|<\?")
+_CLOSERS = {b"<!--": b"-->", b"<![CDATA[": b"]]>", b"<?": b"?>"}
+
+
+class _CommentFilter:
+    """Drop XML comments from a byte stream, chunk by chunk (not inside CDATA sections or
+    processing instructions, where ``<!--`` is text): expat scans a comment it has not
+    finished again with every chunk (a 200 MB comment took minutes), and no reader here
+    needs one. ASCII-compatible encodings only (SUMO's files: UTF-8, ISO-8859-1)."""
+
+    def __init__(self) -> None:
+        self.tail = b""
+        self.inside: bytes | None = None  # the construct being passed: its opener
+
+    def feed(self, data: bytes, final: bool = False) -> bytes:
+        buf, out, i = self.tail + data, [], 0
+        while True:
+            if self.inside is None:
+                m = _OPENERS.search(buf, i)
+                if m is None:
+                    cut = len(buf) if final else max(i, len(buf) - 8)  # an opener split
+                    out.append(buf[i:cut])
+                    i = cut
+                    break
+                self.inside = m[0]
+                out.append(buf[i : m.start() if m[0] == b"<!--" else m.end()])
+                i = m.end()
+            else:
+                closer = _CLOSERS[self.inside]
+                k = buf.find(closer, i)
+                if k < 0:
+                    cut = len(buf) if final else max(i, len(buf) - len(closer) + 1)
+                    if self.inside != b"<!--":
+                        out.append(buf[i:cut])
+                    elif final:
+                        out.append(b"<!--")  # unterminated: the parser says so
+                    i = cut
+                    break
+                if self.inside != b"<!--":
+                    out.append(buf[i : k + len(closer)])
+                i, self.inside = k + len(closer), None
+        self.tail = buf[i:]
+        return b"".join(out)
+
+
 def _feed(parser: expat.XMLParserType, f: Path) -> None:
-    """Stream ``f`` through ``parser``: chunks that grow (a long token, a huge comment, is
-    scanned again with each chunk: growing chunks keep that linear) up to 16 MiB, Python
-    between them (Ctrl-C and SIGTERM are honoured)."""
-    size = CHUNK_BYTES
+    """Stream ``f`` through ``parser`` in chunks, comments dropped (:class:`_CommentFilter`),
+    Python between the chunks (Ctrl-C and SIGTERM are honoured). expat scans any token it
+    has not finished again with each chunk: while one is pending (a long text) the chunks
+    double, so the rescans stay within twice its length."""
+    size, mark = CHUNK_BYTES, -1
+    comments = _CommentFilter()
     with _open_xml(f) as stream:
         while chunk := stream.read(size):
-            parser.Parse(chunk, False)
-            size = min(size * 2, 1 << 24)
-        parser.Parse(b"", True)
+            data = comments.feed(chunk)
+            parser.Parse(data, False)
+            stuck = bool(data) and parser.CurrentByteIndex == mark
+            mark = parser.CurrentByteIndex
+            size = size * 2 if stuck else CHUNK_BYTES
+        parser.Parse(comments.feed(b"", final=True), True)
 
 
 def _check_root(f: Path) -> None:
@@ -626,14 +676,9 @@ def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Pa
             close_tag()
             out.write(data.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;"))
 
-        def comment(data: str) -> None:
-            close_tag()
-            out.write(f"<!--{data}-->")
-
         parser.StartElementHandler = start
         parser.EndElementHandler = end
         parser.CharacterDataHandler = text
-        parser.CommentHandler = comment
         try:
             _feed(parser, src)
         except (expat.ExpatError, EOFError, gzip.BadGzipFile) as err:

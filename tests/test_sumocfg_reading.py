@@ -441,14 +441,16 @@ def test_a_bare_configuration_gets_the_controller_net_osm_writes(user):
 def test_spaces_unicode_another_folder_and_latin1(tmp_path, monkeypatch):
     user = make_user_folder(tmp_path / "my folder ü")
     det = user / "det.add.xml"
-    det.write_bytes(('<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- Détecteur -->\n'
-                     + det.read_text()).encode("latin-1"))  # fmt: skip
+    text = det.read_text().replace('id="d0"', 'id="détecteur"')
+    det.write_bytes(('<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- ë -->\n'
+                     + text).encode("latin-1"))  # fmt: skip
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     r = api.run(user / "my.sumocfg", out=tmp_path / "run ü", settings=SHORT)
     assert r.run_info["ended_by"] == "duration", r.run_info.get("error")
-    assert "Détecteur" in (tmp_path / "run ü" / "sumo" / "inputs" / "det.add.xml").read_text()
+    assert 'id="détecteur"' in (tmp_path / "run ü" / "sumo" / "inputs" / "det.add.xml").read_text()
+    assert (tmp_path / "run ü" / "sumo" / "outputs" / "det_out.xml").is_file()
     assert not list(elsewhere.iterdir())
 
 
@@ -466,3 +468,31 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
         for el in section:
             if el.get("type") == "FILE" and section.tag != "gui_only":
                 assert el.tag in known, el.tag
+
+
+def test_the_yaml_route_and_the_step_listener_take_what_sumo_writes(user, tmp_path):
+    import libsumo
+
+    from hsc_cosim.listener import EquippedCars
+
+    saved = user / "saved.sumocfg"
+    subprocess.run(
+        [sumolib.checkBinary("sumo"), "-c", str(user / "my.sumocfg"), "--save-configuration",
+         str(saved)],
+        check=True,
+        capture_output=True,
+    )  # fmt: skip
+    (user / "mine.yaml").write_text("kind: sumocfg\nsumocfg: saved.sumocfg\npenetration: 0.5\n")
+    assert load_scenario(user / "mine.yaml").sumocfg == str(saved)
+    libsumo.start(["sumo", "-c", str(saved), "--no-step-log", "true"])
+    try:
+        cars = EquippedCars(saved, tmp_path / "script", {"penetration": 0.5})
+        listener = libsumo.addStepListener(cars)
+        for _ in range(50):
+            libsumo.simulationStep()
+        cars.close()
+        libsumo.removeStepListener(listener)  # libsumo keeps it for the next simulation
+    finally:
+        libsumo.close()
+    info = json.loads((tmp_path / "script" / "run.json").read_text())
+    assert info["ended_by"] == "script_end" and info["equipped_inserted"] > 0
