@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import math
 import shutil
+import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -56,6 +57,7 @@ from hsc_cosim.sumo_bridge import (
     SPEED_MODE_SAFE_RIGHT_OF_WAY,
     SumoBridge,
     SumoError,
+    sumo_messages,
     sumo_path,
 )
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
@@ -318,16 +320,18 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
         info["inputs"] = input_digests(cfg)
         staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
         keep = set(cfg.options) - SESSION_OPTIONS - {*changes["dropped"], *changes["overridden"]}
-        try:
-            bridge = SumoBridge(None, None, scn.step_length_s, scn.seed, sumo_dir / "sumo.log",
-                                equipped_type=equipping(scn), config_file=staged,
-                                keep=keep | {"time-to-teleport"}, begin_s=scn.begin_s,
-                                end_s=scn.begin_s + scn.duration_s, **common)  # fmt: skip
-        except SumoError:  # SUMO refused to load it: its reason is in its log
-            log = sumo_dir / "sumo.log"
-            reason = sumo_errors(log.read_text(errors="replace")) if log.exists() else ""
-            raise SumocfgError(f"{cfg.path}: SUMO refuses it: "
-                               f"{reason or 'it did not start'}") from None  # fmt: skip
+        bridge = None
+        with sumo_messages() as said:  # SUMO's reason if it refuses to load the files
+            with contextlib.suppress(SumoError):
+                bridge = SumoBridge(None, None, scn.step_length_s, scn.seed,
+                                    sumo_dir / "sumo.log", equipped_type=equipping(scn),
+                                    config_file=staged, keep=keep | {"time-to-teleport"},
+                                    begin_s=scn.begin_s, end_s=scn.begin_s + scn.duration_s,
+                                    **common)  # fmt: skip
+        if bridge is None:
+            reason = sumo_errors(said[0]) or "it did not start"
+            raise SumocfgError(f"{cfg.path}: SUMO refuses it: {reason}")
+        sys.stderr.write(said[0])  # its warnings, as SUMO printed them
         info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}
         return bridge, cfg.inputs["net-file"][0], scn.metrics.route
     hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)

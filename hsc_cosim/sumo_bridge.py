@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import contextlib
 import importlib.metadata
+import os
 import subprocess
-from collections.abc import Callable, Collection, Sequence
+import sys
+import tempfile
+from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 
 import libsumo
@@ -45,6 +48,25 @@ def sumo_path(path: Path) -> Path:
         raise ValueError(f"{path}: SUMO cannot use a directory whose path has a comma (it "
                          "separates file lists); choose another --out")  # fmt: skip
     return Path(path)
+
+
+@contextlib.contextmanager
+def sumo_messages() -> Iterator[list[str]]:
+    """What SUMO prints to standard error during the block (libsumo writes to this
+    process's file descriptor 2: its reasons for refusing to load, its warnings), as the
+    one string of the yielded list after the block; the caller decides what to show."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    text: list[str] = []
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield text
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text.append(tmp.read().decode("utf-8", "replace"))
 
 
 def sumo_version() -> str:

@@ -213,16 +213,17 @@ def test_a_configuration_by_its_content_or_any_case_of_its_name(user):
         assert load_scenario(user / name).kind == "sumocfg"
 
 
-def test_a_network_that_is_not_xml_is_refused_and_leaves_nothing(user, tmp_path, capsys):
+def test_a_network_that_is_not_xml_is_refused_and_leaves_nothing(user, tmp_path, capfd):
     net = user / "net" / "highway.net.xml"
     good = net.read_text()
     net.write_text("not a network\n")
     out = tmp_path / "run"
     assert main(["run", str(user / "my.sumocfg"), "--out", str(out)]) == 2
-    assert "highway.net.xml: not valid XML" in _err(capsys) and not out.exists()
+    assert "highway.net.xml: not valid XML" in _err(capfd) and not out.exists()
     net.write_text(good[: len(good) // 2])  # begins as XML: SUMO finds the fault
     assert main(["run", str(user / "my.sumocfg"), "--out", str(out)]) == 2
-    assert "SUMO refuses it:" in _err(capsys) and not out.exists()
+    line = _err(capfd)  # SUMO's own lines are in it, not beside it
+    assert "SUMO refuses it: unexpected end of input In file" in line and not out.exists()
 
 
 # ---- inputs -------------------------------------------------------------------------------
