@@ -122,8 +122,8 @@ CWD_INPUTS = {"edgeData": "edgesFile", "laneData": "edgesFile"}
 """Input files SUMO opens as named, relative to the working directory."""
 INCLUDES = ("include", "xi:include")
 DEFAULT_TYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (passenger)
-TRUE, FALSE = ("1", "yes", "true", "on", "x", "t"), ("0", "no", "false", "off", "-", "f")
-"""SUMO's spellings of a boolean (``StringUtils::toBool``, any case)."""
+TRUE = ("1", "yes", "true", "on", "x", "t")
+"""SUMO's spellings of true (``StringUtils::toBool``, any case)."""
 CHUNK_BYTES = 1 << 20
 
 
@@ -140,8 +140,9 @@ class FileScan:
     outputs: list[tuple[str, str, str, str]]
     """(element, id, attribute, value as written) of each file a detector writes."""
     inputs: list[tuple[str, str, Path]]
-    """(element, attribute, absolute path) of each file an element reads (includes first
-    resolved as SUMO resolves them)."""
+    """(element, attribute, path) of each file an element reads: relative to the file as
+    SUMO resolves it, or (an edge data's ``edgesFile``) as written, relative to the working
+    directory."""
 
 
 @dataclass(frozen=True)
@@ -169,10 +170,6 @@ class SumoConfig:
                 f"{self.path}: {name}: {value!r} is not a time SUMO reads "
                 f"(SUMO: Invalid Number Format (double) {value})"
             ) from None
-
-    def flag(self, name: str) -> bool:
-        """A boolean option as SUMO reads it (false when left out)."""
-        return self.options.get(name, "false").strip().lower() in TRUE
 
     def input_files(self) -> list[Path]:
         """Every input file the options name, in option order."""
@@ -241,7 +238,7 @@ def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
     for f in cfg.xml_inputs():
         for inc in included(f):
             for _, attr, target in scan(inc).inputs:
-                if not target.exists():
+                if not target.absolute().exists():
                     raise SumocfgError(f"{inc}: {attr}: {target} does not exist")
     return cfg
 
@@ -481,15 +478,15 @@ def scan(f: Path) -> FileScan:
                             attrs[DETECTOR_OUTPUTS[name]]))  # fmt: skip
         if name in FILE_INPUTS and attrs.get(FILE_INPUTS[name]):
             inputs.append((name, FILE_INPUTS[name], f.parent / read_path(attrs[FILE_INPUTS[name]])))
-        if name in CWD_INPUTS and attrs.get(CWD_INPUTS[name]):
-            inputs.append((name, CWD_INPUTS[name], Path(attrs[CWD_INPUTS[name]]).absolute()))
+        if name in CWD_INPUTS and attrs.get(CWD_INPUTS[name]):  # made absolute where used
+            inputs.append((name, CWD_INPUTS[name], Path(attrs[CWD_INPUTS[name]])))
 
     parser.StartElementHandler = start
     try:
         _feed(parser, f)
     except (expat.ExpatError, EOFError, gzip.BadGzipFile) as err:
         raise SumocfgError(f"{f}: not valid XML ({err})") from None
-    inputs = [(e, a, Path(os.path.normpath(p))) for e, a, p in inputs]
+    inputs = [(e, a, Path(os.path.normpath(p)) if p.is_absolute() else p) for e, a, p in inputs]
     result = FileScan(types, outputs, inputs)
     _SCANS[key] = result
     return result
@@ -519,11 +516,6 @@ def vehicle_types(cfg: SumoConfig) -> dict[str, str]:
     return types
 
 
-def is_output(name: str) -> bool:
-    """Whether option ``name`` names an output file."""
-    return name in OUTPUT_OPTIONS
-
-
 class _Outputs:
     """Where each output goes: ``sumo/outputs/NAME``, one file per distinct original path
     (SUMO writes two outputs of one path into one file), names made unique."""
@@ -535,6 +527,7 @@ class _Outputs:
     def target(self, original: str) -> str:
         if original in UNWRITTEN:
             return original
+        original = os.path.normpath(original)
         if original not in self.targets:
             name = Path(original).name or "output"
             taken = {t.name for t in self.targets.values()}
@@ -748,7 +741,7 @@ def input_files(cfg: SumoConfig) -> list[Path]:
                 else [p]  # fmt: skip
     for f in cfg.xml_inputs():
         for inc in included(f):
-            files += [inc] + [p for e, _, p in scan(inc).inputs if e not in INCLUDES]
+            files += [inc] + [p.absolute() for e, _, p in scan(inc).inputs if e not in INCLUDES]
     return list(dict.fromkeys(files))
 
 
