@@ -332,10 +332,11 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
     try:
         cars = EquippedCars(user / "my.sumocfg", tmp_path / "script",
                             {"penetration": 0.3, "max_equipped": 6, "metrics.warmup_s": 10.0})
-        libsumo.addStepListener(cars)
+        listener = libsumo.addStepListener(cars)
         while libsumo.simulation.getTime() < 60.0 - 1e-9:
             libsumo.simulationStep()
         metrics = cars.close()
+        libsumo.removeStepListener(listener)  # libsumo keeps it for the next simulation
     finally:
         libsumo.close()
     info = json.loads((tmp_path / "script" / "run.json").read_text())

@@ -223,7 +223,8 @@ def test_a_network_that_is_not_xml_is_refused_and_leaves_nothing(user, tmp_path,
     net.write_text(good[: len(good) // 2])  # begins as XML: SUMO finds the fault
     assert main(["run", str(user / "my.sumocfg"), "--out", str(out)]) == 2
     line = _err(capfd)  # SUMO's own lines are in it, not beside it
-    assert "SUMO refuses it: unexpected end of input In file" in line and not out.exists()
+    assert "SUMO refuses it: " in line and f"In file '{net}' At line/column" in line
+    assert not out.exists()
 
 
 # ---- inputs -------------------------------------------------------------------------------
