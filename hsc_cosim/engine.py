@@ -23,7 +23,7 @@ import numpy as np
 
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.chain import Chain, SingleCar
-from hsc_cosim.files import DirectoryError, manifest, write_json
+from hsc_cosim.files import COMPLETE_ENDINGS, DirectoryError, manifest, write_json
 from hsc_cosim.sumo_bridge import SumoBridge, sumo_version
 
 
@@ -96,6 +96,17 @@ def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
     }
 
 
+def network_entry(out: Path, net_file: Path) -> str:
+    """``run.json`` ``network``: the network a session drives on, as a file of the run
+    (its name, listed in the manifest) or, outside it (a configuration's own), by absolute
+    path (its SHA-256 is in ``inputs``). A replay plays on it once it is verified."""
+    net = Path(net_file).absolute()
+    try:
+        return net.relative_to(Path(out).absolute()).as_posix()
+    except ValueError:
+        return str(net)
+
+
 def versions() -> dict[str, str]:
     """The software a run was made with (``run.json`` ``versions``)."""
     return {
@@ -120,10 +131,18 @@ def finish_run(
     ``run.json`` gets how the session ended (``error`` overrides ``ended_by``) and the
     size and SHA-256 of every file; then ``error`` is re-raised
     (:func:`raise_session_error`). Returns the metrics.
+
+    A session never ends complete without its metrics: one that ran to its end but
+    recorded nothing, or whose metrics cannot be computed (no vehicle ever in the
+    network, a bug), ends by ``error`` with the reason, what it recorded kept and listed.
+    A partial run's metrics that cannot be computed are only a warning (it is
+    incomplete anyway).
     """
     if error is not None:
         ended_by = "interrupted" if isinstance(error, KeyboardInterrupt) else "error"
         info["error"] = f"{type(error).__name__}: {error}"
+    elif not files and ended_by in COMPLETE_ENDINGS:
+        error = MetricsError("nothing was recorded: the session has no metrics")
     info |= {"ended_by": ended_by, "interrupted": ended_by == "interrupted"}
     metrics: dict = {}
     try:
@@ -134,9 +153,15 @@ def finish_run(
         try:
             metrics = metrics_of(out, info)
         except Exception as err:  # a partial run's data may not support every metric
-            metrics = {"warnings": [f"metrics not computed: {type(err).__name__}: {err}"]}
+            reason = f"metrics not computed: {type(err).__name__}: {err}"
+            metrics = {"warnings": [reason]}
+            if error is None:  # the session ran to its end: without metrics it failed
+                error = MetricsError(reason)
         if "collisions" in metrics:
             info["collisions"] = metrics["collisions"]
+    if isinstance(error, MetricsError):
+        info |= {"ended_by": "error", "interrupted": False, "error": str(error),
+                 "recording_ended_by": ended_by}  # fmt: skip
     try:
         if files:
             write_json(metrics, out / "metrics.json")
@@ -146,6 +171,10 @@ def finish_run(
         raise_session_error(err, out, False)
     raise_session_error(error, out, bool(files))
     return metrics
+
+
+class MetricsError(RuntimeError):
+    """A session that ran to its end without metrics (its ``run.json`` says why)."""
 
 
 def raise_session_error(error: BaseException | None, out: Path, recorded: bool) -> None:
@@ -161,7 +190,8 @@ def raise_session_error(error: BaseException | None, out: Path, recorded: bool) 
     if isinstance(error, OSError) and not isinstance(error, DirectoryError) and error.errno:
         raise OSError(error.errno, os.strerror(error.errno), str(out)) from error
     where = f"; what was recorded is in {out}" if recorded else ""
-    raise SessionError(f"{type(error).__name__}: {error}{where}", out) from error
+    what = str(error) if isinstance(error, MetricsError) else f"{type(error).__name__}: {error}"
+    raise SessionError(f"{what}{where}", out) from error
 
 
 class Fleet:

@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import sys
 import threading
 from collections.abc import Iterable, Iterator, Sequence
@@ -180,8 +181,35 @@ def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) 
     files = info.get("files") or {}
     for candidate in (*(f"{name}.{fmt}" for fmt in FORMATS), name):
         if candidate in files:
-            return run_dir / candidate
+            return run_file(run_dir, candidate)
     raise FileNotFoundError(f"{run_dir}/run.json: lists no {name} file")
+
+
+def run_file(run_dir: str | os.PathLike, name: str) -> Path:
+    """The file ``name`` (a manifest's entry) of ``run_dir``: a regular file inside the
+    directory, else ``ValueError`` (one line). An absolute name, ``..``, a symbolic link or
+    anything but a regular file (a device such as ``/dev/zero``, a FIFO, a directory) is
+    refused before it is opened: a tampered ``run.json`` is never followed out of its
+    run, and hashing never waits on an endless file."""
+    run_dir = Path(run_dir)
+    rel = Path(str(name))
+    path = run_dir / rel
+    why = None
+    if not rel.parts or rel.is_absolute() or ".." in rel.parts:
+        why = "a name outside the run directory"
+    else:
+        try:
+            mode = os.lstat(path).st_mode
+        except OSError:
+            mode = None  # missing: said by whoever reads it
+        if mode is not None and not stat.S_ISREG(mode):
+            why = "not a regular file"
+        elif mode is not None and not path.resolve().is_relative_to(run_dir.resolve()):
+            why = "a name outside the run directory"
+    if why is not None:
+        raise ValueError(f"{run_dir}/run.json: lists {str(name)!r}, {why}; only regular files "
+                         "inside the run directory are read")  # fmt: skip
+    return path
 
 
 def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = None,
@@ -354,6 +382,11 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
     missing = [stem for stem in needed if stem not in stems]
     if missing:
         return info, f"{run_dir}/run.json: lists no {missing[0]} file"
+    for name in files:  # every name first: nothing outside the run is opened
+        try:
+            run_file(run_dir, name)
+        except ValueError as err:
+            return info, str(err)
     for name, rec in files.items():
         path = run_dir / name
         try:

@@ -43,6 +43,7 @@ from hsc_cosim.engine import (
     LoopState,
     Road,
     finish_run,
+    network_entry,
     record_bridge,
     step_loop,
     versions,
@@ -66,6 +67,9 @@ EQUIPPED, PLAIN = "equipped", "plain"
 LOOKAHEAD_M = 500.0  # the built roads' look-ahead (a stopping distance from 40 m/s and more)
 RING_EDGE_M = 1500.0  # a long ring is cut into edges of at most this (see sumo_net.ring)
 OPEN_ROAD_FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
+FCD_TYPES = {"id": "string", "x": "float64", "y": "float64", "speed": "float32",
+             "acceleration": "float32", "lane": "string", "pos": "float32"}  # fmt: skip
+"""The types of SUMO's FCD Parquet columns (``vehicle_`` + name) for these attributes."""
 
 
 def _vtypes(scn: HighwayScenario) -> list[str]:
@@ -226,6 +230,7 @@ def _run_highway(
     road = fleet = None
     try:
         bridge, net_file, main_route = start_sumo(scn, out, sumo_dir, fcd, bare, info)
+        info["network"] = network_entry(out, net_file)
         try:
             road = OpenRoad(scn, net_file, main_route, bridge, info, bare)
             fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
@@ -254,6 +259,8 @@ def _run_highway(
                 error = error or err
         fcd.unlink(missing_ok=True)  # converted (or unusable)
         files += [name for name in ("tripinfo.xml", "sumo/sumo.log") if (out / name).exists()]
+        if files and not Path(info.get("network", "/")).is_absolute():  # built here: listed
+            files.append(info["network"])
         for name, columns in (("emissions", EMISSION_COLUMNS), ("edges", TRAFFIC_COLUMNS)):
             try:
                 if convert_edge_output(sumo_dir / f"{name}.xml", out / f"{name}.csv", columns):
@@ -522,11 +529,17 @@ class OpenRoad(Road):
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,
         y_m, speed_mps, accel_mps2, lane, pos_m``; ``t_s`` is SUMO's time when the
         state is read (FCD's label plus one step, as on the ring). Built in Arrow, column
-        by column (no Python object per row)."""
+        by column (no Python object per row). SUMO writes a time step without a car as a
+        row without a vehicle (no ``vehicle_*`` columns at all when no car ever drove):
+        such rows are left out, so the table holds cars only (none: no rows)."""
         import pyarrow as pa
         import pyarrow.compute as pc
 
         def table(b: pa.Table) -> pa.Table:
+            if "vehicle_id" not in b.column_names:  # no car in the whole session
+                columns = {f"vehicle_{a}": pa.array([], t) for a, t in FCD_TYPES.items()}
+                b = pa.table({"timestep_time": pa.array([], pa.float64()), **columns})
+            b = b.filter(pc.is_valid(b["vehicle_id"]))
             self.rows += b.num_rows
             equipped = pa.array(sorted(self.equipped), type=pa.string())
             ids = b["vehicle_id"]

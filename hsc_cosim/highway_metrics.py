@@ -113,7 +113,7 @@ def highway_metrics(
     pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
     cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
     for batch in pf.iter_batches(columns=cols, batch_size=500_000):
-        b = batch.to_pandas()
+        b = batch.to_pandas().dropna(subset=["veh_id"])  # a step without a car: no sample
         firsts = b.drop_duplicates("veh_id")
         seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
         past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
@@ -125,6 +125,7 @@ def highway_metrics(
         s2 += np.square(v).sum()
         slow += np.count_nonzero(v < slow_mps)
     end = info.get("end_time_s") or info["scenario"]["duration_s"]
+    no_vehicle(seen, end)
     warnings = []
     if end <= warmup_s or not n:
         warnings.append(f"no analysis window: the session ends at {end:g} s, not after the "
@@ -175,6 +176,14 @@ def highway_metrics(
         "vehicles": len(seen),
         "warnings": warnings,
     }
+
+
+def no_vehicle(seen: dict[str, bool], end_s: float) -> None:
+    """Refuse a session in which no car was ever in the network: its metrics are undefined
+    (``ValueError``, one line; the session fails with it)."""
+    if not seen:
+        raise ValueError(f"no vehicle was in the network during the session (to {end_s:g} s): "
+                         "its metrics are undefined")  # fmt: skip
 
 
 def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: float,
@@ -262,11 +271,11 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     pf = pq.ParquetFile(listed(run_dir, "trajectories", info))
     for batch in pf.iter_batches(columns=["t_s", "veh_id", "is_ego", "speed_mps", "lane"],
                                  batch_size=500_000):  # fmt: skip
-        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().drop_duplicates("veh_id")
+        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().dropna().drop_duplicates("veh_id")
         for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
             seen.setdefault(vid, bool(ego))
-        keep = pc.greater_equal(batch["t_s"], warmup_s)
-        b = batch.filter(keep)
+        keep = pc.and_(pc.greater_equal(batch["t_s"], warmup_s), pc.is_valid(batch["lane"]))
+        b = batch.filter(keep)  # a step without a car (a null lane) has no sample
         if not b.num_rows:
             continue
         v = b["speed_mps"].to_numpy(zero_copy_only=False).astype(float)
@@ -287,11 +296,15 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         on = idx >= 0
         edges.add(idx[on], v[on], slow_mps, len(edge_ids))
     end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
+    no_vehicle(seen, end)
     out: dict = {"penetration": info["penetration"]}
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}
-    if end <= warmup_s or not groups.n[0]:
+    if end <= warmup_s:
         warnings.append(f"no analysis window: the session ends at {end:g} s, not after the "
+                        f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
+    elif not groups.n[0]:
+        warnings.append(f"no analysis window: no vehicle was in the network after the "
                         f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
     per_edge = {e: edges.summary(i) for e, i in edge_ids.items()}
     hours = max(end - warmup_s, 1e-9) / 3600.0

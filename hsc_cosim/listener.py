@@ -34,7 +34,15 @@ from traci import StepListener
 
 from hsc_cosim.chain import Chain
 from hsc_cosim.config import SumocfgScenario
-from hsc_cosim.engine import Fleet, LoopState, Stepper, finish_run, record_bridge, versions
+from hsc_cosim.engine import (
+    Fleet,
+    LoopState,
+    Stepper,
+    finish_run,
+    network_entry,
+    record_bridge,
+    versions,
+)
 from hsc_cosim.files import RUN_TREE, claimed, shielded
 from hsc_cosim.highway import equipping
 from hsc_cosim.sumo_bridge import SPEED_MODE_SAFE_RIGHT_OF_WAY, SumoBridge
@@ -92,15 +100,16 @@ class EquippedCars(StepListener):
         """Everything else the listener holds (its directory is claimed)."""
         from hsc_cosim.highway import OpenRoad
 
+        net = cfg.inputs["net-file"][0]
         self.info: dict = {"scenario": scn.model_dump(mode="json"), "overrides": overrides,
                            "kind": "sumocfg", "listener": True, "bare": False,
                            "seed": scn.seed, "penetration": scn.penetration,
                            "condition": scn.condition, "driver": "synthetic",
                            "versions": versions(), "inputs": input_digests(cfg),
-                           "sumocfg": {"file": str(cfg.path), "stepped_by": "script"}}  # fmt: skip
+                           "sumocfg": {"file": str(cfg.path), "stepped_by": "script"},
+                           "network": network_entry(self.out, net)}  # fmt: skip
         self.bridge, self.scn = bridge, scn
-        self.road = OpenRoad(scn, cfg.inputs["net-file"][0], scn.metrics.route, bridge,
-                             self.info)  # fmt: skip
+        self.road = OpenRoad(scn, net, scn.metrics.route, bridge, self.info)
         self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True)
         self.state = LoopState(ended_by="script_end")
         self.stepper = Stepper(bridge, self.road, self.fleet, self.state)

@@ -29,6 +29,7 @@ from hsc_cosim.engine import (
     RunResult,
     SessionHooks,
     finish_run,
+    network_entry,
     record_bridge,
     step_loop,
     versions,
@@ -267,6 +268,7 @@ def _run(
         ring = build_ring(sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps,
                           net.lane_width_m, net.arc_points)  # fmt: skip
         info["ring_length_m"] = ring.length_m
+        info["network"] = network_entry(out, ring.net_file)
         rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
         placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
         info["vehicles"] = list(placement.veh_ids)
@@ -311,6 +313,8 @@ def _run(
                 error = error or err
         if files and (sumo_dir / "sumo.log").exists():
             files.append("sumo/sumo.log")  # SUMO's warnings and collisions, hashed like the rest
+        if files and "network" in info:
+            files.append(info["network"])  # what a replay plays on, verified like the rest
         info |= {
             "steps": state.rows,
             "end_time_s": state.end_time_s,

@@ -144,7 +144,7 @@ def test_a_session_that_breaks_writes_what_it_recorded(ring_scenario, tmp_path, 
     info, reason = verify_run(out)
     assert info["ended_by"] == ended and "did not finish" in reason
     assert set(info["files"]) == {"trajectories.parquet", "ego.parquet", "metrics.json",
-                                  "sumo/sumo.log"}
+                                  "sumo/sumo.log", "sumo/ring.net.xml"}
     for name, rec in info["files"].items():  # every recorded file is whole
         assert (out / name).stat().st_size == rec["bytes"]
     ego = read_table(out, "ego")
