@@ -398,19 +398,24 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
 
 
 @contextlib.contextmanager
-def locked(directory: Path, what: str = "directory") -> Iterator[None]:
-    """Hold an exclusive advisory lock on ``directory`` (created if needed; re-entrant).
+def locked(directory: Path, what: str = "directory", reentrant: bool = True) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``directory`` (created if needed).
 
-    Raises :class:`DirectoryError` at once if another process holds it. The lock is
-    ``flock`` on ``directory/.lock`` (created empty, never written), so it ends with the
-    process, however it ends.
+    Raises :class:`DirectoryError` at once if another process holds it, or, unless
+    ``reentrant`` (a study, then its analysis), if this process does (two writers of one
+    run in one process: two step listeners). The lock is ``flock`` on
+    ``directory/.lock`` (created empty, never written), so it ends with the process,
+    however it ends.
     """
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
         raise DirectoryError(f"{directory}: exists and is not a directory")
     directory.mkdir(parents=True, exist_ok=True)
     key = directory.resolve()
-    if key in _HELD:  # this process holds it already (a study, then its analysis)
+    if key in _HELD:  # this process holds it already
+        if not reentrant:
+            raise DirectoryError(f"{directory}: this process is already writing this {what}; "
+                                 "wait for it to end")  # fmt: skip
         yield
         return
     fd = os.open(directory / LOCK_NAME, os.O_RDONLY | os.O_CREAT, 0o644)
@@ -465,15 +470,20 @@ REPLACE_HINT = "use --force to replace it, or another --out"
 
 @contextlib.contextmanager
 def claimed(
-    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT
-) -> Iterator[None]:
+    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT,
+    reentrant: bool = True,
+) -> Iterator[None]:  # fmt: skip
     """Take ``directory`` for a new ``what``: refused, locked, then emptied (:func:`clear`).
 
     The refusal comes before anything is written (no lock file is left in a directory
-    that is not ours); the emptying happens under the lock.
+    that is not ours); the emptying happens under the lock (:func:`locked`, ``reentrant``
+    as there).
     """
+    if not reentrant and Path(directory).resolve() in _HELD:  # before anything is cleared
+        raise DirectoryError(f"{directory}: this process is already writing this {what}; "
+                             "wait for it to end")  # fmt: skip
     clear(directory, tree, force, what, hint, delete=False)
-    with locked(directory, what):
+    with locked(directory, what, reentrant):
         clear(directory, tree, force, what, hint)
         yield
 

@@ -24,6 +24,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Mapping
@@ -87,7 +88,7 @@ class EquippedCars(StepListener):
                                 f"simulation steps {bridge.step_length_s:g} s")  # fmt: skip
         self.out = Path(out)
         cfg = read_sumocfg(scn.sumocfg)
-        self._claim = claimed(self.out, RUN_TREE, force, "run")
+        self._claim = claimed(self.out, RUN_TREE, force, "run", reentrant=False)
         self._claim.__enter__()  # released by close()
         try:
             self._start(scn, overrides, cfg, bridge)
@@ -118,13 +119,36 @@ class EquippedCars(StepListener):
         self.n_rows = self._written = 0  # rows recorded, rows in the file
         self._writer = None
         self._wall0 = time.perf_counter()
+        self._last_s = -math.inf  # SUMO's time at the last step
         self.closed = False
+
+    def setID(self, ID: int) -> None:
+        """SUMO's step manager numbers the listener as it adds it
+        (``addStepListener``): a second add, which would drive every car twice a step and
+        record every row twice, or one after :meth:`close`, is refused
+        (``RuntimeError``) and the listener is not added again."""
+        if self.closed:
+            raise RuntimeError(f"{self.out}: this step listener is closed (its run is "
+                               "written): attach a new EquippedCars")  # fmt: skip
+        if getattr(self, "_ID", None) is not None:
+            raise RuntimeError(f"{self.out}: this step listener is already added (listener "
+                               f"{self._ID}): added twice it would drive every car twice "
+                               "a step")  # fmt: skip
+        super().setID(ID)
 
     def step(self, t: float = 0) -> bool:
         """After each of the script's steps: seat and free cars, record every car, advance
-        the equipped cars' chains and set their speeds for the next step."""
-        self.road.traffic(self.fleet, *self.bridge.stepped())
+        the equipped cars' chains and set their speeds for the next step. Once closed it
+        does nothing and asks SUMO's step manager to remove it (False: SUMO's convention);
+        called twice at one SUMO time it raises ``RuntimeError``."""
+        if self.closed:
+            return False
         now = self.bridge.time_s()
+        if now <= self._last_s + 1e-9:
+            raise RuntimeError(f"{self.out}: the step listener was called twice at "
+                               f"t = {now:g} s (is it stepped twice a step?)")  # fmt: skip
+        self._last_s = now
+        self.road.traffic(self.fleet, *self.bridge.stepped())
         ids, *cols = self.bridge.every_car()
         self.rows.append((now, ids, *cols))
         self.n_rows += len(ids)
@@ -164,14 +188,22 @@ class EquippedCars(StepListener):
         self.rows.clear()
 
     def close(self) -> dict:
-        """Write the run directory (what was recorded), ``run.json`` last; return the
-        metrics (:func:`hsc_cosim.highway_metrics.network_metrics`). Call it before
-        closing the simulation; a second call does nothing."""
+        """Detach from the simulation and write the run directory (what was recorded),
+        ``run.json`` last; return the metrics
+        (:func:`hsc_cosim.highway_metrics.network_metrics`). Call it before closing the
+        simulation; a second call does nothing.
+
+        Mid-run, the simulation goes on without the equipped cars: every car the listener
+        drove is SUMO's again at once (speed mode 31, SUMO's own speed), as a car that
+        teleports is, and the listener does nothing more (SUMO's step manager removes it
+        at its next step, :meth:`step`).
+        """
         from hsc_cosim.highway_metrics import highway_metrics
 
         if self.closed:
             return {}
         self.closed = True
+        self.info["equipped_released"] = self.bridge.release_all()
         error: BaseException | None = None
         files: list[str] = []
         info = self.info

@@ -224,6 +224,24 @@ class SumoBridge:
             self.controlled.discard(v)
         return equipped, [_get_speed(v) for v in equipped], gone
 
+    def release_all(self) -> int:
+        """Give every car our chain drives back to SUMO, as a car that teleports is
+        (:meth:`stepped`): SUMO's default speed mode (:data:`SPEED_MODE_SUMO`) and its
+        own speed (``setSpeed(-1)``). Returns how many were still there; none once the
+        simulation is closed."""
+        cars, self.controlled = sorted(self.controlled), set()
+        released = 0
+        for v in cars:
+            try:
+                _sim.vehicle.setSpeedMode(v, SPEED_MODE_SUMO)
+                _sim.vehicle.setSpeed(v, -1.0)
+            except _sim.TraCIException:  # it has left
+                continue
+            except _sim.FatalTraCIError:  # the simulation is closed: nothing to give back
+                break
+            released += 1
+        return released
+
     def take_control(self, vid: str) -> None:
         """From now on ``vid`` moves at the speeds we set (its speed mode); SUMO drove it
         before (its car-following model)."""

@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -246,3 +247,105 @@ def test_analyze_never_waits_on_a_listed_device(tmp_path):
     assert "1 sessions complete, 1 failed" in report
     assert f"{run.name}: {run}/run.json: lists '/dev/zero', a name outside" in report
 
+
+# ---- the step listener: added once, detached by close, one writer a directory --------------
+
+
+def _listener_run(cfg: Path, out: Path, steps: int, between=None, extra=()):
+    """``steps`` of a script's own libsumo loop with the equipped cars attached;
+    ``between(cars, k)`` after every step (the script's own code)."""
+    import libsumo
+
+    from hsc_cosim.listener import EquippedCars
+
+    libsumo.start(["sumo", "-c", str(cfg), "--no-step-log", "true", *extra])
+    try:
+        cars = EquippedCars(cfg, out, {"penetration": 1.0, "metrics.warmup_s": 0.0})
+        libsumo.addStepListener(cars)
+        for k in range(steps):
+            libsumo.simulationStep()
+            if between is not None:
+                between(cars, k)
+        return cars, cars.close()
+    finally:
+        libsumo.close()
+
+
+@pytest.mark.sumo
+def test_a_step_listener_added_twice_is_refused(tmp_path):
+    """Added twice it would drive every car twice a step and record every row twice."""
+    import libsumo
+
+    cfg = road_config(tmp_path / "mine", EARLY)
+    refused = []
+
+    def add_again(cars, k: int) -> None:
+        if k == 10:
+            with pytest.raises(RuntimeError, match="already added") as err:
+                libsumo.addStepListener(cars)
+            refused.append(str(err.value))
+
+    cars, _ = _listener_run(cfg, tmp_path / "run", 200, add_again)
+    assert refused and str(tmp_path / "run") in refused[0]
+    table = trajectory_table(tmp_path / "run").to_pandas()
+    assert not table.duplicated(["t_s", "veh_id"]).any()
+    assert table["t_s"].nunique() == cars.k == 200
+    with pytest.raises(RuntimeError, match="closed"):  # removed, closed: not added again
+        libsumo.addStepListener(cars)
+
+
+@pytest.mark.sumo
+def test_closing_a_step_listener_mid_run_detaches_it_and_frees_its_cars(tmp_path):
+    """``close()`` mid-run: SUMO no longer calls the listener, and every equipped car is
+    SUMO's again (its default speed mode 31, its own speed)."""
+    import libsumo
+
+    cfg = road_config(tmp_path / "mine", EARLY)
+    seen: dict[str, object] = {}
+
+    def close_at(cars, k: int) -> None:
+        if k == 150:
+            equipped = sorted(cars.fleet.ids)
+            seen["modes_before"] = {libsumo.vehicle.getSpeedMode(v) for v in equipped}
+            seen["metrics"] = cars.close()
+            seen["steps"] = cars.k
+            seen["modes_after"] = {libsumo.vehicle.getSpeedMode(v) for v in equipped}
+            seen["cars"] = equipped
+        elif k == 300:
+            seen["steps_later"] = cars.k
+            with warnings.catch_warnings():  # traci warns of a listener it does not hold
+                warnings.simplefilter("ignore")
+                seen["still_added"] = libsumo.removeStepListener(cars.getID())
+
+    _, again = _listener_run(cfg, tmp_path / "run", 301, close_at)
+    assert seen["cars"] and seen["modes_before"] == {9}  # ours: SUMO's safe speed, right of way
+    assert seen["modes_after"] == {31}
+    assert seen["steps_later"] == seen["steps"] == 151  # never called again
+    assert seen["still_added"] is False  # SUMO's step manager dropped it
+    assert again == {} and seen["metrics"]["vehicles"] > 0
+    info, reason = verify_run(tmp_path / "run")
+    assert reason is None and info["ended_by"] == "script_end"
+    assert trajectory_table(tmp_path / "run")["t_s"].to_numpy().max() < 15.2 + 1e-6
+
+
+@pytest.mark.sumo
+def test_two_step_listeners_never_share_a_run_directory(tmp_path):
+    import libsumo
+
+    from hsc_cosim.files import DirectoryError
+    from hsc_cosim.listener import EquippedCars
+
+    cfg = road_config(tmp_path / "mine", EARLY)
+    out = tmp_path / "run"
+    libsumo.start(["sumo", "-c", str(cfg), "--no-step-log", "true"])
+    try:
+        first = EquippedCars(cfg, out, {"penetration": 1.0})
+        with pytest.raises(DirectoryError, match="already writing this run"):
+            EquippedCars(cfg, out, {"penetration": 1.0}, force=True)
+        libsumo.addStepListener(first)
+        for _ in range(20):
+            libsumo.simulationStep()
+        first.close()
+    finally:
+        libsumo.close()
+    assert json.loads((out / "run.json").read_text())["ended_by"] == "script_end"
