@@ -1000,7 +1000,8 @@ def _view(args: argparse.Namespace) -> int:
     except OSError as err:
         return _fail(f"--listen {args.listen}: {err.strerror or err}")
     print(f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes, "
-          f"{stats['dropped']} datagrams dropped")  # fmt: skip
+          f"{stats['dropped']} datagrams dropped, {stats['behind']} frames behind, last scene "
+          f"{stats['last_seq']}")  # fmt: skip
     return 0
 
 

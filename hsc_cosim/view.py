@@ -32,7 +32,11 @@ LANE_WIDTH_M = 3.5
 SKY, GROUND, ROAD, MARKING = (170, 200, 235), (96, 140, 80), (70, 70, 75), (235, 235, 235)
 CAR_COLOUR, EGO_TEXT = (200, 40, 40), (250, 250, 250)
 DIALS_KMH = (60, 120, 180, 240, 300)  # the ring runs below 30 km/h: the first dial
-MAX_READS_PER_FRAME = 64  # a flood on the port never starves the frames or the signals
+MIN_READS_PER_FRAME = 1024
+"""Datagrams a frame reads at least before its time budget can end the reading: four
+times what Linux's default receive buffer (208 KiB) holds of small datagrams (256), so
+whatever was queued when a frame began is read before it is drawn, however slow the
+machine."""
 
 
 def dial_kmh(kmh: float, current: float = DIALS_KMH[0]) -> float:
@@ -189,6 +193,53 @@ class DriverView:
         self.pg.display.quit()
 
 
+class SceneReader:
+    """The scene stream's socket, drained every frame: the newest scene of one sender.
+
+    Only one sender's scenes are kept (:class:`hsc_cosim.wire.Peer`: ``peer``, or the
+    first sender of a valid scene), each newer than the last; another sender's datagram
+    is dropped unread (no JSON parsed), so a flood costs a ``recvfrom`` a datagram.
+    """
+
+    def __init__(self, sock: socket.socket, peer: tuple[str, int] | None = None) -> None:
+        self.sock, self.sender = sock, Peer(peer)
+        self.scene: dict | None = None
+        self.scenes = self.dropped = 0
+
+    def drain(self, deadline_s: float) -> bool:
+        """Read the socket until it is empty, or, once :data:`MIN_READS_PER_FRAME` were
+        read, until ``deadline_s`` (``time.perf_counter``) has passed; whether it is
+        empty (False: a flood goes on beyond the frame's time)."""
+        sock, reads = self.sock, 0
+        while True:
+            try:
+                data, addr = sock.recvfrom(65536)
+            except BlockingIOError:
+                return True
+            except OSError:  # an ICMP error of an earlier send: not a datagram
+                continue
+            reads += 1
+            if self.sender.refuse(addr) is not None:
+                self.dropped += 1
+            else:
+                got = parse_scene(data)
+                if got is None or self.sender.refuse(addr, got["seq"]) is not None:
+                    self.dropped += 1
+                else:
+                    self.sender.accept(addr, got["seq"])
+                    self.scene, self.scenes = got, self.scenes + 1
+            if reads >= MIN_READS_PER_FRAME and time.perf_counter() >= deadline_s:
+                return False
+
+    def wait(self, until_s: float) -> None:
+        """Until ``until_s`` (``time.perf_counter``), read whatever arrives."""
+        import select
+
+        while (left := until_s - time.perf_counter()) > 0:
+            if select.select([self.sock], [], [], left)[0]:
+                self.drain(until_s)
+
+
 def run_view(
     listen: tuple[str, int],
     cam: Camera = Camera(),
@@ -200,12 +251,15 @@ def run_view(
 ) -> dict:
     """Draw the scenes arriving on ``listen`` at ``fps`` until the window closes, SIGTERM
     (the live session ends), ``duration_s``, or the process ``parent_pid`` ends; return
-    the frames drawn, the scenes received and dropped, and the frame rate.
+    the frames drawn, the scenes received and dropped, the frames drawn ``behind`` (a
+    flood still queued beyond the frame's time), the ``seq`` of the last scene drawn and
+    the frame rate.
 
-    Only one sender's scenes are drawn (:class:`hsc_cosim.wire.Peer`: ``peer``, or the
-    first sender of a valid scene), each newer than the last; at most
-    ``MAX_READS_PER_FRAME`` datagrams are read per frame, so a flood on the port costs
-    frames nothing and never delays the end.
+    Between frames the view reads its socket as datagrams come (:class:`SceneReader`);
+    before each frame it reads all that is queued (at least :data:`MIN_READS_PER_FRAME`
+    datagrams, then until the frame is due), so every frame draws the newest scene of
+    the session that had arrived when it began, a flood costs frames nothing and never
+    delays the end.
     """
     import signal
 
@@ -215,38 +269,30 @@ def run_view(
     sock.bind(listen)
     sock.setblocking(False)
     view = DriverView(cam)
-    sender = Peer(peer)
-    scene, frames, scenes, dropped = None, 0, 0, 0
+    reader = SceneReader(sock, peer)
+    frames = behind = 0
+    last_seq = None
     t0 = time.perf_counter()
     period = 1.0 / fps
     try:
         while view.pump() and not ended:
-            now = time.perf_counter()
-            if duration_s is not None and now - t0 >= duration_s:
+            due = t0 + frames * period
+            reader.wait(due)
+            if duration_s is not None and time.perf_counter() - t0 >= duration_s:
                 break
             if parent_pid is not None and os.getppid() != parent_pid:
                 break  # the live session is gone (even kill -9): so is its view
-            for _ in range(MAX_READS_PER_FRAME):
-                try:
-                    data, addr = sock.recvfrom(65536)
-                except BlockingIOError:
-                    break
-                except OSError:
-                    continue
-                got = parse_scene(data)
-                if got is None or sender.refuse(addr, got["seq"]) is not None:
-                    dropped += 1
-                    continue
-                sender.accept(addr, got["seq"])
-                scene, scenes = got, scenes + 1
-            view.draw(scene)
+            if not reader.drain(due):
+                behind += 1
+            view.draw(reader.scene)
             frames += 1
-            time.sleep(max(0.0, t0 + frames * period - time.perf_counter()))
+            last_seq = None if reader.scene is None else reader.scene["seq"]
         if screenshot:
             view.screenshot(screenshot)
     finally:
         view.close()
         sock.close()
     wall = time.perf_counter() - t0
-    return {"frames": frames, "scenes": scenes, "dropped": dropped,
+    return {"frames": frames, "scenes": reader.scenes, "dropped": reader.dropped,
+            "behind": behind, "last_seq": last_seq,
             "fps": frames / wall if wall > 0 else 0.0}  # fmt: skip

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -509,53 +510,130 @@ def test_the_view_ends_with_its_session_even_after_kill_9(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
-def test_the_view_draws_only_the_sessions_stream_and_survives_a_flood(tmp_path):
-    """A second sender (any local process) never replaces the scene; a flood on the port
-    keeps the frame rate and SIGTERM still ends the view at once."""
+SLOW = [[0.0, -42.0, 0.0, 5.0, 5.0], [20.0, -37.0, 0.5, 5.0, 5.0]]
+JUNK = encode_scene(10**9, 0.0, ["x"], [[0.0, 0.0, 0.0, 25.0, 5.0]], 42.0)  # a newer seq
+
+
+def scene(seq: int) -> bytes:
+    return encode_scene(seq, 0.02 * seq, ["ego", "a"], SLOW, 42.0)
+
+
+def start_view(port: int) -> subprocess.Popen:
+    """``hsc-cosim view`` off-screen on ``port``, once it reads its socket: the session's
+    first scene (seq 0) was sent and read (its sender is the view's peer)."""
+    view = subprocess.Popen([*CLI, "view", "--listen", f"127.0.0.1:{port}", "--fps", "30",
+                             "--size", "320x240"], env={**ENV, "SDL_VIDEODRIVER": "dummy"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    until(lambda: udp_socket_state(port) is not None, "the view's socket bound")
+    return view
+
+
+def view_counts(out: str) -> dict[str, int]:
+    """The view's closing line as numbers: frames, scenes, dropped, behind, last."""
+    m = re.fullmatch(r"view: (\d+) frames at [\d.]+ fps, (\d+) scenes, (\d+) datagrams "
+                     r"dropped, (\d+) frames behind, last scene (\d+|None)\n", out)  # fmt: skip
+    assert m, out
+    keys = ("frames", "scenes", "dropped", "behind", "last")
+    return {k: -1 if v == "None" else int(v) for k, v in zip(keys, m.groups(), strict=True)}
+
+
+def udp_socket_state(port: int) -> tuple[int, int] | None:
+    """The kernel's ``(bytes queued, datagrams dropped)`` of the UDP socket bound to
+    127.0.0.1:``port`` (``/proc/net/udp``), None while none is bound."""
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[1] == f"0100007F:{port:04X}":
+            return int(f[4].split(":")[1], 16), int(f[-1])
+    return None
+
+
+def until(condition, what: str, timeout_s: float = 60.0) -> None:
+    """Wait for ``condition()`` (a generous bound: a failure, never a measurement)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} within {timeout_s:g} s"
+        time.sleep(0.01)
+
+
+def read_all(port: int, what: str) -> None:
+    until(lambda: udp_socket_state(port)[0] == 0, what)
+
+
+def test_the_view_reads_a_queued_flood_before_its_next_frame(tmp_path):
+    """Every frame draws the session's newest scene that had arrived when it began: a
+    flood queued while the view is stopped (no clock involved) is read before the next
+    frame, none drawn behind it, and only the session's scenes are taken."""
     pytest.importorskip("pygame")
     port = free_port()
-    env = {**ENV, "SDL_VIDEODRIVER": "dummy"}
-    view = subprocess.Popen([*CLI, "view", "--listen", f"127.0.0.1:{port}", "--fps", "30",
-                             "--size", "320x240"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    view = start_view(port)
     session, intruder = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-    slow = [[0.0, -42.0, 0.0, 5.0, 5.0], [20.0, -37.0, 0.5, 5.0, 5.0]]
+    to = ("127.0.0.1", port)
     try:
-        time.sleep(1.5)
-        stop_flood = threading.Event()
-
-        def flood() -> None:
-            junk = encode_scene(10**9, 0.0, ["x"], [[0.0, 0.0, 0.0, 25.0, 5.0]], 42.0)
-            while not stop_flood.is_set():
-                for _ in range(200):
-                    intruder.sendto(junk, ("127.0.0.1", port))
-                    intruder.sendto(b"garbage", ("127.0.0.1", port))
-
-        for seq in range(50):  # the session's stream, then the flood beside it
-            session.sendto(encode_scene(seq, 0.02 * seq, ["ego", "a"], slow, 42.0),
-                           ("127.0.0.1", port))  # fmt: skip
-            time.sleep(0.02)
-        flooder = threading.Thread(target=flood, daemon=True)
-        flooder.start()
-        time.sleep(3.0)
-        t0 = time.perf_counter()
+        session.sendto(scene(0), to)
+        read_all(port, "the view reading its socket")
+        view.send_signal(signal.SIGSTOP)
+        until(lambda: Path(f"/proc/{view.pid}/stat").read_text().rpartition(")")[2].split()[0]
+              == "T", "the view stopped")  # fmt: skip
+        for seq in range(1, 50):  # 245 datagrams queued (a default buffer holds 256)
+            for _ in range(2):
+                intruder.sendto(JUNK, to)
+                intruder.sendto(b"garbage", to)
+            session.sendto(scene(seq), to)
+        assert udp_socket_state(port)[1] == 0, "the kernel dropped part of the queue"
+        view.send_signal(signal.SIGCONT)
+        read_all(port, "the view reading the queue")
         view.send_signal(signal.SIGTERM)
-        out, err = view.communicate(timeout=20)
-        ended_s = time.perf_counter() - t0
-        stop_flood.set()
-        flooder.join(5)
+        out, err = view.communicate(timeout=60)
     finally:
         view.kill()
         session.close()
         intruder.close()
     assert view.returncode == 0, err
-    frames, fps = int(out.split()[1]), float(out.split()[4])
-    scenes = int(out.split(",")[1].split()[0])
-    assert scenes == 50, out  # the intruder's scenes were never drawn
-    # was 12 of 60 fps under a flood, and SIGTERM waited for its end; bounds generous for a
-    # loaded two-core machine (the view, the flood and other tests share it)
-    assert fps > 12 and ended_s < 5.0, (out, ended_s)
-    assert frames > 50
+    n = view_counts(out)
+    assert n["scenes"] == 50 and n["dropped"] == 4 * 49 and n["last"] == 49, out
+    assert n["behind"] == 0, out  # was 64 datagrams a frame: four frames drawn behind
+
+
+def test_the_view_draws_only_the_sessions_stream_and_survives_a_flood(tmp_path):
+    """A second sender (any local process) never replaces the scene, even flooding the
+    port; the view keeps drawing, ends on SIGTERM, and its last frame is the session's
+    latest scene."""
+    pytest.importorskip("pygame")
+    port = free_port()
+    view = start_view(port)
+    session, intruder = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    to = ("127.0.0.1", port)
+    stop_flood = threading.Event()
+
+    def flood() -> None:
+        while not stop_flood.is_set():
+            for _ in range(200):
+                intruder.sendto(JUNK, to)
+                intruder.sendto(b"garbage", to)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    try:
+        session.sendto(scene(0), to)
+        read_all(port, "the view reading its socket")
+        flooder.start()
+        for seq in range(1, 50):  # the session's stream beside the flood (some may be lost)
+            session.sendto(scene(seq), to)
+            time.sleep(0.02)
+        stop_flood.set()
+        flooder.join(5)
+        read_all(port, "the view reading the rest of the flood")
+        session.sendto(scene(50), to)
+        read_all(port, "the view reading the session's latest scene")
+        view.send_signal(signal.SIGTERM)
+        out, err = view.communicate(timeout=60)
+    finally:
+        stop_flood.set()
+        view.kill()
+        session.close()
+        intruder.close()
+    assert view.returncode == 0, err
+    n = view_counts(out)
+    assert n["last"] == 50 and 2 <= n["scenes"] <= 51 and n["frames"] > 0, out
 
 
 def test_study_errors_name_human_studies(tmp_path):
