@@ -46,9 +46,9 @@ def replay(run_dir: str | os.PathLike, gui: bool = False, speed: float | None = 
     scn = info["scenario"]
     lengths = {}
     if "is_ego" in traj and "traffic" in scn:  # the ring's and the highway's own cars: the
-        for vid, ego in traj.drop_duplicates("veh_id")[["veh_id", "is_ego"]].itertuples(
-                index=False):  # equipped cars' length is the vehicle's, the others' the traffic's
-            lengths[str(vid)] = scn["vehicle" if ego else "traffic"]["length_m"]  # fmt: skip
+        firsts = traj.drop_duplicates("veh_id")  # equipped cars' length is the vehicle's,
+        for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):  # the others'
+            lengths[str(vid)] = scn["vehicle" if ego else "traffic"]["length_m"]  # the traffic's
     step_s = float(scn["step_length_s"])
     t_s = traj["t_s"].to_numpy(dtype=float)
     k = np.rint((t_s - t_s.min()) / step_s).astype(np.int64)  # every step, with a car or not

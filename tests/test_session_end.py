@@ -37,7 +37,8 @@ def road_config(folder: Path, routes: str, end_s: float = 100.0) -> Path:
                     "--grid.length", "300", "--no-turnarounds", "true", "-o", str(net)],
                    check=True, capture_output=True)  # fmt: skip
     (folder / "demand.rou.xml").write_text(
-        f'<routes>\n  <vType id="car" vClass="passenger"/>\n{routes}</routes>\n')
+        f'<routes>\n  <vType id="car" vClass="passenger"/>\n{routes}</routes>\n'
+    )
     cfg = folder / "road.sumocfg"
     cfg.write_text(f"""<configuration>
   <input><net-file value="road.net.xml"/><route-files value="demand.rou.xml"/></input>
@@ -85,9 +86,13 @@ def test_a_network_that_empties_before_the_end_has_its_metrics(tmp_path):
 
     from hsc_cosim.highway_metrics import network_metrics
 
-    empty = pa.table({name: pa.nulls(5, col.type) for name, col in zip(
-        table.column_names, table.columns, strict=True)} | {
-        "t_s": pa.array([95.0, 95.1, 95.2, 95.3, 95.4]), "is_ego": pa.array([False] * 5)})
+    empty = pa.table(
+        {
+            name: pa.nulls(5, col.type)
+            for name, col in zip(table.column_names, table.columns, strict=True)
+        }
+        | {"t_s": pa.array([95.0, 95.1, 95.2, 95.3, 95.4]), "is_ego": pa.array([False] * 5)}
+    )
     pq.write_table(pa.concat_tables([table, empty.select(table.column_names)]),
                    out / "trajectories.parquet")  # fmt: skip
     again = network_metrics(out, info)
@@ -183,8 +188,15 @@ def test_a_configurations_run_replays_headless_and_in_sumo_gui(config_run, xvfb)
     assert net.is_absolute() and info["inputs"][str(net)]
     steps = int(r.stdout.split()[1])
     assert 200 < steps < 900  # the cars' time on the road at 0.1 s, not the empty end
-    r = cli("replay", config_run, "--gui", "--speed", "50", timeout=300,
-            env={**os.environ, "DISPLAY": xvfb})
+    r = cli(
+        "replay",
+        config_run,
+        "--gui",
+        "--speed",
+        "50",
+        timeout=300,
+        env={**os.environ, "DISPLAY": xvfb},
+    )
     assert r.returncode == 0 and f"replayed {steps} steps" in r.stdout, r.stderr
     assert sorted(p.relative_to(config_run) for p in config_run.rglob("*")) == listing
     original = net.read_bytes()
