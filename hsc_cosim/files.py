@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import sys
 import threading
 from collections.abc import Iterable, Iterator, Sequence
@@ -180,8 +181,35 @@ def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) 
     files = info.get("files") or {}
     for candidate in (*(f"{name}.{fmt}" for fmt in FORMATS), name):
         if candidate in files:
-            return run_dir / candidate
+            return run_file(run_dir, candidate)
     raise FileNotFoundError(f"{run_dir}/run.json: lists no {name} file")
+
+
+def run_file(run_dir: str | os.PathLike, name: str) -> Path:
+    """The file ``name`` (a manifest's entry) of ``run_dir``: a regular file inside the
+    directory, else ``ValueError`` (one line). An absolute name, ``..``, a symbolic link or
+    anything but a regular file (a device such as ``/dev/zero``, a FIFO, a directory) is
+    refused before it is opened: a tampered ``run.json`` is never followed out of its
+    run, and hashing never waits on an endless file."""
+    run_dir = Path(run_dir)
+    rel = Path(str(name))
+    path = run_dir / rel
+    why = None
+    if not rel.parts or rel.is_absolute() or ".." in rel.parts:
+        why = "a name outside the run directory"
+    else:
+        try:
+            mode = os.lstat(path).st_mode
+        except OSError:
+            mode = None  # missing: said by whoever reads it
+        if mode is not None and not stat.S_ISREG(mode):
+            why = "not a regular file"
+        elif mode is not None and not path.resolve().is_relative_to(run_dir.resolve()):
+            why = "a name outside the run directory"
+    if why is not None:
+        raise ValueError(f"{run_dir}/run.json: lists {str(name)!r}, {why}; only regular files "
+                         "inside the run directory are read")  # fmt: skip
+    return path
 
 
 def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = None,
@@ -373,6 +401,11 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
     missing = [stem for stem in needed if stem not in stems]
     if missing:
         return info, f"{run_dir}/run.json: lists no {missing[0]} file"
+    for name in files:  # every name first: nothing outside the run is opened
+        try:
+            run_file(run_dir, name)
+        except ValueError as err:
+            return info, str(err)
     for name, rec in files.items():
         path = run_dir / name
         try:
@@ -384,19 +417,24 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
 
 
 @contextlib.contextmanager
-def locked(directory: Path, what: str = "directory") -> Iterator[None]:
-    """Hold an exclusive advisory lock on ``directory`` (created if needed; re-entrant).
+def locked(directory: Path, what: str = "directory", reentrant: bool = True) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``directory`` (created if needed).
 
-    Raises :class:`DirectoryError` at once if another process holds it. The lock is
-    ``flock`` on ``directory/.lock`` (created empty, never written), so it ends with the
-    process, however it ends.
+    Raises :class:`DirectoryError` at once if another process holds it, or, unless
+    ``reentrant`` (a study, then its analysis), if this process does (two writers of one
+    run in one process: two step listeners). The lock is ``flock`` on
+    ``directory/.lock`` (created empty, never written), so it ends with the process,
+    however it ends.
     """
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
         raise DirectoryError(f"{directory}: exists and is not a directory")
     directory.mkdir(parents=True, exist_ok=True)
     key = directory.resolve()
-    if key in _HELD:  # this process holds it already (a study, then its analysis)
+    if key in _HELD:  # this process holds it already
+        if not reentrant:
+            raise DirectoryError(f"{directory}: this process is already writing this {what}; "
+                                 "wait for it to end")  # fmt: skip
         yield
         return
     fd = os.open(directory / LOCK_NAME, os.O_RDONLY | os.O_CREAT, 0o644)
@@ -451,15 +489,20 @@ REPLACE_HINT = "use --force to replace it, or another --out"
 
 @contextlib.contextmanager
 def claimed(
-    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT
-) -> Iterator[None]:
+    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT,
+    reentrant: bool = True,
+) -> Iterator[None]:  # fmt: skip
     """Take ``directory`` for a new ``what``: refused, locked, then emptied (:func:`clear`).
 
     The refusal comes before anything is written (no lock file is left in a directory
-    that is not ours); the emptying happens under the lock.
+    that is not ours); the emptying happens under the lock (:func:`locked`, ``reentrant``
+    as there).
     """
+    if not reentrant and Path(directory).resolve() in _HELD:  # before anything is cleared
+        raise DirectoryError(f"{directory}: this process is already writing this {what}; "
+                             "wait for it to end")  # fmt: skip
     clear(directory, tree, force, what, hint, delete=False)
-    with locked(directory, what):
+    with locked(directory, what, reentrant):
         clear(directory, tree, force, what, hint)
         yield
 
