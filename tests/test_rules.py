@@ -199,13 +199,14 @@ def test_the_red_light_count_sees_cars_a_script_drives_through_red(red_junction,
     try:
         cars = EquippedCars(red_junction, tmp_path / "run",
                             {"penetration": 0.0, "metrics.warmup_s": 0.0})  # fmt: skip
-        libsumo.addStepListener(cars)
+        listener = libsumo.addStepListener(cars)
         for _ in range(1200):
             for vid in libsumo.simulation.getDepartedIDList():
                 libsumo.vehicle.setSpeedMode(vid, 0)
                 libsumo.vehicle.setSpeed(vid, 12.0)
             libsumo.simulationStep()
         metrics = cars.close()
+        libsumo.removeStepListener(listener)  # libsumo keeps it for the next simulation
     finally:
         libsumo.close()
     assert metrics["signal_passes"] == 20 and metrics["red_light_passes"] == 20
