@@ -77,6 +77,21 @@ def _listed(run_dir: Path, name: str, info: dict, warnings: list[str]) -> Path |
         return None
 
 
+MIN_DRIVEN_KM = 0.1
+"""Below this distance driven after the warm-up, fuel per kilometre is undefined (the
+fuel of cars that stand, over next to no distance, grows without bound)."""
+
+
+def _driven_enough(km: float, warnings: list[str]) -> bool:
+    """Whether ``km`` driven after the warm-up make a fuel per kilometre; if not, say so."""
+    if km >= MIN_DRIVEN_KM:
+        return True
+    least_m = 1000.0 * MIN_DRIVEN_KM
+    warnings.append(f"the cars drove {1000.0 * km:.0f} m after the warm-up (less than "
+                    f"{least_m:g} m): fuel and CO2 per km are undefined")  # fmt: skip
+    return False
+
+
 def road_fuel_mg(emissions_csv: Path) -> float | None:
     """Fuel of every edge in ``emissions.csv`` (SUMO's edge-based output, mg); None
     without it."""
@@ -160,7 +175,9 @@ def highway_metrics(
         warnings.append("metrics.emissions is false: no fuel_ml_per_km")
     fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
     km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
-    fuel = float(fuel_mg / GASOLINE_G_PER_L / km) if fuel_mg is not None and km > 0 else None
+    fuel = None
+    if fuel_mg is not None and _driven_enough(km, warnings):
+        fuel = float(fuel_mg / GASOLINE_G_PER_L / km)
     counts = event_counts(run_dir, info, seen, warmup_s, warnings)
     return {
         "penetration": info["penetration"],
@@ -411,7 +428,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     out["fuel_ml_per_km"] = out["co2_g_per_km"] = None
     if m.get("emissions", True):
         emissions = _listed(run_dir, "emissions.csv", info, warnings)
-        if emissions is not None and km > 0:
+        if emissions is not None and _driven_enough(km, warnings):
             with emissions.open(encoding="utf-8", newline="") as f:
                 rows = list(csv.DictReader(f))
             out["fuel_ml_per_km"] = sum(float(r["fuel_mg"]) for r in rows) / GASOLINE_G_PER_L / km

@@ -345,3 +345,14 @@ def test_a_study_report_warns_when_equipped_cars_break_a_rule_plain_cars_keep():
     rows[3]["equipped_red_light_passes"] = 0
     rows[1]["equipped_red_light_passes"] = 0
     assert not [w for w in rules_section(pd.DataFrame(rows))[1] if w]
+
+
+@pytest.mark.sumo
+def test_fuel_per_km_is_undefined_when_the_cars_stand(red_junction, tmp_path):
+    """Every car waits at the red light from the warm-up on: next to no distance is
+    driven, and fuel per km (idling fuel over it) is undefined, not astronomical."""
+    res = api.run(red_junction, "automated", tmp_path / "run",
+                  {"penetration": 0.0, "metrics.warmup_s": 100.0})  # fmt: skip
+    m = res.metrics
+    assert m["fuel_ml_per_km"] is None and m["co2_g_per_km"] is None
+    assert any("fuel and CO2 per km are undefined" in w for w in m["warnings"])
