@@ -17,6 +17,7 @@ import sumo
 
 from hsc_cosim.cli import main
 from hsc_cosim.files import verify_run
+from hsc_cosim.sumo_bridge import SPEED_MODE_RULES
 from tests.conftest import RING_YAML
 
 CLI = [sys.executable, "-m", "hsc_cosim.cli"]
@@ -330,7 +331,7 @@ def test_closing_a_step_listener_mid_run_detaches_it_and_frees_its_cars(tmp_path
                 seen["still_added"] = libsumo.removeStepListener(cars.getID())
 
     _, again = _listener_run(cfg, tmp_path / "run", 301, close_at)
-    assert seen["cars"] and seen["modes_before"] == {9}  # ours: SUMO's safe speed, right of way
+    assert seen["cars"] and seen["modes_before"] == {SPEED_MODE_RULES}  # ours: SUMO's rules
     assert seen["modes_after"] == {31}
     assert seen["steps_later"] == seen["steps"] == 151  # never called again
     assert seen["still_added"] is False  # SUMO's step manager dropped it
