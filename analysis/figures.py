@@ -9,6 +9,7 @@ censored values (a jam still alive at the window's end) drawn as censored.
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -24,7 +25,7 @@ from hsc_cosim.analysis.style import (
     save_figure,
 )
 
-from hsc_cosim.files import read_json, read_table
+from hsc_cosim.files import read_json, read_table, release_signals, signals_held
 
 CONDITIONS = ("manual", "haptic", "automated")
 BOXES = (
@@ -425,6 +426,15 @@ def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple
         return "", f"Figure {name} could not be drawn: {type(err).__name__}: {err}"
 
 
+def _figure_worker() -> None:
+    """A figure worker leaves Ctrl-C to the analysis (which ends the pool) and dies quietly
+    by SIGTERM (not the command's handler, inherited by the fork), then takes the signals
+    :func:`~hsc_cosim.files.signals_held` held while it was forked."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    release_signals()
+
+
 def all_figures(study: Path, metrics: pd.DataFrame, workers: int = 2,
                 ) -> tuple[dict[str, Path], list[str]]:  # fmt: skip
     """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
@@ -445,8 +455,14 @@ def all_figures(study: Path, metrics: pd.DataFrame, workers: int = 2,
     k = representative(ok)  # verified by the analysis: not hashed again here
     jobs = [(name, study, ok, k, fig_dir / f"{name}.png") for name in FIGURE_MAKERS]
     if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            results = list(pool.map(_draw, *zip(*jobs, strict=True)))
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_figure_worker)  # fmt: skip
+        try:
+            with signals_held(tracker=False):  # Ctrl-C acts here, once the pool is whole
+                futures = [pool.submit(_draw, *job) for job in jobs]  # forks every worker
+            results = [f.result() for f in futures]
+        finally:  # an interrupt: the figures not started are dropped, the others end
+            pool.shutdown(wait=True, cancel_futures=True)
     else:
         results = [_draw(*job) for job in jobs]
     figures, notes = {}, []

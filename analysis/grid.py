@@ -16,7 +16,7 @@ import pandas as pd
 from hsc_cosim.analysis.stats import mean_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, plt, save_figure
 
-from hsc_cosim.plan import value_label
+from hsc_cosim.plan import acts_at_zero, value_label
 
 
 def _groups(ok: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
@@ -31,6 +31,13 @@ def _groups(ok: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     return out
 
 
+def _of(column: pd.Series, value: object) -> pd.Series:
+    """The sessions of grid ``value`` (by its label: 6 is 6.0), and those the key does
+    not apply to (no value: an open road's shared 0 % baseline)."""
+    label = value_label(value)
+    return column.map(lambda v: v is None or v != v or value_label(v) == label).astype(bool)
+
+
 def grid_section(study: Path, ok: pd.DataFrame, grid: dict[str, list],
                  metrics: list[tuple[str, str]]) -> tuple[list[str], list[Path], dict]:  # fmt: skip
     """Markdown lines, figures and captions of the grid (nothing without one)."""
@@ -43,8 +50,11 @@ def grid_section(study: Path, ok: pd.DataFrame, grid: dict[str, list],
         if key not in ok or not metrics:
             continue
         labels = [value_label(v) for v in values]
+        shared = ("" if acts_at_zero(key) or "penetration" not in ok else
+                  " The 0 % sessions do not depend on it (nobody is equipped): one baseline, "
+                  "shown under every value.")  # fmt: skip
         lines += [f"## Against `{key}`", "", "Mean [95 % interval] (n) over the sessions of "
-                  "each value (other grid keys and traffic seeds pooled).", "",
+                  f"each value (other grid keys and traffic seeds pooled).{shared}", "",
                   "| metric | group | " + " | ".join(f"`{key}` = {x}" for x in labels) + " |",
                   "|---|---|" + "---|" * len(values)]  # fmt: skip
         for metric, label in metrics:
@@ -52,7 +62,7 @@ def grid_section(study: Path, ok: pd.DataFrame, grid: dict[str, list],
             for group, g in _groups(ok):
                 cells, means, los, his = [], [], [], []
                 for v in values:
-                    x = pd.to_numeric(g.loc[g[key] == v, metric], errors="coerce").dropna()
+                    x = pd.to_numeric(g.loc[_of(g[key], v), metric], errors="coerce").dropna()
                     lo, hi = mean_ci(x.to_numpy(), metric=metric)
                     mean = float(x.mean()) if len(x) else np.nan
                     ci = f" [{lo:.3g}, {hi:.3g}]" if np.isfinite(lo) else ""

@@ -4,16 +4,19 @@ Reads the run directories of ``DIR/runs/p<rate>-<condition>[-<controller>][-s<se
 (their ``metrics.json``, written by the study, or recomputed from the exported files)
 without SUMO, through the ring study's :func:`hsc_cosim.analysis.report.collect_metrics`.
 
-A *line* is one condition with one ``controller.kind``; every line starts at 0 %, the
-study's sessions without equipped cars (the same traffic seeds). Per line and rate,
-over the traffic seeds: the mean with its 95 % confidence interval (Student's t) and,
-paired by seed, the relative change against 0 % with its 95 % interval
-(``summary.csv``).
+A *line* is one condition with one ``controller.kind`` and one cell of the study's grid
+(``--grid``: different values are never pooled into one line); every line starts at 0 %,
+the study's sessions without equipped cars (the same traffic seeds, and the same values of
+the grid keys that act without equipped cars: :func:`hsc_cosim.plan.acts_at_zero`). Per
+line and rate, over the traffic seeds: the mean with its 95 % confidence interval
+(Student's t, truncated to the metric's bounds) and, paired by seed, the relative change
+against 0 % with its 95 % interval (``summary.csv``).
 """
 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +28,16 @@ from hsc_cosim.analysis.report import (
     fmt_cell,
     provenance,
     small_n_lines,
+    warning_lines,
     write_csv,
     write_report,
 )
-from hsc_cosim.analysis.stats import mean_ci, poisson_ci
+from hsc_cosim.analysis.stats import BOUNDS, mean_ci, poisson_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 
 from hsc_cosim.files import locked, read_json
 from hsc_cosim.highway_metrics import highway_metrics
-from hsc_cosim.plan import read_plan, remove_derived
+from hsc_cosim.plan import acts_at_zero, read_plan, remove_derived, value_label
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
@@ -41,8 +45,8 @@ METRICS = (
     ("flow_veh_per_h", "flow [veh/h]"),
     ("mean_speed_mps", "mean speed [m/s]"),
     ("fuel_ml_per_km", "fuel [ml/km]"),
-    ("travel_time_s", "travel time [s]"),
-    ("time_loss_s", "time loss per trip [s]"),
+    ("travel_time_s", "travel time of completed trips [s]"),
+    ("time_loss_s", "time loss per completed trip [s]"),
     ("co2_g_per_km", "CO2 [g/km]"),
     ("collisions", "collisions [per session]"),
     ("emergency_brakings", "emergency brakings of plain cars [per session]"),
@@ -62,8 +66,23 @@ EVENTS = ("collisions", "emergency_brakings", "equipped_emergency_brakings", "te
           "collisions_after_failure", "emergency_brakings_after_failure",
           "equipped_emergency_brakings_after_failure")  # fmt: skip
 """Counts of events: their intervals are exact Poisson ones (Garwood) of the total."""
-CHANGES = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "fuel_ml_per_km")
+CHANGES = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "fuel_ml_per_km",
+           "travel_time_s", "time_loss_s")  # fmt: skip
 """Metrics whose relative change against 0 % the report tabulates."""
+TRIPS_NOTE = ("Travel time and time loss are of completed trips: cars that departed after "
+              "the warm-up and arrived before the session's end (SUMO's tripinfo, written on "
+              "arrival); a car still on the road at the end is not counted.")  # fmt: skip
+PER_GROUP = ("speed_std_mps", "mean_speed_mps", "stop_and_go_share", "travel_time_s",
+             "time_loss_s")  # fmt: skip
+"""A configuration's metrics that ``network_metrics`` also gives of plain and equipped cars."""
+
+
+def metric_keys(kind: str) -> list[str]:
+    """Every metric of an open-road study's ``metrics.csv`` (what ``--expect`` may name)."""
+    keys = [k for k, _ in METRICS] + ["equipped_share", "vehicles"]
+    if kind == "sumocfg":
+        keys += [f"{group}_{k}" for group in ("plain", "equipped") for k in PER_GROUP]
+    return keys
 LINE_STYLES = {"automated": "-", "haptic": "--", "manual": ":"}
 CONTROLLER_COLOURS = dict(
     zip(
@@ -85,16 +104,30 @@ def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
         return _analyze_highway(study, metrics, kind)
 
 
-def summarize(ok: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
-    """Per line (condition, controller) and rate, over seeds: mean, 95 % CI, n, and the
-    change against 0 % paired by seed (mean and 95 % CI of ``x / x_0 - 1``). Event
-    counts (:data:`EVENTS`) get the exact Poisson interval of their total over seeds,
-    divided by the number of seeds."""
-    base = ok[ok["penetration"] == 0].drop_duplicates("seed").set_index("seed")
+def _matches(d: pd.DataFrame, key: str, value: object) -> pd.Series:
+    """Rows of ``d`` whose grid ``key`` is ``value`` (by the value's label: 6 is 6.0)."""
+    label = value_label(value)
+    return d[key].map(lambda v: v is not None and v == v and value_label(v) == label).astype(bool)
+
+
+def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd.DataFrame:
+    """Per line (condition, controller, grid cell) and rate, over seeds: mean, 95 % CI, n,
+    and the change against 0 % paired by seed (mean and 95 % CI of ``x / x_0 - 1``).
+    Event counts (:data:`EVENTS`) get the exact Poisson interval of their total over
+    seeds, divided by the number of seeds. A line's 0 % sessions are those with its
+    values of the grid keys that act without equipped cars."""
+    grid = [k for k in grid if k in ok]
+    zero = ok[ok["penetration"] == 0]
     rows = []
-    lines = ok[ok["penetration"] > 0][["condition", "controller"]].drop_duplicates()
-    for cond, ctrl in lines.itertuples(index=False):
+    lines = ok[ok["penetration"] > 0][["condition", "controller", *grid]].drop_duplicates()
+    for cond, ctrl, *cell in lines.itertuples(index=False):
         mine = ok[(ok["penetration"] > 0) & (ok["condition"] == cond) & (ok["controller"] == ctrl)]
+        own = zero
+        for key, value in zip(grid, cell, strict=True):
+            mine = mine.loc[_matches(mine, key, value)]
+            if acts_at_zero(key):
+                own = own.loc[_matches(own, key, value)]
+        base = own.drop_duplicates("seed").set_index("seed")
         for pen, d in pd.concat([base.reset_index(), mine]).groupby("penetration"):
             for key in keys:
                 v = pd.to_numeric(d[key], errors="coerce").to_numpy(dtype=float)
@@ -106,14 +139,17 @@ def summarize(ok: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
                 if key in EVENTS and finite.size:
                     lo, hi = (x / finite.size for x in poisson_ci(int(finite.sum())))
                 clo, chi = mean_ci(rel)
+                if BOUNDS.get(key, (-np.inf,))[0] == 0 and np.isfinite(clo):
+                    clo = max(clo, -1.0)  # x >= 0: x / x_0 - 1 >= -100 %
                 rows.append({
-                    "condition": cond, "controller": ctrl, "penetration": pen, "metric": key,
+                    "condition": cond, "controller": ctrl, **dict(zip(grid, cell, strict=True)),
+                    "penetration": pen, "metric": key,
                     "n": finite.size, "mean": np.mean(finite) if finite.size else np.nan,
                     "ci_low": lo, "ci_high": hi,
                     "change": np.nanmean(rel) if np.isfinite(rel).any() else np.nan,
                     "change_ci_low": clo, "change_ci_high": chi,
                 })  # fmt: skip
-    columns = ["condition", "controller", "penetration", "metric", "n", "mean", "ci_low",
+    columns = ["condition", "controller", *grid, "penetration", "metric", "n", "mean", "ci_low",
                "ci_high", "change", "change_ci_low", "change_ci_high"]  # fmt: skip
     return pd.DataFrame(rows, columns=columns)
 
@@ -131,21 +167,31 @@ def _cell(r: pd.Series, pct: bool = False) -> str:
     return fmt_cell(m, digits) + ci
 
 
-def _figure(summary: pd.DataFrame, key: str, label: str, out: Path) -> Path:
+def _cell_label(grid: Sequence[str], cell: Sequence[object]) -> str:
+    """A grid cell in a legend: ``u_mps=6, window_s=30`` (the keys' last parts)."""
+    return ", ".join(f"{k.rsplit('.', 1)[-1]}={value_label(v)}"
+                     for k, v in zip(grid, cell, strict=True))  # fmt: skip
+
+
+def _figure(summary: pd.DataFrame, key: str, label: str, out: Path,
+            grid: Sequence[str] = ()) -> Path:  # fmt: skip
     fig, ax = plt.subplots(figsize=(4.8, 3.4))
     d = summary[summary["metric"] == key]
     several = d["controller"].nunique() > 1
-    groups = list(d.groupby(["condition", "controller"], sort=True))
+    groups = list(d.groupby(["condition", "controller", *grid], sort=True))
     rates = np.unique(100 * d["penetration"])
     gap = np.min(np.diff(rates)) if rates.size > 1 else 1.0
-    for j, ((cond, ctrl), line) in enumerate(groups):
+    for j, ((cond, ctrl, *cell), line) in enumerate(groups):
         line = line.sort_values("penetration")
         colour = CONTROLLER_COLOURS.get(ctrl) if several else CONDITION_COLOURS.get(cond)
         err = np.vstack([line["mean"] - line["ci_low"], line["ci_high"] - line["mean"]])
         dodge = (j - (len(groups) - 1) / 2) * 0.12 * gap  # the lines' bars side by side
+        name = f"{ctrl}, {cond}" if several else cond
+        if grid:
+            name += f" ({_cell_label(grid, cell)})"
         ax.errorbar(100 * line["penetration"] + dodge, line["mean"], yerr=np.nan_to_num(err),
                     color=colour, ls=LINE_STYLES.get(cond, "-"), marker="o", ms=3, capsize=2,
-                    label=f"{ctrl}, {cond}" if several else cond)  # fmt: skip
+                    label=name)  # fmt: skip
     ax.set_xlabel("equipped cars [%] (the lines' points set apart to show their bars)")
     ax.set_ylabel(label)
     if ax.lines:
@@ -158,23 +204,28 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
         if col not in metrics:
             metrics[col] = None
     metrics["controller"] = metrics["controller"].fillna(kind)
-    metrics["seed"] = metrics["seed"].fillna(-1)
     write_csv(metrics, study / "metrics.csv")
+    plan = read_plan(study)
+    grid = list(plan["grid"])
     ok = metrics[metrics["status"] == "ok"]
     keys = [k for k, _ in METRICS if k in ok and ok[k].notna().any()]
-    summary = summarize(ok, keys)
+    summary = summarize(ok, keys, grid)
     write_csv(summary, study / "summary.csv")
     labels = dict(METRICS)
-    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png") for k in keys]
+    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png", grid)
+               for k in keys]  # fmt: skip
     caption = "against the share of equipped cars: mean over traffic seeds with 95 % intervals"
     captions = {f: f"{labels[k]} {caption}" for f, k in zip(figures, keys, strict=True)}
-    plan = read_plan(study)
     title, prov = provenance(study, plan, ok)
+    cells = (" Each cell of the grid is a line of its own (different values are never "
+             "pooled); grid keys that do not act without equipped cars share one 0 % "
+             "baseline." if grid else "")  # fmt: skip
     parts = [f"# {title}", "",
              f"{len(ok)} sessions complete, {len(metrics) - len(ok)} failed; mean over "
              "traffic seeds [95 % confidence interval]. Every line starts at 0 %, the "
-             "sessions without equipped cars.", "", "## Provenance", "", *prov, "",
-             *small_n_lines(ok, ("condition", "controller", "penetration"))]  # fmt: skip
+             f"sessions without equipped cars.{cells}", "", "## Provenance", "", *prov, "",
+             *small_n_lines(ok, ("condition", "controller", "penetration")),
+             *warning_lines(ok)]  # fmt: skip
     if len(ok) and not (ok["penetration"] > 0).any():
         parts += ["> **Only the 0 % sessions are complete**: no line has an equipped rate, "
                   "so the tables below are empty (see the failed sessions).", ""]
@@ -183,19 +234,25 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
         ("Safety (counts per session)", [k for k in keys if k not in TRAFFIC], False),
         ("Change against 0 % (paired by seed)", [k for k in CHANGES if k in keys], True),
     )
-    for title, cols, pct in tables:
+    for heading, cols, pct in tables:
         if not cols:
             continue
-        lines = [f"## {title}", "", "| controller | condition | equipped [%] | n | "
+        lines = [f"## {heading}", "", "| controller | condition | "
+                 + "".join(f"`{k}` | " for k in grid) + "equipped [%] | n | "
                  + " | ".join(labels[k] for k in cols) + " |",
-                 "|---|---|---|---|" + "---|" * len(cols)]  # fmt: skip
+                 "|---|---|" + "---|" * len(grid) + "---|---|" + "---|" * len(cols)]  # fmt: skip
         wide = summary[summary["metric"].isin(cols)]
-        for (ctrl, cond, pen), g in wide.groupby(["controller", "condition", "penetration"]):
+        for (ctrl, cond, *cell, pen), g in wide.groupby(["controller", "condition", *grid,
+                                                          "penetration"]):  # fmt: skip
             if pct and pen == 0:
                 continue
             by = g.set_index("metric")
-            cells = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
-            lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {int(by['n'].max())} | {cells} |")
+            values = "".join(f"{value_label(v)} | " for v in cell)
+            row = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
+            lines.append(f"| {ctrl} | {cond} | {values}{100 * pen:g} | {int(by['n'].max())} | "
+                         f"{row} |")  # fmt: skip
+        if {"travel_time_s", "time_loss_s"} & set(cols):
+            lines += ["", TRIPS_NOTE]
         parts += [*lines, ""]
     lines, grid_figs, grid_caps = grid_section(study, ok, plan["grid"], list(METRICS))
     parts += lines

@@ -113,6 +113,20 @@ def load(study: Path) -> pd.DataFrame:
     return metrics[metrics["status"] == "ok"]
 
 
+def planned(study: Path) -> tuple[int, int]:
+    """``(participants, sessions)`` of one population's study, as planned (``study.json``)."""
+    from hsc_cosim.plan import plan_sessions, read_plan
+
+    todo = plan_sessions(read_plan(study))
+    return len({s.participant for s in todo}), len(todo)
+
+
+def participants_text(counts: list[int]) -> str:
+    """``24 participants``, or ``3-24 participants`` when the studies differ."""
+    lo, hi = min(counts, default=0), max(counts, default=0)
+    return f"{lo} participants" if lo == hi else f"{lo}-{hi} participants"
+
+
 POOLED = ("populations.csv", "pooled.csv", "pooled_stats.csv", "predictive.csv",
           "predictive_check.png", "predictive_check.pdf", "report.md")  # fmt: skip
 """A validation directory's pooled files (rebuilt, never left stale)."""
@@ -128,11 +142,15 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
     """``populations.csv``, ``pooled.csv``, ``pooled_stats.csv``, ``report.md`` of ``out``."""
     out = Path(out)
     remove_pooled(out)
-    per, frames, studies = [], [], []
+    per, frames, studies, people, incomplete = [], [], [], [], []
     for seed in seeds:
         ok = load(out / f"pop{seed}")
+        n_people, n_sessions = planned(out / f"pop{seed}")
+        people.append(n_people)
+        if len(ok) < n_sessions:
+            incomplete.append(f"pop{seed} ({n_sessions - len(ok)} of {n_sessions} failed)")
         studies.append(ok)
-        per.append(population_row(seed, ok))
+        per.append(population_row(seed, ok) | {"failed": n_sessions - len(ok)})
         frames.append(ok.assign(participant=ok["participant"] + 100_000 * seed,
                                 population_seed=seed))  # fmt: skip
     table = pd.DataFrame(per)
@@ -144,15 +162,19 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
     write_csv(tests, out / "pooled_stats.csv")
     check = predictive_check(studies)
     write_csv(check, out / "predictive.csv")
-    strips(check, out / "predictive_check.png")
+    strips(check, out / "predictive_check.png", participants_text(people))
     n = pooled["participant"].nunique()
+    warn = ([f"> **Incomplete populations**: {', '.join(incomplete)}: their failed "
+             "sessions are left out of every table below (see each population's report; "
+             "`--resume` runs them again).", ""] if incomplete else [])  # fmt: skip
     lines = [f"# Validation: {len(seeds)} populations of synthetic participants", "",
              f"Population seeds {', '.join(map(str, seeds))}: {n} participants, {len(pooled)} "
              "complete sessions. Rates with exact 95 % binomial intervals, means with 95 % t "
-             "intervals; the paper's counts are of 24.", "", "## Per population", "",
+             "intervals; the paper's counts are of 24.", "", *warn, "## Per population", "",
              _markdown(table), "", "## Pooled", "", _pooled_markdown(summary), "",
              "## The paper's tests on the pooled participants", "",
-             stats_table(tests), "", *_predictive_markdown(check, len(seeds))]  # fmt: skip
+             stats_table(tests), "",
+             *_predictive_markdown(check, len(seeds), participants_text(people))]  # fmt: skip
     report = out / "report.md"
     write_text("\n".join(lines) + "\n", report)
     return report
@@ -225,7 +247,7 @@ def predictive_check(studies: list[pd.DataFrame]) -> pd.DataFrame:
                                        "p95", "paper", "paper_percentile", "inside"])
 
 
-def strips(check: pd.DataFrame, png: Path) -> Path:
+def strips(check: pd.DataFrame, png: Path, people: str = "24 participants") -> Path:
     """One strip per statistic and rate: our studies' central 90 % (a bar), their median
     (a tick) and the paper's value (a diamond, filled when inside)."""
     from hsc_cosim.analysis.style import OKABE_ITO, plt, save_figure
@@ -248,14 +270,15 @@ def strips(check: pd.DataFrame, png: Path) -> Path:
     axes[0].plot([], [], "D", color=OKABE_ITO["vermillion"], label="paper (open: outside)")
     axes[0].legend(fontsize=7, loc="lower right")
     n = int(check["studies"].max()) if len(check) else 0
-    fig.suptitle(f"Is the paper one draw of ours? {n} studies of 24 participants")
+    fig.suptitle(f"Is the paper one draw of ours? {n} studies of {people}")
     return save_figure(fig, png)
 
 
-def _predictive_markdown(check: pd.DataFrame, n: int) -> list[str]:
+def _predictive_markdown(check: pd.DataFrame, n: int,
+                         people: str = "24 participants") -> list[str]:  # fmt: skip
     stats, rates = check[check["kind"] == "statistic"], check[check["kind"] == "rate"]
     lines = ["## Predictive check: is the paper one draw of ours?", "",
-             f"Over {n} studies of 24 participants, one per population: the paper's value "
+             f"Over {n} studies of {people}, one per population: the paper's value "
              f"lies inside our central 90 % for **{int(stats['inside'].sum())} of "
              f"{len(stats)}** statistics and {int(rates['inside'].sum())} of {len(rates)} "
              "rates (`predictive.csv`, `predictive_check.png`).", "",

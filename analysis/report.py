@@ -33,6 +33,7 @@ from hsc_cosim.plan import (
     plan_sessions,
     read_plan,
     remove_derived,
+    session_scenario,
     value_label,
 )
 
@@ -137,8 +138,12 @@ def collect_metrics(
     rows = []
     for s in plan_sessions(plan):
         rec = recorded.get(s.name, {})
+        controller, seed = s.controller, s.seed
+        if s.penetration is not None:  # an open road's: the session's own, as it ran
+            mine = session_scenario(plan["scenario"], s)
+            controller, seed = mine["controller"]["kind"], mine["seed"]
         row = {"session": s.name, "participant": s.participant, "condition": s.condition,
-               "penetration": s.penetration, "controller": s.controller, "seed": s.seed,
+               "penetration": s.penetration, "controller": controller, "seed": seed,
                "wall_time_s": rec.get("wall_time_s"), **(s.grid or {})}  # fmt: skip
         info, reason = check_session(study, plan, s)
         if reason is None:
@@ -335,9 +340,11 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         def n(k: int, what: str) -> str:
             return f"{k} {what}" if k != 1 else f"1 {what.removesuffix('s')}"
 
-        title = (f"Highway study {study.name}: {n(len(rates), 'rates')} x "
+        what = (f"Configuration study {study.name} (`{Path(scn['sumocfg']).name}`)"
+                if plan["kind"] == "sumocfg" else f"Highway study {study.name}")  # fmt: skip
+        title = (f"{what}: {n(len(rates), 'rates')} x "
                  f"{n(len(conditions), 'conditions')} x {n(len(controllers), 'controllers')} x "
-                 f"{n(len(seeds), 'traffic seeds')}")
+                 f"{n(len(seeds), 'traffic seeds')}")  # fmt: skip
         flags = (f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
                  f"{','.join(conditions)} --controllers {','.join(controllers)} "
                  f"--traffic-seeds {','.join(map(str, seeds))}")  # fmt: skip
@@ -521,7 +528,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
         "## Comparisons",
         "",
-        stats_table(stats) if len(stats) else "No comparison: fewer than two conditions.",
+        stats_table(stats) if len(stats) else no_comparison(ok),
         "",
         "## Definitions",
         "",
@@ -560,6 +567,22 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
                                 "system; diamonds: means with 95 % intervals.")  # fmt: skip
     return write_report(study, parts, figures.values(), failed, captions, title,
                         [*tail, *appendix(plan)])  # fmt: skip
+
+
+def no_comparison(ok: pd.DataFrame) -> str:
+    """Why the report has no comparison: the paper's tests pair one participant's drives
+    in two of manual, haptic and automated; idm (SUMO's car, nobody's drive) runs once,
+    a baseline in the tables, never paired."""
+    paired = [c for c in _conds(ok) if c != "idm"]
+    has = f"this study has only {paired[0]}" if paired else "this study has none"
+    idm = ("; idm (SUMO drives the ego: nobody's drive) runs once per grid cell as "
+           "participant 1, a baseline in the tables above, not a paired condition"
+           if "idm" in _conds(ok) else "")  # fmt: skip
+    if len(paired) >= 2:
+        return ("No comparison: no participant has complete sessions in two of "
+                f"{', '.join(paired)} (see the failed sessions).")  # fmt: skip
+    return ("No comparison: the paper's tests pair each participant's drives in two of "
+            f"manual, haptic and automated, and {has}{idm}.")  # fmt: skip
 
 
 def scenario_text(plan: dict) -> str:

@@ -103,16 +103,22 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
                       float(np.mean(d)) / sd, float(np.mean(d)), (lo, hi))  # fmt: skip
 
 
+NOT_NEGATIVE = ("ego_speed_std_mps", "platoon_speed_std_mps", "braking_instances",
+                "jam_lifetime_s", "jam_lifetime_first_free_s", "throughput_veh_per_min",
+                "mean_speed_mps", "ego_mean_speed_mps", "reaction_time_s", "teleports",
+                "speed_std_mps", "flow_veh_per_h", "travel_time_s", "time_loss_s",
+                "fuel_ml_per_km", "co2_g_per_km", "safety_interventions", "collisions",
+                "emergency_brakings", "equipped_emergency_brakings", "collisions_after_failure",
+                "emergency_brakings_after_failure", "equipped_emergency_brakings_after_failure",
+                "vehicles")  # fmt: skip
+"""Spreads, speeds, times, rates and counts: never below zero (a time loss neither: SUMO's
+``timeLoss`` is the time lost against driving at the desired speed)."""
 BOUNDS: dict[str, tuple[float, float]] = {
-    **dict.fromkeys(("ego_speed_std_mps", "platoon_speed_std_mps", "braking_instances",
-                     "jam_lifetime_s", "throughput_veh_per_min", "mean_speed_mps",
-                     "reaction_time_s", "speed_std_mps", "flow_veh_per_h", "travel_time_s",
-                     "fuel_ml_per_km", "safety_interventions", "collisions",
-                     "emergency_brakings", "equipped_emergency_brakings",
-                     "collisions_after_failure", "emergency_brakings_after_failure",
-                     "equipped_emergency_brakings_after_failure", "vehicles"), (0.0, np.inf)),
-    "stop_and_go_share": (0.0, 1.0),
-    "equipped_share": (0.0, 1.0),
+    **dict.fromkeys(NOT_NEGATIVE, (0.0, np.inf)),
+    **{f"{group}_{k}": (0.0, np.inf) for group in ("plain", "equipped")
+       for k in ("speed_std_mps", "mean_speed_mps", "travel_time_s", "time_loss_s")},
+    **{k: (0.0, 1.0) for k in ("stop_and_go_share", "plain_stop_and_go_share",
+                               "equipped_stop_and_go_share", "equipped_share")},
     "usefulness": (-2.0, 2.0),
     "satisfaction": (-2.0, 2.0),
 }  # fmt: skip

@@ -35,6 +35,42 @@ if TYPE_CHECKING:
     from hsc_cosim.engine import RunResult
 
 
+def _path(value: object, name: str) -> Path:
+    """``value`` as a path, or a one-line :class:`~hsc_cosim.config.ScenarioError`."""
+    from hsc_cosim.config import ScenarioError
+
+    if not isinstance(value, str | os.PathLike) or isinstance(value, bytes):
+        raise ScenarioError(f"{name}: a path (str or os.PathLike), not {type(value).__name__}")
+    return Path(value)
+
+
+def _items(value: object, name: str, kind: type | tuple[type, ...], what: str,
+           bools: bool = False) -> list:  # fmt: skip
+    """An iterable argument as a list of ``kind`` (never a string taken letter by
+    letter, never a bool for a number), or a one-line
+    :class:`~hsc_cosim.config.ScenarioError` naming ``name``."""
+    from hsc_cosim.config import ScenarioError
+
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
+        raise ScenarioError(f"{name}: a list of {what}, not {type(value).__name__} "
+                            f"{str(value)[:40]!r}")  # fmt: skip
+    items = list(value)
+    bad = next((x for x in items if not isinstance(x, kind)
+                or (isinstance(x, bool) and not bools)), None)  # fmt: skip
+    if bad is not None or not items:
+        got = "nothing" if not items else f"{type(bad).__name__} {bad!r}"
+        raise ScenarioError(f"{name}: a list of {what}, without repeats; got {got}")
+    return items
+
+
+def _flag(value: object, name: str) -> bool:
+    from hsc_cosim.config import ScenarioError
+
+    if not isinstance(value, bool):
+        raise ScenarioError(f"{name}: True or False, not {value!r}")
+    return value
+
+
 def scenario(
     path: str | os.PathLike, settings: Mapping[str, object] | None = None
 ) -> tuple[AnyScenario, list[str]]:
@@ -42,12 +78,21 @@ def scenario(
 
     Returns the scenario and the settings as ``KEY=VALUE`` strings (what ``run.json``
     ``overrides`` holds). Raises :class:`hsc_cosim.config.ScenarioError` (one line) for
-    a key that does not exist or a value the scenario refuses.
+    a key that does not exist, a value the scenario refuses or an argument of another
+    type; every function here raises it (or :class:`hsc_cosim.plan.StudyError`, one of
+    its kind) for an input it cannot use.
     """
-    from hsc_cosim.config import Override, load_scenario
+    from hsc_cosim.config import Override, ScenarioError, load_scenario
 
-    ovs = [Override(str(k), v, f"settings[{k!r}]") for k, v in (settings or {}).items()]
-    return load_scenario(Path(path), *ovs), [str(ov) for ov in ovs]
+    path = _path(path, "path")
+    if settings is not None and not isinstance(settings, Mapping):
+        raise ScenarioError("settings: a mapping of scenario keys to values, e.g. "
+                            f"{{'traffic.tau_s': 1.2}}, not {type(settings).__name__}")  # fmt: skip
+    bad = next((k for k in settings or {} if not isinstance(k, str)), None)
+    if bad is not None:
+        raise ScenarioError(f"settings: the keys are dotted names, not {bad!r}")
+    ovs = [Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()]
+    return load_scenario(path, *ovs), [str(ov) for ov in ovs]
 
 
 def run(path: str | os.PathLike, condition: str | None = None,
@@ -58,30 +103,39 @@ def run(path: str | os.PathLike, condition: str | None = None,
 
     ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
     existing run there is refused unless ``force``. Returns where it was written, its
-    ``run.json`` content and its metrics.
+    ``run.json`` content and its metrics. Every argument is checked before the session
+    starts (:class:`hsc_cosim.config.ScenarioError`).
     """
-    from hsc_cosim.config import OPEN_ROADS
+    from hsc_cosim.config import CONDITIONS, OPEN_ROADS, ScenarioError
     from hsc_cosim.runner import default_out_dir, run_session
 
+    if condition is not None and (not isinstance(condition, str) or condition not in CONDITIONS):
+        raise ScenarioError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
+    target = _path(out, "out") if out is not None else None
+    force = _flag(force, "force")
     scn, overrides = scenario(path, settings)
     if scn.kind in OPEN_ROADS:  # the condition is a key of the scenario, as --condition sets
         if condition is not None:
             scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
         from hsc_cosim.highway import open_road_out_dir, run_highway_session
 
-        target = Path(out) if out is not None else open_road_out_dir(scn, overrides)
+        target = target if target is not None else open_road_out_dir(scn, overrides)
         return run_highway_session(scn, target, force=force, overrides=overrides)
     condition = condition or scn.condition
-    target = Path(out) if out is not None else default_out_dir(scn, condition,
-                                                               overrides=overrides)  # fmt: skip
+    if target is None:
+        target = default_out_dir(scn, condition, overrides=overrides)
     return run_session(scn, condition, target, force=force, overrides=overrides)
+
+
+OPEN_ROAD_RATES = (0.0, 0.02, 0.05, 0.1)
+""":func:`study`'s default shares of equipped cars (open roads)."""
 
 
 def study(path: str | os.PathLike, out: str | os.PathLike,
           settings: Mapping[str, object] | None = None, participants: int = 24,
           conditions: Iterable[str] = ("manual", "haptic", "automated"), workers: int = 2,
           resume: bool = False, force: bool = False,
-          penetrations: Iterable[float] = (0.0, 0.02, 0.05, 0.1),
+          penetrations: Iterable[float] = OPEN_ROAD_RATES,
           traffic_seeds: Iterable[int] | None = None,
           grid: Mapping[str, Iterable[object]] | None = None) -> Path:  # fmt: skip
     """Run a study (``hsc-cosim study``) and its analysis; return the report's path.
@@ -91,27 +145,72 @@ def study(path: str | os.PathLike, out: str | os.PathLike,
     scenario's seed). ``grid`` (scenario key -> values) runs every session once per
     combination (``--grid``). The sessions run in ``workers`` spawned processes, which
     import the calling script again: call this under ``if __name__ == "__main__":`` in
-    a script (a notebook needs nothing). ``resume`` and ``force`` are the command line's
-    ``--resume`` and ``--force``.
-    """
-    from hsc_cosim.config import OPEN_ROADS
-    from hsc_cosim.files import locked
-    from hsc_cosim.plan import check_grid, highway_sessions
-    from hsc_cosim.study import run_study
+    a script (a notebook needs nothing; a script without it is refused, naming the
+    line). ``resume`` and ``force`` are the command line's ``--resume`` and ``--force``.
 
+    Every argument is checked before anything is written
+    (:class:`hsc_cosim.config.ScenarioError`, one line naming it). Sessions that fail
+    do not stop the others; once the report is written they raise
+    :class:`hsc_cosim.study.StudyFailed` (``resume=True`` runs them again).
+    """
+    from hsc_cosim.config import CONDITIONS, MAX_PARTICIPANTS, MAX_SEED, OPEN_ROADS
+    from hsc_cosim.files import locked
+    from hsc_cosim.plan import StudyError, check_grid, complete_sessions, highway_sessions
+    from hsc_cosim.study import StudyFailed, plan_study, refuse_unguarded_main, run_study
+
+    refuse_unguarded_main("api.study")
+    out = _path(out, "out")
+    resume, force = _flag(resume, "resume"), _flag(force, "force")
+    if resume and force:
+        raise StudyError("resume and force: choose one")
+    for name, value, hi in (("participants", participants, MAX_PARTICIPANTS),
+                            ("workers", workers, 256)):  # fmt: skip
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= hi:
+            raise StudyError(f"{name}: an int in 1-{hi}, not {value!r}")
+    conds = _items(conditions, "conditions", str, f"conditions ({', '.join(CONDITIONS)})")
+    if not set(conds) <= set(CONDITIONS) or len(set(conds)) < len(conds):
+        raise StudyError(f"conditions: a list of {', '.join(CONDITIONS)} without repeats, "
+                         f"not {conds!r}")  # fmt: skip
+    if grid is not None and not isinstance(grid, Mapping):
+        raise StudyError(f"grid: a mapping of scenario keys to lists of values, not "
+                         f"{type(grid).__name__}")  # fmt: skip
+    grid_values = {}
+    for key, values in (grid or {}).items():
+        if not isinstance(key, str):
+            raise StudyError(f"grid: the keys are dotted scenario keys, not {key!r}")
+        grid_values[key] = _items(values, f"grid[{key!r}]", (str, int, float),
+                                  "values (str, int, float or bool)", bools=True)  # fmt: skip
     scn, overrides = scenario(path, settings)
-    grid_values = {str(k): list(v) for k, v in (grid or {}).items()}
-    check_grid(scn.model_dump(mode="json"), grid_values)  # as the sessions will run them
     todo = None
     if scn.kind in OPEN_ROADS:
-        seeds = list(traffic_seeds) if traffic_seeds is not None else None
-        todo = highway_sessions([float(p) for p in penetrations], tuple(conditions), None,
-                                seeds)  # fmt: skip
-    out = Path(out)
+        shares = _items(penetrations, "penetrations", (int, float), "shares in [0, 1]")
+        rates = [float(p) + 0.0 for p in shares]  # + 0.0: -0 is 0
+        if not all(0 <= p <= 1 for p in rates) or len(set(rates)) < len(rates):
+            raise StudyError(f"penetrations: distinct shares of equipped cars in [0, 1], not "
+                             f"{rates!r}")  # fmt: skip
+        seeds = None
+        if traffic_seeds is not None:
+            seeds = _items(traffic_seeds, "traffic_seeds", int, f"seeds in 0-{MAX_SEED}")
+            if not all(0 <= x <= MAX_SEED for x in seeds) or len(set(seeds)) < len(seeds):
+                raise StudyError(f"traffic_seeds: distinct seeds in 0-{MAX_SEED}, not "
+                                 f"{seeds[:10]!r}")  # fmt: skip
+        todo = highway_sessions(rates, tuple(conds), None, seeds)
+    elif traffic_seeds is not None or penetrations is not OPEN_ROAD_RATES:
+        raise StudyError("penetrations, traffic_seeds: apply to open roads (highway, sumocfg), "
+                         f"not to the {scn.kind} scenario {path}")  # fmt: skip
+    varied = {"seed": "traffic_seeds"} if traffic_seeds is not None else {}
+    check_grid(scn.model_dump(mode="json"), grid_values, varied)  # as the sessions run them
+    plan_study(scn, participants, tuple(conds), todo, overrides, grid_values)  # no file yet
     with locked(out, "study"):
-        run_study(scn, out, participants, tuple(conditions), workers, resume, force=force,
+        run_study(scn, out, participants, tuple(conds), workers, resume, force=force,
                   overrides=overrides, todo=todo, grid=grid_values)  # fmt: skip
-    return analyze_study(out)
+        report = analyze_study(out)
+    done, total = complete_sessions(out)
+    if done < total:
+        raise StudyFailed(f"{out}: {total - done} of {total} sessions failed (each one's reason "
+                          f"in {out / 'sessions.csv'}; report {report}); resume=True runs them "
+                          "again")  # fmt: skip
+    return report
 
 
 def sessions(study_dir: str | os.PathLike) -> pd.DataFrame:
@@ -170,7 +269,8 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
 
 
 def run_metrics(run_dir: str | os.PathLike) -> dict:
-    """The paper's metrics of a ring run (section IV), computed from its files.
+    """The metrics of a run, computed from its files: the paper's (section IV) for a ring
+    run, :mod:`hsc_cosim.highway_metrics`' for an open road (highway, a ``.sumocfg``).
 
     Parameters
     ----------
@@ -182,7 +282,24 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
     dict
         The metrics as ``metrics.json`` holds them (``None`` where the data cannot give
         one, with ``warnings`` saying why).
+
+    Raises
+    ------
+    hsc_cosim.config.ScenarioError
+        ``run_dir`` is not a run directory (no readable ``run.json``).
     """
+    from hsc_cosim.config import OPEN_ROADS, ScenarioError
+    from hsc_cosim.files import read_json
+
+    run_dir = _path(run_dir, "run_dir")
+    try:
+        info = read_json(run_dir / "run.json")
+    except (OSError, ValueError) as err:
+        raise ScenarioError(f"{run_dir}: not a run directory ({err})") from None
+    if info.get("kind") in OPEN_ROADS:
+        from hsc_cosim.highway_metrics import highway_metrics
+
+        return highway_metrics(run_dir, info)
     from hsc_cosim.metrics import compute_metrics
 
-    return compute_metrics(Path(run_dir))
+    return compute_metrics(run_dir, info)

@@ -432,14 +432,47 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
 @contextlib.contextmanager
 def _progress_bar(duration_s: float, least_s: float = 600.0):
     """A progress bar of simulated time on stderr for a session of ``least_s`` or longer
-    (a short one ends before a bar helps); yields the session's progress callback."""
+    (a short one ends before a bar helps); yields the session's progress callback.
+
+    While the bar is shown, what the session writes to the console (SUMO's warnings on
+    stderr, also in ``sumo/sumo.log``) goes to a file read every 0.2 s and printed above
+    the bar, never through it. A file, not a pipe: SUMO writes while it holds the
+    interpreter, so a full pipe could never be drained.
+    """
     if duration_s < least_s:
         yield None
         return
+    import os
+    import tempfile
+    import threading
+
     from tqdm import tqdm
 
-    bar = tqdm(total=round(duration_s), unit="sim s", desc="session", file=sys.stderr,
+    sys.stderr.flush()
+    console = os.fdopen(os.dup(2), "w", encoding="utf-8", errors="replace")
+    log = tempfile.TemporaryFile()
+    saved = os.dup(2)
+    os.dup2(log.fileno(), 2)
+    bar = tqdm(total=round(duration_s), unit="sim s", desc="session", file=console,
                leave=False)  # fmt: skip
+    done = threading.Event()
+
+    def relay() -> None:
+        offset, rest = 0, b""
+        while True:
+            finished = done.wait(0.2)
+            while chunk := os.pread(log.fileno(), 1 << 16, offset):
+                offset += len(chunk)
+                *lines, rest = (rest + chunk).split(b"\n")
+                for line in lines:
+                    tqdm.write(line.decode("utf-8", "replace").rstrip("\r"), file=console)
+            if finished:
+                if rest:
+                    tqdm.write(rest.decode("utf-8", "replace"), file=console)
+                return
+
+    reader = threading.Thread(target=relay, name="console-relay", daemon=True)
+    reader.start()
 
     def progress(t_s: float, end_s: float) -> None:
         bar.total = max(bar.total, round(end_s))
@@ -448,7 +481,14 @@ def _progress_bar(duration_s: float, least_s: float = 600.0):
     try:
         yield progress
     finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        done.set()
+        reader.join()
         bar.close()
+        console.close()
+        log.close()
 
 
 def _conditions(text: str) -> tuple[str, ...]:
@@ -487,7 +527,7 @@ def _study(args: argparse.Namespace) -> int:
         return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT (tls:// needs "
                      "certificates, which hsc-cosim does not configure)")  # fmt: skip
     scn, overrides = _load(args)
-    pops = _seeds(args.population_seeds) if args.population_seeds else None
+    pops = _seeds(args.population_seeds) if args.population_seeds is not None else None
     if pops is not None and (scn.kind in OPEN_ROADS or args.population_seed is not None
                              or args.scheduler):  # fmt: skip
         return _fail("--population-seeds: ring scenarios, without --population-seed or "
@@ -496,12 +536,14 @@ def _study(args: argparse.Namespace) -> int:
     if scn.kind in OPEN_ROADS:
         from hsc_cosim.analysis.highway_report import analyze_highway as analyzer
 
+        rates = DEFAULT_PENETRATIONS if args.penetrations is None else args.penetrations
         todo = highway_sessions(
-            _penetrations(args.penetrations or DEFAULT_PENETRATIONS), conditions,
+            _penetrations(rates), conditions,
             _controllers(args.controllers) if args.controllers is not None else None,
-            _seeds(args.traffic_seeds, "--traffic-seeds") if args.traffic_seeds else None,
+            (_seeds(args.traffic_seeds, "--traffic-seeds") if args.traffic_seeds is not None
+             else None),
         )  # fmt: skip
-        if args.traffic_seeds and args.seed is not None:
+        if args.traffic_seeds is not None and args.seed is not None:
             return _fail("--seed and --traffic-seeds: choose one")
     else:
         from hsc_cosim.analysis.report import analyze as analyzer
@@ -513,10 +555,10 @@ def _study(args: argparse.Namespace) -> int:
     if grid and pops is not None:
         return _fail("--grid: not with --population-seeds")
     expectations = _expectations(args, scn, conditions, todo, pops)
-    from hsc_cosim.plan import sessions, with_grid
+    from hsc_cosim.study import plan_study
 
-    total = len(with_grid(todo if todo is not None else sessions(args.participants, conditions),
-                          grid)) * (len(pops) if pops else 1)  # fmt: skip
+    planned, _ = plan_study(scn, args.participants, conditions, todo, overrides, grid)
+    total = len(planned) * (len(pops) if pops else 1)  # checked before the directory is made
     counts = {"ok": 0, "failed": 0, "skipped": 0}
     bars: list = []  # made at the first finished session, after the directory was accepted
 
@@ -559,15 +601,23 @@ def _study(args: argparse.Namespace) -> int:
     done, total = complete_sessions(args.out)  # verified on disk, as the report counts them
     print(f"{done}/{total} sessions complete, {total - done} failed")
     print(f"report: {report}")
-    return _check_expectations(args, expectations)
+    code = _check_expectations(args, expectations)
+    return _failed_sessions(args.out, total - done, total) or code
+
+
+def _failed_sessions(out: Path, failed: int, total: int) -> int:
+    """Exit status 1, said in one line, if sessions of a study failed; else 0."""
+    if not failed:
+        return 0
+    print(f"hsc-cosim: error: {failed} of {total} sessions failed (each one's reason in "
+          f"{out}/sessions.csv and the report); --resume runs them again", file=sys.stderr)
+    return 1
 
 
 def _grid(args: argparse.Namespace, scn: AnyScenario) -> dict[str, list]:
     """``--grid KEY=V1,V2,...`` (repeatable) -> key -> values, each value checked on the
     scenario as ``--set`` would be (one line and exit 2 if not)."""
-    import re
-
-    from hsc_cosim.plan import GRID_AXES, GRID_VALUE, check_grid
+    from hsc_cosim.plan import check_grid
 
     grid: dict[str, list] = {}
     for text in args.grid:
@@ -578,19 +628,11 @@ def _grid(args: argparse.Namespace, scn: AnyScenario) -> dict[str, list]:
             raise UsageError(f"--grid {text}: expected KEY=V1,V2,... with at least one value")
         if key in grid:
             raise UsageError(f"--grid {key}: given twice")
-        axis = GRID_AXES.get(key) or ("--traffic-seeds" if key == "seed" and args.traffic_seeds
-                                      else None) or (
-            "--controllers" if key == "controller.kind" and args.controllers else None)
-        if axis:
-            raise UsageError(f"--grid {key}: the study varies it itself ({axis})")
-        bad = next((v for v in parts if not re.fullmatch(GRID_VALUE, v)), None)
-        if bad is not None:
-            raise UsageError(f"--grid {key}: {bad!r} cannot name a directory (letters, digits, "
-                             "._+- only)")  # fmt: skip
-        if len(set(parts)) < len(parts):
-            raise UsageError(f"--grid {key}: a value twice")
         grid[key] = [parse_set(f"{key}={v}").value for v in parts]
-    check_grid(scn.model_dump(mode="json"), grid)  # as the sessions will run them
+    varied = {"seed": "--traffic-seeds"} if args.traffic_seeds is not None else {}
+    if args.controllers is not None:
+        varied["controller.kind"] = "--controllers"
+    check_grid(scn.model_dump(mode="json"), grid, varied)  # as the sessions will run them
     return grid
 
 
@@ -605,14 +647,14 @@ def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[
         return []
     if pops is not None:
         raise UsageError("--expect: not with --population-seeds (expect of one study)")
-    if args.junit is not None and not args.junit.parent.is_dir():
-        raise UsageError(f"--junit {args.junit}: no directory {args.junit.parent}")
+    if args.junit is not None:
+        _junit_target(args)
     groups = {group_key(c): "condition" for c in conditions}
     if scn.kind in OPEN_ROADS:
-        from hsc_cosim.analysis.highway_report import METRICS
+        from hsc_cosim.analysis.highway_report import metric_keys
 
         groups |= {group_key(str(s.penetration)): "penetration" for s in todo or []}
-        metrics = [k for k, _ in METRICS]
+        metrics = metric_keys(scn.kind)
     else:
         from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS
 
@@ -623,6 +665,42 @@ def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[
         raise UsageError(str(err)) from None
 
 
+def _junit_target(args: argparse.Namespace) -> None:
+    """``--junit PATH``, checked before anything runs: a new file in an existing, writable
+    directory, or a JUnit report of an earlier ``hsc-cosim study`` (which it replaces);
+    never a directory, a device or another non-regular file, an existing file of
+    someone else's (the scenario, a configuration's input), nor a file inside the study
+    directory. :class:`UsageError` naming the path if not."""
+    import os
+    import tempfile
+
+    from hsc_cosim.expect import is_junit_report
+
+    path = args.junit
+    where = f"--junit {path}"
+    if path.is_symlink() and not path.exists():
+        raise UsageError(f"{where}: a broken symbolic link")
+    if path.exists():
+        if not path.is_file():
+            raise UsageError(f"{where}: exists and is not a regular file")
+        if not is_junit_report(path):
+            raise UsageError(f"{where}: exists and is not a JUnit report of hsc-cosim study "
+                             "(never overwritten); choose a new file")  # fmt: skip
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{where}: no directory {parent}")
+    out = args.out.resolve()
+    if out == parent.resolve() or out in parent.resolve().parents:
+        raise UsageError(f"{where}: inside the study directory {args.out} (which holds the "
+                         "study's files only); choose a file elsewhere")  # fmt: skip
+    try:  # the report is written as a file beside it, then renamed: try exactly that
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise UsageError(f"{where}: cannot write in {parent} ({err.strerror or err})") from None
+
+
 def _check_expectations(args: argparse.Namespace, expectations: list) -> int:
     """Print each expectation's result, write ``--junit``; 1 if one fails, else 0."""
     if not expectations:
@@ -630,12 +708,11 @@ def _check_expectations(args: argparse.Namespace, expectations: list) -> int:
     from hsc_cosim.expect import check, write_junit
 
     results = check(expectations, args.out / "metrics.csv")
-    for e, value, held, n in results:
-        got = "no complete session" if value is None else f"{value:.4g} over {n} sessions"
-        print(f"expect {e.text}: {got}: {'ok' if held else 'FAILED'}")
+    for r in results:
+        print(f"expect {r.expectation.text}: {r.text}: {'ok' if r.held else 'FAILED'}")
     if args.junit is not None:
         write_junit(results, args.junit, f"hsc-cosim study {args.out}")
-    return 0 if all(held for _, _, held, _ in results) else 1
+    return 0 if all(r.held for r in results) else 1
 
 
 def _seeds(text: str, flag: str = "--population-seeds") -> list[int]:
@@ -687,7 +764,7 @@ def _validate(
     done, total = sum(c[0] for c in counts), sum(c[1] for c in counts)
     print(f"{done}/{total} sessions complete, {total - done} failed, {len(seeds)} populations")
     print(f"report: {report}")
-    return 0
+    return _failed_sessions(args.out / "pop*", total - done, total)
 
 
 def _analyze(args: argparse.Namespace) -> int:

@@ -3,10 +3,12 @@
 An expectation is ``GROUP:METRIC OP BOUND``: a condition (``automated``) or, in a highway
 study, a share of equipped cars (``0.05``), one of the study's metrics, one of ``>= <= > <``
 and a number, e.g. ``automated:jam_dissipated>=0.95``. It holds when the mean of the metric
-over the group's complete sessions (a yes/no metric: the share of yes) passes the bound; a
-group without a complete session, or a metric no session gives, fails. The study then exits
-with status 1, so a controller's regression fails a CI job; ``--junit FILE`` writes one test
-case per expectation, which CI systems read.
+over the group's complete sessions (a yes/no metric: the share of yes) passes the bound. It
+fails when a session of the group failed (its value would be missing), when the group has
+no complete session, or when no complete session defines the metric (null, with the
+warning saying why). The study then exits with status 1, so a controller's regression
+fails a CI job; ``--junit FILE`` writes one test case per expectation, which CI systems
+read.
 """
 
 from __future__ import annotations
@@ -72,39 +74,81 @@ def parse_expect(text: str, groups: dict[str, str], metrics: Iterable[str]) -> E
     return Expectation(group, groups[group_key(group)], metric, op, bound, text.strip())
 
 
-def check(expectations: Sequence[Expectation],
-          metrics_csv: Path) -> list[tuple[Expectation, float | None, bool, int]]:  # fmt: skip
+@dataclass(frozen=True)
+class Result:
+    """An expectation checked: the group's mean ``value`` over the ``n`` complete sessions
+    that define the metric, whether it ``held``, and the group's ``complete`` and
+    ``failed`` sessions."""
+
+    expectation: Expectation
+    value: float | None
+    held: bool
+    n: int
+    complete: int
+    failed: int
+
+    @property
+    def text(self) -> str:
+        """What was found, in words: ``0.25 over 4 sessions``, or why there is no value."""
+        if self.value is None:
+            got = ("no complete session" if not self.complete else
+                   f"undefined in all {self.complete} complete sessions (their warnings in "
+                   "metrics.csv)")  # fmt: skip
+        else:
+            got = f"{self.value:.4g} over {self.n} sessions"
+        if self.failed:
+            total = self.complete + self.failed
+            got += f", and {self.failed} of the group's {total} sessions failed"
+        return got
+
+
+def check(expectations: Sequence[Expectation], metrics_csv: Path) -> list[Result]:
     """Each expectation's value (the group's mean over complete sessions), whether it holds
-    and the sessions it covers, from the study's ``metrics.csv``."""
+    and the sessions it covers, from the study's ``metrics.csv``: a group with a failed
+    session never passes."""
     import pandas as pd
 
     table = pd.read_csv(metrics_csv)
-    ok = table[table["status"] == "ok"]
     out = []
     for e in expectations:
         if e.column == "penetration":
-            key = ok["penetration"].astype(float) == float(e.group)
+            key = pd.to_numeric(table["penetration"], errors="coerce") == float(e.group)
         else:
-            key = ok[e.column].astype(str) == e.group
-        col = ok.loc[key, e.metric] if e.metric in ok else pd.Series([], dtype=float)
+            key = table[e.column].astype(str) == e.group
+        group = table[key]
+        ok = group[group["status"] == "ok"]
+        col = ok[e.metric] if e.metric in ok else pd.Series([], dtype=float)
         yes_no = col.map({True: 1.0, False: 0.0, "True": 1.0, "False": 0.0})
         values = pd.to_numeric(yes_no.fillna(col), errors="coerce").dropna()
         value = float(np.mean(values)) if len(values) else None
-        out.append((e, value, value is not None and OPS[e.op](value, e.bound), len(values)))
+        failed = len(group) - len(ok)
+        held = value is not None and not failed and bool(OPS[e.op](value, e.bound))
+        out.append(Result(e, value, held, len(values), len(ok), failed))
     return out
 
 
-def write_junit(results: Sequence[tuple[Expectation, float | None, bool, int]], path: Path,
-                suite: str) -> None:  # fmt: skip
+def is_junit_report(path: Path) -> bool:
+    """Whether ``path`` holds a JUnit report :func:`write_junit` wrote (``--junit`` may
+    replace it, and nothing else)."""
+    try:
+        if path.stat().st_size > 10_000_000:
+            return False
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return False
+    return root.tag == "testsuite" and root.get("name", "").startswith("hsc-cosim study ")
+
+
+def write_junit(results: Sequence[Result], path: Path, suite: str) -> None:
     """One ``<testcase>`` per expectation, a ``<failure>`` where it does not hold."""
     from hsc_cosim.files import write_text
 
-    failed = sum(not held for _, _, held, _ in results)
+    failed = sum(not r.held for r in results)
     root = ET.Element("testsuite", name=suite, tests=str(len(results)), failures=str(failed))
-    for e, value, held, n in results:
+    for r in results:
+        e = r.expectation
         case = ET.SubElement(root, "testcase", classname=suite, name=e.text)
-        if not held:
-            got = "no complete session" if value is None else f"{value:.6g}"
-            ET.SubElement(case, "failure", message=f"{e.metric} of {e.group}: {got} over {n} "
-                          f"sessions, expected {e.op} {e.bound:g}")  # fmt: skip
+        if not r.held:
+            ET.SubElement(case, "failure", message=f"{e.metric} of {e.group}: {r.text}, "
+                          f"expected {e.op} {e.bound:g}")  # fmt: skip
     write_text(ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n", path)

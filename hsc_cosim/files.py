@@ -96,6 +96,48 @@ def shielded(what: str) -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+HELD_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+@contextlib.contextmanager
+def signals_held(tracker: bool = True) -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM while worker processes start; one that came is raised
+    (``KeyboardInterrupt``) once the body is done.
+
+    This thread blocks them, so a process started meanwhile inherits them blocked and an
+    interrupt never hits an interpreter that is still starting (Python's "Fatal Python
+    error: init_import_site"); the worker unblocks them once its handlers are set
+    (:func:`release_signals`). A signal that another thread takes (numpy's and
+    Arrow's threads do not block it) is held by a handler, never raised in the middle
+    of a start (a worker half made, a pool that never ends). ``tracker``:
+    multiprocessing's resource tracker is started first, as spawned workers need it
+    (starting it unblocks the signals). Outside the main thread the body just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    if tracker:
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+    held: list[int] = []
+    before = {sig: signal.signal(sig, lambda signum, frame: held.append(signum))
+              for sig in HELD_SIGNALS}  # fmt: skip
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, HELD_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # one pending here is held too
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+    if held:
+        raise KeyboardInterrupt
+
+
+def release_signals() -> None:
+    """Unblock what :func:`signals_held` blocked (a worker, once its handlers are set)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, HELD_SIGNALS)
+
+
 def write_text(text: str, path: Path) -> None:
     """Write ``text`` to ``path`` atomically."""
     tmp = temporary(path)

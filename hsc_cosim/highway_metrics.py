@@ -334,7 +334,11 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
             out["co2_g_per_km"] = sum(float(r["co2_mg"]) for r in rows) / 1000.0 / km
     else:
         warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
-    return out | event_counts(run_dir, info, seen, warmup_s, warnings) | {
+    out |= event_counts(run_dir, info, seen, warmup_s, warnings)
+    if end <= warmup_s or not groups.n[0]:  # no window: nothing in it is measured, not even 0
+        out = {k: None if k != "penetration" else v for k, v in out.items()}
+        per_edge = {}
+    return out | {
         "teleports": info.get("teleports"),
         "safety_interventions": info.get("safety_interventions", 0),
         "equipped_share": float(np.mean(list(seen.values()))) if seen else None,

@@ -25,6 +25,7 @@ from hsc_cosim.config import (
     OPEN_ROADS,
     AnyScenario,
     Override,
+    ScenarioError,
     set_key,
     validate_scenario,
 )
@@ -58,8 +59,13 @@ ANALYSIS = ("metrics.csv", "stats.csv", "summary.csv", "acceptance_stats.csv", "
             "report.html")  # fmt: skip
 """The files of a study's analysis (with its figures)."""
 RESUME_HINT = "use --resume to continue it, --force to replace it, or another --out"
-class StudyError(ValueError):
-    """A study that cannot be run or analysed as asked; the message is one line."""
+
+
+class StudyError(ScenarioError):
+    """A study that cannot be run or analysed as asked; the message is one line.
+
+    A :class:`~hsc_cosim.config.ScenarioError`, so that a script catches every input the
+    tool refuses (scenario, settings, study arguments, study directory) as one type."""
 
 
 @dataclass(frozen=True)
@@ -110,26 +116,79 @@ GRID_AXES = {"kind": "the scenario file's", "condition": "--conditions",
 """Keys a grid cannot vary: a study's own axes (and the flag that varies them)."""
 
 
+INERT_AT_ZERO = ("controller.", "sensor.", "population.", "driver.", "pedals.")
+"""Open-road keys that act on equipped cars only (their controller, sensor, driver and
+pedals: :mod:`hsc_cosim.highway` reads them when it seats an equipped car). At 0 % nobody
+is equipped, so a grid of them runs the 0 % sessions once, with the scenario's own
+values: the baseline of every value."""
+
+
+def acts_at_zero(key: str) -> bool:
+    """Whether open-road key ``key`` can change a session without equipped cars."""
+    return not key.startswith(INERT_AT_ZERO)
+
+
 def with_grid(todo: Sequence[Session], grid: dict[str, list]) -> list[Session]:
     """Every session once per combination of the grid's values (the cross product, the
-    first key outermost); open-road sessions are numbered again."""
+    first key outermost); open-road sessions are numbered again.
+
+    An open road's 0 % session takes only the grid keys that act without equipped cars
+    (:func:`acts_at_zero`): a grid of controller keys runs it once, and every value's
+    rates are paired with it."""
     if not grid:
         return list(todo)
     combos = [dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())]
-    out = [replace(s, grid=g) for g in combos for s in todo]
-    if any(s.penetration is not None for s in out):
-        out = [replace(s, participant=i) for i, s in enumerate(out, 1)]
-    return out
+    out: dict[str, Session] = {}
+    for g in combos:
+        for s in todo:
+            cell = g if s.penetration != 0 else {k: v for k, v in g.items() if acts_at_zero(k)}
+            t = replace(s, grid=cell)
+            out.setdefault(t.name, t)
+    if any(s.penetration is not None for s in out.values()):
+        return [replace(s, participant=i) for i, s in enumerate(out.values(), 1)]
+    return list(out.values())
 
 
-def check_grid(scenario: dict, grid: dict[str, list]) -> None:
+def grid_scenario(scenario: dict, cell: dict[str, object]) -> dict:
+    """The study's scenario (a JSON mapping) with a grid cell's values set; a grid of
+    ``sumocfg`` names configurations beside the scenario's own (relative to its folder),
+    wherever the study runs."""
+    scenario = copy.deepcopy(scenario)
+    for key, value in cell.items():
+        if key == "sumocfg" and isinstance(value, str) and isinstance(scenario.get("sumocfg"),
+                                                                        str):  # fmt: skip
+            value = str(Path(scenario["sumocfg"]).parent / value)
+        set_key(scenario, key, value)
+    return scenario
+
+
+def check_grid(scenario: dict, grid: dict[str, list],
+               varied: dict[str, str] | None = None) -> None:  # fmt: skip
     """Every grid value set on the study's scenario (a JSON mapping) and validated as its
     sessions will run it; a one-line :class:`~hsc_cosim.config.ScenarioError` naming
-    ``--grid KEY`` if one is refused."""
+    ``--grid KEY`` if one is refused: a key the study varies itself (:data:`GRID_AXES`,
+    and ``varied``: key -> the flag), no value, a value that cannot name a directory, or
+    two values that name one (``6.0`` and ``6``, ``true`` and ``True``)."""
+    import re
+
+    axes = {**GRID_AXES, **(varied or {})}
     for key, values in grid.items():
+        if key in axes:
+            raise ScenarioError(f"--grid {key}: the study varies it itself ({axes[key]})")
+        if not values:
+            raise ScenarioError(f"--grid {key}: no value")
+        labels = [value_label(v) for v in values]
+        bad = next((lab for lab in labels if not re.fullmatch(GRID_VALUE, lab)), None)
+        if bad is not None:
+            raise ScenarioError(f"--grid {key}: {bad[:40]!r} cannot name a directory (letters, "
+                                "digits, ._+- only)")  # fmt: skip
+        twice = next((i for i, lab in enumerate(labels) if lab in labels[:i]), None)
+        if twice is not None:
+            first = values[labels.index(labels[twice])]
+            raise ScenarioError(f"--grid {key}: a value twice ({first!r} and "
+                                f"{values[twice]!r} are both {labels[twice]})")  # fmt: skip
         for value in values:
-            data = copy.deepcopy(scenario)
-            set_key(data, key, value)
+            data = grid_scenario(scenario, {key: value})
             validate_scenario(data, f"--grid {key}", (Override(key, value, f"--grid {key}"),))
 
 
@@ -173,9 +232,7 @@ def run_dir(out: Path, s: Session) -> Path:
 def session_scenario(scenario: dict, s: Session) -> dict:
     """The study's scenario (a JSON mapping) for session ``s``, its grid values set."""
     if s.grid:
-        scenario = copy.deepcopy(scenario)
-        for key, value in s.grid.items():
-            set_key(scenario, key, value)
+        scenario = grid_scenario(scenario, s.grid)
     if s.penetration is None:
         return {**scenario, "participant": s.participant}
     out = {**scenario, "penetration": s.penetration, "condition": s.condition}
@@ -199,7 +256,7 @@ def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str
         "drivers": drivers,
         "scenario": scn.model_dump(mode="json"),
         "grid": dict(grid or {}),
-        "inputs": scenario_inputs(scn.model_dump(mode="json")),
+        "inputs": study_inputs(scn.model_dump(mode="json"), todo),
         "overrides": list(overrides),
         "sessions": [asdict(s) for s in todo],
         "versions": {"hsc_cosim": __version__, "source_digest": source_digest()},
@@ -219,6 +276,16 @@ def scenario_inputs(scenario: dict) -> dict[str, str]:
         raise StudyError(f"{scenario['sumocfg']}: {err}") from None
 
 
+def study_inputs(scenario: dict, todo: Sequence[Session]) -> dict[str, str]:
+    """:func:`scenario_inputs` of every configuration the sessions run (one, or one per
+    value of a ``sumocfg`` grid)."""
+    configs = dict.fromkeys(grid_scenario(scenario, s.grid or {}).get("sumocfg") for s in todo)
+    out: dict[str, str] = {}
+    for cfg in configs:
+        out |= scenario_inputs({**scenario, "sumocfg": cfg})
+    return out
+
+
 def plan_sessions(plan: dict) -> list[Session]:
     return [Session(**s) for s in plan["sessions"]]
 
@@ -234,28 +301,35 @@ def read_plan(out: Path) -> dict:
         plan.setdefault("drivers", "live" if (Path(out) / "protocol.json").exists()
                         else "synthetic")  # fmt: skip
         plan.setdefault("grid", {})
-        if plan["drivers"] not in STUDY_DRIVERS:
-            raise ValueError(f"drivers {str(plan['drivers'])[:20]!r}")
-        scn = validate_scenario(plan["scenario"], f"{path}: scenario")
-        if plan["kind"] != scn.kind or not plan["versions"]["source_digest"]:
-            raise ValueError("kind or build does not match its scenario")
-        todo = plan_sessions(plan)
-        if not todo or len({s.name for s in todo}) < len(todo):
-            raise ValueError("no sessions, or a session twice")
-        for s in todo:
-            highway = s.penetration is not None
-            if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
-                    or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
-                    or highway != (scn.kind in OPEN_ROADS)
-                    or (highway and not 0 <= s.penetration <= 1)
-                    or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
-                    or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
-                    or not (s.grid is None or isinstance(s.grid, dict))
-                    ):  # fmt: skip
-                raise ValueError(f"session {s.name!r} is not one of this study's kind")
+        check_plan(plan, f"{path}: scenario")
     except (ValueError, KeyError, TypeError) as err:
         raise StudyError(f"{path}: not a study manifest ({err})") from None
     return plan
+
+
+def check_plan(plan: dict, source: str = "scenario") -> None:
+    """``ValueError`` (or ``KeyError``, ``TypeError``) if ``plan`` is not a study
+    :func:`read_plan` can read: checked before a study writes its ``study.json``, so that
+    no study is ever left that cannot be analysed or resumed."""
+    if plan["drivers"] not in STUDY_DRIVERS:
+        raise ValueError(f"drivers {str(plan['drivers'])[:20]!r}")
+    scn = validate_scenario(plan["scenario"], source)
+    if plan["kind"] != scn.kind or not plan["versions"]["source_digest"]:
+        raise ValueError("kind or build does not match its scenario")
+    todo = plan_sessions(plan)
+    if not todo or len({s.name for s in todo}) < len(todo):
+        raise ValueError("no sessions, or a session twice")
+    for s in todo:
+        highway = s.penetration is not None
+        if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
+                or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
+                or highway != (scn.kind in OPEN_ROADS)
+                or (highway and not 0 <= s.penetration <= 1)
+                or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
+                or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
+                or not (s.grid is None or isinstance(s.grid, dict))
+                ):  # fmt: skip
+            raise ValueError(f"session {s.name!r} is not one of this study's kind")
 
 
 def differences(a: object, b: object, key: str = "") -> list[str]:
@@ -277,8 +351,14 @@ def scenario_differences(a: dict, b: dict) -> list[str]:
 
 
 def _short(x: object) -> str:
+    """A value in a one-line difference: long text by its ends (two SHA-256 digests stay
+    told apart), a long list or mapping by its length."""
     text = str(x)
-    return text if len(text) <= 40 else f"{len(x)} items" if hasattr(x, "__len__") else text[:40]
+    if len(text) <= 40:
+        return text
+    if isinstance(x, list | dict | tuple):
+        return f"{len(x)} items"
+    return f"{text[:18]}...{text[-18:]}"
 
 
 def check_session(out: Path, plan: dict, s: Session) -> tuple[dict | None, str | None]:
@@ -291,19 +371,26 @@ def check_session(out: Path, plan: dict, s: Session) -> tuple[dict | None, str |
     info, reason = verify_run(path)
     if reason is not None:
         return info, reason
+    return info, foreign(path, plan, s, info)
+
+
+def foreign(path: Path, plan: dict, s: Session, info: dict) -> str | None:
+    """Why the run ``info`` at ``path`` is not session ``s`` of the study (None: it is):
+    another driver, other settings or condition, other input files, another build."""
     reason = driven_by(path, info, plan["drivers"])
     if reason is not None:
-        return info, reason
+        return reason
     expected = validate_scenario(session_scenario(plan["scenario"], s)).model_dump(mode="json")
     if info.get("scenario") != expected or info.get("condition", s.condition) != s.condition:
         first = (differences(info.get("scenario"), expected) or ["condition"])[0]
-        return info, f"{path}: made with other settings ({first})"
-    if info.get("inputs", {}) != plan.get("inputs", {}):
-        return info, f"{path}: made from other input files than the study's (edited since)"
+        return f"{path}: made with other settings ({first})"
+    inputs, known = info.get("inputs") or {}, plan.get("inputs") or {}
+    if bool(inputs) != bool(known) or any(known.get(f) != d for f, d in inputs.items()):
+        return f"{path}: made from other input files than the study's (edited since)"
     build = info.get("versions", {}).get("source_digest")
     if build != plan["versions"]["source_digest"]:
-        return info, f"{path}: made by another build of hsc-cosim ({build})"
-    return info, None
+        return f"{path}: made by another build of hsc-cosim ({build})"
+    return None
 
 
 def driven_by(path: Path, info: dict, drivers: str) -> str | None:

@@ -42,7 +42,9 @@ from hsc_cosim.files import (
     clear,
     locked,
     read_json,
+    release_signals,
     shielded,
+    signals_held,
     write_csv,
     write_json,
 )
@@ -57,8 +59,10 @@ from hsc_cosim.plan import (
     STUDY_TREE,
     Session,
     StudyError,
+    check_plan,
     check_session,
     differences,
+    foreign,
     make_plan,
     plan_sessions,
     read_plan,
@@ -177,7 +181,8 @@ def _guarded(s: Session, work: Callable[[threading.Event], object]) -> dict:
         row |= {"status": "ok", "reason": ""}
     except Exception as err:  # a bad session is data, not the end of the study
         last = traceback.extract_tb(err.__traceback__)[-1]
-        row |= {"status": "failed", "reason": f"{type(err).__name__}: {err} ({last.name})"}
+        text = " ".join(str(err).split())  # one line (SUMO's messages span several)
+        row |= {"status": "failed", "reason": f"{type(err).__name__}: {text} ({last.name})"}
     except KeyboardInterrupt as err:  # the study was interrupted: the run says how far
         row |= {"status": "interrupted", "reason": str(err) or "interrupted"}
     row["wall_time_s"] = time.perf_counter() - t0
@@ -218,8 +223,9 @@ def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
     """Worker initializer: signals, and end with the study's process.
 
     Ctrl-C (SIGINT) or SIGTERM interrupts the session a worker is running (it writes what
-    it recorded and is incomplete); an idle worker ignores SIGINT (the study shuts the pool
-    down) and exits on SIGTERM. A killed study (``kill -9``) cannot stop its workers: they
+    it recorded and is incomplete); an idle worker starts no session after SIGINT (the
+    study shuts the pool down; one that came while the worker started counts too) and
+    exits on SIGTERM. A killed study (``kill -9``) cannot stop its workers: they
     notice the parent's death (``getppid`` changes), end the session they are running
     as Ctrl-C would (what it recorded is written, incomplete) and exit.
     """
@@ -229,9 +235,11 @@ def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
             raise KeyboardInterrupt
         if signum == signal.SIGTERM:
             os._exit(128 + signum)
+        _STOP.set()  # the study is being interrupted: this worker starts no session
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    release_signals()  # blocked while this process started (:func:`_local`): handled now
 
     def watch() -> None:
         import _thread
@@ -269,31 +277,33 @@ def _local(
                                  initargs=(os.getpid(),)) as pool:  # fmt: skip
             futures: dict = {}
             broken = False
-            while queue or futures:
-                while queue and len(futures) < width and not broken:
-                    s = queue.pop(0)
-                    futures[pool.submit(job, scenario, s, out, overrides)] = s
-                try:
+            try:
+                while queue or futures:
+                    with signals_held():  # a worker starts here: never interrupted half-way
+                        while queue and len(futures) < width and not broken:
+                            s = queue.pop(0)
+                            futures[pool.submit(job, scenario, s, out, overrides)] = s
                     done, _ = wait(futures, return_when=FIRST_COMPLETED)
-                except KeyboardInterrupt:  # Ctrl-C or SIGTERM of the study: stop the sessions
-                    for process in list(getattr(pool, "_processes", {}).values()):
-                        with contextlib.suppress(OSError):
-                            os.kill(process.pid, signal.SIGINT)
-                    with shielded("the interrupted sessions"):  # each writes what it recorded
-                        wait(futures, timeout=600.0)
-                    raise
-                for f in done:
-                    s = futures.pop(f)
-                    try:
-                        yield f.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        if alone:
-                            yield _failed(s, "the worker process died")
-                        else:
-                            suspects.append(s)
-                if broken and not futures:
-                    break
+                    for f in done:
+                        s = futures.pop(f)
+                        try:
+                            row = f.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            if not alone:
+                                suspects.append(s)
+                                continue
+                            row = _failed(s, "the worker process died")
+                        yield row
+                    if broken and not futures:
+                        break
+            except (KeyboardInterrupt, GeneratorExit):  # Ctrl-C, SIGTERM: stop the sessions
+                for pid in list(getattr(pool, "_processes", None) or {}):
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGINT)
+                with shielded("the interrupted sessions"):  # each writes what it recorded
+                    wait(futures, timeout=600.0)
+                raise
         if not alone:
             pending = queue
 
@@ -378,6 +388,31 @@ def _dask(
         raise
 
 
+class StudyFailed(RuntimeError):
+    """Sessions of a study failed (each one's reason in ``sessions.csv``); the study and
+    its report are written, and ``resume`` (``--resume``) runs them again."""
+
+
+def plan_study(
+    scn: AnyScenario, participants: int = 24,
+    conditions: Iterable[str] = ("manual", "haptic", "automated"),
+    todo: list[Session] | None = None, overrides: Sequence[str] = (),
+    grid: dict[str, list] | None = None,
+) -> tuple[list[Session], dict]:  # fmt: skip
+    """The sessions and the ``study.json`` of a study (:func:`run_study`'s arguments),
+    checked as :func:`~hsc_cosim.plan.read_plan` checks a manifest (:class:`StudyError`
+    if not: no study directory is ever left that cannot be analysed or resumed).
+    Nothing is written."""
+    todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
+    todo = with_grid(todo, grid or {})
+    plan = make_plan(scn, todo, overrides, grid=grid)
+    try:
+        check_plan(plan)
+    except (ValueError, KeyError, TypeError) as err:
+        raise StudyError(f"cannot make this study ({err})") from None
+    return todo, plan
+
+
 def run_study(
     scn: AnyScenario,
     out: Path,
@@ -438,11 +473,10 @@ def run_study(
     """
     from hsc_cosim.sumo_bridge import sumo_path
 
+    refuse_unguarded_main("run_study")
     out = sumo_path(Path(out))
-    todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
-    todo = with_grid(todo, grid or {})
+    todo, plan = plan_study(scn, participants, conditions, todo, overrides, grid)
     job = job or (run_one_highway if scn.kind in OPEN_ROADS else run_one)
-    plan = make_plan(scn, todo, overrides, grid=grid)
     refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()
     if not resuming:  # refused before the scheduler is reached or anything written
@@ -463,6 +497,53 @@ def run_study(
     finally:
         if client is not None:
             client.close()
+
+
+def refuse_unguarded_main(what: str) -> None:
+    """:class:`StudyError` if a script calls ``what`` at its top level outside ``if
+    __name__ == "__main__":``.
+
+    The study's workers are spawned processes, which import the calling script again
+    (Python's multiprocessing, "Safe importing of main module"): unguarded, every worker
+    would start the study once more and die. A worker that gets here anyway (a script
+    this check could not read) says so in one line and exits.
+    """
+    import ast
+
+    main = sys.modules.get("__main__")
+    if getattr(main, "__name__", "") == "__mp_main__":  # a worker importing the script
+        print(f"hsc-cosim: error: a worker process imported {getattr(main, '__file__', '')} "
+              f"and reached {what}: call it under if __name__ == \"__main__\":",
+              file=sys.stderr, flush=True)  # fmt: skip
+        os._exit(2)
+    file = getattr(main, "__file__", None)
+    frame = sys._getframe(1)
+    while frame is not None and not (frame.f_globals is vars(main)
+                                     and frame.f_code.co_name == "<module>"):  # fmt: skip
+        frame = frame.f_back
+    if frame is None or not file or not str(file).endswith(".py"):
+        return  # not from a script's top level (a notebook, a function, the command line)
+    try:
+        tree = ast.parse(Path(file).read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, ValueError):
+        return
+    line = frame.f_lineno
+
+    def main_guard(node: ast.AST) -> bool:
+        t = node.test if isinstance(node, ast.If) else None
+        if not (isinstance(t, ast.Compare) and len(t.ops) == 1 and isinstance(t.ops[0], ast.Eq)):
+            return False
+        sides = [t.left, *t.comparators]
+        return {type(x) for x in sides} == {ast.Name, ast.Constant} and all(
+            x.id == "__name__" if isinstance(x, ast.Name) else x.value == "__main__"
+            for x in sides)  # fmt: skip
+
+    if not any(main_guard(n) and n.body[0].lineno <= line <= (n.body[-1].end_lineno or line)
+               for n in ast.walk(tree)):  # fmt: skip
+        raise StudyError(f"{file}, line {line}: {what} is called outside if __name__ == "
+                         "\"__main__\": (the study's worker processes import the script "
+                         "again and would run it once more); put the call under that "
+                         "guard")  # fmt: skip
 
 
 def check_lab_directory(out: Path) -> None:
@@ -532,17 +613,19 @@ def _execute(
         else:
             pending.append(s)
     scenario, overrides = plan["scenario"], plan["overrides"]
+    stream = (  # a worker elsewhere writes where this process means: an absolute path
+        _dask(pending, scenario, str(Path(out).resolve()), client, job, overrides)
+        if client is not None
+        else _local(pending, scenario, str(out), max(1, workers), job, overrides)
+    )
     try:
-        stream = (  # a worker elsewhere writes where this process means: an absolute path
-            _dask(pending, scenario, str(Path(out).resolve()), client, job, overrides)
-            if client is not None
-            else _local(pending, scenario, str(out), max(1, workers), job, overrides)
-        )
         for row in stream:
             rows.append(row)
             if progress is not None:
                 progress(row)
     finally:
+        with shielded("the interrupted sessions"):
+            stream.close()  # an interrupt here: the sessions in flight end first
         with shielded(f"{out}/sessions.csv"):
             table = _session_table(out, plan, todo, rows)
     return table
@@ -559,6 +642,14 @@ def _session_table(out: Path, plan: dict, todo: list[Session], rows: list[dict])
         if r["status"] == "failed":
             if check_session(out, plan, by_name[r["session"]])[1] is None:
                 r |= {"status": "ok", "reason": f"complete on disk ({r['reason'][:80]})"}
+        elif r["status"] == "ok":  # ran to its end, but is it this study's? (as analyze asks)
+            s = by_name[r["session"]]
+            try:
+                reason = foreign(run_dir(out, s), plan, s, read_json(run_dir(out, s) / "run.json"))
+            except (OSError, ValueError) as err:
+                reason = f"{run_dir(out, s)}/run.json: {err}"
+            if reason is not None:
+                r |= {"status": "failed", "reason": reason}
     seen = {r["session"] for r in rows}
     for s in todo:
         if s.name not in seen:

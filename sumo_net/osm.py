@@ -139,7 +139,9 @@ def write_osm_scenario(net: OsmNetwork, demand: Demand, end_s: float,
                        step_length_s: float = 0.5) -> tuple[Path, Path]:  # fmt: skip
     """The ``.sumocfg`` of ``net`` and ``demand`` (0 to ``end_s``, ``step_length_s``) and a
     scenario file beside it: automated cars with the PI with saturation at 5 %, the
-    time-space figure along the demand's longest route. Returns both paths."""
+    time-space figure along the demand's longest route, a warm-up of 300 s or a quarter
+    of the session if that is shorter (the metrics' window is never empty). Returns
+    both paths."""
     stem = net.net_file.name.removesuffix(".net.xml")
     folder = net.net_file.parent
     cfg = folder / f"{stem}.sumocfg"
@@ -156,6 +158,7 @@ def write_osm_scenario(net: OsmNetwork, demand: Demand, end_s: float,
         {"tool": "randomTrips.py", "cwd": ".", "options": demand.options,
          "vehicles": demand.vehicles}, indent=2) + "\n", encoding="utf-8")  # fmt: skip
     scenario = folder / f"{stem}.yaml"
+    warmup_s = min(300.0, round(end_s / 4.0, 1))  # the road fills; the rest is measured
     route = json.dumps(list(demand.longest_route))  # quoted: an edge id may read as a number
     scenario.write_text(
         f"# {stem}: imported from OpenStreetMap by hsc-cosim net osm; demand by SUMO's\n"
@@ -167,7 +170,7 @@ def write_osm_scenario(net: OsmNetwork, demand: Demand, end_s: float,
         "penetration: 0.05\n"
         "condition: automated\n"
         "controller: {kind: pi_saturation}\n"
-        f"metrics: {{warmup_s: 300.0, route: {route}}}\n",
+        f"metrics: {{warmup_s: {warmup_s!r}, route: {route}}}\n",
         encoding="utf-8",
     )
     return cfg, scenario

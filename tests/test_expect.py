@@ -4,6 +4,7 @@ JUnit XML report; a bad expectation is one line, exit 2, before anything runs (r
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 
@@ -54,3 +55,41 @@ def test_junit_needs_an_expectation_and_a_directory(tmp_path, capsys):
     assert study(tmp_path, "--expect", "automated:collisions<=0",
                  "--junit", str(tmp_path / "no" / "j.xml")) == 2  # fmt: skip
     assert "no directory" in capsys.readouterr().err and not (tmp_path / "s").exists()
+
+
+def _junit_targets(tmp_path):
+    """``--junit`` paths that must be refused before anything runs, with why."""
+    scenario = tmp_path / "ring.yaml"
+    scenario.write_text(RING_YAML.read_text())
+    mine = tmp_path / "notes.txt"
+    mine.write_text("my notes\n")
+    (tmp_path / "s").mkdir()  # the study directory (new: empty)
+    broken = tmp_path / "broken.xml"
+    broken.symlink_to(tmp_path / "nowhere" / "x.xml")
+    return scenario, {
+        "a directory": (tmp_path, "exists and is not a regular file"),
+        "a device": (Path("/dev/null"), "exists and is not a regular file"),
+        "the scenario": (scenario, "is not a JUnit report of hsc-cosim study"),
+        "someone's file": (mine, "is not a JUnit report of hsc-cosim study"),
+        "a file of /proc": (Path("/proc/version"), "exists and is not a"),
+        "the study's metrics.csv": (tmp_path / "s" / "metrics.csv", "inside the study"),
+        "a broken link": (broken, "a broken symbolic link"),
+    }
+
+
+@pytest.mark.parametrize("what", ["a directory", "a device", "the scenario", "someone's file",
+                                  "a file of /proc", "the study's metrics.csv",
+                                  "a broken link"])  # fmt: skip
+def test_junit_is_refused_up_front_where_it_would_overwrite(tmp_path, capsys, what):
+    scenario, targets = _junit_targets(tmp_path)
+    path, needle = targets[what]
+    before = path.read_bytes() if path.is_file() and not str(path).startswith("/proc") else None
+    args = ["study", str(scenario), "--participants", "1", "--conditions", "automated",
+            "--duration", "20", "--expect", "automated:collisions<=0", "--junit", str(path),
+            "--out", str(tmp_path / "s")]  # fmt: skip
+    assert main(args) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert len(err) == 1 and f"--junit {path}" in err[0] and needle in err[0], err
+    assert not any((tmp_path / "s").iterdir())  # nothing ran
+    if before is not None:
+        assert path.read_bytes() == before

@@ -44,6 +44,10 @@ def test_the_report_has_a_table_and_a_figure_per_metric_against_the_key(grid_stu
     assert "## Against `controller.u_mps`" in report and "| idm |" in report
     assert "--grid controller.u_mps=6,7.5" in report  # the rerun command carries the grid
     assert (grid_study / "figures" / "grid-controller.u_mps-platoon_speed_std_mps.png").is_file()
+    # idm is no paired condition: the report says why there is no comparison
+    assert "fewer than two conditions" not in report
+    assert ("No comparison: the paper's tests pair each participant's drives in two of manual, "
+            "haptic and automated, and this study has only automated; idm") in report
 
 
 def test_resume_covers_the_grid(grid_study, capsys):
@@ -60,6 +64,9 @@ def test_resume_covers_the_grid(grid_study, capsys):
     ("controller.u_mps=6,,7", "expected KEY=V1,V2"),
     ("controller.u_mps=-1", "--grid controller.u_mps:"),
     ("controller.u_mps=6,6", "a value twice"),
+    ("controller.u_mps=6.0,6", "a value twice"),  # one directory name: one value
+    ("controller.u_mps=1e1,10", "a value twice"),
+    ("failure.enabled=true,True", "a value twice"),
     ("condition=manual", "the study varies it itself (--conditions)"),
     ("name=a/b", "cannot name a directory"),
 ])  # fmt: skip

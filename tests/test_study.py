@@ -480,6 +480,8 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
     assert len(rates) == 3 and (rates["studies"] == 2).all()
     assert (check["p5"].astype(float) <= check["p95"].astype(float)).all()
     assert "Predictive check" in report and (out / "predictive_check.png").is_file()
+    assert "2 studies of 3 participants" in report and "24 participants" not in report
+    assert "Incomplete populations" not in report and list(per["failed"]) == [0, 0]
     assert main(["analyze", str(out)]) == 0  # rebuilt from the runs
     for script, extra, needle in (("predictive_bootstrap.py", ["--studies", "20"], "of 3 inside"),
                                   ("pedal_activity.py", [], "| manual | ")):  # fmt: skip
@@ -488,6 +490,11 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
         assert proc.returncode == 0 and needle in proc.stdout, proc.stdout + proc.stderr
     assert main([*args, "--resume"]) == 0  # same seeds: every session skipped
     capsys.readouterr()
+    (out / "pop2" / "runs" / "03-haptic" / "run.json").unlink()  # one session lost
+    assert main(["analyze", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    assert "**Incomplete populations**: pop2 (1 of 9 failed)" in report
+    assert list(pd.read_csv(out / "populations.csv")["failed"]) == [0, 1]
     assert main([*args[:-4], "--population-seeds", "1-3", "--out", str(out), "--resume"]) == 2
     assert "population seeds [1, 2]" in capsys.readouterr().err
 
@@ -530,3 +537,66 @@ def test_the_predictive_check_places_the_paper_among_our_studies():
     crash = check.loc[("rate", "collision_after_failure", "automated", "")]
     assert crash["paper"] == 5 / 24 and crash["p50"] == pytest.approx(4.5 / 24)
     assert crash["inside"] and 40 < crash["paper_percentile"] < 70
+
+
+def test_sumo_warnings_print_above_a_sessions_progress_bar(tmp_path):
+    """A session of 600 s or more shows a progress bar; SUMO's warnings (here a collision)
+    print on lines of their own above it, never in the middle of the bar."""
+    late = "population.takeover_time_s={kind: lognormal, center: 5, spread: 0, lo: 5, hi: 5}"
+    args = ["run", str(RING_YAML), "--condition", "automated", "--duration", "600", "--set",
+            "failure.time_s=150", "--set", late, "--out", str(tmp_path / "run")]  # fmt: skip
+    proc = subprocess.run([*CLI, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "session:" in proc.stderr  # the bar was drawn
+    pieces = [p for line in proc.stderr.split("\n") for p in line.split("\r")]
+    warned = [p for p in pieces if "Warning" in p]
+    assert warned and all(p.startswith("Warning: Vehicle 'ego'; collision") for p in warned)
+
+
+def _spawned(pid: int, fork: bool = False) -> list[int]:
+    """Children of ``pid`` that are worker processes: spawned (``spawn_main``), or forked
+    (the parent's own command line)."""
+    mine = Path(f"/proc/{pid}/cmdline").read_bytes()
+    out = []
+    for kid in _children(pid):
+        try:
+            line = Path(f"/proc/{kid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if (line == mine) if fork else (b"spawn_main" in line):
+            out.append(kid)
+    return out
+
+
+def _interrupt_when(proc: subprocess.Popen, ready, limit_s: float = 120.0) -> None:
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) as soon as
+    ``ready()``: polled every 5 ms."""
+    deadline = time.monotonic() + limit_s
+    while not ready() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert proc.poll() is None, "the command ended before the moment came"
+    os.killpg(proc.pid, signal.SIGINT)
+
+
+def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
+    out = tmp_path / "study"
+    args = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
+            "--duration", "20", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    _interrupt_when(proc, lambda: _spawned(proc.pid))  # a worker's interpreter is starting
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Fatal Python error" not in err and "Traceback" not in err, err
+    assert "interrupted" in err
+
+
+def test_ctrl_c_during_the_analysis_is_a_clean_interrupt(tmp_path):
+    out = tmp_path / "study"
+    assert main(study_cli(out, participants=1)) == 0
+    proc = subprocess.Popen([*CLI, "analyze", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    _interrupt_when(proc, lambda: _spawned(proc.pid, fork=True))  # the figures' pool forks
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "cannot join" not in err, err
