@@ -46,8 +46,9 @@ def test_the_report_has_a_table_and_a_figure_per_metric_against_the_key(grid_stu
     assert (grid_study / "figures" / "grid-controller.u_mps-platoon_speed_std_mps.png").is_file()
     # idm is no paired condition: the report says why there is no comparison
     assert "fewer than two conditions" not in report
-    assert ("No comparison: the paper's tests pair each participant's drives in two of manual, "
-            "haptic and automated, and this study has only automated; idm") in report
+    why = ("No comparison: the paper's tests pair each participant's drives in two of manual, "
+           "haptic and automated, and this study has only automated; idm")  # fmt: skip
+    assert why in report
 
 
 def test_resume_covers_the_grid(grid_study, capsys):

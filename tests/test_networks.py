@@ -113,6 +113,8 @@ def test_osm_to_a_study_in_one_step(tmp_path, capsys):
             "tiny.demand.json"} <= names  # fmt: skip
     demand = json.loads((out / "tiny.demand.json").read_text())
     assert demand["tool"] == "randomTrips.py" and "--seed" in demand["options"]
+    scenario = (out / "tiny.yaml").read_text()
+    assert "warmup_s: 75.0," in scenario  # a quarter of 300 s: the window is never empty
     routes = (out / "tiny.rou.xml").read_bytes()
     assert main([*args, "--force"]) == 0 and (out / "tiny.rou.xml").read_bytes() == routes
     assert main([*args, "--force", "--seed", "2"]) == 0

@@ -34,17 +34,6 @@ def folder(tmp_path_factory):
     return f
 
 
-@pytest.fixture(scope="module")
-def grid_study(folder, tmp_path_factory):
-    """A grid of a controller key: 0 % once (nobody is equipped), each value a line."""
-    out = tmp_path_factory.mktemp("grid") / "study"
-    assert main(["study", str(folder / "my.sumocfg"), "--conditions", "automated",
-                 "--penetrations", "0,0.2", "--grid",
-                 "controller.kind=follower_stopper,pi_saturation", "--duration", "70", "--set",
-                 "metrics.warmup_s=5", "--out", str(out)]) == 0  # fmt: skip
-    return out
-
-
 def test_a_grid_of_controller_keys_runs_zero_percent_once():
     todo = with_grid(highway_sessions([0.0, 0.2], ["automated"]),
                      {"controller.u_mps": [20, 30], "traffic.tau_s": [1.0, 1.2]})  # fmt: skip
@@ -58,16 +47,23 @@ def test_a_grid_of_controller_keys_runs_zero_percent_once():
 
 
 @sumo
-def test_the_baseline_is_shared_and_grid_values_are_never_pooled(grid_study):
-    runs = sorted(p.name for p in (grid_study / "runs").iterdir())
+def test_a_controller_grid_shares_its_baseline_and_never_pools_its_values(folder, tmp_path):
+    """A grid of a controller key: 0 % once (nobody is equipped), each value a line of
+    its own, paired with the one baseline; the report names the configuration."""
+    out = tmp_path / "study"
+    assert main(["study", str(folder / "my.sumocfg"), "--conditions", "automated",
+                 "--penetrations", "0,0.2", "--grid",
+                 "controller.kind=follower_stopper,pi_saturation", "--duration", "70", "--set",
+                 "metrics.warmup_s=5", "--out", str(out)]) == 0  # fmt: skip
+    runs = sorted(p.name for p in (out / "runs").iterdir())
     kinds = ("follower_stopper", "pi_saturation")
     assert runs == ["p0-automated", *(f"p0.2-automated-controller.kind={k}" for k in kinds)]
-    metrics = pd.read_csv(grid_study / "metrics.csv").set_index("session")
+    metrics = pd.read_csv(out / "metrics.csv").set_index("session")
     assert (metrics["status"] == "ok").all()
     assert list(metrics["seed"]) == [1, 1, 1]  # the scenario's seed, as the sessions ran
     assert pd.isna(metrics.loc["p0-automated", "controller.kind"])
     assert list(metrics["controller"]) == ["follower_stopper", *kinds]  # as each one ran
-    summary = pd.read_csv(grid_study / "summary.csv")
+    summary = pd.read_csv(out / "summary.csv")
     std = summary[summary["metric"] == "speed_std_mps"].set_index(
         ["controller.kind", "penetration"])  # fmt: skip
     assert list(std["n"]) == [1, 1, 1, 1]  # one session per row: never two values pooled
@@ -78,11 +74,7 @@ def test_the_baseline_is_shared_and_grid_values_are_never_pooled(grid_study):
         assert std.loc[(k, 0.0), "mean"] == pytest.approx(base)  # the one baseline
         assert std.loc[(k, 0.2), "change"] == pytest.approx(mine / base - 1)
     assert std.loc[(kinds[0], 0.2), "mean"] != std.loc[(kinds[1], 0.2), "mean"]
-
-
-@sumo
-def test_the_report_names_the_configuration_and_its_trip_metrics(grid_study):
-    report = (grid_study / "report.md").read_text()
+    report = (out / "report.md").read_text()
     assert report.startswith("# Configuration study study (`my.sumocfg`): 2 rates")
     assert "Highway study" not in report
     change = report.split("## Change against 0 %", 1)[1].split("##", 1)[0]
@@ -91,8 +83,7 @@ def test_the_report_names_the_configuration_and_its_trip_metrics(grid_study):
     assert "| follower_stopper | automated | follower_stopper | 20 | 1 |" in change
     assert "| pi_saturation | automated | pi_saturation | 20 | 1 |" in change
     assert "arrived before the session's end" in report  # travel time: completed trips only
-    html = (grid_study / "report.html").read_text()
-    assert "<title>Configuration study study" in html
+    assert "<title>Configuration study study" in (out / "report.html").read_text()
 
 
 @pytest.mark.parametrize("metric", ["time_loss_s", "travel_time_s", "co2_g_per_km",
@@ -132,50 +123,37 @@ def test_no_analysis_window_leaves_every_metric_undefined(folder, tmp_path, caps
     assert "## Change against 0 %" not in report  # nothing measured: no change either
 
 
-@pytest.fixture(scope="module")
-def failing_study(folder, tmp_path_factory):
-    """A grid of three configurations, one of which cannot start, with expectations."""
-    base = tmp_path_factory.mktemp("failing")
+@sumo
+def test_a_failed_session_fails_the_study_which_resumes_and_finishes(folder, tmp_path, capsys):
+    """A grid of three configurations, one of which SUMO cannot start: the study exits 1,
+    its group's expectations fail; a resume skips the two complete ones (a grid over
+    configurations); an edited configuration makes another study, said in one line."""
     args = ["study", str(folder / "my.sumocfg"), "--conditions", "automated", "--penetrations",
             "0.2", "--grid", "sumocfg=my.sumocfg,other.sumocfg,bad.sumocfg", "--duration",
             "20", "--set", "metrics.warmup_s=5", "--expect", "automated:vehicles>=1",
             "--expect", "automated:equipped_mean_speed_mps>0", "--junit",
-            str(base / "junit.xml"), "--out", str(base / "study")]  # fmt: skip
-    return args, base
-
-
-@sumo
-def test_a_failed_session_fails_the_study_and_its_expectations(failing_study, capsys):
-    args, base = failing_study
+            str(tmp_path / "junit.xml"), "--out", str(tmp_path / "study")]  # fmt: skip
     assert main(args) == 1
     captured = capsys.readouterr()
     lines = [ln for ln in captured.out.splitlines() if ln.startswith("expect ")]
     assert len(lines) == 2 and all(ln.endswith("FAILED") for ln in lines), lines
     assert all("1 of the group's 3 sessions failed" in ln for ln in lines)
     assert "1 of 3 sessions failed" in captured.err and "--resume" in captured.err
-    suite = ET.parse(base / "junit.xml").getroot()
+    suite = ET.parse(tmp_path / "junit.xml").getroot()
     assert suite.get("tests") == "2" and suite.get("failures") == "2"
-    table = pd.read_csv(base / "study" / "sessions.csv").set_index("session")
+    table = pd.read_csv(tmp_path / "study" / "sessions.csv").set_index("session")
     reason = table.loc["p0.2-automated-sumocfg=bad.sumocfg", "reason"]
     assert "'nowhere'" in reason and "\n" not in reason
 
-
-@sumo
-def test_a_grid_of_configurations_resumes_and_finishes(failing_study, capsys):
-    args, base = failing_study
     assert main([*args, "--resume"]) == 1  # the bad configuration fails again
     capsys.readouterr()
-    table = pd.read_csv(base / "study" / "sessions.csv").set_index("session")
+    table = pd.read_csv(tmp_path / "study" / "sessions.csv").set_index("session")
     assert table.loc["p0.2-automated-sumocfg=my.sumocfg", "status"] == "skipped"
     assert table.loc["p0.2-automated-sumocfg=other.sumocfg", "status"] == "skipped"
-    metrics = pd.read_csv(base / "study" / "metrics.csv").set_index("session")
+    metrics = pd.read_csv(tmp_path / "study" / "metrics.csv").set_index("session")
     assert metrics.loc["p0.2-automated-sumocfg=other.sumocfg", "status"] == "ok"
-    assert ET.parse(base / "junit.xml").getroot().get("failures") == "2"  # its own: replaced
+    assert ET.parse(tmp_path / "junit.xml").getroot().get("failures") == "2"  # replaced
 
-
-@sumo
-def test_an_edited_configuration_of_the_grid_is_another_study(failing_study, folder, capsys):
-    args, _ = failing_study
     other = folder / "other.sumocfg"
     text = other.read_text()
     try:
