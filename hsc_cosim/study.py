@@ -264,7 +264,9 @@ def _local(
 
     At most ``workers`` sessions are in flight. When a worker dies the pool breaks and the
     sessions in flight fail with it; those are retried one at a time in a fresh pool, so
-    only the session that kills its worker is recorded as failed.
+    only the session that kills its worker is recorded as failed. Workers start while
+    Ctrl-C and SIGTERM are held (:func:`~hsc_cosim.files.signals_held`); an interrupt, or
+    the consumer's end, interrupts the sessions in flight and waits for them.
     """
     ctx = multiprocessing.get_context("spawn")
     pending = list(jobs)

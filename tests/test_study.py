@@ -578,17 +578,38 @@ def _interrupt_when(proc: subprocess.Popen, ready, limit_s: float = 120.0) -> No
     os.killpg(proc.pid, signal.SIGINT)
 
 
+SLOW_SITE = """import os, sys, time
+if "--multiprocessing-fork" in sys.orig_argv:  # a spawned worker, while Python imports site
+    open(os.path.join({folder!r}, "starting-%d" % os.getpid()), "w").close()
+    end = time.monotonic() + 60
+    while not os.path.exists(os.path.join({folder!r}, "go")) and time.monotonic() < end:
+        time.sleep(0.01)
+"""
+
+
 def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
+    """Ctrl-C while a worker's interpreter is still starting (inside its import of site,
+    held there by a sitecustomize until the interrupt was sent): Python's "Fatal Python
+    error: init_import_site" before; now the worker starts with the interrupt held."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(SLOW_SITE.format(folder=str(site)))
     out = tmp_path / "study"
     args = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
             "--duration", "20", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE,
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(site), *filter(None, [os.environ.get("PYTHONPATH")])])}  # fmt: skip
+    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE, env=env,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
-    _interrupt_when(proc, lambda: _spawned(proc.pid))  # a worker's interpreter is starting
+    try:
+        _interrupt_when(proc, lambda: bool(list(site.glob("starting-*"))))
+    finally:
+        (site / "go").touch()
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Fatal Python error" not in err and "Traceback" not in err, err
-    assert "interrupted" in err
+    assert "interrupted; 0 of 2 sessions complete" in err  # none started after the Ctrl-C
+    assert set(pd.read_csv(out / "sessions.csv")["status"]) == {"interrupted"}
 
 
 def test_ctrl_c_during_the_analysis_is_a_clean_interrupt(tmp_path):
