@@ -3,6 +3,7 @@ JUnit XML report; a bad expectation is one line, exit 2, before anything runs (r
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -66,9 +67,11 @@ def _junit_targets(tmp_path):
     (tmp_path / "s").mkdir()  # the study directory (new: empty)
     broken = tmp_path / "broken.xml"
     broken.symlink_to(tmp_path / "nowhere" / "x.xml")
+    fifo = tmp_path / "pipe.xml"  # not /dev/null: a regression would replace it, as root
+    os.mkfifo(fifo)
     return scenario, {
         "a directory": (tmp_path, "exists and is not a regular file"),
-        "a device": (Path("/dev/null"), "exists and is not a regular file"),
+        "a named pipe": (fifo, "exists and is not a regular file"),  # a device alike
         "the scenario": (scenario, "is not a JUnit report of hsc-cosim study"),
         "someone's file": (mine, "is not a JUnit report of hsc-cosim study"),
         "a file of /proc": (Path("/proc/version"), "exists and is not a"),
@@ -77,7 +80,7 @@ def _junit_targets(tmp_path):
     }
 
 
-@pytest.mark.parametrize("what", ["a directory", "a device", "the scenario", "someone's file",
+@pytest.mark.parametrize("what", ["a directory", "a named pipe", "the scenario", "someone's file",
                                   "a file of /proc", "the study's metrics.csv",
                                   "a broken link"])  # fmt: skip
 def test_junit_is_refused_up_front_where_it_would_overwrite(tmp_path, capsys, what):
