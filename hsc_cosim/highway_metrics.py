@@ -439,7 +439,11 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         out |= signal_passes(moves.moves, *signals, after_s=warmup_s)
     out |= {"plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
             "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0}  # fmt: skip
-    return out | event_counts(run_dir, info, seen, warmup_s, warnings) | {
+    out |= event_counts(run_dir, info, seen, warmup_s, warnings)
+    if end <= warmup_s or not groups.n[0]:  # no window: nothing in it is measured, not even 0
+        out = {k: None if k != "penetration" else v for k, v in out.items()}
+        per_edge = {}
+    return out | {
         "teleports": info.get("teleports"),
         "equipped_teleports": info.get("equipped_teleported"),
         "safety_interventions": info.get("safety_interventions", 0),
