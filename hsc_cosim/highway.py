@@ -329,16 +329,18 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
         info["inputs"] = input_digests(cfg)
         staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
         keep = set(cfg.options) - SESSION_OPTIONS - {*changes["dropped"], *changes["overridden"]}
-        bridge = None
+        bridge, refused = None, ""
         with sumo_messages() as said:  # SUMO's reason if it refuses to load the files
-            with contextlib.suppress(SumoError):
+            try:
                 bridge = SumoBridge(None, None, scn.step_length_s, scn.seed,
                                     sumo_dir / "sumo.log", equipped_type=equipping(scn),
                                     config_file=staged, keep=keep | {"time-to-teleport"},
                                     begin_s=scn.begin_s, end_s=scn.begin_s + scn.duration_s,
                                     **common)  # fmt: skip
+            except SumoError as err:  # libsumo's own message: SUMO's reason after a first run
+                refused = " ".join(str(err).removeprefix("SUMO did not start: ").split())
         if bridge is None:
-            reason = sumo_errors(said[0]) or "it did not start"
+            reason = sumo_errors(said[0]) or refused or "it did not start"
             raise SumocfgError(f"{cfg.path}: SUMO refuses it: {reason}")
         sys.stderr.write(said[0])  # its warnings, as SUMO printed them
         info["sumocfg"] = {"file": str(cfg.path), **changes, "added": bridge.args[2:]}

@@ -62,7 +62,8 @@ def test_a_controller_grid_shares_its_baseline_and_never_pools_its_values(folder
     assert (metrics["status"] == "ok").all()
     assert list(metrics["seed"]) == [1, 1, 1]  # the scenario's seed, as the sessions ran
     assert pd.isna(metrics.loc["p0-automated", "controller.kind"])
-    assert list(metrics["controller"]) == ["follower_stopper", *kinds]  # as each one ran
+    # as each one ran (a bare configuration's default: the PI with saturation)
+    assert list(metrics["controller"]) == ["pi_saturation", *kinds]
     summary = pd.read_csv(out / "summary.csv")
     std = summary[summary["metric"] == "speed_std_mps"].set_index(
         ["controller.kind", "penetration"])  # fmt: skip
