@@ -329,11 +329,10 @@ def test_calibration_files_are_checked_strictly(tmp_path):
 
 def test_pedal_check_checks_its_output_first_and_ends_on_eof(tmp_path):
     port = free_port()
-    t0 = time.perf_counter()
     r = cli("pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(tmp_path),
             timeout=60)  # fmt: skip
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--out" in r.stderr, r.stderr
-    assert time.perf_counter() - t0 < 20  # refused at once, not after the pedal wait
+    assert "pedal on" not in r.stdout  # refused at once: it never listened for the pedal
     done, t = _emulator_thread(port, "constant:0.2")
     try:
         r = subprocess.run([*CLI, "pedal-check", "--listen", f"127.0.0.1:{port}", "--out",
@@ -415,10 +414,10 @@ def test_small_lab_usability_items(tmp_path, capsys):
 
 def test_live_refuses_its_out_before_waiting_for_the_pedal(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
-    t0 = time.perf_counter()
     r = cli("live", str(RING_YAML), "--condition", "manual", "--listen",
             f"127.0.0.1:{free_port()}", "--out", str(tmp_path), timeout=60)  # fmt: skip
-    assert r.returncode == 2 and "notes.txt" in r.stderr and time.perf_counter() - t0 < 20
+    assert r.returncode == 2 and "notes.txt" in r.stderr
+    assert "waiting for the pedal" not in r.stdout  # refused before it waits
 
 
 @pytest.mark.sumo
