@@ -18,9 +18,9 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # the ring's kernels compiled ahead of time (a fresh process then imports no numba: 0.85 s);
-# rebuilt when a source changes (a stale build is never used: hsc_cosim/kernels.py)
-$(AOT): $(STAMP) $(wildcard hsc_cosim/*.py)
-	$(BIN)/python -m hsc_cosim.kernels
+# rebuilt when a source changes (a stale build is never used: hsc_cosim/models/kernels.py)
+$(AOT): $(STAMP) $(shell find hsc_cosim analysis sumo_net -name '*.py')
+	$(BIN)/python -m hsc_cosim.aot
 
 PARTICIPANTS ?= 24
 WORKERS ?= 2

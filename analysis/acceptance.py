@@ -1,6 +1,6 @@
 """Acceptance of the haptic and the automated system: the paper's tests and figure.
 
-From a study's ``acceptance.csv`` (:mod:`hsc_cosim.acceptance`): per score (usefulness,
+From a study's ``acceptance.csv`` (:mod:`hsc_cosim.lab.questionnaire`): per score (usefulness,
 satisfaction) and system a one-sample t-test against 0, and per score a paired t-test
 between the systems over the participants who rated both, beside the paper's values
 (section IV, "User acceptance"); the acceptance figure (paper fig. 15): each
@@ -18,7 +18,7 @@ from hsc_cosim.analysis.stats import mean_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, plt, save_figure
 from scipy import stats as sps
 
-from hsc_cosim import acceptance
+from hsc_cosim.lab import questionnaire as acceptance
 
 SCORES = ("usefulness", "satisfaction")
 PAPER = {  # (t, p) as printed: one-sample against 0, and haptic versus automated
@@ -95,7 +95,7 @@ def acceptance_section(study: Path, participants: Sequence[int] | None = None,
             "sessions.", "",
         ], None)  # fmt: skip
     tests = acceptance_tests(table)
-    from hsc_cosim.files import write_csv
+    from hsc_cosim.storage.atomic import write_csv
 
     write_csv(tests, Path(study) / "acceptance_stats.csv")
     lines = ["## Acceptance (Van der Laan)", "",

@@ -25,7 +25,8 @@ from hsc_cosim.analysis.style import (
     save_figure,
 )
 
-from hsc_cosim.files import read_json, read_table, release_signals, signals_held
+from hsc_cosim.storage.atomic import read_json, release_signals, signals_held
+from hsc_cosim.storage.rundir import read_table
 
 CONDITIONS = ("manual", "haptic", "automated")
 BOXES = (
@@ -429,7 +430,7 @@ def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple
 def _figure_worker() -> None:
     """A figure worker leaves Ctrl-C to the analysis (which ends the pool) and dies quietly
     by SIGTERM (not the command's handler, inherited by the fork), then takes the signals
-    :func:`~hsc_cosim.files.signals_held` held while it was forked."""
+    :func:`~hsc_cosim.storage.atomic.signals_held` held while it was forked."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     release_signals()

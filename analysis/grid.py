@@ -16,7 +16,7 @@ import pandas as pd
 from hsc_cosim.analysis.stats import mean_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, plt, save_figure
 
-from hsc_cosim.plan import acts_at_zero, value_label
+from hsc_cosim.studies.plan import acts_at_zero, value_label
 
 
 def _groups(ok: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:

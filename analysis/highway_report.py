@@ -7,7 +7,7 @@ without SUMO, through the ring study's :func:`hsc_cosim.analysis.report.collect_
 A *line* is one condition with one ``controller.kind`` and one cell of the study's grid
 (``--grid``: different values are never pooled into one line); every line starts at 0 %,
 the study's sessions without equipped cars (the same traffic seeds, and the same values of
-the grid keys that act without equipped cars: :func:`hsc_cosim.plan.acts_at_zero`). Per
+the grid keys that act without equipped cars: :func:`hsc_cosim.studies.plan.acts_at_zero`). Per
 line and rate, over the traffic seeds: the mean with its 95 % confidence interval
 (Student's t, truncated to the metric's bounds) and, paired by seed, the relative change
 against 0 % with its 95 % interval (``summary.csv``).
@@ -36,9 +36,10 @@ from hsc_cosim.analysis.rules import rules_section
 from hsc_cosim.analysis.stats import BOUNDS, mean_ci, poisson_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 
-from hsc_cosim.files import locked, read_json
-from hsc_cosim.highway_metrics import highway_metrics
-from hsc_cosim.plan import acts_at_zero, read_plan, remove_derived, value_label
+from hsc_cosim.metrics.open_road import highway_metrics
+from hsc_cosim.storage.atomic import read_json
+from hsc_cosim.storage.rundir import locked
+from hsc_cosim.studies.plan import acts_at_zero, read_plan, remove_derived, value_label
 
 METRICS = (
     ("speed_std_mps", "speed std [m/s]"),
@@ -275,10 +276,10 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
 
 
 def _definitions(kind: str = "highway") -> list[str]:
-    """The metrics' definitions, from :mod:`hsc_cosim.highway_metrics` (one source: the
-    module's docstring, or :func:`~hsc_cosim.highway_metrics.network_metrics`' on a
+    """The metrics' definitions, from :mod:`hsc_cosim.metrics.open_road` (one source: the
+    module's docstring, or :func:`~hsc_cosim.metrics.open_road.network_metrics`' on a
     configuration's network)."""
-    import hsc_cosim.highway_metrics as hm
+    import hsc_cosim.metrics.open_road as hm
 
     doc = hm.network_metrics.__doc__ if kind == "sumocfg" else hm.__doc__
     text = inspect.cleandoc(doc).split("\n\n", 1)[1]

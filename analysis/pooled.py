@@ -29,7 +29,7 @@ import pandas as pd
 from hsc_cosim.analysis.report import fmt_cell, stats_table
 from hsc_cosim.analysis.stats import ALPHA, PAPER, binomial_ci, comparisons, mean_ci
 
-from hsc_cosim.files import write_csv, write_text
+from hsc_cosim.storage.atomic import write_csv, write_text
 
 CONDITIONS = ("manual", "haptic", "automated")
 PAPER_EVENTS = {  # section IV, of 24
@@ -115,7 +115,7 @@ def load(study: Path) -> pd.DataFrame:
 
 def planned(study: Path) -> tuple[int, int]:
     """``(participants, sessions)`` of one population's study, as planned (``study.json``)."""
-    from hsc_cosim.plan import plan_sessions, read_plan
+    from hsc_cosim.studies.plan import plan_sessions, read_plan
 
     todo = plan_sessions(read_plan(study))
     return len({s.participant for s in todo}), len(todo)

@@ -24,10 +24,11 @@ from hsc_cosim.analysis.figures import all_figures, representative
 from hsc_cosim.analysis.grid import grid_section
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
-from hsc_cosim.config import OPEN_ROADS
-from hsc_cosim.files import locked, read_json, write_csv, write_text
-from hsc_cosim.metrics import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from hsc_cosim.plan import (
+from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS, compute_metrics
+from hsc_cosim.scenario.schema import OPEN_ROADS
+from hsc_cosim.storage.atomic import read_json, write_csv, write_text
+from hsc_cosim.storage.rundir import locked
+from hsc_cosim.studies.plan import (
     PROVENANCE,
     check_session,
     plan_sessions,
@@ -119,7 +120,7 @@ def collect_metrics(
     """One row per session of the study's ``study.json``, verified on disk.
 
     A session is ``ok`` only if its run directory is complete and the study's own
-    (:func:`hsc_cosim.plan.check_session`); its metrics come from its ``metrics.json``
+    (:func:`hsc_cosim.studies.plan.check_session`); its metrics come from its ``metrics.json``
     or, with ``recompute``, from its exported files by ``compute``. Every other session
     is ``failed`` with a reason naming the file (the failure recorded in
     ``sessions.csv``, if any, else what the check found), and a run whose files cannot
@@ -229,7 +230,7 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
     keys in which the studies differ are listed first."""
     from scipy import stats as sps
 
-    from hsc_cosim.plan import scenario_differences
+    from hsc_cosim.studies.plan import scenario_differences
 
     theirs = collect_metrics(Path(other))
     theirs = theirs[theirs["status"] == "ok"]
@@ -434,7 +435,7 @@ def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:
         lost = live.get("pedal_timeouts") or {}
         if lost.get("count"):
             rows.append(f"`{name}` {lost['count']} ({lost.get('lost_s') or 0:.2f} s)")
-    from hsc_cosim.live import PEDAL_LOSS_LIMIT_S
+    from hsc_cosim.lab.live import PEDAL_LOSS_LIMIT_S
 
     limit = (f"a drive ends, incomplete and never analysed, once its pedal is lost for more "
              f"than {PEDAL_LOSS_LIMIT_S:g} s in all")  # fmt: skip

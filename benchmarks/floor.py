@@ -36,9 +36,9 @@ def main(run: Path, out: Path, kernel: bool) -> None:
     set_v, step = libsumo.vehicle.setSpeed, libsumo.simulationStep
     call = None
     if kernel:
-        from hsc_cosim.config import Scenario
-        from hsc_cosim.kernels import ahead_of_time, entry_point
-        from hsc_cosim.runner import EGO_ROW, chain_args, make_ego, ring_step
+        from hsc_cosim.models.kernels import ahead_of_time, entry_point
+        from hsc_cosim.scenario.schema import Scenario
+        from hsc_cosim.session.ring import EGO_ROW, chain_args, make_ego, ring_step
 
         car = make_ego(Scenario(), info["condition"])
         ch = car.chain

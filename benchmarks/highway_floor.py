@@ -22,7 +22,7 @@ import sumolib
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from highway_scale import scenario
 
-from hsc_cosim.highway import build_road
+from hsc_cosim.sumo.routes import build_road
 
 FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 

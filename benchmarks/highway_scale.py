@@ -36,8 +36,10 @@ from pathlib import Path
 
 import sumolib
 
-from hsc_cosim.config import HighwayScenario, load_scenario
-from hsc_cosim.highway import OPEN_ROAD_FCD, run_highway_session, write_edge_output
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.scenario.schema import HighwayScenario
+from hsc_cosim.session.open_road import OPEN_ROAD_FCD, run_highway_session
+from hsc_cosim.sumo.routes import write_edge_output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -126,7 +128,7 @@ def resident_mb() -> float:
 
 def child(a: argparse.Namespace) -> None:
     """The memory run: resident memory every 10 simulated minutes, then the peak."""
-    from hsc_cosim.sumo_bridge import SumoBridge
+    from hsc_cosim.sumo.bridge import SumoBridge
 
     marks: dict[int, float] = {}
     step = SumoBridge.step

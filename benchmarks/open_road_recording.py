@@ -4,7 +4,8 @@ For a layout (``phantom``: the closed three-lane ring of ``scenarios/phantom_hig
 every car in the network from the start; ``highway``: the on-ramp highway of
 ``scenarios/highway.yaml``, lengthened with its flows scaled so that about as many cars
 are in it once it has filled) and a number of cars, the co-simulation writes the network
-and routes (:func:`hsc_cosim.highway.build_road`); then three plain libsumo processes run them for
+and routes (:func:`hsc_cosim.sumo.routes.build_road`); then three plain libsumo processes run them
+for
 ``--duration`` seconds, SUMO driving every car, each recording what the open road's
 trajectories hold (x, y, speed, acceleration, lane, lane position) of every car every
 step in its own way:
@@ -34,8 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from hsc_cosim.config import load_scenario
-from hsc_cosim.highway import build_road
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.sumo.routes import build_road
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("none", "fcd", "getters", "subscriptions")

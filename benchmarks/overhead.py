@@ -19,8 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from hsc_cosim.config import load_scenario
-from hsc_cosim.runner import run_session
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.session.ring import run_session
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from hsc_cosim.analysis.report import analyze
 
-from hsc_cosim.config import load_scenario
-from hsc_cosim.study import run_study
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.studies.run import run_study
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -44,8 +44,8 @@ FLOOR = str(ROOT / "benchmarks" / "floor.py")
 WARM = """
 import json, sys, tempfile
 from pathlib import Path
-from hsc_cosim.config import load_scenario
-from hsc_cosim.runner import run_session
+from hsc_cosim.scenario.schema import load_scenario
+from hsc_cosim.session.ring import run_session
 scn = load_scenario(Path(sys.argv[1]))
 with tempfile.TemporaryDirectory() as d:
     print(json.dumps([run_session(scn, sys.argv[2], Path(d) / str(i)).run_info["wall_time_s"]

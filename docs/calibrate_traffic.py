@@ -20,8 +20,8 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from hsc_cosim.config import load_scenario, parse_set
-from hsc_cosim.runner import run_session
+from hsc_cosim.scenario.load import load_scenario, parse_set
+from hsc_cosim.session.ring import run_session
 
 KEYS = ("jam_lifetime_s", "platoon_speed_std_mps", "mean_speed_mps", "ego_mean_speed_mps",
         "ego_mean_gap_m", "collisions", "braking_instances")  # fmt: skip

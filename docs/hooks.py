@@ -59,7 +59,7 @@ def _leaves(model: type, prefix: str = "") -> list[tuple[str, object, str, str]]
 
 
 def _keys_table() -> str:
-    from hsc_cosim.config import HighwayScenario, Scenario, SumocfgScenario
+    from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
 
     out = []
     for title, model in (("Ring scenarios (`kind: ring`)", Scenario),
@@ -74,7 +74,7 @@ def _keys_table() -> str:
 
 
 def _known_keys() -> set[str]:
-    from hsc_cosim.config import HighwayScenario, Scenario, SumocfgScenario
+    from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
 
     keys: set[str] = set()
 

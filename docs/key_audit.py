@@ -3,7 +3,7 @@
 ``traffic.sigma`` was written into SUMO's IDM vType, which ignores it: a key that
 did nothing. This script looks for more such keys, by measurement:
 
-1. every leaf key of the ring :class:`hsc_cosim.config.Scenario` (dotted paths,
+1. every leaf key of the ring :class:`hsc_cosim.scenario.schema.Scenario` (dotted paths,
    ``controller.dx0_m[1]`` for a tuple element), with its value in scenarios/ring.yaml;
 2. a perturbed valid value for each: a number moved by 20 % (10, 25 or 30 % if that is
    out of bounds or refused by a validator; a 0 moved to a small absolute value), an
@@ -65,13 +65,12 @@ sys.path.insert(0, str(ROOT))
 
 from pydantic import BaseModel  # noqa: E402
 
-from hsc_cosim.config import (  # noqa: E402
+from hsc_cosim.scenario.load import load_scenario, validate_scenario  # noqa: E402
+from hsc_cosim.scenario.schema import (  # noqa: E402
     EIDM_ATTRIBUTES,
     HighwayScenario,
     Scenario,
     ScenarioError,
-    load_scenario,
-    validate_scenario,
 )
 
 RING_YAML = ROOT / "scenarios" / "ring.yaml"
@@ -251,7 +250,7 @@ def _run_one(spec: dict) -> dict:
                            capture_output=True, text=True)  # fmt: skip
         err = None if r.returncode == 0 else (r.stderr.strip().splitlines() or ["?"])[-1]
         return {"out": str(out), "error": err, "wall_s": time.perf_counter() - t0}
-    from hsc_cosim.runner import run_session
+    from hsc_cosim.session.ring import run_session
 
     scn = validate_scenario(spec["data"], "audit")
     err = None
@@ -510,7 +509,7 @@ def participants_whose_draw_changes(base: dict, key: str, value: object, n: int 
     """(population seed, the first ``n`` participants) whose draw of the parameter the
     perturbation changes, searching seeds 1-50 and participants up to 10 000.
 
-    The draws are :func:`hsc_cosim.driver.draw`'s stream (one generator per seed and
+    The draws are :func:`hsc_cosim.models.driver.draw`'s stream (one generator per seed and
     parameter; the k-th accepted value), so the k-th draw changes from the first k at
     which the accepted positions of the two ranges part.
     """
@@ -518,8 +517,8 @@ def participants_whose_draw_changes(base: dict, key: str, value: object, n: int 
 
     import numpy as np
 
-    from hsc_cosim.config import MAX_PARTICIPANTS
-    from hsc_cosim.driver import draw
+    from hsc_cosim.models.driver import draw
+    from hsc_cosim.scenario.schema import MAX_PARTICIPANTS
 
     param = key.split(".")[1]
     da = getattr(validate_scenario(base, "audit").population, param)
@@ -547,7 +546,7 @@ def threshold_value(run_dir: str, key: str, default: float, base: dict) -> tuple
     """A value of a metric threshold at which a 20 % move changes the run's metrics
     (recomputed from its files, no new session; values default x 1.2^i, x0.23-15):
     ``(value, moved value)``, or None."""
-    from hsc_cosim.metrics import compute_metrics
+    from hsc_cosim.metrics.ring import compute_metrics
 
     info = json.loads((Path(run_dir) / "run.json").read_text())
     name = key.split(".")[1]
@@ -665,7 +664,7 @@ def run_situations(runner: Runner, base: dict, todo: list, rows: dict) -> dict[s
 
 
 def ring_audit(runner: Runner, log) -> list[Row]:
-    from hsc_cosim.driver import participant
+    from hsc_cosim.models.driver import participant
 
     scn = load_scenario(RING_YAML)
     defaults = scn.model_dump(mode="json")

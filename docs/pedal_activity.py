@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hsc_cosim.files import read_columns
+from hsc_cosim.storage.rundir import read_columns
 
 
 def session_row(run: Path) -> dict | None:

@@ -4,7 +4,7 @@
 calibration set), with no equipped car and with 5 % automated cars of each
 ``controller.kind`` (SUMO drives them until the scenario's ``controller.start_s``, 600 s;
 then the chain under the safety layer), 1500 s; measured by the scenario's metrics
-(900-1500 s, stop-and-go below 5 m/s, :mod:`hsc_cosim.highway_metrics`).
+(900-1500 s, stop-and-go below 5 m/s, :mod:`hsc_cosim.metrics.open_road`).
 
 Run: ``.venv/bin/python docs/phantom_controllers.py [--seeds 1-3] [--workers 2]`` (about
 six minutes). The controllers and windows picked here are validated on other traffic
@@ -49,8 +49,8 @@ CONFIGS = (
 
 
 def one(name: str, penetration: float, controller: dict, seed: int) -> dict:
-    from hsc_cosim.config import load_scenario
-    from hsc_cosim.highway import run_highway_session
+    from hsc_cosim.scenario.load import load_scenario
+    from hsc_cosim.session.open_road import run_highway_session
 
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", seed=seed)
     scn = scn.model_copy(update={

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from hsc_cosim.analysis.figures import lane_time_space
 
-from hsc_cosim.config import load_scenario
-from hsc_cosim.highway import run_highway_session
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.session.open_road import run_highway_session
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -30,8 +30,8 @@ VARIANTS = ("phantom_highway", "phantom_highway_1lane")
 
 
 def one(variant: str, seed: int) -> dict:
-    from hsc_cosim.config import load_scenario
-    from hsc_cosim.highway import run_highway_session
+    from hsc_cosim.scenario.load import load_scenario
+    from hsc_cosim.session.open_road import run_highway_session
 
     scn = load_scenario(ROOT / "scenarios" / f"{variant}.yaml", seed=seed)
     with tempfile.TemporaryDirectory() as tmp:

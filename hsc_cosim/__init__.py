@@ -4,23 +4,33 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.util
 from pathlib import Path
 
 __version__ = "0.2.0"
-_PACKAGES = ("hsc_cosim", "analysis", "sumo_net")
+_PACKAGES = ("hsc_cosim", "hsc_cosim.analysis", "hsc_cosim.sumo_net")
+"""The installed packages (``analysis`` and ``sumo_net`` sit beside ``hsc_cosim`` in a
+checkout and inside it in a wheel)."""
 
 
 @functools.cache
 def source_digest() -> str:
-    """SHA-256 (first 16 hex digits) of this build's Python sources.
+    """SHA-256 (first 16 hex digits) of every module of the installed package.
 
+    Each module by its dotted name and bytes, wherever the package is installed (a
+    checkout's editable install and a wheel give the same digest for the same code).
     Recorded in every ``run.json`` and study manifest, so results of different code are
-    never mixed, even between releases of the same version number.
+    never mixed, even between releases of the same version number; the key of the
+    ahead-of-time build.
     """
-    root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for package in _PACKAGES:
-        for path in sorted((root / package).glob("*.py")):
-            h.update(f"{package}/{path.name}\0".encode())
+        spec = importlib.util.find_spec(package)
+        base = Path(next(iter(spec.submodule_search_locations))).resolve()  # type: ignore[union-attr]
+        for path in sorted(base.rglob("*.py")):
+            parts = path.relative_to(base).with_suffix("").parts
+            if ".".join((package, *parts[:1])) in _PACKAGES[1:]:  # a package of its own
+                continue
+            h.update(".".join((package, *parts)).encode() + b"\0")
             h.update(path.read_bytes())
     return h.hexdigest()[:16]

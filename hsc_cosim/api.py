@@ -18,7 +18,7 @@ Examples
 ...           "pi_saturation"]})  # doctest: +SKIP
 
 A researcher's own libsumo or TraCI script attaches the equipped cars as a step
-listener: :class:`hsc_cosim.listener.EquippedCars`.
+listener: :class:`hsc_cosim.session.listener.EquippedCars`.
 """
 
 from __future__ import annotations
@@ -31,13 +31,13 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import pandas as pd
 
-    from hsc_cosim.config import AnyScenario
-    from hsc_cosim.engine import RunResult
+    from hsc_cosim.scenario.schema import AnyScenario
+    from hsc_cosim.session.engine import RunResult
 
 
 def _path(value: object, name: str) -> Path:
-    """``value`` as a path, or a one-line :class:`~hsc_cosim.config.ScenarioError`."""
-    from hsc_cosim.config import ScenarioError
+    """``value`` as a path, or a one-line :class:`~hsc_cosim.scenario.schema.ScenarioError`."""
+    from hsc_cosim.scenario.schema import ScenarioError
 
     if not isinstance(value, str | os.PathLike) or isinstance(value, bytes):
         raise ScenarioError(f"{name}: a path (str or os.PathLike), not {type(value).__name__}")
@@ -48,8 +48,8 @@ def _items(value: object, name: str, kind: type | tuple[type, ...], what: str,
            bools: bool = False) -> list:  # fmt: skip
     """An iterable argument as a list of ``kind`` (never a string taken letter by
     letter, never a bool for a number), or a one-line
-    :class:`~hsc_cosim.config.ScenarioError` naming ``name``."""
-    from hsc_cosim.config import ScenarioError
+    :class:`~hsc_cosim.scenario.schema.ScenarioError` naming ``name``."""
+    from hsc_cosim.scenario.schema import ScenarioError
 
     if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
         raise ScenarioError(f"{name}: a list of {what}, not {type(value).__name__} "
@@ -64,7 +64,7 @@ def _items(value: object, name: str, kind: type | tuple[type, ...], what: str,
 
 
 def _flag(value: object, name: str) -> bool:
-    from hsc_cosim.config import ScenarioError
+    from hsc_cosim.scenario.schema import ScenarioError
 
     if not isinstance(value, bool):
         raise ScenarioError(f"{name}: True or False, not {value!r}")
@@ -77,12 +77,13 @@ def scenario(
     """Load a scenario file with ``settings`` applied and checked as ``--set`` would be.
 
     Returns the scenario and the settings as ``KEY=VALUE`` strings (what ``run.json``
-    ``overrides`` holds). Raises :class:`hsc_cosim.config.ScenarioError` (one line) for
+    ``overrides`` holds). Raises :class:`hsc_cosim.scenario.schema.ScenarioError` (one line) for
     a key that does not exist, a value the scenario refuses or an argument of another
-    type; every function here raises it (or :class:`hsc_cosim.plan.StudyError`, one of
+    type; every function here raises it (or :class:`hsc_cosim.studies.plan.StudyError`, one of
     its kind) for an input it cannot use.
     """
-    from hsc_cosim.config import Override, ScenarioError, load_scenario
+    from hsc_cosim.scenario.load import Override, load_scenario
+    from hsc_cosim.scenario.schema import ScenarioError
 
     path = _path(path, "path")
     if settings is not None and not isinstance(settings, Mapping):
@@ -104,10 +105,11 @@ def run(path: str | os.PathLike, condition: str | None = None,
     ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
     existing run there is refused unless ``force``. Returns where it was written, its
     ``run.json`` content and its metrics. Every argument is checked before the session
-    starts (:class:`hsc_cosim.config.ScenarioError`).
+    starts (:class:`hsc_cosim.scenario.schema.ScenarioError`).
     """
-    from hsc_cosim.config import CONDITIONS, OPEN_ROADS, ScenarioError
-    from hsc_cosim.runner import default_out_dir, run_session
+    from hsc_cosim.scenario.schema import CONDITIONS, OPEN_ROADS, ScenarioError
+    from hsc_cosim.session.naming import default_out_dir
+    from hsc_cosim.session.ring import run_session
 
     if condition is not None and (not isinstance(condition, str) or condition not in CONDITIONS):
         raise ScenarioError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
@@ -117,7 +119,7 @@ def run(path: str | os.PathLike, condition: str | None = None,
     if scn.kind in OPEN_ROADS:  # the condition is a key of the scenario, as --condition sets
         if condition is not None:
             scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
-        from hsc_cosim.highway import open_road_out_dir, run_highway_session
+        from hsc_cosim.session.open_road import open_road_out_dir, run_highway_session
 
         target = target if target is not None else open_road_out_dir(scn, overrides)
         return run_highway_session(scn, target, force=force, overrides=overrides)
@@ -149,14 +151,19 @@ def study(path: str | os.PathLike, out: str | os.PathLike,
     line). ``resume`` and ``force`` are the command line's ``--resume`` and ``--force``.
 
     Every argument is checked before anything is written
-    (:class:`hsc_cosim.config.ScenarioError`, one line naming it). Sessions that fail
+    (:class:`hsc_cosim.scenario.schema.ScenarioError`, one line naming it). Sessions that fail
     do not stop the others; once the report is written they raise
-    :class:`hsc_cosim.study.StudyFailed` (``resume=True`` runs them again).
+    :class:`hsc_cosim.studies.run.StudyFailed` (``resume=True`` runs them again).
     """
-    from hsc_cosim.config import CONDITIONS, MAX_PARTICIPANTS, MAX_SEED, OPEN_ROADS
-    from hsc_cosim.files import locked
-    from hsc_cosim.plan import StudyError, check_grid, complete_sessions, highway_sessions
-    from hsc_cosim.study import StudyFailed, plan_study, refuse_unguarded_main, run_study
+    from hsc_cosim.scenario.schema import CONDITIONS, MAX_PARTICIPANTS, MAX_SEED, OPEN_ROADS
+    from hsc_cosim.storage.rundir import locked
+    from hsc_cosim.studies.plan import (
+        StudyError,
+        check_grid,
+        complete_sessions,
+        highway_sessions,
+    )
+    from hsc_cosim.studies.run import StudyFailed, plan_study, refuse_unguarded_main, run_study
 
     refuse_unguarded_main("api.study")
     out = _path(out, "out")
@@ -243,7 +250,7 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
 
     Raises
     ------
-    hsc_cosim.plan.StudyError
+    hsc_cosim.studies.plan.StudyError
         ``study_dir`` is not a study, or ``compare`` is given where it cannot apply.
 
     Examples
@@ -251,8 +258,8 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
     >>> analyze_study("results/study")  # doctest: +SKIP
     PosixPath('results/study/report.md')
     """
-    from hsc_cosim.config import OPEN_ROADS
-    from hsc_cosim.plan import StudyError, read_plan
+    from hsc_cosim.scenario.schema import OPEN_ROADS
+    from hsc_cosim.studies.plan import StudyError, read_plan
 
     if read_plan(Path(study_dir))["kind"] in OPEN_ROADS:
         if compare is not None:
@@ -270,7 +277,7 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
 
 def run_metrics(run_dir: str | os.PathLike) -> dict:
     """The metrics of a run, computed from its files: the paper's (section IV) for a ring
-    run, :mod:`hsc_cosim.highway_metrics`' for an open road (highway, a ``.sumocfg``).
+    run, :mod:`hsc_cosim.metrics.open_road`' for an open road (highway, a ``.sumocfg``).
 
     Parameters
     ----------
@@ -285,11 +292,11 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
 
     Raises
     ------
-    hsc_cosim.config.ScenarioError
+    hsc_cosim.scenario.schema.ScenarioError
         ``run_dir`` is not a run directory (no readable ``run.json``).
     """
-    from hsc_cosim.config import OPEN_ROADS, ScenarioError
-    from hsc_cosim.files import read_json
+    from hsc_cosim.scenario.schema import OPEN_ROADS, ScenarioError
+    from hsc_cosim.storage.atomic import read_json
 
     run_dir = _path(run_dir, "run_dir")
     try:
@@ -297,9 +304,9 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
     except (OSError, ValueError) as err:
         raise ScenarioError(f"{run_dir}: not a run directory ({err})") from None
     if info.get("kind") in OPEN_ROADS:
-        from hsc_cosim.highway_metrics import highway_metrics
+        from hsc_cosim.metrics.open_road import highway_metrics
 
         return highway_metrics(run_dir, info)
-    from hsc_cosim.metrics import compute_metrics
+    from hsc_cosim.metrics.ring import compute_metrics
 
     return compute_metrics(run_dir, info)

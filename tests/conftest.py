@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from hsc_cosim.config import Scenario, load_scenario
-from hsc_cosim.engine import RunResult
-from hsc_cosim.runner import run_session
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.scenario.schema import Scenario
+from hsc_cosim.session.engine import RunResult
+from hsc_cosim.session.ring import run_session
 
 ROOT = Path(__file__).resolve().parents[1]
 RING_YAML = ROOT / "scenarios" / "ring.yaml"

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from hsc_cosim import api
-from hsc_cosim.config import ScenarioError
+from hsc_cosim.scenario.schema import ScenarioError
 
 from .conftest import RING_YAML
 

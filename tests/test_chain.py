@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.chain import SIGNALS, Chain, SingleCar
-from hsc_cosim.config import Scenario
-from hsc_cosim.driver import participant
-from hsc_cosim.pedal_sources import ConstantPedals
+from hsc_cosim.models.chain import SIGNALS, Chain, SingleCar
+from hsc_cosim.models.driver import participant
+from hsc_cosim.models.pedal_sources import ConstantPedals
+from hsc_cosim.scenario.schema import Scenario
 
 # (kind, haptic, controller, participant, activation step, failure step, deactivation step)
 CARS = [
@@ -133,7 +133,8 @@ def test_a_radar_reads_every_cycle_with_its_errors():
 
 
 def test_a_noisy_sensor_needs_a_generator_and_a_whole_cycle():
-    from hsc_cosim.config import ScenarioError, validate_scenario
+    from hsc_cosim.scenario.load import validate_scenario
+    from hsc_cosim.scenario.schema import ScenarioError
 
     ch = Chain(Scenario(sensor={"range_noise_m": 0.1}), 1)
     with pytest.raises(ValueError, match="generator"):

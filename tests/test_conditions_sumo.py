@@ -5,9 +5,9 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.config import Dist
-from hsc_cosim.files import read_table
-from hsc_cosim.runner import run_session
+from hsc_cosim.scenario.schema import Dist
+from hsc_cosim.session.ring import run_session
+from hsc_cosim.storage.rundir import read_table
 
 from .conftest import RING_YAML
 

@@ -9,8 +9,9 @@ import time
 
 import pytest
 
-from hsc_cosim.config import Override, ScenarioError, load_scenario, parse_set
-from hsc_cosim.driver import participant
+from hsc_cosim.models.driver import participant
+from hsc_cosim.scenario.load import Override, load_scenario, parse_set
+from hsc_cosim.scenario.schema import ScenarioError
 
 from .conftest import RING_YAML, ROOT
 
@@ -154,7 +155,7 @@ def test_missing_file_and_bad_override(tmp_path):
 
 def test_analysis_never_imports_libsumo():
     code = (
-        "import sys, hsc_cosim.metrics, analysis.summary; "
+        "import sys, hsc_cosim.metrics.ring, analysis.summary; "
         "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from hsc_cosim.chain import Chain
-from hsc_cosim.config import HighwayScenario, Scenario, ScenarioError, validate_scenario
-from hsc_cosim.controllers import mean_speed_update, pi_saturation_speed, safe_speed
+from hsc_cosim.models.chain import Chain
+from hsc_cosim.models.controllers import mean_speed_update, pi_saturation_speed, safe_speed
+from hsc_cosim.scenario.load import validate_scenario
+from hsc_cosim.scenario.schema import HighwayScenario, Scenario, ScenarioError
 
 
 def test_mean_speed_lags_like_the_box_window():

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hsc_cosim import driver as drv
-from hsc_cosim.chain import Chain, SingleCar
-from hsc_cosim.config import DriverConfig, PopulationConfig, Scenario, VehicleConfig
-from hsc_cosim.driver import PARAMETERS, draw, idm_accel, participant
-from hsc_cosim.pedal_sources import TracePedals
-from hsc_cosim.powertrain import car_of, pedals_for_accel, powertrain_step
+from hsc_cosim.models import driver as drv
+from hsc_cosim.models.chain import Chain, SingleCar
+from hsc_cosim.models.driver import PARAMETERS, draw, idm_accel, participant
+from hsc_cosim.models.pedal_sources import TracePedals
+from hsc_cosim.models.powertrain import car_of, pedals_for_accel, powertrain_step
+from hsc_cosim.scenario.schema import DriverConfig, PopulationConfig, Scenario, VehicleConfig
 
 DT = 0.02
 QUIET = Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0))

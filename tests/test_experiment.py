@@ -19,17 +19,17 @@ from hsc_cosim.analysis.acceptance import acceptance_tests
 from hsc_cosim.sumo_net.ring import ring_pose
 from scipy import stats as sps
 
-from hsc_cosim import acceptance
-from hsc_cosim.experiment import (
+from hsc_cosim.lab import questionnaire as acceptance
+from hsc_cosim.lab.experiment import (
     ProtocolError,
     latin_square,
     parse_order,
     participant_order,
     steps,
 )
-from hsc_cosim.live import PedalCalibration
-from hsc_cosim.pedal_emulator import make_profile, run_emulator
-from hsc_cosim.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
+from hsc_cosim.lab.live import PedalCalibration
+from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.lab.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from tests.conftest import RING_YAML
 from tests.test_live import free_port
 
@@ -145,7 +145,7 @@ def car_pixels(path) -> int:
 def test_driver_view_draws_the_leader_to_scale_off_screen(tmp_path, monkeypatch):
     pytest.importorskip("pygame")  # the lab extra; make test installs it
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    from hsc_cosim.view import Camera, DriverView, project
+    from hsc_cosim.lab.view import Camera, DriverView, project
 
     cam = Camera(640, 360)
     view = DriverView(cam)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.follower_stopper import D_MPS2, DX0_M, follower_stopper_speed
+from hsc_cosim.models.follower_stopper import D_MPS2, DX0_M, follower_stopper_speed
 
 U = 7.0
 

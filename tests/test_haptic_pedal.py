@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.haptic_pedal import haptic_stiffness, pedal_force_n, pedal_step
+from hsc_cosim.models.haptic_pedal import haptic_stiffness, pedal_force_n, pedal_step
 
 K, B, M, TRAVEL = 100.0, 2.0, 0.05, 0.35
 

@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 from pydantic import ValidationError
 
-from hsc_cosim.config import HighwayScenario, ScenarioError, load_scenario
-from hsc_cosim.highway import run_highway_session
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.scenario.schema import HighwayScenario, ScenarioError
+from hsc_cosim.session.open_road import run_highway_session
 from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
@@ -186,7 +187,7 @@ def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
 
 
 def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
-    from hsc_cosim.highway_metrics import emergency_brakings
+    from hsc_cosim.metrics.open_road import emergency_brakings
 
     log = tmp_path / "sumo.log"
     line = ("Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "
@@ -227,7 +228,7 @@ def test_open_road_sensor_measures_bumper_to_bumper(tmp_path):
     import libsumo
     from hsc_cosim.sumo_net.ring import build_ring
 
-    from hsc_cosim.sumo_bridge import SumoBridge
+    from hsc_cosim.sumo.bridge import SumoBridge
 
     ring = build_ring(tmp_path, 100.0, 1, 10.0)
     routes = tmp_path / "r.rou.xml"

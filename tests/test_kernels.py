@@ -12,8 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from hsc_cosim import kernels
-from hsc_cosim.runner import ring_step, sample_ring_args, sense_ring
+from hsc_cosim.models import kernels
+from hsc_cosim.session.ring import ring_step, sample_ring_args, sense_ring
 
 from .conftest import RING_YAML
 
@@ -53,7 +53,7 @@ def test_a_build_for_other_sources_or_types_is_never_used(monkeypatch, tmp_path)
     wrong = list(args)
     wrong[4] = wrong[4].astype(np.float32)  # ring0_m of another dtype
     assert kernels.ahead_of_time(kernel, *wrong) is None
-    monkeypatch.setattr(kernels, "sources_digest", lambda: "0" * 16)
+    monkeypatch.setattr(kernels, "source_digest", lambda: "0" * 16)
     kernels._aot_build.cache_clear()
     try:
         assert kernels.ahead_of_time(kernel, *args) is None

@@ -18,16 +18,16 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from hsc_cosim import acceptance
 from hsc_cosim.cli import main
-from hsc_cosim.config import load_scenario
-from hsc_cosim.experiment import ProtocolError, latin_square, read_protocol
-from hsc_cosim.live import PedalCalibration
-from hsc_cosim.pedal_emulator import LabProfile, make_profile, run_emulator
-from hsc_cosim.plan import Session, StudyError, check_session
-from hsc_cosim.study import add_participant
-from hsc_cosim.view import dial_kmh
-from hsc_cosim.wire import encode_pedal, encode_scene
+from hsc_cosim.lab import questionnaire as acceptance
+from hsc_cosim.lab.experiment import ProtocolError, latin_square, read_protocol
+from hsc_cosim.lab.live import PedalCalibration
+from hsc_cosim.lab.pedal_emulator import LabProfile, make_profile, run_emulator
+from hsc_cosim.lab.view import dial_kmh
+from hsc_cosim.lab.wire import encode_pedal, encode_scene
+from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.studies.plan import Session, StudyError, check_session
+from hsc_cosim.studies.run import add_participant
 from tests.conftest import RING_YAML
 from tests.test_live import free_port
 
@@ -167,7 +167,7 @@ def test_a_lost_pedal_voids_the_drive_which_is_driven_again(tmp_path):
 
 
 def _overrides():
-    from hsc_cosim.config import parse_set
+    from hsc_cosim.scenario.load import parse_set
 
     return [parse_set("duration_s=6"), *(parse_set(v) for v in SHORT[3::2])]
 
@@ -639,7 +639,7 @@ def test_study_errors_name_human_studies(tmp_path):
     human = tmp_path / "human"
     add_participant(human, load_scenario(RING_YAML), 1, ("manual",))
     with pytest.raises(StudyError, match="a human study"):
-        from hsc_cosim.study import run_study
+        from hsc_cosim.studies.run import run_study
 
         run_study(load_scenario(RING_YAML), human, 1, ("manual",), resume=True)
 

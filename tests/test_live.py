@@ -14,13 +14,13 @@ import time
 
 import pytest
 
-from hsc_cosim import live
 from hsc_cosim.cli import main
-from hsc_cosim.files import read_table, verify_run
-from hsc_cosim.haptic_pedal import haptic_stiffness
-from hsc_cosim.live import UdpPedalLink, axis_fraction
-from hsc_cosim.pedal_emulator import make_profile, run_emulator
-from hsc_cosim.wire import DatagramError, encode_command, parse_address, parse_pedal
+from hsc_cosim.lab import live
+from hsc_cosim.lab.live import UdpPedalLink, axis_fraction
+from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.lab.wire import DatagramError, encode_command, parse_address, parse_pedal
+from hsc_cosim.models.haptic_pedal import haptic_stiffness
+from hsc_cosim.storage.rundir import read_table, verify_run
 
 from .conftest import RING_YAML
 
@@ -201,7 +201,7 @@ def test_one_poll_reads_a_bounded_number_of_datagrams():
 
 def test_dropped_datagrams_are_logged_at_a_limited_rate(caplog, monkeypatch):
     """2000 drops give a few log lines, and the suppressed ones are counted in a summary."""
-    caplog.set_level(logging.DEBUG, logger="hsc_cosim.live")
+    caplog.set_level(logging.DEBUG, logger="hsc_cosim.lab.live")
     link = UdpPedalLink(("127.0.0.1", 0))
     peer = flood_socket(link)
     try:
@@ -210,12 +210,12 @@ def test_dropped_datagrams_are_logged_at_a_limited_rate(caplog, monkeypatch):
                 peer.sendto(b"garbage", link.address)
             drain(link, link.stats.received + 100)
         assert link.stats.malformed == 2000
-        records = [r for r in caplog.records if r.name == "hsc_cosim.live"]
+        records = [r for r in caplog.records if r.name == "hsc_cosim.lab.live"]
         assert 1 <= len(records) <= 10
         monkeypatch.setattr(live, "DROP_LOG_INTERVAL_S", 0.01)
         time.sleep(0.02)
         link.poll()  # nothing waiting: the summary of the suppressed drops is due
-        messages = [r.getMessage() for r in caplog.records if r.name == "hsc_cosim.live"]
+        messages = [r.getMessage() for r in caplog.records if r.name == "hsc_cosim.lab.live"]
         shown = sum("datagram dropped" in m for m in messages)
         more = sum(int(n) for m in messages for n in re.findall(r"(\d+) more", m))
         assert shown + more == 2000, messages

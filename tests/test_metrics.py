@@ -4,8 +4,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsc_cosim.metrics import contact_events, jam_lifetimes, origin_crossings, rising_edges
-from hsc_cosim.trajectory import ring_gaps
+from hsc_cosim.metrics.ring import (
+    contact_events,
+    jam_lifetimes,
+    origin_crossings,
+    rising_edges,
+)
+from hsc_cosim.metrics.trajectory import ring_gaps
 
 T = np.round(np.arange(0.0, 480.05, 0.1), 1)
 
@@ -58,7 +63,7 @@ def test_ring_gaps_bumper_to_bumper_and_overlap():
 def test_the_ring_sensor_agrees_with_ring_gaps():
     """The session's compiled sensor (the ego is car 0) finds every car's leader and gap
     as the trajectory table's :func:`ring_gaps` does, from odometers past the loop."""
-    from hsc_cosim.runner import EGO_ROW, sense_ring
+    from hsc_cosim.session.ring import EGO_ROW, sense_ring
 
     rng = np.random.default_rng(3)
     ring = rng.uniform(0, 100.0, (50, 6))
@@ -77,9 +82,10 @@ def test_the_ring_sensor_agrees_with_ring_gaps():
 
 def test_metrics_of_a_hand_made_run_directory(tmp_path):
     """A run directory written by hand: every metric has a known answer."""
-    from hsc_cosim.config import Scenario
-    from hsc_cosim.files import manifest, write_json, write_table
-    from hsc_cosim.metrics import compute_metrics
+    from hsc_cosim.metrics.ring import compute_metrics
+    from hsc_cosim.scenario.schema import Scenario
+    from hsc_cosim.storage.atomic import write_json, write_table
+    from hsc_cosim.storage.rundir import manifest
 
     dt, loop = 0.1, 100.0
     t = np.round(np.arange(1, 2001) * dt, 1)  # 0.1 .. 200 s
@@ -133,7 +139,7 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
 def test_sorted_ring_gaps_equal_the_pairwise_definition():
     """The n log n leader search gives the pairwise definition's leaders and gaps bit for bit,
     exact ties (cars at one place: a collision) included."""
-    from hsc_cosim.trajectory import _ring_gaps_pairwise
+    from hsc_cosim.metrics.trajectory import _ring_gaps_pairwise
 
     rng = np.random.default_rng(7)
     ring = rng.random((300, 21)) * 264.06

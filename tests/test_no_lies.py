@@ -18,9 +18,10 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.config import ScenarioError, load_scenario, parse_set
-from hsc_cosim.files import read_table, verify_run
-from hsc_cosim.plan import Session, highway_sessions
+from hsc_cosim.scenario.load import load_scenario, parse_set
+from hsc_cosim.scenario.schema import ScenarioError
+from hsc_cosim.storage.rundir import read_table, verify_run
+from hsc_cosim.studies.plan import Session, highway_sessions
 from tests.conftest import RING_YAML
 
 ROOT = RING_YAML.parents[1]

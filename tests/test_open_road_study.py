@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.plan import highway_sessions, with_grid
+from hsc_cosim.studies.plan import highway_sessions, with_grid
 
 from .test_sumocfg import make_user_folder
 

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from hsc_cosim.chain import Chain, controller_targets
-from hsc_cosim.config import Scenario
-from hsc_cosim.pedal_controller import ACCELERATE, BRAKE, COAST, pedal_mode
-from hsc_cosim.pid import pid_update
+from hsc_cosim.models.chain import Chain, controller_targets
+from hsc_cosim.models.pedal_controller import ACCELERATE, BRAKE, COAST, pedal_mode
+from hsc_cosim.models.pid import pid_update
+from hsc_cosim.scenario.schema import Scenario
 
 
 class Pid:

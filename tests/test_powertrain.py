@@ -4,14 +4,14 @@ from typing import NamedTuple
 
 import pytest
 
-from hsc_cosim.config import VehicleConfig
-from hsc_cosim.powertrain import (
+from hsc_cosim.models.powertrain import (
     available_drive_force_n,
     car_of,
     drive_force_target_n,
     powertrain_step,
     resistance_force_n,
 )
+from hsc_cosim.scenario.schema import VehicleConfig
 
 CFG = VehicleConfig()
 CAR = car_of(CFG)

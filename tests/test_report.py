@@ -78,7 +78,7 @@ def test_report_says_how_to_rerun_and_reads_like_a_paper(study):
     appendix = text.split("```json\n", 1)[1].split("\n```", 1)[0]
     again = study.parent / "scenario.json"
     again.write_text(appendix)
-    from hsc_cosim.config import load_scenario
+    from hsc_cosim.scenario.load import load_scenario
 
     assert load_scenario(again).model_dump() == load_scenario(RING_YAML).model_dump()
 

@@ -12,10 +12,10 @@ import pandas as pd
 import pytest
 from hsc_cosim.sumo_net.ring import build_ring
 
-from hsc_cosim.config import Override, load_scenario
-from hsc_cosim.files import read_table
-from hsc_cosim.pedal_sources import ConstantPedals
-from hsc_cosim.runner import run_session
+from hsc_cosim.models.pedal_sources import ConstantPedals
+from hsc_cosim.scenario.load import Override, load_scenario
+from hsc_cosim.session.ring import run_session
+from hsc_cosim.storage.rundir import read_table
 
 from .conftest import RING_YAML, ROOT
 

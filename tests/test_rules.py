@@ -16,7 +16,7 @@ import sumolib
 from hsc_cosim.analysis.rules import excess_p, rules_section
 
 from hsc_cosim import api
-from hsc_cosim.traffic_rules import (
+from hsc_cosim.models.traffic_rules import (
     approach_speed_mps,
     brake_gap_m,
     foe_blocks,
@@ -192,7 +192,7 @@ def test_the_red_light_count_sees_cars_a_script_drives_through_red(red_junction,
     for its cars (speed mode 0) and drives them through; the listener records them."""
     import libsumo
 
-    from hsc_cosim.listener import EquippedCars
+    from hsc_cosim.session.listener import EquippedCars
 
     libsumo.start(["sumo", "-c", str(red_junction), "--no-step-log", "true",
                    "--no-warnings", "true"])  # fmt: skip

@@ -12,9 +12,9 @@ import pytest
 
 from hsc_cosim import __version__
 from hsc_cosim.cli import main
-from hsc_cosim.engine import SessionError
-from hsc_cosim.files import read_table, verify_run
-from hsc_cosim.runner import run_session
+from hsc_cosim.session.engine import SessionError
+from hsc_cosim.session.ring import run_session
+from hsc_cosim.storage.rundir import read_table, verify_run
 
 from .conftest import RING_YAML, ROOT
 

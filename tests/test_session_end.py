@@ -16,8 +16,8 @@ import pytest
 import sumo
 
 from hsc_cosim.cli import main
-from hsc_cosim.files import verify_run
-from hsc_cosim.sumo_bridge import SPEED_MODE_RULES
+from hsc_cosim.storage.rundir import verify_run
+from hsc_cosim.sumo.bridge import SPEED_MODE_RULES
 from tests.conftest import RING_YAML
 
 CLI = [sys.executable, "-m", "hsc_cosim.cli"]
@@ -85,7 +85,7 @@ def test_a_network_that_empties_before_the_end_has_its_metrics(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from hsc_cosim.highway_metrics import network_metrics
+    from hsc_cosim.metrics.open_road import network_metrics
 
     empty = pa.table(
         {
@@ -123,7 +123,7 @@ def test_a_session_without_any_vehicle_fails_with_its_reason(tmp_path):
 def test_a_session_whose_metrics_fail_ends_by_error(tmp_path):
     """A complete session whose metrics raise is not complete: ended_by error, the reason
     in run.json, the files kept; a partial run's metrics that fail stay a warning."""
-    from hsc_cosim.engine import SessionError, finish_run
+    from hsc_cosim.session.engine import SessionError, finish_run
 
     def broken(out: Path, info: dict) -> dict:
         raise IndexError("arrays used as indices must be of integer (or boolean) type")
@@ -269,7 +269,7 @@ def _listener_run(cfg: Path, out: Path, steps: int, between=None, extra=()):
     ``between(cars, k)`` after every step (the script's own code)."""
     import libsumo
 
-    from hsc_cosim.listener import EquippedCars
+    from hsc_cosim.session.listener import EquippedCars
 
     libsumo.start(["sumo", "-c", str(cfg), "--no-step-log", "true", *extra])
     try:
@@ -345,8 +345,8 @@ def test_closing_a_step_listener_mid_run_detaches_it_and_frees_its_cars(tmp_path
 def test_two_step_listeners_never_share_a_run_directory(tmp_path):
     import libsumo
 
-    from hsc_cosim.files import DirectoryError
-    from hsc_cosim.listener import EquippedCars
+    from hsc_cosim.session.listener import EquippedCars
+    from hsc_cosim.storage.rundir import DirectoryError
 
     cfg = road_config(tmp_path / "mine", EARLY)
     out = tmp_path / "run"

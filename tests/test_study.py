@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.plan import (
+from hsc_cosim.studies.plan import (
     FIGURES,
     StudyError,
     check_session,
@@ -23,7 +23,7 @@ from hsc_cosim.plan import (
     read_plan,
     sessions,
 )
-from hsc_cosim.study import run_study
+from hsc_cosim.studies.run import run_study
 
 from .conftest import RING_YAML, ROOT
 from .study_helpers import crash_participant_2
@@ -269,7 +269,7 @@ def test_ctrl_c_reports_the_sessions_complete_on_disk(tmp_path):
 def test_unreachable_scheduler_is_one_line_and_writes_nothing(short, tmp_path, capsys,
                                                               monkeypatch):  # fmt: skip
     out = tmp_path / "study"
-    monkeypatch.setattr("hsc_cosim.study.SCHEDULER_TIMEOUT_S", 1.0)
+    monkeypatch.setattr("hsc_cosim.studies.run.SCHEDULER_TIMEOUT_S", 1.0)
     with pytest.raises(StudyError, match="cannot reach the scheduler"):
         run_study(short, out, 2, ("manual",), scheduler="tcp://127.0.0.1:9")
     assert not out.exists()  # refused before the directory is touched: a rerun is not refused

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import sumolib
 
-from hsc_cosim.config import HighwayScenario
-from hsc_cosim.highway import build_road
-from hsc_cosim.sumocfg import SumocfgError, equipped, read_sumocfg, stage
+from hsc_cosim.scenario.schema import HighwayScenario
+from hsc_cosim.scenario.sumocfg import SumocfgError, equipped, read_sumocfg
+from hsc_cosim.sumo.routes import build_road
+from hsc_cosim.sumo.staging import stage
 
 pytestmark = pytest.mark.sumo  # the fixture builds its network with SUMO's netconvert
 
@@ -109,8 +110,8 @@ def test_the_equipped_sets_are_nested_across_shares_and_near_the_share():
 # ---- sessions on a researcher's configuration -------------------------------------------
 
 def _run(cfg, out, **keys):
-    from hsc_cosim.config import Override, load_scenario
-    from hsc_cosim.highway import run_highway_session
+    from hsc_cosim.scenario.load import Override, load_scenario
+    from hsc_cosim.session.open_road import run_highway_session
 
     ovs = [Override(k, v, k) for k, v in keys.items()]
     return run_highway_session(load_scenario(cfg, *ovs), out)
@@ -250,9 +251,9 @@ def _junction_folder(base, routes: str, options: str = ""):
 def test_the_sensor_sees_the_leader_across_a_junction(tmp_path):
     import libsumo
 
-    from hsc_cosim.config import load_scenario
-    from hsc_cosim.highway import lookahead_m
-    from hsc_cosim.sumo_bridge import SumoBridge
+    from hsc_cosim.scenario.load import load_scenario
+    from hsc_cosim.session.open_road import lookahead_m
+    from hsc_cosim.sumo.bridge import SumoBridge
 
     cfg = _junction_folder(tmp_path, '<route id="r" edges="ab bc"/>'
                            '<vehicle id="lead" route="r" depart="0" departSpeed="max"/>'
@@ -320,7 +321,7 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
     import libsumo
     import pandas as pd
 
-    from hsc_cosim.listener import EquippedCars
+    from hsc_cosim.session.listener import EquippedCars
 
     user, runs = rate_runs
     ours = runs[0.3]

@@ -17,8 +17,9 @@ import sumolib
 
 from hsc_cosim import api
 from hsc_cosim.cli import main
-from hsc_cosim.config import Override, ScenarioError, load_scenario
-from hsc_cosim.sumocfg import SumocfgError, input_digests, read_sumocfg
+from hsc_cosim.scenario.load import Override, load_scenario
+from hsc_cosim.scenario.schema import ScenarioError
+from hsc_cosim.scenario.sumocfg import SumocfgError, input_digests, read_sumocfg
 
 from .test_sumocfg import _junction_folder, make_user_folder
 
@@ -188,7 +189,7 @@ def test_the_command_line_overrides_a_configurations_step_and_end(user):
 
 
 def test_a_grid_of_steps_on_a_configuration(user):
-    from hsc_cosim.plan import check_grid
+    from hsc_cosim.studies.plan import check_grid
 
     scn = load_scenario(user / "my.sumocfg")
     check_grid(scn.model_dump(mode="json"), {"step_length_s": [0.5, 0.25]})
@@ -252,7 +253,7 @@ def test_every_file_sumo_reads_is_hashed_whatever_named_it(user):
 
 
 def test_a_huge_configuration_is_refused_before_it_is_parsed(user, capsys):
-    from hsc_cosim.sumocfg import MAX_SUMOCFG_BYTES
+    from hsc_cosim.scenario.sumocfg import MAX_SUMOCFG_BYTES
 
     text = (user / "my.sumocfg").read_text()
     big = user / "big.sumocfg"
@@ -428,7 +429,7 @@ def test_trajectories_in_the_format_asked_and_help_names_sumocfg(user, tmp_path,
 
 
 def test_a_bare_configuration_gets_the_controller_net_osm_writes(user):
-    from hsc_cosim.config import validate_scenario
+    from hsc_cosim.scenario.load import validate_scenario
 
     osm = (Path(__file__).resolve().parents[1] / "sumo_net" / "osm.py").read_text()
     assert "controller: {kind: pi_saturation}" in osm
@@ -461,7 +462,12 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
     the GUI's: a SUMO with a new one fails here."""
     import xml.etree.ElementTree as ET
 
-    from hsc_cosim.sumocfg import INPUT_OPTIONS, META_OPTIONS, OUTPUT_OPTIONS, OVERRIDDEN_OPTIONS
+    from hsc_cosim.scenario.sumocfg import (
+        INPUT_OPTIONS,
+        META_OPTIONS,
+        OUTPUT_OPTIONS,
+        OVERRIDDEN_OPTIONS,
+    )
 
     subprocess.run([sumolib.checkBinary("sumo"), "--save-template", str(tmp_path / "t.xml")],
                    check=True, capture_output=True)  # fmt: skip
@@ -475,7 +481,7 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
 def test_the_yaml_route_and_the_step_listener_take_what_sumo_writes(user, tmp_path):
     import libsumo
 
-    from hsc_cosim.listener import EquippedCars
+    from hsc_cosim.session.listener import EquippedCars
 
     saved = user / "saved.sumocfg"
     subprocess.run(

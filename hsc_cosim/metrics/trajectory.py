@@ -1,0 +1,72 @@
+"""The ring's geometry of trajectories: leaders and gaps from ring coordinates.
+
+The ego table's columns (:data:`EGO_COLUMNS`) are recorded by
+:class:`hsc_cosim.session.ring.RingRoad`; the run directory's files are written by
+:mod:`hsc_cosim.storage.atomic`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+EGO_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    "gap_m",
+    "sensed_gap_m",
+    "leader_speed_mps",
+    "speed_mps",
+    "v_cmd_mps",
+    "accelerator_target",
+    "brake_target",
+    "accelerator",
+    "brake",
+    "accelerator_force_n",
+    "brake_pedal_force_n",
+    "accelerator_stiffness_n_per_rad",
+    "driver_brake",
+    "drive_force_n",
+    "brake_force_n",
+    "accel_mps2",
+    "applied_speed_mps",
+    "failure",
+)
+
+
+def ring_gaps(
+    ring_m: np.ndarray, lengths_m: np.ndarray, loop_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bumper-to-bumper gap to, and index of, each car's leader on a single-lane ring.
+
+    The leader is the car whose front bumper is the nearest ahead; the gap is that
+    distance minus the leader's length, so overlapping cars (a collision) give a gap
+    of at most zero. ``ring_m`` has shape ``(..., n)``; both outputs have its shape.
+
+    For a ``(steps, n)`` table the leader is the next car in the sorted order of each
+    step (``n log n``); steps where two cars stand at exactly the same place are solved
+    by comparing every pair, as for any other shape.
+    """
+    r = np.asarray(ring_m, dtype=float)
+    n = r.shape[-1]
+    if r.ndim != 2 or n < 2:
+        return _ring_gaps_pairwise(r, lengths_m, loop_m)
+    order = np.argsort(r, axis=1, kind="stable")
+    ahead_sorted = np.roll(order, -1, axis=1)
+    leader = np.empty_like(order)
+    np.put_along_axis(leader, order, ahead_sorted, axis=1)
+    dist = (np.take_along_axis(r, leader, axis=1) - r) % loop_m
+    tied = (np.diff(np.take_along_axis(r, order, axis=1), axis=1) == 0).any(axis=1)
+    if tied.any():
+        g, lead = _ring_gaps_pairwise(r[tied], lengths_m, loop_m)
+        dist[tied], leader[tied] = g + lengths_m[lead], lead
+    return dist - lengths_m[leader], leader
+
+
+def _ring_gaps_pairwise(
+    ring_m: np.ndarray, lengths_m: np.ndarray, loop_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    ahead = (ring_m[..., None, :] - ring_m[..., :, None]) % loop_m
+    n = ring_m.shape[-1]
+    ahead[..., np.arange(n), np.arange(n)] = np.inf
+    leader = ahead.argmin(axis=-1)
+    dist = np.take_along_axis(ahead, leader[..., None], axis=-1)[..., 0]
+    return dist - lengths_m[leader], leader

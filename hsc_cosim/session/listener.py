@@ -1,0 +1,232 @@
+"""Equipped cars in a researcher's own SUMO script: a step listener.
+
+SUMO's convention for plugins is a step listener (``traci.addStepListener``; its own
+platooning plugin, simpla, is loaded into a user's script this way): the script starts
+SUMO (libsumo or TraCI) and steps it; after each step the listener seats the equipped
+cars that departed (the scenario's ``equipped`` types and classes, its ``penetration``
+drawn per vehicle id), senses, advances their chains and sets their speeds, as
+:func:`hsc_cosim.session.engine.step_loop` does in a session of ours. Every car is recorded each
+step; :meth:`EquippedCars.close` writes the run directory as a session does
+(``trajectories.parquet``, ``metrics.json``, ``run.json`` last).
+
+Examples
+--------
+>>> import libsumo
+>>> from hsc_cosim.session.listener import EquippedCars
+>>> libsumo.start(["sumo", "-c", "my.sumocfg"])  # doctest: +SKIP
+>>> cars = EquippedCars("my.sumocfg", "results/mine", {"penetration": 0.1})  # doctest: +SKIP
+>>> libsumo.addStepListener(cars)  # doctest: +SKIP
+>>> for _ in range(3600):  # doctest: +SKIP
+...     libsumo.simulationStep()
+>>> cars.close()  # doctest: +SKIP
+>>> libsumo.close()  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from traci import StepListener
+
+from hsc_cosim.models.chain import Chain
+from hsc_cosim.scenario.schema import SumocfgScenario
+from hsc_cosim.scenario.sumocfg import SumoConfig, input_digests, read_sumocfg
+from hsc_cosim.session.engine import (
+    Fleet,
+    LoopState,
+    Stepper,
+    finish_run,
+    network_entry,
+    record_bridge,
+    versions,
+    write_signals,
+)
+from hsc_cosim.session.open_road import equipping
+from hsc_cosim.storage.atomic import shielded
+from hsc_cosim.storage.rundir import RUN_TREE, claimed
+from hsc_cosim.sumo.bridge import SPEED_MODE_RULES, SumoBridge
+
+BATCH_ROWS = 200_000  # trajectory rows written at once
+
+
+class EquippedCars(StepListener):
+    """The equipped cars of a ``sumocfg`` scenario in a simulation a script steps.
+
+    Parameters
+    ----------
+    scenario : str or PathLike
+        A ``kind: sumocfg`` scenario file, or the ``.sumocfg`` the script runs (its
+        network gives the lanes that end).
+    out : str or PathLike
+        The run directory (refused if it holds a run, unless ``force``).
+    settings : mapping, optional
+        Scenario keys as ``--set`` takes them, recorded in ``run.json``.
+
+    Raises
+    ------
+    hsc_cosim.scenario.schema.ScenarioError
+        The scenario cannot be used, or its ``step_length_s`` is not the simulation's.
+    hsc_cosim.sumo.bridge.SumoError
+        No simulation is running.
+    """
+
+    def __init__(self, scenario: str | os.PathLike, out: str | os.PathLike,
+                 settings: Mapping[str, object] | None = None,
+                 force: bool = False) -> None:  # fmt: skip
+        from hsc_cosim.api import scenario as load
+        from hsc_cosim.scenario.schema import ScenarioError
+
+        scn, overrides = load(scenario, settings)
+        if scn.kind != "sumocfg":
+            raise ScenarioError(f"{scenario}: a step listener takes a sumocfg scenario")
+        bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_RULES)
+        if abs(bridge.step_length_s - scn.step_length_s) > 1e-9:
+            raise ScenarioError(f"{scenario}: step_length_s {scn.step_length_s:g} s, but the "
+                                f"simulation steps {bridge.step_length_s:g} s")  # fmt: skip
+        self.out = Path(out)
+        cfg = read_sumocfg(scn.sumocfg)
+        self._claim = claimed(self.out, RUN_TREE, force, "run", reentrant=False)
+        self._claim.__enter__()  # released by close()
+        try:
+            self._start(scn, overrides, cfg, bridge)
+        except BaseException:
+            self._claim.__exit__(None, None, None)
+            raise
+
+    def _start(self, scn: SumocfgScenario, overrides: list[str], cfg: SumoConfig,
+               bridge: SumoBridge) -> None:  # fmt: skip
+        """Everything else the listener holds (its directory is claimed)."""
+        from hsc_cosim.session.open_road import OpenRoad
+
+        net = cfg.inputs["net-file"][0]
+        self.info: dict = {"scenario": scn.model_dump(mode="json"), "overrides": overrides,
+                           "kind": "sumocfg", "listener": True, "bare": False,
+                           "seed": scn.seed, "penetration": scn.penetration,
+                           "condition": scn.condition, "driver": "synthetic",
+                           "versions": versions(), "inputs": input_digests(cfg),
+                           "sumocfg": {"file": str(cfg.path), "stepped_by": "script"},
+                           "network": network_entry(self.out, net)}  # fmt: skip
+        self.bridge, self.scn = bridge, scn
+        self.road = OpenRoad(scn, net, scn.metrics.route, bridge, self.info)
+        self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True, track_limits=True)
+        self.state = LoopState(ended_by="script_end")
+        self.stepper = Stepper(bridge, self.road, self.fleet, self.state)
+        bridge.watch_signals()
+        self.k = 0
+        self.rows: list[tuple] = []
+        self.n_rows = self._written = 0  # rows recorded, rows in the file
+        self._writer = None
+        self._wall0 = time.perf_counter()
+        self._last_s = -math.inf  # SUMO's time at the last step
+        self.closed = False
+
+    def setID(self, ID: int) -> None:
+        """SUMO's step manager numbers the listener as it adds it
+        (``addStepListener``): a second add, which would drive every car twice a step and
+        record every row twice, or one after :meth:`close`, is refused
+        (``RuntimeError``) and the listener is not added again."""
+        if self.closed:
+            raise RuntimeError(f"{self.out}: this step listener is closed (its run is "
+                               "written): attach a new EquippedCars")  # fmt: skip
+        if getattr(self, "_ID", None) is not None:
+            raise RuntimeError(f"{self.out}: this step listener is already added (listener "
+                               f"{self._ID}): added twice it would drive every car twice "
+                               "a step")  # fmt: skip
+        super().setID(ID)
+
+    def step(self, t: float = 0) -> bool:
+        """After each of the script's steps: seat and free cars, record every car, advance
+        the equipped cars' chains and set their speeds for the next step. Once closed it
+        does nothing and asks SUMO's step manager to remove it (False: SUMO's convention);
+        called twice at one SUMO time it raises ``RuntimeError``."""
+        if self.closed:
+            return False
+        now = self.bridge.time_s()
+        if now <= self._last_s + 1e-9:
+            raise RuntimeError(f"{self.out}: the step listener was called twice at "
+                               f"t = {now:g} s (is it stepped twice a step?)")  # fmt: skip
+        self._last_s = now
+        self.road.traffic(self.fleet, *self.bridge.stepped())
+        ids, *cols = self.bridge.every_car()
+        self.rows.append((now, ids, *cols))
+        self.n_rows += len(ids)
+        if self.n_rows - self._written >= BATCH_ROWS:
+            self._flush()
+        self.stepper.advance(self.k, now)
+        self.k += 1
+        return True
+
+    def cleanUp(self) -> None:
+        """Called when the listener is removed (``removeStepListener``): :meth:`close`."""
+        self.close()
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if not self.rows:
+            return
+        equipped = self.road.equipped
+        n = [len(r[1]) for r in self.rows]
+        ids = [v for r in self.rows for v in r[1]]
+        col = [np.concatenate([np.asarray(r[i], dtype=float) for r in self.rows]).astype(
+            np.float32) for i in (2, 3, 4, 5, 7)]  # as SUMO's FCD output: 32-bit floats
+        table = pa.table({
+            "t_s": np.repeat([r[0] for r in self.rows], n),
+            "veh_id": pa.array(ids, pa.string()),
+            "is_ego": pa.array([v in equipped for v in ids], pa.bool_()),
+            "x_m": col[0], "y_m": col[1], "speed_mps": col[2], "accel_mps2": col[3],
+            "lane": pa.array([x for r in self.rows for x in r[6]], pa.string()),
+            "pos_m": col[4],
+        })  # fmt: skip
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self.out / "trajectories.parquet", table.schema)
+        self._writer.write_table(table)
+        self._written += table.num_rows
+        self.rows.clear()
+
+    def close(self) -> dict:
+        """Detach from the simulation and write the run directory (what was recorded),
+        ``run.json`` last; return the metrics
+        (:func:`hsc_cosim.metrics.open_road.network_metrics`). Call it before closing the
+        simulation; a second call does nothing.
+
+        Mid-run, the simulation goes on without the equipped cars: every car the listener
+        drove is SUMO's again at once (speed mode 31, SUMO's own speed), as a car that
+        teleports is, and the listener does nothing more (SUMO's step manager removes it
+        at its next step, :meth:`step`).
+        """
+        from hsc_cosim.metrics.open_road import highway_metrics
+
+        if self.closed:
+            return {}
+        self.closed = True
+        self.info["equipped_released"] = self.bridge.release_all()
+        error: BaseException | None = None
+        files: list[str] = []
+        info = self.info
+        with shielded(f"what was recorded in {self.out}"):
+            try:
+                self._flush()
+                if self._writer is not None:
+                    self._writer.close()
+                    files.append("trajectories.parquet")
+                files += write_signals(self.out, self.bridge)
+                info |= {"trajectory_rows": self.n_rows,
+                         "safety_interventions": self.fleet.safety_interventions()}
+                record_bridge(info, self.bridge, close=False)  # the script closes SUMO
+            except Exception as err:  # what was recorded is still written
+                error = err
+            wall = time.perf_counter() - self._wall0
+            info |= {"end_time_s": self.state.end_time_s or 0.0, "wall_time_s": wall,
+                     "ego_contacts": self.state.contacts}  # fmt: skip
+            try:
+                return finish_run(self.out, info, files, self.state.ended_by, error,
+                                  highway_metrics)  # fmt: skip
+            finally:
+                self._claim.__exit__(None, None, None)

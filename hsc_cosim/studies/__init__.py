@@ -1,0 +1,2 @@
+"""Studies: the plan of sessions, running them (processes or Dask), resuming, and
+the expectations that gate a study in CI."""
