@@ -55,6 +55,7 @@ $(ACTIONLINT):
 # scenario key that does not exist fails), then every test on two processes
 test: install browser $(ACTIONLINT)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mkdocs build --strict --site-dir .site  # not --quiet: it hides the warnings strict counts
 	$(BIN)/python -m pytest -q -n $(WORKERS)
 

@@ -53,9 +53,18 @@ def acceptance_tests(table: pd.DataFrame) -> pd.DataFrame:
 def _row(score: str, test: str, v: np.ndarray, t: float, p: float) -> dict:
     lo, hi = mean_ci(v, metric=score if test in acceptance.SYSTEMS else None)
     paper_t, paper_p = PAPER[(score, test)]
-    return {"score": score, "test": test, "n": int(v.size),
-            "mean": float(np.mean(v)) if v.size else np.nan, "ci_low": lo, "ci_high": hi,
-            "t": float(t), "p": float(p), "paper_t": paper_t, "paper_p": paper_p}  # fmt: skip
+    return {
+        "score": score,
+        "test": test,
+        "n": int(v.size),
+        "mean": float(np.mean(v)) if v.size else np.nan,
+        "ci_low": lo,
+        "ci_high": hi,
+        "t": float(t),
+        "p": float(p),
+        "paper_t": paper_t,
+        "paper_p": paper_p,
+    }
 
 
 def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
@@ -68,8 +77,14 @@ def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
             v = table.loc[table["system"] == system, score].to_numpy(dtype=float)
             x = 3 * k + j
             colour = CONDITION_COLOURS[system]
-            ax.scatter(x + rng.uniform(-0.12, 0.12, v.size), v, s=10, color=colour, alpha=0.6,
-                       label=system if k == 0 else None)  # fmt: skip
+            ax.scatter(
+                x + rng.uniform(-0.12, 0.12, v.size),
+                v,
+                s=10,
+                color=colour,
+                alpha=0.6,
+                label=system if k == 0 else None,
+            )
             if v.size:
                 lo, hi = mean_ci(v, metric=score)
                 err = [[v.mean() - lo], [hi - v.mean()]] if np.isfinite(lo) else None
@@ -82,35 +97,48 @@ def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
     return save_figure(fig, out)
 
 
-def acceptance_section(study: Path, participants: Sequence[int] | None = None,
-                       ) -> tuple[list[str], Path | None]:  # fmt: skip
+def acceptance_section(
+    study: Path,
+    participants: Sequence[int] | None = None,
+) -> tuple[list[str], Path | None]:
     """The report's acceptance section and figure (none without ``acceptance.csv``);
     answers of anyone but the study's ``participants`` are refused."""
     table = acceptance.read(study, participants)
     if table.empty:
-        return ([
-            "## Acceptance (Van der Laan)", "",
-            "No questionnaire answers (`acceptance.csv`): synthetic participants answer none; "
-            "`hsc-cosim experiment` asks human participants after the haptic and automated "
-            "sessions.", "",
-        ], None)  # fmt: skip
+        return (
+            [
+                "## Acceptance (Van der Laan)",
+                "",
+                "No questionnaire answers (`acceptance.csv`): synthetic participants answer none; "
+                "`hsc-cosim experiment` asks human participants after the haptic and automated "
+                "sessions.",
+                "",
+            ],
+            None,
+        )
     tests = acceptance_tests(table)
     from hsc_cosim.storage.atomic import write_csv
 
     write_csv(tests, Path(study) / "acceptance_stats.csv")
-    lines = ["## Acceptance (Van der Laan)", "",
-             f"{table['participant'].nunique()} participants answered (`acceptance.csv`). "
-             "Usefulness: mean of items 1, 3, 5, 7, 9; satisfaction: mean of items 2, 4, 6, 8, "
-             "items 3, 6, 8 mirrored (van der Laan, Heino & de Waard 1997). One-sample t "
-             "against 0 per system; paired t between the systems.", "",
-             "| score | test | n | mean [95 % CI] | t | p | paper t | paper p |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "## Acceptance (Van der Laan)",
+        "",
+        f"{table['participant'].nunique()} participants answered (`acceptance.csv`). "
+        "Usefulness: mean of items 1, 3, 5, 7, 9; satisfaction: mean of items 2, 4, 6, 8, "
+        "items 3, 6, 8 mirrored (van der Laan, Heino & de Waard 1997). One-sample t "
+        "against 0 per system; paired t between the systems.",
+        "",
+        "| score | test | n | mean [95 % CI] | t | p | paper t | paper p |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in tests.to_dict("records"):
         ci = f" [{r['ci_low']:.2f}, {r['ci_high']:.2f}]" if np.isfinite(r["ci_low"]) else ""
         mean = f"{r['mean']:.2f}{ci}" if np.isfinite(r["mean"]) else "-"
         t = f"{r['t']:.3f}" if np.isfinite(r["t"]) else "-"
         p = f"{r['p']:.4f}" if np.isfinite(r["p"]) else "-"
-        lines.append(f"| {r['score']} | {r['test']} | {r['n']} | {mean} | {t} | {p} | "
-                     f"{r['paper_t']} | {r['paper_p']} |")  # fmt: skip
+        lines.append(
+            f"| {r['score']} | {r['test']} | {r['n']} | {mean} | {t} | {p} | "
+            f"{r['paper_t']} | {r['paper_p']} |"
+        )
     figure = acceptance_figure(table, Path(study) / "figures" / "acceptance.png")
     return [*lines, ""], figure

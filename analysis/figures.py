@@ -61,8 +61,9 @@ def _conditions(ok: pd.DataFrame, participant: int) -> list[str]:
 
 
 def _failure_s(ok: pd.DataFrame, condition: str) -> float | None:
-    fail = pd.to_numeric(ok.loc[ok["condition"] == condition, "failure_time_s"],
-                         errors="coerce").dropna()  # fmt: skip
+    fail = pd.to_numeric(
+        ok.loc[ok["condition"] == condition, "failure_time_s"], errors="coerce"
+    ).dropna()
     return float(fail.iloc[0]) if len(fail) else None
 
 
@@ -80,16 +81,18 @@ def participant_signals(
 ) -> Path:
     """Gap, ego speed and pedal depression over time in each condition (paper figs. 4-6)."""
     conds = _conditions(ok, participant)
-    fig, axes = plt.subplots(3, len(conds), figsize=(3.4 * len(conds), 5.6), squeeze=False,
-                             sharex=True, sharey="row")  # fmt: skip
+    fig, axes = plt.subplots(
+        3, len(conds), figsize=(3.4 * len(conds), 5.6), squeeze=False, sharex=True, sharey="row"
+    )
     for j, c in enumerate(conds):
         ego = read_table(_run(study, ok, participant, c), "ego")
         ego = ego[ego["t_s"] >= start_s]
         t = ego["t_s"]
         axes[0, j].plot(t, ego["gap_m"], color=CONDITION_COLOURS[c])
         axes[1, j].plot(t, ego["speed_mps"], color=CONDITION_COLOURS[c])
-        axes[2, j].plot(t, ego["accelerator"], color=PEDAL_COLOURS["accelerator"],
-                        label="accelerator")  # fmt: skip
+        axes[2, j].plot(
+            t, ego["accelerator"], color=PEDAL_COLOURS["accelerator"], label="accelerator"
+        )
         axes[2, j].plot(t, -ego["brake"], color=PEDAL_COLOURS["brake"], label="brake (drawn < 0)")
         for i in range(3):
             _mark_failure(axes[i, j], _failure_s(ok, c), label=i == 2)
@@ -134,8 +137,9 @@ def neighbour_speeds(
     axes[0].set_ylabel("speed [m/s]")
     if axes[0].lines:
         axes[0].legend(ncol=2)
-    fig.suptitle(f"Participant {participant}: the ego and its neighbours "
-                 "(failure in haptic and automated)")  # fmt: skip
+    fig.suptitle(
+        f"Participant {participant}: the ego and its neighbours (failure in haptic and automated)"
+    )
     return save_figure(fig, out)
 
 
@@ -143,8 +147,9 @@ def _strip(ax: plt.Axes, i: int, values: np.ndarray, colour: str, marker: str = 
     """The individual values beside a box, jittered reproducibly."""
     if values.size:
         x = i + np.random.default_rng(i).uniform(-0.12, 0.12, values.size)
-        ax.scatter(x, values, s=9, color=colour, alpha=0.75, marker=marker, zorder=4,
-                   edgecolors="none")  # fmt: skip
+        ax.scatter(
+            x, values, s=9, color=colour, alpha=0.75, marker=marker, zorder=4, edgecolors="none"
+        )
 
 
 def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
@@ -168,15 +173,28 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
             cens = alive if key == "jam_lifetime_s" else v * 0 > 0
             data.append(v[~cens].dropna().to_numpy())
             censored.append(v[cens].dropna().to_numpy())
-        ax.boxplot(data, positions=range(1, len(conds) + 1), widths=0.5, showfliers=False,
-                   medianprops={"color": "black"})  # fmt: skip
+        ax.boxplot(
+            data,
+            positions=range(1, len(conds) + 1),
+            widths=0.5,
+            showfliers=False,
+            medianprops={"color": "black"},
+        )
         for i, (c, v, cv) in enumerate(zip(conds, data, censored, strict=True), start=1):
             _strip(ax, i, v, CONDITION_COLOURS[c])
             if cv.size:
-                ax.scatter(np.full(cv.size, i) + np.linspace(-0.15, 0.15, cv.size), cv,
-                           marker="^", facecolors="none", edgecolors=CONDITION_COLOURS[c],
-                           s=18, zorder=4, label="censored: jam alive at the end"
-                           if not ax.get_legend_handles_labels()[0] else None)  # fmt: skip
+                ax.scatter(
+                    np.full(cv.size, i) + np.linspace(-0.15, 0.15, cv.size),
+                    cv,
+                    marker="^",
+                    facecolors="none",
+                    edgecolors=CONDITION_COLOURS[c],
+                    s=18,
+                    zorder=4,
+                    label="censored: jam alive at the end"
+                    if not ax.get_legend_handles_labels()[0]
+                    else None,
+                )
         n = [len(v) + len(cv) for v, cv in zip(data, censored, strict=True)]
         ax.set_xticks(
             range(1, len(conds) + 1), [f"{c}\nn = {k}" for c, k in zip(conds, n, strict=True)]
@@ -190,8 +208,9 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
     return save_figure(fig, out)
 
 
-def _survival(ax: plt.Axes, conds: list[str], ended: list[np.ndarray],
-              censored: list[np.ndarray]) -> None:  # fmt: skip
+def _survival(
+    ax: plt.Axes, conds: list[str], ended: list[np.ndarray], censored: list[np.ndarray]
+) -> None:
     """Kaplan-Meier curves of jam lifetime per condition, censored lifetimes marked."""
     for c, e, cv in zip(conds, ended, censored, strict=True):
         times = np.concatenate([e, cv])
@@ -218,8 +237,9 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float 
     a gap below :data:`CLOSE_GAP_M` before the failure is a ring at its minimum.
     """
     conds = [c for c in ("haptic", "automated") if c in set(ok["condition"])]
-    fig, axes = plt.subplots(1, max(len(conds), 1), figsize=(4.6 * max(len(conds), 1), 3.2),
-                             squeeze=False, sharey=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        1, max(len(conds), 1), figsize=(4.6 * max(len(conds), 1), 3.2), squeeze=False, sharey=True
+    )
     for ax, c in zip(axes[0], conds, strict=False):
         sessions = ok.loc[ok["condition"] == c, "participant"]
         failure = _failure_s(ok, c)
@@ -232,20 +252,29 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float 
             hit = ego[ego["gap_m"] <= 0.0]
             if len(hit):
                 crashes += 1
-                ax.scatter([hit["t_s"].iloc[0]], [0.0], **COLLISION_STYLE,
-                           label="collision" if crashes == 1 else None)  # fmt: skip
+                ax.scatter(
+                    [hit["t_s"].iloc[0]],
+                    [0.0],
+                    **COLLISION_STYLE,
+                    label="collision" if crashes == 1 else None,
+                )
             before = ego[ego["t_s"] < failure] if failure is not None else ego.iloc[:0]
             if len(before) and before["gap_m"].min() < CLOSE_GAP_M:
                 close += 1
                 low = before.loc[before["gap_m"].idxmin()]
-                ax.scatter([low["t_s"]], [low["gap_m"]], s=30, facecolors="none",
-                           edgecolors=OKABE_ITO["orange"], zorder=5, lw=1.2,
-                           label=f"gap < {CLOSE_GAP_M:g} m before the failure"
-                           if close == 1 else None)  # fmt: skip
+                ax.scatter(
+                    [low["t_s"]],
+                    [low["gap_m"]],
+                    s=30,
+                    facecolors="none",
+                    edgecolors=OKABE_ITO["orange"],
+                    zorder=5,
+                    lw=1.2,
+                    label=f"gap < {CLOSE_GAP_M:g} m before the failure" if close == 1 else None,
+                )
         _mark_failure(ax, failure)
         ax.axhline(0.0, color="black", lw=0.5)
-        ax.set_title(f"{c} (n = {len(sessions)}, {crashes} collisions)",
-                     color=CONDITION_COLOURS[c])  # fmt: skip
+        ax.set_title(f"{c} (n = {len(sessions)}, {crashes} collisions)", color=CONDITION_COLOURS[c])
         ax.set_xlabel("time [s]")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right")
@@ -264,8 +293,12 @@ def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
     for i, (c, v) in enumerate(zip(conds, data, strict=True), start=1):
         _strip(ax, i, v[v > 0], CONDITION_COLOURS[c])
         if (v <= 0).any():
-            ax.scatter(np.full((v <= 0).sum(), i), v[v <= 0], **COLLISION_STYLE,
-                       label="collision (gap reached 0)")  # fmt: skip
+            ax.scatter(
+                np.full((v <= 0).sum(), i),
+                v[v <= 0],
+                **COLLISION_STYLE,
+                label="collision (gap reached 0)",
+            )
     ax.set_xticks(range(1, len(conds) + 1), _with_n(conds, data))
     ax.axhline(0.0, color="black", lw=0.5)
     ax.set_ylabel("minimum gap after the failure [m]")
@@ -283,8 +316,9 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
     ring of Sugiyama et al. (2008).
     """
     conds = _conditions(ok, participant)
-    fig, axes = plt.subplots(1, len(conds), figsize=(3.6 * len(conds), 3.4), squeeze=False,
-                             sharey=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        1, len(conds), figsize=(3.6 * len(conds), 3.4), squeeze=False, sharey=True
+    )
     image, vmax = None, 0.0
     for ax, c in zip(axes[0], conds, strict=True):
         run = _run(study, ok, participant, c)
@@ -293,9 +327,15 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
         traj = read_table(run, "trajectories")
         grid, t0, t1 = _speed_field(traj, loop_m, 1.0, 1.0)
         vmax = max(vmax, float(np.nanmax(grid)))
-        image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis",
-                          extent=(t0, t1, 0.0, loop_m), vmin=0.0,
-                          interpolation="nearest")  # fmt: skip
+        image = ax.imshow(
+            grid.T,
+            origin="lower",
+            aspect="auto",
+            cmap="viridis",
+            extent=(t0, t1, 0.0, loop_m),
+            vmin=0.0,
+            interpolation="nearest",
+        )
         ego = traj[traj["is_ego"]]
         ego = ego[np.isclose(ego["t_s"] % 1.0, ego["t_s"].iloc[0] % 1.0, atol=1e-6)]
         pos = ego["ring_m"].to_numpy()
@@ -309,8 +349,11 @@ def time_space(study: Path, ok: pd.DataFrame, participant: int, out: Path) -> Pa
             ax.images[0].set_clim(0.0, vmax)
     axes[0, 0].set_ylabel("position on the ring [m]")
     failure_line = plt.Line2D([], [], **FAILURE_STYLE, label="silent failure")
-    axes[0, 0].legend(handles=[*axes[0, 0].get_legend_handles_labels()[0], failure_line],
-                      loc="upper right", framealpha=0.9)  # fmt: skip
+    axes[0, 0].legend(
+        handles=[*axes[0, 0].get_legend_handles_labels()[0], failure_line],
+        loc="upper right",
+        framealpha=0.9,
+    )
     for ax in axes[0]:
         ax.grid(False)
     if image is not None:
@@ -354,8 +397,15 @@ def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None =
     # cars then in the lane
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     grid, t0, t1 = _speed_field(traj, loop_m, 2.0, 1.0, closed)
-    image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis",
-                      extent=(t0, t1, 0.0, loop_m), vmin=0.0, interpolation="nearest")  # fmt: skip
+    image = ax.imshow(
+        grid.T,
+        origin="lower",
+        aspect="auto",
+        cmap="viridis",
+        extent=(t0, t1, 0.0, loop_m),
+        vmin=0.0,
+        interpolation="nearest",
+    )
     for _, car in traj[traj["is_ego"]].groupby("veh_id"):
         car = car[np.isclose(car["t_s"] % 1.0, car["t_s"].iloc[0] % 1.0, atol=1e-6)]
         pos = car["ring_m"].to_numpy()
@@ -368,13 +418,16 @@ def lane_time_space(run: Path, out: Path, lane: int = 0, start_s: float | None =
     ax.set_xlabel("time [s]")
     ax.set_ylabel(f"position {where} [m]")
     fig.colorbar(image, ax=ax, label="speed [m/s]")
-    ax.set_title(f"{info['scenario']['name']}: {100 * info['penetration']:g} % equipped "
-                 f"({info['scenario']['controller']['kind']}), seed {info['seed']}")  # fmt: skip
+    ax.set_title(
+        f"{info['scenario']['name']}: {100 * info['penetration']:g} % equipped "
+        f"({info['scenario']['controller']['kind']}), seed {info['seed']}"
+    )
     return save_figure(fig, out)
 
 
-def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float,
-                 closed: bool = True):  # fmt: skip
+def _speed_field(
+    traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float, closed: bool = True
+):
     """Speed on a (time, ring position) grid, every ``dt_s`` and ``cell_m``.
 
     Each cell takes the speed of the first car whose front bumper (``ring_m``) is at or
@@ -404,8 +457,14 @@ def _speed_field(traj: pd.DataFrame, loop_m: float, cell_m: float, dt_s: float,
     return grid, t0, t0 + grid.shape[0] * dt_s
 
 
-FIGURE_MAKERS = ("participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
-                 "min_gap_after_failure", "time_space")  # fmt: skip
+FIGURE_MAKERS = (
+    "participant_signals",
+    "neighbour_speeds",
+    "boxplots",
+    "gap_after_failure",
+    "min_gap_after_failure",
+    "time_space",
+)
 """The report's figures, in its order."""
 
 
@@ -436,8 +495,11 @@ def _figure_worker() -> None:
     release_signals()
 
 
-def all_figures(study: Path, metrics: pd.DataFrame, workers: int = 2,
-                ) -> tuple[dict[str, Path], list[str]]:  # fmt: skip
+def all_figures(
+    study: Path,
+    metrics: pd.DataFrame,
+    workers: int = 2,
+) -> tuple[dict[str, Path], list[str]]:
     """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
 
     The figures are drawn on ``workers`` forked processes at once (drawing and saving
@@ -456,8 +518,9 @@ def all_figures(study: Path, metrics: pd.DataFrame, workers: int = 2,
     k = representative(ok)  # verified by the analysis: not hashed again here
     jobs = [(name, study, ok, k, fig_dir / f"{name}.png") for name in FIGURE_MAKERS]
     if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_figure_worker)  # fmt: skip
+        pool = ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("fork"), initializer=_figure_worker
+        )
         try:
             with signals_held(tracker=False):  # Ctrl-C acts here, once the pool is whole
                 futures = [pool.submit(_draw, *job) for job in jobs]  # forks every worker

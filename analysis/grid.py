@@ -38,25 +38,37 @@ def _of(column: pd.Series, value: object) -> pd.Series:
     return column.map(lambda v: v is None or v != v or value_label(v) == label).astype(bool)
 
 
-def grid_section(study: Path, ok: pd.DataFrame, grid: dict[str, list],
-                 metrics: list[tuple[str, str]]) -> tuple[list[str], list[Path], dict]:  # fmt: skip
+def grid_section(
+    study: Path, ok: pd.DataFrame, grid: dict[str, list], metrics: list[tuple[str, str]]
+) -> tuple[list[str], list[Path], dict]:
     """Markdown lines, figures and captions of the grid (nothing without one)."""
     lines: list[str] = []
     figures: list[Path] = []
     captions: dict[Path, str] = {}
-    metrics = [(k, lab) for k, lab in metrics if k in ok and pd.to_numeric(
-        ok[k], errors="coerce").notna().any()]  # fmt: skip
+    metrics = [
+        (k, lab)
+        for k, lab in metrics
+        if k in ok and pd.to_numeric(ok[k], errors="coerce").notna().any()
+    ]
     for key, values in grid.items():
         if key not in ok or not metrics:
             continue
         labels = [value_label(v) for v in values]
-        shared = ("" if acts_at_zero(key) or "penetration" not in ok else
-                  " The 0 % sessions do not depend on it (nobody is equipped): one baseline, "
-                  "shown under every value.")  # fmt: skip
-        lines += [f"## Against `{key}`", "", "Mean [95 % interval] (n) over the sessions of "
-                  f"each value (other grid keys and traffic seeds pooled).{shared}", "",
-                  "| metric | group | " + " | ".join(f"`{key}` = {x}" for x in labels) + " |",
-                  "|---|---|" + "---|" * len(values)]  # fmt: skip
+        shared = (
+            ""
+            if acts_at_zero(key) or "penetration" not in ok
+            else " The 0 % sessions do not depend on it (nobody is equipped): one baseline, "
+            "shown under every value."
+        )
+        lines += [
+            f"## Against `{key}`",
+            "",
+            "Mean [95 % interval] (n) over the sessions of "
+            f"each value (other grid keys and traffic seeds pooled).{shared}",
+            "",
+            "| metric | group | " + " | ".join(f"`{key}` = {x}" for x in labels) + " |",
+            "|---|---|" + "---|" * len(values),
+        ]
         for metric, label in metrics:
             fig, ax = plt.subplots(figsize=(5.6, 3.4))
             for group, g in _groups(ok):

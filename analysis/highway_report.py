@@ -62,20 +62,41 @@ METRICS = (
         "emergency brakings of equipped cars after the failure",
     ),
 )
-TRAFFIC = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "mean_speed_mps",
-           "fuel_ml_per_km", "travel_time_s", "time_loss_s", "co2_g_per_km")  # fmt: skip
-EVENTS = ("collisions", "emergency_brakings", "equipped_emergency_brakings", "teleports",
-          "collisions_after_failure", "emergency_brakings_after_failure",
-          "equipped_emergency_brakings_after_failure")  # fmt: skip
+TRAFFIC = (
+    "speed_std_mps",
+    "stop_and_go_share",
+    "flow_veh_per_h",
+    "mean_speed_mps",
+    "fuel_ml_per_km",
+    "travel_time_s",
+    "time_loss_s",
+    "co2_g_per_km",
+)
+EVENTS = (
+    "collisions",
+    "emergency_brakings",
+    "equipped_emergency_brakings",
+    "teleports",
+    "collisions_after_failure",
+    "emergency_brakings_after_failure",
+    "equipped_emergency_brakings_after_failure",
+)
 """Counts of events: their intervals are exact Poisson ones (Garwood) of the total."""
-CHANGES = ("speed_std_mps", "stop_and_go_share", "flow_veh_per_h", "fuel_ml_per_km",
-           "travel_time_s", "time_loss_s")  # fmt: skip
+CHANGES = (
+    "speed_std_mps",
+    "stop_and_go_share",
+    "flow_veh_per_h",
+    "fuel_ml_per_km",
+    "travel_time_s",
+    "time_loss_s",
+)
 """Metrics whose relative change against 0 % the report tabulates."""
-TRIPS_NOTE = ("Travel time and time loss are of completed trips: cars that departed after "
-              "the warm-up and arrived before the session's end (SUMO's tripinfo, written on "
-              "arrival); a car still on the road at the end is not counted.")  # fmt: skip
-PER_GROUP = ("speed_std_mps", "mean_speed_mps", "stop_and_go_share", "travel_time_s",
-             "time_loss_s")  # fmt: skip
+TRIPS_NOTE = (
+    "Travel time and time loss are of completed trips: cars that departed after "
+    "the warm-up and arrived before the session's end (SUMO's tripinfo, written on "
+    "arrival); a car still on the road at the end is not counted."
+)
+PER_GROUP = ("speed_std_mps", "mean_speed_mps", "stop_and_go_share", "travel_time_s", "time_loss_s")
 """A configuration's metrics that ``network_metrics`` also gives of plain and equipped cars."""
 
 
@@ -85,15 +106,21 @@ def metric_keys(kind: str) -> list[str]:
     if kind == "sumocfg":
         keys += [f"{group}_{k}" for group in ("plain", "equipped") for k in PER_GROUP]
     return keys
+
+
 LINE_STYLES = {"automated": "-", "haptic": "--", "manual": ":"}
 CONTROLLER_COLOURS = dict(
     zip(
-        ("follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper",
-         "pi_saturation"),
+        (
+            "follower_stopper",
+            "adaptive_follower_stopper",
+            "headway_follower_stopper",
+            "pi_saturation",
+        ),
         (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["purple"], OKABE_ITO["green"]),
         strict=True,
     )
-)  # fmt: skip
+)
 
 
 def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
@@ -134,8 +161,9 @@ def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd
             for key in keys:
                 v = pd.to_numeric(d[key], errors="coerce").to_numpy(dtype=float)
                 b = pd.to_numeric(base[key], errors="coerce").reindex(d["seed"]).to_numpy(float)
-                rel = np.where(np.isfinite(b) & (b != 0), v / np.where(b != 0, b, 1.0) - 1.0,
-                               np.nan)  # fmt: skip
+                rel = np.where(
+                    np.isfinite(b) & (b != 0), v / np.where(b != 0, b, 1.0) - 1.0, np.nan
+                )
                 finite = v[np.isfinite(v)]
                 lo, hi = mean_ci(finite, metric=key)
                 if key in EVENTS and finite.size:
@@ -143,16 +171,36 @@ def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd
                 clo, chi = mean_ci(rel)
                 if BOUNDS.get(key, (-np.inf,))[0] == 0 and np.isfinite(clo):
                     clo = max(clo, -1.0)  # x >= 0: x / x_0 - 1 >= -100 %
-                rows.append({
-                    "condition": cond, "controller": ctrl, **dict(zip(grid, cell, strict=True)),
-                    "penetration": pen, "metric": key,
-                    "n": finite.size, "mean": np.mean(finite) if finite.size else np.nan,
-                    "ci_low": lo, "ci_high": hi,
-                    "change": np.nanmean(rel) if np.isfinite(rel).any() else np.nan,
-                    "change_ci_low": clo, "change_ci_high": chi,
-                })  # fmt: skip
-    columns = ["condition", "controller", *grid, "penetration", "metric", "n", "mean", "ci_low",
-               "ci_high", "change", "change_ci_low", "change_ci_high"]  # fmt: skip
+                rows.append(
+                    {
+                        "condition": cond,
+                        "controller": ctrl,
+                        **dict(zip(grid, cell, strict=True)),
+                        "penetration": pen,
+                        "metric": key,
+                        "n": finite.size,
+                        "mean": np.mean(finite) if finite.size else np.nan,
+                        "ci_low": lo,
+                        "ci_high": hi,
+                        "change": np.nanmean(rel) if np.isfinite(rel).any() else np.nan,
+                        "change_ci_low": clo,
+                        "change_ci_high": chi,
+                    }
+                )
+    columns = [
+        "condition",
+        "controller",
+        *grid,
+        "penetration",
+        "metric",
+        "n",
+        "mean",
+        "ci_low",
+        "ci_high",
+        "change",
+        "change_ci_low",
+        "change_ci_high",
+    ]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -171,12 +219,14 @@ def _cell(r: pd.Series, pct: bool = False) -> str:
 
 def _cell_label(grid: Sequence[str], cell: Sequence[object]) -> str:
     """A grid cell in a legend: ``u_mps=6, window_s=30`` (the keys' last parts)."""
-    return ", ".join(f"{k.rsplit('.', 1)[-1]}={value_label(v)}"
-                     for k, v in zip(grid, cell, strict=True))  # fmt: skip
+    return ", ".join(
+        f"{k.rsplit('.', 1)[-1]}={value_label(v)}" for k, v in zip(grid, cell, strict=True)
+    )
 
 
-def _figure(summary: pd.DataFrame, key: str, label: str, out: Path,
-            grid: Sequence[str] = ()) -> Path:  # fmt: skip
+def _figure(
+    summary: pd.DataFrame, key: str, label: str, out: Path, grid: Sequence[str] = ()
+) -> Path:
     fig, ax = plt.subplots(figsize=(4.8, 3.4))
     d = summary[summary["metric"] == key]
     several = d["controller"].nunique() > 1
@@ -191,9 +241,17 @@ def _figure(summary: pd.DataFrame, key: str, label: str, out: Path,
         name = f"{ctrl}, {cond}" if several else cond
         if grid:
             name += f" ({_cell_label(grid, cell)})"
-        ax.errorbar(100 * line["penetration"] + dodge, line["mean"], yerr=np.nan_to_num(err),
-                    color=colour, ls=LINE_STYLES.get(cond, "-"), marker="o", ms=3, capsize=2,
-                    label=name)  # fmt: skip
+        ax.errorbar(
+            100 * line["penetration"] + dodge,
+            line["mean"],
+            yerr=np.nan_to_num(err),
+            color=colour,
+            ls=LINE_STYLES.get(cond, "-"),
+            marker="o",
+            ms=3,
+            capsize=2,
+            label=name,
+        )
     ax.set_xlabel("equipped cars [%] (the lines' points set apart to show their bars)")
     ax.set_ylabel(label)
     if ax.lines:
@@ -214,25 +272,39 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     summary = summarize(ok, keys, grid)
     write_csv(summary, study / "summary.csv")
     labels = dict(METRICS)
-    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png", grid)
-               for k in keys]  # fmt: skip
+    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png", grid) for k in keys]
     caption = "against the share of equipped cars: mean over traffic seeds with 95 % intervals"
     captions = {f: f"{labels[k]} {caption}" for f, k in zip(figures, keys, strict=True)}
     title, prov = provenance(study, plan, ok)
-    cells = (" Each cell of the grid is a line of its own (different values are never "
-             "pooled); grid keys that do not act without equipped cars share one 0 % "
-             "baseline." if grid else "")  # fmt: skip
-    parts = [f"# {title}", "",
-             f"{len(ok)} sessions complete, {len(metrics) - len(ok)} failed; mean over "
-             "traffic seeds [95 % confidence interval]. Every line starts at 0 %, the "
-             f"sessions without equipped cars.{cells}", "", "## Provenance", "", *prov, "",
-             *small_n_lines(ok, ("condition", "controller", "penetration")),
-             *warning_lines(ok)]  # fmt: skip
+    cells = (
+        " Each cell of the grid is a line of its own (different values are never "
+        "pooled); grid keys that do not act without equipped cars share one 0 % "
+        "baseline."
+        if grid
+        else ""
+    )
+    parts = [
+        f"# {title}",
+        "",
+        f"{len(ok)} sessions complete, {len(metrics) - len(ok)} failed; mean over "
+        "traffic seeds [95 % confidence interval]. Every line starts at 0 %, the "
+        f"sessions without equipped cars.{cells}",
+        "",
+        "## Provenance",
+        "",
+        *prov,
+        "",
+        *small_n_lines(ok, ("condition", "controller", "penetration")),
+        *warning_lines(ok),
+    ]
     rules, broken = rules_section(ok)
     parts += broken
     if len(ok) and not (ok["penetration"] > 0).any():
-        parts += ["> **Only the 0 % sessions are complete**: no line has an equipped rate, "
-                  "so the tables below are empty (see the failed sessions).", ""]
+        parts += [
+            "> **Only the 0 % sessions are complete**: no line has an equipped rate, "
+            "so the tables below are empty (see the failed sessions).",
+            "",
+        ]
     tables = (
         ("Traffic", [k for k in keys if k in TRAFFIC], False),
         ("Safety (counts per session)", [k for k in keys if k not in TRAFFIC], False),
@@ -241,20 +313,28 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     for heading, cols, pct in tables:
         if not cols:
             continue
-        lines = [f"## {heading}", "", "| controller | condition | "
-                 + "".join(f"`{k}` | " for k in grid) + "equipped [%] | n | "
-                 + " | ".join(labels[k] for k in cols) + " |",
-                 "|---|---|" + "---|" * len(grid) + "---|---|" + "---|" * len(cols)]  # fmt: skip
+        lines = [
+            f"## {heading}",
+            "",
+            "| controller | condition | "
+            + "".join(f"`{k}` | " for k in grid)
+            + "equipped [%] | n | "
+            + " | ".join(labels[k] for k in cols)
+            + " |",
+            "|---|---|" + "---|" * len(grid) + "---|---|" + "---|" * len(cols),
+        ]
         wide = summary[summary["metric"].isin(cols)]
-        for (ctrl, cond, *cell, pen), g in wide.groupby(["controller", "condition", *grid,
-                                                          "penetration"]):  # fmt: skip
+        for (ctrl, cond, *cell, pen), g in wide.groupby(
+            ["controller", "condition", *grid, "penetration"]
+        ):
             if pct and pen == 0:
                 continue
             by = g.set_index("metric")
             values = "".join(f"{value_label(v)} | " for v in cell)
             row = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
-            lines.append(f"| {ctrl} | {cond} | {values}{100 * pen:g} | {int(by['n'].max())} | "
-                         f"{row} |")  # fmt: skip
+            lines.append(
+                f"| {ctrl} | {cond} | {values}{100 * pen:g} | {int(by['n'].max())} | {row} |"
+            )
         if {"travel_time_s", "time_loss_s"} & set(cols):
             lines += ["", TRIPS_NOTE]
         parts += [*lines, ""]
@@ -265,10 +345,14 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     captions |= grid_caps
     lane = _time_space(study, ok)
     if lane:
-        where = ("every lane along the scenario's route" if plan["kind"] == "sumocfg"
-                 else "the rightmost lane")  # fmt: skip
-        captions[lane[0]] = (f"Speed along {where} in the session at the highest rate; thin "
-                             "black: the equipped cars")  # fmt: skip
+        where = (
+            "every lane along the scenario's route"
+            if plan["kind"] == "sumocfg"
+            else "the rightmost lane"
+        )
+        captions[lane[0]] = (
+            f"Speed along {where} in the session at the highest rate; thin black: the equipped cars"
+        )
     figures += lane
     parts += ["## Definitions", "", *_definitions(plan["kind"]), ""]
     failed = metrics[metrics["status"] == "failed"]

@@ -36,9 +36,17 @@ PAPER_EVENTS = {  # section IV, of 24
     "jam_not_dissipated": {"manual": 9, "haptic": 2, "automated": 0},
     "collision_after_failure": {"haptic": 0, "automated": 5},
 }
-MEANS = ("ego_speed_std_mps", "platoon_speed_std_mps", "jam_lifetime_s", "braking_instances",
-         "throughput_veh_per_min", "mean_speed_mps", "ego_mean_gap_m", "ego_mean_speed_mps",
-         "min_gap_after_failure_m")  # fmt: skip
+MEANS = (
+    "ego_speed_std_mps",
+    "platoon_speed_std_mps",
+    "jam_lifetime_s",
+    "braking_instances",
+    "throughput_veh_per_min",
+    "mean_speed_mps",
+    "ego_mean_gap_m",
+    "ego_mean_speed_mps",
+    "min_gap_after_failure_m",
+)
 ORDERED = ("ego_speed_std_mps", "platoon_speed_std_mps", "jam_lifetime_s")  # A < H < M
 
 
@@ -68,14 +76,17 @@ def population_row(seed: int, ok: pd.DataFrame) -> dict:
             d = ev.loc[ev["condition"] == c, metric].dropna()
             row[f"{metric}_{c}"] = f"{int(d.astype(bool).sum())}/{len(d)}"
     driven = ok[ok["condition"] != "automated"]  # a driver's own contact, not the failure's
-    row["driver_contacts"] = int(((driven["collisions"].fillna(0) > 0)
-                                  & ~driven["collision_after_failure"].eq(True)).sum())  # fmt: skip
+    row["driver_contacts"] = int(
+        ((driven["collisions"].fillna(0) > 0) & ~driven["collision_after_failure"].eq(True)).sum()
+    )
     means = ok.groupby("condition")[list(ORDERED)].mean(numeric_only=True)
-    row["ordered_as_paper"] = int(sum(
-        all(c in means.index for c in CONDITIONS)
-        and means.loc["automated", k] < means.loc["haptic", k] < means.loc["manual", k]
-        for k in ORDERED
-    ))  # fmt: skip
+    row["ordered_as_paper"] = int(
+        sum(
+            all(c in means.index for c in CONDITIONS)
+            and means.loc["automated", k] < means.loc["haptic", k] < means.loc["manual", k]
+            for k in ORDERED
+        )
+    )
     row["agree_with_paper"] = agreement(comparisons(ok))
     return row
 
@@ -91,9 +102,19 @@ def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
             lo, hi = binomial_ci(k, n)
             pk = PAPER_EVENTS[metric][c]
             plo, phi = binomial_ci(pk, 24)
-            rows.append({"metric": metric, "condition": c, "value": k / n if n else np.nan,
-                         "ci_low": lo, "ci_high": hi, "count": f"{k}/{n}",
-                         "paper": pk / 24, "paper_ci_low": plo, "paper_ci_high": phi})  # fmt: skip
+            rows.append(
+                {
+                    "metric": metric,
+                    "condition": c,
+                    "value": k / n if n else np.nan,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "count": f"{k}/{n}",
+                    "paper": pk / 24,
+                    "paper_ci_low": plo,
+                    "paper_ci_high": phi,
+                }
+            )
     for metric in MEANS:
         if metric not in ok:
             continue
@@ -102,8 +123,16 @@ def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
             v = v[np.isfinite(v)]
             m = float(v.mean()) if v.size else float("nan")
             lo, hi = mean_ci(v, metric=metric)
-            rows.append({"metric": metric, "condition": c, "value": m, "ci_low": lo,
-                         "ci_high": hi, "count": ""})  # fmt: skip
+            rows.append(
+                {
+                    "metric": metric,
+                    "condition": c,
+                    "value": m,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "count": "",
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -127,8 +156,15 @@ def participants_text(counts: list[int]) -> str:
     return f"{lo} participants" if lo == hi else f"{lo}-{hi} participants"
 
 
-POOLED = ("populations.csv", "pooled.csv", "pooled_stats.csv", "predictive.csv",
-          "predictive_check.png", "predictive_check.pdf", "report.md")  # fmt: skip
+POOLED = (
+    "populations.csv",
+    "pooled.csv",
+    "pooled_stats.csv",
+    "predictive.csv",
+    "predictive_check.png",
+    "predictive_check.pdf",
+    "report.md",
+)
 """A validation directory's pooled files (rebuilt, never left stale)."""
 
 
@@ -151,8 +187,9 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
             incomplete.append(f"pop{seed} ({n_sessions - len(ok)} of {n_sessions} failed)")
         studies.append(ok)
         per.append(population_row(seed, ok) | {"failed": n_sessions - len(ok)})
-        frames.append(ok.assign(participant=ok["participant"] + 100_000 * seed,
-                                population_seed=seed))  # fmt: skip
+        frames.append(
+            ok.assign(participant=ok["participant"] + 100_000 * seed, population_seed=seed)
+        )
     table = pd.DataFrame(per)
     write_csv(table, out / "populations.csv")
     pooled = pd.concat(frames, ignore_index=True)
@@ -164,17 +201,38 @@ def analyze_populations(out: Path, seeds: list[int]) -> Path:
     write_csv(check, out / "predictive.csv")
     strips(check, out / "predictive_check.png", participants_text(people))
     n = pooled["participant"].nunique()
-    warn = ([f"> **Incomplete populations**: {', '.join(incomplete)}: their failed "
-             "sessions are left out of every table below (see each population's report; "
-             "`--resume` runs them again).", ""] if incomplete else [])  # fmt: skip
-    lines = [f"# Validation: {len(seeds)} populations of synthetic participants", "",
-             f"Population seeds {', '.join(map(str, seeds))}: {n} participants, {len(pooled)} "
-             "complete sessions. Rates with exact 95 % binomial intervals, means with 95 % t "
-             "intervals; the paper's counts are of 24.", "", *warn, "## Per population", "",
-             _markdown(table), "", "## Pooled", "", _pooled_markdown(summary), "",
-             "## The paper's tests on the pooled participants", "",
-             stats_table(tests), "",
-             *_predictive_markdown(check, len(seeds), participants_text(people))]  # fmt: skip
+    warn = (
+        [
+            f"> **Incomplete populations**: {', '.join(incomplete)}: their failed "
+            "sessions are left out of every table below (see each population's report; "
+            "`--resume` runs them again).",
+            "",
+        ]
+        if incomplete
+        else []
+    )
+    lines = [
+        f"# Validation: {len(seeds)} populations of synthetic participants",
+        "",
+        f"Population seeds {', '.join(map(str, seeds))}: {n} participants, {len(pooled)} "
+        "complete sessions. Rates with exact 95 % binomial intervals, means with 95 % t "
+        "intervals; the paper's counts are of 24.",
+        "",
+        *warn,
+        "## Per population",
+        "",
+        _markdown(table),
+        "",
+        "## Pooled",
+        "",
+        _pooled_markdown(summary),
+        "",
+        "## The paper's tests on the pooled participants",
+        "",
+        stats_table(tests),
+        "",
+        *_predictive_markdown(check, len(seeds), participants_text(people)),
+    ]
     report = out / "report.md"
     write_text("\n".join(lines) + "\n", report)
     return report
@@ -187,8 +245,10 @@ def _markdown(df: pd.DataFrame) -> str:
 
 
 def _pooled_markdown(summary: pd.DataFrame) -> str:
-    lines = ["| metric | condition | pooled | 95 % interval | paper | paper's 95 % interval |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| metric | condition | pooled | 95 % interval | paper | paper's 95 % interval |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in summary.to_dict("records"):
         rate = bool(r["count"])
         if rate and r["count"].endswith("/0"):  # no session defines it: nothing to pool
@@ -198,11 +258,13 @@ def _pooled_markdown(summary: pd.DataFrame) -> str:
             ci = f"{100 * r['ci_low']:.0f}-{100 * r['ci_high']:.0f} %"
         else:
             value = fmt_cell(r["value"], 3)
-            ci = (f"{fmt_cell(r['ci_low'], 3)} to {fmt_cell(r['ci_high'], 3)}"
-                  if np.isfinite(r["ci_low"]) else "-")  # fmt: skip
+            ci = (
+                f"{fmt_cell(r['ci_low'], 3)} to {fmt_cell(r['ci_high'], 3)}"
+                if np.isfinite(r["ci_low"])
+                else "-"
+            )
         paper = f"{100 * r['paper']:.0f} %" if rate else "-"
-        pci = (f"{100 * r['paper_ci_low']:.0f}-{100 * r['paper_ci_high']:.0f} %" if rate
-               else "-")  # fmt: skip
+        pci = f"{100 * r['paper_ci_low']:.0f}-{100 * r['paper_ci_high']:.0f} %" if rate else "-"
         lines.append(f"| {r['metric']} | {r['condition']} | {value} | {ci} | {paper} | {pci} |")
     return "\n".join(lines)
 
@@ -239,12 +301,37 @@ def predictive_check(studies: list[pd.DataFrame]) -> pd.DataFrame:
     for key, vs in values.items():
         v = np.array(vs)
         p5, p50, p95 = np.percentile(v, [5, 50, 95])
-        rows.append({"kind": key[0], "metric": key[1], "a": key[2], "b": key[3],
-                     "studies": v.size, "p5": p5, "p50": p50, "p95": p95,
-                     "paper": paper[key], "paper_percentile": percentile_of(paper[key], v),
-                     "inside": bool(p5 <= paper[key] <= p95)})  # fmt: skip
-    return pd.DataFrame(rows, columns=["kind", "metric", "a", "b", "studies", "p5", "p50",
-                                       "p95", "paper", "paper_percentile", "inside"])
+        rows.append(
+            {
+                "kind": key[0],
+                "metric": key[1],
+                "a": key[2],
+                "b": key[3],
+                "studies": v.size,
+                "p5": p5,
+                "p50": p50,
+                "p95": p95,
+                "paper": paper[key],
+                "paper_percentile": percentile_of(paper[key], v),
+                "inside": bool(p5 <= paper[key] <= p95),
+            }
+        )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "kind",
+            "metric",
+            "a",
+            "b",
+            "studies",
+            "p5",
+            "p50",
+            "p95",
+            "paper",
+            "paper_percentile",
+            "inside",
+        ],
+    )
 
 
 def strips(check: pd.DataFrame, png: Path, people: str = "24 participants") -> Path:
@@ -253,17 +340,27 @@ def strips(check: pd.DataFrame, png: Path, people: str = "24 participants") -> P
     from hsc_cosim.analysis.style import OKABE_ITO, plt, save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 6.4), width_ratios=(3, 1.3))
-    for ax, kind, label in ((axes[0], "statistic", "|t| or McNemar chi-square"),
-                            (axes[1], "rate", "rate")):  # fmt: skip
+    for ax, kind, label in (
+        (axes[0], "statistic", "|t| or McNemar chi-square"),
+        (axes[1], "rate", "rate"),
+    ):
         rows = check[check["kind"] == kind].reset_index(drop=True)
         y = np.arange(len(rows))[::-1]
         ax.hlines(y, rows["p5"], rows["p95"], color=OKABE_ITO["sky"], lw=5, label="ours: 5-95 %")
         ax.plot(rows["p50"], y, "|", color=OKABE_ITO["blue"], ms=10, label="ours: median")
         for yi, r in zip(y, rows.to_dict("records"), strict=True):
-            ax.plot(r["paper"], yi, "D", ms=6, color=OKABE_ITO["vermillion"],
-                    mfc=OKABE_ITO["vermillion"] if r["inside"] else "white")  # fmt: skip
-        names = [f"{r['metric']} {r['a'][0].upper()}{'-' + r['b'][0].upper() if r['b'] else ''}"
-                 for r in rows.to_dict("records")]  # fmt: skip
+            ax.plot(
+                r["paper"],
+                yi,
+                "D",
+                ms=6,
+                color=OKABE_ITO["vermillion"],
+                mfc=OKABE_ITO["vermillion"] if r["inside"] else "white",
+            )
+        names = [
+            f"{r['metric']} {r['a'][0].upper()}{'-' + r['b'][0].upper() if r['b'] else ''}"
+            for r in rows.to_dict("records")
+        ]
         ax.set_yticks(y, names, fontsize=7)
         ax.set_xlabel(label)
         ax.grid(axis="y", visible=False)
@@ -274,19 +371,25 @@ def strips(check: pd.DataFrame, png: Path, people: str = "24 participants") -> P
     return save_figure(fig, png)
 
 
-def _predictive_markdown(check: pd.DataFrame, n: int,
-                         people: str = "24 participants") -> list[str]:  # fmt: skip
+def _predictive_markdown(check: pd.DataFrame, n: int, people: str = "24 participants") -> list[str]:
     stats, rates = check[check["kind"] == "statistic"], check[check["kind"] == "rate"]
-    lines = ["## Predictive check: is the paper one draw of ours?", "",
-             f"Over {n} studies of {people}, one per population: the paper's value "
-             f"lies inside our central 90 % for **{int(stats['inside'].sum())} of "
-             f"{len(stats)}** statistics and {int(rates['inside'].sum())} of {len(rates)} "
-             "rates (`predictive.csv`, `predictive_check.png`).", "",
-             "| kind | metric | conditions | ours: 5 % | 50 % | 95 % | paper | paper's percentile "
-             "| inside |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "## Predictive check: is the paper one draw of ours?",
+        "",
+        f"Over {n} studies of {people}, one per population: the paper's value "
+        f"lies inside our central 90 % for **{int(stats['inside'].sum())} of "
+        f"{len(stats)}** statistics and {int(rates['inside'].sum())} of {len(rates)} "
+        "rates (`predictive.csv`, `predictive_check.png`).",
+        "",
+        "| kind | metric | conditions | ours: 5 % | 50 % | 95 % | paper | paper's percentile "
+        "| inside |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in check.to_dict("records"):
         conds = f"{r['a']} vs {r['b']}" if r["b"] else r["a"]
-        lines.append(f"| {r['kind']} | {r['metric']} | {conds} | {r['p5']:.3g} | {r['p50']:.3g}"
-                     f" | {r['p95']:.3g} | {r['paper']:.3g} | {r['paper_percentile']:.0f} | "
-                     f"{'yes' if r['inside'] else 'no'} |")  # fmt: skip
+        lines.append(
+            f"| {r['kind']} | {r['metric']} | {conds} | {r['p5']:.3g} | {r['p50']:.3g}"
+            f" | {r['p95']:.3g} | {r['paper']:.3g} | {r['paper_percentile']:.0f} | "
+            f"{'yes' if r['inside'] else 'no'} |"
+        )
     return [*lines, "", "![predictive check](predictive_check.png)", ""]

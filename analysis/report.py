@@ -143,15 +143,25 @@ def collect_metrics(
         if s.penetration is not None:  # an open road's: the session's own, as it ran
             mine = session_scenario(plan["scenario"], s)
             controller, seed = mine["controller"]["kind"], mine["seed"]
-        row = {"session": s.name, "participant": s.participant, "condition": s.condition,
-               "penetration": s.penetration, "controller": controller, "seed": seed,
-               "wall_time_s": rec.get("wall_time_s"), **(s.grid or {})}  # fmt: skip
+        row = {
+            "session": s.name,
+            "participant": s.participant,
+            "condition": s.condition,
+            "penetration": s.penetration,
+            "controller": controller,
+            "seed": seed,
+            "wall_time_s": rec.get("wall_time_s"),
+            **(s.grid or {}),
+        }
         info, reason = check_session(study, plan, s)
         if reason is None:
             run = study / "runs" / s.name
             try:
-                metrics = (compute(run, info) if recompute or "metrics.json" not in info["files"]
-                           else read_json(run / "metrics.json"))  # fmt: skip
+                metrics = (
+                    compute(run, info)
+                    if recompute or "metrics.json" not in info["files"]
+                    else read_json(run / "metrics.json")
+                )
                 flat = {k: v for k, v in metrics.items() if not isinstance(v, dict)}
                 row |= {"status": "ok", "reason": ""} | flat  # per_edge: in the run's files
             except Exception as err:  # one bad run is reported, never fatal
@@ -164,8 +174,9 @@ def collect_metrics(
             row["warnings"] = "; ".join(row["warnings"])
         rows.append(row)
     table = pd.DataFrame(rows)
-    return table.drop(columns=[c for c in ("penetration", "controller", "seed")
-                               if table[c].isna().all()])  # fmt: skip
+    return table.drop(
+        columns=[c for c in ("penetration", "controller", "seed") if table[c].isna().all()]
+    )
 
 
 def fmt_cell(x: object, digits: int = 2) -> str:
@@ -202,11 +213,15 @@ def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
             sd = v.std(ddof=1) if len(v) > 1 else np.nan
             lo, hi = mean_ci(v, metric=key)
             ci = f"[{fmt_cell(lo)}, {fmt_cell(hi)}]" if np.isfinite(lo) else "-"
-            lines.append(f"| {label} | {c} | {len(v)} | {fmt_cell(v.mean() if len(v) else None)}"
-                         f" | {fmt_cell(sd)} | {ci} |")  # fmt: skip
+            lines.append(
+                f"| {label} | {c} | {len(v)} | {fmt_cell(v.mean() if len(v) else None)}"
+                f" | {fmt_cell(sd)} | {ci} |"
+            )
             if len(v) > 1 and sd == 0:
-                notes.append(f"{label}, {c}: every one of the {len(v)} sessions gave "
-                             f"{fmt_cell(v.iloc[0])} (no spread, no interval).")  # fmt: skip
+                notes.append(
+                    f"{label}, {c}: every one of the {len(v)} sessions gave "
+                    f"{fmt_cell(v.iloc[0])} (no spread, no interval)."
+                )
     events = (  # label, flag column, the flag's value that is the event
         ("jam not dissipated", "jam_dissipated", False),
         ("collision after the failure", "collision_after_failure", True),
@@ -237,13 +252,19 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
     mine_plan, their_plan = read_plan(study), read_plan(Path(other))
     diff = scenario_differences(mine_plan["scenario"], their_plan["scenario"])
     paired = same_people(mine_plan, their_plan)
-    how = ("paired t-test per metric and condition over the participants both have (the "
-           "same synthetic people and traffic: the studies differ only in their settings)"
-           if paired else "Welch's t-test per metric and condition (unpaired: different "
-           "people)")  # fmt: skip
-    lines = [f"## Compared with `{Path(other).name}`", "",
-             f"This study ({ok['participant'].nunique()} participants) beside `{other}` "
-             f"({theirs['participant'].nunique()} participants); {how}.", ""]  # fmt: skip
+    how = (
+        "paired t-test per metric and condition over the participants both have (the "
+        "same synthetic people and traffic: the studies differ only in their settings)"
+        if paired
+        else "Welch's t-test per metric and condition (unpaired: different people)"
+    )
+    lines = [
+        f"## Compared with `{Path(other).name}`",
+        "",
+        f"This study ({ok['participant'].nunique()} participants) beside `{other}` "
+        f"({theirs['participant'].nunique()} participants); {how}.",
+        "",
+    ]
     if diff:
         lines += [
             f"The scenarios differ in: {'; '.join(diff[:5])}"
@@ -251,8 +272,10 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
             + ".",
             "",
         ]
-    lines += [f"| metric | condition | this study | `{Path(other).name}` | t | p |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        f"| metric | condition | this study | `{Path(other).name}` | t | p |",
+        "|---|---|---|---|---|---|",
+    ]
 
     def cell(v: pd.Series) -> str:
         lo, hi = mean_ci(v, metric=key)
@@ -263,8 +286,12 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
         if key not in ok or key not in theirs:
             continue
         for c in _conds(ok):
-            a, b = (pd.to_numeric(d[d["condition"] == c].set_index("participant")[key],
-                                  errors="coerce").dropna() for d in (ok, theirs))  # fmt: skip
+            a, b = (
+                pd.to_numeric(
+                    d[d["condition"] == c].set_index("participant")[key], errors="coerce"
+                ).dropna()
+                for d in (ok, theirs)
+            )
             t = p = np.nan
             if paired:
                 both = a.index.intersection(b.index)
@@ -272,8 +299,10 @@ def compare_section(study: Path, other: Path, ok: pd.DataFrame) -> list[str]:
                 t, p = res.statistic, res.pvalue
             elif len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0):
                 t, p = sps.ttest_ind(a, b, equal_var=False)
-            lines.append(f"| {label} | {c} | {cell(a)} | {cell(b)} | {fmt_cell(t)} | "
-                         f"{_p(p) if np.isfinite(p) else '-'} |")  # fmt: skip
+            lines.append(
+                f"| {label} | {c} | {cell(a)} | {cell(b)} | {fmt_cell(t)} | "
+                f"{_p(p) if np.isfinite(p) else '-'} |"
+            )
     return [*lines, ""]
 
 
@@ -305,18 +334,27 @@ def stats_table(stats: pd.DataFrame) -> str:
     ]
     for r in stats.to_dict("records"):
         t_test = r["test"] == "paired t"
-        diff = (f"{fmt_cell(r['difference'])} [{fmt_cell(r['ci_low'])}, {fmt_cell(r['ci_high'])}]"
-                if t_test else f"{fmt_cell(r['difference'], 0)} discordant")  # fmt: skip
-        effect = (f"d_z {fmt_cell(r['effect'])}" if t_test
-                  else f"OR {fmt_cell(r['effect'])}")  # fmt: skip
+        diff = (
+            f"{fmt_cell(r['difference'])} [{fmt_cell(r['ci_low'])}, {fmt_cell(r['ci_high'])}]"
+            if t_test
+            else f"{fmt_cell(r['difference'], 0)} discordant"
+        )
+        effect = f"d_z {fmt_cell(r['effect'])}" if t_test else f"OR {fmt_cell(r['effect'])}"
         cells = [
-            LABELS.get(r["metric"], r["metric"]), f"{r['a']} vs {r['b']}", r["test"], str(r["n"]),
-            fmt_cell(r["value_a"], 2 if t_test else 0), fmt_cell(r["value_b"], 2 if t_test else 0),
-            diff, fmt_cell(r["abs_statistic"], 3),
+            LABELS.get(r["metric"], r["metric"]),
+            f"{r['a']} vs {r['b']}",
+            r["test"],
+            str(r["n"]),
+            fmt_cell(r["value_a"], 2 if t_test else 0),
+            fmt_cell(r["value_b"], 2 if t_test else 0),
+            diff,
+            fmt_cell(r["abs_statistic"], 3),
             _p(r["pvalue"]) + (" *" if r["significant"] else ""),
-            _p(r["pvalue_holm"]) + (" **" if r["significant_holm"] else ""), effect,
-            fmt_cell(r["paper_statistic"], 3), _p(r["paper_pvalue"]),
-        ]  # fmt: skip
+            _p(r["pvalue_holm"]) + (" **" if r["significant_holm"] else ""),
+            effect,
+            fmt_cell(r["paper_statistic"], 3),
+            _p(r["paper_pvalue"]),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -330,25 +368,36 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
     sessions = plan_sessions(plan)
     participants = sorted({s.participant for s in sessions})
     conditions = list(dict.fromkeys(s.condition for s in sessions))
-    title = (f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
-             "(haptic shared control against phantom jams)")  # fmt: skip
+    title = (
+        f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
+        "(haptic shared control against phantom jams)"
+    )
     highway = plan["kind"] in OPEN_ROADS
     if highway:
         rates = sorted({s.penetration for s in sessions})
         seeds = sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions})
-        controllers = list(dict.fromkeys(s.controller or scn["controller"]["kind"]
-                                         for s in sessions))  # fmt: skip
+        controllers = list(
+            dict.fromkeys(s.controller or scn["controller"]["kind"] for s in sessions)
+        )
+
         def n(k: int, what: str) -> str:
             return f"{k} {what}" if k != 1 else f"1 {what.removesuffix('s')}"
 
-        what = (f"Configuration study {study.name} (`{Path(scn['sumocfg']).name}`)"
-                if plan["kind"] == "sumocfg" else f"Highway study {study.name}")  # fmt: skip
-        title = (f"{what}: {n(len(rates), 'rates')} x "
-                 f"{n(len(conditions), 'conditions')} x {n(len(controllers), 'controllers')} x "
-                 f"{n(len(seeds), 'traffic seeds')}")  # fmt: skip
-        flags = (f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
-                 f"{','.join(conditions)} --controllers {','.join(controllers)} "
-                 f"--traffic-seeds {','.join(map(str, seeds))}")  # fmt: skip
+        what = (
+            f"Configuration study {study.name} (`{Path(scn['sumocfg']).name}`)"
+            if plan["kind"] == "sumocfg"
+            else f"Highway study {study.name}"
+        )
+        title = (
+            f"{what}: {n(len(rates), 'rates')} x "
+            f"{n(len(conditions), 'conditions')} x {n(len(controllers), 'controllers')} x "
+            f"{n(len(seeds), 'traffic seeds')}"
+        )
+        flags = (
+            f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
+            f"{','.join(conditions)} --controllers {','.join(controllers)} "
+            f"--traffic-seeds {','.join(map(str, seeds))}"
+        )
     versions = plan["versions"]
     if len(ok):
         versions = read_json(study / "runs" / str(ok["session"].iloc[0]) / "run.json")["versions"]
@@ -361,16 +410,23 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
         f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
         + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
-        (f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} ("
-         + ("SUMO's and the equipped cars' draw; the demand is the configuration's"
-            if plan["kind"] == "sumocfg" else "SUMO's and the demand's") + "), "
-         f"population seed {scn['population']['seed']}; rates "
-         f"{', '.join(f'{100 * r:g} %' for r in rates)}, conditions {', '.join(conditions)}, "
-         f"controllers {', '.join(controllers)}" if highway else
-         f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's noise "
-         f"from it and the participant), population seed {scn['population']['seed']}, "
-         f"participants {participants[0]}-{participants[-1]}, conditions "
-         f"{', '.join(conditions)}"),
+        (
+            f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} ("
+            + (
+                "SUMO's and the equipped cars' draw; the demand is the configuration's"
+                if plan["kind"] == "sumocfg"
+                else "SUMO's and the demand's"
+            )
+            + "), "
+            f"population seed {scn['population']['seed']}; rates "
+            f"{', '.join(f'{100 * r:g} %' for r in rates)}, conditions {', '.join(conditions)}, "
+            f"controllers {', '.join(controllers)}"
+            if highway
+            else f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's "
+            f"noise from it and the participant), population seed {scn['population']['seed']}, "
+            f"participants {participants[0]}-{participants[-1]}, conditions "
+            f"{', '.join(conditions)}"
+        ),
         f"- **Build**: hsc-cosim {versions.get('hsc_cosim')} (source digest "
         f"`{versions.get('source_digest')}`), SUMO {versions.get('sumo', '-')}, Python "
         f"{versions.get('python', '-')}, numpy {versions.get('numpy', '-')}",
@@ -388,12 +444,17 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         ]
         lines += [f"- **Resumed**: `{c['command']}`, {c['started_utc']}" for c in calls[1:]]
     else:
-        lines.append(f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
-                     "provenance was kept)")  # fmt: skip
-    grid = "".join(f" --grid {k}={','.join(map(value_label, vs))}"
-                   for k, vs in plan.get("grid", {}).items())  # fmt: skip
-    synthetic = (f"`hsc-cosim study scenario.json --participants {len(participants)} "
-                 f"--conditions {','.join(conditions)}{grid} --out NEW_DIR`")  # fmt: skip
+        lines.append(
+            f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
+            "provenance was kept)"
+        )
+    grid = "".join(
+        f" --grid {k}={','.join(map(value_label, vs))}" for k, vs in plan.get("grid", {}).items()
+    )
+    synthetic = (
+        f"`hsc-cosim study scenario.json --participants {len(participants)} "
+        f"--conditions {','.join(conditions)}{grid} --out NEW_DIR`"
+    )
     if highway:
         synthetic = f"`hsc-cosim study scenario.json {flags}{grid} --out NEW_DIR`"
     if plan["drivers"] == "live":
@@ -404,8 +465,10 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
             f"`scenario.json`); synthetic participants in their place: {synthetic}"
         )
     else:
-        lines.append("- **Rerun**: save the appendix as `scenario.json` and run "
-                     f"{synthetic} (the same seeds give identical files)")  # fmt: skip
+        lines.append(
+            "- **Rerun**: save the appendix as `scenario.json` and run "
+            f"{synthetic} (the same seeds give identical files)"
+        )
     return title, lines
 
 
@@ -421,9 +484,11 @@ def small_n_lines(ok: pd.DataFrame, by: tuple[str, ...] = ("condition",)) -> lis
     name = (lambda c: c) if len(by) == 1 else (lambda c: " ".join(map(str, c)))
     listing = ", ".join(f"{name(c)} {n}" for c, n in list(few.items())[:6])
     listing += f" and {len(few) - 6} more" if len(few) > 6 else ""
-    return [f"> **Few sessions** ({listing}; fewer than {SMALL_N}): the intervals and tests "
-            "below are fragile; read them as a check that the study runs, not as results.",
-            ""]  # fmt: skip
+    return [
+        f"> **Few sessions** ({listing}; fewer than {SMALL_N}): the intervals and tests "
+        "below are fragile; read them as a check that the study runs, not as results.",
+        "",
+    ]
 
 
 def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:
@@ -437,12 +502,17 @@ def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:
             rows.append(f"`{name}` {lost['count']} ({lost.get('lost_s') or 0:.2f} s)")
     from hsc_cosim.lab.live import PEDAL_LOSS_LIMIT_S
 
-    limit = (f"a drive ends, incomplete and never analysed, once its pedal is lost for more "
-             f"than {PEDAL_LOSS_LIMIT_S:g} s in all")  # fmt: skip
+    limit = (
+        f"a drive ends, incomplete and never analysed, once its pedal is lost for more "
+        f"than {PEDAL_LOSS_LIMIT_S:g} s in all"
+    )
     if not rows:
         return [f"- **Pedal link**: no pedal timeout in an analysed drive ({limit}).", ""]
-    return [f"- **Pedal link**: pedal timeouts (time without pedal datagrams) in "
-            f"{', '.join(rows)}; {limit}.", ""]  # fmt: skip
+    return [
+        f"- **Pedal link**: pedal timeouts (time without pedal datagrams) in "
+        f"{', '.join(rows)}; {limit}.",
+        "",
+    ]
 
 
 def analyze(study: str | Path, recompute: bool = False, compare: Path | None = None) -> Path:
@@ -488,19 +558,27 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
     grid = plan["grid"]
     paired = ok
     if grid:  # a pair: one participant in two conditions at the same grid values
-        paired = ok.assign(participant=ok["participant"].astype(str) + "|" + ok[list(grid)]
-                           .astype(str).agg("|".join, axis=1))  # fmt: skip
+        paired = ok.assign(
+            participant=ok["participant"].astype(str)
+            + "|"
+            + ok[list(grid)].astype(str).agg("|".join, axis=1)
+        )
     stats = comparisons(paired)
     write_csv(stats, study / "stats.csv")
-    first = np.logical_and.reduce([metrics[k] == v[0] for k, v in grid.items()]) if grid else (
-        np.ones(len(metrics), dtype=bool))  # the figures: the grid's first cell
+    first = (
+        np.logical_and.reduce([metrics[k] == v[0] for k, v in grid.items()])
+        if grid
+        else (np.ones(len(metrics), dtype=bool))
+    )  # the figures: the grid's first cell
     figures, figure_notes = all_figures(study, metrics[first])
     failed = metrics[metrics["status"] == "failed"]
     title, prov = provenance(study, plan, ok)
     table, spread_notes = metric_table(metrics)
     scn = plan["scenario"]
-    m = scn["metrics"] | {"observe_s": scn["failure"]["observe_s"],
-                          "cars": scn["traffic"]["n_vehicles"] + 1}  # fmt: skip
+    m = scn["metrics"] | {
+        "observe_s": scn["failure"]["observe_s"],
+        "cars": scn["traffic"]["n_vehicles"] + 1,
+    }
     n_tests = int(stats["pvalue"].notna().sum()) if len(stats) else 0
     parts = [
         f"# {title}",
@@ -553,8 +631,10 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
     captions = {figures[k]: FIGURE_CAPTIONS.get(k, "").format(**m) for k in figures}
     if grid:
         cell = ", ".join(f"{k} = {v[0]}" for k, v in grid.items())
-        parts[-1:-1] = [f"- The figures above are of the grid's first cell ({cell}); the "
-                        "tables and comparisons pool every cell (pairs within a cell)."]
+        parts[-1:-1] = [
+            f"- The figures above are of the grid's first cell ({cell}); the "
+            "tables and comparisons pool every cell (pairs within a cell)."
+        ]
         lines, grid_figs, grid_caps = grid_section(study, ok, grid, list(SUMMARY))
         parts += lines
         figures |= {p.stem: p for p in grid_figs}
@@ -564,10 +644,13 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         tail = [*compare_section(study, compare, ok), *tail]
     if accept_fig is not None:
         figures["acceptance"] = accept_fig
-        captions[accept_fig] = ("Acceptance (paper fig. 15): every participant's score per "
-                                "system; diamonds: means with 95 % intervals.")  # fmt: skip
-    return write_report(study, parts, figures.values(), failed, captions, title,
-                        [*tail, *appendix(plan)])  # fmt: skip
+        captions[accept_fig] = (
+            "Acceptance (paper fig. 15): every participant's score per "
+            "system; diamonds: means with 95 % intervals."
+        )
+    return write_report(
+        study, parts, figures.values(), failed, captions, title, [*tail, *appendix(plan)]
+    )
 
 
 def no_comparison(ok: pd.DataFrame) -> str:
@@ -576,14 +659,21 @@ def no_comparison(ok: pd.DataFrame) -> str:
     a baseline in the tables, never paired."""
     paired = [c for c in _conds(ok) if c != "idm"]
     has = f"this study has only {paired[0]}" if paired else "this study has none"
-    idm = ("; idm (SUMO drives the ego: nobody's drive) runs once per grid cell as "
-           "participant 1, a baseline in the tables above, not a paired condition"
-           if "idm" in _conds(ok) else "")  # fmt: skip
+    idm = (
+        "; idm (SUMO drives the ego: nobody's drive) runs once per grid cell as "
+        "participant 1, a baseline in the tables above, not a paired condition"
+        if "idm" in _conds(ok)
+        else ""
+    )
     if len(paired) >= 2:
-        return ("No comparison: no participant has complete sessions in two of "
-                f"{', '.join(paired)} (see the failed sessions).")  # fmt: skip
-    return ("No comparison: the paper's tests pair each participant's drives in two of "
-            f"manual, haptic and automated, and {has}{idm}.")  # fmt: skip
+        return (
+            "No comparison: no participant has complete sessions in two of "
+            f"{', '.join(paired)} (see the failed sessions)."
+        )
+    return (
+        "No comparison: the paper's tests pair each participant's drives in two of "
+        f"manual, haptic and automated, and {has}{idm}."
+    )
 
 
 def scenario_text(plan: dict) -> str:
@@ -634,8 +724,11 @@ def write_report(
 
     captions = captions or {}
     figures = list(figures)
-    md_figs = [f"![{p.stem}](figures/{p.name})\n\n*{captions.get(p, '')}* "
-               f"([PDF](figures/{p.with_suffix('.pdf').name}))\n" for p in figures]  # fmt: skip
+    md_figs = [
+        f"![{p.stem}](figures/{p.name})\n\n*{captions.get(p, '')}* "
+        f"([PDF](figures/{p.with_suffix('.pdf').name}))\n"
+        for p in figures
+    ]
     failures = []
     if len(failed):
         failures = ["## Failed sessions", ""]
@@ -655,8 +748,10 @@ def write_report(
             f'<a href="figures/{p.with_suffix(".pdf").name}">PDF</a></figcaption></figure>',
         )
     name = html.escape(title or study.name)
-    page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{name}</title>'
-            f"<style>{HTML_STYLE}</style></head><body>\n{body}\n</body></html>\n")  # fmt: skip
+    page = (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{name}</title>'
+        f"<style>{HTML_STYLE}</style></head><body>\n{body}\n</body></html>\n"
+    )
     write_text(page, study / "report.html")
     return study / "report.md"
 

@@ -17,14 +17,32 @@ import pandas as pd
 from hsc_cosim.analysis.stats import ALPHA
 
 RULES = (
-    ("red-light passes", "red_light_passes", "equipped_red_light_passes", "signal_passes",
-     "equipped_signal_passes", "signal passes"),
-    ("emergency brakings", "emergency_brakings", "equipped_emergency_brakings",
-     "plain_vehicle_h", "equipped_vehicle_h", "h"),
-    ("junction collisions", "junction_collisions", "equipped_junction_collisions",
-     "plain_vehicle_h", "equipped_vehicle_h", "h"),
+    (
+        "red-light passes",
+        "red_light_passes",
+        "equipped_red_light_passes",
+        "signal_passes",
+        "equipped_signal_passes",
+        "signal passes",
+    ),
+    (
+        "emergency brakings",
+        "emergency_brakings",
+        "equipped_emergency_brakings",
+        "plain_vehicle_h",
+        "equipped_vehicle_h",
+        "h",
+    ),
+    (
+        "junction collisions",
+        "junction_collisions",
+        "equipped_junction_collisions",
+        "plain_vehicle_h",
+        "equipped_vehicle_h",
+        "h",
+    ),
     ("teleports", None, "equipped_teleports", "plain_vehicle_h", "equipped_vehicle_h", "h"),
-)  # fmt: skip
+)
 """(name, plain count, equipped count, plain exposure, equipped exposure, its unit); the
 plain teleports are SUMO's teleports less the equipped cars'."""
 
@@ -71,13 +89,17 @@ def rules_section(ok: pd.DataFrame) -> tuple[list[str], list[str]]:
     if "equipped_vehicle_h" not in ok or not ok["equipped_vehicle_h"].notna().any():
         return [], []
     base = ok[ok["penetration"] == 0]
-    lines = ["## Rules: equipped and plain cars", "",
-             "Counts over the traffic seeds (rate); equipped cars compared with the plain "
-             "cars of the same sessions (with the 0 % sessions' where none drives): a "
-             f"warning where equipped cars break a rule more often (one-sided p < {ALPHA:g}, "
-             "conditional test of two Poisson rates).", "",
-             "| controller | condition | equipped [%] | rule | plain cars | equipped cars "
-             "| p |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "## Rules: equipped and plain cars",
+        "",
+        "Counts over the traffic seeds (rate); equipped cars compared with the plain "
+        "cars of the same sessions (with the 0 % sessions' where none drives): a "
+        f"warning where equipped cars break a rule more often (one-sided p < {ALPHA:g}, "
+        "conditional test of two Poisson rates).",
+        "",
+        "| controller | condition | equipped [%] | rule | plain cars | equipped cars | p |",
+        "|---|---|---|---|---|---|---|",
+    ]
     warnings = []
     eq = ok[ok["penetration"] > 0]
     for (ctrl, cond, pen), d in eq.groupby(["controller", "condition", "penetration"]):
@@ -92,11 +114,15 @@ def rules_section(ok: pd.DataFrame) -> tuple[list[str], list[str]]:
                     b, x_b = ref[0], ref[2]
             p = excess_p(a, b, x_a, x_b)
             name, unit = rule[0], rule[5]
-            lines.append(f"| {ctrl} | {cond} | {100 * pen:g} | {name} | {_rate(b, x_b, unit)} "
-                         f"| {_rate(a, x_a, unit)} | {p:.3g} |")  # fmt: skip
+            lines.append(
+                f"| {ctrl} | {cond} | {100 * pen:g} | {name} | {_rate(b, x_b, unit)} "
+                f"| {_rate(a, x_a, unit)} | {p:.3g} |"
+            )
             if p < ALPHA:
-                warnings.append(f"> **Equipped cars break a rule plain cars keep**: {name}, "
-                                f"{ctrl} {cond} at {100 * pen:g} %: {_rate(a, x_a, unit)} "
-                                f"against {_rate(b, x_b, unit)} of plain cars "
-                                f"(p = {p:.2g}).")  # fmt: skip
+                warnings.append(
+                    f"> **Equipped cars break a rule plain cars keep**: {name}, "
+                    f"{ctrl} {cond} at {100 * pen:g} %: {_rate(a, x_a, unit)} "
+                    f"against {_rate(b, x_b, unit)} of plain cars "
+                    f"(p = {p:.2g})."
+                )
     return [*lines, ""], [line for w in warnings for line in (w, "")]

@@ -99,36 +99,73 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
     res = sps.ttest_rel(x, y)
     sd = float(np.std(d, ddof=1))
     lo, hi = mean_ci(d)
-    return TestResult(float(res.statistic), float(res.pvalue), int(x.size),
-                      float(np.mean(d)) / sd, float(np.mean(d)), (lo, hi))  # fmt: skip
+    return TestResult(
+        float(res.statistic),
+        float(res.pvalue),
+        int(x.size),
+        float(np.mean(d)) / sd,
+        float(np.mean(d)),
+        (lo, hi),
+    )
 
 
-NOT_NEGATIVE = ("ego_speed_std_mps", "platoon_speed_std_mps", "braking_instances",
-                "jam_lifetime_s", "jam_lifetime_first_free_s", "throughput_veh_per_min",
-                "mean_speed_mps", "ego_mean_speed_mps", "reaction_time_s", "teleports",
-                "speed_std_mps", "flow_veh_per_h", "travel_time_s", "time_loss_s",
-                "fuel_ml_per_km", "co2_g_per_km", "safety_interventions", "collisions",
-                "emergency_brakings", "equipped_emergency_brakings", "collisions_after_failure",
-                "emergency_brakings_after_failure", "equipped_emergency_brakings_after_failure",
-                "vehicles")  # fmt: skip
+NOT_NEGATIVE = (
+    "ego_speed_std_mps",
+    "platoon_speed_std_mps",
+    "braking_instances",
+    "jam_lifetime_s",
+    "jam_lifetime_first_free_s",
+    "throughput_veh_per_min",
+    "mean_speed_mps",
+    "ego_mean_speed_mps",
+    "reaction_time_s",
+    "teleports",
+    "speed_std_mps",
+    "flow_veh_per_h",
+    "travel_time_s",
+    "time_loss_s",
+    "fuel_ml_per_km",
+    "co2_g_per_km",
+    "safety_interventions",
+    "collisions",
+    "emergency_brakings",
+    "equipped_emergency_brakings",
+    "collisions_after_failure",
+    "emergency_brakings_after_failure",
+    "equipped_emergency_brakings_after_failure",
+    "vehicles",
+)
 """Spreads, speeds, times, rates and counts: never below zero (a time loss neither: SUMO's
 ``timeLoss`` is the time lost against driving at the desired speed)."""
 BOUNDS: dict[str, tuple[float, float]] = {
     **dict.fromkeys(NOT_NEGATIVE, (0.0, np.inf)),
-    **{f"{group}_{k}": (0.0, np.inf) for group in ("plain", "equipped")
-       for k in ("speed_std_mps", "mean_speed_mps", "travel_time_s", "time_loss_s")},
-    **{k: (0.0, 1.0) for k in ("stop_and_go_share", "plain_stop_and_go_share",
-                               "equipped_stop_and_go_share", "equipped_share")},
+    **{
+        f"{group}_{k}": (0.0, np.inf)
+        for group in ("plain", "equipped")
+        for k in ("speed_std_mps", "mean_speed_mps", "travel_time_s", "time_loss_s")
+    },
+    **{
+        k: (0.0, 1.0)
+        for k in (
+            "stop_and_go_share",
+            "plain_stop_and_go_share",
+            "equipped_stop_and_go_share",
+            "equipped_share",
+        )
+    },
     "usefulness": (-2.0, 2.0),
     "satisfaction": (-2.0, 2.0),
-}  # fmt: skip
+}
 """The values a quantity can take: its interval never reaches beyond them."""
 SMALL_N = 10
 """Below this many values an interval or a test is fragile: the reports say so."""
 
 
-def mean_ci(values: Sequence[float], level: float = 0.95, metric: str | None = None,
-            ) -> tuple[float, float]:  # fmt: skip
+def mean_ci(
+    values: Sequence[float],
+    level: float = 0.95,
+    metric: str | None = None,
+) -> tuple[float, float]:
     """The ``level`` confidence interval of the mean (Student's t; NaN below two values),
     truncated to the values ``metric`` can take (:data:`BOUNDS`: a speed's spread is not
     negative, a share not above 1): a truncated t interval, as the reports state."""
@@ -158,8 +195,7 @@ def poisson_ci(k: int, level: float = 0.95) -> tuple[float, float]:
     return lo, float(sps.chi2.ppf(1.0 - a, 2 * k + 2) / 2.0)
 
 
-def kaplan_meier(times: Sequence[float], censored: Sequence[bool]) -> tuple[np.ndarray,
-                                                                           np.ndarray]:  # fmt: skip
+def kaplan_meier(times: Sequence[float], censored: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
     """The Kaplan-Meier estimate of survival (Kaplan & Meier 1958): ``(t, S)`` with
     ``S[i]`` the share still alive just after ``t[i]`` (``t[0] = 0``, ``S[0] = 1``), each
     observed end multiplying by ``1 - d / n_at_risk``; a censored value (only known to
@@ -210,8 +246,7 @@ def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
         return TestResult(float("nan"), float("nan"), int(x.size), diff=0.0)
     chi2 = (abs(b_ - c_) - 1.0) ** 2 / (b_ + c_)
     odds = b_ / c_ if c_ else float("inf")
-    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size), odds,
-                      float(b_ + c_))  # fmt: skip
+    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size), odds, float(b_ + c_))
 
 
 def _paired(table: pd.DataFrame, metric: str, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:

@@ -17,9 +17,15 @@ import matplotlib.pyplot as plt
 
 DPI = 200
 OKABE_ITO = {
-    "orange": "#E69F00", "sky": "#56B4E9", "green": "#009E73", "yellow": "#F0E442",
-    "blue": "#0072B2", "vermillion": "#D55E00", "purple": "#CC79A7", "black": "#000000",
-}  # fmt: skip
+    "orange": "#E69F00",
+    "sky": "#56B4E9",
+    "green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "purple": "#CC79A7",
+    "black": "#000000",
+}
 CONDITION_COLOURS = {
     "idm": OKABE_ITO["black"],
     "manual": OKABE_ITO["vermillion"],
@@ -30,12 +36,22 @@ PEDAL_COLOURS = {"accelerator": OKABE_ITO["orange"], "brake": OKABE_ITO["purple"
 FAILURE_STYLE = {"color": "black", "ls": "--", "lw": 0.9}
 COLLISION_STYLE = {"marker": "X", "color": "black", "s": 36, "zorder": 5}
 RC = {
-    "font.size": 8, "axes.titlesize": 9, "axes.labelsize": 8, "legend.fontsize": 7,
-    "xtick.labelsize": 7, "ytick.labelsize": 7, "axes.spines.top": False,
-    "axes.spines.right": False, "axes.grid": True, "grid.alpha": 0.25, "grid.linewidth": 0.5,
-    "lines.linewidth": 0.9, "savefig.bbox": "tight", "pdf.fonttype": 42,
+    "font.size": 8,
+    "axes.titlesize": 9,
+    "axes.labelsize": 8,
+    "legend.fontsize": 7,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.grid": True,
+    "grid.alpha": 0.25,
+    "grid.linewidth": 0.5,
+    "lines.linewidth": 0.9,
+    "savefig.bbox": "tight",
+    "pdf.fonttype": 42,
     "figure.constrained_layout.use": True,
-}  # fmt: skip
+}
 
 
 plt.rcParams.update(RC)  # the analysis's own processes draw only in this style

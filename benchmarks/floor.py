@@ -23,10 +23,25 @@ import numpy as np
 def main(run: Path, out: Path, kernel: bool) -> None:
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
-    libsumo.start(["sumo", "-n", str(s / "ring.net.xml"), "-r", str(s / "ring.rou.xml"),
-                   "--step-length", str(info["step_length_s"]), "--time-to-teleport", "-1",
-                   "--no-step-log", "true", "--no-warnings", "true",
-                   "--collision.action", "warn"])  # fmt: skip
+    libsumo.start(
+        [
+            "sumo",
+            "-n",
+            str(s / "ring.net.xml"),
+            "-r",
+            str(s / "ring.rou.xml"),
+            "--step-length",
+            str(info["step_length_s"]),
+            "--time-to-teleport",
+            "-1",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--collision.action",
+            "warn",
+        ]
+    )
     libsumo.simulationStep()
     ids = libsumo.vehicle.getIDList()
     libsumo.vehicle.setSpeedMode(ids[0], 32)
@@ -44,8 +59,16 @@ def main(run: Path, out: Path, kernel: bool) -> None:
         ch = car.chain
         ego = np.zeros(rows, dtype=EGO_ROW)
         accel = np.zeros_like(speed)
-        fixed = (accel, 0.1, np.linspace(0, 250, len(ids)), np.zeros(len(ids)),
-                 np.full(len(ids), 4.5), 264.0, ego, *chain_args(car))  # fmt: skip
+        fixed = (
+            accel,
+            0.1,
+            np.linspace(0, 250, len(ids)),
+            np.zeros(len(ids)),
+            np.full(len(ids), 4.5),
+            264.0,
+            ego,
+            *chain_args(car),
+        )
         call = ahead_of_time(ring_step, 0, 0.0, False, dist, speed, *fixed)
         if call is None:
             ring_step(0, 0.0, False, dist, speed, *fixed)
@@ -65,10 +88,18 @@ def main(run: Path, out: Path, kernel: bool) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    pq.write_table(pa.table({"t_s": np.repeat(np.arange(rows) * 0.1, len(ids)),
-                             "veh": np.tile(np.arange(len(ids), dtype=np.int8), rows),
-                             "s_m": dist.ravel(), "speed_mps": speed.ravel()}),
-                   out, compression="zstd")  # fmt: skip
+    pq.write_table(
+        pa.table(
+            {
+                "t_s": np.repeat(np.arange(rows) * 0.1, len(ids)),
+                "veh": np.tile(np.arange(len(ids), dtype=np.int8), rows),
+                "s_m": dist.ravel(),
+                "speed_mps": speed.ravel(),
+            }
+        ),
+        out,
+        compression="zstd",
+    )
 
 
 if __name__ == "__main__":

@@ -29,10 +29,26 @@ FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
 def options(d: Path, duration_s: float) -> list[str]:
     net = next(d.glob("*.net.xml"))
-    return ["-n", str(net), "-r", str(d / "r.rou.xml"), "--step-length", "0.1", "--end",
-            str(duration_s), "--time-to-teleport", "-1", "--no-step-log", "true",
-            "--no-warnings", "true", "--fcd-output", str(d / "f.parquet"),
-            "--fcd-output.attributes", ",".join(FCD)]  # fmt: skip
+    return [
+        "-n",
+        str(net),
+        "-r",
+        str(d / "r.rou.xml"),
+        "--step-length",
+        "0.1",
+        "--end",
+        str(duration_s),
+        "--time-to-teleport",
+        "-1",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--fcd-output",
+        str(d / "f.parquet"),
+        "--fcd-output.attributes",
+        ",".join(FCD),
+    ]
 
 
 def child(d: Path, duration_s: float) -> None:
@@ -62,14 +78,17 @@ def main() -> None:
     if not (d / "r.rou.xml").exists():
         build_road(scenario(10000, duration_s, 0.05, False), d, d / "r.rou.xml", {})
     t0 = time.perf_counter()
-    subprocess.run([sumolib.checkBinary("sumo"), *options(d, duration_s)], check=True,
-                   capture_output=True)  # fmt: skip
+    subprocess.run(
+        [sumolib.checkBinary("sumo"), *options(d, duration_s)], check=True, capture_output=True
+    )
     alone = time.perf_counter() - t0
     t0 = time.perf_counter()
     subprocess.run([sys.executable, __file__, str(duration_s), "child"], check=True)
     floor = time.perf_counter() - t0
-    print(f"sumo alone with FCD {alone:.1f} s; libsumo with FCD and 505 cars read and "
-          f"commanded {floor:.1f} s; ratio {floor / alone:.2f}")  # fmt: skip
+    print(
+        f"sumo alone with FCD {alone:.1f} s; libsumo with FCD and 505 cars read and "
+        f"commanded {floor:.1f} s; ratio {floor / alone:.2f}"
+    )
 
 
 if __name__ == "__main__":

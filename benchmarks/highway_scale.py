@@ -44,18 +44,22 @@ from hsc_cosim.sumo.routes import write_edge_output
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def scenario(vehicles: int, duration_s: float, penetration: float,
-             emissions: bool = True) -> HighwayScenario:  # fmt: skip
+def scenario(
+    vehicles: int, duration_s: float, penetration: float, emissions: bool = True
+) -> HighwayScenario:
     base = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml")
     net, traffic = base.network, base.traffic
     length_m = vehicles / (traffic.density_veh_per_km_lane * net.lanes) * 1000.0
-    return base.model_copy(update={
-        "duration_s": duration_s, "penetration": penetration,
-        "max_equipped": max(1, vehicles // 10),
-        "network": net.model_copy(update={"length_m": length_m}),
-        "controller": base.controller.model_copy(update={"start_s": 0.0}),
-        "metrics": base.metrics.model_copy(update={"warmup_s": 0.0, "emissions": emissions}),
-    })  # fmt: skip
+    return base.model_copy(
+        update={
+            "duration_s": duration_s,
+            "penetration": penetration,
+            "max_equipped": max(1, vehicles // 10),
+            "network": net.model_copy(update={"length_m": length_m}),
+            "controller": base.controller.model_copy(update={"start_s": 0.0}),
+            "metrics": base.metrics.model_copy(update={"warmup_s": 0.0, "emissions": emissions}),
+        }
+    )
 
 
 def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
@@ -63,16 +67,40 @@ def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
     ``same_outputs`` the session's others: trip information, edge emissions)."""
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
-    cmd = [sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
-           str(s / "highway.rou.xml"), "--step-length", str(info["scenario"]["step_length_s"]),
-           "--end", str(info["end_time_s"]), "--time-to-teleport", "-1", "--no-step-log",
-           "true", "--no-warnings", "true", "--fcd-output", str(tmp / "alone.parquet"),
-           "--fcd-output.attributes", ",".join(OPEN_ROAD_FCD)]  # fmt: skip
+    cmd = [
+        sumolib.checkBinary("sumo"),
+        "-n",
+        str(s / "ring.net.xml"),
+        "-r",
+        str(s / "highway.rou.xml"),
+        "--step-length",
+        str(info["scenario"]["step_length_s"]),
+        "--end",
+        str(info["end_time_s"]),
+        "--time-to-teleport",
+        "-1",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--fcd-output",
+        str(tmp / "alone.parquet"),
+        "--fcd-output.attributes",
+        ",".join(OPEN_ROAD_FCD),
+    ]
     if same_outputs:
-        emissions = write_edge_output(tmp / "alone.add.xml", info["scenario"]["metrics"][
-            "warmup_s"], traffic=False, emissions=True)  # fmt: skip
-        cmd += ["--tripinfo-output", str(tmp / "alone.tripinfo.xml"), "--additional-files",
-                str(emissions)]  # fmt: skip
+        emissions = write_edge_output(
+            tmp / "alone.add.xml",
+            info["scenario"]["metrics"]["warmup_s"],
+            traffic=False,
+            emissions=True,
+        )
+        cmd += [
+            "--tripinfo-output",
+            str(tmp / "alone.tripinfo.xml"),
+            "--additional-files",
+            str(emissions),
+        ]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     return time.perf_counter() - t0
@@ -84,8 +112,11 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--penetration", type=float, default=0.05)
     ap.add_argument("--memory", action="store_true", help="60 simulated minutes: memory")
-    ap.add_argument("--no-emissions", action="store_true",
-                    help="metrics.emissions off (SUMO alone then has the same outputs)")
+    ap.add_argument(
+        "--no-emissions",
+        action="store_true",
+        help="metrics.emissions off (SUMO alone then has the same outputs)",
+    )
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:  # a memory run: duration, directory
@@ -103,20 +134,28 @@ def main() -> None:
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
         same = alone if a.no_emissions else sumo_alone(Path(tmp) / "cosim", Path(tmp), True)
     b, c = runs[True], runs[False]
-    print(f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
-          f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "
-          f"simulated, {c['max_vehicles_in_network']} cars in the network at once, "
-          f"{c['equipped_inserted']} equipped")  # fmt: skip
+    print(
+        f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
+        f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "
+        f"simulated, {c['max_vehicles_in_network']} cars in the network at once, "
+        f"{c['equipped_inserted']} equipped"
+    )
     print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")
-    print(f"SUMO alone, the session's outputs (FCD, trips, edge emissions): {same:7.1f} s wall, "
-          f"{a.duration / same:5.2f} x real time")  # fmt: skip
+    print(
+        f"SUMO alone, the session's outputs (FCD, trips, edge emissions): {same:7.1f} s wall, "
+        f"{a.duration / same:5.2f} x real time"
+    )
     for name, r in (("bare session", b), ("co-simulation", c)):
-        print(f"{name:16s}: {r['wall_time_s']:7.1f} s wall, {r['real_time_factor']:5.2f} x real "
-              f"time, teleports {r['teleports']}, SUMO collisions {len(r['sumo_collisions'])}, "
-              f"contacts {len(r['ego_contacts'])}")  # fmt: skip
-    print(f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3), "
-          f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "
-          f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}")  # fmt: skip
+        print(
+            f"{name:16s}: {r['wall_time_s']:7.1f} s wall, {r['real_time_factor']:5.2f} x real "
+            f"time, teleports {r['teleports']}, SUMO collisions {len(r['sumo_collisions'])}, "
+            f"contacts {len(r['ego_contacts'])}"
+        )
+    print(
+        f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3), "
+        f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "
+        f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}"
+    )
 
 
 def resident_mb() -> float:
@@ -144,20 +183,39 @@ def child(a: argparse.Namespace) -> None:
         scenario(a.vehicles, float(a.child[0]), a.penetration), Path(a.child[1])
     )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"rows": r.run_info["trajectory_rows"], "wall_s": r.run_info["wall_time_s"],
-                      "rss_mb_at_minute": marks, "peak_mb": peak}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "rows": r.run_info["trajectory_rows"],
+                "wall_s": r.run_info["wall_time_s"],
+                "rss_mb_at_minute": marks,
+                "peak_mb": peak,
+            }
+        )
+    )
 
 
 def memory(a: argparse.Namespace) -> None:
     """Resident memory of a 60-minute co-simulation at every tenth simulated minute."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, __file__, "--vehicles", str(a.vehicles), "--penetration",
-               str(a.penetration), "--child", "3600", f"{tmp}/run"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            __file__,
+            "--vehicles",
+            str(a.vehicles),
+            "--penetration",
+            str(a.penetration),
+            "--child",
+            "3600",
+            f"{tmp}/run",
+        ]
         out = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
     at = ", ".join(f"{m} min {mb:.0f} MB" for m, mb in out["rss_mb_at_minute"].items())
-    print(f"60 simulated minutes, {a.vehicles} cars: {out['rows']:,} trajectory rows, "
-          f"{out['wall_s']:.0f} s wall; resident memory at {at}; peak (conversion and metrics "
-          f"included) {out['peak_mb']:.0f} MB")  # fmt: skip
+    print(
+        f"60 simulated minutes, {a.vehicles} cars: {out['rows']:,} trajectory rows, "
+        f"{out['wall_s']:.0f} s wall; resident memory at {at}; peak (conversion and metrics "
+        f"included) {out['peak_mb']:.0f} MB"
+    )
 
 
 if __name__ == "__main__":

@@ -37,10 +37,20 @@ def session(duration_s: float, view: bool) -> tuple[dict, str]:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     emulator = subprocess.Popen(
-        [sys.executable, "-m", "hsc_cosim.cli", "pedal-emulator", "--target", f"127.0.0.1:{port}",
-         "--duration", str(duration_s + 30), "--every", "1000000000"],
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "pedal-emulator",
+            "--target",
+            f"127.0.0.1:{port}",
+            "--duration",
+            str(duration_s + 30),
+            "--every",
+            "1000000000",
+        ],
         stdout=subprocess.DEVNULL,
-    )  # fmt: skip
+    )
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     extra = []
     if view:
@@ -50,11 +60,27 @@ def session(duration_s: float, view: bool) -> tuple[dict, str]:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "live"
             r = subprocess.run(
-                [sys.executable, "-m", "hsc_cosim.cli", "live", str(ROOT / "scenarios/ring.yaml"),
-                 "--condition", "haptic", "--listen", f"127.0.0.1:{port}", "--duration",
-                 str(duration_s), "--out", str(out), *extra],
-                capture_output=True, text=True, env=env, check=False,
-            )  # fmt: skip
+                [
+                    sys.executable,
+                    "-m",
+                    "hsc_cosim.cli",
+                    "live",
+                    str(ROOT / "scenarios/ring.yaml"),
+                    "--condition",
+                    "haptic",
+                    "--listen",
+                    f"127.0.0.1:{port}",
+                    "--duration",
+                    str(duration_s),
+                    "--out",
+                    str(out),
+                    *extra,
+                ],
+                capture_output=True,
+                text=True,
+                env=env,
+                check=False,
+            )
             if r.returncode:
                 raise SystemExit(r.stderr)
             live = json.loads((out / "run.json").read_text())["live"]
@@ -67,8 +93,10 @@ def session(duration_s: float, view: bool) -> tuple[dict, str]:
 def report(name: str, live: dict) -> None:
     p = live["pacing"]
     print(f"{name}: {p['substeps']} sub-steps of 0.02 s")
-    print(f"  latency  p50 {1e3 * live['latency_p50_s']:.3f} ms   p99 "
-          f"{1e3 * live['latency_p99_s']:.3f} ms   (target p99 < 2 ms)")  # fmt: skip
+    print(
+        f"  latency  p50 {1e3 * live['latency_p50_s']:.3f} ms   p99 "
+        f"{1e3 * live['latency_p99_s']:.3f} ms   (target p99 < 2 ms)"
+    )
     print(
         f"  lateness p50 {1e3 * p['lateness_p50_s']:.3f} ms   p99 {1e3 * p['lateness_p99_s']:.3f}"
         f" ms   max {1e3 * p['lateness_max_s']:.3f} ms; late sub-steps {p['late_substeps']}"
@@ -89,10 +117,14 @@ def main() -> None:
     print(f"live haptic sessions, {a.duration:g} s paced each, one after the other")
     report("without the view", plain)
     report("with the driver's view and the scene stream", viewed)
-    print(f"  {drawn} (target >= 30 fps); scene datagrams {viewed['scene']['datagrams']}, "
-          f"largest {viewed['scene']['max_bytes']} bytes")  # fmt: skip
-    print(f"latency p99 with / without the view: "
-          f"{viewed['latency_p99_s'] / plain['latency_p99_s']:.2f}")  # fmt: skip
+    print(
+        f"  {drawn} (target >= 30 fps); scene datagrams {viewed['scene']['datagrams']}, "
+        f"largest {viewed['scene']['max_bytes']} bytes"
+    )
+    print(
+        f"latency p99 with / without the view: "
+        f"{viewed['latency_p99_s'] / plain['latency_p99_s']:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -112,16 +112,17 @@ def build(layout: str, cars: int, tmp: Path) -> tuple[Path, Path, str]:
         base = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml")
         net = base.network
         length_m = cars / (base.traffic.density_veh_per_km_lane * net.lanes) * 1000.0
-        update = {"network": net.model_copy(update={"length_m": length_m}),
-                  "max_equipped": 1}  # fmt: skip
+        update = {"network": net.model_copy(update={"length_m": length_m}), "max_equipped": 1}
     else:
         base = load_scenario(ROOT / "scenarios" / "highway.yaml")
         scale = cars / 300.0  # the default 5 km holds about 300 cars once filled
         net = base.network
         length_m = net.length_m * scale
-        update = {"network": net.model_copy(update={"length_m": length_m}),
-                  "jam_trigger": base.jam_trigger.model_copy(update={"enabled": False}),
-                  "duration_s": round(3.0 * length_m / 25.0)}  # fmt: skip
+        update = {
+            "network": net.model_copy(update={"length_m": length_m}),
+            "jam_trigger": base.jam_trigger.model_copy(update={"enabled": False}),
+            "duration_s": round(3.0 * length_m / 25.0),
+        }
     scn = base.model_copy(update={"penetration": 0.0, **update})
     s = tmp / f"{layout}{cars}"
     s.mkdir()
@@ -151,15 +152,29 @@ def main() -> None:
                 for m in METHODS:
                     times = []
                     for _ in range(a.repeat):
-                        p = subprocess.run([sys.executable, "-c", CHILD, str(net), str(routes),
-                                            str(a.duration), m, str(tmp / "rec.parquet"),
-                                            state],
-                                           check=True, capture_output=True, text=True)  # fmt: skip
+                        p = subprocess.run(
+                            [
+                                sys.executable,
+                                "-c",
+                                CHILD,
+                                str(net),
+                                str(routes),
+                                str(a.duration),
+                                m,
+                                str(tmp / "rec.parquet"),
+                                state,
+                            ],
+                            check=True,
+                            capture_output=True,
+                            text=True,
+                        )
                         t, n = p.stdout.split()
                         times.append(float(t) / a.duration)
                     best[m] = min(times)
-                print(f"{layout:8s} {cars:5d}  {int(n):10d}   " + "   ".join(
-                    f"{best[m]:{len(m) + 10}.4f}" for m in METHODS))  # fmt: skip
+                print(
+                    f"{layout:8s} {cars:5d}  {int(n):10d}   "
+                    + "   ".join(f"{best[m]:{len(m) + 10}.4f}" for m in METHODS)
+                )
                 sys.stdout.flush()
 
 

@@ -55,8 +55,12 @@ with tempfile.TemporaryDirectory() as d:
 
 def warm(scenario: str, condition: str) -> float:
     """The best in-session time of the second and third sessions of one process."""
-    out = subprocess.run([sys.executable, "-c", WARM, scenario, condition], check=True,
-                         capture_output=True, text=True).stdout  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", WARM, scenario, condition],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return min(json.loads(out)[1:])
 
 
@@ -64,38 +68,84 @@ def sumo_alone(run: Path, fcd: Path) -> list[str]:
     """The ``sumo`` command that replays a run's network and routes with FCD output."""
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
-    return [sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
-            str(s / "ring.rou.xml"), "--step-length", str(info["step_length_s"]),
-            "--end", str(info["end_time_s"]), "--time-to-teleport", "-1", "--no-step-log",
-            "true", "--no-warnings", "true", "--fcd-output", str(fcd)]  # fmt: skip
+    return [
+        sumolib.checkBinary("sumo"),
+        "-n",
+        str(s / "ring.net.xml"),
+        "-r",
+        str(s / "ring.rou.xml"),
+        "--step-length",
+        str(info["step_length_s"]),
+        "--end",
+        str(info["end_time_s"]),
+        "--time-to-teleport",
+        "-1",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--fcd-output",
+        str(fcd),
+    ]
 
 
 def study(scenario: str, tmp: Path) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
     out = tmp / "study"
-    t = timed([sys.executable, "-m", "hsc_cosim.cli", "study", scenario, "--participants", "24",
-               "--workers", "2", "--out", str(out)])  # fmt: skip
+    t = timed(
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "study",
+            scenario,
+            "--participants",
+            "24",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     runs = sorted((out / "runs").iterdir())
     t0 = time.perf_counter()
     with ThreadPoolExecutor(2) as pool:
         list(pool.map(lambda r: timed(sumo_alone(r, tmp / f"{r.name}.parquet")), runs))
     alone = time.perf_counter() - t0
-    print(f"study of {len(runs)} sessions with analysis: {t:.1f} s; SUMO alone with FCD on two "
-          f"processes: {alone:.1f} s; ratio {t / alone:.2f} (target <= 1.4)")  # fmt: skip
+    print(
+        f"study of {len(runs)} sessions with analysis: {t:.1f} s; SUMO alone with FCD on two "
+        f"processes: {alone:.1f} s; ratio {t / alone:.2f} (target <= 1.4)"
+    )
 
 
 def long_session(scenario: str, tmp: Path, repeat: int) -> None:
     out = tmp / "long"
-    cmd = [sys.executable, "-m", "hsc_cosim.cli", "run", scenario, "--condition", "automated",
-           "--duration", "3600", "--set", "failure.enabled=false", "--force", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hsc_cosim.cli",
+        "run",
+        scenario,
+        "--condition",
+        "automated",
+        "--duration",
+        "3600",
+        "--set",
+        "failure.enabled=false",
+        "--force",
+        "--out",
+        str(out),
+    ]
     ours, plain = [], []
     for _ in range(repeat):
         ours.append(timed(cmd))
         plain.append(timed([sys.executable, FLOOR, str(out), str(tmp / "floor.parquet")]))
     o, p = min(ours), min(plain)
-    print(f"3600 s automated, whole process: {o:.2f} s; plain libsumo loop: {p:.2f} s; "
-          f"ratio {o / p:.2f} (target <= 1.5)")  # fmt: skip
+    print(
+        f"3600 s automated, whole process: {o:.2f} s; plain libsumo loop: {p:.2f} s; "
+        f"ratio {o / p:.2f} (target <= 1.5)"
+    )
 
 
 def main() -> None:
@@ -107,12 +157,15 @@ def main() -> None:
     a = ap.parse_args()
     cli = [sys.executable, "-m", "hsc_cosim.cli", "run", a.scenario]
     print("times [s], best of each; ratios to SUMO alone with FCD (a whole sumo process)")
-    print("condition  process  in-session  warm  SUMO+FCD  floor  floor+step  process  "
-          "in-session  warm  floor  floor+step")  # fmt: skip
+    print(
+        "condition  process  in-session  warm  SUMO+FCD  floor  floor+step  process  "
+        "in-session  warm  floor  floor+step"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for cond in ("manual", "haptic", "automated"):
-            t: dict[str, list[float]] = {k: [] for k in ("proc", "session", "alone", "floor",
-                                                         "step")}  # fmt: skip
+            t: dict[str, list[float]] = {
+                k: [] for k in ("proc", "session", "alone", "floor", "step")
+            }
             for i in range(a.repeat):
                 out = Path(tmp) / f"{cond}{i}"
                 t["proc"].append(timed([*cli, "--condition", cond, "--out", str(out)]))
@@ -123,8 +176,10 @@ def main() -> None:
                 t["step"].append(timed([*f, "--kernel"]))
             w = warm(a.scenario, cond)
             p, s, b, f, k = (min(t[x]) for x in ("proc", "session", "alone", "floor", "step"))
-            print(f"{cond:9s}  {p:7.2f}  {s:10.2f}  {w:4.2f}  {b:8.2f}  {f:5.2f}  {k:10.2f}  "
-                  f"{p / b:7.2f}  {s / b:10.2f}  {w / b:4.2f}  {f / b:5.2f}  {k / b:10.2f}")
+            print(
+                f"{cond:9s}  {p:7.2f}  {s:10.2f}  {w:4.2f}  {b:8.2f}  {f:5.2f}  {k:10.2f}  "
+                f"{p / b:7.2f}  {s / b:10.2f}  {w / b:4.2f}  {f / b:5.2f}  {k / b:10.2f}"
+            )
         if a.long:
             long_session(a.scenario, Path(tmp), a.repeat)
         if a.study:

@@ -45,10 +45,26 @@ def nairobi(folder: Path) -> Path:
 def grid(folder: Path, size: int, period_s: float) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     net_file = folder / "grid.net.xml"
-    subprocess.run([sumolib.checkBinary("netgenerate"), "--grid", "--grid.number", str(size),
-                    "--grid.length", "200", "--default.lanenumber", "2", "--tls.guess", "true",
-                    "--no-turnarounds", "true", "-o", str(net_file)],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sumolib.checkBinary("netgenerate"),
+            "--grid",
+            "--grid.number",
+            str(size),
+            "--grid.length",
+            "200",
+            "--default.lanenumber",
+            "2",
+            "--tls.guess",
+            "true",
+            "--no-turnarounds",
+            "true",
+            "-o",
+            str(net_file),
+        ],
+        check=True,
+        capture_output=True,
+    )
     net = sumolib.net.readNet(str(net_file))
     edges = [e for e in net.getEdges() if not e.getID().startswith(":")]
     osm = OsmNetwork(net_file, len(edges), sum(e.getLength() for e in edges))
@@ -58,9 +74,22 @@ def grid(folder: Path, size: int, period_s: float) -> Path:
 
 def session(cfg: Path, out: Path) -> tuple[float, dict]:
     t0 = time.perf_counter()
-    subprocess.run([str(HSC), "run", str(cfg), "--penetration", "0.05", "--out", str(out),
-                    "--set", "controller.kind=pi_saturation", "--force"],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            str(HSC),
+            "run",
+            str(cfg),
+            "--penetration",
+            "0.05",
+            "--out",
+            str(out),
+            "--set",
+            "controller.kind=pi_saturation",
+            "--force",
+        ],
+        check=True,
+        capture_output=True,
+    )
     wall = time.perf_counter() - t0
     return wall, json.loads((out / "run.json").read_text())
 
@@ -69,12 +98,19 @@ def sumo_alone(run: Path, info: dict, tmp: Path) -> float:
     """The ``sumo`` binary on the session's staged configuration and added options, its
     outputs into ``tmp``."""
     args = list(info["sumocfg"]["added"])
-    for flag, name in (("--fcd-output", "fcd.parquet"), ("--tripinfo-output", "trips.xml"),
-                       ("--log", "log.txt")):  # fmt: skip
+    for flag, name in (
+        ("--fcd-output", "fcd.parquet"),
+        ("--tripinfo-output", "trips.xml"),
+        ("--log", "log.txt"),
+    ):
         args[args.index(flag) + 1] = str(tmp / name)
     t0 = time.perf_counter()
-    subprocess.run([sumolib.checkBinary("sumo"), "-c", str(run / "sumo" / "scenario.sumocfg"),
-                    *args], check=True, capture_output=True, cwd=tmp)  # fmt: skip
+    subprocess.run(
+        [sumolib.checkBinary("sumo"), "-c", str(run / "sumo" / "scenario.sumocfg"), *args],
+        check=True,
+        capture_output=True,
+        cwd=tmp,
+    )
     return time.perf_counter() - t0
 
 
@@ -86,8 +122,10 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        cfgs = {"nairobi": nairobi(tmp / "nairobi"),
-                f"grid {args.size}x{args.size}": grid(tmp / "grid", args.size, args.period)}
+        cfgs = {
+            "nairobi": nairobi(tmp / "nairobi"),
+            f"grid {args.size}x{args.size}": grid(tmp / "grid", args.size, args.period),
+        }
         print("| network | cars at once | session [s] | SUMO alone [s] | ratio |")
         print("|---|---|---|---|---|")
         for name, cfg in cfgs.items():
@@ -98,10 +136,12 @@ def main() -> None:
                 runs.append(wall)
                 alone.append(sumo_alone(out, info, tmp))
             ratio = [a / b for a, b in zip(runs, alone, strict=True)]
-            print(f"| {name} ({info['vehicles_inserted']} cars) | "
-                  f"{info['max_vehicles_in_network']} | {statistics.median(runs):.2f} | "
-                  f"{statistics.median(alone):.2f} | {min(ratio):.2f}-{max(ratio):.2f} |",
-                  flush=True)  # fmt: skip
+            print(
+                f"| {name} ({info['vehicles_inserted']} cars) | "
+                f"{info['max_vehicles_in_network']} | {statistics.median(runs):.2f} | "
+                f"{statistics.median(alone):.2f} | {min(ratio):.2f}-{max(ratio):.2f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,15 @@ from pathlib import Path
 from hsc_cosim.scenario.load import load_scenario, parse_set
 from hsc_cosim.session.ring import run_session
 
-KEYS = ("jam_lifetime_s", "platoon_speed_std_mps", "mean_speed_mps", "ego_mean_speed_mps",
-        "ego_mean_gap_m", "collisions", "braking_instances")  # fmt: skip
+KEYS = (
+    "jam_lifetime_s",
+    "platoon_speed_std_mps",
+    "mean_speed_mps",
+    "ego_mean_speed_mps",
+    "ego_mean_gap_m",
+    "collisions",
+    "braking_instances",
+)
 
 
 def seed_list(text: str) -> list[int]:
@@ -78,11 +85,19 @@ def reductions(rows: list[tuple[tuple[str, ...], str, int, dict]]) -> list[str]:
         by = {c: [m for s, cc, _, m in rows if s == sets and cc == c] for c in ("idm", "automated")}
         if not all(by.values()):
             continue
-        std, brk = ((statistics.fmean(m[k] for m in by["automated"])
-                     / statistics.fmean(m[k] for m in by["idm"]) - 1) * 100
-                    for k in ("platoon_speed_std_mps", "braking_instances"))  # fmt: skip
-        lines.append(f"{' '.join(sets) or 'default'}: automated vs idm: platoon speed std "
-                     f"{std:+.1f} %, ego braking events {brk:+.1f} %")
+        std, brk = (
+            (
+                statistics.fmean(m[k] for m in by["automated"])
+                / statistics.fmean(m[k] for m in by["idm"])
+                - 1
+            )
+            * 100
+            for k in ("platoon_speed_std_mps", "braking_instances")
+        )
+        lines.append(
+            f"{' '.join(sets) or 'default'}: automated vs idm: platoon speed std "
+            f"{std:+.1f} %, ego braking events {brk:+.1f} %"
+        )
     return lines
 
 
@@ -100,13 +115,19 @@ def main() -> None:
     if args.grid:
         key, _, values = args.grid.partition("=")
         grid = [(*args.set, f"{key}={v}") for v in values.split(",")]
-    jobs = [(args.scenario, sets, c, s) for sets in grid for c in args.conditions.split(",")
-            for s in args.seeds]  # fmt: skip
+    jobs = [
+        (args.scenario, sets, c, s)
+        for sets in grid
+        for c in args.conditions.split(",")
+        for s in args.seeds
+    ]
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
         rows = list(pool.map(one, jobs))
-    print("| setting | condition | sessions | jam persists | platoon std [m/s] | mean v [m/s] "
-          "| ego v [m/s] | ego gap [m] | ego brakings | collisions |")  # fmt: skip
+    print(
+        "| setting | condition | sessions | jam persists | platoon std [m/s] | mean v [m/s] "
+        "| ego v [m/s] | ego gap [m] | ego brakings | collisions |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(summary(rows, lambda s: " ".join(s[len(args.set) :]) or "default")))
     print("\n".join(reductions(rows)))

@@ -14,8 +14,21 @@ import logging
 import re
 
 log = logging.getLogger("mkdocs.plugins.hsc_cosim")
-FILE_SUFFIXES = {"json", "csv", "md", "py", "yaml", "xml", "parquet", "png", "pdf", "html",
-                 "log", "txt", "sumocfg"}
+FILE_SUFFIXES = {
+    "json",
+    "csv",
+    "md",
+    "py",
+    "yaml",
+    "xml",
+    "parquet",
+    "png",
+    "pdf",
+    "html",
+    "log",
+    "txt",
+    "sumocfg",
+}
 KEY = re.compile(r"`([a-z_]+(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:=[^`]*)?`")
 
 
@@ -30,8 +43,14 @@ def _cli_reference() -> str:
         nested = [a for a in command._actions if a.__class__.__name__ == "_SubParsersAction"]
         for action in nested:
             for kind, p in action.choices.items():
-                parts += [f"### `hsc-cosim {name} {kind}`", "", "```", p.format_help().rstrip(),
-                          "```", ""]  # fmt: skip
+                parts += [
+                    f"### `hsc-cosim {name} {kind}`",
+                    "",
+                    "```",
+                    p.format_help().rstrip(),
+                    "```",
+                    "",
+                ]
     return "\n".join(parts)
 
 
@@ -62,9 +81,11 @@ def _keys_table() -> str:
     from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
 
     out = []
-    for title, model in (("Ring scenarios (`kind: ring`)", Scenario),
-                         ("Highway scenarios (`kind: highway`)", HighwayScenario),
-                         ("SUMO configurations (`kind: sumocfg`)", SumocfgScenario)):  # fmt: skip
+    for title, model in (
+        ("Ring scenarios (`kind: ring`)", Scenario),
+        ("Highway scenarios (`kind: highway`)", HighwayScenario),
+        ("SUMO configurations (`kind: sumocfg`)", SumocfgScenario),
+    ):
         out += [f"### {title}", "", "| key | default | bounds | meaning |", "|---|---|---|---|"]
         for key, default, bounds, text in _leaves(model):
             shown = str(default).replace("|", "\\|")
@@ -97,8 +118,9 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
         from pathlib import Path
 
         text = (Path(config["docs_dir"]).parent / "CHANGELOG.md").read_text(encoding="utf-8")
-        markdown = markdown.replace("<!-- generated: changelog -->",
-                                    text.split("\n", 1)[1])  # its title is the page's
+        markdown = markdown.replace(
+            "<!-- generated: changelog -->", text.split("\n", 1)[1]
+        )  # its title is the page's
     if page.file.src_path == "changelog.md":  # it names keys that are gone, on purpose
         return markdown
     known = _known_keys()
@@ -108,6 +130,7 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
         if key.rsplit(".", 1)[-1] in FILE_SUFFIXES:  # `metrics.json` is a file, not a key
             continue
         if key.split(".")[0] in sections and key not in known:
-            log.warning("%s names the scenario key %r, which does not exist",
-                        page.file.src_path, key)  # fmt: skip
+            log.warning(
+                "%s names the scenario key %r, which does not exist", page.file.src_path, key
+            )
     return markdown

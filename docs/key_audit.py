@@ -246,8 +246,9 @@ def _run_one(spec: dict) -> dict:
     if out.exists():
         shutil.rmtree(out)
     if spec["kind"] == "cli":
-        r = subprocess.run(spec["argv"] + ["--out", str(out), "--force"], cwd=ROOT,
-                           capture_output=True, text=True)  # fmt: skip
+        r = subprocess.run(
+            spec["argv"] + ["--out", str(out), "--force"], cwd=ROOT, capture_output=True, text=True
+        )
         err = None if r.returncode == 0 else (r.stderr.strip().splitlines() or ["?"])[-1]
         return {"out": str(out), "error": err, "wall_s": time.perf_counter() - t0}
     from hsc_cosim.session.ring import run_session
@@ -274,8 +275,9 @@ class Runner:
         self.n_sessions = 0
 
     def spec_id(self, spec: dict) -> str:
-        body = json.dumps({k: spec[k] for k in ("kind", "condition", "data", "argv")
-                           if k in spec}, sort_keys=True)  # fmt: skip
+        body = json.dumps(
+            {k: spec[k] for k in ("kind", "condition", "data", "argv") if k in spec}, sort_keys=True
+        )
         return hashlib.sha256(body.encode()).hexdigest()[:16]
 
     def run(self, specs: list[dict]) -> list[dict]:
@@ -325,8 +327,12 @@ def outputs(result: dict, tables: tuple[str, ...]) -> tuple:
 
 
 RING_TABLES = ("trajectories.parquet", "ego.parquet", "metrics.json")
-SHORT_NAMES = {"trajectories.parquet": "traj", "ego.parquet": "ego", "metrics.json": "metrics",
-               "trajectories": "traj"}  # fmt: skip
+SHORT_NAMES = {
+    "trajectories.parquet": "traj",
+    "ego.parquet": "ego",
+    "metrics.json": "metrics",
+    "trajectories": "traj",
+}
 
 
 def differs(base: dict, run: dict, tables: tuple[str, ...] = RING_TABLES) -> list[str]:
@@ -357,8 +363,11 @@ LABELS = {
 }
 """Keys not meant to change a session's results."""
 
-METRIC_THRESHOLDS = ("metrics.standstill_speed_mps", "metrics.brake_threshold_frac",
-                     "metrics.idm_brake_decel_mps2")  # fmt: skip
+METRIC_THRESHOLDS = (
+    "metrics.standstill_speed_mps",
+    "metrics.brake_threshold_frac",
+    "metrics.idm_brake_decel_mps2",
+)
 """Metric definitions that act only where a measured value lies between two thresholds."""
 
 LONG = {"duration_s": 160.0, "failure.time_s": 150.0}
@@ -389,77 +398,155 @@ def situations(key: str, base: dict, ctx: dict) -> list[Situation]:
     """The sessions in which ``key`` should act, if the short runs do not reach it."""
     k = key
     if k == "condition":
-        return [Situation("only the default condition: acts when run_session (or the CLI) "
-                          "is given no condition", None)]  # fmt: skip
+        return [
+            Situation(
+                "only the default condition: acts when run_session (or the CLI) "
+                "is given no condition",
+                None,
+            )
+        ]
     if k == "collision_action":
-        return [Situation("only after the ego's first contact: automated, the supervisor "
-                          "taking over 5 s after the hazard (the ego hits its leader)",
-                          "automated", {"population.takeover_time_s": _fixed(5.0)})]  # fmt: skip
+        return [
+            Situation(
+                "only after the ego's first contact: automated, the supervisor "
+                "taking over 5 s after the hazard (the ego hits its leader)",
+                "automated",
+                {"population.takeover_time_s": _fixed(5.0)},
+            )
+        ]
     if k == "traffic.uniform_perturbation_m":
-        return [Situation("only with traffic.placement uniform", "idm",
-                          {"traffic.placement": "uniform"})]  # fmt: skip
+        return [
+            Situation(
+                "only with traffic.placement uniform", "idm", {"traffic.placement": "uniform"}
+            )
+        ]
     if k == "traffic.emergency_decel_mps2":
         hard, cond = ctx["hardest_traffic_braking"]
         x = max(round(0.6 * hard, 1), 0.1)
-        return [Situation(f"only when a SUMO car brakes harder than it: the hardest traffic "
-                          f"braking in the short runs is {hard:.1f} m/s² ({cond}), so "
-                          f"emergency_decel_mps2 {x:g} there", cond,
-                          {"traffic.emergency_decel_mps2": x})]  # fmt: skip
+        return [
+            Situation(
+                f"only when a SUMO car brakes harder than it: the hardest traffic "
+                f"braking in the short runs is {hard:.1f} m/s² ({cond}), so "
+                f"emergency_decel_mps2 {x:g} there",
+                cond,
+                {"traffic.emergency_decel_mps2": x},
+            )
+        ]
     if k in ("controller.window_s", "controller.u_margin_mps"):
-        return [Situation("only with controller.kind adaptive_follower_stopper (window_s "
-                          "also pi_saturation)", "haptic",
-                          {"controller.kind": "adaptive_follower_stopper"})]  # fmt: skip
+        return [
+            Situation(
+                "only with controller.kind adaptive_follower_stopper (window_s also pi_saturation)",
+                "haptic",
+                {"controller.kind": "adaptive_follower_stopper"},
+            )
+        ]
     if k in ("controller.pi_gamma_m", "controller.pi_safe_gap_m"):
-        return [Situation("only with controller.kind pi_saturation and the ego within "
-                          "gap_s + gamma (4-6 m) of its leader: pi_catch_mps 5 closes it in",
-                          "haptic", {"controller.kind": "pi_saturation",
-                                     "controller.pi_catch_mps": 5.0})]  # fmt: skip
+        return [
+            Situation(
+                "only with controller.kind pi_saturation and the ego within "
+                "gap_s + gamma (4-6 m) of its leader: pi_catch_mps 5 closes it in",
+                "haptic",
+                {"controller.kind": "pi_saturation", "controller.pi_catch_mps": 5.0},
+            )
+        ]
     if k.startswith("controller.pi_"):
-        return [Situation("only with controller.kind pi_saturation", "haptic",
-                          {"controller.kind": "pi_saturation"})]  # fmt: skip
+        return [
+            Situation(
+                "only with controller.kind pi_saturation",
+                "haptic",
+                {"controller.kind": "pi_saturation"},
+            )
+        ]
     if k == "controller.headway_s":
-        return [Situation("only with controller.kind headway_follower_stopper (headway_s "
-                          "> 0 is refused otherwise; 0.5 there)", "haptic",
-                          {"controller.kind": "headway_follower_stopper",
-                           "controller.headway_s": 0.5})]  # fmt: skip
+        return [
+            Situation(
+                "only with controller.kind headway_follower_stopper (headway_s "
+                "> 0 is refused otherwise; 0.5 there)",
+                "haptic",
+                {"controller.kind": "headway_follower_stopper", "controller.headway_s": 0.5},
+            )
+        ]
     if k in ("controller.safety_reaction_s", "controller.safety_min_gap_m"):
-        return [Situation("only with the safety layer on (controller.safety_decel_mps2 3)",
-                          "haptic", {"controller.safety_decel_mps2": 3.0})]  # fmt: skip
+        return [
+            Situation(
+                "only with the safety layer on (controller.safety_decel_mps2 3)",
+                "haptic",
+                {"controller.safety_decel_mps2": 3.0},
+            )
+        ]
     if k == "network.lane_width_m":
-        return [Situation("only with more than one lane (network.lanes 2)", "haptic",
-                          {"network.lanes": 2})]  # fmt: skip
+        return [
+            Situation(
+                "only with more than one lane (network.lanes 2)", "haptic", {"network.lanes": 2}
+            )
+        ]
     if k == "vehicle.max_speed_mps":
         return [
-            Situation("the ego's SUMO maxSpeed below the speed it drives (max_speed_mps 6 on "
-                      "the 7 m/s ring; the ego reaches 5.8 m/s)", "haptic",
-                      {"vehicle.max_speed_mps": 6.0}, 4.8),
-            Situation("the idm ego's maxSpeed (max_speed_mps 6)", "idm",
-                      {"vehicle.max_speed_mps": 6.0}, 4.8),
-        ]  # fmt: skip
+            Situation(
+                "the ego's SUMO maxSpeed below the speed it drives (max_speed_mps 6 on "
+                "the 7 m/s ring; the ego reaches 5.8 m/s)",
+                "haptic",
+                {"vehicle.max_speed_mps": 6.0},
+                4.8,
+            ),
+            Situation(
+                "the idm ego's maxSpeed (max_speed_mps 6)",
+                "idm",
+                {"vehicle.max_speed_mps": 6.0},
+                4.8,
+            ),
+        ]
     if k == "vehicle.max_power_w":
-        return [Situation("only above P / max_drive_force (17.8 m/s): a 1000 m ring at "
-                          "30 m/s (U 30)", "haptic",
-                          {"network.radius_m": 1000.0, "network.speed_limit_mps": 30.0,
-                           "controller.u_mps": 30.0})]  # fmt: skip
+        return [
+            Situation(
+                "only above P / max_drive_force (17.8 m/s): a 1000 m ring at 30 m/s (U 30)",
+                "haptic",
+                {
+                    "network.radius_m": 1000.0,
+                    "network.speed_limit_mps": 30.0,
+                    "controller.u_mps": 30.0,
+                },
+            )
+        ]
     if k in ("vehicle.tyre_mu", "vehicle.driven_axle_load_share"):
-        return [Situation("only when traction (mu m g share, 7946 N) is below "
-                          "max_drive_force_n (4500 N): tyre_mu 0.4 (3532 N)", "haptic",
-                          {"vehicle.tyre_mu": 0.4})]  # fmt: skip
+        return [
+            Situation(
+                "only when traction (mu m g share, 7946 N) is below "
+                "max_drive_force_n (4500 N): tyre_mu 0.4 (3532 N)",
+                "haptic",
+                {"vehicle.tyre_mu": 0.4},
+            )
+        ]
     if k == "pedals.min_stiffness_n_per_rad":
-        return [Situation("only when K + K_h (S_p - S_t) falls below it: kh_press_n_per_rad2 "
-                          "400 (K - 400 x 0.3 rad < 0)", "haptic",
-                          {"pedals.kh_press_n_per_rad2": 400.0})]  # fmt: skip
+        return [
+            Situation(
+                "only when K + K_h (S_p - S_t) falls below it: kh_press_n_per_rad2 "
+                "400 (K - 400 x 0.3 rad < 0)",
+                "haptic",
+                {"pedals.kh_press_n_per_rad2": 400.0},
+            )
+        ]
     if k == "driver.min_desired_speed_factor":
         f = math.floor(100 * ctx["participant1"].desired_speed_factor) / 100
-        return [Situation(f"only when cue learning lowers the desired speed to its floor: "
-                          f"the floor just below participant 1's desired speed (factor "
-                          f"{f:g} < {ctx['participant1'].desired_speed_factor:.3f})", "haptic",
-                          {"driver.min_desired_speed_factor": f})]  # fmt: skip
+        return [
+            Situation(
+                f"only when cue learning lowers the desired speed to its floor: "
+                f"the floor just below participant 1's desired speed (factor "
+                f"{f:g} < {ctx['participant1'].desired_speed_factor:.3f})",
+                "haptic",
+                {"driver.min_desired_speed_factor": f},
+            )
+        ]
     if k == "metrics.sustained_window_s":
-        return [Situation("only when the analysis window is between the two lengths (it "
-                          "decides whether the jam lifetime is defined) or a car last stands "
-                          "between them: idm, 108 s (a 33 s window)", "idm",
-                          {"duration_s": 108.0})]  # fmt: skip
+        return [
+            Situation(
+                "only when the analysis window is between the two lengths (it "
+                "decides whether the jam lifetime is defined) or a car last stands "
+                "between them: idm, 108 s (a 33 s window)",
+                "idm",
+                {"duration_s": 108.0},
+            )
+        ]
     if k == "metrics.transient_s":
         return [
             Situation(
@@ -471,14 +558,26 @@ def situations(key: str, base: dict, ctx: dict) -> list[Situation]:
         ]
     if k in METRIC_THRESHOLDS:
         cond = "idm" if k == "metrics.idm_brake_decel_mps2" else "haptic"
-        return [Situation("only where a measured value lies between the old and the new "
-                          "threshold; not so at the default in a 160 s session", cond,
-                          dict(LONG), kind="sweep")]  # fmt: skip
+        return [
+            Situation(
+                "only where a measured value lies between the old and the new "
+                "threshold; not so at the default in a 160 s session",
+                cond,
+                dict(LONG),
+                kind="sweep",
+            )
+        ]
     if k == "failure.max_after_s":
-        return [Situation("only when the driver has not braked by max_after_s after the "
-                          "failure: max_after_s 20 (perturbed to 16) < the haptic "
-                          "participant's 19.3 s", "haptic",
-                          {"failure.max_after_s": 20.0}, 16.0)]  # fmt: skip
+        return [
+            Situation(
+                "only when the driver has not braked by max_after_s after the "
+                "failure: max_after_s 20 (perturbed to 16) < the haptic "
+                "participant's 19.3 s",
+                "haptic",
+                {"failure.max_after_s": 20.0},
+                16.0,
+            )
+        ]
     if k == "failure.observe_s":
         return [
             Situation(
@@ -488,8 +587,13 @@ def situations(key: str, base: dict, ctx: dict) -> list[Situation]:
             )
         ]
     if k == "population.anticipation.kind":
-        return [Situation("lognormal needs lo > 0: anticipation.lo 0.05", "haptic",
-                          {"population.anticipation.lo": 0.05})]  # fmt: skip
+        return [
+            Situation(
+                "lognormal needs lo > 0: anticipation.lo 0.05",
+                "haptic",
+                {"population.anticipation.lo": 0.05},
+            )
+        ]
     m = re.match(r"^population\.(\w+)\.(lo|hi)$", k)
     if m:
         cond = "automated" if m.group(1) == "takeover_time_s" else "haptic"
@@ -504,8 +608,12 @@ def situations(key: str, base: dict, ctx: dict) -> list[Situation]:
     return []
 
 
-def participants_whose_draw_changes(base: dict, key: str, value: object, n: int = 3,
-                                    ) -> tuple[int, list[int]] | None:  # fmt: skip
+def participants_whose_draw_changes(
+    base: dict,
+    key: str,
+    value: object,
+    n: int = 3,
+) -> tuple[int, list[int]] | None:
     """(population seed, the first ``n`` participants) whose draw of the parameter the
     perturbation changes, searching seeds 1-50 and participants up to 10 000.
 
@@ -620,9 +728,15 @@ def participant_situations(base: dict, lf: Leaf, sit: Situation) -> list[Situati
         if found:
             seed, ks = found
             wide = " (the spread doubled: the bound is far in the tail)" if keys else ""
-            return [Situation(f"{sit.why}: e.g. population seed {seed}, participant {k}{wide}",
-                              sit.condition, {**keys, "population.seed": seed, "participant": k},
-                              x) for k in ks]  # fmt: skip
+            return [
+                Situation(
+                    f"{sit.why}: e.g. population seed {seed}, participant {k}{wide}",
+                    sit.condition,
+                    {**keys, "population.seed": seed, "participant": k},
+                    x,
+                )
+                for k in ks
+            ]
     return []
 
 
@@ -657,8 +771,9 @@ def run_situations(runner: Runner, base: dict, todo: list, rows: dict) -> dict[s
         cond = sit.condition or "no condition given"
         extra = ", ".join(f"{k}={fmt_value(v)}" for k, v in sit.keys.items() if k != lf.key)
         where = f"{cond}{', ' + extra if extra else ''}"
-        rows[lf.key].tried.append(f"situation {where} ({fmt_value(was)} -> {fmt_value(x)}): "
-                                  f"{note_of(ch, b, r)}")  # fmt: skip
+        rows[lf.key].tried.append(
+            f"situation {where} ({fmt_value(was)} -> {fmt_value(x)}): {note_of(ch, b, r)}"
+        )
         out.setdefault(lf.key, []).append((ok, sit, ch))
     return out
 
@@ -675,8 +790,9 @@ def ring_audit(runner: Runner, log) -> list[Row]:
         lf.primary = primary_condition(lf.key)
         lf.perturbations, lf.skip = perturb(base, lf)
     t0 = time.perf_counter()
-    baselines = dict(zip(CONDITIONS, runner.run([ring_spec(base, c) for c in CONDITIONS]),
-                         strict=True))  # fmt: skip
+    baselines = dict(
+        zip(CONDITIONS, runner.run([ring_spec(base, c) for c in CONDITIONS]), strict=True)
+    )
     for c, r in baselines.items():
         if r["error"]:
             raise SystemExit(f"baseline {c} failed: {r['error']}")
@@ -761,8 +877,10 @@ def ring_audit(runner: Runner, log) -> list[Row]:
                 alts = participant_situations(base, lf, sit)
                 if not alts:
                     row.classification = "does nothing"
-                    row.reason = ("no participant up to 10 000 of population seeds 1-50 "
-                                  "draws differently, even at twice the spread")  # fmt: skip
+                    row.reason = (
+                        "no participant up to 10 000 of population seeds 1-50 "
+                        "draws differently, even at twice the spread"
+                    )
                     continue
                 todo.setdefault(lf.key, []).extend([a] for a in alts)
             elif sit.kind == "sweep":
@@ -778,14 +896,17 @@ def ring_audit(runner: Runner, log) -> list[Row]:
                 rows[lf.key].reason = "metrics never change by a 20 % move (swept x0.23-15)"
                 continue
             v, w = found
-            todo.setdefault(lf.key, [[]])[0].append(Situation(
-                f"{sit.why}: at {v:g} they do", sit.condition, {**sit.keys, lf.key: v},
-                w))  # fmt: skip
+            todo.setdefault(lf.key, [[]])[0].append(
+                Situation(f"{sit.why}: at {v:g} they do", sit.condition, {**sit.keys, lf.key: v}, w)
+            )
     outcomes: dict[str, list] = {}
     for r in range(max((len(v) for v in todo.values()), default=0)):
-        batch = [(leaf_of[k], sit) for k, rounds in todo.items() if r < len(rounds)
-                 and not any(ok for ok, _, _ in outcomes.get(k, []))
-                 for sit in rounds[r]]  # fmt: skip
+        batch = [
+            (leaf_of[k], sit)
+            for k, rounds in todo.items()
+            if r < len(rounds) and not any(ok for ok, _, _ in outcomes.get(k, []))
+            for sit in rounds[r]
+        ]
         for key, result in run_situations(runner, base, batch, rows).items():
             outcomes.setdefault(key, []).extend(result)
     for key, results in outcomes.items():
@@ -799,8 +920,10 @@ def ring_audit(runner: Runner, log) -> list[Row]:
             row.reason = "unchanged even where it should act: " + "; ".join(
                 s.why for _, s, _ in results[:2]
             )
-    log(f"stage 3: {runner.n_sessions - n_sessions} sessions in situations, "
-        f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    log(
+        f"stage 3: {runner.n_sessions - n_sessions} sessions in situations, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
 
     for lf in all_leaves:
         row = rows[lf.key]
@@ -811,8 +934,10 @@ def ring_audit(runner: Runner, log) -> list[Row]:
             row.reason = f"changes {what} in {label}"
         if lf.key == "traffic.eidm_params":
             row.classification = "see EIDM table"
-            row.reason = ("SUMO EIDM attributes, empty by default and refused without "
-                          "car_follow_model EIDM: audited one by one below")  # fmt: skip
+            row.reason = (
+                "SUMO EIDM attributes, empty by default and refused without "
+                "car_follow_model EIDM: audited one by one below"
+            )
     return list(rows.values())
 
 
@@ -832,14 +957,31 @@ def eidm_audit(runner: Runner, log) -> list[Row]:
     at a large move (x 0.25, or 3 for a 0 default).
     """
     sumo = {  # SUMO's defaults (MSCFModel_EIDM.cpp; actionStepLength: the step)
-        "stepping": 0.25, "tpreview": 4.0, "tPersDrive": 3.0, "treaction": 0.5,
-        "tPersEstimate": 10.0, "ccoolness": 0.99, "sigmaleader": 0.02, "sigmagap": 0.1,
-        "sigmaerror": 0.1, "jerkmax": 3.0, "epsilonacc": 1.0, "taccmax": 1.2, "Mflatness": 2.0,
-        "Mbegin": 0.7, "vehdynamics": 0.0, "maxvehpreview": 0.0, "actionStepLength": 0.1,
-    }  # fmt: skip
-    first = {"stepping": 0.05,  # +-20 % keeps SUMO's int(step / stepping + 0.5) = 1 iteration
-             "ccoolness": 0.8, "vehdynamics": 1.0, "maxvehpreview": 1.0,
-             "actionStepLength": 0.2}  # a multiple of the step  # fmt: skip
+        "stepping": 0.25,
+        "tpreview": 4.0,
+        "tPersDrive": 3.0,
+        "treaction": 0.5,
+        "tPersEstimate": 10.0,
+        "ccoolness": 0.99,
+        "sigmaleader": 0.02,
+        "sigmagap": 0.1,
+        "sigmaerror": 0.1,
+        "jerkmax": 3.0,
+        "epsilonacc": 1.0,
+        "taccmax": 1.2,
+        "Mflatness": 2.0,
+        "Mbegin": 0.7,
+        "vehdynamics": 0.0,
+        "maxvehpreview": 0.0,
+        "actionStepLength": 0.1,
+    }
+    first = {
+        "stepping": 0.05,  # +-20 % keeps SUMO's int(step / stepping + 0.5) = 1 iteration
+        "ccoolness": 0.8,
+        "vehdynamics": 1.0,
+        "maxvehpreview": 1.0,
+        "actionStepLength": 0.2,
+    }  # a multiple of the step
     base = with_keys(load_scenario(RING_YAML).model_dump(mode="json"), SHORT)
     base = set_key(base, "traffic.car_follow_model", "EIDM")
     long = with_keys(base, {"duration_s": 160.0})
@@ -851,8 +993,9 @@ def eidm_audit(runner: Runner, log) -> list[Row]:
         x = first.get(name, _sig(1.2 * d))
         rows[name] = Row(f"traffic.eidm_params.{name}", f"(SUMO {d:g})", f"{d:g} -> {x:g}")
         jobs.append((name, base, x, "idm EIDM", b_short))
-    res = runner.run([ring_spec(set_key(b, "traffic.eidm_params", {n: x}), "idm")
-                      for n, b, x, _, _ in jobs])  # fmt: skip
+    res = runner.run(
+        [ring_spec(set_key(b, "traffic.eidm_params", {n: x}), "idm") for n, b, x, _, _ in jobs]
+    )
 
     def record(jobs, res):
         for (name, _, x, label, ref), r in zip(jobs, res, strict=True):
@@ -876,8 +1019,9 @@ def eidm_audit(runner: Runner, log) -> list[Row]:
             (name, long, x, "idm EIDM 160 s", b_long),
             (name, base, _sig(0.25 * d) if d else 3.0, "idm EIDM", b_short),
         ]
-    res = runner.run([ring_spec(set_key(b, "traffic.eidm_params", {n: x}), "idm")
-                      for n, b, x, _, _ in jobs])  # fmt: skip
+    res = runner.run(
+        [ring_spec(set_key(b, "traffic.eidm_params", {n: x}), "idm") for n, b, x, _, _ in jobs]
+    )
     record(jobs, res)
     for row in rows.values():
         if row.classification:
@@ -904,8 +1048,10 @@ def highway_audit(runner: Runner, log) -> list[Row]:
     ring_only = {"traffic.density_veh_per_km_lane", "traffic.placement_jitter_m"}
     tl = [lf for lf in leaves(HighwayScenario, hw) if lf.key.startswith("traffic.")]
     rows, specs, plan, baseline_of = [], [], [], {}
-    for base, argv, label in ((defaults, base_argv, "highway.yaml"),
-                              (ph, ph_argv, "phantom_highway.yaml")):  # fmt: skip
+    for base, argv, label in (
+        (defaults, base_argv, "highway.yaml"),
+        (ph, ph_argv, "phantom_highway.yaml"),
+    ):
         baseline_of[label] = len(specs)
         specs.append({"kind": "cli", "argv": argv, "condition": None})
         for lf in tl:
@@ -913,13 +1059,24 @@ def highway_audit(runner: Runner, log) -> list[Row]:
                 continue
             values, reason = perturb(base, lf)
             if not values:
-                rows.append(Row(f"{lf.key} (highway)", get_key(defaults, lf.key),
-                                classification="skipped", reason=reason))  # fmt: skip
+                rows.append(
+                    Row(
+                        f"{lf.key} (highway)",
+                        get_key(defaults, lf.key),
+                        classification="skipped",
+                        reason=reason,
+                    )
+                )
                 continue
             x = values[0]
             plan.append((lf, label, get_key(base, lf.key), x, len(specs)))
-            specs.append({"kind": "cli", "condition": None,
-                          "argv": [*argv, "--set", f"{lf.key}={json.dumps(x)}"]})  # fmt: skip
+            specs.append(
+                {
+                    "kind": "cli",
+                    "condition": None,
+                    "argv": [*argv, "--set", f"{lf.key}={json.dumps(x)}"],
+                }
+            )
     res = runner.run(specs)
     by_key: dict[str, Row] = {}
     for lf, label, was, x, i in plan:
@@ -948,15 +1105,20 @@ def highway_audit(runner: Runner, log) -> list[Row]:
 
 
 def table(rows: list[Row], title: str) -> str:
-    lines = [f"## {title}", "",
-             "| key | value | perturbation | condition(s) tried: tables changed | changed | "
-             "classification: reason |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"## {title}",
+        "",
+        "| key | value | perturbation | condition(s) tried: tables changed | changed | "
+        "classification: reason |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
         tried = "; ".join(r.tried) if r.tried else "-"
-        lines.append(f"| `{r.key}` | {fmt_value(r.default)} | {r.perturbation or '-'} | "
-                     f"{tried} | {'yes' if r.changed else 'no'} | "
-                     f"{r.classification}: {r.reason} |")  # fmt: skip
+        lines.append(
+            f"| `{r.key}` | {fmt_value(r.default)} | {r.perturbation or '-'} | "
+            f"{tried} | {'yes' if r.changed else 'no'} | "
+            f"{r.classification}: {r.reason} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -981,16 +1143,21 @@ def main() -> None:
         runner.close()
     wall = time.perf_counter() - t_start
     nothing = [r.key for r in ring + eidm + highway if r.classification == "does nothing"]
-    text = (f"# Scenario key audit\n\n{runner.n_sessions} sessions, {wall / 60:.1f} min "
-            f"({args.workers} at a time). Short ring session: scenarios/ring.yaml, "
-            f"participant 1, 60 s, failure at 40 s. Tables: traj = trajectories.parquet, "
-            f"ego = ego.parquet, metrics = metrics.json; '-' = identical to the baseline "
-            f"of the same condition.\n\n"
-            + table(ring, "Ring (Scenario)") + "\n"
-            + table(eidm, "Ring, traffic.eidm_params (car_follow_model EIDM)") + "\n"
-            + table(highway, f"Highway traffic.* ({HIGHWAY_DURATION_S:g} s, trajectories)")
-            + "\n## Keys that do nothing\n\n"
-            + ("\n".join(f"- `{k}`" for k in nothing) if nothing else "none") + "\n")  # fmt: skip
+    text = (
+        f"# Scenario key audit\n\n{runner.n_sessions} sessions, {wall / 60:.1f} min "
+        f"({args.workers} at a time). Short ring session: scenarios/ring.yaml, "
+        f"participant 1, 60 s, failure at 40 s. Tables: traj = trajectories.parquet, "
+        f"ego = ego.parquet, metrics = metrics.json; '-' = identical to the baseline "
+        f"of the same condition.\n\n"
+        + table(ring, "Ring (Scenario)")
+        + "\n"
+        + table(eidm, "Ring, traffic.eidm_params (car_follow_model EIDM)")
+        + "\n"
+        + table(highway, f"Highway traffic.* ({HIGHWAY_DURATION_S:g} s, trajectories)")
+        + "\n## Keys that do nothing\n\n"
+        + ("\n".join(f"- `{k}`" for k in nothing) if nothing else "none")
+        + "\n"
+    )
     (args.out / "key_audit.md").write_text(text)
     (args.out / "key_audit.json").write_text(
         json.dumps(

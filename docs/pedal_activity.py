@@ -32,22 +32,30 @@ def session_row(run: Path) -> dict | None:
     end = info.get("failure_time_s") or np.inf
     win = (ego["t_s"] >= info["scenario"]["metrics"]["transient_s"]) & (ego["t_s"] < end)
     acc, brake = ego["accelerator"][win], ego["brake"][win]
-    return {"condition": info["condition"], "dissipated": bool(metrics["jam_dissipated"]),
-            "accelerator_above_45": float(np.mean(acc > 0.45)),
-            "accelerator_std": float(np.std(acc)), "brake_pressed": float(np.mean(brake > 0.05)),
-            "ego_speed_std_mps": float(np.std(ego["speed_mps"][win]))}  # fmt: skip
+    return {
+        "condition": info["condition"],
+        "dissipated": bool(metrics["jam_dissipated"]),
+        "accelerator_above_45": float(np.mean(acc > 0.45)),
+        "accelerator_std": float(np.std(acc)),
+        "brake_pressed": float(np.mean(brake > 0.05)),
+        "ego_speed_std_mps": float(np.std(ego["speed_mps"][win])),
+    }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("study", type=Path, help="a study directory or a --population-seeds one")
     args = p.parse_args()
-    rows = (session_row(r) for r in sorted(args.study.glob("**/runs/*"))
-            if (r / "metrics.json").exists())  # fmt: skip
+    rows = (
+        session_row(r)
+        for r in sorted(args.study.glob("**/runs/*"))
+        if (r / "metrics.json").exists()
+    )
     df = pd.DataFrame([r for r in rows if r is not None])
     table = df.groupby(["condition", "dissipated"]).agg(
         sessions=("ego_speed_std_mps", "size"),
-        **{c: (c, "median") for c in df.columns if c not in ("condition", "dissipated")})
+        **{c: (c, "median") for c in df.columns if c not in ("condition", "dissipated")},
+    )
     cols = list(table.columns)
     print("| condition | jam dissipated | " + " | ".join(cols) + " |")
     print("|---|---|" + "---|" * len(cols))

@@ -27,8 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 def law(kind: str, window_s: float | None = None, headway_s: float | None = None) -> tuple:
     """A configuration at 5 % equipped: its name (with the window or headway), the rate and
     the ``controller`` keys it sets."""
-    keys = {"kind": kind} | ({"window_s": window_s} if window_s else {}) | (
-        {"headway_s": headway_s} if headway_s else {})  # fmt: skip
+    keys = (
+        {"kind": kind}
+        | ({"window_s": window_s} if window_s else {})
+        | ({"headway_s": headway_s} if headway_s else {})
+    )
     span = window_s or headway_s
     return (f"{kind} ({span:g} s)" if span else kind, 0.05, keys)
 
@@ -53,17 +56,26 @@ def one(name: str, penetration: float, controller: dict, seed: int) -> dict:
     from hsc_cosim.session.open_road import run_highway_session
 
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", seed=seed)
-    scn = scn.model_copy(update={
-        "penetration": penetration,
-        "controller": scn.controller.model_copy(update=controller),
-    })  # fmt: skip
+    scn = scn.model_copy(
+        update={
+            "penetration": penetration,
+            "controller": scn.controller.model_copy(update=controller),
+        }
+    )
     with tempfile.TemporaryDirectory() as tmp:
         r = run_highway_session(scn, Path(tmp) / "run")
     m = r.metrics
-    return {"name": name, "seed": seed, "std": m["speed_std_mps"], "slow": m["stop_and_go_share"],
-            "flow": m["flow_veh_per_h"], "fuel": m["fuel_ml_per_km"],
-            "contacts": m["collisions"], "emergency": m["emergency_brakings"],
-            "interventions": m["safety_interventions"]}  # fmt: skip
+    return {
+        "name": name,
+        "seed": seed,
+        "std": m["speed_std_mps"],
+        "slow": m["stop_and_go_share"],
+        "flow": m["flow_veh_per_h"],
+        "fuel": m["fuel_ml_per_km"],
+        "contacts": m["collisions"],
+        "emergency": m["emergency_brakings"],
+        "interventions": m["safety_interventions"],
+    }
 
 
 def main() -> None:
@@ -107,8 +119,9 @@ def main() -> None:
             return float(np.mean([r[key] for r in rs]))
 
         def change(key: str, rs: list[dict] = mine) -> float:
-            return float(np.mean([r[key] / base[r["seed"]][key] - 1.0 for r in rs
-                                  if base[r["seed"]][key]]))  # fmt: skip
+            return float(
+                np.mean([r[key] / base[r["seed"]][key] - 1.0 for r in rs if base[r["seed"]][key]])
+            )
 
         lines.append(
             f"| {name} | {mean('std'):.2f} ({change('std'):+.0%}) | {mean('slow'):.3f} "

@@ -73,8 +73,9 @@ POPULATION_NOTE = (
 
 
 def main() -> None:
-    studies = {name: RESULTS / f"phantom_{name}" for name in ("controllers", "conditions",
-                                                               "failure")}  # fmt: skip
+    studies = {
+        name: RESULTS / f"phantom_{name}" for name in ("controllers", "conditions", "failure")
+    }
     summary = {k: pd.read_csv(p / "summary.csv") for k, p in studies.items()}
     metrics = {k: pd.read_csv(p / "metrics.csv") for k, p in studies.items()}
     lines = [
@@ -97,13 +98,16 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     s = summary["controllers"]
-    c = counts(metrics["controllers"], ["collisions", "emergency_brakings",
-                                        "equipped_emergency_brakings"])  # fmt: skip
+    c = counts(
+        metrics["controllers"], ["collisions", "emergency_brakings", "equipped_emergency_brakings"]
+    )
     base = s[s["penetration"] == 0].drop_duplicates("metric").set_index("metric")
-    lines.append(f"| none | 0 | {mean(base.loc['speed_std_mps'])} m/s | "
-                 f"{mean(base.loc['stop_and_go_share'], 3)} | "
-                 f"{mean(base.loc['flow_veh_per_h'], 0)} veh/h | "
-                 f"{mean(base.loc['fuel_ml_per_km'], 1)} ml/km | - | - | - |")  # fmt: skip
+    lines.append(
+        f"| none | 0 | {mean(base.loc['speed_std_mps'])} m/s | "
+        f"{mean(base.loc['stop_and_go_share'], 3)} | "
+        f"{mean(base.loc['flow_veh_per_h'], 0)} veh/h | "
+        f"{mean(base.loc['fuel_ml_per_km'], 1)} ml/km | - | - | - |"
+    )
     for (ctrl, pen), g in s[s["penetration"] > 0].groupby(["controller", "penetration"]):
         by = g.set_index("metric")
         n = c.loc[(ctrl, "automated", pen)]
@@ -115,31 +119,52 @@ def main() -> None:
             f"{mean(by.loc['safety_interventions'], 0)} |"
         )
     base_counts = c.xs(0.0, level="penetration").iloc[0]
-    lines += ["", f"At 0 %: {int(base_counts['collisions'])} collisions and "
-              f"{int(base_counts['emergency_brakings'])} emergency brakings over the 8 seeds.",
-              "", "## Targets at 5 % automated (mean change over the seeds)", "",
-              "| controller | " + " | ".join(f"{lbl} ({want})" for _, lbl, _, want in TARGETS)
-              + " | collisions | plain cars' emergency brakings vs 0 % |",
-              "|---|" + "---|" * (len(TARGETS) + 2)]  # fmt: skip
+    lines += [
+        "",
+        f"At 0 %: {int(base_counts['collisions'])} collisions and "
+        f"{int(base_counts['emergency_brakings'])} emergency brakings over the 8 seeds.",
+        "",
+        "## Targets at 5 % automated (mean change over the seeds)",
+        "",
+        "| controller | "
+        + " | ".join(f"{lbl} ({want})" for _, lbl, _, want in TARGETS)
+        + " | collisions | plain cars' emergency brakings vs 0 % |",
+        "|---|" + "---|" * (len(TARGETS) + 2),
+    ]
     for ctrl, g in s[s["penetration"] == 0.05].groupby("controller"):
         by = g.set_index("metric")
         n = c.loc[(ctrl, "automated", 0.05)]
-        cells = [f"{pct(by.loc[k])} {'met' if ok(by.loc[k, 'change']) else 'not met'}"
-                 for k, _, ok, _ in TARGETS]  # fmt: skip
+        cells = [
+            f"{pct(by.loc[k])} {'met' if ok(by.loc[k, 'change']) else 'not met'}"
+            for k, _, ok, _ in TARGETS
+        ]
         eb = int(n["emergency_brakings"])
-        cells += [f"{int(n['collisions'])} {'met' if n['collisions'] == 0 else 'not met'}",
-                  f"{eb} vs {int(base_counts['emergency_brakings'])} "
-                  f"{'met' if eb <= base_counts['emergency_brakings'] else 'not met'}"]  # fmt: skip
+        cells += [
+            f"{int(n['collisions'])} {'met' if n['collisions'] == 0 else 'not met'}",
+            f"{eb} vs {int(base_counts['emergency_brakings'])} "
+            f"{'met' if eb <= base_counts['emergency_brakings'] else 'not met'}",
+        ]
         lines.append(f"| {ctrl} | " + " | ".join(cells) + " |")
-    lines += ["", "## Manual, haptic and automated equipped cars (PI with saturation)", "",
-              "| condition | equipped [%] | speed std | stop-and-go | flow | fuel per km | "
-              "collisions | emergency brakings (plain / equipped) |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "## Manual, haptic and automated equipped cars (PI with saturation)",
+        "",
+        "| condition | equipped [%] | speed std | stop-and-go | flow | fuel per km | "
+        "collisions | emergency brakings (plain / equipped) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     both = pd.concat(
         [summary["conditions"], s[(s["controller"] == "pi_saturation") & (s["penetration"] > 0)]]
     )
-    cc = pd.concat([counts(metrics["conditions"], ["collisions", "emergency_brakings",
-                                                   "equipped_emergency_brakings"]), c])  # fmt: skip
+    cc = pd.concat(
+        [
+            counts(
+                metrics["conditions"],
+                ["collisions", "emergency_brakings", "equipped_emergency_brakings"],
+            ),
+            c,
+        ]
+    )
     for (cond, pen), g in both[both["penetration"] > 0].groupby(["condition", "penetration"]):
         by = g.set_index("metric")
         n = cc.loc[("pi_saturation", cond, pen)]
@@ -151,10 +176,14 @@ def main() -> None:
         )
     f = metrics["failure"]
     f = f[f["status"] == "ok"]
-    lines += ["", "## The silent failure at highway speed (5 % equipped, all sensors at 1200 s)",
-              "", "| condition | sessions | collisions after the failure | sessions with one | "
-              "emergency brakings after it (plain / equipped) | speed std | stop-and-go |",
-              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "## The silent failure at highway speed (5 % equipped, all sensors at 1200 s)",
+        "",
+        "| condition | sessions | collisions after the failure | sessions with one | "
+        "emergency brakings after it (plain / equipped) | speed std | stop-and-go |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for cond, g in f.groupby("condition"):
         lines.append(
             f"| {cond} | {len(g)} | {int(g['collisions_after_failure'].sum())} | "
@@ -164,8 +193,12 @@ def main() -> None:
             f"{g['speed_std_mps'].mean():.2f} m/s | {g['stop_and_go_share'].mean():.3f} |"
         )
     figures = []
-    shown = (("controllers", "speed_std_mps"), ("controllers", "stop_and_go_share"),
-             ("conditions", "speed_std_mps"), ("controllers", "lane_time_space"))  # fmt: skip
+    shown = (
+        ("controllers", "speed_std_mps"),
+        ("controllers", "stop_and_go_share"),
+        ("conditions", "speed_std_mps"),
+        ("controllers", "lane_time_space"),
+    )
     for study, key in shown:
         src = studies[study] / "figures" / f"{key}.png"
         if src.exists():

@@ -36,11 +36,16 @@ def one(variant: str, seed: int) -> dict:
     scn = load_scenario(ROOT / "scenarios" / f"{variant}.yaml", seed=seed)
     with tempfile.TemporaryDirectory() as tmp:
         r = run_highway_session(scn, Path(tmp) / "run", bare=True)
-        t = pq.read_table(Path(tmp) / "run" / "trajectories.parquet",
-                          columns=["t_s", "veh_id", "speed_mps"]).to_pandas()  # fmt: skip
-    row = {"variant": variant, "seed": seed, "cars": t["veh_id"].nunique(),
-           "teleports": r.run_info["teleports"],
-           "collisions": len(r.run_info["sumo_collisions"])}  # fmt: skip
+        t = pq.read_table(
+            Path(tmp) / "run" / "trajectories.parquet", columns=["t_s", "veh_id", "speed_mps"]
+        ).to_pandas()
+    row = {
+        "variant": variant,
+        "seed": seed,
+        "cars": t["veh_id"].nunique(),
+        "teleports": r.run_info["teleports"],
+        "collisions": len(r.run_info["sumo_collisions"]),
+    }
     length = r.run_info["road_length_m"]
     for name, start in (("window", scn.metrics.warmup_s), ("last300", scn.duration_s - 300.0)):
         w = t[t["t_s"] >= start]
@@ -97,8 +102,12 @@ def main() -> None:
                 f"{'yes' if r['waves'] else 'no'} | {r['teleports']} | {r['collisions']} |"
             )
         std = np.array([r["std_window"] for r in mine])
-        lines += ["", f"Speed std over seeds: mean {std.mean():.2f} m/s, range "
-                  f"{std.min():.2f}-{std.max():.2f}.", ""]  # fmt: skip
+        lines += [
+            "",
+            f"Speed std over seeds: mean {std.mean():.2f} m/s, range "
+            f"{std.min():.2f}-{std.max():.2f}.",
+            "",
+        ]
     a.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(a.out)
 

@@ -26,9 +26,15 @@ def resampled_studies(directory: Path, n_studies: int, seed: int) -> list[pd.Dat
         raise SystemExit(f"{directory}: no population studies (pop*/metrics.csv)")
     people = [g for p in pops for _, g in load(p).groupby("participant")]
     rng = np.random.default_rng(seed)
-    return [pd.concat([people[j].assign(participant=k + 1)
-                       for k, j in enumerate(rng.integers(len(people), size=24))])
-            for _ in range(n_studies)]  # fmt: skip
+    return [
+        pd.concat(
+            [
+                people[j].assign(participant=k + 1)
+                for k, j in enumerate(rng.integers(len(people), size=24))
+            ]
+        )
+        for _ in range(n_studies)
+    ]
 
 
 def main() -> None:
@@ -40,8 +46,10 @@ def main() -> None:
     check = predictive_check(resampled_studies(args.directory, args.studies, args.seed))
     for r in check.to_dict("records"):
         what = f"{r['metric']} {r['a']}" + (f" vs {r['b']}" if r["b"] else "")
-        print(f"{r['kind']:9} {what:48} {r['p5']:7.3f} {r['p50']:7.3f} {r['p95']:7.3f}  "
-              f"paper {r['paper']:7.3f}  {'inside' if r['inside'] else 'OUTSIDE'}")
+        print(
+            f"{r['kind']:9} {what:48} {r['p5']:7.3f} {r['p50']:7.3f} {r['p95']:7.3f}  "
+            f"paper {r['paper']:7.3f}  {'inside' if r['inside'] else 'OUTSIDE'}"
+        )
     inside = check.groupby("kind")["inside"].agg(["sum", "size"])
     print(" ".join(f"{k}: {s} of {n} inside" for k, (s, n) in inside.iterrows()))
 

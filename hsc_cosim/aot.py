@@ -57,7 +57,10 @@ if __name__ == "__main__":
     try:
         path = build()
     except Exception as err:  # no compiler, no numba.pycc: the numba kernels still run
-        print(f"kernels: not compiled ahead of time ({type(err).__name__}: {err}); "
-              "sessions use numba", file=sys.stderr)  # fmt: skip
+        print(
+            f"kernels: not compiled ahead of time ({type(err).__name__}: {err}); "
+            "sessions use numba",
+            file=sys.stderr,
+        )
         sys.exit(0)
     print(f"kernels: {path.name} compiled ahead of time in {time.perf_counter() - t0:.0f} s")

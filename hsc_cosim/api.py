@@ -44,19 +44,22 @@ def _path(value: object, name: str) -> Path:
     return Path(value)
 
 
-def _items(value: object, name: str, kind: type | tuple[type, ...], what: str,
-           bools: bool = False) -> list:  # fmt: skip
+def _items(
+    value: object, name: str, kind: type | tuple[type, ...], what: str, bools: bool = False
+) -> list:
     """An iterable argument as a list of ``kind`` (never a string taken letter by
     letter, never a bool for a number), or a one-line
     :class:`~hsc_cosim.scenario.schema.ScenarioError` naming ``name``."""
     from hsc_cosim.scenario.schema import ScenarioError
 
     if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
-        raise ScenarioError(f"{name}: a list of {what}, not {type(value).__name__} "
-                            f"{str(value)[:40]!r}")  # fmt: skip
+        raise ScenarioError(
+            f"{name}: a list of {what}, not {type(value).__name__} {str(value)[:40]!r}"
+        )
     items = list(value)
-    bad = next((x for x in items if not isinstance(x, kind)
-                or (isinstance(x, bool) and not bools)), None)  # fmt: skip
+    bad = next(
+        (x for x in items if not isinstance(x, kind) or (isinstance(x, bool) and not bools)), None
+    )
     if bad is not None or not items:
         got = "nothing" if not items else f"{type(bad).__name__} {bad!r}"
         raise ScenarioError(f"{name}: a list of {what}, without repeats; got {got}")
@@ -87,8 +90,10 @@ def scenario(
 
     path = _path(path, "path")
     if settings is not None and not isinstance(settings, Mapping):
-        raise ScenarioError("settings: a mapping of scenario keys to values, e.g. "
-                            f"{{'traffic.tau_s': 1.2}}, not {type(settings).__name__}")  # fmt: skip
+        raise ScenarioError(
+            "settings: a mapping of scenario keys to values, e.g. "
+            f"{{'traffic.tau_s': 1.2}}, not {type(settings).__name__}"
+        )
     bad = next((k for k in settings or {} if not isinstance(k, str)), None)
     if bad is not None:
         raise ScenarioError(f"settings: the keys are dotted names, not {bad!r}")
@@ -96,9 +101,13 @@ def scenario(
     return load_scenario(path, *ovs), [str(ov) for ov in ovs]
 
 
-def run(path: str | os.PathLike, condition: str | None = None,
-        out: str | os.PathLike | None = None, settings: Mapping[str, object] | None = None,
-        force: bool = False) -> RunResult:  # fmt: skip
+def run(
+    path: str | os.PathLike,
+    condition: str | None = None,
+    out: str | os.PathLike | None = None,
+    settings: Mapping[str, object] | None = None,
+    force: bool = False,
+) -> RunResult:
     """Run one session (``hsc-cosim run``) of the scenario file (ring, highway or a
     ``.sumocfg``) with ``settings``.
 
@@ -133,13 +142,19 @@ OPEN_ROAD_RATES = (0.0, 0.02, 0.05, 0.1)
 """:func:`study`'s default shares of equipped cars (open roads)."""
 
 
-def study(path: str | os.PathLike, out: str | os.PathLike,
-          settings: Mapping[str, object] | None = None, participants: int = 24,
-          conditions: Iterable[str] = ("manual", "haptic", "automated"), workers: int = 2,
-          resume: bool = False, force: bool = False,
-          penetrations: Iterable[float] = OPEN_ROAD_RATES,
-          traffic_seeds: Iterable[int] | None = None,
-          grid: Mapping[str, Iterable[object]] | None = None) -> Path:  # fmt: skip
+def study(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    settings: Mapping[str, object] | None = None,
+    participants: int = 24,
+    conditions: Iterable[str] = ("manual", "haptic", "automated"),
+    workers: int = 2,
+    resume: bool = False,
+    force: bool = False,
+    penetrations: Iterable[float] = OPEN_ROAD_RATES,
+    traffic_seeds: Iterable[int] | None = None,
+    grid: Mapping[str, Iterable[object]] | None = None,
+) -> Path:
     """Run a study (``hsc-cosim study``) and its analysis; return the report's path.
 
     A ring scenario: ``participants`` x ``conditions``; an open road (highway, a
@@ -170,53 +185,78 @@ def study(path: str | os.PathLike, out: str | os.PathLike,
     resume, force = _flag(resume, "resume"), _flag(force, "force")
     if resume and force:
         raise StudyError("resume and force: choose one")
-    for name, value, hi in (("participants", participants, MAX_PARTICIPANTS),
-                            ("workers", workers, 256)):  # fmt: skip
+    for name, value, hi in (
+        ("participants", participants, MAX_PARTICIPANTS),
+        ("workers", workers, 256),
+    ):
         if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= hi:
             raise StudyError(f"{name}: an int in 1-{hi}, not {value!r}")
     conds = _items(conditions, "conditions", str, f"conditions ({', '.join(CONDITIONS)})")
     if not set(conds) <= set(CONDITIONS) or len(set(conds)) < len(conds):
-        raise StudyError(f"conditions: a list of {', '.join(CONDITIONS)} without repeats, "
-                         f"not {conds!r}")  # fmt: skip
+        raise StudyError(
+            f"conditions: a list of {', '.join(CONDITIONS)} without repeats, not {conds!r}"
+        )
     if grid is not None and not isinstance(grid, Mapping):
-        raise StudyError(f"grid: a mapping of scenario keys to lists of values, not "
-                         f"{type(grid).__name__}")  # fmt: skip
+        raise StudyError(
+            f"grid: a mapping of scenario keys to lists of values, not {type(grid).__name__}"
+        )
     grid_values = {}
     for key, values in (grid or {}).items():
         if not isinstance(key, str):
             raise StudyError(f"grid: the keys are dotted scenario keys, not {key!r}")
-        grid_values[key] = _items(values, f"grid[{key!r}]", (str, int, float),
-                                  "values (str, int, float or bool)", bools=True)  # fmt: skip
+        grid_values[key] = _items(
+            values,
+            f"grid[{key!r}]",
+            (str, int, float),
+            "values (str, int, float or bool)",
+            bools=True,
+        )
     scn, overrides = scenario(path, settings)
     todo = None
     if scn.kind in OPEN_ROADS:
         shares = _items(penetrations, "penetrations", (int, float), "shares in [0, 1]")
         rates = [float(p) + 0.0 for p in shares]  # + 0.0: -0 is 0
         if not all(0 <= p <= 1 for p in rates) or len(set(rates)) < len(rates):
-            raise StudyError(f"penetrations: distinct shares of equipped cars in [0, 1], not "
-                             f"{rates!r}")  # fmt: skip
+            raise StudyError(
+                f"penetrations: distinct shares of equipped cars in [0, 1], not {rates!r}"
+            )
         seeds = None
         if traffic_seeds is not None:
             seeds = _items(traffic_seeds, "traffic_seeds", int, f"seeds in 0-{MAX_SEED}")
             if not all(0 <= x <= MAX_SEED for x in seeds) or len(set(seeds)) < len(seeds):
-                raise StudyError(f"traffic_seeds: distinct seeds in 0-{MAX_SEED}, not "
-                                 f"{seeds[:10]!r}")  # fmt: skip
+                raise StudyError(
+                    f"traffic_seeds: distinct seeds in 0-{MAX_SEED}, not {seeds[:10]!r}"
+                )
         todo = highway_sessions(rates, tuple(conds), None, seeds)
     elif traffic_seeds is not None or penetrations is not OPEN_ROAD_RATES:
-        raise StudyError("penetrations, traffic_seeds: apply to open roads (highway, sumocfg), "
-                         f"not to the {scn.kind} scenario {path}")  # fmt: skip
+        raise StudyError(
+            "penetrations, traffic_seeds: apply to open roads (highway, sumocfg), "
+            f"not to the {scn.kind} scenario {path}"
+        )
     varied = {"seed": "traffic_seeds"} if traffic_seeds is not None else {}
     check_grid(scn.model_dump(mode="json"), grid_values, varied)  # as the sessions run them
     plan_study(scn, participants, tuple(conds), todo, overrides, grid_values)  # no file yet
     with locked(out, "study"):
-        run_study(scn, out, participants, tuple(conds), workers, resume, force=force,
-                  overrides=overrides, todo=todo, grid=grid_values)  # fmt: skip
+        run_study(
+            scn,
+            out,
+            participants,
+            tuple(conds),
+            workers,
+            resume,
+            force=force,
+            overrides=overrides,
+            todo=todo,
+            grid=grid_values,
+        )
         report = analyze_study(out)
     done, total = complete_sessions(out)
     if done < total:
-        raise StudyFailed(f"{out}: {total - done} of {total} sessions failed (each one's reason "
-                          f"in {out / 'sessions.csv'}; report {report}); resume=True runs them "
-                          "again")  # fmt: skip
+        raise StudyFailed(
+            f"{out}: {total - done} of {total} sessions failed (each one's reason "
+            f"in {out / 'sessions.csv'}; report {report}); resume=True runs them "
+            "again"
+        )
     return report
 
 
@@ -230,8 +270,9 @@ def sessions(study_dir: str | os.PathLike) -> pd.DataFrame:
     return collect_metrics(Path(study_dir))
 
 
-def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
-                  compare: str | os.PathLike | None = None) -> Path:  # fmt: skip
+def analyze_study(
+    study_dir: str | os.PathLike, recompute: bool = False, compare: str | os.PathLike | None = None
+) -> Path:
     """Rebuild a study's metrics, statistics, figures and report (``hsc-cosim analyze``).
 
     Parameters
@@ -271,8 +312,9 @@ def analyze_study(study_dir: str | os.PathLike, recompute: bool = False,
         raise StudyError(f"--compare: {compare} is not a ring study")
     from hsc_cosim.analysis.report import analyze
 
-    return analyze(study_dir, recompute=recompute,
-                   compare=Path(compare) if compare is not None else None)  # fmt: skip
+    return analyze(
+        study_dir, recompute=recompute, compare=Path(compare) if compare is not None else None
+    )
 
 
 def run_metrics(run_dir: str | os.PathLike) -> dict:

@@ -91,17 +91,28 @@ def build_highway(
         nod, edg = Path(tmp) / "hw.nod.xml", Path(tmp) / "hw.edg.xml"
         nod.write_text(nodes, encoding="utf-8")
         edg.write_text(edges, encoding="utf-8")
-        netconvert([
-            "--node-files", str(nod),
-            "--edge-files", str(edg),
-            "--output-file", str(net_file),
-            "--no-turnarounds", "true",
-            "--offset.disable-normalization", "true",
-            "--ramps.guess", "true",
-            "--ramps.ramp-length", str(accel_lane_m),
-            "--ramps.max-ramp-speed", str(ramp_speed_mps + 0.1),
-            "--ramps.min-highway-speed", str(min(speed_limit_mps, ramp_speed_mps + 1.0)),
-        ])  # fmt: skip
+        netconvert(
+            [
+                "--node-files",
+                str(nod),
+                "--edge-files",
+                str(edg),
+                "--output-file",
+                str(net_file),
+                "--no-turnarounds",
+                "true",
+                "--offset.disable-normalization",
+                "true",
+                "--ramps.guess",
+                "true",
+                "--ramps.ramp-length",
+                str(accel_lane_m),
+                "--ramps.max-ramp-speed",
+                str(ramp_speed_mps + 0.1),
+                "--ramps.min-highway-speed",
+                str(min(speed_limit_mps, ramp_speed_mps + 1.0)),
+            ]
+        )
     return read_highway(net_file, lanes, ramp_at_m)
 
 

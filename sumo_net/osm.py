@@ -49,8 +49,9 @@ def build_osm(osm_file: str | Path, out_dir: str | Path) -> OsmNetwork:
     except RuntimeError as err:  # the file is not a map netconvert can read
         if made and not any(out.iterdir()):
             out.rmdir()
-        raise ValueError(f"{osm_file}: not an OpenStreetMap file netconvert can import "
-                         f"({err})") from None  # fmt: skip
+        raise ValueError(
+            f"{osm_file}: not an OpenStreetMap file netconvert can import ({err})"
+        ) from None
     without_header(net_file)
     net = sumolib.net.readNet(str(net_file))
     edges = [e for e in net.getEdges() if not e.getID().startswith(":")]
@@ -60,15 +61,24 @@ def build_osm(osm_file: str | Path, out_dir: str | Path) -> OsmNetwork:
 
 
 def _import_osm(osm_file: Path, net_file: Path) -> None:
-    netconvert([
-        "--osm-files", str(osm_file),
-        "--output-file", str(net_file),
-        "--keep-edges.by-vclass", "passenger",
-        "--ramps.guess", "true",
-        "--junctions.join", "true",
-        "--roundabouts.guess", "true",
-        "--geometry.remove", "true",
-    ])  # fmt: skip
+    netconvert(
+        [
+            "--osm-files",
+            str(osm_file),
+            "--output-file",
+            str(net_file),
+            "--keep-edges.by-vclass",
+            "passenger",
+            "--ramps.guess",
+            "true",
+            "--junctions.join",
+            "true",
+            "--roundabouts.guess",
+            "true",
+            "--geometry.remove",
+            "true",
+        ]
+    )
 
 
 GENERATED = re.compile(r"<!-- generated on .*?-->\s*", re.DOTALL)
@@ -90,8 +100,9 @@ class Demand:
     options: list[str]
 
 
-def write_demand(net_file: Path, route_file: Path, seed: int, period_s: float, end_s: float,
-                 fringe_factor: float) -> Demand:  # fmt: skip
+def write_demand(
+    net_file: Path, route_file: Path, seed: int, period_s: float, end_s: float, fringe_factor: float
+) -> Demand:
     """Passenger-car trips from 0 to ``end_s``, one every ``period_s`` on average, from
     and to edges drawn by SUMO's ``randomTrips.py`` (``--seed``; edges on the network's
     fringe ``fringe_factor`` times as likely: through traffic), routed with duarouter
@@ -101,19 +112,46 @@ def write_demand(net_file: Path, route_file: Path, seed: int, period_s: float, e
 
     script = Path(SUMO_HOME) / "tools" / "randomTrips.py"
     trips = route_file.with_name(route_file.name.replace(".rou.xml", ".trips.xml"))
-    options = ["-n", net_file.name, "-o", trips.name, "-r", route_file.name, "--seed",
-               str(seed), "--begin", "0", "--end", repr(float(end_s)), "--period",
-               repr(float(period_s)), "--fringe-factor", repr(float(fringe_factor)),
-               "--vehicle-class", "passenger", "--validate", "--remove-loops",
-               "--min-distance", "300", "--trip-attributes",
-               'departLane="best" departSpeed="max"']  # fmt: skip
-    proc = subprocess.run([sys.executable, str(script), *options], cwd=route_file.parent,
-                          capture_output=True, text=True, check=False)  # fmt: skip
+    options = [
+        "-n",
+        net_file.name,
+        "-o",
+        trips.name,
+        "-r",
+        route_file.name,
+        "--seed",
+        str(seed),
+        "--begin",
+        "0",
+        "--end",
+        repr(float(end_s)),
+        "--period",
+        repr(float(period_s)),
+        "--fringe-factor",
+        repr(float(fringe_factor)),
+        "--vehicle-class",
+        "passenger",
+        "--validate",
+        "--remove-loops",
+        "--min-distance",
+        "300",
+        "--trip-attributes",
+        'departLane="best" departSpeed="max"',
+    ]
+    proc = subprocess.run(
+        [sys.executable, str(script), *options],
+        cwd=route_file.parent,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if proc.returncode != 0 or not route_file.exists():
         last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
         raise ValueError(f"{net_file.name}: randomTrips.py could not draw demand ({last})")
-    for leftover in (trips, route_file.with_name(route_file.name.replace(".rou.xml",
-                                                                         ".rou.alt.xml"))):
+    for leftover in (
+        trips,
+        route_file.with_name(route_file.name.replace(".rou.xml", ".rou.alt.xml")),
+    ):
         leftover.unlink(missing_ok=True)
     without_header(route_file)
     net = sumolib.net.readNet(str(net_file))
@@ -135,8 +173,9 @@ def write_demand(net_file: Path, route_file: Path, seed: int, period_s: float, e
     return Demand(route_file, n, longest, options)
 
 
-def write_osm_scenario(net: OsmNetwork, demand: Demand, end_s: float,
-                       step_length_s: float = 0.5) -> tuple[Path, Path]:  # fmt: skip
+def write_osm_scenario(
+    net: OsmNetwork, demand: Demand, end_s: float, step_length_s: float = 0.5
+) -> tuple[Path, Path]:
     """The ``.sumocfg`` of ``net`` and ``demand`` (0 to ``end_s``, ``step_length_s``) and a
     scenario file beside it: automated cars with the PI with saturation at 5 %, the
     time-space figure along the demand's longest route, a warm-up of 300 s or a quarter
@@ -154,9 +193,19 @@ def write_osm_scenario(net: OsmNetwork, demand: Demand, end_s: float,
         "</configuration>\n",
         encoding="utf-8",
     )
-    (folder / f"{stem}.demand.json").write_text(json.dumps(
-        {"tool": "randomTrips.py", "cwd": ".", "options": demand.options,
-         "vehicles": demand.vehicles}, indent=2) + "\n", encoding="utf-8")  # fmt: skip
+    (folder / f"{stem}.demand.json").write_text(
+        json.dumps(
+            {
+                "tool": "randomTrips.py",
+                "cwd": ".",
+                "options": demand.options,
+                "vehicles": demand.vehicles,
+            },
+            indent=2,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
     scenario = folder / f"{stem}.yaml"
     warmup_s = min(300.0, round(end_s / 4.0, 1))  # the road fills; the rest is measured
     route = json.dumps(list(demand.longest_route))  # quoted: an edge id may read as a number

@@ -167,40 +167,59 @@ def _checked(net_file: Path, radius_m: float, edges: int = 2) -> RingNetwork:
 
 
 def _netconvert_ring(
-    net_file: Path, radius_m: float, lanes: int, speed_limit_mps: float, lane_width_m: float,
-    arc_points: int, edges: int = 2,
-) -> None:  # fmt: skip
+    net_file: Path,
+    radius_m: float,
+    lanes: int,
+    speed_limit_mps: float,
+    lane_width_m: float,
+    arc_points: int,
+    edges: int = 2,
+) -> None:
     out = net_file.parent
     ids = edge_ids(edges)
     nodes_ids = ("bottom", "top") if edges == 2 else tuple(f"n{i}" for i in range(edges))
     angle = [-math.pi / 2 + 2 * math.pi * i / edges for i in range(edges + 1)]
-    nodes = "<nodes>\n" + "".join(
-        f'  <node id="{nid}" x="{_xy(radius_m, a)[0]}" y="{_xy(radius_m, a)[1]}" '
-        'type="priority"/>\n'
-        for nid, a in zip(nodes_ids, angle, strict=False)
-    ) + "</nodes>\n"  # fmt: skip
+    nodes = (
+        "<nodes>\n"
+        + "".join(
+            f'  <node id="{nid}" x="{_xy(radius_m, a)[0]}" y="{_xy(radius_m, a)[1]}" '
+            'type="priority"/>\n'
+            for nid, a in zip(nodes_ids, angle, strict=False)
+        )
+        + "</nodes>\n"
+    )
     common = (
         f'numLanes="{lanes}" speed="{speed_limit_mps}" width="{lane_width_m}" '
         'spreadType="center" priority="1"'
     )
-    edges_xml = "<edges>\n" + "".join(
-        f'  <edge id="{ids[i]}" from="{nodes_ids[i]}" to="{nodes_ids[(i + 1) % edges]}" '
-        f'{common} shape="{_arc(radius_m, angle[i], angle[i + 1], arc_points)}"/>\n'
-        for i in range(edges)
-    ) + "</edges>\n"  # fmt: skip
+    edges_xml = (
+        "<edges>\n"
+        + "".join(
+            f'  <edge id="{ids[i]}" from="{nodes_ids[i]}" to="{nodes_ids[(i + 1) % edges]}" '
+            f'{common} shape="{_arc(radius_m, angle[i], angle[i + 1], arc_points)}"/>\n'
+            for i in range(edges)
+        )
+        + "</edges>\n"
+    )
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         nod, edg = Path(tmp) / "ring.nod.xml", Path(tmp) / "ring.edg.xml"
         nod.write_text(nodes, encoding="utf-8")
         edg.write_text(edges_xml, encoding="utf-8")
         cmd = [
             sumolib.checkBinary("netconvert"),
-            "--node-files", str(nod),
-            "--edge-files", str(edg),
-            "--output-file", str(net_file),
-            "--no-turnarounds", "true",
-            "--offset.disable-normalization", "true",
-            "--no-warnings", "true",
-        ]  # fmt: skip
+            "--node-files",
+            str(nod),
+            "--edge-files",
+            str(edg),
+            "--output-file",
+            str(net_file),
+            "--no-turnarounds",
+            "true",
+            "--offset.disable-normalization",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"netconvert failed: {proc.stderr.strip().splitlines()[-1:]}")
@@ -242,5 +261,14 @@ def read_ring(net_file: str | Path, radius_m: float, edges: int = 2) -> RingNetw
             raise RuntimeError(f"{net_file}: the ring does not close")
     shape_s.append(s)  # closed: the loop's end is its start
     shape_xy.append(shape_xy[0])
-    return RingNetwork(Path(net_file), radius_m, lanes, s, offsets, ids,
-                       tuple(lengths[e] for e in ids), tuple(shape_s), tuple(shape_xy))  # fmt: skip
+    return RingNetwork(
+        Path(net_file),
+        radius_m,
+        lanes,
+        s,
+        offsets,
+        ids,
+        tuple(lengths[e] for e in ids),
+        tuple(shape_s),
+        tuple(shape_xy),
+    )

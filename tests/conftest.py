@@ -44,11 +44,16 @@ def xvfb():
     """A virtual screen (Debian's xvfb, installed by ``make test``) on a free display."""
     binary = shutil.which("Xvfb")
     assert binary, "Xvfb is missing: make test installs it (apt package xvfb)"
-    display = next(n for n in range(90, 200) if not Path(f"/tmp/.X11-unix/X{n}").exists()
-                   and not Path(f"/tmp/.X{n}-lock").exists())  # fmt: skip
-    proc = subprocess.Popen([binary, f":{display}", "-screen", "0", "1280x1024x24",
-                             "-nolisten", "tcp"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
+    display = next(
+        n
+        for n in range(90, 200)
+        if not Path(f"/tmp/.X11-unix/X{n}").exists() and not Path(f"/tmp/.X{n}-lock").exists()
+    )
+    proc = subprocess.Popen(
+        [binary, f":{display}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 10
     while not Path(f"/tmp/.X11-unix/X{display}").exists() and time.time() < deadline:
         time.sleep(0.1)

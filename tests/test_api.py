@@ -30,8 +30,9 @@ def test_a_setting_that_does_not_exist_is_one_line_naming_it(tmp_path):
 
 
 def test_a_study_and_its_sessions_as_one_table(tmp_path):
-    report = api.study(RING_YAML, tmp_path / "s", SHORT, participants=2,
-                       conditions=("automated",), workers=1)  # fmt: skip
+    report = api.study(
+        RING_YAML, tmp_path / "s", SHORT, participants=2, conditions=("automated",), workers=1
+    )
     assert report == tmp_path / "s" / "report.md" and report.is_file()
     table = api.sessions(tmp_path / "s")
     assert list(table["session"]) == ["01-automated", "02-automated"]
@@ -46,12 +47,21 @@ def test_a_configuration_study_with_a_grid_from_python(tmp_path):
     cfg = make_user_folder(tmp_path) / "my.sumocfg"
     r = api.run(cfg, "automated", tmp_path / "one", {"penetration": 0.2, "duration_s": 30.0})
     assert r.run_info["kind"] == "sumocfg" and r.run_info["overrides"] == [
-        "penetration=0.2", "duration_s=30.0", 'condition="automated"']
+        "penetration=0.2",
+        "duration_s=30.0",
+        'condition="automated"',
+    ]
     again = api.run_metrics(tmp_path / "one")  # an open road's metrics, from its files
     assert again["speed_std_mps"] == r.metrics["speed_std_mps"] and again["vehicles"] > 0
-    report = api.study(cfg, tmp_path / "s", {"duration_s": 30.0, "metrics.warmup_s": 5.0},
-                       conditions=["automated"], workers=1, penetrations=[0, 0.2],
-                       grid={"controller.kind": ["follower_stopper", "pi_saturation"]})
+    report = api.study(
+        cfg,
+        tmp_path / "s",
+        {"duration_s": 30.0, "metrics.warmup_s": 5.0},
+        conditions=["automated"],
+        workers=1,
+        penetrations=[0, 0.2],
+        grid={"controller.kind": ["follower_stopper", "pi_saturation"]},
+    )
     assert report.is_file()
     table = api.sessions(tmp_path / "s")  # 0 %: once, nobody is equipped
     assert len(table) == 3 and (table["status"] == "ok").all()
@@ -69,26 +79,29 @@ def user_cfg(tmp_path_factory):
     return make_user_folder(tmp_path_factory.mktemp("cfg")) / "my.sumocfg"
 
 
-@pytest.mark.parametrize("call, needle", [
-    (lambda c, o: api.study(RING_YAML, o, participants=0), "participants: an int"),
-    (lambda c, o: api.study(RING_YAML, o, participants="4"), "participants: an int"),
-    (lambda c, o: api.study(RING_YAML, o, conditions="haptic"), "conditions: a list"),
-    (lambda c, o: api.study(RING_YAML, o, conditions=["haptic", "haptic"]), "without repeats"),
-    (lambda c, o: api.study(RING_YAML, o, workers=1.5), "workers: an int"),
-    (lambda c, o: api.study(RING_YAML, o, penetrations=[0.5]), "apply to open roads"),
-    (lambda c, o: api.study(c, o, penetrations=[0, 0.0]), "penetrations: distinct"),
-    (lambda c, o: api.study(c, o, penetrations=[float("nan")]), "penetrations: distinct"),
-    (lambda c, o: api.study(c, o, penetrations=0.5), "penetrations: a list"),
-    (lambda c, o: api.study(c, o, traffic_seeds=[1, 1]), "traffic_seeds: distinct"),
-    (lambda c, o: api.study(c, o, grid={"controller.u_mps": [6.0, 6]}), "a value twice"),
-    (lambda c, o: api.study(c, o, grid={"controller.u_mps": 6}), "grid['controller.u_mps']"),
-    (lambda c, o: api.study(RING_YAML, o, settings=[("seed", 1)]), "settings: a mapping"),
-    (lambda c, o: api.study(3, o), "path: a path"),
-    (lambda c, o: api.run(RING_YAML, "bogus", o), "condition: one of"),
-    (lambda c, o: api.run(RING_YAML, "haptic", o, force="yes"), "force: True or False"),
-    (lambda c, o: api.run(RING_YAML, "haptic", 7), "out: a path"),
-    (lambda c, o: api.run_metrics(o), "not a run directory"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "call, needle",
+    [
+        (lambda c, o: api.study(RING_YAML, o, participants=0), "participants: an int"),
+        (lambda c, o: api.study(RING_YAML, o, participants="4"), "participants: an int"),
+        (lambda c, o: api.study(RING_YAML, o, conditions="haptic"), "conditions: a list"),
+        (lambda c, o: api.study(RING_YAML, o, conditions=["haptic", "haptic"]), "without repeats"),
+        (lambda c, o: api.study(RING_YAML, o, workers=1.5), "workers: an int"),
+        (lambda c, o: api.study(RING_YAML, o, penetrations=[0.5]), "apply to open roads"),
+        (lambda c, o: api.study(c, o, penetrations=[0, 0.0]), "penetrations: distinct"),
+        (lambda c, o: api.study(c, o, penetrations=[float("nan")]), "penetrations: distinct"),
+        (lambda c, o: api.study(c, o, penetrations=0.5), "penetrations: a list"),
+        (lambda c, o: api.study(c, o, traffic_seeds=[1, 1]), "traffic_seeds: distinct"),
+        (lambda c, o: api.study(c, o, grid={"controller.u_mps": [6.0, 6]}), "a value twice"),
+        (lambda c, o: api.study(c, o, grid={"controller.u_mps": 6}), "grid['controller.u_mps']"),
+        (lambda c, o: api.study(RING_YAML, o, settings=[("seed", 1)]), "settings: a mapping"),
+        (lambda c, o: api.study(3, o), "path: a path"),
+        (lambda c, o: api.run(RING_YAML, "bogus", o), "condition: one of"),
+        (lambda c, o: api.run(RING_YAML, "haptic", o, force="yes"), "force: True or False"),
+        (lambda c, o: api.run(RING_YAML, "haptic", 7), "out: a path"),
+        (lambda c, o: api.run_metrics(o), "not a run directory"),
+    ],
+)
 def test_a_bad_argument_is_one_line_and_nothing_is_written(user_cfg, tmp_path, call, needle):
     out = tmp_path / "out"
     with pytest.raises(ScenarioError) as err:
@@ -102,11 +115,14 @@ def test_a_study_outside_the_main_guard_is_refused_naming_the_fix(tmp_path):
     import sys
 
     script = tmp_path / "mine.py"
-    call = (f"api.study({str(RING_YAML)!r}, {str(tmp_path / 's')!r}, {{'duration_s': 20}}, "
-            "participants=1, conditions=['automated'])")  # fmt: skip
+    call = (
+        f"api.study({str(RING_YAML)!r}, {str(tmp_path / 's')!r}, {{'duration_s': 20}}, "
+        "participants=1, conditions=['automated'])"
+    )
     script.write_text(f"from hsc_cosim import api\n\n{call}\n")
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=300, cwd=tmp_path)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
     assert proc.returncode == 1, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert "mine.py, line 3: api.study is called outside if __name__ ==" in last

@@ -99,8 +99,10 @@ def test_fixed_and_defaulted_scenarios(tmp_path):
     path = tmp_path / "ok.yaml"
     path.write_text("{}\n")
     assert load_scenario(path) == load_scenario(tmp_path / "ok.yaml")
-    path.write_text("population:\n  reaction_time_s: {kind: normal, center: 1, spread: 0.3, "
-                    "lo: 1, hi: 1}\nduration_s: 2e2\n")  # fmt: skip
+    path.write_text(
+        "population:\n  reaction_time_s: {kind: normal, center: 1, spread: 0.3, "
+        "lo: 1, hi: 1}\nduration_s: 2e2\n"
+    )
     scn = load_scenario(path)
     assert scn.duration_s == 200.0  # YAML 1.2 float without a dot
     assert participant(scn.population, 7).reaction_time_s == 1.0  # lo == hi: fixed
@@ -111,15 +113,16 @@ def test_set_overrides_are_validated_and_name_the_flag(tmp_path):
     assert (ov.key, ov.value, ov.source) == ("traffic.tau_s", 1.2, "--set traffic.tau_s")
     assert load_scenario(RING_YAML, ov).traffic.tau_s == 1.2
     assert load_scenario(RING_YAML, parse_set("failure.enabled=false")).failure.enabled is False
-    for text, needle in (("traffic.tau_s=20", "--set traffic.tau_s: Input should be less"),
-                         ("traffic.tau_ss=0.1", "--set traffic.tau_ss: not a key"),
-                         ("traffic.sigma=0.3", "--set traffic.sigma: not a key: SUMO's IDM and "
-                          "EIDM ignore sigma"),
-                         ("seed.x=1", "--set seed.x: seed is a value"),
-                         ("seed", "expected KEY=VALUE"), ("seed=", "no value"),
-                         ("../x=1", "expected KEY=VALUE"),
-                         ("duration_s=.nan", "--set duration_s: Input should be a finite"),
-                         ):  # fmt: skip
+    for text, needle in (
+        ("traffic.tau_s=20", "--set traffic.tau_s: Input should be less"),
+        ("traffic.tau_ss=0.1", "--set traffic.tau_ss: not a key"),
+        ("traffic.sigma=0.3", "--set traffic.sigma: not a key: SUMO's IDM and EIDM ignore sigma"),
+        ("seed.x=1", "--set seed.x: seed is a value"),
+        ("seed", "expected KEY=VALUE"),
+        ("seed=", "no value"),
+        ("../x=1", "expected KEY=VALUE"),
+        ("duration_s=.nan", "--set duration_s: Input should be a finite"),
+    ):
         with pytest.raises(ScenarioError, match=re.escape(needle)):
             load_scenario(RING_YAML, parse_set(text))
     bad = Override("participant", 0, "--participant")
@@ -137,8 +140,11 @@ def test_bad_scenarios_fail_in_one_line(tmp_path, yaml_text, needle):
     assert "\n" not in str(err.value)
     proc = subprocess.run(
         [sys.executable, "-m", "hsc_cosim.cli", "run", str(path), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, cwd=ROOT, check=False,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=False,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr

@@ -49,9 +49,13 @@ def one_car(kind: str, **controller) -> Chain:
 
 @pytest.mark.parametrize(
     "kind, extra",
-    [("follower_stopper", {}), ("adaptive_follower_stopper", {}),
-     ("headway_follower_stopper", {"headway_s": 1.2}), ("pi_saturation", {})],
-)  # fmt: skip
+    [
+        ("follower_stopper", {}),
+        ("adaptive_follower_stopper", {}),
+        ("headway_follower_stopper", {"headway_s": 1.2}),
+        ("pi_saturation", {}),
+    ],
+)
 def test_every_law_follows_a_steady_leader_without_contact(kind, extra):
     chain = one_car(kind, **extra)
     gap, lead = np.array([60.0]), np.array([20.0])

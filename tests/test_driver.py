@@ -31,8 +31,16 @@ class Driver:
 
     def __init__(self, params, kind="driver", haptic=False, seed=0, scn=QUIET, speed=0.0):
         self.ch = Chain(scn, 1)
-        self.ch.activate(0, kind, speed, haptic, kind != "driver" or haptic, params,
-                         np.random.default_rng(seed), 7.0)  # fmt: skip
+        self.ch.activate(
+            0,
+            kind,
+            speed,
+            haptic,
+            kind != "driver" or haptic,
+            params,
+            np.random.default_rng(seed),
+            7.0,
+        )
         ch = self.ch
         self.s, self.c = ch.slots[0], ch.c
         self.state = (self.s, ch.delay[0], ch.noise[0], ch.used[0], ch.blocks[0])
@@ -111,9 +119,12 @@ def test_reaction_delay():
 
 
 def stop_behind_standing_car(
-    params, haptic: bool = False, scn: Scenario | None = None, leader_mps: float = 0.0,
+    params,
+    haptic: bool = False,
+    scn: Scenario | None = None,
+    leader_mps: float = 0.0,
     ttc_log: list | None = None,
-) -> tuple[float, float]:  # fmt: skip
+) -> tuple[float, float]:
     """Drive at 6 m/s towards a car 80 m ahead; return min gap and final speed.
 
     ``ttc_log`` collects ``(time to collision, brake)`` at every step.
@@ -270,8 +281,9 @@ def test_haptic_feedback_lowers_desired_speed_only_in_haptic():
     pedal released at once, the driver's foot follows a reaction time later."""
     sensitive = Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0, stiffness_jnd=0.1))
     for haptic in (False, True):
-        d = Driver(quiet_params(cue_learning_rate_per_s=1.0), haptic=haptic, speed=5.0,
-                   scn=sensitive)  # fmt: skip
+        d = Driver(
+            quiet_params(cue_learning_rate_per_s=1.0), haptic=haptic, speed=5.0, scn=sensitive
+        )
         car = SingleCar(d.ch)
         for k in range(20):
             car.step(0.1 * k, 30.0, 5.0, False)

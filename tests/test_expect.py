@@ -13,8 +13,20 @@ from hsc_cosim.cli import main
 
 from .conftest import RING_YAML
 
-STUDY = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
-         "--workers", "1", "--set", "duration_s=100", "--set", "failure.enabled=false"]
+STUDY = [
+    "study",
+    str(RING_YAML),
+    "--participants",
+    "2",
+    "--conditions",
+    "automated",
+    "--workers",
+    "1",
+    "--set",
+    "duration_s=100",
+    "--set",
+    "failure.enabled=false",
+]
 
 
 def study(tmp_path, *extra):
@@ -24,8 +36,15 @@ def study(tmp_path, *extra):
 @pytest.mark.sumo
 def test_a_study_passes_and_fails_its_expectations_with_a_junit_report(tmp_path, capsys):
     junit = tmp_path / "junit.xml"
-    code = study(tmp_path, "--expect", "automated:collisions<=0",
-                 "--expect", "automated:platoon_speed_std_mps<0.001", "--junit", str(junit))
+    code = study(
+        tmp_path,
+        "--expect",
+        "automated:collisions<=0",
+        "--expect",
+        "automated:platoon_speed_std_mps<0.001",
+        "--junit",
+        str(junit),
+    )
     out = capsys.readouterr().out
     assert code == 1, out
     assert "expect automated:collisions<=0: 0 over 2 sessions: ok" in out
@@ -36,13 +55,16 @@ def test_a_study_passes_and_fails_its_expectations_with_a_junit_report(tmp_path,
     assert [c.get("name") for c in failed] == ["automated:platoon_speed_std_mps<0.001"]
 
 
-@pytest.mark.parametrize("expect, needle", [
-    ("automated:no_such_metric>=1", "'no_such_metric' is not a metric of this study"),
-    ("haptic:collisions<=0", "'haptic' is not one of this study's conditions"),
-    ("automated:collisions=>0", "GROUP:METRIC OP BOUND"),
-    ("automated:collisions<=nan", "is not a finite number"),
-    ("automated:collisions<=1e999", "is not a finite number"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "expect, needle",
+    [
+        ("automated:no_such_metric>=1", "'no_such_metric' is not a metric of this study"),
+        ("haptic:collisions<=0", "'haptic' is not one of this study's conditions"),
+        ("automated:collisions=>0", "GROUP:METRIC OP BOUND"),
+        ("automated:collisions<=nan", "is not a finite number"),
+        ("automated:collisions<=1e999", "is not a finite number"),
+    ],
+)
 def test_a_bad_expectation_is_one_line_and_nothing_runs(tmp_path, capsys, expect, needle):
     assert study(tmp_path, "--expect", expect) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line]
@@ -53,8 +75,16 @@ def test_a_bad_expectation_is_one_line_and_nothing_runs(tmp_path, capsys, expect
 def test_junit_needs_an_expectation_and_a_directory(tmp_path, capsys):
     assert study(tmp_path, "--junit", str(tmp_path / "j.xml")) == 2
     assert "--junit: needs at least one --expect" in capsys.readouterr().err
-    assert study(tmp_path, "--expect", "automated:collisions<=0",
-                 "--junit", str(tmp_path / "no" / "j.xml")) == 2  # fmt: skip
+    assert (
+        study(
+            tmp_path,
+            "--expect",
+            "automated:collisions<=0",
+            "--junit",
+            str(tmp_path / "no" / "j.xml"),
+        )
+        == 2
+    )
     assert "no directory" in capsys.readouterr().err and not (tmp_path / "s").exists()
 
 
@@ -80,16 +110,38 @@ def _junit_targets(tmp_path):
     }
 
 
-@pytest.mark.parametrize("what", ["a directory", "a named pipe", "the scenario", "someone's file",
-                                  "a file of /proc", "the study's metrics.csv",
-                                  "a broken link"])  # fmt: skip
+@pytest.mark.parametrize(
+    "what",
+    [
+        "a directory",
+        "a named pipe",
+        "the scenario",
+        "someone's file",
+        "a file of /proc",
+        "the study's metrics.csv",
+        "a broken link",
+    ],
+)
 def test_junit_is_refused_up_front_where_it_would_overwrite(tmp_path, capsys, what):
     scenario, targets = _junit_targets(tmp_path)
     path, needle = targets[what]
     before = path.read_bytes() if path.is_file() and not str(path).startswith("/proc") else None
-    args = ["study", str(scenario), "--participants", "1", "--conditions", "automated",
-            "--duration", "20", "--expect", "automated:collisions<=0", "--junit", str(path),
-            "--out", str(tmp_path / "s")]  # fmt: skip
+    args = [
+        "study",
+        str(scenario),
+        "--participants",
+        "1",
+        "--conditions",
+        "automated",
+        "--duration",
+        "20",
+        "--expect",
+        "automated:collisions<=0",
+        "--junit",
+        str(path),
+        "--out",
+        str(tmp_path / "s"),
+    ]
     assert main(args) == 2
     err = [line for line in capsys.readouterr().err.splitlines() if line]
     assert len(err) == 1 and f"--junit {path}" in err[0] and needle in err[0], err

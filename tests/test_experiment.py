@@ -42,20 +42,28 @@ def test_latin_square_is_balanced():
     follows = Counter(p for r in rows for p in itertools.pairwise(r))
     assert len(follows) == 6 and set(follows.values()) == {2}  # first-order carry-over
     four = latin_square(("a", "b", "c", "d"))  # even n: one square suffices
-    assert len(four) == 4 and set(Counter(p for r in four for p in itertools.pairwise(r))
-                                  .values()) == {1}  # fmt: skip
+    assert len(four) == 4 and set(
+        Counter(p for r in four for p in itertools.pairwise(r)).values()
+    ) == {1}
     assert [participant_order(k, "latin", 1) for k in (1, 7)] == [rows[0], rows[0]]
     assert participant_order(2, "latin", 1) == rows[1]
     assert participant_order(5, "random", 3) == participant_order(5, "random", 3)
     assert {participant_order(k, "random", 3) for k in range(1, 40)} == set(
-        itertools.permutations(("manual", "haptic", "automated")))  # fmt: skip
+        itertools.permutations(("manual", "haptic", "automated"))
+    )
     assert parse_order("H,a,manual") == ("haptic", "automated", "manual")
     for bad in ("M,H", "M,H,H", "M,H,A,M", "x,y,z", ""):
         with pytest.raises(ProtocolError):
             parse_order(bad)
     kinds = [str(s) for s in steps(("haptic", "manual", "automated"))]
-    assert kinds == ["practice drive", "haptic drive", "questionnaire (haptic)", "manual drive",
-                     "automated drive", "questionnaire (automated)"]  # fmt: skip
+    assert kinds == [
+        "practice drive",
+        "haptic drive",
+        "questionnaire (haptic)",
+        "manual drive",
+        "automated drive",
+        "questionnaire (automated)",
+    ]
 
 
 def test_van_der_laan_scoring_worked_example(tmp_path):
@@ -65,8 +73,9 @@ def test_van_der_laan_scoring_worked_example(tmp_path):
     ratings = [2, 1, -2, 1, 2, -1, 2, -2, 0]
     use, sat = acceptance.scores(ratings)
     assert use == pytest.approx((2 + 2 + 2 + 2 + 0) / 5) and sat == pytest.approx(5 / 4)
-    assert acceptance.scores([-2] * 9) == pytest.approx(((-2 + 2 - 2 - 2 - 2) / 5,
-                                                         (-2 - 2 + 2 + 2) / 4))  # fmt: skip
+    assert acceptance.scores([-2] * 9) == pytest.approx(
+        ((-2 + 2 - 2 - 2 - 2) / 5, (-2 - 2 + 2 + 2) / 4)
+    )
     for bad in ("3", "x", "1.5", ""):
         with pytest.raises(acceptance.AnswerError):
             acceptance.parse_rating(bad)
@@ -80,7 +89,9 @@ def test_van_der_laan_scoring_worked_example(tmp_path):
         acceptance.store(tmp_path, acceptance.row(2, "haptic", [1] * 9))
     table = acceptance.read(tmp_path)
     assert list(zip(table["participant"], table["system"], strict=True)) == [
-        (1, "automated"), (2, "haptic")]  # fmt: skip
+        (1, "automated"),
+        (2, "haptic"),
+    ]
     assert table.loc[1, "item_1"] == 2 and acceptance.answered(tmp_path, 2, "haptic")
     path = tmp_path / acceptance.FILE
     path.write_text(path.read_text().replace(",1.6,1.25", ",1.9,1.25"))  # a score edited by hand
@@ -101,9 +112,11 @@ def test_acceptance_tests_are_scipys_with_the_papers_beside():
     h = table[table.system == "haptic"].set_index("participant")
     a = table[table.system == "automated"].set_index("participant")
     assert tests.loc[("usefulness", "haptic"), "t"] == pytest.approx(
-        sps.ttest_1samp(h["usefulness"], 0).statistic)  # fmt: skip
+        sps.ttest_1samp(h["usefulness"], 0).statistic
+    )
     assert tests.loc[("satisfaction", "haptic vs automated"), "p"] == pytest.approx(
-        sps.ttest_rel(h["satisfaction"], a["satisfaction"]).pvalue)  # fmt: skip
+        sps.ttest_rel(h["satisfaction"], a["satisfaction"]).pvalue
+    )
     assert tests.loc[("usefulness", "haptic"), "paper_t"] == "8.0656"
     assert (tests["n"] == 12).all()
 
@@ -122,11 +135,14 @@ def test_scene_datagrams_are_bounded_and_parse():
     assert scene["vehicles"][1][1:3] == pytest.approx([x[1], y[1]], abs=1e-3)
     assert parse_scene(b'{"v": 1, "seq": 3}') is None  # a command, not a scene
     assert parse_scene(b"\xff") is None
-    for bad in (b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,"x"]]}',
-                b'{"v":1,"type":"scene","vehicles":[]}', b'{"v":true,"type":"scene"}',
-                b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,1e999]]}',
-                b'{"v":1,"type":"scene","road":{"radius_m":-1},"vehicles":[["a",1,2,3,4,5]]}',
-                b"[" * 100000):  # fmt: skip
+    for bad in (
+        b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,"x"]]}',
+        b'{"v":1,"type":"scene","vehicles":[]}',
+        b'{"v":true,"type":"scene"}',
+        b'{"v":1,"type":"scene","vehicles":[["a",1,2,3,4,1e999]]}',
+        b'{"v":1,"type":"scene","road":{"radius_m":-1},"vehicles":[["a",1,2,3,4,5]]}',
+        b"[" * 100000,
+    ):
         assert parse_scene(bad) is None
     # ring poses: counter-clockwise from the bottom, yaw along the travel
     px, py, pyaw = ring_pose(np.array([0.0, math.pi * 42.0 / 2]), 42.0)
@@ -157,8 +173,9 @@ def test_driver_view_draws_the_leader_to_scale_off_screen(tmp_path, monkeypatch)
             rect = project(poses, cam)
             assert len(rect) == 1
             sizes.append(rect[0][3])
-            view.draw({"vehicles": [["ego", *poses[0]], ["lead", *poses[1]]],
-                       "road": {"radius_m": 42.0}})  # fmt: skip
+            view.draw(
+                {"vehicles": [["ego", *poses[0]], ["lead", *poses[1]]], "road": {"radius_m": 42.0}}
+            )
             shot = tmp_path / f"gap{gap:g}.png"
             view.screenshot(shot)
             pixels.append(car_pixels(shot))
@@ -190,10 +207,18 @@ def test_pedal_calibration_maps_rest_and_full_travel(tmp_path):
 
 def emulator(port: int, profile: str, seconds: float, scenes: list | None = None):
     done = threading.Event()
-    t = threading.Thread(target=run_emulator, daemon=True, kwargs={
-        "target": ("127.0.0.1", port), "profile": make_profile(profile), "rate_hz": 100.0,
-        "duration_s": seconds, "stop": done.is_set,
-        "on_scene": scenes.append if scenes is not None else None})  # fmt: skip
+    t = threading.Thread(
+        target=run_emulator,
+        daemon=True,
+        kwargs={
+            "target": ("127.0.0.1", port),
+            "profile": make_profile(profile),
+            "rate_hz": 100.0,
+            "duration_s": seconds,
+            "stop": done.is_set,
+            "on_scene": scenes.append if scenes is not None else None,
+        },
+    )
     t.start()
     return done, t
 
@@ -205,8 +230,17 @@ def pedal_check(profile: str, out, sample_s: float) -> int:
     port = free_port()
     done, t = emulator(port, profile, 30.0)
     try:
-        return main(["pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(out),
-                     "--sample", str(sample_s)])  # fmt: skip
+        return main(
+            [
+                "pedal-check",
+                "--listen",
+                f"127.0.0.1:{port}",
+                "--out",
+                str(out),
+                "--sample",
+                str(sample_s),
+            ]
+        )
     finally:
         done.set()
         t.join(5)
@@ -227,8 +261,10 @@ def test_pedal_check_calibrates_a_pedal_that_moves(tmp_path, monkeypatch):
     """The emulated pedal rests at (0.1, 0.05) for 1 s, then holds the accelerator at 0.9
     for 1 s, then the brake at 0.8: each Enter comes in the middle of its phase."""
     trace = tmp_path / "moves.csv"
-    trace.write_text("t_s,accelerator,brake\n0,0.1,0.05\n0.999,0.1,0.05\n1,0.9,0.05\n"
-                     "1.999,0.9,0.05\n2,0.1,0.8\n30,0.1,0.8\n")  # fmt: skip
+    trace.write_text(
+        "t_s,accelerator,brake\n0,0.1,0.05\n0.999,0.1,0.05\n1,0.9,0.05\n"
+        "1.999,0.9,0.05\n2,0.1,0.8\n30,0.1,0.8\n"
+    )
     t0 = time.perf_counter()  # the emulator starts about now: its phases follow
     presses = iter((0.3, 1.3, 2.3))
 
@@ -252,14 +288,36 @@ def test_live_with_the_drivers_view_in_its_own_process(tmp_path):
     pytest.importorskip("pygame")
     port = free_port()
     done, t = emulator(port, "constant:0.2", 60.0)
-    env = {**os.environ, "DISPLAY": os.environ.get("DISPLAY", ":fake"),
-           "SDL_VIDEODRIVER": "dummy", "PYTHONUNBUFFERED": "1"}  # fmt: skip
+    env = {
+        **os.environ,
+        "DISPLAY": os.environ.get("DISPLAY", ":fake"),
+        "SDL_VIDEODRIVER": "dummy",
+        "PYTHONUNBUFFERED": "1",
+    }
     try:
-        r = subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "live", str(RING_YAML),
-                            "--condition", "haptic", "--listen", f"127.0.0.1:{port}",
-                            "--duration", "4", "--view", "window", "--out",
-                            str(tmp_path / "run")], capture_output=True, text=True,
-                           timeout=120, env=env)  # fmt: skip
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "hsc_cosim.cli",
+                "live",
+                str(RING_YAML),
+                "--condition",
+                "haptic",
+                "--listen",
+                f"127.0.0.1:{port}",
+                "--duration",
+                "4",
+                "--view",
+                "window",
+                "--out",
+                str(tmp_path / "run"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=env,
+        )
     finally:
         done.set()
         t.join(5)
@@ -273,11 +331,34 @@ def test_live_with_the_drivers_view_in_its_own_process(tmp_path):
 
 
 def experiment(study, k: int, stdin: str, port: int, extra=()) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "hsc_cosim.cli", "experiment", str(RING_YAML),
-           "--participant", str(k), "--out", str(study), "--listen", f"127.0.0.1:{port}",
-           "--duration", "6", "--set", "failure.time_s=3", "--set", "failure.observe_s=1",
-           "--set", "failure.max_after_s=2", "--set", "failure.end_after_reaction_s=1",
-           "--practice", "2", "--scene", "peer", *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "hsc_cosim.cli",
+        "experiment",
+        str(RING_YAML),
+        "--participant",
+        str(k),
+        "--out",
+        str(study),
+        "--listen",
+        f"127.0.0.1:{port}",
+        "--duration",
+        "6",
+        "--set",
+        "failure.time_s=3",
+        "--set",
+        "failure.observe_s=1",
+        "--set",
+        "failure.max_after_s=2",
+        "--set",
+        "failure.end_after_reaction_s=1",
+        "--practice",
+        "2",
+        "--scene",
+        "peer",
+        *extra,
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.run(cmd, input=stdin, capture_output=True, text=True, timeout=300, env=env)
 
@@ -325,8 +406,12 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
     protocol = json.loads((study / "protocol.json").read_text())
     assert [tuple(protocol["participants"][str(k)]["order"]) for k in (1, 2)] == rows[:2]
     for k in (1, 2):
-        assert json.loads((study / "runs" / f"0{k}-practice" / "run.json").read_text())[
-            "scenario"]["duration_s"] == 2.0  # fmt: skip
+        assert (
+            json.loads((study / "runs" / f"0{k}-practice" / "run.json").read_text())["scenario"][
+                "duration_s"
+            ]
+            == 2.0
+        )
     table = acceptance.read(study)
     assert len(table) == 4
     got = table.set_index(["participant", "system"])
@@ -346,10 +431,29 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
     assert len(metrics) == 6 and (metrics["status"] == "ok").all()  # practice not analysed
     # human beside synthetic participants, in one report
     synth = tmp_path / "synthetic"
-    assert main(["study", str(RING_YAML), "--participants", "3", "--duration", "6", "--set",
-                 "failure.time_s=3", "--set", "failure.observe_s=1", "--set",
-                 "failure.max_after_s=2", "--set", "failure.end_after_reaction_s=1",
-                 "--out", str(synth)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "study",
+                str(RING_YAML),
+                "--participants",
+                "3",
+                "--duration",
+                "6",
+                "--set",
+                "failure.time_s=3",
+                "--set",
+                "failure.observe_s=1",
+                "--set",
+                "failure.max_after_s=2",
+                "--set",
+                "failure.end_after_reaction_s=1",
+                "--out",
+                str(synth),
+            ]
+        )
+        == 0
+    )
     assert main(["analyze", str(study), "--compare", str(synth)]) == 0
     report = (study / "report.md").read_text()
     assert "## Compared with `synthetic`" in report and "The scenarios differ" not in report
@@ -358,9 +462,22 @@ def test_whole_protocol_for_two_participants_then_the_report(tmp_path):
     other.write_text(RING_YAML.read_text().replace("seed: 1", "seed: 2", 1))
     assert main(["study", str(RING_YAML), "--out", str(study), "--force"]) == 2  # human data
     assert len(acceptance.read(study)) == 4
-    bad = subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "experiment", str(other),
-                          "--participant", "3", "--out", str(study)],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "experiment",
+            str(other),
+            "--participant",
+            "3",
+            "--out",
+            str(study),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "another study" in bad.stderr
     time.sleep(0)
 
@@ -369,9 +486,13 @@ def test_experiment_and_view_bad_input(tmp_path, capsys):
     from hsc_cosim.cli import main
 
     base = ["experiment", str(RING_YAML), "--out", str(tmp_path / "lab")]
-    for bad in (["--participant", "0"], ["--participant", "1", "--order", "M,M,A"],
-                ["--participant", "1", "--practice", "0"], ["--participant", "1", "--force"],
-                ["--participant", "1", "--scene-hz", "0"]):  # fmt: skip
+    for bad in (
+        ["--participant", "0"],
+        ["--participant", "1", "--order", "M,M,A"],
+        ["--participant", "1", "--practice", "0"],
+        ["--participant", "1", "--force"],
+        ["--participant", "1", "--scene-hz", "0"],
+    ):
         assert main([*base, *bad]) == 2
     highway = RING_YAML.parent / "phantom_highway.yaml"
     assert main(["experiment", str(highway), "--participant", "1", "--out", str(tmp_path)]) == 2

@@ -52,10 +52,12 @@ def test_trajectories_mark_equipped_cars(short_run):
 @pytest.mark.parametrize("condition", ["manual", "haptic"])
 def test_equipped_cars_with_synthetic_drivers(tmp_path, condition):
     scn = HighwayScenario(
-        duration_s=150.0, penetration=0.2, condition=condition,
+        duration_s=150.0,
+        penetration=0.2,
+        condition=condition,
         network={"length_m": 2000.0, "ramp_at_m": 800.0},
         jam_trigger={"time_s": 60.0, "position_m": 1500.0},
-    )  # fmt: skip
+    )
     info = run_highway_session(scn, tmp_path / condition).run_info
     assert info["condition"] == condition and info["equipped_inserted"] > 10
     assert info["teleports"] == 0 and info["sumo_collisions"] == []
@@ -68,10 +70,13 @@ def test_without_edge_emissions_the_fuel_is_unknown_and_trips_carry_none(tmp_pat
     """``metrics.emissions: false`` spares SUMO its emission model (no edge output, no
     emission device on any car): fuel is then undefined, never zero; the default run's
     trips carry no per-car emissions either (the edge output has them)."""
-    scn = HighwayScenario(duration_s=60.0, penetration=0.2,
-                          metrics={"emissions": False, "warmup_s": 20.0},
-                          network={"length_m": 1500.0, "ramp_at_m": 600.0},
-                          jam_trigger={"enabled": False})  # fmt: skip
+    scn = HighwayScenario(
+        duration_s=60.0,
+        penetration=0.2,
+        metrics={"emissions": False, "warmup_s": 20.0},
+        network={"length_m": 1500.0, "ramp_at_m": 600.0},
+        jam_trigger={"enabled": False},
+    )
     r = run_highway_session(scn, tmp_path / "run")
     assert "emissions.csv" not in r.run_info["files"]
     assert r.metrics["fuel_ml_per_km"] is None
@@ -97,18 +102,36 @@ def test_highway_study_cli(tmp_path):
 
     out = tmp_path / "study"
     yaml = tmp_path / "hw.yaml"
-    yaml.write_text("kind: highway\nnetwork: {length_m: 2000.0, ramp_at_m: 800.0}\n"
-                    "jam_trigger: {time_s: 60.0, position_m: 1500.0}\n")  # fmt: skip
-    args = ["study", str(yaml), "--duration", "150", "--penetrations", "0,0.1",
-            "--conditions", "automated", "--out", str(out)]  # fmt: skip
+    yaml.write_text(
+        "kind: highway\nnetwork: {length_m: 2000.0, ramp_at_m: 800.0}\n"
+        "jam_trigger: {time_s: 60.0, position_m: 1500.0}\n"
+    )
+    args = [
+        "study",
+        str(yaml),
+        "--duration",
+        "150",
+        "--penetrations",
+        "0,0.1",
+        "--conditions",
+        "automated",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     metrics = pd.read_csv(out / "metrics.csv")
     assert list(metrics["session"]) == ["p0-automated", "p0.1-automated"]
     assert (metrics["status"] == "ok").all()
     assert metrics.loc[0, "equipped_share"] == 0.0 and metrics.loc[1, "equipped_share"] > 0.02
     pngs = {p.stem for p in (out / "figures").glob("*.png")}
-    assert {"speed_std_mps", "flow_veh_per_h", "fuel_ml_per_km",
-            "collisions", "emergency_brakings", "safety_interventions"} <= pngs  # fmt: skip
+    assert {
+        "speed_std_mps",
+        "flow_veh_per_h",
+        "fuel_ml_per_km",
+        "collisions",
+        "emergency_brakings",
+        "safety_interventions",
+    } <= pngs
     assert "equipped [%]" in (out / "report.md").read_text()
     assert 10.0 < metrics.loc[0, "fuel_ml_per_km"] < 300.0  # HBEFA passenger car, l/100 km x 10
     assert main([*args, "--penetrations", "0,2"]) == 2
@@ -129,16 +152,32 @@ def test_penetration_study_over_controllers_and_traffic_seeds(tmp_path):
         "tau_s: 1.5}\njam_trigger: {enabled: false}\nmetrics: {warmup_s: 60.0, slow_mps: 5.0}\n"
         "controller: {u_mps: 30.0, window_s: 30.0}\n"
     )
-    args = ["study", str(yaml), "--penetrations", "0,0.2", "--conditions", "automated",
-            "--controllers", "follower_stopper,pi_saturation", "--traffic-seeds", "3-4",
-            "--out", str(out)]  # fmt: skip
+    args = [
+        "study",
+        str(yaml),
+        "--penetrations",
+        "0,0.2",
+        "--conditions",
+        "automated",
+        "--controllers",
+        "follower_stopper,pi_saturation",
+        "--traffic-seeds",
+        "3-4",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     metrics = pd.read_csv(out / "metrics.csv")
-    assert sorted(metrics["session"]) == sorted([
-        "p0-automated-s3", "p0-automated-s4",
-        "p0.2-automated-follower_stopper-s3", "p0.2-automated-follower_stopper-s4",
-        "p0.2-automated-pi_saturation-s3", "p0.2-automated-pi_saturation-s4",
-    ])  # fmt: skip
+    assert sorted(metrics["session"]) == sorted(
+        [
+            "p0-automated-s3",
+            "p0-automated-s4",
+            "p0.2-automated-follower_stopper-s3",
+            "p0.2-automated-follower_stopper-s4",
+            "p0.2-automated-pi_saturation-s3",
+            "p0.2-automated-pi_saturation-s4",
+        ]
+    )
     assert (metrics["status"] == "ok").all()
     run = json.loads((out / "runs" / "p0.2-automated-pi_saturation-s4" / "run.json").read_text())
     assert run["scenario"]["controller"]["kind"] == "pi_saturation" and run["seed"] == 4
@@ -146,21 +185,32 @@ def test_penetration_study_over_controllers_and_traffic_seeds(tmp_path):
     summary = pd.read_csv(out / "summary.csv")
     std = summary[summary["metric"] == "speed_std_mps"]
     assert set(zip(std["controller"], std["penetration"], strict=True)) == {
-        ("follower_stopper", 0.0), ("follower_stopper", 0.2),
-        ("pi_saturation", 0.0), ("pi_saturation", 0.2)}  # fmt: skip
+        ("follower_stopper", 0.0),
+        ("follower_stopper", 0.2),
+        ("pi_saturation", 0.0),
+        ("pi_saturation", 0.2),
+    }
     assert (std["n"] == 2).all()
     assert (std["ci_low"] <= std["mean"]).all() and (std["mean"] <= std["ci_high"]).all()
     assert (std.loc[std["penetration"] == 0, "change"] == 0).all()
     seeds = metrics.set_index("session")["speed_std_mps"]
     pi = std[(std["controller"] == "pi_saturation") & (std["penetration"] == 0.2)].iloc[0]
-    expected = np.mean([seeds[f"p0.2-automated-pi_saturation-s{s}"] / seeds[f"p0-automated-s{s}"]
-                        - 1.0 for s in (3, 4)])  # fmt: skip
+    expected = np.mean(
+        [
+            seeds[f"p0.2-automated-pi_saturation-s{s}"] / seeds[f"p0-automated-s{s}"] - 1.0
+            for s in (3, 4)
+        ]
+    )
     assert pi["change"] == pytest.approx(expected)
     report = (out / "report.md").read_text()
     assert "Change against 0 %" in report and "| pi_saturation | automated | 20 | 2 |" in report
     assert (out / "figures" / "lane_time_space.png").exists()
-    for bad in (["--controllers", "pid"], ["--controllers", "pi_saturation,pi_saturation"],
-                ["--traffic-seeds", "1-99999999999"], ["--traffic-seeds", "x"]):  # fmt: skip
+    for bad in (
+        ["--controllers", "pid"],
+        ["--controllers", "pi_saturation,pi_saturation"],
+        ["--traffic-seeds", "1-99999999999"],
+        ["--traffic-seeds", "x"],
+    ):
         assert main([*args, "--force", *bad]) == 2
     assert main(["study", str(RING_YAML), "--controllers", "pi_saturation"]) == 2
 
@@ -169,13 +219,21 @@ def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
     """From failure.time_s the automated cars read a free road and drive into their
     leaders; the session runs on and counts collisions after the failure."""
     scn = HighwayScenario(
-        duration_s=200.0, penetration=0.2, condition="automated",
+        duration_s=200.0,
+        penetration=0.2,
+        condition="automated",
         network={"layout": "ring", "length_m": 1000.0, "lanes": 1, "speed_limit_mps": 30.0},
-        traffic={"density_veh_per_km_lane": 35.0, "accel_mps2": 0.5, "decel_mps2": 1.5,
-                 "tau_s": 1.5}, jam_trigger={"enabled": False},
-        metrics={"warmup_s": 60.0}, controller={"u_mps": 30.0, "kind": "pi_saturation"},
+        traffic={
+            "density_veh_per_km_lane": 35.0,
+            "accel_mps2": 0.5,
+            "decel_mps2": 1.5,
+            "tau_s": 1.5,
+        },
+        jam_trigger={"enabled": False},
+        metrics={"warmup_s": 60.0},
+        controller={"u_mps": 30.0, "kind": "pi_saturation"},
         failure={"enabled": True, "time_s": 150.0},
-    )  # fmt: skip
+    )
     r = run_highway_session(scn, tmp_path / "run")
     assert r.run_info["ended_by"] == "duration" and r.run_info["end_time_s"] >= 199.0
     assert r.run_info["failure_time_s"] == 150.0
@@ -190,11 +248,15 @@ def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
     from hsc_cosim.metrics.open_road import emergency_brakings
 
     log = tmp_path / "sumo.log"
-    line = ("Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "
-            "wished=4.50, severity=1.00, time={}.\n")  # fmt: skip
+    line = (
+        "Warning: Vehicle '{}' performs emergency braking on lane 'a_0' with decel=9.00, "
+        "wished=4.50, severity=1.00, time={}.\n"
+    )
     times = {"l0.3": (612.3, 612.4, 612.5, 640.0), "l1.1": (612.4,)}
-    log.write_text("".join(line.format(v, t) for v, ts in times.items() for t in ts)
-                   + "Warning: Teleporting vehicle 'x'; collision, time=5.00.\n")  # fmt: skip
+    log.write_text(
+        "".join(line.format(v, t) for v, ts in times.items() for t in ts)
+        + "Warning: Teleporting vehicle 'x'; collision, time=5.00.\n"
+    )
     # one braking per run of warnings of one car (SUMO warns every step of it)
     assert emergency_brakings(log) == [("l0.3", 612.3), ("l1.1", 612.4), ("l0.3", 640.0)]
     assert emergency_brakings(tmp_path / "none.log") == []
@@ -202,12 +264,19 @@ def test_emergency_brakings_are_read_from_sumo_warnings(tmp_path):
 
 def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
     scn = HighwayScenario(
-        duration_s=300.0, penetration=0.1, condition="automated",
+        duration_s=300.0,
+        penetration=0.1,
+        condition="automated",
         network={"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
-        traffic={"density_veh_per_km_lane": 35.0, "accel_mps2": 0.5, "decel_mps2": 1.5,
-                 "tau_s": 1.5},
-        jam_trigger={"enabled": False}, controller={"u_mps": 30.0},
-    )  # fmt: skip
+        traffic={
+            "density_veh_per_km_lane": 35.0,
+            "accel_mps2": 0.5,
+            "decel_mps2": 1.5,
+            "tau_s": 1.5,
+        },
+        jam_trigger={"enabled": False},
+        controller={"u_mps": 30.0},
+    )
     r = run_highway_session(scn, tmp_path / "ring")
     info = r.run_info
     assert info["layout"] == "ring" and info["vehicles_placed"] == 140
@@ -218,8 +287,9 @@ def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
     assert 0.05 < traj.groupby("veh_id")["is_ego"].first().mean() < 0.2
     m = r.metrics
     # the road's flow is density times mean speed: q = N v / L
-    assert m["flow_veh_per_h"] == pytest.approx(140 * m["mean_speed_mps"] / info["road_length_m"]
-                                                * 3600.0)  # fmt: skip
+    assert m["flow_veh_per_h"] == pytest.approx(
+        140 * m["mean_speed_mps"] / info["road_length_m"] * 3600.0
+    )
     assert m["speed_std_mps"] > 0.5  # the uniform start does not stay uniform
 
 
@@ -264,18 +334,20 @@ def test_phantom_benchmark_scenarios_load():
 
 def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
     ring = {
-        "duration_s": 200.0, "penetration": 0.1,
+        "duration_s": 200.0,
+        "penetration": 0.1,
         "network": {"layout": "ring", "length_m": 2000.0, "lanes": 2, "speed_limit_mps": 30.0},
         "traffic": {"accel_mps2": 0.5, "decel_mps2": 1.5, "tau_s": 1.5},
         "jam_trigger": {"enabled": False},
-    }  # fmt: skip
+    }
     late = HighwayScenario(**ring, controller={"kind": "pi_saturation", "start_s": 150.0})
     r = run_highway_session(late, tmp_path / "late")
     bare = run_highway_session(HighwayScenario(**ring), tmp_path / "bare", bare=True)
     assert r.run_info["equipped_seated"] == r.run_info["equipped_inserted"] > 5
     a, b = (pd.read_parquet(x.out_dir / "trajectories.parquet") for x in (r, bare))
     before = a["t_s"] < 150.0
-    pd.testing.assert_frame_equal(a[before].reset_index(drop=True),
-                                  b[b["t_s"] < 150.0].reset_index(drop=True))  # fmt: skip
+    pd.testing.assert_frame_equal(
+        a[before].reset_index(drop=True), b[b["t_s"] < 150.0].reset_index(drop=True)
+    )
     ego_after = a[~before & a["is_ego"]]["speed_mps"].to_numpy()
     assert not np.array_equal(ego_after, b[(b["t_s"] >= 150.0) & b["is_ego"]]["speed_mps"])

@@ -19,20 +19,38 @@ from .conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 
-RUN = ["run", str(RING_YAML), "--duration", "120", "--set", "failure.time_s=60",
-       "--set", "failure.observe_s=10", "--set", "failure.max_after_s=30"]  # fmt: skip
-MODULES = "import sys; from hsc_cosim.cli import main; main({argv!r}); " \
-          "print(sorted(m for m in ('numba', 'pandas') if m in sys.modules))"  # fmt: skip
+RUN = [
+    "run",
+    str(RING_YAML),
+    "--duration",
+    "120",
+    "--set",
+    "failure.time_s=60",
+    "--set",
+    "failure.observe_s=10",
+    "--set",
+    "failure.max_after_s=30",
+]
+MODULES = (
+    "import sys; from hsc_cosim.cli import main; main({argv!r}); "
+    "print(sorted(m for m in ('numba', 'pandas') if m in sys.modules))"
+)
 
 
 def run(tmp_path, name: str, condition: str, jit: bool) -> tuple[dict, list[str]]:
     out = tmp_path / name
     env = os.environ | ({"HSC_COSIM_JIT": "1"} if jit else {})
     argv = [*RUN, "--condition", condition, "--out", str(out)]
-    p = subprocess.run([sys.executable, "-c", MODULES.format(argv=argv)], env=env,
-                       capture_output=True, text=True, check=True)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", MODULES.format(argv=argv)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads((out / "run.json").read_text()), json.loads(
-        p.stdout.strip().splitlines()[-1].replace("'", '"'))
+        p.stdout.strip().splitlines()[-1].replace("'", '"')
+    )
 
 
 @pytest.mark.parametrize("condition", ["haptic", "automated", "idm"])
@@ -48,7 +66,7 @@ def test_ahead_of_time_and_numba_write_the_same_files(tmp_path, condition):
 
 
 def test_a_build_for_other_sources_or_types_is_never_used(monkeypatch, tmp_path):
-    (kernel, args), = [(k, a) for k, a in sample_ring_args() if k is sense_ring]
+    ((kernel, args),) = [(k, a) for k, a in sample_ring_args() if k is sense_ring]
     assert kernels.ahead_of_time(kernel, *args) is not None  # built by make install
     wrong = list(args)
     wrong[4] = wrong[4].astype(np.float32)  # ring0_m of another dtype

@@ -31,21 +31,44 @@ from hsc_cosim.studies.run import add_participant
 from tests.conftest import RING_YAML
 from tests.test_live import free_port
 
-SHORT = ["--duration", "6", "--set", "failure.time_s=3", "--set", "failure.observe_s=1",
-         "--set", "failure.max_after_s=2", "--set", "failure.end_after_reaction_s=1"]  # fmt: skip
+SHORT = [
+    "--duration",
+    "6",
+    "--set",
+    "failure.time_s=3",
+    "--set",
+    "failure.observe_s=1",
+    "--set",
+    "failure.max_after_s=2",
+    "--set",
+    "failure.end_after_reaction_s=1",
+]
 CLI = [sys.executable, "-m", "hsc_cosim.cli"]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
 def cli(*args: str, stdin: str = "", timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], input=stdin, capture_output=True, text=True,
-                          timeout=timeout, env=ENV)  # fmt: skip
+    return subprocess.run(
+        [*CLI, *args], input=stdin, capture_output=True, text=True, timeout=timeout, env=ENV
+    )
 
 
 def experiment(study: Path, k: int, port: int, stdin: str, *extra: str):
-    return cli("experiment", str(RING_YAML), "--participant", str(k), "--out", str(study),
-               "--listen", f"127.0.0.1:{port}", "--practice", "2", *SHORT, *extra,
-               stdin=stdin)  # fmt: skip
+    return cli(
+        "experiment",
+        str(RING_YAML),
+        "--participant",
+        str(k),
+        "--out",
+        str(study),
+        "--listen",
+        f"127.0.0.1:{port}",
+        "--practice",
+        "2",
+        *SHORT,
+        *extra,
+        stdin=stdin,
+    )
 
 
 class ScriptedPedal(threading.Thread):
@@ -54,8 +77,12 @@ class ScriptedPedal(threading.Thread):
     ``silence[n] = (at_t_sim_s, seconds)``; between drives (no command for 0.05 s), before
     each drive in ``new_port``, the bridge restarts (a new socket, seq from 0)."""
 
-    def __init__(self, port: int, silence: dict[int, tuple[float, float]] | None = None,
-                 new_port: tuple[int, ...] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        port: int,
+        silence: dict[int, tuple[float, float]] | None = None,
+        new_port: tuple[int, ...] = (),
+    ) -> None:
         super().__init__(daemon=True)
         self.target, self.silence, self.new_port = ("127.0.0.1", port), silence or {}, new_port
         self.done = threading.Event()
@@ -192,17 +219,40 @@ def test_no_pedal_before_a_later_drive_stops_the_protocol(tmp_path):
 
 def _emulator_thread(port, profile, stop_after_s=None):
     done = threading.Event()
-    t = threading.Thread(target=run_emulator, daemon=True, kwargs={
-        "target": ("127.0.0.1", port), "profile": make_profile(profile), "rate_hz": 100.0,
-        "duration_s": stop_after_s or 600.0, "stop": done.is_set})  # fmt: skip
+    t = threading.Thread(
+        target=run_emulator,
+        daemon=True,
+        kwargs={
+            "target": ("127.0.0.1", port),
+            "profile": make_profile(profile),
+            "rate_hz": 100.0,
+            "duration_s": stop_after_s or 600.0,
+            "stop": done.is_set,
+        },
+    )
     t.start()
     return done, t
 
 
 def _synthetic_study(tmp_path) -> Path:
     out = tmp_path / "synthetic"
-    assert main(["study", str(RING_YAML), "--participants", "1", "--conditions", "manual",
-                 "--duration", "5", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "study",
+                str(RING_YAML),
+                "--participants",
+                "1",
+                "--conditions",
+                "manual",
+                "--duration",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -211,8 +261,21 @@ def test_human_and_synthetic_studies_never_take_each_others_runs(tmp_path, capsy
     synthetic = _synthetic_study(tmp_path)
     before = sorted(p.name for p in synthetic.rglob("*"))
     # 1. an experiment into a synthetic study is refused, nothing written
-    assert main(["experiment", str(RING_YAML), "--participant", "1", "--out", str(synthetic),
-                 "--duration", "5"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "experiment",
+                str(RING_YAML),
+                "--participant",
+                "1",
+                "--out",
+                str(synthetic),
+                "--duration",
+                "5",
+            ]
+        )
+        == 2
+    )
     assert "a synthetic study" in capsys.readouterr().err
     assert sorted(p.name for p in synthetic.rglob("*")) == before
     # 2. a human study: study --resume / --force never write into it
@@ -221,8 +284,24 @@ def test_human_and_synthetic_studies_never_take_each_others_runs(tmp_path, capsy
     add_participant(human, scn.model_copy(update={"duration_s": 5.0}), 1, ("manual",))
     (human / "protocol.json").write_text('{"version": 1, "participants": {}}')
     for flag in ("--resume", "--force"):
-        assert main(["study", str(RING_YAML), "--participants", "1", "--duration", "5",
-                     "--conditions", "manual", "--out", str(human), flag]) == 2  # fmt: skip
+        assert (
+            main(
+                [
+                    "study",
+                    str(RING_YAML),
+                    "--participants",
+                    "1",
+                    "--duration",
+                    "5",
+                    "--conditions",
+                    "manual",
+                    "--out",
+                    str(human),
+                    flag,
+                ]
+            )
+            == 2
+        )
         assert "a human study" in capsys.readouterr().err
     assert not (human / "runs").exists()
     # a synthetic run copied into the human study is not its session (nor the reverse)
@@ -233,8 +312,10 @@ def test_human_and_synthetic_studies_never_take_each_others_runs(tmp_path, capsy
     assert reason is not None and "driven by synthetic, not a human study's run" in reason
     # 3. anything else as --out: a run, a user's notes, a validation directory
     run = tmp_path / "run"
-    assert main(["run", str(RING_YAML), "--condition", "manual", "--duration", "2",
-                 "--out", str(run)]) == 0  # fmt: skip
+    assert (
+        main(["run", str(RING_YAML), "--condition", "manual", "--duration", "2", "--out", str(run)])
+        == 0
+    )
     notes = tmp_path / "notes"
     notes.mkdir()
     (notes / "notes.txt").write_text("mine")
@@ -251,24 +332,29 @@ def test_human_and_synthetic_studies_never_take_each_others_runs(tmp_path, capsy
 
 
 def test_tampered_protocol_files_are_one_line(tmp_path, capsys):
-    bad = ['{"version":1,"participants":[]}', '{"version":1}', '{"participants":{"1":"MHA"}}',
-           '{"version":1,"participants":{"1":{"how":"latin"}}}',
-           '{"version":1,"participants":{"1":{"order":5}}}',
-           '{"version":1,"participants":{"1":{"order":"MHA"}}}',
-           '{"version":1,"participants":{"x":{"order":["manual","haptic","automated"]}}}',
-           '[1]', "not json"]  # fmt: skip
+    bad = [
+        '{"version":1,"participants":[]}',
+        '{"version":1}',
+        '{"participants":{"1":"MHA"}}',
+        '{"version":1,"participants":{"1":{"how":"latin"}}}',
+        '{"version":1,"participants":{"1":{"order":5}}}',
+        '{"version":1,"participants":{"1":{"order":"MHA"}}}',
+        '{"version":1,"participants":{"x":{"order":["manual","haptic","automated"]}}}',
+        "[1]",
+        "not json",
+    ]
     for text in bad:
         (tmp_path / "protocol.json").write_text(text)
         with pytest.raises(ProtocolError, match=r"protocol\.json"):
             read_protocol(tmp_path)
-        assert main(["experiment", str(RING_YAML), "--participant", "1",
-                     "--out", str(tmp_path)]) == 2  # fmt: skip
+        assert (
+            main(["experiment", str(RING_YAML), "--participant", "1", "--out", str(tmp_path)]) == 2
+        )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == len(bad) and all("protocol.json" in e for e in err), err
     good = '{"version":1,"participants":{"2":{"order":["haptic","manual","automated"]}}}'
     (tmp_path / "protocol.json").write_text(good)
-    assert read_protocol(tmp_path) == {2: {"order": ("haptic", "manual", "automated"),
-                                           "how": ""}}  # fmt: skip
+    assert read_protocol(tmp_path) == {2: {"order": ("haptic", "manual", "automated"), "how": ""}}
 
 
 def _answers(tmp_path, rows: list[str]) -> Path:
@@ -307,15 +393,19 @@ def test_ratings_are_ascii_and_long_answers_are_cut():
 
 
 def test_calibration_files_are_checked_strictly(tmp_path):
-    good = {"accelerator_rest": 0.1, "accelerator_full": 0.9, "brake_rest": 0.0,
-            "brake_full": 1}  # fmt: skip
+    good = {"accelerator_rest": 0.1, "accelerator_full": 0.9, "brake_rest": 0.0, "brake_full": 1}
     path = tmp_path / "cal.json"
     path.write_text(json.dumps(good))
     assert PedalCalibration.load(path).accelerator_full == 0.9
-    for change in ({"accelerator_rest": int("9" * 400)}, {"accelerator_rest": -1e308,
-                   "accelerator_full": 1e308}, {"brake_rest": "0.1"}, {"brake_full": True},
-                   {"accelerator_full": 1.5}, {"brake_rest": -0.2},
-                   {"brake_full": None}):  # fmt: skip
+    for change in (
+        {"accelerator_rest": int("9" * 400)},
+        {"accelerator_rest": -1e308, "accelerator_full": 1e308},
+        {"brake_rest": "0.1"},
+        {"brake_full": True},
+        {"accelerator_full": 1.5},
+        {"brake_rest": -0.2},
+        {"brake_full": None},
+    ):
         path.write_text(json.dumps(good | change))
         with pytest.raises(ValueError, match="not a pedal calibration") as err:
             PedalCalibration.load(path)
@@ -329,15 +419,25 @@ def test_calibration_files_are_checked_strictly(tmp_path):
 
 def test_pedal_check_checks_its_output_first_and_ends_on_eof(tmp_path):
     port = free_port()
-    r = cli("pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(tmp_path),
-            timeout=60)  # fmt: skip
+    r = cli("pedal-check", "--listen", f"127.0.0.1:{port}", "--out", str(tmp_path), timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--out" in r.stderr, r.stderr
     assert "pedal on" not in r.stdout  # refused at once: it never listened for the pedal
     done, t = _emulator_thread(port, "constant:0.2")
     try:
-        r = subprocess.run([*CLI, "pedal-check", "--listen", f"127.0.0.1:{port}", "--out",
-                            str(tmp_path / "cal.json")], stdin=subprocess.DEVNULL,
-                           capture_output=True, text=True, timeout=60)  # fmt: skip
+        r = subprocess.run(
+            [
+                *CLI,
+                "pedal-check",
+                "--listen",
+                f"127.0.0.1:{port}",
+                "--out",
+                str(tmp_path / "cal.json"),
+            ],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         done.set()
         t.join(5)
@@ -355,16 +455,28 @@ def test_the_emulator_survives_stray_datagrams():
     stats = {}
 
     def emulate() -> None:
-        stats["s"] = run_emulator(("127.0.0.1", session_port), make_profile("lab"), 100.0,
-                                  2.0, on_command=commands.append,
-                                  bind=("127.0.0.1", emu_port))  # fmt: skip
+        stats["s"] = run_emulator(
+            ("127.0.0.1", session_port),
+            make_profile("lab"),
+            100.0,
+            2.0,
+            on_command=commands.append,
+            bind=("127.0.0.1", emu_port),
+        )
 
     t = threading.Thread(target=emulate)
     t.start()
     time.sleep(0.3)
     stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    for data in (b"not json", b"[1]", b'"str"', b'{"seq":"x"}', b'{"seq":null}',
-                 b'{"v":1,"seq":1,"t_sim_s":"x"}', b"\xff" * 2000):  # fmt: skip
+    for data in (
+        b"not json",
+        b"[1]",
+        b'"str"',
+        b'{"seq":"x"}',
+        b'{"seq":null}',
+        b'{"v":1,"seq":1,"t_sim_s":"x"}',
+        b"\xff" * 2000,
+    ):
         stray.sendto(data, ("127.0.0.1", emu_port))
         session.sendto(data, ("127.0.0.1", emu_port))  # from the session's own address too
     cmd = {"v": 1, "seq": 0, "t_sim_s": 0.5, "failure": False, "automation": True}
@@ -401,11 +513,25 @@ def test_the_lab_profile_follows_the_commands():
 def test_small_lab_usability_items(tmp_path, capsys):
     assert dial_kmh(25) == 60 and dial_kmh(90) == 120 and dial_kmh(30, 120) == 120
     highway = RING_YAML.parent / "phantom_highway.yaml"
-    assert main(["experiment", str(highway), "--participant", "1", "--out",
-                 str(tmp_path / "h")]) == 2  # fmt: skip
+    assert (
+        main(["experiment", str(highway), "--participant", "1", "--out", str(tmp_path / "h")]) == 2
+    )
     assert "experiments run on the ring" in capsys.readouterr().err
-    assert main(["experiment", str(RING_YAML), "--participant", "1", "--out", str(tmp_path / "x"),
-                 "--scene", "nosuchhost.invalid:5000"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "experiment",
+                str(RING_YAML),
+                "--participant",
+                "1",
+                "--out",
+                str(tmp_path / "x"),
+                "--scene",
+                "nosuchhost.invalid:5000",
+            ]
+        )
+        == 2
+    )
     assert "--scene nosuchhost.invalid:5000: unknown host" in capsys.readouterr().err
     assert main(["view", "--screenshot", "/proc/x/shot.png", "--duration", "1"]) == 2
     assert "--screenshot" in capsys.readouterr().err
@@ -414,8 +540,17 @@ def test_small_lab_usability_items(tmp_path, capsys):
 
 def test_live_refuses_its_out_before_waiting_for_the_pedal(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
-    r = cli("live", str(RING_YAML), "--condition", "manual", "--listen",
-            f"127.0.0.1:{free_port()}", "--out", str(tmp_path), timeout=60)  # fmt: skip
+    r = cli(
+        "live",
+        str(RING_YAML),
+        "--condition",
+        "manual",
+        "--listen",
+        f"127.0.0.1:{free_port()}",
+        "--out",
+        str(tmp_path),
+        timeout=60,
+    )
     assert r.returncode == 2 and "notes.txt" in r.stderr
     assert "waiting for the pedal" not in r.stdout  # refused before it waits
 
@@ -425,8 +560,18 @@ def test_short_drives_warn_that_no_failure_happens(tmp_path):
     port = free_port()
     done, t = _emulator_thread(port, "constant:0.2")
     try:
-        r = cli("live", str(RING_YAML), "--condition", "haptic", "--duration", "2", "--listen",
-                f"127.0.0.1:{port}", "--out", str(tmp_path / "run"))  # fmt: skip
+        r = cli(
+            "live",
+            str(RING_YAML),
+            "--condition",
+            "haptic",
+            "--duration",
+            "2",
+            "--listen",
+            f"127.0.0.1:{port}",
+            "--out",
+            str(tmp_path / "run"),
+        )
     finally:
         done.set()
         t.join(5)
@@ -438,10 +583,25 @@ def test_short_drives_warn_that_no_failure_happens(tmp_path):
 def test_sigterm_at_a_prompt_ends_the_experiment_with_a_message(tmp_path):
     port = free_port()
     done, t = _emulator_thread(port, "constant:0.2")
-    p = subprocess.Popen([*CLI, "experiment", str(RING_YAML), "--participant", "1", "--out",
-                          str(tmp_path / "lab"), "--listen", f"127.0.0.1:{port}", *SHORT],
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=ENV)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CLI,
+            "experiment",
+            str(RING_YAML),
+            "--participant",
+            "1",
+            "--out",
+            str(tmp_path / "lab"),
+            "--listen",
+            f"127.0.0.1:{port}",
+            *SHORT,
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     try:
         seen = ""  # up to the first prompt (the practice's), written without a newline
         while "Press Enter" not in seen:
@@ -484,10 +644,27 @@ def test_the_view_ends_with_its_session_even_after_kill_9(tmp_path):
     port = free_port()
     done, t = _emulator_thread(port, "constant:0.2")
     env = {**ENV, "DISPLAY": os.environ.get("DISPLAY", ":fake"), "SDL_VIDEODRIVER": "dummy"}
-    p = subprocess.Popen([*CLI, "live", str(RING_YAML), "--condition", "manual", "--duration",
-                          "60", "--listen", f"127.0.0.1:{port}", "--view", "window", "--out",
-                          str(tmp_path / "run")], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CLI,
+            "live",
+            str(RING_YAML),
+            "--condition",
+            "manual",
+            "--duration",
+            "60",
+            "--listen",
+            f"127.0.0.1:{port}",
+            "--view",
+            "window",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline, views = time.time() + 60, []
         while not views and time.time() < deadline:
@@ -520,17 +697,24 @@ def scene(seq: int) -> bytes:
 def start_view(port: int) -> subprocess.Popen:
     """``hsc-cosim view`` off-screen on ``port``, once it reads its socket: the session's
     first scene (seq 0) was sent and read (its sender is the view's peer)."""
-    view = subprocess.Popen([*CLI, "view", "--listen", f"127.0.0.1:{port}", "--fps", "30",
-                             "--size", "320x240"], env={**ENV, "SDL_VIDEODRIVER": "dummy"},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    view = subprocess.Popen(
+        [*CLI, "view", "--listen", f"127.0.0.1:{port}", "--fps", "30", "--size", "320x240"],
+        env={**ENV, "SDL_VIDEODRIVER": "dummy"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     until(lambda: udp_socket_state(port) is not None, "the view's socket bound")
     return view
 
 
 def view_counts(out: str) -> dict[str, int]:
     """The view's closing line as numbers: frames, scenes, dropped, behind, last."""
-    m = re.fullmatch(r"view: (\d+) frames at [\d.]+ fps, (\d+) scenes, (\d+) datagrams "
-                     r"dropped, (\d+) frames behind, last scene (\d+|None)\n", out)  # fmt: skip
+    m = re.fullmatch(
+        r"view: (\d+) frames at [\d.]+ fps, (\d+) scenes, (\d+) datagrams "
+        r"dropped, (\d+) frames behind, last scene (\d+|None)\n",
+        out,
+    )
     assert m, out
     keys = ("frames", "scenes", "dropped", "behind", "last")
     return {k: -1 if v == "None" else int(v) for k, v in zip(keys, m.groups(), strict=True)}
@@ -571,8 +755,10 @@ def test_the_view_reads_a_queued_flood_before_its_next_frame(tmp_path):
         session.sendto(scene(0), to)
         read_all(port, "the view reading its socket")
         view.send_signal(signal.SIGSTOP)
-        until(lambda: Path(f"/proc/{view.pid}/stat").read_text().rpartition(")")[2].split()[0]
-              == "T", "the view stopped")  # fmt: skip
+        until(
+            lambda: Path(f"/proc/{view.pid}/stat").read_text().rpartition(")")[2].split()[0] == "T",
+            "the view stopped",
+        )
         for seq in range(1, 50):  # 245 datagrams queued (a default buffer holds 256)
             for _ in range(2):
                 intruder.sendto(JUNK, to)
@@ -652,10 +838,26 @@ def test_live_in_sumo_gui_ends_and_writes_its_records(tmp_path, xvfb):
     done, t = _emulator_thread(port, "constant:0.2")
     out = tmp_path / "gui"
     try:
-        r = subprocess.run([*CLI, "live", str(RING_YAML), "--condition", "haptic", "--gui",
-                            "--duration", "8", "--listen", f"127.0.0.1:{port}", "--out",
-                            str(out)], capture_output=True, text=True, timeout=120,
-                           env={**ENV, "DISPLAY": xvfb})  # fmt: skip
+        r = subprocess.run(
+            [
+                *CLI,
+                "live",
+                str(RING_YAML),
+                "--condition",
+                "haptic",
+                "--gui",
+                "--duration",
+                "8",
+                "--listen",
+                f"127.0.0.1:{port}",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**ENV, "DISPLAY": xvfb},
+        )
     finally:
         done.set()
         t.join(5)

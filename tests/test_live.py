@@ -65,9 +65,18 @@ def test_parse_valid_clipped_and_dropped():
 
 def test_command_encoding_and_addresses():
     cmd = json.loads(encode_command(3, 1.5, 93.0, math.nan, 4.2, 7.0, math.nan, True))
-    assert cmd == {"v": 1, "seq": 3, "t_sim_s": 1.5, "accelerator_stiffness": 93.0,
-                   "accelerator_target": None, "speed_mps": 4.2, "gap_m": 7.0,
-                   "v_cmd_mps": None, "failure": True, "automation": False}  # fmt: skip
+    assert cmd == {
+        "v": 1,
+        "seq": 3,
+        "t_sim_s": 1.5,
+        "accelerator_stiffness": 93.0,
+        "accelerator_target": None,
+        "speed_mps": 4.2,
+        "gap_m": 7.0,
+        "v_cmd_mps": None,
+        "failure": True,
+        "automation": False,
+    }
     assert parse_address("127.0.0.1:5005") == ("127.0.0.1", 5005)
     for bad in ("5005", "host:", "host:99999", ":1"):
         with pytest.raises(ValueError):
@@ -91,7 +100,13 @@ def test_hostile_datagrams_are_counted_and_only_the_peer_is_heard():
             link.wait_until(time.perf_counter() + 0.01)
         s = link.stats
         assert (s.received, s.malformed, s.version, s.accepted, s.clipped, s.foreign_peer) == (
-            6, 2, 1, 2, 1, 1)  # fmt: skip
+            6,
+            2,
+            1,
+            2,
+            1,
+            1,
+        )
         assert link.latest.accelerator == 1.0 and link.latest.seq == 2
         assert link.peer[1] == peer.getsockname()[1]
     finally:
@@ -286,14 +301,32 @@ def test_a_flooding_peer_still_gets_the_safe_state(tmp_path):
     """Garbage as fast as the peer can send: the timeout fires, pacing holds, and once
     the pedal has been gone for more than a second the drive ends as ``pedal_lost``."""
     # the chain compiles on its first use (numba caches it): not inside the paced loop
-    warm_up = ["run", str(RING_YAML), "--condition", "manual", "--duration", "0.2",
-               "--out", str(tmp_path / "warm-up")]  # fmt: skip
+    warm_up = [
+        "run",
+        str(RING_YAML),
+        "--condition",
+        "manual",
+        "--duration",
+        "0.2",
+        "--out",
+        str(tmp_path / "warm-up"),
+    ]
     assert main(warm_up) == 0
     port = free_port()
     pedal = subprocess.Popen([sys.executable, "-c", PEDAL_THEN_FLOOD, str(port)])
     out = tmp_path / "flood"
-    args = ["live", str(RING_YAML), "--condition", "manual", "--listen", f"127.0.0.1:{port}",
-            "--duration", "3", "--out", str(out)]  # fmt: skip
+    args = [
+        "live",
+        str(RING_YAML),
+        "--condition",
+        "manual",
+        "--listen",
+        f"127.0.0.1:{port}",
+        "--duration",
+        "3",
+        "--out",
+        str(out),
+    ]
     try:
         rc = main(args)
     finally:
@@ -327,13 +360,30 @@ def live_session(tmp_path, condition, profile, duration_s=3.0, pause=None, scena
     port = free_port()
     commands: list[dict] = []
     done = threading.Event()
-    emu_args = (("127.0.0.1", port), make_profile(profile), 100.0, duration_s + 10.0, pause,
-                commands.append, done.is_set)  # fmt: skip
+    emu_args = (
+        ("127.0.0.1", port),
+        make_profile(profile),
+        100.0,
+        duration_s + 10.0,
+        pause,
+        commands.append,
+        done.is_set,
+    )
     emu = threading.Thread(target=run_emulator, args=emu_args, daemon=True)
     emu.start()
     out = tmp_path / condition
-    args = ["live", str(scenario), "--condition", condition, "--listen", f"127.0.0.1:{port}",
-            "--duration", str(duration_s), "--out", str(out)]  # fmt: skip
+    args = [
+        "live",
+        str(scenario),
+        "--condition",
+        condition,
+        "--listen",
+        f"127.0.0.1:{port}",
+        "--duration",
+        str(duration_s),
+        "--out",
+        str(out),
+    ]
     try:
         rc = main(args)
     finally:
@@ -356,8 +406,18 @@ def test_haptic_session_end_to_end(tmp_path):
     assert live["pacing"]["substeps"] == 150  # 3 s at 0.02 s, each one paced
     assert live["link"]["commands_sent"] == 150 and live["link"]["malformed"] == 0
     assert len(commands) > 100
-    assert {"v", "seq", "t_sim_s", "accelerator_stiffness", "accelerator_target", "speed_mps",
-            "gap_m", "v_cmd_mps", "failure", "automation"} == set(commands[0])  # fmt: skip
+    assert {
+        "v",
+        "seq",
+        "t_sim_s",
+        "accelerator_stiffness",
+        "accelerator_target",
+        "speed_mps",
+        "gap_m",
+        "v_cmd_mps",
+        "failure",
+        "automation",
+    } == set(commands[0])
     assert run["driver"] == "live" and not any(c["automation"] for c in commands)
     # the stiffness is eq. 4 of the pedal position the emulator sent and the target
     checked = 0
@@ -384,8 +444,9 @@ def test_release_side_stiffens(tmp_path):
     text = RING_YAML.read_text().replace("placement: bunched", "placement: uniform")
     uniform.write_text(text)
     _, commands, _ = live_session(tmp_path, "haptic", "constant:0.5", 6.0, scenario=uniform)
-    stiff = [c for c in commands if c["accelerator_target"] is not None
-             and c["accelerator_target"] < 0.5]  # fmt: skip
+    stiff = [
+        c for c in commands if c["accelerator_target"] is not None and c["accelerator_target"] < 0.5
+    ]
     assert stiff, "the controller never asked to release"
     for c in stiff:
         expected = haptic_stiffness(0.5 * TRAVEL, c["accelerator_target"] * TRAVEL, K)
@@ -431,16 +492,41 @@ def test_automated_live_intervention(tmp_path):
 def test_sigterm_ends_with_everything_written(tmp_path):
     port = free_port()
     done = threading.Event()
-    emu = threading.Thread(target=run_emulator, daemon=True,
-                           args=(("127.0.0.1", port), make_profile("constant:0.2"), 100.0, 60.0,
-                                 None, None, done.is_set))  # fmt: skip
+    emu = threading.Thread(
+        target=run_emulator,
+        daemon=True,
+        args=(
+            ("127.0.0.1", port),
+            make_profile("constant:0.2"),
+            100.0,
+            60.0,
+            None,
+            None,
+            done.is_set,
+        ),
+    )
     emu.start()
     out = tmp_path / "interrupted"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hsc_cosim.cli", "live", str(RING_YAML), "--condition", "manual",
-         "--listen", f"127.0.0.1:{port}", "--duration", "60", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "live",
+            str(RING_YAML),
+            "--condition",
+            "manual",
+            "--listen",
+            f"127.0.0.1:{port}",
+            "--duration",
+            "60",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.time() + 60
         while time.time() < deadline and "driving" not in proc.stdout.readline():
@@ -477,8 +563,13 @@ def test_emulator_bad_input(capsys):
     for bad in ("constant:", "constant:0.1,0.2,0.3"):
         with pytest.raises(ValueError, match="one or two numbers"):
             make_profile(bad)
-    for args in (["--pause", "nan:1"], ["--pause", "0:inf"], ["--pause", "1:-1"],
-                 ["--target", "nonexistent.invalid:5005"], ["--profile", "constant:"]):  # fmt: skip
+    for args in (
+        ["--pause", "nan:1"],
+        ["--pause", "0:inf"],
+        ["--pause", "1:-1"],
+        ["--target", "nonexistent.invalid:5005"],
+        ["--profile", "constant:"],
+    ):
         assert main(["pedal-emulator", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("hsc-cosim: error:"), err

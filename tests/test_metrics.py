@@ -74,8 +74,19 @@ def test_the_ring_sensor_agrees_with_ring_gaps():
         for i in range(6):
             order = np.roll(np.arange(6), -i)  # car i is the sensor's car 0
             dist = np.full((1, 6), 250.0)  # every car drove 2.5 loops since its start
-            g, j = sense_ring(0, 0.0, dist, np.ones((1, 6)), np.zeros((1, 6)), 0.1,
-                              ring[row, order], np.zeros(6), lengths[order], 100.0, ego)
+            g, j = sense_ring(
+                0,
+                0.0,
+                dist,
+                np.ones((1, 6)),
+                np.zeros((1, 6)),
+                0.1,
+                ring[row, order],
+                np.zeros(6),
+                lengths[order],
+                100.0,
+                ego,
+            )
             assert order[j] == leader[row, i]
             assert g == pytest.approx(gap[row, i]) and ego["gap_m"][0] == g
 
@@ -108,8 +119,16 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
     gap = np.full(t.size, 8.0)
     gap[(t > 155.0) & (t < 156.0)] = 1.5
     gap[t > 170.0] = 0.7  # after the 15 s window: not its minimum
-    ego = pd.DataFrame({"t_s": t, "speed_mps": speed[:, 0], "brake": brake,
-                        "accel_mps2": 0.0, "gap_m": gap, "driver_brake": driver_brake})  # fmt: skip
+    ego = pd.DataFrame(
+        {
+            "t_s": t,
+            "speed_mps": speed[:, 0],
+            "brake": brake,
+            "accel_mps2": 0.0,
+            "gap_m": gap,
+            "driver_brake": driver_brake,
+        }
+    )
     write_table(ego, tmp_path / "ego", "parquet")
     info = {
         "scenario": Scenario().model_dump(mode="json"),

@@ -59,8 +59,12 @@ def test_osm_import_offline(tmp_path):
 
 def test_net_cli(tmp_path):
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "hsc_cosim.cli", "net", *args],
-                              capture_output=True, text=True, check=False)  # fmt: skip
+        return subprocess.run(
+            [sys.executable, "-m", "hsc_cosim.cli", "net", *args],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
 
     hw = cli("highway", "--length", "2000", "--ramp-at", "800", "--out", str(tmp_path / "hw"))
     assert hw.returncode == 0 and "3 lanes" in hw.stdout
@@ -68,17 +72,32 @@ def test_net_cli(tmp_path):
     assert osm.returncode == 0 and "4 edges" in osm.stdout
     bad = cli("ring", "--lanes", "7")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
-    assert cli("highway", "--length", "2000", "--ramp-at", "800",
-               "--out", str(tmp_path / "hw")).returncode == 2  # exists: refused  # fmt: skip
-    assert cli("highway", "--length", "2000", "--ramp-at", "800", "--out", str(tmp_path / "hw"),
-               "--force").returncode == 0  # fmt: skip
+    assert (
+        cli(
+            "highway", "--length", "2000", "--ramp-at", "800", "--out", str(tmp_path / "hw")
+        ).returncode
+        == 2
+    )  # exists: refused
+    assert (
+        cli(
+            "highway",
+            "--length",
+            "2000",
+            "--ramp-at",
+            "800",
+            "--out",
+            str(tmp_path / "hw"),
+            "--force",
+        ).returncode
+        == 0
+    )
     junk = tmp_path / "junk.osm"
     junk.write_bytes(b"\x00\x01 not a map")
-    for args, needle in ((("ring", "--speed-limit", "nan"), "--speed-limit: Input should be a "
-                          "finite number"),
-                         (("highway", "--length", "1e9"), "--length: Input should be less"),
-                         (("osm", str(junk), "--out", str(tmp_path / "j")), "junk.osm: not an "
-                          "OpenStreetMap file")):  # fmt: skip
+    for args, needle in (
+        (("ring", "--speed-limit", "nan"), "--speed-limit: Input should be a finite number"),
+        (("highway", "--length", "1e9"), "--length: Input should be less"),
+        (("osm", str(junk), "--out", str(tmp_path / "j")), "junk.osm: not an OpenStreetMap file"),
+    ):
         proc = cli(*args)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
@@ -105,12 +124,26 @@ def test_osm_to_a_study_in_one_step(tmp_path, capsys):
     from hsc_cosim.cli import main
 
     out = tmp_path / "osm"
-    args = ["net", "osm", str(DATA / "tiny.osm"), "--out", str(out), "--end", "300",
-            "--period", "4"]  # fmt: skip
+    args = [
+        "net",
+        "osm",
+        str(DATA / "tiny.osm"),
+        "--out",
+        str(out),
+        "--end",
+        "300",
+        "--period",
+        "4",
+    ]
     assert main(args) == 0
     names = {p.name for p in out.iterdir()}
-    assert {"tiny.net.xml", "tiny.rou.xml", "tiny.sumocfg", "tiny.yaml",
-            "tiny.demand.json"} <= names  # fmt: skip
+    assert {
+        "tiny.net.xml",
+        "tiny.rou.xml",
+        "tiny.sumocfg",
+        "tiny.yaml",
+        "tiny.demand.json",
+    } <= names
     demand = json.loads((out / "tiny.demand.json").read_text())
     assert demand["tool"] == "randomTrips.py" and "--seed" in demand["options"]
     scenario = (out / "tiny.yaml").read_text()
@@ -123,8 +156,21 @@ def test_osm_to_a_study_in_one_step(tmp_path, capsys):
     assert main(args) == 2  # the files exist: refused
     assert "exists; use --force" in capsys.readouterr().err
     run = tmp_path / "run"
-    assert main(["run", str(out / "tiny.yaml"), "--penetration", "0.5", "--out", str(run),
-                 "--set", "metrics.warmup_s=30"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(out / "tiny.yaml"),
+                "--penetration",
+                "0.5",
+                "--out",
+                str(run),
+                "--set",
+                "metrics.warmup_s=30",
+            ]
+        )
+        == 0
+    )
     info = json.loads((run / "run.json").read_text())
     assert info["kind"] == "sumocfg" and info["equipped_seated"] > 0
     assert info["route_offsets_m"] and info["ended_by"] == "duration"
@@ -132,8 +178,10 @@ def test_osm_to_a_study_in_one_step(tmp_path, capsys):
     assert m["flow_veh_per_h"] > 0 and m["collisions"] == 0
 
 
-@pytest.mark.parametrize("flag, value", [("--period", "0"), ("--end", "nan"),
-                                         ("--fringe-factor", "0.5"), ("--seed", "-1")])
+@pytest.mark.parametrize(
+    "flag, value",
+    [("--period", "0"), ("--end", "nan"), ("--fringe-factor", "0.5"), ("--seed", "-1")],
+)
 def test_osm_demand_flags_are_checked(tmp_path, capsys, flag, value):
     from hsc_cosim.cli import main
 

@@ -33,8 +33,9 @@ HIGHWAY = ROOT / "scenarios" / "highway.yaml"
 
 
 def cli(*args: str, cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [*CLI, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout
+    )
 
 
 @pytest.mark.sumo
@@ -58,8 +59,21 @@ def test_only_the_files_the_manifest_lists_are_read(tmp_path):
 @pytest.mark.sumo
 def test_highway_inputs_of_metrics_are_in_the_manifest(tmp_path):
     out = tmp_path / "hw"
-    assert main(["run", str(HIGHWAY), "--duration", "60", "--set", "metrics.warmup_s=10",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(HIGHWAY),
+                "--duration",
+                "60",
+                "--set",
+                "metrics.warmup_s=10",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     info, reason = verify_run(out)
     assert reason is None and "sumo/sumo.log" in info["files"]
     metrics = json.loads((out / "metrics.json").read_text())
@@ -86,8 +100,9 @@ def test_rates_keep_their_names_and_sessions_their_numbers(capsys):
 
 
 def _group_sigint_twice(cmd: list[str], first_s: float, gap_s: float) -> tuple[int, str]:
-    p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     time.sleep(first_s)
     os.killpg(p.pid, signal.SIGINT)
     time.sleep(gap_s)
@@ -99,9 +114,22 @@ def _group_sigint_twice(cmd: list[str], first_s: float, gap_s: float) -> tuple[i
 @pytest.mark.sumo
 def test_a_second_ctrl_c_never_loses_what_is_being_written(tmp_path):
     out = tmp_path / "D"
-    rc, err = _group_sigint_twice([*CLI, "run", str(RING_YAML), "--condition", "haptic",
-                                   "--duration", "86400", *LONG,
-                                   "--out", str(out)], 8.0, 0.4)  # fmt: skip
+    rc, err = _group_sigint_twice(
+        [
+            *CLI,
+            "run",
+            str(RING_YAML),
+            "--condition",
+            "haptic",
+            "--duration",
+            "86400",
+            *LONG,
+            "--out",
+            str(out),
+        ],
+        8.0,
+        0.4,
+    )
     assert rc == 130, err
     assert "the interrupt acts once it is written" in err
     info = json.loads((out / "run.json").read_text())
@@ -113,8 +141,20 @@ def test_a_second_ctrl_c_never_loses_what_is_being_written(tmp_path):
 @pytest.mark.sumo
 def test_a_study_given_two_ctrl_c_writes_its_sessions(tmp_path):
     out = tmp_path / "S"
-    cmd = [*CLI, "study", str(RING_YAML), "--participants", "4", "--conditions", "manual",
-           "--duration", "86400", *LONG, "--out", str(out)]
+    cmd = [
+        *CLI,
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "4",
+        "--conditions",
+        "manual",
+        "--duration",
+        "86400",
+        *LONG,
+        "--out",
+        str(out),
+    ]
     rc, err = _group_sigint_twice(cmd, 20.0, 0.5)
     assert rc == 130, err
     table = pd.read_csv(out / "sessions.csv", keep_default_na=False)
@@ -142,15 +182,28 @@ def dask_cluster(tmp_path):
     directory than the study's)."""
     port = _free_port()
     bin_dir = Path(sys.executable).parent
-    sched = subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--port", str(port),
-                              "--no-dashboard"], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)  # fmt: skip
+    sched = subprocess.Popen(
+        [str(bin_dir / "dask"), "scheduler", "--port", str(port), "--no-dashboard"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     workdir = tmp_path / "worker-cwd"
     workdir.mkdir()
-    worker = subprocess.Popen([str(bin_dir / "dask"), "worker", f"tcp://127.0.0.1:{port}",
-                               "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
-                              cwd=workdir, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)  # fmt: skip
+    worker = subprocess.Popen(
+        [
+            str(bin_dir / "dask"),
+            "worker",
+            f"tcp://127.0.0.1:{port}",
+            "--nworkers",
+            "1",
+            "--nthreads",
+            "1",
+            "--no-dashboard",
+        ],
+        cwd=workdir,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     from distributed import Client
 
     deadline = time.time() + 60
@@ -174,32 +227,91 @@ def test_dask_studies_write_where_they_mean_and_stop_on_ctrl_c(tmp_path, dask_cl
     address, sched, workdir = dask_cluster
     here = tmp_path / "here"
     here.mkdir()
-    r = cli("study", RING_YAML, "--participants", "1", "--duration", "30", "--out", "rel",
-            "--scheduler", address, cwd=here)  # fmt: skip
+    r = cli(
+        "study",
+        RING_YAML,
+        "--participants",
+        "1",
+        "--duration",
+        "30",
+        "--out",
+        "rel",
+        "--scheduler",
+        address,
+        cwd=here,
+    )
     assert r.returncode == 0 and "3/3 sessions complete, 0 failed" in r.stdout, r.stderr
     assert len(list((here / "rel" / "runs").iterdir())) == 3 and not (workdir / "rel").exists()
     # Ctrl-C: the running sessions end and write, the others never start, no lock is left
-    p = subprocess.Popen([*CLI, "study", str(RING_YAML), "--participants", "4", "--duration",
-                          "86400", *LONG, "--conditions", "manual",
-                          "--out", "int", "--scheduler", address], cwd=here,
-                         start_new_session=True, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CLI,
+            "study",
+            str(RING_YAML),
+            "--participants",
+            "4",
+            "--duration",
+            "86400",
+            *LONG,
+            "--conditions",
+            "manual",
+            "--out",
+            "int",
+            "--scheduler",
+            address,
+        ],
+        cwd=here,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(10)
     os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130 and "rerun with --resume" in err, err
     table = pd.read_csv(here / "int" / "sessions.csv", keep_default_na=False)
     assert set(table["status"]) <= {"interrupted", "ok"}
-    again = cli("study", RING_YAML, "--participants", "4", "--duration", "20", "--set",
-                "failure.enabled=false", "--conditions", "manual", "--out", "int2",
-                "--scheduler", address, cwd=here)  # fmt: skip
+    again = cli(
+        "study",
+        RING_YAML,
+        "--participants",
+        "4",
+        "--duration",
+        "20",
+        "--set",
+        "failure.enabled=false",
+        "--conditions",
+        "manual",
+        "--out",
+        "int2",
+        "--scheduler",
+        address,
+        cwd=here,
+    )
     assert again.returncode == 0, again.stderr  # the worker is free again
     r = cli("study", RING_YAML, "--out", tmp_path / "x", "--scheduler", "tls://127.0.0.1:1")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "tls://" in r.stderr
     # a scheduler killed in the middle: one line per failure at most, no traceback flood
-    p = subprocess.Popen([*CLI, "study", str(RING_YAML), "--participants", "6", "--duration",
-                          "400", "--out", "kill", "--scheduler", address], cwd=here,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CLI,
+            "study",
+            str(RING_YAML),
+            "--participants",
+            "6",
+            "--duration",
+            "400",
+            "--out",
+            "kill",
+            "--scheduler",
+            address,
+        ],
+        cwd=here,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(6)
     sched.kill()
     _, err = p.communicate(timeout=180)
@@ -216,16 +328,19 @@ def test_the_file_is_valid_on_its_own_and_dotted_keys_keep_defaults(tmp_path):
     assert (rt.center, rt.spread, rt.lo, rt.hi) == (1.3, 0.25, 0.5, 1.6)
     with pytest.raises(ScenarioError, match=r"^--set population\.reaction_time_s\.center"):
         load_scenario(RING_YAML, parse_set("population.reaction_time_s.center=9"))
-    for text, needle in (("vehicle.max_speed_mps=30", "does nothing on the ring"),
-                         ("traffic.length_m=6", "at least a car and traffic.min_gap_m apart"),
-                         ("traffic.eidm_params={vehdynamics: 1}", "change nothing")):
+    for text, needle in (
+        ("vehicle.max_speed_mps=30", "does nothing on the ring"),
+        ("traffic.length_m=6", "at least a car and traffic.min_gap_m apart"),
+        ("traffic.eidm_params={vehdynamics: 1}", "change nothing"),
+    ):
         with pytest.raises(ScenarioError, match=re.escape(needle)):
-            load_scenario(RING_YAML, parse_set("traffic.car_follow_model=EIDM"),
-                          parse_set(text))  # fmt: skip
+            load_scenario(RING_YAML, parse_set("traffic.car_follow_model=EIDM"), parse_set(text))
     with pytest.raises(ScenarioError, match="do not fit"):
-        load_scenario(ROOT / "scenarios" / "phantom_highway.yaml",
-                      parse_set("traffic.density_veh_per_km_lane=140"),
-                      parse_set("traffic.length_m=30"))  # fmt: skip
+        load_scenario(
+            ROOT / "scenarios" / "phantom_highway.yaml",
+            parse_set("traffic.density_veh_per_km_lane=140"),
+            parse_set("traffic.length_m=30"),
+        )
 
 
 def test_help_shows_defaults_only_where_there_are_some(capsys):
@@ -244,27 +359,39 @@ def test_help_shows_defaults_only_where_there_are_some(capsys):
 def test_a_users_analysis_module_never_shadows_the_package(tmp_path):
     (tmp_path / "analysis.py").write_text("MINE = True\n")
     (tmp_path / "sumo_net.py").write_text("MINE = True\n")
-    code = ("import analysis, sumo_net; assert analysis.MINE and sumo_net.MINE; "
-            "from hsc_cosim.analysis.report import analyze; "
-            "from hsc_cosim.sumo_net.ring import build_ring; print('ok')")  # fmt: skip
-    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
+    code = (
+        "import analysis, sumo_net; assert analysis.MINE and sumo_net.MINE; "
+        "from hsc_cosim.analysis.report import analyze; "
+        "from hsc_cosim.sumo_net.ring import build_ring; print('ok')"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
 
 
 @pytest.mark.sumo
 def test_a_replay_puts_every_car_where_it_was(tmp_path, xvfb):
     run = tmp_path / "run"
-    assert main(["run", str(RING_YAML), "--condition", "haptic", "--duration", "30",
-                 "--out", str(run)]) == 0  # fmt: skip
+    assert (
+        main(
+            ["run", str(RING_YAML), "--condition", "haptic", "--duration", "30", "--out", str(run)]
+        )
+        == 0
+    )
     listing = sorted(p.relative_to(run) for p in run.rglob("*"))
     r = cli("replay", run)
     assert r.returncode == 0 and "replayed 300 steps" in r.stdout, r.stderr
     assert "within 0 m" in r.stdout  # headless: SUMO has every car where it was recorded
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == listing  # nothing written
     assert verify_run(run)[1] is None
-    r = subprocess.run([*CLI, "replay", str(run), "--gui", "--speed", "20"], capture_output=True,
-                       text=True, timeout=120, env={**os.environ, "DISPLAY": xvfb})  # fmt: skip
+    r = subprocess.run(
+        [*CLI, "replay", str(run), "--gui", "--speed", "20"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "DISPLAY": xvfb},
+    )
     assert r.returncode == 0 and "replayed 300 steps" in r.stdout, r.stderr
     (run / "run.json").unlink()
     r = cli("replay", run)
@@ -280,13 +407,35 @@ def test_a_long_run_shows_its_progress(tmp_path):
 @pytest.mark.sumo
 def test_the_highway_report_has_provenance_definitions_and_a_lane_figure(tmp_path):
     out = tmp_path / "hw"
-    assert main(["study", str(HIGHWAY), "--penetrations", "0,0.1", "--duration", "200", "--set",
-                 "metrics.warmup_s=50", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "study",
+                str(HIGHWAY),
+                "--penetrations",
+                "0,0.1",
+                "--duration",
+                "200",
+                "--set",
+                "metrics.warmup_s=50",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = (out / "report.md").read_text()
-    for needle in ("## Provenance", "- **Command**: `hsc-cosim study", "- **Rerun**",
-                   "--penetrations 0,0.1", "## Definitions", "`stop_and_go_share`",
-                   "## Appendix: the resolved scenario", "lane_time_space.png",
-                   "**Few sessions**"):  # fmt: skip
+    for needle in (
+        "## Provenance",
+        "- **Command**: `hsc-cosim study",
+        "- **Rerun**",
+        "--penetrations 0,0.1",
+        "## Definitions",
+        "`stop_and_go_share`",
+        "## Appendix: the resolved scenario",
+        "lane_time_space.png",
+        "**Few sessions**",
+    ):
         assert needle in report, needle
     assert (out / "figures" / "lane_time_space.png").stat().st_size > 10_000
     # only the 0 % session complete: the report says so
@@ -298,11 +447,28 @@ def test_the_highway_report_has_provenance_definitions_and_a_lane_figure(tmp_pat
 
 @pytest.mark.sumo
 def test_an_interrupted_validation_says_how_to_resume(tmp_path):
-    p = subprocess.Popen([*CLI, "study", str(RING_YAML), "--population-seeds", "1-2",
-                          "--participants", "2", "--conditions", "manual", "--duration",
-                          "86400", *LONG, "--out",
-                          str(tmp_path / "v")], start_new_session=True,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            *CLI,
+            "study",
+            str(RING_YAML),
+            "--population-seeds",
+            "1-2",
+            "--participants",
+            "2",
+            "--conditions",
+            "manual",
+            "--duration",
+            "86400",
+            *LONG,
+            "--out",
+            str(tmp_path / "v"),
+        ],
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(8)
     os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=120)
@@ -323,16 +489,30 @@ def test_pooled_rates_without_sessions_and_paired_comparisons():
     from hsc_cosim.analysis.pooled import _pooled_markdown
     from hsc_cosim.analysis.report import same_people
 
-    table = pd.DataFrame([{"metric": "collision_after_failure", "condition": "haptic",
-                           "value": float("nan"), "ci_low": float("nan"),
-                           "ci_high": float("nan"), "count": "0/0", "paper": 0.0,
-                           "paper_ci_low": 0.0, "paper_ci_high": 0.14}])  # fmt: skip
+    table = pd.DataFrame(
+        [
+            {
+                "metric": "collision_after_failure",
+                "condition": "haptic",
+                "value": float("nan"),
+                "ci_low": float("nan"),
+                "ci_high": float("nan"),
+                "count": "0/0",
+                "paper": 0.0,
+                "paper_ci_low": 0.0,
+                "paper_ci_high": 0.14,
+            }
+        ]
+    )
     text = _pooled_markdown(table)
     assert "nan" not in text and "- (no sessions)" in text
 
     def plan(drivers="synthetic", pop=1, seed=1, people=(1, 2)):
-        return {"drivers": drivers, "scenario": {"population": {"seed": pop}, "seed": seed},
-                "sessions": [{"participant": k, "condition": "manual"} for k in people]}
+        return {
+            "drivers": drivers,
+            "scenario": {"population": {"seed": pop}, "seed": seed},
+            "sessions": [{"participant": k, "condition": "manual"} for k in people],
+        }
 
     assert same_people(plan(), plan(people=(2, 3)))
     assert not same_people(plan(), plan(pop=2)) and not same_people(plan(), plan(seed=2))
@@ -345,10 +525,23 @@ def test_penetration_figures_set_their_lines_apart(tmp_path, monkeypatch):
 
     drawn = {}
     monkeypatch.setattr(hr, "save_figure", lambda fig, out: drawn.setdefault("fig", fig) and out)
-    rows = [{"condition": c, "controller": "pi_saturation", "penetration": p,
-             "metric": "speed_std_mps", "n": 3, "mean": 1.0, "ci_low": 0.5, "ci_high": 1.5,
-             "change": 0.0, "change_ci_low": 0.0, "change_ci_high": 0.0}
-            for c in ("haptic", "automated") for p in (0.0, 0.05, 0.1)]  # fmt: skip
+    rows = [
+        {
+            "condition": c,
+            "controller": "pi_saturation",
+            "penetration": p,
+            "metric": "speed_std_mps",
+            "n": 3,
+            "mean": 1.0,
+            "ci_low": 0.5,
+            "ci_high": 1.5,
+            "change": 0.0,
+            "change_ci_low": 0.0,
+            "change_ci_high": 0.0,
+        }
+        for c in ("haptic", "automated")
+        for p in (0.0, 0.05, 0.1)
+    ]
     hr._figure(pd.DataFrame(rows), "speed_std_mps", "speed std", tmp_path / "f.png")
     lines = [ln for ln in drawn["fig"].axes[0].lines if len(ln.get_xdata()) == 3]
     xs = sorted({tuple(ln.get_xdata()) for ln in lines})  # a line, its caps: one x each

@@ -28,21 +28,26 @@ def folder(tmp_path_factory):
     (f / "other.sumocfg").write_text(text)
     routes = (f / "net" / "demand.rou.xml").read_text()
     assert 'edges="in out-AddedOnRampEdge out"' in routes
-    (f / "net" / "bad.rou.xml").write_text(routes.replace('edges="in out-AddedOnRampEdge out"',
-                                                          'edges="in nowhere out"'))  # fmt: skip
+    (f / "net" / "bad.rou.xml").write_text(
+        routes.replace('edges="in out-AddedOnRampEdge out"', 'edges="in nowhere out"')
+    )
     (f / "bad.sumocfg").write_text(text.replace("net/demand.rou.xml", "net/bad.rou.xml"))
     return f
 
 
 def test_a_grid_of_controller_keys_runs_zero_percent_once():
-    todo = with_grid(highway_sessions([0.0, 0.2], ["automated"]),
-                     {"controller.u_mps": [20, 30], "traffic.tau_s": [1.0, 1.2]})  # fmt: skip
+    todo = with_grid(
+        highway_sessions([0.0, 0.2], ["automated"]),
+        {"controller.u_mps": [20, 30], "traffic.tau_s": [1.0, 1.2]},
+    )
     assert [s.name for s in todo] == [
-        "p0-automated-traffic.tau_s=1", "p0.2-automated-controller.u_mps=20-traffic.tau_s=1",
+        "p0-automated-traffic.tau_s=1",
+        "p0.2-automated-controller.u_mps=20-traffic.tau_s=1",
         "p0-automated-traffic.tau_s=1.2",
         "p0.2-automated-controller.u_mps=20-traffic.tau_s=1.2",
         "p0.2-automated-controller.u_mps=30-traffic.tau_s=1",
-        "p0.2-automated-controller.u_mps=30-traffic.tau_s=1.2"]  # fmt: skip
+        "p0.2-automated-controller.u_mps=30-traffic.tau_s=1.2",
+    ]
     assert [s.participant for s in todo] == [1, 2, 3, 4, 5, 6]
 
 
@@ -51,10 +56,27 @@ def test_a_controller_grid_shares_its_baseline_and_never_pools_its_values(folder
     """A grid of a controller key: 0 % once (nobody is equipped), each value a line of
     its own, paired with the one baseline; the report names the configuration."""
     out = tmp_path / "study"
-    assert main(["study", str(folder / "my.sumocfg"), "--conditions", "automated",
-                 "--penetrations", "0,0.2", "--grid",
-                 "controller.kind=follower_stopper,pi_saturation", "--duration", "70", "--set",
-                 "metrics.warmup_s=5", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "study",
+                str(folder / "my.sumocfg"),
+                "--conditions",
+                "automated",
+                "--penetrations",
+                "0,0.2",
+                "--grid",
+                "controller.kind=follower_stopper,pi_saturation",
+                "--duration",
+                "70",
+                "--set",
+                "metrics.warmup_s=5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     runs = sorted(p.name for p in (out / "runs").iterdir())
     kinds = ("follower_stopper", "pi_saturation")
     assert runs == ["p0-automated", *(f"p0.2-automated-controller.kind={k}" for k in kinds)]
@@ -66,7 +88,8 @@ def test_a_controller_grid_shares_its_baseline_and_never_pools_its_values(folder
     assert list(metrics["controller"]) == ["pi_saturation", *kinds]
     summary = pd.read_csv(out / "summary.csv")
     std = summary[summary["metric"] == "speed_std_mps"].set_index(
-        ["controller.kind", "penetration"])  # fmt: skip
+        ["controller.kind", "penetration"]
+    )
     assert list(std["n"]) == [1, 1, 1, 1]  # one session per row: never two values pooled
     base = metrics.loc["p0-automated", "speed_std_mps"]
     for k in kinds:
@@ -87,8 +110,9 @@ def test_a_controller_grid_shares_its_baseline_and_never_pools_its_values(folder
     assert "<title>Configuration study study" in (out / "report.html").read_text()
 
 
-@pytest.mark.parametrize("metric", ["time_loss_s", "travel_time_s", "co2_g_per_km",
-                                    "teleports", "equipped_time_loss_s"])  # fmt: skip
+@pytest.mark.parametrize(
+    "metric", ["time_loss_s", "travel_time_s", "co2_g_per_km", "teleports", "equipped_time_loss_s"]
+)
 def test_an_interval_keeps_to_its_metrics_bounds(metric):
     from hsc_cosim.analysis.stats import mean_ci
 
@@ -109,9 +133,24 @@ def test_every_reported_metric_has_bounds():
 @sumo
 def test_no_analysis_window_leaves_every_metric_undefined(folder, tmp_path, capsys):
     out = tmp_path / "study"
-    code = main(["study", str(folder / "my.sumocfg"), "--conditions", "automated",
-                 "--penetrations", "0,0.2", "--duration", "5", "--set", "metrics.warmup_s=5",
-                 "--expect", "0.2:speed_std_mps>=0", "--out", str(out)])  # fmt: skip
+    code = main(
+        [
+            "study",
+            str(folder / "my.sumocfg"),
+            "--conditions",
+            "automated",
+            "--penetrations",
+            "0,0.2",
+            "--duration",
+            "5",
+            "--set",
+            "metrics.warmup_s=5",
+            "--expect",
+            "0.2:speed_std_mps>=0",
+            "--out",
+            str(out),
+        ]
+    )
     stdout = capsys.readouterr().out
     assert code == 1, stdout
     assert "expect 0.2:speed_std_mps>=0: undefined in all 1 complete sessions" in stdout
@@ -129,11 +168,28 @@ def test_a_failed_session_fails_the_study_which_resumes_and_finishes(folder, tmp
     """A grid of three configurations, one of which SUMO cannot start: the study exits 1,
     its group's expectations fail; a resume skips the two complete ones (a grid over
     configurations); an edited configuration makes another study, said in one line."""
-    args = ["study", str(folder / "my.sumocfg"), "--conditions", "automated", "--penetrations",
-            "0.2", "--grid", "sumocfg=my.sumocfg,other.sumocfg,bad.sumocfg", "--duration",
-            "20", "--set", "metrics.warmup_s=5", "--expect", "automated:vehicles>=1",
-            "--expect", "automated:equipped_mean_speed_mps>0", "--junit",
-            str(tmp_path / "junit.xml"), "--out", str(tmp_path / "study")]  # fmt: skip
+    args = [
+        "study",
+        str(folder / "my.sumocfg"),
+        "--conditions",
+        "automated",
+        "--penetrations",
+        "0.2",
+        "--grid",
+        "sumocfg=my.sumocfg,other.sumocfg,bad.sumocfg",
+        "--duration",
+        "20",
+        "--set",
+        "metrics.warmup_s=5",
+        "--expect",
+        "automated:vehicles>=1",
+        "--expect",
+        "automated:equipped_mean_speed_mps>0",
+        "--junit",
+        str(tmp_path / "junit.xml"),
+        "--out",
+        str(tmp_path / "study"),
+    ]
     assert main(args) == 1
     captured = capsys.readouterr()
     lines = [ln for ln in captured.out.splitlines() if ln.startswith("expect ")]
@@ -171,7 +227,9 @@ def test_a_failed_session_fails_the_study_which_resumes_and_finishes(folder, tmp
 @pytest.mark.parametrize("flag", ["--penetrations", "--traffic-seeds", "--controllers"])
 def test_an_empty_study_axis_is_refused(folder, tmp_path, capsys, flag):
     out = tmp_path / "study"
-    assert main(["study", str(folder / "my.sumocfg"), flag, "", "--duration", "5",
-                 "--out", str(out)]) == 2  # fmt: skip
+    assert (
+        main(["study", str(folder / "my.sumocfg"), flag, "", "--duration", "5", "--out", str(out)])
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and flag in err[0] and not out.exists()

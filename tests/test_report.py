@@ -17,8 +17,14 @@ from hsc_cosim.cli import main
 from .conftest import RING_YAML
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FIGURES = ("participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
-           "min_gap_after_failure", "time_space")  # fmt: skip
+FIGURES = (
+    "participant_signals",
+    "neighbour_speeds",
+    "boxplots",
+    "gap_after_failure",
+    "min_gap_after_failure",
+    "time_space",
+)
 
 
 @pytest.fixture(scope="module")
@@ -67,9 +73,20 @@ def test_every_figure_is_a_png_and_a_vector_pdf(study):
 def test_report_says_how_to_rerun_and_reads_like_a_paper(study):
     text = (study / "report.md").read_text()
     assert text.startswith("# ring: 3 participants x 3 conditions")
-    for needle in ("## Provenance", "**Command**: `hsc-cosim study", "**Commit**:", "**Machine**:",
-                   "SHA-256", "population seed 1", "## Definitions", "Holm", "d_z", "95 % CI",
-                   "## Appendix: the resolved scenario", "Acceptance (Van der Laan)"):  # fmt: skip
+    for needle in (
+        "## Provenance",
+        "**Command**: `hsc-cosim study",
+        "**Commit**:",
+        "**Machine**:",
+        "SHA-256",
+        "population seed 1",
+        "## Definitions",
+        "Holm",
+        "d_z",
+        "95 % CI",
+        "## Appendix: the resolved scenario",
+        "Acceptance (Van der Laan)",
+    ):
         assert needle in text, needle
     stats = pd.read_csv(study / "stats.csv")
     assert (stats["abs_statistic"].dropna() >= 0).all()
@@ -90,9 +107,17 @@ def test_report_html_renders_with_every_figure_in_a_browser(study):
     assert CHROMIUM, "Chromium is needed (make installs Debian's chromium)"
     page_file = study / "report.html"
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync", "--no-first-run"])  # fmt: skip
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+            ],
+        )
         try:
             page = browser.new_page()
             page.goto(page_file.as_uri())

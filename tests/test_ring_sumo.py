@@ -31,10 +31,23 @@ def test_ring_length_within_tolerance(tmp_path):
 
 def test_net_ring_command_writes_network(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "hsc_cosim.cli", "net", "ring", "--radius", "42", "--lanes", "1",
-         "--out", str(tmp_path)],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "net",
+            "ring",
+            "--radius",
+            "42",
+            "--lanes",
+            "1",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "ring.net.xml").exists()
     assert "264.06" in proc.stdout
@@ -108,10 +121,26 @@ def test_forced_collision_is_detected(tmp_path, ring_scenario):
 
 def _cli_run(seed: int, out, fmt="parquet") -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "hsc_cosim.cli", "run", str(RING_YAML), "--seed", str(seed),
-         "--duration", "60", "--out", str(out), "--format", fmt],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "hsc_cosim.cli",
+            "run",
+            str(RING_YAML),
+            "--seed",
+            str(seed),
+            "--duration",
+            "60",
+            "--out",
+            str(out),
+            "--format",
+            fmt,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_parallel_processes_do_not_share_files_and_are_deterministic(tmp_path):
@@ -182,12 +211,31 @@ def test_the_rings_own_rows_are_sumos_fcd(tmp_path):
     scn = load_scenario(RING_YAML, Override("duration_s", 60.0, "test"))
     info = run_session(scn, "idm", run).run_info
     s = run / "sumo"
-    subprocess.run([sumolib.checkBinary("sumo"), "-n", str(s / "ring.net.xml"), "-r",
-                    str(s / "ring.rou.xml"), "--step-length", "0.1", "--end",
-                    str(info["end_time_s"]), "--seed", str(info["sumo_seed"]),
-                    "--time-to-teleport", "-1", "--no-step-log", "true", "--fcd-output",
-                    str(tmp_path / "fcd.parquet"), "--fcd-output.attributes",
-                    "x,y,speed,acceleration"], check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sumolib.checkBinary("sumo"),
+            "-n",
+            str(s / "ring.net.xml"),
+            "-r",
+            str(s / "ring.rou.xml"),
+            "--step-length",
+            "0.1",
+            "--end",
+            str(info["end_time_s"]),
+            "--seed",
+            str(info["sumo_seed"]),
+            "--time-to-teleport",
+            "-1",
+            "--no-step-log",
+            "true",
+            "--fcd-output",
+            str(tmp_path / "fcd.parquet"),
+            "--fcd-output.attributes",
+            "x,y,speed,acceleration",
+        ],
+        check=True,
+        capture_output=True,
+    )
     fcd = pq.read_table(tmp_path / "fcd.parquet").to_pandas()
     fcd["t_s"] = (fcd["timestep_time"] + 0.1).round(6)
     mine = read_table(run, "trajectories")

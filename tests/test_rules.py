@@ -86,15 +86,20 @@ def test_red_light_passes_are_the_crossings_on_red_timed_as_the_rows():
     table = link_table(links)
     assert table[("a_0", ":J_0_0")] == ("J", 0) and table[("a_0", "b_0")] == ("J", 0)
     states = {"J": [(0.0, "Gr"), (10.0, "yr"), (13.0, "rG")]}
-    crossings = [("a_0", ":J_0_0", 9.9, False),  # green
-                 ("a_0", ":J_0_0", 12.0, True),  # yellow
-                 ("a_0", "b_0", 13.0, True),  # the step that saw red (no internal lane)
-                 ("c_0", ":J_1_0", 13.0, False),  # green for the other approach
-                 ("c_0", ":J_1_0", 5.0, False),  # red
-                 ("a_0", "a_1", 20.0, False)]  # a lane change: no link  # fmt: skip
+    crossings = [
+        ("a_0", ":J_0_0", 9.9, False),  # green
+        ("a_0", ":J_0_0", 12.0, True),  # yellow
+        ("a_0", "b_0", 13.0, True),  # the step that saw red (no internal lane)
+        ("c_0", ":J_1_0", 13.0, False),  # green for the other approach
+        ("c_0", ":J_1_0", 5.0, False),  # red
+        ("a_0", "a_1", 20.0, False),
+    ]  # a lane change: no link
     assert signal_passes(crossings, table, states) == {
-        "signal_passes": 3, "red_light_passes": 1, "equipped_signal_passes": 2,
-        "equipped_red_light_passes": 1}  # fmt: skip
+        "signal_passes": 3,
+        "red_light_passes": 1,
+        "equipped_signal_passes": 2,
+        "equipped_red_light_passes": 1,
+    }
     assert signal_passes(crossings, table, states, after_s=10.0)["red_light_passes"] == 0
 
 
@@ -107,26 +112,50 @@ def test_the_excess_test_of_equipped_counts_against_plain_ones():
 
 # ---------------------------------------------------------------- the networks, on SUMO
 
+
 def _net(folder: Path, name: str, junction: str, speed_n: float = 13.89) -> Path:
     """A four-arm junction of type ``junction``: W-E the major road, S-N the minor."""
     (folder / f"{name}.nod.xml").write_text(
         f'<nodes><node id="W" x="-300" y="0"/><node id="C" x="0" y="0" type="{junction}"/>'
         '<node id="E" x="300" y="0"/><node id="S" x="0" y="-300"/>'
-        '<node id="N" x="0" y="300"/></nodes>\n')  # fmt: skip
+        '<node id="N" x="0" y="300"/></nodes>\n'
+    )
     edge = '<edge id="{}" from="{}" to="{}" numLanes="1" speed="{}" priority="{}"/>'
     (folder / f"{name}.edg.xml").write_text(
-        "<edges>" + "".join(edge.format(e, a, b, speed_n, p) for e, a, b, p in (
-            ("WC", "W", "C", 2), ("CE", "C", "E", 2), ("SC", "S", "C", 1),
-            ("CN", "C", "N", 1))) + "</edges>\n")  # fmt: skip
+        "<edges>"
+        + "".join(
+            edge.format(e, a, b, speed_n, p)
+            for e, a, b, p in (
+                ("WC", "W", "C", 2),
+                ("CE", "C", "E", 2),
+                ("SC", "S", "C", 1),
+                ("CN", "C", "N", 1),
+            )
+        )
+        + "</edges>\n"
+    )
     net = folder / f"{name}.net.xml"
-    subprocess.run([sumolib.checkBinary("netconvert"), "-n", str(folder / f"{name}.nod.xml"),
-                    "-e", str(folder / f"{name}.edg.xml"), "-o", str(net),
-                    "--no-turnarounds", "true"], check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sumolib.checkBinary("netconvert"),
+            "-n",
+            str(folder / f"{name}.nod.xml"),
+            "-e",
+            str(folder / f"{name}.edg.xml"),
+            "-o",
+            str(net),
+            "--no-turnarounds",
+            "true",
+        ],
+        check=True,
+        capture_output=True,
+    )
     return net
 
 
-def _cfg(folder: Path, name: str, net: Path, routes: str, end_s: float,
-         additional: str = "") -> Path:  # fmt: skip
+def _cfg(
+    folder: Path, name: str, net: Path, routes: str, end_s: float, additional: str = ""
+) -> Path:
     (folder / f"{name}.rou.xml").write_text(f"<routes>{routes}</routes>\n")
     extra = ""
     if additional:
@@ -146,11 +175,15 @@ def red_junction(tmp_path_factory) -> Path:
     drive at it."""
     folder = tmp_path_factory.mktemp("red")
     net = _net(folder, "red", "traffic_light")
-    return _cfg(folder, "red", net,
-                '<flow id="f" begin="0" end="40" number="20" from="WC" to="CE" '
-                'departSpeed="max"/>', 120,
-                '<tlLogic id="C" type="static" programID="red" offset="0">'
-                '<phase duration="1000" state="GGrr"/></tlLogic>')  # fmt: skip
+    return _cfg(
+        folder,
+        "red",
+        net,
+        '<flow id="f" begin="0" end="40" number="20" from="WC" to="CE" departSpeed="max"/>',
+        120,
+        '<tlLogic id="C" type="static" programID="red" offset="0">'
+        '<phase duration="1000" state="GGrr"/></tlLogic>',
+    )
 
 
 def _last_lanes(run_dir: Path) -> dict[str, str]:
@@ -162,14 +195,19 @@ def _last_lanes(run_dir: Path) -> dict[str, str]:
     return last
 
 
-RED_CASES = [("idm", 1.0, "pi_saturation"),
-             *[(c, p, k) for c in ("automated", "haptic", "manual") for p in (0.5, 1.0)
-               for k in ("follower_stopper", "pi_saturation")]]  # fmt: skip
+RED_CASES = [
+    ("idm", 1.0, "pi_saturation"),
+    *[
+        (c, p, k)
+        for c in ("automated", "haptic", "manual")
+        for p in (0.5, 1.0)
+        for k in ("follower_stopper", "pi_saturation")
+    ],
+]
 
 
 @pytest.mark.sumo
-@pytest.mark.parametrize("condition, share, law", [("automated", 0.0, "pi_saturation"),
-                                                   *RED_CASES])  # fmt: skip
+@pytest.mark.parametrize("condition, share, law", [("automated", 0.0, "pi_saturation"), *RED_CASES])
 def test_no_car_drives_through_a_red_light_at_any_share_or_condition(
     red_junction, tmp_path, condition, share, law
 ):
@@ -194,11 +232,13 @@ def test_the_red_light_count_sees_cars_a_script_drives_through_red(red_junction,
 
     from hsc_cosim.session.listener import EquippedCars
 
-    libsumo.start(["sumo", "-c", str(red_junction), "--no-step-log", "true",
-                   "--no-warnings", "true"])  # fmt: skip
+    libsumo.start(
+        ["sumo", "-c", str(red_junction), "--no-step-log", "true", "--no-warnings", "true"]
+    )
     try:
-        cars = EquippedCars(red_junction, tmp_path / "run",
-                            {"penetration": 0.0, "metrics.warmup_s": 0.0})  # fmt: skip
+        cars = EquippedCars(
+            red_junction, tmp_path / "run", {"penetration": 0.0, "metrics.warmup_s": 0.0}
+        )
         listener = libsumo.addStepListener(cars)
         for _ in range(1200):
             for vid in libsumo.simulation.getDepartedIDList():
@@ -218,16 +258,40 @@ def signal_grid(tmp_path_factory) -> Path:
     """A 3 x 3 signalised grid (netgenerate's lights) with random trips."""
     folder = tmp_path_factory.mktemp("grid")
     net = folder / "grid.net.xml"
-    subprocess.run([sumolib.checkBinary("netgenerate"), "--grid", "--grid.number", "3",
-                    "--grid.length", "150", "--default-junction-type", "traffic_light",
-                    "--seed", "5", "-o", str(net)], check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            sumolib.checkBinary("netgenerate"),
+            "--grid",
+            "--grid.number",
+            "3",
+            "--grid.length",
+            "150",
+            "--default-junction-type",
+            "traffic_light",
+            "--seed",
+            "5",
+            "-o",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     rng = np.random.default_rng(5)
     fringe = ["A0A1", "A2A1", "C0C1", "C2C1", "A0B0", "C0B0", "A2B2", "C2B2"]
-    ends = {"A0A1": "A1A2", "A2A1": "A1A0", "C0C1": "C1C2", "C2C1": "C1C0", "A0B0": "B0C0",
-            "C0B0": "B0A0", "A2B2": "B2C2", "C2B2": "B2A2"}  # fmt: skip
+    ends = {
+        "A0A1": "A1A2",
+        "A2A1": "A1A0",
+        "C0C1": "C1C2",
+        "C2C1": "C1C0",
+        "A0B0": "B0C0",
+        "C0B0": "B0A0",
+        "A2B2": "B2C2",
+        "C2B2": "B2A2",
+    }
     trips = "".join(
         f'<trip id="t{i}" depart="{i * 1.0:.1f}" from="{f}" to="{ends[f]}" departSpeed="max"/>'
-        for i, f in enumerate(rng.choice(fringe, 420)))  # fmt: skip
+        for i, f in enumerate(rng.choice(fringe, 420))
+    )
     return _cfg(folder, "grid", net, trips, 430)
 
 
@@ -249,27 +313,42 @@ def minor_road(tmp_path_factory) -> dict[str, Path]:
     """A priority junction and a stop sign: the major road W-E, the minor S-N; only the
     minor road's cars (vType ``minor``) may be equipped."""
     folder = tmp_path_factory.mktemp("minor")
-    routes = ('<vType id="major"/><vType id="minor"/>'
-              '<flow id="major" type="major" begin="0" end="300" vehsPerHour="700" from="WC" '
-              'to="CE" departSpeed="max"/>'
-              '<flow id="minor" type="minor" begin="0" end="300" vehsPerHour="400" from="SC" '
-              'to="CN" departSpeed="max"/>')  # fmt: skip
-    return {kind: _cfg(folder, kind, _net(folder, kind, kind), routes, 320)
-            for kind in ("priority", "priority_stop")}  # fmt: skip
+    routes = (
+        '<vType id="major"/><vType id="minor"/>'
+        '<flow id="major" type="major" begin="0" end="300" vehsPerHour="700" from="WC" '
+        'to="CE" departSpeed="max"/>'
+        '<flow id="minor" type="minor" begin="0" end="300" vehsPerHour="400" from="SC" '
+        'to="CN" departSpeed="max"/>'
+    )
+    return {
+        kind: _cfg(folder, kind, _net(folder, kind, kind), routes, 320)
+        for kind in ("priority", "priority_stop")
+    }
 
 
 def _minor_runs(cfg: Path, out: Path, share: float) -> tuple[dict, dict]:
-    res = api.run(cfg, "automated", out,
-                  {"penetration": share, "equipped.types": ["minor"],
-                   "controller.kind": "pi_saturation", "metrics.warmup_s": 0.0})  # fmt: skip
+    res = api.run(
+        cfg,
+        "automated",
+        out,
+        {
+            "penetration": share,
+            "equipped.types": ["minor"],
+            "controller.kind": "pi_saturation",
+            "metrics.warmup_s": 0.0,
+        },
+    )
     return res.metrics, res.run_info
 
 
 def _crossed(run_dir: Path, prefix: str = "minor.") -> set[str]:
     """The cars of ``prefix`` that drove onto the junction."""
     t = pq.read_table(run_dir / "trajectories.parquet", columns=["veh_id", "lane"])
-    return {v for v, lane in zip(t["veh_id"].to_pylist(), t["lane"].to_pylist(), strict=True)
-            if v.startswith(prefix) and lane and lane.startswith(":C")}  # fmt: skip
+    return {
+        v
+        for v, lane in zip(t["veh_id"].to_pylist(), t["lane"].to_pylist(), strict=True)
+        if v.startswith(prefix) and lane and lane.startswith(":C")
+    }
 
 
 @pytest.mark.sumo
@@ -308,15 +387,27 @@ def test_equipped_cars_slow_for_a_junctions_turning_speed_before_they_reach_it(t
     cars alone: they slow down for it on the approach, as SUMO's drivers do, and SUMO
     never has to clamp them (no emergency braking)."""
     net = _net(tmp_path, "turn", "priority")
-    cfg = _cfg(tmp_path, "turn", net, '<vType id="t" speedDev="0"/><flow id="f" type="t" '
-               'begin="0" end="200" vehsPerHour="300" from="SC" to="CE" departSpeed="max"/>',
-               210)  # fmt: skip
-    turn = next(lane.getSpeed() for e in sumolib.net.readNet(str(net), withInternal=True)
-                .getEdges() if e.getID().startswith(":C") for lane in e.getLanes())
+    cfg = _cfg(
+        tmp_path,
+        "turn",
+        net,
+        '<vType id="t" speedDev="0"/><flow id="f" type="t" '
+        'begin="0" end="200" vehsPerHour="300" from="SC" to="CE" departSpeed="max"/>',
+        210,
+    )
+    turn = next(
+        lane.getSpeed()
+        for e in sumolib.net.readNet(str(net), withInternal=True).getEdges()
+        if e.getID().startswith(":C")
+        for lane in e.getLanes()
+    )
     assert turn < 9.0
-    res = api.run(cfg, "automated", tmp_path / "run",
-                  {"penetration": 1.0, "controller.kind": "follower_stopper",
-                   "metrics.warmup_s": 0.0})  # fmt: skip
+    res = api.run(
+        cfg,
+        "automated",
+        tmp_path / "run",
+        {"penetration": 1.0, "controller.kind": "follower_stopper", "metrics.warmup_s": 0.0},
+    )
     assert res.metrics["equipped_emergency_brakings"] == 0
     t = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pandas()
     on_turn = t[t["lane"].str.startswith(":C")]
@@ -328,17 +419,37 @@ def test_a_study_report_warns_when_equipped_cars_break_a_rule_plain_cars_keep():
 
     rows = []
     for seed in (1, 2):
-        base = {"controller": "follower_stopper", "condition": "automated", "seed": seed,
-                "signal_passes": 500, "equipped_signal_passes": 0, "red_light_passes": 0,
-                "equipped_red_light_passes": 0, "emergency_brakings": 0,
-                "equipped_emergency_brakings": 0, "junction_collisions": 0,
-                "equipped_junction_collisions": 0, "teleports": 0, "equipped_teleports": 0,
-                "plain_vehicle_h": 20.0, "equipped_vehicle_h": 0.0}  # fmt: skip
+        base = {
+            "controller": "follower_stopper",
+            "condition": "automated",
+            "seed": seed,
+            "signal_passes": 500,
+            "equipped_signal_passes": 0,
+            "red_light_passes": 0,
+            "equipped_red_light_passes": 0,
+            "emergency_brakings": 0,
+            "equipped_emergency_brakings": 0,
+            "junction_collisions": 0,
+            "equipped_junction_collisions": 0,
+            "teleports": 0,
+            "equipped_teleports": 0,
+            "plain_vehicle_h": 20.0,
+            "equipped_vehicle_h": 0.0,
+        }
         rows.append({**base, "penetration": 0.0})
-        rows.append({**base, "penetration": 0.2, "signal_passes": 400,
-                     "equipped_signal_passes": 100, "equipped_red_light_passes": 4,
-                     "red_light_passes": 1, "plain_vehicle_h": 16.0, "equipped_vehicle_h": 4.0,
-                     "equipped_emergency_brakings": seed - 1})  # one: by chance  # fmt: skip
+        rows.append(
+            {
+                **base,
+                "penetration": 0.2,
+                "signal_passes": 400,
+                "equipped_signal_passes": 100,
+                "equipped_red_light_passes": 4,
+                "red_light_passes": 1,
+                "plain_vehicle_h": 16.0,
+                "equipped_vehicle_h": 4.0,
+                "equipped_emergency_brakings": seed - 1,
+            }
+        )  # one: by chance
     table, warnings = rules_section(pd.DataFrame(rows))
     assert any("red-light passes" in line and "8 (40 per 1000" in line for line in table)
     assert len([w for w in warnings if w]) == 1 and "red-light passes" in warnings[0]
@@ -351,8 +462,9 @@ def test_a_study_report_warns_when_equipped_cars_break_a_rule_plain_cars_keep():
 def test_fuel_per_km_is_undefined_when_the_cars_stand(red_junction, tmp_path):
     """Every car waits at the red light from the warm-up on: next to no distance is
     driven, and fuel per km (idling fuel over it) is undefined, not astronomical."""
-    res = api.run(red_junction, "automated", tmp_path / "run",
-                  {"penetration": 0.0, "metrics.warmup_s": 100.0})  # fmt: skip
+    res = api.run(
+        red_junction, "automated", tmp_path / "run", {"penetration": 0.0, "metrics.warmup_s": 100.0}
+    )
     m = res.metrics
     assert m["fuel_ml_per_km"] is None and m["co2_g_per_km"] is None
     assert any("fuel and CO2 per km are undefined" in w for w in m["warnings"])

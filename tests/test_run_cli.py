@@ -44,7 +44,7 @@ def test_an_existing_run_directory_is_refused_then_replaced_whole(tmp_path, caps
         "run.json",
         "sumo",
         "trajectories.parquet",
-    ]  # fmt: skip  (no stale ego.csv beside ego.parquet)
+    ]  # no stale ego.csv beside ego.parquet
     assert verify_run(out)[1] is None
     (out / "notes.txt").write_text("mine")
     capsys.readouterr()
@@ -63,10 +63,15 @@ def test_default_directories_are_unique_per_participant_and_population(tmp_path,
     assert main([*RUN, "--condition", "idm", "--set", "traffic.tau_s=1.3"]) == 0
     names = sorted(p.name for p in (tmp_path / "results").iterdir())
     d = "duration_s=20.0"
-    assert names == [f"ring-idm-seed1-{d}", f"ring-idm-seed1-{d}+traffic.tau_s=1.2",
-                     f"ring-idm-seed1-{d}+traffic.tau_s=1.3", f"ring-manual-seed1-p1-pop1-{d}",
-                     f"ring-manual-seed1-p1-pop2-{d}", f"ring-manual-seed1-p3-pop1-{d}",
-                     f"ring-manual-seed4-p1-pop1-{d}"]  # fmt: skip
+    assert names == [
+        f"ring-idm-seed1-{d}",
+        f"ring-idm-seed1-{d}+traffic.tau_s=1.2",
+        f"ring-idm-seed1-{d}+traffic.tau_s=1.3",
+        f"ring-manual-seed1-p1-pop1-{d}",
+        f"ring-manual-seed1-p1-pop2-{d}",
+        f"ring-manual-seed1-p3-pop1-{d}",
+        f"ring-manual-seed4-p1-pop1-{d}",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -95,8 +100,7 @@ def _in_private_mount(script: str) -> subprocess.CompletedProcess:
     """Run ``script`` in its own mount namespace (a tmpfs there is ours alone)."""
     if shutil.which("unshare") is None:
         pytest.fail("util-linux unshare is needed for the disk tests")
-    cmd = ["unshare", "--mount", "--map-root-user", "--propagation", "private", "sh", "-c",
-           script]  # fmt: skip
+    cmd = ["unshare", "--mount", "--map-root-user", "--propagation", "private", "sh", "-c", script]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
 
 
@@ -108,10 +112,13 @@ def test_unusable_output_directories_are_one_line(tmp_path, capsys):
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     cli = f"{sys.executable} -m hsc_cosim.cli run {RING_YAML} --duration 100"
-    for options, needle in (("ro,size=1m", "Read-only file system"),
-                            ("size=200k", "No space left on device")):  # fmt: skip
-        proc = _in_private_mount(f"mount -t tmpfs -o {options} tmpfs {mnt} && "
-                                 f"{cli} --out {mnt}/run")  # fmt: skip
+    for options, needle in (
+        ("ro,size=1m", "Read-only file system"),
+        ("size=200k", "No space left on device"),
+    ):
+        proc = _in_private_mount(
+            f"mount -t tmpfs -o {options} tmpfs {mnt} && {cli} --out {mnt}/run"
+        )
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2, proc.stderr
         assert len(lines) == 1 and needle in lines[0] and f"{mnt}/run" in lines[0], lines
@@ -134,8 +141,10 @@ class FailingPedal:
         return self.value, 0.0
 
 
-@pytest.mark.parametrize("error, ended", [(RuntimeError("pedal bridge bug"), "error"),
-                                          (KeyboardInterrupt(), "interrupted")])  # fmt: skip
+@pytest.mark.parametrize(
+    "error, ended",
+    [(RuntimeError("pedal bridge bug"), "error"), (KeyboardInterrupt(), "interrupted")],
+)
 def test_a_session_that_breaks_writes_what_it_recorded(ring_scenario, tmp_path, error, ended):
     scn = ring_scenario.model_copy(update={"duration_s": 60.0})
     out = tmp_path / "broken"
@@ -143,8 +152,13 @@ def test_a_session_that_breaks_writes_what_it_recorded(ring_scenario, tmp_path, 
         run_session(scn, "manual", out, pedal_input=FailingPedal(12.0, error))
     info, reason = verify_run(out)
     assert info["ended_by"] == ended and "did not finish" in reason
-    assert set(info["files"]) == {"trajectories.parquet", "ego.parquet", "metrics.json",
-                                  "sumo/sumo.log", "sumo/ring.net.xml"}
+    assert set(info["files"]) == {
+        "trajectories.parquet",
+        "ego.parquet",
+        "metrics.json",
+        "sumo/sumo.log",
+        "sumo/ring.net.xml",
+    }
     for name, rec in info["files"].items():  # every recorded file is whole
         assert (out / name).stat().st_size == rec["bytes"]
     ego = read_table(out, "ego")
@@ -159,8 +173,12 @@ def test_a_session_that_breaks_writes_what_it_recorded(ring_scenario, tmp_path, 
 def test_non_finite_physics_ends_the_session_as_an_error(ring_scenario, tmp_path):
     out = tmp_path / "nan"
     with pytest.raises(SessionError, match=r"non-finite|speed nan"):
-        run_session(ring_scenario.model_copy(update={"duration_s": 20.0}), "manual", out,
-                    pedal_input=FailingPedal(1e9, RuntimeError(), value=float("nan")))  # fmt: skip
+        run_session(
+            ring_scenario.model_copy(update={"duration_s": 20.0}),
+            "manual",
+            out,
+            pedal_input=FailingPedal(1e9, RuntimeError(), value=float("nan")),
+        )
     info = json.loads((out / "run.json").read_text())
     assert info["ended_by"] == "error" and info["steps"] == 1
 
@@ -210,8 +228,11 @@ def test_help_and_version(capsys):
         assert "``" not in text
         options = [line for line in text.splitlines() if line.strip().startswith("--")]
         # every option says what it is (help on its line or the next)
-        assert all(len(line.split("  ")) > 1 or line.strip().endswith("]") or "=" in line
-                   for line in options if "-h, --help" not in line), text  # fmt: skip
+        assert all(
+            len(line.split("  ")) > 1 or line.strip().endswith("]") or "=" in line
+            for line in options
+            if "-h, --help" not in line
+        ), text
     with pytest.raises(SystemExit):
         main(["study", "--help"])
     assert "(default: 24)" in capsys.readouterr().out
@@ -219,8 +240,10 @@ def test_help_and_version(capsys):
 
 def test_a_highway_run_shorter_than_its_warm_up_says_so(tmp_path, capsys):
     yaml = tmp_path / "hw.yaml"
-    yaml.write_text("kind: highway\nnetwork: {length_m: 1000.0, ramp_at_m: 400.0}\n"
-                    "jam_trigger: {enabled: false, position_m: 800.0}\n")  # fmt: skip
+    yaml.write_text(
+        "kind: highway\nnetwork: {length_m: 1000.0, ramp_at_m: 400.0}\n"
+        "jam_trigger: {enabled: false, position_m: 800.0}\n"
+    )
     out = tmp_path / "hw"
     assert main(["run", str(yaml), "--duration", "60", "--out", str(out)]) == 0
     assert "no analysis window" in capsys.readouterr().err
@@ -269,10 +292,19 @@ def test_sigterm_writes_what_was_recorded(tmp_path):
     import time
 
     out = tmp_path / "term"
-    args = ["run", str(RING_YAML), "--duration", "3000", "--set", "failure.enabled=false",
-            "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen([sys.executable, "-m", "hsc_cosim.cli", *args], cwd=ROOT,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    args = [
+        "run",
+        str(RING_YAML),
+        "--duration",
+        "3000",
+        "--set",
+        "failure.enabled=false",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hsc_cosim.cli", *args], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 60
     while not (out / "sumo" / "sumo.log").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -292,17 +324,23 @@ def test_command_line_errors_are_one_line(capsys):
         except SystemExit as stop:  # argparse's own errors
             return stop.code
 
-    for argv in (["run", str(RING_YAML), "--seed", "abc"], ["run", str(RING_YAML), "--bogus"],
-                 ["study", str(RING_YAML), "--penetrations", "0.1"], ["nonsense"]):  # fmt: skip
+    for argv in (
+        ["run", str(RING_YAML), "--seed", "abc"],
+        ["run", str(RING_YAML), "--bogus"],
+        ["study", str(RING_YAML), "--penetrations", "0.1"],
+        ["nonsense"],
+    ):
         assert exit_status(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("hsc-cosim: error:"), err
 
 
 def test_set_errors_name_the_flag(capsys):
-    for value, needle in (("a.b.c.d.e=1", "--set a.b.c.d.e: not a key"),
-                          ("traffic.tau_s.x=1", "--set traffic.tau_s.x"),
-                          ("kind=highway", "--set kind: the kind of a scenario")):  # fmt: skip
+    for value, needle in (
+        ("a.b.c.d.e=1", "--set a.b.c.d.e: not a key"),
+        ("traffic.tau_s.x=1", "--set traffic.tau_s.x"),
+        ("kind=highway", "--set kind: the kind of a scenario"),
+    ):
         assert main([*RUN, "--set", value]) == 2
         one_error_line(capsys, needle)
 
@@ -311,9 +349,11 @@ def test_pedal_trace_values_are_checked(tmp_path, capsys):
     trace = tmp_path / "t.csv"
     args = [*RUN[:2], "--duration", "30", "--condition", "manual", "--out", str(tmp_path / "o")]
     head = "t_s,accelerator,brake\n"
-    for text, needle in ((head + "0,True,0\n40,0.3,0\n", "non-numeric"),
-                         (head + "1,0.3,0\n40,0.3,0\n", "starts at 1 s"),
-                         (head + "0,0.3,0\n20,,0\n40,0.3,0\n", "line 3")):  # fmt: skip
+    for text, needle in (
+        (head + "0,True,0\n40,0.3,0\n", "non-numeric"),
+        (head + "1,0.3,0\n40,0.3,0\n", "starts at 1 s"),
+        (head + "0,0.3,0\n20,,0\n40,0.3,0\n", "line 3"),
+    ):
         trace.write_text(text)
         assert main([*args, "--pedal-trace", str(trace)]) == 2
         one_error_line(capsys, needle)

@@ -25,8 +25,9 @@ NETGENERATE = Path(sumo.SUMO_HOME) / "bin" / "netgenerate"
 
 
 def cli(*args: object, timeout: float = 600, env: dict | None = None):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=env)  # fmt: skip
+    return subprocess.run(
+        [*CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def road_config(folder: Path, routes: str, end_s: float = 100.0) -> Path:
@@ -34,9 +35,24 @@ def road_config(folder: Path, routes: str, end_s: float = 100.0) -> Path:
     SUMO's netgenerate) with ``routes`` (the body of a route file) until ``end_s``."""
     folder.mkdir(parents=True, exist_ok=True)
     net = folder / "road.net.xml"
-    subprocess.run([str(NETGENERATE), "--grid", "--grid.x-number", "3", "--grid.y-number", "1",
-                    "--grid.length", "300", "--no-turnarounds", "true", "-o", str(net)],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            str(NETGENERATE),
+            "--grid",
+            "--grid.x-number",
+            "3",
+            "--grid.y-number",
+            "1",
+            "--grid.length",
+            "300",
+            "--no-turnarounds",
+            "true",
+            "-o",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     (folder / "demand.rou.xml").write_text(
         f'<routes>\n  <vType id="car" vClass="passenger"/>\n{routes}</routes>\n'
     )
@@ -50,10 +66,11 @@ def road_config(folder: Path, routes: str, end_s: float = 100.0) -> Path:
 
 
 # demand that stops at 30 s; the configuration ends at 100 s: the road is empty long before
-EARLY = ('  <flow id="f" type="car" begin="0" end="30" number="10" from="A0B0" to="B0C0" '
-         'departSpeed="max"/>\n')  # fmt: skip
-NOBODY = ('  <vehicle id="late" type="car" depart="1000"><route edges="A0B0 B0C0"/>'
-          '</vehicle>\n')  # fmt: skip
+EARLY = (
+    '  <flow id="f" type="car" begin="0" end="30" number="10" from="A0B0" to="B0C0" '
+    'departSpeed="max"/>\n'
+)
+NOBODY = '  <vehicle id="late" type="car" depart="1000"><route edges="A0B0 B0C0"/></vehicle>\n'
 
 
 def trajectory_table(run: Path):
@@ -94,8 +111,9 @@ def test_a_network_that_empties_before_the_end_has_its_metrics(tmp_path):
         }
         | {"t_s": pa.array([95.0, 95.1, 95.2, 95.3, 95.4]), "is_ego": pa.array([False] * 5)}
     )
-    pq.write_table(pa.concat_tables([table, empty.select(table.column_names)]),
-                   out / "trajectories.parquet")  # fmt: skip
+    pq.write_table(
+        pa.concat_tables([table, empty.select(table.column_names)]), out / "trajectories.parquet"
+    )
     again = network_metrics(out, info)
     assert again["vehicles"] == 10 and again["mean_speed_mps"] == metrics["mean_speed_mps"]
 
@@ -172,8 +190,21 @@ def config_run(tmp_path_factory) -> Path:
     base = tmp_path_factory.mktemp("config_run")
     cfg = road_config(base / "mine", EARLY)
     out = base / "run"
-    assert main(["run", str(cfg), "--penetration", "0.5", "--set", "metrics.warmup_s=10",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(cfg),
+                "--penetration",
+                "0.5",
+                "--set",
+                "metrics.warmup_s=10",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -213,11 +244,30 @@ def test_a_configurations_run_replays_headless_and_in_sumo_gui(config_run, xvfb)
 def test_a_rings_network_is_in_its_manifest(tmp_path):
     """Another network copied over the run's is caught before the replay."""
     run = tmp_path / "ring"
-    assert main(["run", str(RING_YAML), "--condition", "manual", "--duration", "10",
-                 "--out", str(run)]) == 0  # fmt: skip
+    assert (
+        main(
+            ["run", str(RING_YAML), "--condition", "manual", "--duration", "10", "--out", str(run)]
+        )
+        == 0
+    )
     other = tmp_path / "other"
-    assert main(["run", str(RING_YAML), "--condition", "manual", "--duration", "10",
-                 "--set", "network.radius_m=50", "--out", str(other)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "run",
+                str(RING_YAML),
+                "--condition",
+                "manual",
+                "--duration",
+                "10",
+                "--set",
+                "network.radius_m=50",
+                "--out",
+                str(other),
+            ]
+        )
+        == 0
+    )
     (run / "sumo" / "ring.net.xml").write_bytes((other / "sumo" / "ring.net.xml").read_bytes())
     r = cli("replay", run)  # claimed "every car within 0 m" before
     assert r.returncode == 2 and "ring.net.xml: does not match run.json" in r.stderr, r.stderr
@@ -226,8 +276,9 @@ def test_a_rings_network_is_in_its_manifest(tmp_path):
 
 
 @pytest.mark.sumo
-@pytest.mark.parametrize("name", ["/dev/zero", "../../../../../../../../etc/hostname",
-                                  "sumo/link.xml", "sumo"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name", ["/dev/zero", "../../../../../../../../etc/hostname", "sumo/link.xml", "sumo"]
+)
 def test_only_regular_files_inside_the_run_are_read(config_run, tmp_path, name):
     """A tampered run.json never makes verification read outside its run, nor wait on an
     endless file; the refusal names the entry."""
@@ -248,8 +299,23 @@ def test_only_regular_files_inside_the_run_are_read(config_run, tmp_path, name):
 def test_analyze_never_waits_on_a_listed_device(tmp_path):
     cfg = road_config(tmp_path / "mine", EARLY, end_s=60.0)
     study = tmp_path / "study"
-    assert main(["study", str(cfg), "--penetrations", "0,1", "--conditions", "automated",
-                 "--set", "metrics.warmup_s=10", "--out", str(study)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "study",
+                str(cfg),
+                "--penetrations",
+                "0,1",
+                "--conditions",
+                "automated",
+                "--set",
+                "metrics.warmup_s=10",
+                "--out",
+                str(study),
+            ]
+        )
+        == 0
+    )
     run = next((study / "runs").iterdir())
     info = json.loads((run / "run.json").read_text())
     info["files"]["/dev/zero"] = {"bytes": 0, "sha256": "0" * 64}

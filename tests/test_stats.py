@@ -109,5 +109,6 @@ def test_comparisons_cover_the_papers_tests():
     assert gap["n"].item() == 6 and gap["paper_pvalue"].item() == pytest.approx(1e-4)
     undefined = st[st["pvalue"].isna()]  # haptic vs automated: no jam survives either
     assert undefined[["metric", "a", "b"]].values.tolist() == [
-        ["jam_not_dissipated", "haptic", "automated"]]  # fmt: skip
+        ["jam_not_dissipated", "haptic", "automated"]
+    ]
     assert undefined["pvalue_holm"].isna().all() and not undefined["significant"].any()

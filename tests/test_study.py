@@ -44,8 +44,19 @@ def complete(out: Path, name: str) -> bool:
 
 
 def study_cli(out: Path, *extra: str, participants: int = 2, duration: float = 20.0) -> list:
-    return ["study", str(RING_YAML), "--participants", str(participants), "--duration",
-            str(duration), "--conditions", "manual,haptic", "--out", str(out), *extra]  # fmt: skip
+    return [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        str(participants),
+        "--duration",
+        str(duration),
+        "--conditions",
+        "manual,haptic",
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def test_failing_session_does_not_stop_the_study(short, tmp_path):
@@ -98,8 +109,12 @@ def test_resume_after_an_interrupted_study(short, tmp_path):
     assert not complete(tmp_path, "02-haptic")
     again = run_study(short, tmp_path, 2, ("manual", "haptic"), workers=2, resume=True)
     status = dict(zip(again["session"], again["status"], strict=True))
-    assert status == {"01-manual": "skipped", "01-haptic": "skipped", "02-manual": "skipped",
-                      "02-haptic": "ok"}  # fmt: skip
+    assert status == {
+        "01-manual": "skipped",
+        "01-haptic": "skipped",
+        "02-manual": "skipped",
+        "02-haptic": "ok",
+    }
     assert complete(tmp_path, "02-haptic")
     for name in ("01-manual", "01-haptic", "02-manual"):
         assert (tmp_path / "runs" / name / "run.json").stat().st_mtime_ns == mtimes[name]
@@ -150,9 +165,12 @@ def test_a_study_directory_refuses_other_settings(tmp_path, capsys):
     out = tmp_path / "study"
     assert main(study_cli(out)) == 0
     capsys.readouterr()
-    for extra, needle in ((["--seed", "9"], "seed 9"), (["--duration", "30"], "duration_s 30"),
-                          (["--set", "traffic.tau_s=1.1"], "traffic.tau_s"),
-                          (["--population-seed", "3"], "population.seed 3")):  # fmt: skip
+    for extra, needle in (
+        (["--seed", "9"], "seed 9"),
+        (["--duration", "30"], "duration_s 30"),
+        (["--set", "traffic.tau_s=1.1"], "traffic.tau_s"),
+        (["--population-seed", "3"], "population.seed 3"),
+    ):
         args = study_cli(out, "--resume", *extra)
         if extra[0] == "--duration":
             args = study_cli(out, "--resume", duration=30.0)
@@ -177,18 +195,25 @@ def test_a_study_directory_refuses_other_settings(tmp_path, capsys):
 def test_two_writers_one_study_directory(tmp_path):
     out = tmp_path / "study"
     cmd = [*CLI, *study_cli(out, participants=4, duration=480.0)]
-    first = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True)  # fmt: skip
+    first = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 60
     while not (out / "study.json").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    second = subprocess.run([*cmd[:-2], "--out", str(out), "--resume"], cwd=ROOT,
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    second = subprocess.run(
+        [*cmd[:-2], "--out", str(out), "--resume"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert second.returncode == 2, second.stderr
     lines = second.stderr.strip().splitlines()
     assert len(lines) == 1 and "another process is writing this study" in lines[0]
-    analyze = subprocess.run([*CLI, "analyze", str(out)], cwd=ROOT, capture_output=True,
-                             text=True, timeout=120)  # fmt: skip
+    analyze = subprocess.run(
+        [*CLI, "analyze", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     assert analyze.returncode == 2 and "another process" in analyze.stderr
     stdout, _ = first.communicate(timeout=300)
     assert first.returncode == 0 and "8/8 sessions complete, 0 failed" in stdout
@@ -210,18 +235,34 @@ def _children(pid: int) -> list[int]:
 
 def test_workers_end_with_a_killed_study(tmp_path):
     out = tmp_path / "study"
-    args = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
-            "--duration", "6000", "--set", "failure.enabled=false", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
+    args = [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "2",
+        "--conditions",
+        "automated",
+        "--duration",
+        "6000",
+        "--set",
+        "failure.enabled=false",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        [*CLI, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.monotonic() + 90
         started = [out / "runs" / f"0{k}-automated" / "sumo" / "ring.rou.xml" for k in (1, 2)]
         while not all(p.exists() for p in started) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert all(p.exists() for p in started), "the sessions did not start"
-        workers = [p for p in _children(proc.pid) if "spawn" in Path(f"/proc/{p}/cmdline")
-                   .read_text().replace("\0", " ")]  # fmt: skip
+        workers = [
+            p
+            for p in _children(proc.pid)
+            if "spawn" in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")
+        ]
         assert len(workers) >= 2
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -249,10 +290,23 @@ def test_workers_end_with_a_killed_study(tmp_path):
 
 def test_ctrl_c_reports_the_sessions_complete_on_disk(tmp_path):
     out = tmp_path / "study"
-    args = ["study", str(RING_YAML), "--participants", "6", "--conditions", "manual",
-            "--duration", "200", "--workers", "1", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    args = [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "6",
+        "--conditions",
+        "manual",
+        "--duration",
+        "200",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        [*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 120
     while len(list(out.glob("runs/*/run.json"))) < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -266,8 +320,7 @@ def test_ctrl_c_reports_the_sessions_complete_on_disk(tmp_path):
     assert len(table) == 6 and (table["status"] == "ok").sum() == done
 
 
-def test_unreachable_scheduler_is_one_line_and_writes_nothing(short, tmp_path, capsys,
-                                                              monkeypatch):  # fmt: skip
+def test_unreachable_scheduler_is_one_line_and_writes_nothing(short, tmp_path, capsys, monkeypatch):
     out = tmp_path / "study"
     monkeypatch.setattr("hsc_cosim.studies.run.SCHEDULER_TIMEOUT_S", 1.0)
     with pytest.raises(StudyError, match="cannot reach the scheduler"):
@@ -435,10 +488,26 @@ def test_resume_names_the_first_differing_session(tmp_path, capsys):
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
 def test_an_interrupted_study_writes_its_log_without_tracebacks(tmp_path, how):
     out = tmp_path / "study"
-    args = ["study", str(RING_YAML), "--participants", "6", "--conditions", "manual",
-            "--duration", "300", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    args = [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "6",
+        "--conditions",
+        "manual",
+        "--duration",
+        "300",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        [*CLI, *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + 120
     while len(list(out.glob("runs/*/run.json"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -457,8 +526,18 @@ def test_an_interrupted_study_writes_its_log_without_tracebacks(tmp_path, how):
 
 def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
     out = tmp_path / "validation"
-    args = ["study", str(RING_YAML), "--participants", "3", "--duration", "120",
-            "--population-seeds", "1-2", "--out", str(out)]  # fmt: skip
+    args = [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "3",
+        "--duration",
+        "120",
+        "--population-seeds",
+        "1-2",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     assert "18/18 sessions complete, 0 failed, 2 populations" in capsys.readouterr().out
     for seed in (1, 2):
@@ -483,10 +562,16 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
     assert "2 studies of 3 participants" in report and "24 participants" not in report
     assert "Incomplete populations" not in report and list(per["failed"]) == [0, 0]
     assert main(["analyze", str(out)]) == 0  # rebuilt from the runs
-    for script, extra, needle in (("predictive_bootstrap.py", ["--studies", "20"], "of 3 inside"),
-                                  ("pedal_activity.py", [], "| manual | ")):  # fmt: skip
-        proc = subprocess.run([sys.executable, str(ROOT / "docs" / script), str(out), *extra],
-                              capture_output=True, text=True, check=False)  # fmt: skip
+    for script, extra, needle in (
+        ("predictive_bootstrap.py", ["--studies", "20"], "of 3 inside"),
+        ("pedal_activity.py", [], "| manual | "),
+    ):
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / "docs" / script), str(out), *extra],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
         assert proc.returncode == 0 and needle in proc.stdout, proc.stdout + proc.stderr
     assert main([*args, "--resume"]) == 0  # same seeds: every session skipped
     capsys.readouterr()
@@ -525,10 +610,15 @@ def test_the_predictive_check_places_the_paper_among_our_studies():
         rows = []
         for p in range(1, 25):
             for c, shift in (("manual", 1.0), ("haptic", 0.5), ("automated", 0.0)):
-                rows.append({"participant": p, "condition": c,
-                             "ego_speed_std_mps": shift + rng.normal(0, 0.5),
-                             "jam_dissipated": bool(rng.random() > 0.4 * shift),
-                             "collision_after_failure": c == "automated" and p <= k})
+                rows.append(
+                    {
+                        "participant": p,
+                        "condition": c,
+                        "ego_speed_std_mps": shift + rng.normal(0, 0.5),
+                        "jam_dissipated": bool(rng.random() > 0.4 * shift),
+                        "collision_after_failure": c == "automated" and p <= k,
+                    }
+                )
         studies.append(pd.DataFrame(rows))
     check = predictive_check(studies).set_index(["kind", "metric", "a", "b"])
     t = check.loc[("statistic", "ego_speed_std_mps", "manual", "automated")]
@@ -543,8 +633,20 @@ def test_sumo_warnings_print_above_a_sessions_progress_bar(tmp_path):
     """A session of 600 s or more shows a progress bar; SUMO's warnings (here a collision)
     print on lines of their own above it, never in the middle of the bar."""
     late = "population.takeover_time_s={kind: lognormal, center: 5, spread: 0, lo: 5, hi: 5}"
-    args = ["run", str(RING_YAML), "--condition", "automated", "--duration", "600", "--set",
-            "failure.time_s=150", "--set", late, "--out", str(tmp_path / "run")]  # fmt: skip
+    args = [
+        "run",
+        str(RING_YAML),
+        "--condition",
+        "automated",
+        "--duration",
+        "600",
+        "--set",
+        "failure.time_s=150",
+        "--set",
+        late,
+        "--out",
+        str(tmp_path / "run"),
+    ]
     proc = subprocess.run([*CLI, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "session:" in proc.stderr  # the bar was drawn
@@ -595,12 +697,31 @@ def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
     site.mkdir()
     (site / "sitecustomize.py").write_text(SLOW_SITE.format(folder=str(site)))
     out = tmp_path / "study"
-    args = ["study", str(RING_YAML), "--participants", "2", "--conditions", "automated",
-            "--duration", "20", "--out", str(out)]  # fmt: skip
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(site), *filter(None, [os.environ.get("PYTHONPATH")])])}  # fmt: skip
-    proc = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=subprocess.PIPE, env=env,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    args = [
+        "study",
+        str(RING_YAML),
+        "--participants",
+        "2",
+        "--conditions",
+        "automated",
+        "--duration",
+        "20",
+        "--out",
+        str(out),
+    ]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(site), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    }
+    proc = subprocess.Popen(
+        [*CLI, *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         _interrupt_when(proc, lambda: bool(list(site.glob("starting-*"))))
     finally:
@@ -615,8 +736,14 @@ def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
 def test_ctrl_c_during_the_analysis_is_a_clean_interrupt(tmp_path):
     out = tmp_path / "study"
     assert main(study_cli(out, participants=1)) == 0
-    proc = subprocess.Popen([*CLI, "analyze", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [*CLI, "analyze", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     _interrupt_when(proc, lambda: _spawned(proc.pid, fork=True))  # the figures' pool forks
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

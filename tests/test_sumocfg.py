@@ -28,13 +28,17 @@ def make_user_folder(base):
     settings and a tripinfo output named in the configuration."""
     folder = base / "mine"
     (folder / "net").mkdir(parents=True)
-    scn = HighwayScenario(duration_s=60.0, network={"length_m": 1500.0, "ramp_at_m": 600.0},
-                          jam_trigger={"enabled": False})
+    scn = HighwayScenario(
+        duration_s=60.0,
+        network={"length_m": 1500.0, "ramp_at_m": 600.0},
+        jam_trigger={"enabled": False},
+    )
     hw = build_road(scn, folder / "net", folder / "net" / "demand.rou.xml", {})
     lane = f"{hw.main_route[0]}_0"
     (folder / "det.add.xml").write_text(
         f'<additional><inductionLoop id="d0" lane="{lane}" pos="50" period="30" '
-        f'file="det_out.xml"/></additional>\n')  # fmt: skip
+        f'file="det_out.xml"/></additional>\n'
+    )
     (folder / "view.xml").write_text("<viewsettings/>\n")
     (folder / "my.sumocfg").write_text(f"""<configuration>
   <input>
@@ -66,23 +70,35 @@ def test_a_staged_configuration_runs_and_writes_only_into_the_run(user_folder, t
         f"{user_folder / 'det.add.xml'}: inductionLoop d0 file": "sumo/outputs/det_out.xml",
     }
     assert changes["copied"] == {str(user_folder / "det.add.xml"): "sumo/inputs/det.add.xml"}
-    subprocess.run([sumolib.checkBinary("sumo"), "-c", str(staged), "--no-step-log", "true"],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [sumolib.checkBinary("sumo"), "-c", str(staged), "--no-step-log", "true"],
+        check=True,
+        capture_output=True,
+    )
     run = tmp_path / "run" / "sumo"
     assert (run / "outputs" / "trips.xml").is_file() and (run / "outputs" / "det_out.xml").is_file()
     assert sorted(p.name for p in user_folder.rglob("*")) == before  # nothing written there
 
 
-@pytest.mark.parametrize("edit, needle", [
-    (lambda t: t.replace('"det.add.xml"', '"gone.add.xml"'), "gone.add.xml does not exist"),
-    (lambda t: t.replace("<input>", '<input><remote-port value="8813"/>'),
-     "remote-port: cannot be honoured"),
-    (lambda t: t[:40], "SUMO refuses it: "),
-    (lambda t: t.replace("<input>", '<input><n value="other.net.xml"/>'),
-     "SUMO refuses it: Could not set option 'net-file' (probably defined twice)."),
-    (lambda t: t.replace('<end value="60"/>', '<end value="soon"/>'),
-     "end: 'soon' is not a time SUMO reads"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (lambda t: t.replace('"det.add.xml"', '"gone.add.xml"'), "gone.add.xml does not exist"),
+        (
+            lambda t: t.replace("<input>", '<input><remote-port value="8813"/>'),
+            "remote-port: cannot be honoured",
+        ),
+        (lambda t: t[:40], "SUMO refuses it: "),
+        (
+            lambda t: t.replace("<input>", '<input><n value="other.net.xml"/>'),
+            "SUMO refuses it: Could not set option 'net-file' (probably defined twice).",
+        ),
+        (
+            lambda t: t.replace('<end value="60"/>', '<end value="soon"/>'),
+            "end: 'soon' is not a time SUMO reads",
+        ),
+    ],
+)
 def test_a_configuration_that_cannot_run_is_refused_in_one_line(user_folder, edit, needle):
     cfg = user_folder / "my.sumocfg"
     cfg.write_text(edit(cfg.read_text()))
@@ -109,6 +125,7 @@ def test_the_equipped_sets_are_nested_across_shares_and_near_the_share():
 
 # ---- sessions on a researcher's configuration -------------------------------------------
 
+
 def _run(cfg, out, **keys):
     from hsc_cosim.scenario.load import Override, load_scenario
     from hsc_cosim.session.open_road import run_highway_session
@@ -131,9 +148,10 @@ def rate_runs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cfg")
     user = make_user_folder(folder)
     cfg = user / "my.sumocfg"
-    runs = {p: _run(cfg, folder / f"p{p}", penetration=p, max_equipped=6,
-                    **{"metrics.warmup_s": 10.0})
-            for p in (0.0, 0.1, 0.3)}  # fmt: skip
+    runs = {
+        p: _run(cfg, folder / f"p{p}", penetration=p, max_equipped=6, **{"metrics.warmup_s": 10.0})
+        for p in (0.0, 0.1, 0.3)
+    }
     return user, runs
 
 
@@ -146,8 +164,9 @@ def test_a_configuration_runs_with_its_own_options_and_lists_what_was_added(rate
     added = info["sumocfg"]["added"]
     assert "--collision.action" in added and "--fcd-output" in added
     assert "--time-to-teleport" not in added  # the cfg's (SUMO's) teleporting is honoured
-    assert set(info["inputs"]) == {str(p) for p in (user / "my.sumocfg",
-                                   *read_sumocfg(user / "my.sumocfg").input_files())}  # fmt: skip
+    assert set(info["inputs"]) == {
+        str(p) for p in (user / "my.sumocfg", *read_sumocfg(user / "my.sumocfg").input_files())
+    }
     assert (runs[0.1].out_dir / "sumo" / "outputs" / "det_out.xml").is_file()
 
 
@@ -172,8 +191,15 @@ def test_slots_are_freed_when_equipped_cars_arrive(rate_runs):
 def test_network_metrics_come_from_sumo_outputs(rate_runs):
     _, runs = rate_runs
     m = runs[0.3].metrics
-    for key in ("speed_std_mps", "flow_veh_per_h", "travel_time_s", "fuel_ml_per_km",
-                "co2_g_per_km", "equipped_speed_std_mps", "plain_travel_time_s"):
+    for key in (
+        "speed_std_mps",
+        "flow_veh_per_h",
+        "travel_time_s",
+        "fuel_ml_per_km",
+        "co2_g_per_km",
+        "equipped_speed_std_mps",
+        "plain_travel_time_s",
+    ):
         assert m[key] is not None and m[key] > 0, key
     assert m["collisions"] == 0 and m["teleports"] == 0
     edges = m["per_edge"]
@@ -192,9 +218,19 @@ def test_without_equipped_cars_a_session_is_plain_sumo_row_for_row(rate_runs, tm
     args[args.index("--fcd-output") + 1] = str(plain)
     args[args.index("--tripinfo-output") + 1] = str(tmp_path / "trips.xml")
     args[args.index("--log") + 1] = str(tmp_path / "log.txt")
-    subprocess.run([sumolib.checkBinary("sumo"), "-c", str(user / "my.sumocfg"), *args,
-                    "--summary-output", str(tmp_path / "summary.xml")],
-                   check=True, capture_output=True, cwd=tmp_path)  # fmt: skip
+    subprocess.run(
+        [
+            sumolib.checkBinary("sumo"),
+            "-c",
+            str(user / "my.sumocfg"),
+            *args,
+            "--summary-output",
+            str(tmp_path / "summary.xml"),
+        ],
+        check=True,
+        capture_output=True,
+        cwd=tmp_path,
+    )
     ours = pq.read_table(runs[0.0].out_dir / "trajectories.parquet").to_pandas()
     sumo = pq.read_table(plain).to_pandas()
     sumo = sumo[sumo["timestep_time"] < info["end_time_s"] - 1e-9]
@@ -205,21 +241,25 @@ def test_without_equipped_cars_a_session_is_plain_sumo_row_for_row(rate_runs, tm
     assert (ours["lane"].to_numpy() == sumo["vehicle_lane"].to_numpy()).all()
 
 
-def test_bad_configurations_are_one_line_exit_2_and_nothing_written(user_folder, tmp_path,
-                                                                      capsys):  # fmt: skip
+def test_bad_configurations_are_one_line_exit_2_and_nothing_written(user_folder, tmp_path, capsys):
     from hsc_cosim.cli import main
 
     cfg = user_folder / "my.sumocfg"
-    for name, extra in (("eq", "equipped: {types: [truck]}"), ("cls", "equipped: {classes: [bus]}"),
-                        ("route", "metrics: {route: [nowhere]}")):  # fmt: skip
+    for name, extra in (
+        ("eq", "equipped: {types: [truck]}"),
+        ("cls", "equipped: {classes: [bus]}"),
+        ("route", "metrics: {route: [nowhere]}"),
+    ):
         (user_folder / f"{name}.yaml").write_text(f"kind: sumocfg\nsumocfg: my.sumocfg\n{extra}\n")
     bad = cfg.read_text().replace("<input>", '<input><remote-port value="1"/>')
     (user_folder / "remote.sumocfg").write_text(bad)
-    for path, needle in ((tmp_path / "none.sumocfg", "no such SUMO configuration"),
-                         (user_folder / "eq.yaml", "no vType 'truck'"),
-                         (user_folder / "cls.yaml", "no vehicle type is of classes bus"),
-                         (user_folder / "route.yaml", "no edge 'nowhere'"),
-                         (user_folder / "remote.sumocfg", "remote-port")):  # fmt: skip
+    for path, needle in (
+        (tmp_path / "none.sumocfg", "no such SUMO configuration"),
+        (user_folder / "eq.yaml", "no vType 'truck'"),
+        (user_folder / "cls.yaml", "no vehicle type is of classes bus"),
+        (user_folder / "route.yaml", "no edge 'nowhere'"),
+        (user_folder / "remote.sumocfg", "remote-port"),
+    ):
         out = tmp_path / f"run-{path.stem}"
         assert main(["run", str(path), "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -233,18 +273,33 @@ def _junction_folder(base, routes: str, options: str = ""):
     folder.mkdir()
     (folder / "n.nod.xml").write_text(
         '<nodes><node id="a" x="0" y="0"/><node id="b" x="300" y="0" type="priority"/>'
-        '<node id="c" x="600" y="0"/><node id="d" x="300" y="-300"/></nodes>\n')
+        '<node id="c" x="600" y="0"/><node id="d" x="300" y="-300"/></nodes>\n'
+    )
     (folder / "e.edg.xml").write_text(
         '<edges><edge id="ab" from="a" to="b" numLanes="1" speed="15"/>'
         '<edge id="bc" from="b" to="c" numLanes="1" speed="15"/>'
-        '<edge id="db" from="d" to="b" numLanes="1" speed="15"/></edges>\n')
-    subprocess.run([sumolib.checkBinary("netconvert"), "-n", "n.nod.xml", "-e", "e.edg.xml",
-                    "-o", "j.net.xml", "--no-turnarounds"], cwd=folder, check=True,
-                   capture_output=True)  # fmt: skip
+        '<edge id="db" from="d" to="b" numLanes="1" speed="15"/></edges>\n'
+    )
+    subprocess.run(
+        [
+            sumolib.checkBinary("netconvert"),
+            "-n",
+            "n.nod.xml",
+            "-e",
+            "e.edg.xml",
+            "-o",
+            "j.net.xml",
+            "--no-turnarounds",
+        ],
+        cwd=folder,
+        check=True,
+        capture_output=True,
+    )
     (folder / "r.rou.xml").write_text(f"<routes>{routes}</routes>\n")
     (folder / "j.sumocfg").write_text(
         '<configuration><input><net-file value="j.net.xml"/><route-files value="r.rou.xml"/>'
-        f'</input><time><begin value="0"/><end value="120"/></time>{options}</configuration>\n')
+        f'</input><time><begin value="0"/><end value="120"/></time>{options}</configuration>\n'
+    )
     return folder / "j.sumocfg"
 
 
@@ -255,9 +310,12 @@ def test_the_sensor_sees_the_leader_across_a_junction(tmp_path):
     from hsc_cosim.session.open_road import lookahead_m
     from hsc_cosim.sumo.bridge import SumoBridge
 
-    cfg = _junction_folder(tmp_path, '<route id="r" edges="ab bc"/>'
-                           '<vehicle id="lead" route="r" depart="0" departSpeed="max"/>'
-                           '<vehicle id="follow" route="r" depart="4" departSpeed="max"/>')
+    cfg = _junction_folder(
+        tmp_path,
+        '<route id="r" edges="ab bc"/>'
+        '<vehicle id="lead" route="r" depart="0" departSpeed="max"/>'
+        '<vehicle id="follow" route="r" depart="4" departSpeed="max"/>',
+    )
     scn = load_scenario(cfg)
     look = lookahead_m(scn)
     assert look >= 40.0**2 / (2 * 3.0)  # the stopping distance from the top speed
@@ -283,12 +341,15 @@ def test_the_sensor_sees_the_leader_across_a_junction(tmp_path):
 
 
 def test_a_car_that_teleports_leaves_the_chain_and_the_session_runs_on(tmp_path):
-    routes = ('<route id="r" edges="ab bc"/>'
-              '<vehicle id="blocker" route="r" depart="0"><stop lane="bc_0" endPos="100" '
-              'duration="300"/></vehicle>'
-              '<flow id="f" route="r" begin="2" end="30" period="3" departSpeed="max"/>')
-    cfg = _junction_folder(tmp_path, routes, '<processing><time-to-teleport value="8"/>'
-                           '</processing>')  # fmt: skip
+    routes = (
+        '<route id="r" edges="ab bc"/>'
+        '<vehicle id="blocker" route="r" depart="0"><stop lane="bc_0" endPos="100" '
+        'duration="300"/></vehicle>'
+        '<flow id="f" route="r" begin="2" end="30" period="3" departSpeed="max"/>'
+    )
+    cfg = _junction_folder(
+        tmp_path, routes, '<processing><time-to-teleport value="8"/></processing>'
+    )
     r = _run(cfg, tmp_path / "run", penetration=1.0, duration_s=120.0, step_length_s=0.5)
     info = r.run_info
     assert info["ended_by"] == "duration", info.get("error")
@@ -296,13 +357,26 @@ def test_a_car_that_teleports_leaves_the_chain_and_the_session_runs_on(tmp_path)
     assert "--time-to-teleport" not in info["sumocfg"]["added"]  # the cfg's own
 
 
-def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(user_folder, tmp_path,
-                                                                        capsys):  # fmt: skip
+def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(
+    user_folder, tmp_path, capsys
+):
     from hsc_cosim.cli import main
 
     cfg, out = user_folder / "my.sumocfg", tmp_path / "study"
-    args = ["study", str(cfg), "--penetrations", "0,0.2", "--conditions", "automated",
-            "--duration", "30", "--set", "metrics.warmup_s=5", "--out", str(out)]
+    args = [
+        "study",
+        str(cfg),
+        "--penetrations",
+        "0,0.2",
+        "--conditions",
+        "automated",
+        "--duration",
+        "30",
+        "--set",
+        "metrics.warmup_s=5",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     rows = (out / "metrics.csv").read_text().splitlines()
     assert len(rows) == 3 and "per_edge" not in rows[0] and "teleports" in rows[0]
@@ -331,8 +405,11 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
         del added[i : i + 2]
     libsumo.start(["sumo", "-c", str(user / "my.sumocfg"), *added])
     try:
-        cars = EquippedCars(user / "my.sumocfg", tmp_path / "script",
-                            {"penetration": 0.3, "max_equipped": 6, "metrics.warmup_s": 10.0})
+        cars = EquippedCars(
+            user / "my.sumocfg",
+            tmp_path / "script",
+            {"penetration": 0.3, "max_equipped": 6, "metrics.warmup_s": 10.0},
+        )
         listener = libsumo.addStepListener(cars)
         while libsumo.simulation.getTime() < 60.0 - 1e-9:
             libsumo.simulationStep()

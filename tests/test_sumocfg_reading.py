@@ -25,8 +25,17 @@ from .test_sumocfg import _junction_folder, make_user_folder
 
 pytestmark = pytest.mark.sumo
 GAME = Path(sumo.SUMO_HOME) / "tools" / "game"  # the wheel's
-DRIVES_CARS = ("A10KW", "corridor", "cross", "cross_demo", "fkk_in", "fokr_bs_demo", "grid6",
-               "ramp", "square")  # fmt: skip
+DRIVES_CARS = (
+    "A10KW",
+    "corridor",
+    "cross",
+    "cross_demo",
+    "fkk_in",
+    "fokr_bs_demo",
+    "grid6",
+    "ramp",
+    "square",
+)
 """tools/game's configurations with cars. Not here: DRT, DRT2, DRT_demo (bus-class taxis and
 persons, no car: refused, below), rail, rail_demo (trains), bs3d, bs3Dosm (``osg-view``, an
 option this SUMO build does not have: SUMO refuses them, below)."""
@@ -69,8 +78,9 @@ def test_every_game_configuration_with_cars_runs_as_shipped(name, tmp_path):
 def test_game_configurations_without_cars_or_for_another_build_are_refused_with_the_reason():
     with pytest.raises(ScenarioError, match="no vehicle type is of classes passenger"):
         load_scenario(GAME / "DRT.sumocfg")
-    with pytest.raises(ScenarioError, match="SUMO refuses it: No option with the name "
-                       "'osg-view' exists"):  # fmt: skip
+    with pytest.raises(
+        ScenarioError, match="SUMO refuses it: No option with the name 'osg-view' exists"
+    ):
         load_scenario(GAME / "bs3d.sumocfg")
 
 
@@ -97,21 +107,29 @@ def test_a_configuration_sumo_saved_itself_runs(user, tmp_path, capsys):
 
 FORMS = {
     "root fooBar": lambda t: t.replace("<configuration>", "<fooBar>").replace(
-        "</configuration>", "</fooBar>"),
-    "namespaced root": lambda t: t.replace("<configuration>", '<s:configuration xmlns:s="urn:s">')
-    .replace("</configuration>", "</s:configuration>"),
+        "</configuration>", "</fooBar>"
+    ),
+    "namespaced root": lambda t: t.replace(
+        "<configuration>", '<s:configuration xmlns:s="urn:s">'
+    ).replace("</configuration>", "</s:configuration>"),
     "default namespace": lambda t: t.replace(
-        "<configuration>", '<configuration xmlns="http://sumo.dlr.de/xsd/sumoConfiguration.xsd">'),
+        "<configuration>", '<configuration xmlns="http://sumo.dlr.de/xsd/sumoConfiguration.xsd">'
+    ),
     "v=": lambda t: t.replace("value=", "v="),
     "net, routes": lambda t: t.replace("<net-file", "<net").replace("<route-files", "<routes"),
-    "n, r, a": lambda t: t.replace("<net-file", "<n").replace("<route-files", "<r")
-    .replace("<additional-files", "<a"),
-    "element text": lambda t: t.replace('<net-file value="net/highway.net.xml"/>',
-                                        "<net-file>net/highway.net.xml</net-file>"),
+    "n, r, a": lambda t: (
+        t.replace("<net-file", "<n")
+        .replace("<route-files", "<r")
+        .replace("<additional-files", "<a")
+    ),
+    "element text": lambda t: t.replace(
+        '<net-file value="net/highway.net.xml"/>', "<net-file>net/highway.net.xml</net-file>"
+    ),
     "deeper nesting": lambda t: t.replace("<input>", "<input><a><b>").replace(
-        "</input>", "</b></a></input>"),
+        "</input>", "</b></a></input>"
+    ),
     "flat": lambda t: t.replace("<input>", "").replace("</input>", ""),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("form", FORMS)
@@ -151,9 +169,12 @@ def test_gzipped_route_files_are_read(user):
 
 
 def test_a_trucks_only_configuration_is_fixed_from_the_command_line(tmp_path, capsys):
-    cfg = _junction_folder(tmp_path, '<vType id="lorry" vClass="truck"/><route id="r" '
-                           'edges="ab bc"/><flow id="f" type="lorry" route="r" begin="0" '
-                           'end="60" period="4"/>')  # fmt: skip
+    cfg = _junction_folder(
+        tmp_path,
+        '<vType id="lorry" vClass="truck"/><route id="r" '
+        'edges="ab bc"/><flow id="f" type="lorry" route="r" begin="0" '
+        'end="60" period="4"/>',
+    )
     assert main(["run", str(cfg), "--out", str(tmp_path / "no")]) == 2
     assert "no vehicle type is of classes passenger" in _err(capsys)
     out = tmp_path / "yes"
@@ -182,8 +203,11 @@ def test_the_command_line_overrides_a_configurations_step_and_end(user):
     (user / "long.sumocfg").write_text(text.replace('value="0.1"', 'value="2"'))
     with pytest.raises(ScenarioError, match=r"duration_s: .* \(\+1 more\)"):  # and the step
         load_scenario(user / "long.sumocfg")
-    scn = load_scenario(user / "long.sumocfg", Override("step_length_s", 0.5, "--set"),
-                        Override("duration_s", 20.0, "--duration"))  # fmt: skip
+    scn = load_scenario(
+        user / "long.sumocfg",
+        Override("step_length_s", 0.5, "--set"),
+        Override("duration_s", 20.0, "--duration"),
+    )
     assert scn.step_length_s == 0.5 and scn.duration_s == 20.0
     assert scn.substeps * scn.substep_s == pytest.approx(0.5)
 
@@ -245,8 +269,7 @@ def test_every_file_sumo_reads_is_hashed_whatever_named_it(user):
     assert str(user / "inner.add.xml") in digests
     before = digests[str(user / "inner.add.xml")]
     (user / "inner.add.xml").write_text('<additional><vType id="other"/></additional>\n')
-    assert input_digests(read_sumocfg(user / "syn.sumocfg"))[str(user / "inner.add.xml")] \
-        != before  # fmt: skip
+    assert input_digests(read_sumocfg(user / "syn.sumocfg"))[str(user / "inner.add.xml")] != before
 
 
 # ---- bounded, screened ----------------------------------------------------------------------
@@ -261,8 +284,9 @@ def test_a_huge_configuration_is_refused_before_it_is_parsed(user, capsys):
     assert main(["run", str(big)]) == 2
     assert f"larger than {MAX_SUMOCFG_BYTES} bytes" in _err(capsys)
     near = user / "near.sumocfg"  # just below the bound: read as SUMO reads it
-    near.write_text(text.replace("<input>", "<input><!--" + "x" * (MAX_SUMOCFG_BYTES - 1000)
-                                 + "-->"))  # fmt: skip
+    near.write_text(
+        text.replace("<input>", "<input><!--" + "x" * (MAX_SUMOCFG_BYTES - 1000) + "-->")
+    )
     assert read_sumocfg(near).number("end") == 60.0
 
 
@@ -301,7 +325,8 @@ def test_outputs_stay_in_the_run_and_never_collide(tmp_path):
         (base / k / "det.add.xml").write_text(
             f'<additional><inductionLoop id="{k}" lane="{lane}" pos="{60 + len(k)}" period="30" '
             f'file="../../../{k}-escape.xml"/><edgeData id="e{k}" file="{base / "abs.xml"}"/>'
-            "</additional>\n")  # fmt: skip
+            "</additional>\n"
+        )
     absolute = base / "abs-net.xml"
     text = (
         (user / "my.sumocfg")
@@ -311,9 +336,12 @@ def test_outputs_stay_in_the_run_and_never_collide(tmp_path):
             f'<additional value="det.add.xml,{base / "a" / "det.add.xml"},../b/det.add.xml"/>',
         )
     )
-    text = text.replace("<output>", f'<output><netstate-dump value="{absolute}"/>'
-                        '<summary-output value="x/out.xml"/><queue-output value="y/out.xml"/>'
-                        f'<device.rerouting.output value="{base / "rr.xml"}"/>')  # fmt: skip
+    text = text.replace(
+        "<output>",
+        f'<output><netstate-dump value="{absolute}"/>'
+        '<summary-output value="x/out.xml"/><queue-output value="y/out.xml"/>'
+        f'<device.rerouting.output value="{base / "rr.xml"}"/>',
+    )
     (user / "my.sumocfg").write_text(text)
     before = _tree(tmp_path)
     out = tmp_path / "work" / "mine" / "run"
@@ -445,8 +473,9 @@ def test_spaces_unicode_another_folder_and_latin1(tmp_path, monkeypatch):
     user = make_user_folder(tmp_path / "my folder ü")
     det = user / "det.add.xml"
     text = det.read_text().replace('id="d0"', 'id="détecteur"')
-    det.write_bytes(('<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- ë -->\n'
-                     + text).encode("latin-1"))  # fmt: skip
+    det.write_bytes(
+        ('<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- ë -->\n' + text).encode("latin-1")
+    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
@@ -469,8 +498,11 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
         OVERRIDDEN_OPTIONS,
     )
 
-    subprocess.run([sumolib.checkBinary("sumo"), "--save-template", str(tmp_path / "t.xml")],
-                   check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [sumolib.checkBinary("sumo"), "--save-template", str(tmp_path / "t.xml")],
+        check=True,
+        capture_output=True,
+    )
     known = {*INPUT_OPTIONS, *OUTPUT_OPTIONS, *META_OPTIONS, *OVERRIDDEN_OPTIONS}
     for section in ET.parse(tmp_path / "t.xml").getroot():
         for el in section:
@@ -485,11 +517,16 @@ def test_the_yaml_route_and_the_step_listener_take_what_sumo_writes(user, tmp_pa
 
     saved = user / "saved.sumocfg"
     subprocess.run(
-        [sumolib.checkBinary("sumo"), "-c", str(user / "my.sumocfg"), "--save-configuration",
-         str(saved)],
+        [
+            sumolib.checkBinary("sumo"),
+            "-c",
+            str(user / "my.sumocfg"),
+            "--save-configuration",
+            str(saved),
+        ],
         check=True,
         capture_output=True,
-    )  # fmt: skip
+    )
     (user / "mine.yaml").write_text("kind: sumocfg\nsumocfg: saved.sumocfg\npenetration: 0.5\n")
     assert load_scenario(user / "mine.yaml").sumocfg == str(saved)
     libsumo.start(["sumo", "-c", str(saved), "--no-step-log", "true"])

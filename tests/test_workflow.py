@@ -20,9 +20,12 @@ def actionlint(*files) -> subprocess.CompletedProcess:
     node = shutil.which("node")
     assert node, "make test needs Node.js (actionlint)"
     assert (NODE_MODULES / "actionlint").is_dir(), "make test installs actionlint (npm)"
-    return subprocess.run([node, str(ROOT / "tests" / "actionlint.cjs"), *map(str, files)],
-                          env=os.environ | {"NODE_PATH": str(NODE_MODULES)},
-                          capture_output=True, text=True)  # fmt: skip
+    return subprocess.run(
+        [node, str(ROOT / "tests" / "actionlint.cjs"), *map(str, files)],
+        env=os.environ | {"NODE_PATH": str(NODE_MODULES)},
+        capture_output=True,
+        text=True,
+    )
 
 
 def test_the_workflow_runs_make_test_and_passes_actionlint():
@@ -35,7 +38,9 @@ def test_the_workflow_runs_make_test_and_passes_actionlint():
 
 def test_actionlint_finds_a_broken_workflow(tmp_path):
     bad = tmp_path / "bad.yml"
-    bad.write_text("on: push\njobs:\n  t:\n    runs-on: ubuntu-latest\n    steps:\n"
-                   "      - run: echo ${{ github.nope }}\n")  # fmt: skip
+    bad.write_text(
+        "on: push\njobs:\n  t:\n    runs-on: ubuntu-latest\n    steps:\n"
+        "      - run: echo ${{ github.nope }}\n"
+    )
     p = actionlint(bad)
     assert p.returncode == 1 and 'property "nope" is not defined' in p.stdout

@@ -33,8 +33,10 @@ from hsc_cosim.scenario.schema import (
 from hsc_cosim.storage.atomic import FORMATS
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, RUN_TREE, clear, locked
 
-EPILOG = ("Quick start: README.md; every command, option and scenario key: the documentation "
-          "site (docs/, mkdocs serve).")
+EPILOG = (
+    "Quick start: README.md; every command, option and scenario key: the documentation "
+    "site (docs/, mkdocs serve)."
+)
 LIVE_CONDITIONS = ("manual", "haptic", "automated")  # the paper's: a study's default
 STUDY_CONDITIONS = ("idm", *LIVE_CONDITIONS)  # idm: SUMO drives (the baseline)
 DEFAULT_PENETRATIONS = "0,0.01,0.02,0.05,0.1"
@@ -47,8 +49,12 @@ class _Help(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         default = action.default
-        if (default in (None, False, [], argparse.SUPPRESS) or action.required
-                or "default" in text or not action.option_strings):  # fmt: skip
+        if (
+            default in (None, False, [], argparse.SUPPRESS)
+            or action.required
+            or "default" in text
+            or not action.option_strings
+        ):
             return text
         return f"{text} (default: %(default)s)"
 
@@ -62,21 +68,36 @@ class _Parser(argparse.ArgumentParser):
 
 def _scenario_args(p: argparse.ArgumentParser, live: bool = False) -> None:
     """The scenario and the flags that override its keys (validated like the file)."""
-    p.add_argument("scenario", type=Path, help="scenario YAML file (ring, or kind: highway)"
-                   if live else "scenario YAML file (ring, kind: highway or kind: sumocfg), or "
-                   "a SUMO configuration (.sumocfg: your own network, read as sumo -c reads "
-                   "it)")  # fmt: skip
-    p.add_argument("--seed", type=int, help="traffic seed: SUMO's --seed and the cars' draws "
-                   "(the scenario's seed)")  # fmt: skip
+    p.add_argument(
+        "scenario",
+        type=Path,
+        help="scenario YAML file (ring, or kind: highway)"
+        if live
+        else "scenario YAML file (ring, kind: highway or kind: sumocfg), or "
+        "a SUMO configuration (.sumocfg: your own network, read as sumo -c reads "
+        "it)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        help="traffic seed: SUMO's --seed and the cars' draws (the scenario's seed)",
+    )
     p.add_argument("--duration", type=float, help="session length [s] (the scenario's)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="set any scenario key, e.g. --set traffic.tau_s=1.2 --set "
-                   "failure.enabled=false (repeatable; recorded in run.json)")  # fmt: skip
-    p.add_argument("--force", action="store_true",
-                   help="replace an earlier run or study in --out")  # fmt: skip
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set any scenario key, e.g. --set traffic.tau_s=1.2 --set "
+        "failure.enabled=false (repeatable; recorded in run.json)",
+    )
+    p.add_argument("--force", action="store_true", help="replace an earlier run or study in --out")
     if not live:
-        p.add_argument("--population-seed", type=int, help="seed of the participant population "
-                       "(the scenario's population.seed)")  # fmt: skip
+        p.add_argument(
+            "--population-seed",
+            type=int,
+            help="seed of the participant population (the scenario's population.seed)",
+        )
 
 
 def _pedal_args(p: argparse.ArgumentParser, calibration: bool = True) -> None:
@@ -89,23 +110,31 @@ def _pedal_args(p: argparse.ArgumentParser, calibration: bool = True) -> None:
     p.add_argument("--axes", default="0,1", help="joystick: accelerator,brake axis numbers")
     p.add_argument("--invert-axes", action="store_true", help="joystick: pressed is -1")
     if calibration:
-        p.add_argument("--calibration", type=Path,
-                       help="pedal calibration file (hsc-cosim pedal-check)")  # fmt: skip
+        p.add_argument(
+            "--calibration", type=Path, help="pedal calibration file (hsc-cosim pedal-check)"
+        )
 
 
 def _view_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--view", choices=("none", "window", "sumo-gui"), default="none",
-                   help="window: the driver's view (hsc-cosim view); sumo-gui: sumo-gui "
-                   "following the ego")  # fmt: skip
+    p.add_argument(
+        "--view",
+        choices=("none", "window", "sumo-gui"),
+        default="none",
+        help="window: the driver's view (hsc-cosim view); sumo-gui: sumo-gui following the ego",
+    )
     p.add_argument("--gui", action="store_true", help="the same as --view sumo-gui")
-    p.add_argument("--scene", metavar="HOST:PORT|peer",
-                   help="send the scene stream there (peer: to the pedal's address)")  # fmt: skip
+    p.add_argument(
+        "--scene",
+        metavar="HOST:PORT|peer",
+        help="send the scene stream there (peer: to the pedal's address)",
+    )
     p.add_argument("--scene-hz", type=float, default=50.0, help="scene datagrams per second")
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="hsc-cosim", description=__doc__.split("\n\n")[0], epilog=EPILOG,
-                formatter_class=_Help)  # fmt: skip
+    p = _Parser(
+        prog="hsc-cosim", description=__doc__.split("\n\n")[0], epilog=EPILOG, formatter_class=_Help
+    )
     p.add_argument("--version", action="version", version=f"hsc-cosim {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -114,67 +143,116 @@ def _parser() -> argparse.ArgumentParser:
 
     r = cmd("run", "run one session and write its run directory")
     _scenario_args(r)
-    r.add_argument("--condition", choices=CONDITIONS,
-                   help="who drives the ego (the scenario's condition)")  # fmt: skip
+    r.add_argument(
+        "--condition", choices=CONDITIONS, help="who drives the ego (the scenario's condition)"
+    )
     r.add_argument("--out", type=Path, help="run directory (results/<name>-<condition>-...)")
-    r.add_argument("--format", choices=FORMATS, default="parquet",
-                   help="table format (the trajectories of every scenario)")  # fmt: skip
+    r.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="parquet",
+        help="table format (the trajectories of every scenario)",
+    )
     r.add_argument("--participant", type=int, help="participant K of the population, 1-based")
-    r.add_argument("--pedal-trace", type=Path,
-                   help="CSV with columns t_s,accelerator,brake (fractions 0-1) replacing "
-                   "the synthetic driver; with automated, the trace supervises")  # fmt: skip
+    r.add_argument(
+        "--pedal-trace",
+        type=Path,
+        help="CSV with columns t_s,accelerator,brake (fractions 0-1) replacing "
+        "the synthetic driver; with automated, the trace supervises",
+    )
     r.add_argument("--penetration", type=float, help="highway: share of equipped cars, 0-1")
 
     st = cmd("study", "every participant x condition, in parallel, then analyze")
     _scenario_args(st)
     st.add_argument("--participants", type=int, default=24, help="participants 1..N")
-    st.add_argument("--population-seeds", metavar="A-B|A,B,...",
-                    help="one study per population seed into --out/pop<seed>/, then pooled "
-                    "(rates and means with 95 %% intervals beside the paper's)")  # fmt: skip
-    st.add_argument("--conditions", default=",".join(LIVE_CONDITIONS),
-                    help="comma-separated conditions of every participant")  # fmt: skip
-    st.add_argument("--out", type=Path, default=Path("results") / "study",
-                    help="study directory")  # fmt: skip
+    st.add_argument(
+        "--population-seeds",
+        metavar="A-B|A,B,...",
+        help="one study per population seed into --out/pop<seed>/, then pooled "
+        "(rates and means with 95 %% intervals beside the paper's)",
+    )
+    st.add_argument(
+        "--conditions",
+        default=",".join(LIVE_CONDITIONS),
+        help="comma-separated conditions of every participant",
+    )
+    st.add_argument("--out", type=Path, default=Path("results") / "study", help="study directory")
     st.add_argument("--workers", type=int, default=2, help="local worker processes")
-    st.add_argument("--resume", action="store_true",
-                    help="continue the study in --out: skip its complete sessions")  # fmt: skip
-    st.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                    help="run the sessions on this Dask distributed scheduler")  # fmt: skip
-    st.add_argument("--penetrations", help="highway scenarios: shares of equipped cars "
-                    f"(default {DEFAULT_PENETRATIONS})")  # fmt: skip
-    st.add_argument("--controllers", metavar="KIND,...", help="highway scenarios: one line of "
-                    "sessions per controller.kind (default: the scenario's)")  # fmt: skip
-    st.add_argument("--traffic-seeds", metavar="A-B|A,B,...", help="highway scenarios: every "
-                    "session once per traffic seed (default: the scenario's seed)")  # fmt: skip
-    st.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                    help="a parameter grid: every session once per value of scenario key KEY "
-                    "(repeatable: the cross product); the values are columns of metrics.csv "
-                    "and parts of the session names")  # fmt: skip
-    st.add_argument("--expect", action="append", default=[], metavar="GROUP:METRIC>=BOUND",
-                    help="what the study must show, e.g. automated:jam_dissipated>=0.95 (a "
-                    "condition or a highway share; the mean over its sessions; repeatable): "
-                    "exit status 1 if one fails")  # fmt: skip
-    st.add_argument("--junit", type=Path, metavar="FILE",
-                    help="write the --expect results as JUnit XML (for CI systems)")  # fmt: skip
+    st.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the study in --out: skip its complete sessions",
+    )
+    st.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run the sessions on this Dask distributed scheduler",
+    )
+    st.add_argument(
+        "--penetrations",
+        help=f"highway scenarios: shares of equipped cars (default {DEFAULT_PENETRATIONS})",
+    )
+    st.add_argument(
+        "--controllers",
+        metavar="KIND,...",
+        help="highway scenarios: one line of "
+        "sessions per controller.kind (default: the scenario's)",
+    )
+    st.add_argument(
+        "--traffic-seeds",
+        metavar="A-B|A,B,...",
+        help="highway scenarios: every "
+        "session once per traffic seed (default: the scenario's seed)",
+    )
+    st.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="a parameter grid: every session once per value of scenario key KEY "
+        "(repeatable: the cross product); the values are columns of metrics.csv "
+        "and parts of the session names",
+    )
+    st.add_argument(
+        "--expect",
+        action="append",
+        default=[],
+        metavar="GROUP:METRIC>=BOUND",
+        help="what the study must show, e.g. automated:jam_dissipated>=0.95 (a "
+        "condition or a highway share; the mean over its sessions; repeatable): "
+        "exit status 1 if one fails",
+    )
+    st.add_argument(
+        "--junit",
+        type=Path,
+        metavar="FILE",
+        help="write the --expect results as JUnit XML (for CI systems)",
+    )
 
     an = cmd("analyze", "rebuild metrics, statistics, figures and report of a study")
     an.add_argument("study_dir", type=Path, help="a study directory (with study.json)")
-    an.add_argument("--compare", type=Path, metavar="STUDY_DIR",
-                    help="ring studies: put another study's participants beside these "
-                    "(human beside synthetic)")  # fmt: skip
+    an.add_argument(
+        "--compare",
+        type=Path,
+        metavar="STUDY_DIR",
+        help="ring studies: put another study's participants beside these (human beside synthetic)",
+    )
 
     lv = cmd("live", "drive a session with a live pedal, paced to wall-clock time")
     _scenario_args(lv, live=True)
-    lv.add_argument("--condition", choices=LIVE_CONDITIONS, required=True,
-                    help="who drives the ego")  # fmt: skip
+    lv.add_argument(
+        "--condition", choices=LIVE_CONDITIONS, required=True, help="who drives the ego"
+    )
     _pedal_args(lv)
     _view_args(lv)
     lv.add_argument("--participant", type=int, help="participant K (recorded)")
     lv.add_argument("--out", type=Path, help="run directory")
     lv.add_argument("--format", choices=FORMATS, default="parquet", help="table format")
 
-    ex = cmd("experiment", "one participant through the paper's protocol: practice, three "
-             "conditions, questionnaires")  # fmt: skip
+    ex = cmd(
+        "experiment",
+        "one participant through the paper's protocol: practice, three conditions, questionnaires",
+    )
     _scenario_args(ex, live=True)
     ex.add_argument("--participant", type=int, required=True, help="participant K, 1-based")
     ex.add_argument("--out", type=Path, required=True, help="study directory (human study)")
@@ -183,8 +261,12 @@ def _parser() -> argparse.ArgumentParser:
         default="latin",
         help="latin (balanced Latin square by participant), random, or M,H,A",
     )
-    ex.add_argument("--practice", type=float, default=120.0,
-                    help="manual practice drive [s] (recorded, never analysed)")  # fmt: skip
+    ex.add_argument(
+        "--practice",
+        type=float,
+        default=120.0,
+        help="manual practice drive [s] (recorded, never analysed)",
+    )
     _pedal_args(ex)
     _view_args(ex)
 
@@ -194,48 +276,74 @@ def _parser() -> argparse.ArgumentParser:
     vw.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT [px]")
     vw.add_argument("--duration", type=float, help="close after this many seconds")
     vw.add_argument("--screenshot", type=Path, help="save the last frame as PNG")
-    vw.add_argument("--peer", metavar="HOST:PORT", help="draw only this sender's scenes "
-                    "(default: the first sender's; live --view window sets it)")  # fmt: skip
-    vw.add_argument("--parent-pid", type=int, help="end when this process ends (live "
-                    "--view window sets it to its own)")  # fmt: skip
+    vw.add_argument(
+        "--peer",
+        metavar="HOST:PORT",
+        help="draw only this sender's scenes "
+        "(default: the first sender's; live --view window sets it)",
+    )
+    vw.add_argument(
+        "--parent-pid",
+        type=int,
+        help="end when this process ends (live --view window sets it to its own)",
+    )
 
     pc = cmd("pedal-check", "show a pedal's live positions and write its calibration")
     _pedal_args(pc, calibration=False)
-    pc.add_argument("--out", type=Path, default=Path("pedal-calibration.json"),
-                    help="calibration file for live and experiment --calibration")  # fmt: skip
+    pc.add_argument(
+        "--out",
+        type=Path,
+        default=Path("pedal-calibration.json"),
+        help="calibration file for live and experiment --calibration",
+    )
     pc.add_argument("--sample", type=float, default=0.5, help="averaging per reading [s]")
 
     em = cmd("pedal-emulator", "play a pedal over the live protocol")
     em.add_argument("--target", default="127.0.0.1:5005", help="HOST:PORT of hsc-cosim live")
-    em.add_argument("--profile", default="drive", help="drive | lab | constant:A[,B] | "
-                    "trace:FILE (lab: rests while the automation drives, brakes after the "
-                    "failure, else drives: every condition of an experiment)")  # fmt: skip
+    em.add_argument(
+        "--profile",
+        default="drive",
+        help="drive | lab | constant:A[,B] | "
+        "trace:FILE (lab: rests while the automation drives, brakes after the "
+        "failure, else drives: every condition of an experiment)",
+    )
     em.add_argument("--rate", type=float, default=100.0, help="datagrams per second")
     em.add_argument("--duration", type=float, default=60.0, help="[s]")
     em.add_argument("--pause", help="START:LENGTH [s] without datagrams")
     em.add_argument("--every", type=int, default=50, help="print every N-th command")
-    em.add_argument("--record-scene", type=Path, metavar="FILE",
-                    help="write every scene datagram received as a JSON line")  # fmt: skip
+    em.add_argument(
+        "--record-scene",
+        type=Path,
+        metavar="FILE",
+        help="write every scene datagram received as a JSON line",
+    )
 
     rp = cmd("replay", "play a recorded run back in SUMO (sumo-gui with --gui)")
-    rp.add_argument("run_dir", type=Path, help="a run directory (hsc-cosim run, or a study's "
-                    "runs/NAME)")  # fmt: skip
+    rp.add_argument(
+        "run_dir", type=Path, help="a run directory (hsc-cosim run, or a study's runs/NAME)"
+    )
     rp.add_argument("--gui", action="store_true", help="watch it in sumo-gui (needs a display)")
-    rp.add_argument("--speed", type=float, default=1.0, help="with --gui: times real time "
-                    "(a 480 s session takes 8 minutes at 1)")  # fmt: skip
+    rp.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="with --gui: times real time (a 480 s session takes 8 minutes at 1)",
+    )
     rp.add_argument("--every", type=int, default=1, help="play every N-th recorded step")
 
     n = cmd("net", "build a SUMO network to open in sumo-gui or netedit")
     nsub = n.add_subparsers(dest="kind", required=True, metavar="KIND")
-    ring = nsub.add_parser("ring", help="circular road, as a ring session builds it",
-                           formatter_class=_Help)  # fmt: skip
+    ring = nsub.add_parser(
+        "ring", help="circular road, as a ring session builds it", formatter_class=_Help
+    )
     ring.add_argument("--radius", type=float, default=42.0, help="[m]")
     ring.add_argument("--lanes", type=int, default=1, help="1-4")
     ring.add_argument("--speed-limit", type=float, default=7.0, help="[m/s]")
     ring.add_argument("--out", type=Path, default=Path("."), help="directory")
     ring.add_argument("--force", action="store_true", help="replace an existing network file")
-    hw = nsub.add_parser("highway", help="straight multi-lane highway with an on-ramp",
-                         formatter_class=_Help)  # fmt: skip
+    hw = nsub.add_parser(
+        "highway", help="straight multi-lane highway with an on-ramp", formatter_class=_Help
+    )
     hw.add_argument("--length", type=float, default=5000.0, help="[m]")
     hw.add_argument("--lanes", type=int, default=3, help="1-6")
     hw.add_argument("--speed-limit", type=float, default=33.33, help="[m/s]")
@@ -243,18 +351,27 @@ def _parser() -> argparse.ArgumentParser:
     hw.add_argument("--accel-lane", type=float, default=250.0, help="acceleration lane [m]")
     hw.add_argument("--out", type=Path, default=Path("."), help="directory")
     hw.add_argument("--force", action="store_true", help="replace an existing network file")
-    osm = nsub.add_parser("osm", help="import a local OpenStreetMap file (offline)",
-                          formatter_class=_Help)  # fmt: skip
+    osm = nsub.add_parser(
+        "osm", help="import a local OpenStreetMap file (offline)", formatter_class=_Help
+    )
     osm.add_argument("osm_file", type=Path, help=".osm or .osm.gz file")
     osm.add_argument("--out", type=Path, default=Path("."), help="directory")
-    osm.add_argument("--no-demand", action="store_true",
-                     help="the network only (no demand, configuration or scenario)")  # fmt: skip
+    osm.add_argument(
+        "--no-demand",
+        action="store_true",
+        help="the network only (no demand, configuration or scenario)",
+    )
     osm.add_argument("--seed", type=int, default=1, help="randomTrips.py's seed")
-    osm.add_argument("--period", type=float, default=3.0,
-                     help="mean time between two departures [s]")  # fmt: skip
+    osm.add_argument(
+        "--period", type=float, default=3.0, help="mean time between two departures [s]"
+    )
     osm.add_argument("--end", type=float, default=1800.0, help="departures and session end [s]")
-    osm.add_argument("--fringe-factor", type=float, default=5.0,
-                     help="trips start and end on the fringe this many times as often")  # fmt: skip
+    osm.add_argument(
+        "--fringe-factor",
+        type=float,
+        default=5.0,
+        help="trips start and end on the fringe this many times as often",
+    )
     osm.add_argument("--force", action="store_true", help="replace an existing network file")
     return p
 
@@ -272,17 +389,26 @@ def _warn(msg: str) -> None:
     print(f"hsc-cosim: warning: {msg}", file=sys.stderr)
 
 
-FLAG_KEYS = (("seed", "seed"), ("duration", "duration_s"), ("participant", "participant"),
-             ("population_seed", "population.seed"), ("penetration", "penetration"))  # fmt: skip
+FLAG_KEYS = (
+    ("seed", "seed"),
+    ("duration", "duration_s"),
+    ("participant", "participant"),
+    ("population_seed", "population.seed"),
+    ("penetration", "penetration"),
+)
 
 
 def _overrides(args: argparse.Namespace) -> tuple[Override, ...]:
     """The flags and ``--set`` values that replace scenario keys, flags first (an
     experiment's ``--participant`` names whose drives these are: every session sets it)."""
-    flags = [(a, k) for a, k in FLAG_KEYS if not (a == "participant" and
-                                                  args.command == "experiment")]  # fmt: skip
-    ovs = [Override(key, getattr(args, attr), "--" + attr.replace("_", "-"))
-           for attr, key in flags if getattr(args, attr, None) is not None]  # fmt: skip
+    flags = [
+        (a, k) for a, k in FLAG_KEYS if not (a == "participant" and args.command == "experiment")
+    ]
+    ovs = [
+        Override(key, getattr(args, attr), "--" + attr.replace("_", "-"))
+        for attr, key in flags
+        if getattr(args, attr, None) is not None
+    ]
     return (*ovs, *(parse_set(text) for text in args.set))
 
 
@@ -292,9 +418,13 @@ def _load(args: argparse.Namespace) -> tuple[AnyScenario, list[str]]:
 
 
 NET_FLAGS = {
-    "radius_m": "--radius", "lanes": "--lanes", "speed_limit_mps": "--speed-limit",
-    "length_m": "--length", "ramp_at_m": "--ramp-at", "accel_lane_m": "--accel-lane",
-}  # fmt: skip
+    "radius_m": "--radius",
+    "lanes": "--lanes",
+    "speed_limit_mps": "--speed-limit",
+    "length_m": "--length",
+    "ramp_at_m": "--ramp-at",
+    "accel_lane_m": "--accel-lane",
+}
 
 
 def _net_config(model: type, **values: object) -> None:
@@ -320,32 +450,50 @@ def _net(args: argparse.Namespace) -> int:
     if args.kind == "osm":
         stem = args.osm_file.name.split(".")[0]
         name = f"{stem}.net.xml"
-        names = [name] + ([] if args.no_demand else [
-            f"{stem}{x}" for x in (".rou.xml", ".sumocfg", ".yaml", ".demand.json")])
+        names = [name] + (
+            []
+            if args.no_demand
+            else [f"{stem}{x}" for x in (".rou.xml", ".sumocfg", ".yaml", ".demand.json")]
+        )
         _osm_demand_flags(args)
     for n in names:
         if (args.out / n).exists() and not args.force:
             return _fail(f"{args.out / n}: exists; use --force to replace it, or another --out")
     if args.kind == "ring":
-        _net_config(NetworkConfig, radius_m=args.radius, lanes=args.lanes,
-                    speed_limit_mps=args.speed_limit)  # fmt: skip
+        _net_config(
+            NetworkConfig, radius_m=args.radius, lanes=args.lanes, speed_limit_mps=args.speed_limit
+        )
         ring = build_ring(args.out, args.radius, args.lanes, args.speed_limit)
         print(f"{ring.net_file}: loop {ring.length_m:.2f} m, {ring.lanes} lane(s)")
     elif args.kind == "highway":
-        _net_config(HighwayNetConfig, length_m=args.length, lanes=args.lanes,
-                    speed_limit_mps=args.speed_limit, ramp_at_m=args.ramp_at,
-                    accel_lane_m=args.accel_lane)  # fmt: skip
-        hw = build_highway(args.out, args.length, args.lanes, args.speed_limit,
-                           args.ramp_at, accel_lane_m=args.accel_lane)  # fmt: skip
-        print(f"{hw.net_file}: {hw.length_m:.1f} m, {hw.lanes} lanes, on-ramp at "
-              f"{hw.ramp_at_m:g} m, routes {'>'.join(hw.main_route)}")  # fmt: skip
+        _net_config(
+            HighwayNetConfig,
+            length_m=args.length,
+            lanes=args.lanes,
+            speed_limit_mps=args.speed_limit,
+            ramp_at_m=args.ramp_at,
+            accel_lane_m=args.accel_lane,
+        )
+        hw = build_highway(
+            args.out,
+            args.length,
+            args.lanes,
+            args.speed_limit,
+            args.ramp_at,
+            accel_lane_m=args.accel_lane,
+        )
+        print(
+            f"{hw.net_file}: {hw.length_m:.1f} m, {hw.lanes} lanes, on-ramp at "
+            f"{hw.ramp_at_m:g} m, routes {'>'.join(hw.main_route)}"
+        )
     else:
         net = build_osm(args.osm_file, args.out)
         print(f"{net.net_file}: {net.edges} edges, {net.length_m / 1000:.2f} km of road")
         if not args.no_demand:
             routes = net.net_file.with_name(names[1])
-            demand = write_demand(net.net_file, routes, args.seed, args.period, args.end,
-                                  args.fringe_factor)  # fmt: skip
+            demand = write_demand(
+                net.net_file, routes, args.seed, args.period, args.end, args.fringe_factor
+            )
             cfg, scenario = write_osm_scenario(net, demand, args.end)
             print(f"{routes}: {demand.vehicles} vehicles (randomTrips.py, seed {args.seed})")
             print(f"{cfg}, {scenario}: hsc-cosim run {scenario} | hsc-cosim study {scenario}")
@@ -354,8 +502,11 @@ def _net(args: argparse.Namespace) -> int:
 
 def _osm_demand_flags(args: argparse.Namespace) -> None:
     """``net osm``'s demand flags: finite and in range (:class:`UsageError` if not)."""
-    for flag, lo, hi in (("period", 0.01, 3600.0), ("end", 1.0, 86_400.0),
-                         ("fringe_factor", 1.0, 1e6)):  # fmt: skip
+    for flag, lo, hi in (
+        ("period", 0.01, 3600.0),
+        ("end", 1.0, 86_400.0),
+        ("fringe_factor", 1.0, 1e6),
+    ):
         value = getattr(args, flag)
         if not (math.isfinite(value) and lo <= value <= hi):
             raise UsageError(f"--{flag.replace('_', '-')}: must lie in {lo:g}-{hi:g}")
@@ -388,21 +539,32 @@ def _run(args: argparse.Namespace) -> int:
             lasts = f"the session lasts {scn.duration_s:g} s (--duration shortens it)"
             return _fail(f"--pedal-trace: {args.pedal_trace} ends at {source.end_s:g} s, {lasts}")
         if source.start_s > scn.step_length_s:
-            return _fail(f"--pedal-trace: {args.pedal_trace} starts at {source.start_s:g} s, "
-                         f"after the session's first step ({scn.step_length_s:g} s)")  # fmt: skip
+            return _fail(
+                f"--pedal-trace: {args.pedal_trace} starts at {source.start_s:g} s, "
+                f"after the session's first step ({scn.step_length_s:g} s)"
+            )
         if source.ignored_columns:
             _warn(f"--pedal-trace: ignoring column(s) {', '.join(source.ignored_columns)}")
         if condition == "automated":
             source = Supervised(source)
-            print("automated with a pedal trace: the automation drives until the trace "
-                  "presses a pedal beyond 5 %, then the trace drives")  # fmt: skip
+            print(
+                "automated with a pedal trace: the automation drives until the trace "
+                "presses a pedal beyond 5 %, then the trace drives"
+            )
     out = args.out or default_out_dir(scn, condition, args.pedal_trace, overrides)
     from hsc_cosim.session.engine import SessionHooks
 
     with _progress_bar(scn.duration_s) as progress:
-        result = run_session(scn, condition, out, args.format, source,
-                             SessionHooks(progress=progress), force=args.force,
-                             overrides=overrides)  # fmt: skip
+        result = run_session(
+            scn,
+            condition,
+            out,
+            args.format,
+            source,
+            SessionHooks(progress=progress),
+            force=args.force,
+            overrides=overrides,
+        )
     print(f"wrote {result.out_dir} ({result.run_info['ended_by']})")
     print(summary_table([(f"{condition} seed {scn.seed}", result.metrics)]))
     _print_warnings(result.metrics)
@@ -413,8 +575,9 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     from hsc_cosim.session.open_road import run_highway_session
 
     if args.condition is not None:
-        scn = load_scenario(args.scenario, *_overrides(args),
-                            Override("condition", args.condition, "--condition"))  # fmt: skip
+        scn = load_scenario(
+            args.scenario, *_overrides(args), Override("condition", args.condition, "--condition")
+        )
     for flag in ("participant", "pedal_trace"):
         if getattr(args, flag) is not None:
             return _fail(f"--{flag.replace('_', '-')}: does not apply to a highway scenario")
@@ -422,12 +585,15 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
 
     out = args.out or open_road_out_dir(scn, overrides)
     with _progress_bar(scn.duration_s) as progress:
-        result = run_highway_session(scn, out, force=args.force, overrides=overrides,
-                                     progress=progress, fmt=args.format)  # fmt: skip
+        result = run_highway_session(
+            scn, out, force=args.force, overrides=overrides, progress=progress, fmt=args.format
+        )
     info, m = result.run_info, result.metrics
-    print(f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
-          f"({info['equipped_inserted']} equipped), {info['real_time_factor']:.1f} x real time, "
-          f"teleports {info['teleports']}, collisions {len(info['sumo_collisions'])}")  # fmt: skip
+    print(
+        f"wrote {result.out_dir}: {info['vehicles_inserted']} vehicles "
+        f"({info['equipped_inserted']} equipped), {info['real_time_factor']:.1f} x real time, "
+        f"teleports {info['teleports']}, collisions {len(info['sumo_collisions'])}"
+    )
     print("  ".join(f"{k} {v:.3g}" for k, v in m.items() if isinstance(v, float)))
     _print_warnings(m)
     return 0
@@ -457,8 +623,7 @@ def _progress_bar(duration_s: float, least_s: float = 600.0):
     log = tempfile.TemporaryFile()
     saved = os.dup(2)
     os.dup2(log.fileno(), 2)
-    bar = tqdm(total=round(duration_s), unit="sim s", desc="session", file=console,
-               leave=False)  # fmt: skip
+    bar = tqdm(total=round(duration_s), unit="sim s", desc="session", file=console, leave=False)
     done = threading.Event()
 
     def relay() -> None:
@@ -499,8 +664,10 @@ def _conditions(text: str) -> tuple[str, ...]:
     conditions = tuple(c.strip() for c in text.split(",") if c.strip())
     bad = [c for c in conditions if c not in STUDY_CONDITIONS]
     if bad or not conditions or len(set(conditions)) < len(conditions):
-        raise UsageError(f"--conditions: a comma-separated list of {', '.join(STUDY_CONDITIONS)}"
-                         f" without repeats, not {text!r}")  # fmt: skip
+        raise UsageError(
+            f"--conditions: a comma-separated list of {', '.join(STUDY_CONDITIONS)}"
+            f" without repeats, not {text!r}"
+        )
     return conditions
 
 
@@ -528,25 +695,31 @@ def _study(args: argparse.Namespace) -> int:
     if args.resume and args.force:
         return _fail("--resume and --force: choose one")
     if args.scheduler is not None and not args.scheduler.startswith("tcp://"):
-        return _fail(f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT (tls:// needs "
-                     "certificates, which hsc-cosim does not configure)")  # fmt: skip
+        return _fail(
+            f"--scheduler: {args.scheduler!r} is not tcp://HOST:PORT (tls:// needs "
+            "certificates, which hsc-cosim does not configure)"
+        )
     scn, overrides = _load(args)
     pops = _seeds(args.population_seeds) if args.population_seeds is not None else None
-    if pops is not None and (scn.kind in OPEN_ROADS or args.population_seed is not None
-                             or args.scheduler):  # fmt: skip
-        return _fail("--population-seeds: ring scenarios, without --population-seed or "
-                     "--scheduler")  # fmt: skip
+    if pops is not None and (
+        scn.kind in OPEN_ROADS or args.population_seed is not None or args.scheduler
+    ):
+        return _fail("--population-seeds: ring scenarios, without --population-seed or --scheduler")
     todo = None
     if scn.kind in OPEN_ROADS:
         from hsc_cosim.analysis.highway_report import analyze_highway as analyzer
 
         rates = DEFAULT_PENETRATIONS if args.penetrations is None else args.penetrations
         todo = highway_sessions(
-            _penetrations(rates), conditions,
+            _penetrations(rates),
+            conditions,
             _controllers(args.controllers) if args.controllers is not None else None,
-            (_seeds(args.traffic_seeds, "--traffic-seeds") if args.traffic_seeds is not None
-             else None),
-        )  # fmt: skip
+            (
+                _seeds(args.traffic_seeds, "--traffic-seeds")
+                if args.traffic_seeds is not None
+                else None
+            ),
+        )
         if args.traffic_seeds is not None and args.seed is not None:
             return _fail("--seed and --traffic-seeds: choose one")
     else:
@@ -568,8 +741,15 @@ def _study(args: argparse.Namespace) -> int:
 
     def progress(row: dict) -> None:
         if not bars:  # no rate: resumed sessions come at once, and would make one up
-            bars.append(tqdm(total=total, unit="run", desc="study", file=sys.stderr,
-                             bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"))
+            bars.append(
+                tqdm(
+                    total=total,
+                    unit="run",
+                    desc="study",
+                    file=sys.stderr,
+                    bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]",
+                )
+            )
         counts[row["status"]] = counts.get(row["status"], 0) + 1
         bars[0].update(1)
         bars[0].set_postfix(done=counts["ok"] + counts["skipped"], failed=counts["failed"])
@@ -586,9 +766,22 @@ def _study(args: argparse.Namespace) -> int:
         if pops is not None:
             return _validate(args, scn, pops, conditions, overrides, progress, bars)
         with locked(args.out, "study"):  # held from the sessions to the report
-            run_study(scn, args.out, args.participants, conditions, args.workers,
-                      args.resume, args.scheduler, progress, None, todo, args.force,
-                      overrides, invocation(args.argv, args.scenario), grid)  # fmt: skip
+            run_study(
+                scn,
+                args.out,
+                args.participants,
+                conditions,
+                args.workers,
+                args.resume,
+                args.scheduler,
+                progress,
+                None,
+                todo,
+                args.force,
+                overrides,
+                invocation(args.argv, args.scenario),
+                grid,
+            )
             for bar in bars:
                 bar.close()
             report = analyzer(args.out)
@@ -596,8 +789,11 @@ def _study(args: argparse.Namespace) -> int:
         dirs = [args.out / f"pop{seed}" for seed in pops] if pops else [args.out]
         counts = [complete_sessions(d) for d in dirs if (d / "study.json").exists()]
         done, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
-        print(f"\nhsc-cosim: interrupted; {done} of {n} sessions complete in {args.out}; "
-              "rerun with --resume to finish", file=sys.stderr)  # fmt: skip
+        print(
+            f"\nhsc-cosim: interrupted; {done} of {n} sessions complete in {args.out}; "
+            "rerun with --resume to finish",
+            file=sys.stderr,
+        )
         return 130
     finally:
         for bar in bars:
@@ -613,8 +809,11 @@ def _failed_sessions(out: Path, failed: int, total: int) -> int:
     """Exit status 1, said in one line, if sessions of a study failed; else 0."""
     if not failed:
         return 0
-    print(f"hsc-cosim: error: {failed} of {total} sessions failed (each one's reason in "
-          f"{out}/sessions.csv and the report); --resume runs them again", file=sys.stderr)
+    print(
+        f"hsc-cosim: error: {failed} of {total} sessions failed (each one's reason in "
+        f"{out}/sessions.csv and the report); --resume runs them again",
+        file=sys.stderr,
+    )
     return 1
 
 
@@ -640,8 +839,13 @@ def _grid(args: argparse.Namespace, scn: AnyScenario) -> dict[str, list]:
     return grid
 
 
-def _expectations(args: argparse.Namespace, scn: AnyScenario, conditions: tuple[str, ...],
-                  todo: list | None, pops: list[int] | None) -> list:  # fmt: skip
+def _expectations(
+    args: argparse.Namespace,
+    scn: AnyScenario,
+    conditions: tuple[str, ...],
+    todo: list | None,
+    pops: list[int] | None,
+) -> list:
     """The study's ``--expect`` checked before anything runs (one line and exit 2 if not)."""
     from hsc_cosim.studies.expect import group_key, parse_expect
 
@@ -688,15 +892,19 @@ def _junit_target(args: argparse.Namespace) -> None:
         if not path.is_file():
             raise UsageError(f"{where}: exists and is not a regular file")
         if not is_junit_report(path):
-            raise UsageError(f"{where}: exists and is not a JUnit report of hsc-cosim study "
-                             "(never overwritten); choose a new file")  # fmt: skip
+            raise UsageError(
+                f"{where}: exists and is not a JUnit report of hsc-cosim study "
+                "(never overwritten); choose a new file"
+            )
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise UsageError(f"{where}: no directory {parent}")
     out = args.out.resolve()
     if out == parent.resolve() or out in parent.resolve().parents:
-        raise UsageError(f"{where}: inside the study directory {args.out} (which holds the "
-                         "study's files only); choose a file elsewhere")  # fmt: skip
+        raise UsageError(
+            f"{where}: inside the study directory {args.out} (which holds the "
+            "study's files only); choose a file elsewhere"
+        )
     try:  # the report is written as a file beside it, then renamed: try exactly that
         fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
         os.close(fd)
@@ -732,23 +940,31 @@ def _seeds(text: str, flag: str = "--population-seeds") -> list[int]:
     except ValueError:
         seeds = []
     if not seeds or len(set(seeds)) < len(seeds):
-        raise UsageError(f"{flag}: A-B or A,B,... of at most 1000 distinct seeds in "
-                         f"0-{MAX_SEED}, not {text!r}")  # fmt: skip
+        raise UsageError(
+            f"{flag}: A-B or A,B,... of at most 1000 distinct seeds in 0-{MAX_SEED}, not {text!r}"
+        )
     return seeds
 
 
 def _controllers(text: str) -> list[str]:
     kinds = [k.strip() for k in text.split(",") if k.strip()]
     if not kinds or len(set(kinds)) < len(kinds) or not set(kinds) <= set(CONTROLLER_KINDS):
-        raise UsageError(f"--controllers: a comma-separated list of {', '.join(CONTROLLER_KINDS)}"
-                         f" without repeats, not {text!r}")  # fmt: skip
+        raise UsageError(
+            f"--controllers: a comma-separated list of {', '.join(CONTROLLER_KINDS)}"
+            f" without repeats, not {text!r}"
+        )
     return kinds
 
 
 def _validate(
-    args: argparse.Namespace, scn: AnyScenario, seeds: list[int], conditions: tuple[str, ...],
-    overrides: list[str], progress: Callable[[dict], None], bars: list,
-) -> int:  # fmt: skip
+    args: argparse.Namespace,
+    scn: AnyScenario,
+    seeds: list[int],
+    conditions: tuple[str, ...],
+    overrides: list[str],
+    progress: Callable[[dict], None],
+    bars: list,
+) -> int:
     """``study --population-seeds``: a study per population, each analysed, then pooled."""
     from hsc_cosim.analysis.pooled import analyze_populations
     from hsc_cosim.analysis.report import analyze
@@ -756,9 +972,19 @@ def _validate(
     from hsc_cosim.studies.run import invocation, run_populations
 
     with locked(args.out, "validation"):
-        run_populations(scn, args.out, seeds, args.participants, conditions, args.workers,
-                        args.resume, args.force, overrides, progress,
-                        invocation(args.argv, args.scenario))  # fmt: skip
+        run_populations(
+            scn,
+            args.out,
+            seeds,
+            args.participants,
+            conditions,
+            args.workers,
+            args.resume,
+            args.force,
+            overrides,
+            progress,
+            invocation(args.argv, args.scenario),
+        )
         for bar in bars:
             bar.close()
         for seed in seeds:
@@ -853,10 +1079,20 @@ class _LiveSetup:
                 probe.bind(("127.0.0.1", 0))
                 port = probe.getsockname()[1]
             src = self.scene.address
-            self.viewer = subprocess.Popen([sys.executable, "-m", "hsc_cosim.cli", "view",
-                                            "--listen", f"127.0.0.1:{port}",
-                                            "--peer", f"{src[0]}:{src[1]}",
-                                            "--parent-pid", str(os.getpid())])  # fmt: skip
+            self.viewer = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "hsc_cosim.cli",
+                    "view",
+                    "--listen",
+                    f"127.0.0.1:{port}",
+                    "--peer",
+                    f"{src[0]}:{src[1]}",
+                    "--parent-pid",
+                    str(os.getpid()),
+                ]
+            )
             self.scene.to = ("127.0.0.1", port)
 
     def wait_pedal(self) -> None:
@@ -868,8 +1104,7 @@ class _LiveSetup:
         a = self.link.address
         print(f"waiting for the pedal on {a[0]}:{a[1]} ...", flush=True)
         if not wait_for_pedal(self.link, self.wait_s):
-            print(f"hsc-cosim: error: no pedal datagram within {self.wait_s:g} s",
-                  file=sys.stderr)  # fmt: skip
+            print(f"hsc-cosim: error: no pedal datagram within {self.wait_s:g} s", file=sys.stderr)
             raise _NoPedal
 
     def drive(self, scn, condition: str, out: Path, what: str, **run_args):
@@ -883,9 +1118,18 @@ class _LiveSetup:
             self.scene.to = self.link.peer
         print(f"driving {what} for {scn.duration_s:g} s; Ctrl-C ends the session", flush=True)
         with _stopping() as stop:
-            return drive_live(scn, condition, out, self.link, self.timeout_s,
-                              gui=self.view == "sumo-gui", scene=self.scene,
-                              calibration=self.calibration, stop=stop, **run_args)  # fmt: skip
+            return drive_live(
+                scn,
+                condition,
+                out,
+                self.link,
+                self.timeout_s,
+                gui=self.view == "sumo-gui",
+                scene=self.scene,
+                calibration=self.calibration,
+                stop=stop,
+                **run_args,
+            )
 
     def close(self) -> None:
         self.link.close()
@@ -923,8 +1167,11 @@ def _live_summary(result) -> str:
     pacing = info["pacing"]
     ended = result.run_info["ended_by"]
     print(f"wrote {result.out_dir}" + ("" if ended in COMPLETE_ENDINGS else f" ({ended})"))
-    dropped = sum(v for k, v in info["link"].items()
-                  if k not in ("received", "accepted", "clipped", "commands_sent"))  # fmt: skip
+    dropped = sum(
+        v
+        for k, v in info["link"].items()
+        if k not in ("received", "accepted", "clipped", "commands_sent")
+    )
     lost = info["pedal_timeouts"]
     print(
         f"latency p50 {1e3 * info['latency_p50_s']:.3f} ms, p99 {1e3 * info['latency_p99_s']:.3f}"
@@ -933,8 +1180,11 @@ def _live_summary(result) -> str:
         f"({lost['lost_s']:.2f} s without the pedal); dropped datagrams {dropped}"
     )
     if ended == "pedal_lost":
-        print(f"hsc-cosim: error: PEDAL LOST: no pedal for more than {lost['limit_s']:g} s in "
-              f"all; {result.out_dir} is incomplete (never analysed)", file=sys.stderr)  # fmt: skip
+        print(
+            f"hsc-cosim: error: PEDAL LOST: no pedal for more than {lost['limit_s']:g} s in "
+            f"all; {result.out_dir} is incomplete (never analysed)",
+            file=sys.stderr,
+        )
     return ended
 
 
@@ -942,8 +1192,10 @@ def _failure_warning(scn, conditions: tuple[str, ...]) -> None:
     """Warn when drives that should meet the silent failure end before it."""
     failing = [c for c in conditions if c in ("haptic", "automated")]
     if failing and scn.failure.enabled and not scn.failure_in(failing[0]):
-        _warn(f"the drives last {scn.duration_s:g} s and the silent failure is at "
-              f"{scn.failure.time_s:g} s: no {'/'.join(failing)} drive will meet it")  # fmt: skip
+        _warn(
+            f"the drives last {scn.duration_s:g} s and the silent failure is at "
+            f"{scn.failure.time_s:g} s: no {'/'.join(failing)} drive will meet it"
+        )
     elif scn.failure.enabled is False and any(c != "manual" for c in conditions):
         _warn("failure.enabled is false: no drive meets the silent failure")
 
@@ -965,8 +1217,15 @@ def _live(args: argparse.Namespace) -> int:
     try:
         warm_up(scn)  # the chain's kernel is compiled before the clock starts
         try:
-            result = setup.drive(scn, args.condition, out, args.condition, fmt=args.format,
-                                 force=args.force, overrides=overrides)  # fmt: skip
+            result = setup.drive(
+                scn,
+                args.condition,
+                out,
+                args.condition,
+                fmt=args.format,
+                force=args.force,
+                overrides=overrides,
+            )
         except _NoPedal:
             return 1
     finally:
@@ -1011,8 +1270,7 @@ def _experiment(args: argparse.Namespace) -> int:
     try:
         with locked(args.out, "study"):
             plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS, overrides)
-            record_invocation(args.out, invocation(args.argv, args.scenario),
-                              resumed=True)  # fmt: skip
+            record_invocation(args.out, invocation(args.argv, args.scenario), resumed=True)
             try:
                 order = xp.record_order(args.out, args.participant, order, args.order)
             except xp.ProtocolError as err:
@@ -1026,31 +1284,43 @@ def _experiment(args: argparse.Namespace) -> int:
                 mine = session_scenario(plan["scenario"], Session(args.participant, condition))
                 if practice:
                     mine["duration_s"] = args.practice
-                result = setup.drive(validate_scenario(mine), condition, out, what,
-                                     overrides=overrides)  # fmt: skip
+                result = setup.drive(
+                    validate_scenario(mine), condition, out, what, overrides=overrides
+                )
                 ended = _live_summary(result)
-                return ("done" if ended in COMPLETE_ENDINGS else
-                        "void" if ended == "pedal_lost" else "interrupted")  # fmt: skip
+                return (
+                    "done"
+                    if ended in COMPLETE_ENDINGS
+                    else "void"
+                    if ended == "pedal_lost"
+                    else "interrupted"
+                )
 
             def confirm(msg: str) -> None:
                 step[0] = "a prompt"
                 input(msg)
 
             try:
-                done = xp.run_protocol(args.out, plan, args.participant, order, drive,
-                                       confirm, input)  # fmt: skip
+                done = xp.run_protocol(
+                    args.out, plan, args.participant, order, drive, confirm, input
+                )
             except _NoPedal:
                 return 1
     except KeyboardInterrupt:
-        print(f"hsc-cosim: interrupted at {step[0]}; what was recorded is written; run the "
-              "same command again to resume", file=sys.stderr)  # fmt: skip
+        print(
+            f"hsc-cosim: interrupted at {step[0]}; what was recorded is written; run the "
+            "same command again to resume",
+            file=sys.stderr,
+        )
         return 130
     finally:
         setup.close()
     if done != "complete":
         return 130 if done == "interrupted" else 1
-    print(f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out} "
-          "builds the study's report")  # fmt: skip
+    print(
+        f"participant {args.participant}: protocol complete; hsc-cosim analyze {args.out} "
+        "builds the study's report"
+    )
     return 0
 
 
@@ -1081,13 +1351,22 @@ def _view(args: argparse.Namespace) -> int:
             return _fail(f"--screenshot {args.screenshot}: a .png file")
     peer = resolve_address(args.peer, "--peer") if args.peer else None
     try:
-        stats = run_view(parse_address(args.listen), Camera(w, h), args.fps, args.duration,
-                         args.screenshot, peer, args.parent_pid)  # fmt: skip
+        stats = run_view(
+            parse_address(args.listen),
+            Camera(w, h),
+            args.fps,
+            args.duration,
+            args.screenshot,
+            peer,
+            args.parent_pid,
+        )
     except OSError as err:
         return _fail(f"--listen {args.listen}: {err.strerror or err}")
-    print(f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes, "
-          f"{stats['dropped']} datagrams dropped, {stats['behind']} frames behind, last scene "
-          f"{stats['last_seq']}")  # fmt: skip
+    print(
+        f"view: {stats['frames']} frames at {stats['fps']:.1f} fps, {stats['scenes']} scenes, "
+        f"{stats['dropped']} datagrams dropped, {stats['behind']} frames behind, last scene "
+        f"{stats['last_seq']}"
+    )
     return 0
 
 
@@ -1123,13 +1402,15 @@ def _pedal_check(args: argparse.Namespace) -> int:
             acc_full = reading("Hold the accelerator fully down, then press Enter: ")[0]
             brk_full = reading("Release it, hold the brake fully down, then press Enter: ")[1]
         except EOFError:
-            return _fail("pedal-check: the input ended at a prompt (it needs a terminal); "
-                         "nothing written")  # fmt: skip
+            return _fail(
+                "pedal-check: the input ended at a prompt (it needs a terminal); nothing written"
+            )
         try:
             cal = PedalCalibration(rest[0], acc_full, rest[1], brk_full)
         except ValueError as err:
-            print(f"hsc-cosim: error: {err}: the pedal did not move; nothing written",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"hsc-cosim: error: {err}: the pedal did not move; nothing written", file=sys.stderr
+            )
             return 1
         cal.save(args.out, args.pedal)
     finally:
@@ -1170,10 +1451,13 @@ def _emulator(args: argparse.Namespace) -> int:
             def record(scene: dict) -> None:
                 f.write(json.dumps(scene, separators=(",", ":")) + "\n")
 
-        stats = run_emulator(target, profile, args.rate, args.duration, pause, show,
-                             on_scene=record)  # fmt: skip
-    print(f"sent {stats.sent} datagrams, received {stats.received} commands, {stats.scenes} "
-          f"scenes, dropped {stats.dropped} stray datagrams")  # fmt: skip
+        stats = run_emulator(
+            target, profile, args.rate, args.duration, pause, show, on_scene=record
+        )
+    print(
+        f"sent {stats.sent} datagrams, received {stats.received} commands, {stats.scenes} "
+        f"scenes, dropped {stats.dropped} stray datagrams"
+    )
     return 0
 
 
@@ -1188,14 +1472,25 @@ def _replay(args: argparse.Namespace) -> int:
         return _fail("--speed must lie in (0, 1000] and --every in [1, 10000]")
     done = replay(args.run_dir, args.gui, args.speed if args.gui else None, args.every)
     err = done["max_position_error_m"]
-    print(f"replayed {done['steps']} steps of {args.run_dir}" + (
-        "" if err is None else f"; every car within {err:.3g} m of its recorded position"))
+    print(
+        f"replayed {done['steps']} steps of {args.run_dir}"
+        + ("" if err is None else f"; every car within {err:.3g} m of its recorded position")
+    )
     return 0
 
 
-COMMANDS = {"run": _run, "study": _study, "analyze": _analyze, "live": _live,
-            "experiment": _experiment, "view": _view, "pedal-check": _pedal_check,
-            "pedal-emulator": _emulator, "replay": _replay, "net": _net}  # fmt: skip
+COMMANDS = {
+    "run": _run,
+    "study": _study,
+    "analyze": _analyze,
+    "live": _live,
+    "experiment": _experiment,
+    "view": _view,
+    "pedal-check": _pedal_check,
+    "pedal-emulator": _emulator,
+    "replay": _replay,
+    "net": _net,
+}
 
 
 def _interrupt(signum: int, frame: object) -> None:

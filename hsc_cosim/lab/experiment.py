@@ -57,8 +57,9 @@ def parse_order(text: str) -> tuple[str, ...]:
     parts = [p.strip() for p in text.split(",") if p.strip()]
     order = tuple(LETTERS.get(p.upper(), p.lower()) for p in parts)
     if sorted(order) != sorted(CONDITIONS):
-        raise ProtocolError(f"--order: latin, random, or the three conditions once each "
-                            f"(M,H,A), not {text!r}")  # fmt: skip
+        raise ProtocolError(
+            f"--order: latin, random, or the three conditions once each (M,H,A), not {text!r}"
+        )
     return order
 
 
@@ -133,12 +134,18 @@ def record_order(study: Path, participant: int, order: Sequence[str], how: str) 
     if participant in known:
         first = known[participant]["order"]
         if first != tuple(order) and how not in ("latin", "random"):
-            raise ProtocolError(f"participant {participant} was started in the order "
-                                f"{','.join(first)}, not {','.join(order)}")  # fmt: skip
+            raise ProtocolError(
+                f"participant {participant} was started in the order "
+                f"{','.join(first)}, not {','.join(order)}"
+            )
         return first
     known[participant] = {"order": tuple(order), "how": how}
-    doc = {"version": 1, "participants": {str(k): {"order": list(v["order"]), "how": v["how"]}
-                                          for k, v in sorted(known.items())}}  # fmt: skip
+    doc = {
+        "version": 1,
+        "participants": {
+            str(k): {"order": list(v["order"]), "how": v["how"]} for k, v in sorted(known.items())
+        },
+    }
     write_json(doc, Path(study) / PROTOCOL)
     return tuple(order)
 
@@ -211,10 +218,14 @@ def run_protocol(
                     acceptance.store(study, acceptance.row(participant, step.what, ratings))
                     break
                 practice = step.what == PRACTICE
-                out = practice_dir(study, participant) if practice else run_dir(
-                    study, Session(participant, step.what))  # fmt: skip
-                confirm(f"[{i}/{len(todo)}] participant {participant}: {step}. Press Enter to "
-                        "start.")  # fmt: skip
+                out = (
+                    practice_dir(study, participant)
+                    if practice
+                    else run_dir(study, Session(participant, step.what))
+                )
+                confirm(
+                    f"[{i}/{len(todo)}] participant {participant}: {step}. Press Enter to start."
+                )
             except EOFError:  # the operator's input ended (a closed terminal, a script's end)
                 say(f"{step}: no more input; run the same command again to resume here")
                 return "input_ended"
@@ -227,6 +238,8 @@ def run_protocol(
             if ended != "void":
                 say(f"{step}: interrupted; run the same command again to resume here")
                 return "interrupted"
-            say(f"{step}: VOID - the pedal was lost; the drive is incomplete (kept, never "
-                "analysed). Check the pedal; the step starts again.")  # fmt: skip
+            say(
+                f"{step}: VOID - the pedal was lost; the drive is incomplete (kept, never "
+                "analysed). Check the pedal; the step starts again."
+            )
     return "complete"

@@ -272,9 +272,12 @@ class JoystickInput:
     """
 
     def __init__(
-        self, accelerator_axis: int = 0, brake_axis: int = 1, invert: bool = False,
+        self,
+        accelerator_axis: int = 0,
+        brake_axis: int = 1,
+        invert: bool = False,
         device: int = 0,
-    ) -> None:  # fmt: skip
+    ) -> None:
         try:
             import pygame
         except ImportError:
@@ -420,15 +423,19 @@ class LivePedals:
         if inp is None or now - self.link.last_rx_wall_s > self.timeout_s:
             if not self.in_timeout:
                 self.in_timeout = True
-                self.loss_since_s = (self.link.last_rx_wall_s if inp is not None
-                                     else self.pacer.wall0_s)  # fmt: skip
+                self.loss_since_s = (
+                    self.link.last_rx_wall_s if inp is not None else self.pacer.wall0_s
+                )
                 self.timeouts.append({"t_sim_s": t_s, "wall_s": now - self.pacer.wall0_s})
                 msg = "t = %.2f s: no pedal datagram for %.0f ms: safe state"
                 log.warning(msg + " (accelerator released, braking)", t_s, 1e3 * self.timeout_s)
             if not self.lost and self.lost_s(now) > self.loss_limit_s:
                 self.lost = True
-                log.error("t = %.2f s: PEDAL LOST for more than %g s: the drive ends, "
-                          "incomplete", t_s, self.loss_limit_s)  # fmt: skip
+                log.error(
+                    "t = %.2f s: PEDAL LOST for more than %g s: the drive ends, incomplete",
+                    t_s,
+                    self.loss_limit_s,
+                )
                 if self.stop is not None:
                     self.stop.request("pedal_lost")
             self.accelerator = 0.0
@@ -440,8 +447,11 @@ class LivePedals:
                 event["end_t_sim_s"] = t_s
                 event["lost_s"] = self.link.last_rx_wall_s - self.loss_since_s
                 self.lost_before_s += event["lost_s"]
-                log.warning("t = %.2f s: pedal datagrams again after %.2f s: driver in control",
-                            t_s, event["lost_s"])  # fmt: skip
+                log.warning(
+                    "t = %.2f s: pedal datagrams again after %.2f s: driver in control",
+                    t_s,
+                    event["lost_s"],
+                )
             self.accelerator, self.brake = inp.accelerator, inp.brake
             if self.calibration is not None:
                 self.accelerator, self.brake = self.calibration.apply(inp.accelerator, inp.brake)
@@ -454,8 +464,13 @@ class LivePedals:
 
     def loss_record(self) -> dict:
         """``run.json``'s ``live.pedal_timeouts``: each loss and the time lost in all."""
-        return {"count": len(self.timeouts), "events": self.timeouts, "lost_s": self.lost_s(),
-                "limit_s": self.loss_limit_s, "lost": self.lost}  # fmt: skip
+        return {
+            "count": len(self.timeouts),
+            "events": self.timeouts,
+            "lost_s": self.lost_s(),
+            "limit_s": self.loss_limit_s,
+            "lost": self.lost,
+        }
 
 
 class SceneStream:
@@ -496,8 +511,7 @@ class LiveSession:
     command. The input's age (its arrival to its use) is at most one sub-step by design.
     """
 
-    def __init__(self, link: UdpPedalLink, pacer: Pacer,
-                 scene: SceneStream | None = None) -> None:  # fmt: skip
+    def __init__(self, link: UdpPedalLink, pacer: Pacer, scene: SceneStream | None = None) -> None:
         self.link, self.pacer = link, pacer
         self.seq = 0
         self.latency_s: list[float] = []
@@ -552,12 +566,17 @@ class LiveSession:
             "pacing": self.pacer.summary(),
             "pedal_timeouts": pedals.loss_record(),
             "intervention_t_s": getattr(pedals, "intervened_s", math.nan),
-            "scene": None if self.scene is None or self.scene.to is None else {
-                "to": list(self.scene.to), "datagrams": self.scene_sent,
-                "max_bytes": self.scene_bytes},
-            "calibration": None if getattr(pedals, "calibration", None) is None
+            "scene": None
+            if self.scene is None or self.scene.to is None
+            else {
+                "to": list(self.scene.to),
+                "datagrams": self.scene_sent,
+                "max_bytes": self.scene_bytes,
+            },
+            "calibration": None
+            if getattr(pedals, "calibration", None) is None
             else asdict(pedals.calibration),
-        }  # fmt: skip
+        }
 
 
 @dataclass(frozen=True)
@@ -577,15 +596,19 @@ class PedalCalibration:
         for name in ("accelerator", "brake"):
             rest, full = getattr(self, f"{name}_rest"), getattr(self, f"{name}_full")
             if not (0.0 <= rest <= 1.0 and 0.0 <= full <= 1.0) or abs(full - rest) < 0.05:
-                raise ValueError(f"{name}: rest {rest:g} and full {full:g} must lie in [0, 1] "
-                                 "(the readings are fractions) at least 0.05 apart")  # fmt: skip
+                raise ValueError(
+                    f"{name}: rest {rest:g} and full {full:g} must lie in [0, 1] "
+                    "(the readings are fractions) at least 0.05 apart"
+                )
 
     def apply(self, accelerator: float, brake: float) -> tuple[float, float]:
         def one(r: float, rest: float, full: float) -> float:
             return min(max((r - rest) / (full - rest), 0.0), 1.0)
 
-        return (one(accelerator, self.accelerator_rest, self.accelerator_full),
-                one(brake, self.brake_rest, self.brake_full))  # fmt: skip
+        return (
+            one(accelerator, self.accelerator_rest, self.accelerator_full),
+            one(brake, self.brake_rest, self.brake_full),
+        )
 
     @classmethod
     def load(cls, path) -> PedalCalibration:
@@ -626,10 +649,21 @@ def wait_for_pedal(link, wait_s: float) -> bool:
     return link.latest is not None
 
 
-def drive_live(scn, condition: str, out, link, timeout_s: float = 0.2, *, fmt: str = "parquet",
-               force: bool = False, overrides: Sequence[str] = (), gui: bool = False,
-               scene: SceneStream | None = None, calibration: PedalCalibration | None = None,
-               stop=None):  # fmt: skip
+def drive_live(
+    scn,
+    condition: str,
+    out,
+    link,
+    timeout_s: float = 0.2,
+    *,
+    fmt: str = "parquet",
+    force: bool = False,
+    overrides: Sequence[str] = (),
+    gui: bool = False,
+    scene: SceneStream | None = None,
+    calibration: PedalCalibration | None = None,
+    stop=None,
+):
     """One paced session on an open pedal link (``hsc-cosim live`` and ``experiment``).
 
     Automated sessions supervise the live pedals (a press takes over); ``scene``

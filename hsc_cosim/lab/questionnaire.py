@@ -37,8 +37,13 @@ USEFULNESS = (1, 3, 5, 7, 9)
 SATISFACTION = (2, 4, 6, 8)
 SYSTEMS = ("haptic", "automated")
 """The conditions whose system is rated (the manual condition has none)."""
-COLUMNS = ("participant", "system", *(f"item_{i}" for i in range(1, 10)), "usefulness",
-           "satisfaction")  # fmt: skip
+COLUMNS = (
+    "participant",
+    "system",
+    *(f"item_{i}" for i in range(1, 10)),
+    "usefulness",
+    "satisfaction",
+)
 FILE = "acceptance.csv"
 
 
@@ -91,8 +96,13 @@ def row(participant: int, system: str, ratings: Sequence[int]) -> dict:
         raise AnswerError(f"{system!r} is not a rated system ({', '.join(SYSTEMS)})")
     use, sat = scores(ratings)
     items = {f"item_{i}": int(x) for i, x in enumerate(ratings, 1)}
-    return {"participant": participant, "system": system, **items, "usefulness": use,
-            "satisfaction": sat}  # fmt: skip
+    return {
+        "participant": participant,
+        "system": system,
+        **items,
+        "usefulness": use,
+        "satisfaction": sat,
+    }
 
 
 def read(study: Path, participants: Sequence[int] | None = None):
@@ -125,10 +135,13 @@ def read(study: Path, participants: Sequence[int] | None = None):
             given = [float(r[k]) for k in ("usefulness", "satisfaction")]
         except (AnswerError, ValueError) as err:
             raise AnswerError(f"{path} line {line}: not an answer ({err})") from None
-        if any(not abs(again[k] - v) <= 1e-9 for k, v in zip(
-                ("usefulness", "satisfaction"), given, strict=True)):  # fmt: skip
-            raise AnswerError(f"{path} line {line}: participant {who}'s scores do not match "
-                              "their items")  # fmt: skip
+        if any(
+            not abs(again[k] - v) <= 1e-9
+            for k, v in zip(("usefulness", "satisfaction"), given, strict=True)
+        ):
+            raise AnswerError(
+                f"{path} line {line}: participant {who}'s scores do not match their items"
+            )
         rows.append(again)
     out = pd.DataFrame(rows, columns=list(COLUMNS))
     twice = out.duplicated(["participant", "system"])
@@ -147,8 +160,10 @@ def store(study: Path, entry: dict) -> None:
 
     old = read(study)
     if ((old["participant"] == entry["participant"]) & (old["system"] == entry["system"])).any():
-        raise AnswerError(f"participant {entry['participant']} has rated {entry['system']} "
-                          "already: an answer is never replaced")  # fmt: skip
+        raise AnswerError(
+            f"participant {entry['participant']} has rated {entry['system']} "
+            "already: an answer is never replaced"
+        )
     table = (
         pd.DataFrame([*old.to_dict("records"), entry], columns=list(COLUMNS))
         .sort_values(["participant", "system"])

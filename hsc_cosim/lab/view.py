@@ -101,9 +101,13 @@ def project(
 
 
 def road_polygon(
-    eye_pose: tuple[float, float, float], radius_m: float, cam: Camera, side_m: float,
-    ahead_m: float = 150.0, n: int = 60,
-) -> list[tuple[float, float]]:  # fmt: skip
+    eye_pose: tuple[float, float, float],
+    radius_m: float,
+    cam: Camera,
+    side_m: float,
+    ahead_m: float = 150.0,
+    n: int = 60,
+) -> list[tuple[float, float]]:
     """Screen points of the ring's line ``side_m`` left of its centreline, from the eye
     ahead for ``ahead_m`` (the ring is centred on the origin, counter-clockwise)."""
     ex, ey, _ = eye_pose
@@ -293,6 +297,11 @@ def run_view(
         view.close()
         sock.close()
     wall = time.perf_counter() - t0
-    return {"frames": frames, "scenes": reader.scenes, "dropped": reader.dropped,
-            "behind": behind, "last_seq": last_seq,
-            "fps": frames / wall if wall > 0 else 0.0}  # fmt: skip
+    return {
+        "frames": frames,
+        "scenes": reader.scenes,
+        "dropped": reader.dropped,
+        "behind": behind,
+        "last_seq": last_seq,
+        "fps": frames / wall if wall > 0 else 0.0,
+    }

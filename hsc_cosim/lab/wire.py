@@ -39,8 +39,7 @@ PROTOCOL_VERSION = 1
 MAX_DATAGRAM_BYTES = 1024
 MAX_SCENE_BYTES = 1400  # one Ethernet frame's payload: a scene never fragments
 MAX_SEQ = 2**63  # seq lies in [0, MAX_SEQ): the range of a signed 64-bit counter
-COMMAND_FIELDS = ("accelerator_stiffness", "accelerator_target", "speed_mps", "gap_m",
-                  "v_cmd_mps")  # fmt: skip
+COMMAND_FIELDS = ("accelerator_stiffness", "accelerator_target", "speed_mps", "gap_m", "v_cmd_mps")
 
 
 class DatagramError(ValueError):
@@ -125,8 +124,13 @@ def parse_pedal(data: bytes) -> PedalDatagram:
 
 def encode_pedal(seq: int, t_s: float, accelerator: float, brake: float) -> bytes:
     """A pedal datagram (what a pedal bridge sends)."""
-    msg = {"v": PROTOCOL_VERSION, "seq": seq, "t_s": round(t_s, 6), "accelerator": accelerator,
-           "brake": brake}  # fmt: skip
+    msg = {
+        "v": PROTOCOL_VERSION,
+        "seq": seq,
+        "t_s": round(t_s, 6),
+        "accelerator": accelerator,
+        "brake": brake,
+    }
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
@@ -187,8 +191,14 @@ def encode_scene(
     the others nearest first) on a ring of ``radius_m`` centred on the origin, cut to
     :data:`MAX_SCENE_BYTES` from the far end."""
     rows = [[vid, *(round(float(x), 3) for x in p)] for vid, p in zip(ids, poses, strict=True)]
-    head = {"v": PROTOCOL_VERSION, "type": "scene", "seq": seq, "t_sim_s": round(t_sim_s, 4),
-            "ego": ids[0] if ids else None, "road": {"radius_m": round(radius_m, 3)}}  # fmt: skip
+    head = {
+        "v": PROTOCOL_VERSION,
+        "type": "scene",
+        "seq": seq,
+        "t_sim_s": round(t_sim_s, 4),
+        "ego": ids[0] if ids else None,
+        "road": {"radius_m": round(radius_m, 3)},
+    }
     n = len(rows)
     while True:
         data = json.dumps({**head, "vehicles": rows[:n]}, separators=(",", ":")).encode()
@@ -207,13 +217,21 @@ def parse_scene(data: bytes) -> dict | None:
     if obj.get("type") != "scene" or not is_number(obj.get("t_sim_s", 0.0)):
         return None
     rows, road = obj.get("vehicles"), obj.get("road", {})
-    if not isinstance(rows, list) or not rows or not all(
-        isinstance(r, list) and len(r) == 6 and isinstance(r[0], str) and all(map(is_number, r[1:]))
-        for r in rows
-    ):  # fmt: skip
+    if (
+        not isinstance(rows, list)
+        or not rows
+        or not all(
+            isinstance(r, list)
+            and len(r) == 6
+            and isinstance(r[0], str)
+            and all(map(is_number, r[1:]))
+            for r in rows
+        )
+    ):
         return None
-    if not isinstance(road, dict) or ("radius_m" in road and not (
-            is_number(road["radius_m"]) and road["radius_m"] > 0)):  # fmt: skip
+    if not isinstance(road, dict) or (
+        "radius_m" in road and not (is_number(road["radius_m"]) and road["radius_m"] > 0)
+    ):
         return None
     return obj
 

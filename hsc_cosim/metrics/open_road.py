@@ -88,8 +88,10 @@ def _driven_enough(km: float, warnings: list[str]) -> bool:
     if km >= MIN_DRIVEN_KM:
         return True
     least_m = 1000.0 * MIN_DRIVEN_KM
-    warnings.append(f"the cars drove {1000.0 * km:.0f} m after the warm-up (less than "
-                    f"{least_m:g} m): fuel and CO2 per km are undefined")  # fmt: skip
+    warnings.append(
+        f"the cars drove {1000.0 * km:.0f} m after the warm-up (less than "
+        f"{least_m:g} m): fuel and CO2 per km are undefined"
+    )
     return False
 
 
@@ -144,13 +146,25 @@ def highway_metrics(
     no_vehicle(seen, end)
     warnings = []
     if end <= warmup_s or not n:
-        warnings.append(f"no analysis window: the session ends at {end:g} s, not after the "
-                        f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
-        keys = ("speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "stop_and_go_share",
-                "travel_time_s", "fuel_ml_per_km")  # fmt: skip
-        return {"penetration": info["penetration"], **dict.fromkeys(keys),
-                "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
-                "vehicles": len(seen), "warnings": warnings}  # fmt: skip
+        warnings.append(
+            f"no analysis window: the session ends at {end:g} s, not after the "
+            f"{warmup_s:g} s warm-up; the metrics are undefined"
+        )
+        keys = (
+            "speed_std_mps",
+            "mean_speed_mps",
+            "flow_veh_per_h",
+            "stop_and_go_share",
+            "travel_time_s",
+            "fuel_ml_per_km",
+        )
+        return {
+            "penetration": info["penetration"],
+            **dict.fromkeys(keys),
+            "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
+            "vehicles": len(seen),
+            "warnings": warnings,
+        }
     mean = s1 / n
     std = float(np.sqrt(max(s2 / n - mean * mean, 0.0)))
     passed = sum(1 for t in first_past.values() if t >= warmup_s)
@@ -160,8 +174,10 @@ def highway_metrics(
         flow = len(seen) * float(mean) / length * 3600.0
     elif not first_past:  # nobody got there: the flow is unknown, not zero
         flow = None
-        warnings.append(f"no car reached the flow detector at {x_det:g} m in the session: "
-                        "flow_veh_per_h is undefined")  # fmt: skip
+        warnings.append(
+            f"no car reached the flow detector at {x_det:g} m in the session: "
+            "flow_veh_per_h is undefined"
+        )
     durations = []
     tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
     if tripinfo is not None:
@@ -200,12 +216,15 @@ def no_vehicle(seen: dict[str, bool], end_s: float) -> None:
     """Refuse a session in which no car was ever in the network: its metrics are undefined
     (``ValueError``, one line; the session fails with it)."""
     if not seen:
-        raise ValueError(f"no vehicle was in the network during the session (to {end_s:g} s): "
-                         "its metrics are undefined")  # fmt: skip
+        raise ValueError(
+            f"no vehicle was in the network during the session (to {end_s:g} s): "
+            "its metrics are undefined"
+        )
 
 
-def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: float,
-                 warnings: list[str]) -> dict[str, int | None]:  # fmt: skip
+def event_counts(
+    run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: float, warnings: list[str]
+) -> dict[str, int | None]:
     """Collisions and emergency brakings after the warm-up (and after the failure), plain
     and equipped cars apart (``seen``: each car's ``is_ego``); see the module docstring."""
     fail_s = info.get("failure_time_s")
@@ -223,19 +242,24 @@ def event_counts(run_dir: Path, info: dict, seen: dict[str, bool], warmup_s: flo
     brakings = emergency_brakings(log) if log is not None else None
     events = {
         "collisions": contacts,
-        "emergency_brakings": None if brakings is None else [
-            t for vid, t in brakings if not seen.get(vid, False)],
-        "equipped_emergency_brakings": None if brakings is None else [
-            t for vid, t in brakings if seen.get(vid, False)],
-    }  # fmt: skip
+        "emergency_brakings": None
+        if brakings is None
+        else [t for vid, t in brakings if not seen.get(vid, False)],
+        "equipped_emergency_brakings": None
+        if brakings is None
+        else [t for vid, t in brakings if seen.get(vid, False)],
+    }
     if info.get("kind") == "sumocfg":  # SUMO checks a configuration's junctions
-        events |= {"junction_collisions": [t for _, t in starts(junction[False])],
-                   "equipped_junction_collisions": [t for _, t in starts(junction[True])]}
-    counts = {k: None if ts is None else sum(t >= warmup_s for t in ts)
-              for k, ts in events.items()}  # fmt: skip
+        events |= {
+            "junction_collisions": [t for _, t in starts(junction[False])],
+            "equipped_junction_collisions": [t for _, t in starts(junction[True])],
+        }
+    counts = {k: None if ts is None else sum(t >= warmup_s for t in ts) for k, ts in events.items()}
     if fail_s is not None:
-        counts |= {f"{k}_after_failure": None if ts is None else sum(t >= fail_s for t in ts)
-                   for k, ts in events.items()}  # fmt: skip
+        counts |= {
+            f"{k}_after_failure": None if ts is None else sum(t >= fail_s for t in ts)
+            for k, ts in events.items()
+        }
     return counts
 
 
@@ -257,9 +281,11 @@ class _Moments:
         if not n:
             return {"mean_speed_mps": None, "speed_std_mps": None, "stop_and_go_share": None}
         mean = self.s1[i] / n
-        return {"mean_speed_mps": float(mean),
-                "speed_std_mps": float(np.sqrt(max(self.s2[i] / n - mean * mean, 0.0))),
-                "stop_and_go_share": float(self.slow[i] / n)}  # fmt: skip
+        return {
+            "mean_speed_mps": float(mean),
+            "speed_std_mps": float(np.sqrt(max(self.s2[i] / n - mean * mean, 0.0))),
+            "stop_and_go_share": float(self.slow[i] / n),
+        }
 
 
 class _Moves:
@@ -288,10 +314,12 @@ class _Moves:
         names, lane_names = cars.dictionary.to_pylist(), lanes.dictionary.to_pylist()
         watched = np.array([n in self.from_lanes for n in lane_names], dtype=bool)
         first = np.r_[True, car[1:] != car[:-1]]
-        for i in np.flatnonzero(~first & np.r_[False, lane[1:] != lane[:-1]]
-                                & np.r_[False, watched[lane[:-1]]]):  # fmt: skip
-            self.moves.append((lane_names[lane[i - 1]], lane_names[lane[i]], float(t[i]),
-                               bool(ego[i])))  # fmt: skip
+        for i in np.flatnonzero(
+            ~first & np.r_[False, lane[1:] != lane[:-1]] & np.r_[False, watched[lane[:-1]]]
+        ):
+            self.moves.append(
+                (lane_names[lane[i - 1]], lane_names[lane[i]], float(t[i]), bool(ego[i]))
+            )
         for i in np.flatnonzero(first):  # a car's first row here: from its last one before
             before = self.last.get(names[car[i]])
             if before in self.from_lanes and before != lane_names[lane[i]]:
@@ -308,8 +336,9 @@ def _signals(run_dir: Path, info: dict, warnings: list[str]) -> tuple[dict, dict
         return None
     data = read_json(listed(run_dir, "signals.json", info))
     states = {k: [(float(t), str(s)) for t, s in v] for k, v in data["states"].items()}
-    return link_table({k: [[tuple(c) for c in link] for link in v]
-                       for k, v in data["links"].items()}), states  # fmt: skip
+    return link_table(
+        {k: [[tuple(c) for c in link] for link in v] for k, v in data["links"].items()}
+    ), states
 
 
 def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
@@ -390,11 +419,15 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}
     if end <= warmup_s:
-        warnings.append(f"no analysis window: the session ends at {end:g} s, not after the "
-                        f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
+        warnings.append(
+            f"no analysis window: the session ends at {end:g} s, not after the "
+            f"{warmup_s:g} s warm-up; the metrics are undefined"
+        )
     elif not groups.n[0]:
-        warnings.append(f"no analysis window: no vehicle was in the network after the "
-                        f"{warmup_s:g} s warm-up; the metrics are undefined")  # fmt: skip
+        warnings.append(
+            f"no analysis window: no vehicle was in the network after the "
+            f"{warmup_s:g} s warm-up; the metrics are undefined"
+        )
     per_edge = {e: edges.summary(i) for e, i in edge_ids.items()}
     hours = max(end - warmup_s, 1e-9) / 3600.0
     driven_km = length_km = 0.0
@@ -403,14 +436,16 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         with table.open(encoding="utf-8", newline="") as f:
             for r in csv.DictReader(f):
                 sampled, speed, density = (
-                    float(r[k] or 0.0) for k in ("sampled_s", "speed_mps", "density_veh_per_km"))
+                    float(r[k] or 0.0) for k in ("sampled_s", "speed_mps", "density_veh_per_km")
+                )
                 if density <= 0:
                     continue
                 span_h = (float(r["end_s"]) - float(r["begin_s"])) / 3600.0
                 driven_km += sampled * speed / 1000.0
                 length_km += sampled / 3600.0 / span_h / density  # L = time spent / (T k)
                 per_edge.setdefault(r["edge"], {}).update(
-                    flow_veh_per_h=density * speed * 3.6, density_veh_per_km=density)
+                    flow_veh_per_h=density * speed * 3.6, density_veh_per_km=density
+                )
     out["flow_veh_per_h"] = driven_km / hours / length_km if length_km > 0 else None
     trips: dict[str, list[tuple[float, float]]] = {"": [], "plain_": [], "equipped_": []}
     tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
@@ -438,8 +473,10 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
     if signals is not None:
         out |= signal_passes(moves.moves, *signals, after_s=warmup_s)
-    out |= {"plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
-            "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0}  # fmt: skip
+    out |= {
+        "plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
+        "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0,
+    }
     out |= event_counts(run_dir, info, seen, warmup_s, warnings)
     if end <= warmup_s or not groups.n[0]:  # no window: nothing in it is measured, not even 0
         out = {k: None if k != "penetration" else v for k, v in out.items()}

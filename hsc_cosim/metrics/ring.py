@@ -167,8 +167,10 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     warnings = []
     ended = run_info.get("ended_by")
     if ended not in COMPLETE_ENDINGS:
-        warnings.append(f"the session ended by {ended} at {float(t[-1]):g} s: metrics cover "
-                        "only what was recorded")  # fmt: skip
+        warnings.append(
+            f"the session ended by {ended} at {float(t[-1]):g} s: metrics cover "
+            "only what was recorded"
+        )
     out: dict = dict.fromkeys(METRIC_KEYS) | dict.fromkeys(EXTRA_KEYS)
     out |= {"collisions": contact_events(gap), "teleports": int(run_info["teleports"])}
     out |= failure_metrics(ego, failure_s, run_info["scenario"], m["brake_threshold_frac"])
@@ -176,8 +178,10 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     ego_t = ego["t_s"]
     ego_win = (ego_t >= start) & (ego_t <= end)
     if np.count_nonzero(win) < 2:
-        warnings.append(f"no analysis window: the data end at {end:g} s, not after the "
-                        f"{start:g} s transient; the paper's metrics are undefined")  # fmt: skip
+        warnings.append(
+            f"no analysis window: the data end at {end:g} s, not after the "
+            f"{start:g} s transient; the paper's metrics are undefined"
+        )
         return out | {"warnings": warnings}
     ego_speed = ego["speed_mps"][ego_win]
     brake = ego["brake"][ego_win]
@@ -198,9 +202,11 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         "ego_mean_gap_m": _stat(np.mean, ego["gap_m"][ego_win]),
     }
     if end - start < m["sustained_window_s"]:
-        warnings.append(f"the analysis window ({end - start:g} s) is shorter than "
-                        f"metrics.sustained_window_s ({m['sustained_window_s']:g} s): no jam "
-                        "lifetime")  # fmt: skip
+        warnings.append(
+            f"the analysis window ({end - start:g} s) is shorter than "
+            f"metrics.sustained_window_s ({m['sustained_window_s']:g} s): no jam "
+            "lifetime"
+        )
     else:
         standing = (speed < m["standstill_speed_mps"]).any(axis=1)
         lifetime, first_free = jam_lifetimes(t, standing, start, end, m["sustained_window_s"])

@@ -52,33 +52,64 @@ from hsc_cosim.models.powertrain import car_of, lag_gain, powertrain_step
 
 FAILED_SENSOR_GAP_M = 1000.0  # paper section III: the silent failure's gap reading
 AUTOMATED, DRIVER, SUPERVISED, EXTERNAL = 0, 1, 2, 3
-KINDS = {"automated": AUTOMATED, "driver": DRIVER, "supervised": SUPERVISED,
-         "external": EXTERNAL}  # fmt: skip
+KINDS = {"automated": AUTOMATED, "driver": DRIVER, "supervised": SUPERVISED, "external": EXTERNAL}
 BLOCK = 4096  # normal draws per noise block
 
 SIGNALS = (
-    "speed_mps", "drive_force_n", "brake_force_n", "accel_mps2", "accelerator", "brake",
-    "accelerator_target", "brake_target", "v_cmd_mps", "sensed_gap_m",
-    "accelerator_stiffness_n_per_rad", "accelerator_force_n", "brake_pedal_force_n",
+    "speed_mps",
+    "drive_force_n",
+    "brake_force_n",
+    "accel_mps2",
+    "accelerator",
+    "brake",
+    "accelerator_target",
+    "brake_target",
+    "v_cmd_mps",
+    "sensed_gap_m",
+    "accelerator_stiffness_n_per_rad",
+    "accelerator_force_n",
+    "brake_pedal_force_n",
     "driver_brake",
-)  # fmt: skip
+)
 SLOT = np.dtype(
     [("kind", "i8"), ("active", "?"), ("haptic", "?"), ("controller", "?")]
     + [(name, "f8") for name in SIGNALS]
-    + [("mode", "i8"), ("acc_integral", "f8"), ("acc_prev", "f8"), ("brk_integral", "f8"),
-       ("brk_prev", "f8")]
-    + [("k", "i8"), ("nbuf", "i8"), ("desired_speed_mps", "f8"), ("min_desired_speed_mps", "f8"),
-       ("v_prev", "f8"), ("accel_felt_mps2", "f8"), ("intervening", "?"), ("on_brake", "?"),
-       ("switch_left_s", "f8"), ("acc_angle_rad", "f8"), ("acc_rate_radps", "f8"),
-       ("brk_angle_rad", "f8"), ("brk_rate_radps", "f8"), ("foot_b_acc", "f8"),
-       ("foot_b_brk", "f8"), ("haptic_cue", "f8")]
+    + [
+        ("mode", "i8"),
+        ("acc_integral", "f8"),
+        ("acc_prev", "f8"),
+        ("brk_integral", "f8"),
+        ("brk_prev", "f8"),
+    ]
+    + [
+        ("k", "i8"),
+        ("nbuf", "i8"),
+        ("desired_speed_mps", "f8"),
+        ("min_desired_speed_mps", "f8"),
+        ("v_prev", "f8"),
+        ("accel_felt_mps2", "f8"),
+        ("intervening", "?"),
+        ("on_brake", "?"),
+        ("switch_left_s", "f8"),
+        ("acc_angle_rad", "f8"),
+        ("acc_rate_radps", "f8"),
+        ("brk_angle_rad", "f8"),
+        ("brk_rate_radps", "f8"),
+        ("foot_b_acc", "f8"),
+        ("foot_b_brk", "f8"),
+        ("haptic_cue", "f8"),
+    ]
     + [("detected_s", "f8"), ("intervene_s", "f8"), ("intervened", "?")]
-    + [("mean_speed_mps", "f8"), ("law_cmd_mps", "f8"), ("safety_interventions", "i8"),
-       ("safety_capped", "?")]
+    + [
+        ("mean_speed_mps", "f8"),
+        ("law_cmd_mps", "f8"),
+        ("safety_interventions", "i8"),
+        ("safety_capped", "?"),
+    ]
     + [("radar_gap_m", "f8"), ("radar_leader_mps", "f8"), ("radar_wait", "i8")]
     + [("held_accel_mps2", "f8")]
     + [(name, "f8") for name in drv.PARAMETERS]
-)  # fmt: skip
+)
 """One equipped car's record: chain signals, controller and driver memory, participant."""
 
 
@@ -123,25 +154,48 @@ def params_of(scn) -> Params:
     """The :class:`Params` of a ring or highway scenario."""
     c, p, d = scn.controller, scn.pedals, scn.driver
     dt = scn.step_length_s / scn.substeps
-    corr = (d.noise_correlation_s, d.noise_correlation_s, d.attention_correlation_s,
-            d.pedal_noise_correlation_s)  # fmt: skip
+    corr = (
+        d.noise_correlation_s,
+        d.noise_correlation_s,
+        d.attention_correlation_s,
+        d.pedal_noise_correlation_s,
+    )
     phi = (*(math.exp(-dt / x) for x in corr), 0.0, 0.0)  # the radar's errors: white
     r = scn.sensor
     return Params(
-        dt, CONTROLLER_KINDS[c.kind], tuple(c.dx0_m), tuple(c.d_mps2), c.headway_s, c.window_s,
-        c.u_margin_mps, (*c.pi_gaps_m, c.pi_catch_mps, c.pi_gamma_m, c.pi_safe_gap_m),
-        (c.safety_decel_mps2, c.safety_reaction_s, c.safety_min_gap_m), c.coast_band_mps,
+        dt,
+        CONTROLLER_KINDS[c.kind],
+        tuple(c.dx0_m),
+        tuple(c.d_mps2),
+        c.headway_s,
+        c.window_s,
+        c.u_margin_mps,
+        (*c.pi_gaps_m, c.pi_catch_mps, c.pi_gamma_m, c.pi_safe_gap_m),
+        (c.safety_decel_mps2, c.safety_reaction_s, c.safety_min_gap_m),
+        c.coast_band_mps,
         (c.accel_pid.kp, c.accel_pid.ki, c.accel_pid.kd),
         (c.brake_pid.kp, c.brake_pid.ki, c.brake_pid.kd),
         lag_gain.py_func(dt, c.pedal_servo_tau_s),
-        p.accelerator_stiffness_n_per_rad, p.accelerator_damping_n_s_per_rad,
-        p.brake_stiffness_n_per_rad, p.brake_damping_n_s_per_rad, p.inertia_n_s2_per_rad,
-        p.travel_rad, p.kh_release_n_per_rad2, p.kh_press_n_per_rad2, p.min_stiffness_n_per_rad,
-        d.speed_error_inv_ttc, d.idm_delta, d.stiffness_jnd, d.pedal_switch_s,
-        d.looming_braking, d.cue_learning,
-        d.foot_damping_ratio, phi, tuple(math.sqrt(1.0 - x * x) for x in phi),
+        p.accelerator_stiffness_n_per_rad,
+        p.accelerator_damping_n_s_per_rad,
+        p.brake_stiffness_n_per_rad,
+        p.brake_damping_n_s_per_rad,
+        p.inertia_n_s2_per_rad,
+        p.travel_rad,
+        p.kh_release_n_per_rad2,
+        p.kh_press_n_per_rad2,
+        p.min_stiffness_n_per_rad,
+        d.speed_error_inv_ttc,
+        d.idm_delta,
+        d.stiffness_jnd,
+        d.pedal_switch_s,
+        d.looming_braking,
+        d.cue_learning,
+        d.foot_damping_ratio,
+        phi,
+        tuple(math.sqrt(1.0 - x * x) for x in phi),
         (r.range_noise_m, r.range_rate_noise_mps, r.every(dt)),
-    )  # fmt: skip
+    )
 
 
 @njit(cache=True)
@@ -161,8 +215,18 @@ def target_speed(s, gap_m, leader_speed_mps, u_mps, c, new_step) -> float:
     if c.law == PI_SATURATION:
         if new_step:
             g_l, g_u, catch, gamma, safe_gap = c.pi
-            cmd = pi_saturation_speed(gap_m, v, leader_speed_mps, s.mean_speed_mps,
-                                      s.law_cmd_mps, g_l, g_u, catch, gamma, safe_gap)  # fmt: skip
+            cmd = pi_saturation_speed(
+                gap_m,
+                v,
+                leader_speed_mps,
+                s.mean_speed_mps,
+                s.law_cmd_mps,
+                g_l,
+                g_u,
+                catch,
+                gamma,
+                safe_gap,
+            )
             s.law_cmd_mps = min(cmd, u_mps)
         cmd = s.law_cmd_mps
     else:
@@ -239,8 +303,7 @@ def radar(s, noise, used, block, gap_m, leader_speed_mps, c) -> tuple[float, flo
         if range_sd > 0.0:
             s.radar_gap_m += range_sd * drv.noise_step(noise, used, block, drv.RANGE, c)
         if rate_sd > 0.0:
-            s.radar_leader_mps += rate_sd * drv.noise_step(noise, used, block,
-                                                            drv.RANGE_RATE, c)  # fmt: skip
+            s.radar_leader_mps += rate_sd * drv.noise_step(noise, used, block, drv.RANGE_RATE, c)
     s.radar_wait -= 1
     return s.radar_gap_m, s.radar_leader_mps
 
@@ -264,8 +327,24 @@ def _drive(s, buf, noise, used, block, gap, vl, acc_t, car, c) -> None:
 
 
 @njit(cache=True)
-def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, u_mps, ext,
-            t_s, n_sub, reserve, car, c, start) -> bool:  # fmt: skip
+def advance(
+    slots,
+    delay,
+    noise,
+    used,
+    blocks,
+    gap_m,
+    leader_speed_mps,
+    failed,
+    u_mps,
+    ext,
+    t_s,
+    n_sub,
+    reserve,
+    car,
+    c,
+    start,
+) -> bool:
     """Advance every active slot ``n_sub`` sub-steps from ``t_s``, in place.
 
     ``start``: the first of these sub-steps begins a SUMO step (per-step laws update).
@@ -287,8 +366,9 @@ def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, 
             acc_t = brk_t = 0.0
             if s.controller:
                 sensed, sensed_vl = radar(s, nz, us, blk, gap, vl, c)
-                acc_t, brk_t = controller_targets(s, sensed, sensed_vl, failed[i], u_mps[i], c,
-                                                  j == 0 and start)  # fmt: skip
+                acc_t, brk_t = controller_targets(
+                    s, sensed, sensed_vl, failed[i], u_mps[i], c, j == 0 and start
+                )
             if s.kind == AUTOMATED:
                 _servo(s, acc_t, brk_t, c)
             elif s.kind == EXTERNAL:
@@ -296,9 +376,13 @@ def advance(slots, delay, noise, used, blocks, gap_m, leader_speed_mps, failed, 
                 s.accelerator_stiffness_n_per_rad = c.k_acc
                 if s.haptic:
                     s.accelerator_stiffness_n_per_rad = haptic_stiffness(
-                        s.accelerator * c.travel, acc_t * c.travel, c.k_acc, c.kh_release,
-                        c.kh_press, c.k_min,
-                    )  # fmt: skip
+                        s.accelerator * c.travel,
+                        acc_t * c.travel,
+                        c.k_acc,
+                        c.kh_release,
+                        c.kh_press,
+                        c.k_min,
+                    )
             elif s.kind == DRIVER or s.intervened:
                 _drive(s, buf, nz, us, blk, gap, vl, acc_t, car, c)
             else:  # SUPERVISED: the automation drives, the driver watches
@@ -393,9 +477,17 @@ class Chain:
         s["speed_mps"] = s["mean_speed_mps"] = s["law_cmd_mps"] = speed_mps
         if mean_speed_mps is not None:
             s["mean_speed_mps"] = mean_speed_mps
-        for name in ("acc_prev", "brk_prev", "detected_s", "intervene_s", "v_cmd_mps",
-                     "sensed_gap_m", "accelerator_force_n", "brake_pedal_force_n",
-                     "held_accel_mps2"):  # fmt: skip
+        for name in (
+            "acc_prev",
+            "brk_prev",
+            "detected_s",
+            "intervene_s",
+            "v_cmd_mps",
+            "sensed_gap_m",
+            "accelerator_force_n",
+            "brake_pedal_force_n",
+            "held_accel_mps2",
+        ):
             s[name] = math.nan
         s["accelerator_stiffness_n_per_rad"] = self.c.k_acc
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
@@ -473,9 +565,24 @@ class Chain:
         # the entry point takes exactly the first call's types (numba's dispatcher spends
         # ~0.3 ms a call resolving the named tuples): plain floats and ints, the same arrays
         plain = type(t_s) is float and type(n_sub) is int
-        args = (self.slots, self.delay, self.noise, self.used, self.blocks, gap_m,
-                leader_speed_mps, failed, u, self.ext, t_s, n_sub, self.substeps, self.car,
-                self.c, start)  # fmt: skip
+        args = (
+            self.slots,
+            self.delay,
+            self.noise,
+            self.used,
+            self.blocks,
+            gap_m,
+            leader_speed_mps,
+            failed,
+            u,
+            self.ext,
+            t_s,
+            n_sub,
+            self.substeps,
+            self.car,
+            self.c,
+            start,
+        )
         if (self._advance if plain else advance)(*args):
             self._refill(self.substeps)
         if self._advance is advance and plain:

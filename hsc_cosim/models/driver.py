@@ -179,8 +179,17 @@ def intended_accel(s, buf, noise, c) -> float:
     comfortable one, until the perceived closing speed is gone.
     """
     gap, v, vl = perceived(s, buf, noise, c)
-    a = idm_accel(gap, v, vl, s.desired_speed_mps, s.time_headway_s, s.min_gap_m,
-                  s.max_accel_mps2, s.comfort_decel_mps2, c.idm_delta)  # fmt: skip
+    a = idm_accel(
+        gap,
+        v,
+        vl,
+        s.desired_speed_mps,
+        s.time_headway_s,
+        s.min_gap_m,
+        s.max_accel_mps2,
+        s.comfort_decel_mps2,
+        c.idm_delta,
+    )
     if s.intervening:
         if v <= vl:
             s.intervening = False
@@ -283,8 +292,9 @@ def hazard(s, buf) -> bool:
 @njit(cache=True)
 def foot_damping(pedal_k: float, pedal_b: float, foot_k: float, c) -> float:
     """Foot damping that gives pedal plus foot the driver's damping ratio."""
-    return max(2.0 * c.foot_damping_ratio * math.sqrt((pedal_k + foot_k) * c.inertia) - pedal_b,
-               0.0)  # fmt: skip
+    return max(
+        2.0 * c.foot_damping_ratio * math.sqrt((pedal_k + foot_k) * c.inertia) - pedal_b, 0.0
+    )
 
 
 @njit(cache=True)
@@ -311,20 +321,37 @@ def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> 
     k = c.k_acc
     k_hc = k
     if s.haptic:
-        k_hc = haptic_stiffness(s.acc_angle_rad, accelerator_target * travel, k,
-                                c.kh_release, c.kh_press, c.k_min)  # fmt: skip
+        k_hc = haptic_stiffness(
+            s.acc_angle_rad, accelerator_target * travel, k, c.kh_release, c.kh_press, c.k_min
+        )
     kf = s.foot_stiffness_n_per_rad if s_acc > 0.0 else 0.0
     bf = s.foot_b_acc if s_acc > 0.0 else 0.0
     s.acc_angle_rad, s.acc_rate_radps = pedal_step(
-        s.acc_angle_rad, s.acc_rate_radps, k_hc, c.b_acc, c.inertia, (k + kf) * s_acc, kf, bf,
-        travel, dt,
-    )  # fmt: skip
+        s.acc_angle_rad,
+        s.acc_rate_radps,
+        k_hc,
+        c.b_acc,
+        c.inertia,
+        (k + kf) * s_acc,
+        kf,
+        bf,
+        travel,
+        dt,
+    )
     kf = s.foot_stiffness_n_per_rad if s_brk > 0.0 else 0.0
     bf = s.foot_b_brk if s_brk > 0.0 else 0.0
     s.brk_angle_rad, s.brk_rate_radps = pedal_step(
-        s.brk_angle_rad, s.brk_rate_radps, c.k_brk, c.b_brk, c.inertia, (c.k_brk + kf) * s_brk,
-        kf, bf, travel, dt,
-    )  # fmt: skip
+        s.brk_angle_rad,
+        s.brk_rate_radps,
+        c.k_brk,
+        c.b_brk,
+        c.inertia,
+        (c.k_brk + kf) * s_brk,
+        kf,
+        bf,
+        travel,
+        dt,
+    )
     s.accelerator_stiffness_n_per_rad = k_hc
     s.accelerator_force_n = k_hc * s.acc_angle_rad
     s.brake_pedal_force_n = c.k_brk * s.brk_angle_rad

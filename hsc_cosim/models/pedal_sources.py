@@ -105,10 +105,13 @@ class TracePedals:
         df.columns = [str(c).strip() for c in df.columns]
         missing = [c for c in TRACE_COLUMNS if c not in df.columns]
         if missing:
-            raise ValueError(f"{path}: pedal trace lacks column(s) {missing} (header: "
-                             "t_s,accelerator,brake)")  # fmt: skip
-        numeric = all(pd.api.types.is_numeric_dtype(df[c]) and not pd.api.types.is_bool_dtype(
-            df[c]) for c in TRACE_COLUMNS)  # fmt: skip
+            raise ValueError(
+                f"{path}: pedal trace lacks column(s) {missing} (header: t_s,accelerator,brake)"
+            )
+        numeric = all(
+            pd.api.types.is_numeric_dtype(df[c]) and not pd.api.types.is_bool_dtype(df[c])
+            for c in TRACE_COLUMNS
+        )
         if not numeric:
             raise ValueError(f"{path}: pedal trace has non-numeric values (true/false, text)")
         cols = [df[c].to_numpy(dtype=float) for c in TRACE_COLUMNS]
@@ -117,8 +120,9 @@ class TracePedals:
             raise ValueError(f"{path}: pedal trace needs two or more rows")
         bad = np.flatnonzero(~np.isfinite(np.column_stack(cols)).all(axis=1))
         if bad.size:
-            raise ValueError(f"{path}: pedal trace line {bad[0] + 2} has a missing or "
-                             "non-finite value")  # fmt: skip
+            raise ValueError(
+                f"{path}: pedal trace line {bad[0] + 2} has a missing or non-finite value"
+            )
         if t[0] < 0 or t[-1] > 1e6:
             raise ValueError(f"{path}: pedal trace t_s must lie in [0, 1e6] s")
         if np.any(np.diff(t) <= 0):
@@ -162,8 +166,10 @@ class Supervised:
         inner = self.inner
         human = inner.read(t_s, dt_s)
         self.driver_brake = inner.driver_brake
-        self.accelerator_force_n, self.brake_force_n = (inner.accelerator_force_n,
-                                                        inner.brake_force_n)  # fmt: skip
+        self.accelerator_force_n, self.brake_force_n = (
+            inner.accelerator_force_n,
+            inner.brake_force_n,
+        )
         pressed = not getattr(inner, "in_timeout", False) and max(human) > self.threshold
         if not self.in_control and pressed:
             self.in_control = True

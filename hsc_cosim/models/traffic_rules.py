@@ -41,8 +41,11 @@ def brake_gap_m(speed_mps: float, decel_mps2: float, step_s: float) -> float:
     return step_s * (n * speed_mps - drop * n * (n + 1) / 2.0)
 
 
-def stop_decel_mps2(decel_mps2: float, emergency_decel_mps2: float,
-                    yellow_min_decel_mps2: float = TLS_YELLOW_MIN_DECEL_MPS2) -> float:  # fmt: skip
+def stop_decel_mps2(
+    decel_mps2: float,
+    emergency_decel_mps2: float,
+    yellow_min_decel_mps2: float = TLS_YELLOW_MIN_DECEL_MPS2,
+) -> float:
     """How hard SUMO's driver would brake for a yellow or red light: its ``decel``, or
     ``tls.yellow.min-decel`` if larger but not beyond its ``emergencyDecel``."""
     return max(min(yellow_min_decel_mps2, emergency_decel_mps2), decel_mps2)
@@ -59,9 +62,16 @@ STOP_SIGN_REACH_M = 10.0
 metres short of a line; SUMO's drivers at it)."""
 
 
-def stop_line_ahead(state: str, opened: bool, blocked: bool, distance_m: float,
-                    speed_mps: float, decel_mps2: float, stop_decel_mps2: float,
-                    step_s: float) -> bool:  # fmt: skip
+def stop_line_ahead(
+    state: str,
+    opened: bool,
+    blocked: bool,
+    distance_m: float,
+    speed_mps: float,
+    decel_mps2: float,
+    stop_decel_mps2: float,
+    step_s: float,
+) -> bool:
     """Whether the car must stop at the stop line ``distance_m`` ahead (its front to the
     line) of a link in SUMO's link ``state`` that SUMO would (``opened``) or would not
     open to it were it there now, and on which a foe with right of way would be in its
@@ -87,8 +97,9 @@ FOE_TIME_GAP_S = 1.0
 """SUMO's ``jmTimegapMinor`` default: the time a car yielding keeps clear of a foe."""
 
 
-def time_to_cover_s(distance_m: float, speed_mps: float, accel_mps2: float,
-                    limit_mps: float) -> float:  # fmt: skip
+def time_to_cover_s(
+    distance_m: float, speed_mps: float, accel_mps2: float, limit_mps: float
+) -> float:
     """When a car at ``speed_mps`` that speeds up at ``accel_mps2`` to ``limit_mps`` has
     driven ``distance_m`` (0 for a distance behind it)."""
     if distance_m <= 0.0:
@@ -102,8 +113,12 @@ def time_to_cover_s(distance_m: float, speed_mps: float, accel_mps2: float,
     return (limit_mps - v) / a + (distance_m - to_limit) / limit_mps
 
 
-def foe_blocks(ego_s: tuple[float, float], foe_m: tuple[float, float], foe_speed_mps: float,
-               gap_s: float = FOE_TIME_GAP_S) -> bool:  # fmt: skip
+def foe_blocks(
+    ego_s: tuple[float, float],
+    foe_m: tuple[float, float],
+    foe_speed_mps: float,
+    gap_s: float = FOE_TIME_GAP_S,
+) -> bool:
     """Whether a foe with right of way blocks the car's way through a junction: the time
     it occupies the conflict area (``foe_m``: its distances to entering and to leaving
     it, at its speed) overlaps the car's passage (``ego_s``: when it would enter and
@@ -127,8 +142,9 @@ def approach_speed_mps(limit_mps: float, distance_m: float, decel_mps2: float) -
     return math.sqrt(limit_mps * limit_mps + 2.0 * decel_mps2 * max(distance_m, 0.0))
 
 
-def link_table(links: Mapping[str, Sequence[Sequence[tuple[str, str, str]]]],
-               ) -> dict[tuple[str, str], tuple[str, int]]:  # fmt: skip
+def link_table(
+    links: Mapping[str, Sequence[Sequence[tuple[str, str, str]]]],
+) -> dict[tuple[str, str], tuple[str, int]]:
     """``(from lane, next lane) -> (traffic light, link index)`` of every signalised link.
 
     ``links`` is each light's controlled links as SUMO lists them
@@ -155,10 +171,12 @@ def state_at(changes: Sequence[tuple[float, str]], t_s: float) -> str:
     return changes[i][1] if i >= 0 else ""
 
 
-def signal_passes(crossings: Sequence[tuple[str, str, float, bool]],
-                  table: Mapping[tuple[str, str], tuple[str, int]],
-                  states: Mapping[str, Sequence[tuple[float, str]]],
-                  after_s: float = -math.inf) -> dict[str, int]:  # fmt: skip
+def signal_passes(
+    crossings: Sequence[tuple[str, str, float, bool]],
+    table: Mapping[tuple[str, str], tuple[str, int]],
+    states: Mapping[str, Sequence[tuple[float, str]]],
+    after_s: float = -math.inf,
+) -> dict[str, int]:
     """Stop-line crossings of signalised links, and those on red, plain and equipped
     cars apart.
 
@@ -167,8 +185,15 @@ def signal_passes(crossings: Sequence[tuple[str, str, float, bool]],
     then is the one of the step that moved it there (``states``: each light's changes,
     timed as the rows). Only crossings at or after ``after_s`` count.
     """
-    out = dict.fromkeys(("signal_passes", "red_light_passes", "equipped_signal_passes",
-                         "equipped_red_light_passes"), 0)  # fmt: skip
+    out = dict.fromkeys(
+        (
+            "signal_passes",
+            "red_light_passes",
+            "equipped_signal_passes",
+            "equipped_red_light_passes",
+        ),
+        0,
+    )
     for from_lane, next_lane, t_s, equipped in crossings:
         link = table.get((from_lane, next_lane))
         if link is None or t_s < after_s:

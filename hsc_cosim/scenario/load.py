@@ -67,8 +67,9 @@ def parse_set(text: str) -> Override:
     if value is None:
         raise ScenarioError(f"--set {key}: no value")
     if key == "kind":
-        raise ScenarioError("--set kind: the kind of a scenario is its file's (ring, highway, "
-                            "sumocfg)")
+        raise ScenarioError(
+            "--set kind: the kind of a scenario is its file's (ring, highway, sumocfg)"
+        )
     return Override(key, value, f"--set {key}")
 
 
@@ -133,8 +134,9 @@ def _read_yaml(path: Path) -> dict:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         problem = getattr(err, "problem", None)
-        raise ScenarioError(f"{path}: not valid YAML{where}" + (f": {problem}" if problem
-                                                                  else "")) from None  # fmt: skip
+        raise ScenarioError(
+            f"{path}: not valid YAML{where}" + (f": {problem}" if problem else "")
+        ) from None
     if data is None:
         raise ScenarioError(f"{path}: empty scenario file (write {{}} for all defaults)")
     if not isinstance(data, dict):
@@ -153,8 +155,7 @@ def _apply(data: dict, ov: Override, defaults: dict | None = None) -> None:
     node, default = data, defaults
     for i, part in enumerate(parents):
         default = default.get(part) if isinstance(default, dict) else None
-        child = node.setdefault(part, copy.deepcopy(default) if isinstance(default, dict)
-                                else {})  # fmt: skip
+        child = node.setdefault(part, copy.deepcopy(default) if isinstance(default, dict) else {})
         if not isinstance(child, dict):
             where = ".".join(parents[: i + 1])
             raise ScenarioError(f"{ov.source}: {where} is a value, not a section")
@@ -197,8 +198,9 @@ def _one_line(err: ValidationError, source: str, overrides: tuple[Override, ...]
     loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
-        msg = IGNORED_BY_SUMO.get(str(first["loc"][-1]),
-                                  "not a key of this scenario (see the scenario reference)")
+        msg = IGNORED_BY_SUMO.get(
+            str(first["loc"][-1]), "not a key of this scenario (see the scenario reference)"
+        )
     if not loc:  # a model-level check names its key at the start of the message
         m = re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg)
         loc, msg = (m.group(1), m.group(2)) if m else ("scenario", msg)
@@ -251,8 +253,7 @@ def load_scenario(path: str | Path, *overrides: Override, **keys: object) -> Any
         # a configuration's options and the defaults are no value of the file: the flags
         # that set the keys the file leaves out apply (a trucks-only cfg and
         # --set equipped.classes=[truck], a 2 s step and --set step_length_s=0.5)
-        outer = tuple(ov for ov in ovs if data.get("kind") == "sumocfg"
-                      and not _sets(data, ov.key))  # fmt: skip
+        outer = tuple(ov for ov in ovs if data.get("kind") == "sumocfg" and not _sets(data, ov.key))
         alone_defaults = model_defaults(alone)
         for ov in outer:
             _apply(alone, ov, alone_defaults)

@@ -44,10 +44,22 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"  # a directory name, never a
 
 
 EIDM_ATTRIBUTES = (
-    "stepping", "tpreview", "tPersDrive", "treaction", "tPersEstimate", "ccoolness",
-    "sigmaleader", "sigmagap", "sigmaerror", "jerkmax", "epsilonacc", "taccmax", "Mflatness",
-    "Mbegin", "actionStepLength",
-)  # fmt: skip
+    "stepping",
+    "tpreview",
+    "tPersDrive",
+    "treaction",
+    "tPersEstimate",
+    "ccoolness",
+    "sigmaleader",
+    "sigmagap",
+    "sigmaerror",
+    "jerkmax",
+    "epsilonacc",
+    "taccmax",
+    "Mflatness",
+    "Mbegin",
+    "actionStepLength",
+)
 """SUMO's EIDM vType attributes beyond those of every IDM (SUMOXMLDefinitions, SUMO 1.28)
 that act: ``vehdynamics`` and ``maxvehpreview`` are read by SUMO and change nothing
 (identical trajectories at 1, 2 and 3; ``docs/key_audit.py``), so they are refused."""
@@ -103,14 +115,21 @@ class TrafficConfig(_Model):
     @field_validator("eidm_params")
     @classmethod
     def _attribute_names(cls, value: dict[str, float]) -> dict[str, float]:
-        bad = [k for k in value if k not in EIDM_ATTRIBUTES and k not in (
-            "vehdynamics", "maxvehpreview")]  # fmt: skip
+        bad = [
+            k
+            for k in value
+            if k not in EIDM_ATTRIBUTES and k not in ("vehdynamics", "maxvehpreview")
+        ]
         if bad:
-            raise ValueError(f"{bad[0]!r} is not one of SUMO's EIDM attributes (the common "
-                             "vType ones are keys of traffic.*)")  # fmt: skip
+            raise ValueError(
+                f"{bad[0]!r} is not one of SUMO's EIDM attributes (the common "
+                "vType ones are keys of traffic.*)"
+            )
         if "vehdynamics" in value or "maxvehpreview" in value:
-            raise ValueError("vehdynamics and maxvehpreview change nothing in SUMO's EIDM "
-                             "(identical trajectories, measured)")  # fmt: skip
+            raise ValueError(
+                "vehdynamics and maxvehpreview change nothing in SUMO's EIDM "
+                "(identical trajectories, measured)"
+            )
         if any(abs(v) > 1e6 for v in value.values()):
             raise ValueError("values must lie in [-1e6, 1e6]")
         return value
@@ -176,8 +195,10 @@ class ControllerConfig(_Model):
         if not 0 <= self.pi_gaps_m[0] < self.pi_gaps_m[1] <= 1000:
             raise ValueError("controller.pi_gaps_m: g_l < g_u, within [0, 1000] m")
         if (self.headway_s > 0) != (self.kind == "headway_follower_stopper"):
-            raise ValueError("controller.headway_s: above 0 exactly with controller.kind: "
-                             "headway_follower_stopper")  # fmt: skip
+            raise ValueError(
+                "controller.headway_s: above 0 exactly with controller.kind: "
+                "headway_follower_stopper"
+            )
         return self
 
 
@@ -347,16 +368,23 @@ class PopulationConfig(_Model):
     @model_validator(mode="after")
     def _physical(self) -> PopulationConfig:
         bounds = {  # parameter: the range any participant's value must lie in
-            "reaction_time_s": (0.05, 5.0), "takeover_time_s": (0.1, 30.0),
-            "desired_speed_factor": (0.1, 3.0), "time_headway_s": (0.1, 10.0),
-            "min_gap_m": (0.0, 50.0), "max_accel_mps2": (0.05, 10.0),
-            "comfort_decel_mps2": (0.05, 15.0), "anticipation": (0.0, 2.0),
-            "gap_error_rel": (0.0, 1.0), "foot_stiffness_n_per_rad": (0.0, 1e5),
-            "alarm_ttc_s": (0.1, 60.0), "pedal_noise_frac": (0.0, 1.0),
-            "attention_drift": (0.0, 1.0), "cue_learning_rate_per_s": (0.0, 1000.0),
+            "reaction_time_s": (0.05, 5.0),
+            "takeover_time_s": (0.1, 30.0),
+            "desired_speed_factor": (0.1, 3.0),
+            "time_headway_s": (0.1, 10.0),
+            "min_gap_m": (0.0, 50.0),
+            "max_accel_mps2": (0.05, 10.0),
+            "comfort_decel_mps2": (0.05, 15.0),
+            "anticipation": (0.0, 2.0),
+            "gap_error_rel": (0.0, 1.0),
+            "foot_stiffness_n_per_rad": (0.0, 1e5),
+            "alarm_ttc_s": (0.1, 60.0),
+            "pedal_noise_frac": (0.0, 1.0),
+            "attention_drift": (0.0, 1.0),
+            "cue_learning_rate_per_s": (0.0, 1000.0),
             "haptic_reaction_s": (0.02, 3.0),
             "action_threshold_mps2": (0.0, 5.0),
-        }  # fmt: skip
+        }
         for name, (lo, hi) in bounds.items():
             d = getattr(self, name)
             if d.lo < lo or d.hi > hi:
@@ -494,12 +522,16 @@ class Scenario(_Timing):
             )
         longest = max(t.length_m, self.vehicle.length_m)
         if t.placement == "bunched" and t.bunched_spacing_m < longest + t.min_gap_m:
-            raise ValueError(f"traffic.bunched_spacing_m: SUMO inserts cars at least a car "
-                             f"and traffic.min_gap_m apart ({longest + t.min_gap_m:g} m)")
+            raise ValueError(
+                f"traffic.bunched_spacing_m: SUMO inserts cars at least a car "
+                f"and traffic.min_gap_m apart ({longest + t.min_gap_m:g} m)"
+            )
         if self.vehicle.max_speed_mps != VehicleConfig().max_speed_mps:
-            raise ValueError("vehicle.max_speed_mps: does nothing on the ring (the chain's "
-                             "speed is set exactly; the car's top speed is its powertrain's: "
-                             "max_power_w, drag_area_m2); it acts on highways")  # fmt: skip
+            raise ValueError(
+                "vehicle.max_speed_mps: does nothing on the ring (the chain's "
+                "speed is set exactly; the car's top speed is its powertrain's: "
+                "max_power_w, drag_area_m2); it acts on highways"
+            )
         if t.placement == "bunched" and t.n_vehicles * t.bunched_spacing_m > self.ring_length_m:
             raise ValueError("traffic.bunched_spacing_m: the bunch is longer than the ring")
         return self
@@ -584,6 +616,7 @@ class _OpenRoad(_Timing):
     @classmethod
     def _no_negative_zero(cls, value: float) -> float:
         return value + 0.0  # -0.0 is 0.0: one rate, one name
+
     participants: int = Field(24, ge=1, le=MAX_PARTICIPANTS, description="car k: k mod N")
     max_equipped: int = Field(400, ge=1, le=5000, description="slots of the chain")
     metrics: HighwayMetricsConfig = HighwayMetricsConfig()
@@ -601,8 +634,9 @@ class _OpenRoad(_Timing):
         if self.failure.enabled and not self.controller.start_s <= self.failure.time_s < (
             self.start_s + self.duration_s
         ):
-            raise ValueError("failure.time_s: must lie between controller.start_s and the "
-                             "session's end")  # fmt: skip
+            raise ValueError(
+                "failure.time_s: must lie between controller.start_s and the session's end"
+            )
         return self
 
     @property
@@ -630,9 +664,11 @@ class HighwayScenario(_OpenRoad):
         t = self.traffic
         most = 1000.0 / (t.length_m + t.min_gap_m)  # bumper to bumper, minGap apart
         if n.layout == "ring" and t.density_veh_per_km_lane > most:
-            raise ValueError(f"traffic.density_veh_per_km_lane: {t.density_veh_per_km_lane:g} "
-                             f"cars per km and lane do not fit: at most {most:.1f}, each taking "
-                             f"length_m + min_gap_m = {t.length_m + t.min_gap_m:g} m")  # fmt: skip
+            raise ValueError(
+                f"traffic.density_veh_per_km_lane: {t.density_veh_per_km_lane:g} "
+                f"cars per km and lane do not fit: at most {most:.1f}, each taking "
+                f"length_m + min_gap_m = {t.length_m + t.min_gap_m:g} m"
+            )
         return self
 
 

@@ -47,36 +47,83 @@ MAX_SUMOCFG_BYTES = 1_000_000
 before anything parses it)."""
 
 
-INPUT_OPTIONS = ("net-file", "route-files", "additional-files", "weight-files", "load-state",
-                 "device.ssm.filter-edges.input-file", "device.fcd-replay.files",
-                 "astar.all-distances", "astar.landmark-distances",
-                 "phemlight-path")  # fmt: skip
+INPUT_OPTIONS = (
+    "net-file",
+    "route-files",
+    "additional-files",
+    "weight-files",
+    "load-state",
+    "device.ssm.filter-edges.input-file",
+    "device.fcd-replay.files",
+    "astar.all-distances",
+    "astar.landmark-distances",
+    "phemlight-path",
+)
 """SUMO 1.28's file options that SUMO reads (comma-separated lists; ``phemlight-path`` is a
 folder). Options of the ``gui_only`` section are dropped, inputs or not."""
 
 
-OUTPUT_OPTIONS = ("netstate-dump", "emission-output", "battery-output", "elechybrid-output",
-                  "chargingstations-output", "overheadwiresegments-output",
-                  "substations-output", "fcd-output", "person-fcd-output", "full-output",
-                  "queue-output", "vtk-output", "amitran-output", "summary-output",
-                  "person-summary-output", "tripinfo-output", "personinfo-output",
-                  "vehroute-output", "personroute-output", "link-output",
-                  "railsignal-block-output", "railsignal-vehicle-output", "bt-output",
-                  "lanechange-output", "stop-output", "collision-output", "edgedata-output",
-                  "lanedata-output", "statistic-output", "deadlock-output", "save-state.prefix",
-                  "save-state.files", "pedestrian.jupedsim.wkt", "pedestrian.jupedsim.py",
-                  "device.rerouting.output", "log", "message-log", "error-log",
-                  "device.taxi.dispatch-algorithm.output", "device.taxi.idle-algorithm.output",
-                  "device.ssm.file", "device.toc.file")  # fmt: skip
+OUTPUT_OPTIONS = (
+    "netstate-dump",
+    "emission-output",
+    "battery-output",
+    "elechybrid-output",
+    "chargingstations-output",
+    "overheadwiresegments-output",
+    "substations-output",
+    "fcd-output",
+    "person-fcd-output",
+    "full-output",
+    "queue-output",
+    "vtk-output",
+    "amitran-output",
+    "summary-output",
+    "person-summary-output",
+    "tripinfo-output",
+    "personinfo-output",
+    "vehroute-output",
+    "personroute-output",
+    "link-output",
+    "railsignal-block-output",
+    "railsignal-vehicle-output",
+    "bt-output",
+    "lanechange-output",
+    "stop-output",
+    "collision-output",
+    "edgedata-output",
+    "lanedata-output",
+    "statistic-output",
+    "deadlock-output",
+    "save-state.prefix",
+    "save-state.files",
+    "pedestrian.jupedsim.wkt",
+    "pedestrian.jupedsim.py",
+    "device.rerouting.output",
+    "log",
+    "message-log",
+    "error-log",
+    "device.taxi.dispatch-algorithm.output",
+    "device.taxi.idle-algorithm.output",
+    "device.ssm.file",
+    "device.toc.file",
+)
 """SUMO 1.28's options that name files SUMO writes: every other file option
 (``sumo --save-template``'s type ``FILE``), and ``device.ssm.file`` and ``device.toc.file``
 (strings SUMO opens relative to the working directory)."""
 
 
-FILE_OPTIONS = frozenset({*INPUT_OPTIONS, *OUTPUT_OPTIONS, "fcd-output.filter-edges.input-file",
-                          "gui-settings-file", "edgedata-files", "alternative-net-file",
-                          "selection-file", "gui-testing.setting-output"}) - {
-    "device.ssm.file", "device.toc.file"}  # fmt: skip
+FILE_OPTIONS = frozenset(
+    {
+        *INPUT_OPTIONS,
+        *OUTPUT_OPTIONS,
+        "fcd-output.filter-edges.input-file",
+        "gui-settings-file",
+        "edgedata-files",
+        "alternative-net-file",
+        "selection-file",
+        "gui-testing.setting-output",
+    }
+) - {"device.ssm.file", "device.toc.file"}
 """The options SUMO types ``FILE`` (their values are written escaped)."""
 
 
@@ -109,30 +156,59 @@ OVERRIDDEN_OPTIONS = {
     "tripinfo-output.write-undeparted": "the trip metrics read finished trips only",
     "output-prefix": "it would rename and move the session's own outputs",
     "output-suffix": "it would rename the session's own outputs",
-    **dict.fromkeys(("device.fcd.probability", "device.fcd.explicit", "device.fcd.deterministic",
-                     "device.fcd.begin", "device.fcd.period", "device.fcd.radius",
-                     "fcd-output.geo", "fcd-output.utm", "fcd-output.signals",
-                     "fcd-output.distance", "fcd-output.acceleration",
-                     "fcd-output.speed-relative", "fcd-output.max-leader-distance",
-                     "fcd-output.params", "fcd-output.filter-edges.input-file",
-                     "fcd-output.filter-shapes", "fcd-output.skip-empty"),
-                    "the session records every car every step (its FCD)"),
-}  # fmt: skip
+    **dict.fromkeys(
+        (
+            "device.fcd.probability",
+            "device.fcd.explicit",
+            "device.fcd.deterministic",
+            "device.fcd.begin",
+            "device.fcd.period",
+            "device.fcd.radius",
+            "fcd-output.geo",
+            "fcd-output.utm",
+            "fcd-output.signals",
+            "fcd-output.distance",
+            "fcd-output.acceleration",
+            "fcd-output.speed-relative",
+            "fcd-output.max-leader-distance",
+            "fcd-output.params",
+            "fcd-output.filter-edges.input-file",
+            "fcd-output.filter-shapes",
+            "fcd-output.skip-empty",
+        ),
+        "the session records every car every step (its FCD)",
+    ),
+}
 """Options that would change the session's own recording and metrics: left at SUMO's
 defaults, each listed with its reason in ``run.json`` ``sumocfg.overridden``."""
 
 
-DETECTOR_OUTPUTS = {"inductionLoop": "file", "e1Detector": "file", "instantInductionLoop": "file",
-                    "laneAreaDetector": "file", "e2Detector": "file", "entryExitDetector": "file",
-                    "e3Detector": "file", "edgeData": "file", "laneData": "file",
-                    "routeProbe": "file", "vTypeProbe": "file", "timedEvent": "dest",
-                    "calibrator": "output"}  # fmt: skip
+DETECTOR_OUTPUTS = {
+    "inductionLoop": "file",
+    "e1Detector": "file",
+    "instantInductionLoop": "file",
+    "laneAreaDetector": "file",
+    "e2Detector": "file",
+    "entryExitDetector": "file",
+    "e3Detector": "file",
+    "edgeData": "file",
+    "laneData": "file",
+    "routeProbe": "file",
+    "vTypeProbe": "file",
+    "timedEvent": "dest",
+    "calibrator": "output",
+}
 """Elements of an additional file that write a file, and the attribute naming it (relative
 to the additional file: SUMO's ``NLHandler``)."""
 
 
-FILE_INPUTS = {"include": "href", "xi:include": "href", "variableSpeedSign": "file",
-               "rerouter": "file", "calibrator": "file"}  # fmt: skip
+FILE_INPUTS = {
+    "include": "href",
+    "xi:include": "href",
+    "variableSpeedSign": "file",
+    "rerouter": "file",
+    "calibrator": "file",
+}
 """Elements that name a file SUMO reads, relative to the file that holds them
 (``GenericSAXHandler``'s include, ``NLTriggerBuilder::getFileName``)."""
 
@@ -219,8 +295,9 @@ def sumo_time_s(text: str) -> float:
     return round(sum(s * sumo_time_s(p) for s, p in zip(scale, parts, strict=True)) * 1000) / 1000
 
 
-_DOUBLE = re.compile(r"\s*[+-]?(\d+\.?\d*([eE][+-]?\d+)?|\.\d+([eE][+-]?\d+)?|inf(inity)?|nan)",
-                     re.IGNORECASE)  # fmt: skip
+_DOUBLE = re.compile(
+    r"\s*[+-]?(\d+\.?\d*([eE][+-]?\d+)?|\.\d+([eE][+-]?\d+)?|inf(inity)?|nan)", re.IGNORECASE
+)
 
 
 def _sumo_double(text: str) -> float:
@@ -245,8 +322,9 @@ def read_sumocfg(path: str | os.PathLike) -> SumoConfig:
     _screen(data, path)
     path = path.resolve()
     rows = _sumo_options(path, data)
-    options = {name: _unescaped(value) if name in FILE_OPTIONS else value
-               for _, name, value in rows}  # fmt: skip
+    options = {
+        name: _unescaped(value) if name in FILE_OPTIONS else value for _, name, value in rows
+    }
     sections = {name: section for section, name, _ in rows}
     for name, why in REFUSED_OPTIONS.items():
         if name in options and (name != "mesosim" or _true(options[name])):
@@ -296,8 +374,10 @@ def _read_bounded(path: Path) -> bytes:
     if not stat.S_ISREG(st.st_mode):
         raise SumocfgError(f"{path}: not a regular file (a SUMO configuration is a file)")
     if st.st_size > MAX_SUMOCFG_BYTES:
-        raise SumocfgError(f"{path}: larger than {MAX_SUMOCFG_BYTES} bytes ({st.st_size}); a "
-                           "SUMO configuration is a few kB")  # fmt: skip
+        raise SumocfgError(
+            f"{path}: larger than {MAX_SUMOCFG_BYTES} bytes ({st.st_size}); a "
+            "SUMO configuration is a few kB"
+        )
     try:
         with open(path, "rb") as f:
             data = f.read(MAX_SUMOCFG_BYTES + 1)
@@ -349,16 +429,24 @@ def _sumo_options(path: Path, data: bytes) -> list[tuple[str, str, str]]:
 
     with tempfile.TemporaryDirectory(prefix="hsc-cosim-sumocfg-") as tmp:
         out = Path(tmp) / "read.sumocfg"
-        proc = subprocess.run([sumolib.checkBinary("sumo"), "-c", str(path),
-                               "--save-configuration", str(out)], cwd=tmp,
-                              stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                              errors="replace")  # fmt: skip
+        proc = subprocess.run(
+            [sumolib.checkBinary("sumo"), "-c", str(path), "--save-configuration", str(out)],
+            cwd=tmp,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            errors="replace",
+        )
         reason = sumo_errors(proc.stdout + proc.stderr)
         if reason or proc.returncode or not out.is_file():
-            raise SumocfgError(f"{path}: SUMO refuses it: "
-                               f"{reason or f'exit status {proc.returncode}'}")  # fmt: skip
-        rows = [(section.tag, el.tag, el.get("value", ""))
-                for section in ET.parse(out).getroot() for el in section]  # fmt: skip
+            raise SumocfgError(
+                f"{path}: SUMO refuses it: {reason or f'exit status {proc.returncode}'}"
+            )
+        rows = [
+            (section.tag, el.tag, el.get("value", ""))
+            for section in ET.parse(out).getroot()
+            for el in section
+        ]
     _NORMALISED[key] = rows
     return rows
 
@@ -369,8 +457,11 @@ def sumo_errors(text: str) -> str:
     lines, keep = [], False
     for line in text.splitlines():
         if line.startswith("Error: "):
-            keep = not re.match(r"Error: (Could not load configuration|Could not parse "
-                                r"commandline options)", line)  # fmt: skip
+            keep = not re.match(
+                r"Error: (Could not load configuration|Could not parse "
+                r"commandline options)",
+                line,
+            )
             if keep:
                 lines.append(line.removeprefix("Error: ").strip())
         elif keep and line.startswith(" ") and line.strip():
@@ -504,8 +595,9 @@ def scan(f: Path) -> FileScan:
         elif name in ("vehicle", "flow", "trip") and attrs.get("type") is None:
             types.setdefault(DEFAULT_TYPE, "passenger")
         if name in DETECTOR_OUTPUTS and DETECTOR_OUTPUTS[name] in attrs:
-            outputs.append((name, attrs.get("id", ""), DETECTOR_OUTPUTS[name],
-                            attrs[DETECTOR_OUTPUTS[name]]))  # fmt: skip
+            outputs.append(
+                (name, attrs.get("id", ""), DETECTOR_OUTPUTS[name], attrs[DETECTOR_OUTPUTS[name]])
+            )
         if name in FILE_INPUTS and attrs.get(FILE_INPUTS[name]):
             inputs.append((name, FILE_INPUTS[name], f.parent / read_path(attrs[FILE_INPUTS[name]])))
         if name in CWD_INPUTS and attrs.get(CWD_INPUTS[name]):  # made absolute where used
@@ -568,11 +660,13 @@ def check_equipped(cfg: SumoConfig, types: Sequence[str], classes: Sequence[str]
             f"{cfg.path}: equipped.types: no vType {missing[0]!r} in its route "
             f"or additional files (they define {', '.join(sorted(known))})"
         )
-    if not any((not types or t in types) and (not classes or c in classes)
-               for t, c in known.items()):  # fmt: skip
-        raise SumocfgError(f"{cfg.path}: equipped: no vehicle type is of classes "
-                           f"{', '.join(classes)}" + (f" among {', '.join(types)}" if types
-                                                      else ""))  # fmt: skip
+    if not any(
+        (not types or t in types) and (not classes or c in classes) for t, c in known.items()
+    ):
+        raise SumocfgError(
+            f"{cfg.path}: equipped: no vehicle type is of classes "
+            f"{', '.join(classes)}" + (f" among {', '.join(types)}" if types else "")
+        )
 
 
 def check_route(cfg: SumoConfig, route: Sequence[str]) -> None:
@@ -596,8 +690,9 @@ def input_files(cfg: SumoConfig) -> list[Path]:
     files: list[Path] = [cfg.path]
     for name, paths in cfg.inputs.items():
         for p in paths:
-            files += sorted(q for q in p.rglob("*") if q.is_file()) if name == "phemlight-path" \
-                else [p]  # fmt: skip
+            files += (
+                sorted(q for q in p.rglob("*") if q.is_file()) if name == "phemlight-path" else [p]
+            )
     for f in cfg.xml_inputs():
         for inc in included(f):
             files += [inc] + [p.absolute() for e, _, p in scan(inc).inputs if e not in INCLUDES]

@@ -172,8 +172,12 @@ def finish_run(
         if "collisions" in metrics:
             info["collisions"] = metrics["collisions"]
     if isinstance(error, MetricsError):
-        info |= {"ended_by": "error", "interrupted": False, "error": str(error),
-                 "recording_ended_by": ended_by}  # fmt: skip
+        info |= {
+            "ended_by": "error",
+            "interrupted": False,
+            "error": str(error),
+            "recording_ended_by": ended_by,
+        }
     try:
         if files:
             write_json(metrics, out / "metrics.json")
@@ -219,8 +223,13 @@ class Fleet:
     network, whose limits change along the way: the same share of the limit).
     """
 
-    def __init__(self, chain: Chain, car: SingleCar | None = None, sync_speed: bool = False,
-                 track_limits: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        chain: Chain,
+        car: SingleCar | None = None,
+        sync_speed: bool = False,
+        track_limits: bool = False,
+    ) -> None:
         n = chain.slots.shape[0]
         self.chain, self.car, self.sync_speed = chain, car, sync_speed
         self.track_limits = track_limits
@@ -270,8 +279,9 @@ class Fleet:
         """Advance every equipped car one SUMO step; return their speeds (``ids`` order)."""
         k = len(self.ids)
         if self.car is not None:
-            self.speed_mps[0] = self.car.step(t_s, float(self.gap_m[0]),
-                                              float(self.leader_speed_mps[0]), failed)  # fmt: skip
+            self.speed_mps[0] = self.car.step(
+                t_s, float(self.gap_m[0]), float(self.leader_speed_mps[0]), failed
+            )
             return self.speed_mps[:1]
         slots = self._slots
         self._gap[slots], self._lead[slots] = self.gap_m[:k], self.leader_speed_mps[:k]
@@ -283,7 +293,6 @@ class Fleet:
             self.chain.speed_mps[slots] = self.speed_mps[:k]
         self.chain.step(t_s, self._gap, self._lead, self._failed, self._limit)
         return self.chain.speed_mps[slots]
-
 
     def _follow_limits(self, slots: np.ndarray, limit_mps: np.ndarray) -> None:
         """Scale each driver's desired speed (and its floor) by the change of its car's
@@ -309,8 +318,9 @@ class Road:
 
     sensed_k = -1
 
-    def step(self, k: int, t_s: float, fleet: Fleet | None,
-             failed: bool) -> tuple[Sequence[str], np.ndarray, np.ndarray | None]:  # fmt: skip
+    def step(
+        self, k: int, t_s: float, fleet: Fleet | None, failed: bool
+    ) -> tuple[Sequence[str], np.ndarray, np.ndarray | None]:
         """Sense row ``k``; unless a watched car is in contact (gap at most zero), also
         advance the fleet (:meth:`command`). Returns the watched cars, their gaps and the
         speeds to set (None: not commanded yet)."""
@@ -407,9 +417,15 @@ class Stepper:
     """One step of a session for the engine, whoever steps SUMO: :func:`step_loop`, or
     a researcher's own script through :class:`hsc_cosim.session.listener.EquippedCars`."""
 
-    def __init__(self, bridge: SumoBridge, road, fleet: Fleet | None, state: LoopState,
-                 failure: FailurePlan | None = None,
-                 stop_on_contact: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        bridge: SumoBridge,
+        road,
+        fleet: Fleet | None,
+        state: LoopState,
+        failure: FailurePlan | None = None,
+        stop_on_contact: bool = False,
+    ) -> None:
         self.bridge, self.road, self.fleet, self.state = bridge, road, fleet, state
         self.failure, self.stop_on_contact = failure, stop_on_contact
         self.reaction_s: float | None = None
@@ -431,8 +447,9 @@ class Stepper:
             touching = {v for v, g in zip(watched, gaps, strict=True) if g <= 0.0}
             for vid in sorted(touching - in_contact):
                 gap = float(gaps[list(watched).index(vid)])
-                state.contacts.append({"t_s": t, "vehicle": vid,
-                                       "leader": road.leader_id(vid), "gap_m": gap})  # fmt: skip
+                state.contacts.append(
+                    {"t_s": t, "vehicle": vid, "leader": road.leader_id(vid), "gap_m": gap}
+                )
             if touching - in_contact and self.stop_on_contact:
                 state.ended_by = "collision"
                 return False
@@ -446,8 +463,9 @@ class Stepper:
                 brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])
                 if self.reaction_s is None and brake > failure.brake_on:
                     self.reaction_s = t
-                    self.end_s = max(failure.time_s + failure.observe_s,
-                                     t + failure.end_after_reaction_s)  # fmt: skip
+                    self.end_s = max(
+                        failure.time_s + failure.observe_s, t + failure.end_after_reaction_s
+                    )
                 if t >= self.end_s - 1e-9:
                     state.ended_by = "takeover" if self.reaction_s is not None else "no_takeover"
                     return False

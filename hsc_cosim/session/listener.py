@@ -75,9 +75,13 @@ class EquippedCars(StepListener):
         No simulation is running.
     """
 
-    def __init__(self, scenario: str | os.PathLike, out: str | os.PathLike,
-                 settings: Mapping[str, object] | None = None,
-                 force: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: str | os.PathLike,
+        out: str | os.PathLike,
+        settings: Mapping[str, object] | None = None,
+        force: bool = False,
+    ) -> None:
         from hsc_cosim.api import scenario as load
         from hsc_cosim.scenario.schema import ScenarioError
 
@@ -86,8 +90,10 @@ class EquippedCars(StepListener):
             raise ScenarioError(f"{scenario}: a step listener takes a sumocfg scenario")
         bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_RULES)
         if abs(bridge.step_length_s - scn.step_length_s) > 1e-9:
-            raise ScenarioError(f"{scenario}: step_length_s {scn.step_length_s:g} s, but the "
-                                f"simulation steps {bridge.step_length_s:g} s")  # fmt: skip
+            raise ScenarioError(
+                f"{scenario}: step_length_s {scn.step_length_s:g} s, but the "
+                f"simulation steps {bridge.step_length_s:g} s"
+            )
         self.out = Path(out)
         cfg = read_sumocfg(scn.sumocfg)
         self._claim = claimed(self.out, RUN_TREE, force, "run", reentrant=False)
@@ -98,19 +104,28 @@ class EquippedCars(StepListener):
             self._claim.__exit__(None, None, None)
             raise
 
-    def _start(self, scn: SumocfgScenario, overrides: list[str], cfg: SumoConfig,
-               bridge: SumoBridge) -> None:  # fmt: skip
+    def _start(
+        self, scn: SumocfgScenario, overrides: list[str], cfg: SumoConfig, bridge: SumoBridge
+    ) -> None:
         """Everything else the listener holds (its directory is claimed)."""
         from hsc_cosim.session.open_road import OpenRoad
 
         net = cfg.inputs["net-file"][0]
-        self.info: dict = {"scenario": scn.model_dump(mode="json"), "overrides": overrides,
-                           "kind": "sumocfg", "listener": True, "bare": False,
-                           "seed": scn.seed, "penetration": scn.penetration,
-                           "condition": scn.condition, "driver": "synthetic",
-                           "versions": versions(), "inputs": input_digests(cfg),
-                           "sumocfg": {"file": str(cfg.path), "stepped_by": "script"},
-                           "network": network_entry(self.out, net)}  # fmt: skip
+        self.info: dict = {
+            "scenario": scn.model_dump(mode="json"),
+            "overrides": overrides,
+            "kind": "sumocfg",
+            "listener": True,
+            "bare": False,
+            "seed": scn.seed,
+            "penetration": scn.penetration,
+            "condition": scn.condition,
+            "driver": "synthetic",
+            "versions": versions(),
+            "inputs": input_digests(cfg),
+            "sumocfg": {"file": str(cfg.path), "stepped_by": "script"},
+            "network": network_entry(self.out, net),
+        }
         self.bridge, self.scn = bridge, scn
         self.road = OpenRoad(scn, net, scn.metrics.route, bridge, self.info)
         self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True, track_limits=True)
@@ -131,12 +146,16 @@ class EquippedCars(StepListener):
         record every row twice, or one after :meth:`close`, is refused
         (``RuntimeError``) and the listener is not added again."""
         if self.closed:
-            raise RuntimeError(f"{self.out}: this step listener is closed (its run is "
-                               "written): attach a new EquippedCars")  # fmt: skip
+            raise RuntimeError(
+                f"{self.out}: this step listener is closed (its run is "
+                "written): attach a new EquippedCars"
+            )
         if getattr(self, "_ID", None) is not None:
-            raise RuntimeError(f"{self.out}: this step listener is already added (listener "
-                               f"{self._ID}): added twice it would drive every car twice "
-                               "a step")  # fmt: skip
+            raise RuntimeError(
+                f"{self.out}: this step listener is already added (listener "
+                f"{self._ID}): added twice it would drive every car twice "
+                "a step"
+            )
         super().setID(ID)
 
     def step(self, t: float = 0) -> bool:
@@ -148,8 +167,10 @@ class EquippedCars(StepListener):
             return False
         now = self.bridge.time_s()
         if now <= self._last_s + 1e-9:
-            raise RuntimeError(f"{self.out}: the step listener was called twice at "
-                               f"t = {now:g} s (is it stepped twice a step?)")  # fmt: skip
+            raise RuntimeError(
+                f"{self.out}: the step listener was called twice at "
+                f"t = {now:g} s (is it stepped twice a step?)"
+            )
         self._last_s = now
         self.road.traffic(self.fleet, *self.bridge.stepped())
         ids, *cols = self.bridge.every_car()
@@ -174,16 +195,23 @@ class EquippedCars(StepListener):
         equipped = self.road.equipped
         n = [len(r[1]) for r in self.rows]
         ids = [v for r in self.rows for v in r[1]]
-        col = [np.concatenate([np.asarray(r[i], dtype=float) for r in self.rows]).astype(
-            np.float32) for i in (2, 3, 4, 5, 7)]  # as SUMO's FCD output: 32-bit floats
-        table = pa.table({
-            "t_s": np.repeat([r[0] for r in self.rows], n),
-            "veh_id": pa.array(ids, pa.string()),
-            "is_ego": pa.array([v in equipped for v in ids], pa.bool_()),
-            "x_m": col[0], "y_m": col[1], "speed_mps": col[2], "accel_mps2": col[3],
-            "lane": pa.array([x for r in self.rows for x in r[6]], pa.string()),
-            "pos_m": col[4],
-        })  # fmt: skip
+        col = [
+            np.concatenate([np.asarray(r[i], dtype=float) for r in self.rows]).astype(np.float32)
+            for i in (2, 3, 4, 5, 7)
+        ]  # as SUMO's FCD output: 32-bit floats
+        table = pa.table(
+            {
+                "t_s": np.repeat([r[0] for r in self.rows], n),
+                "veh_id": pa.array(ids, pa.string()),
+                "is_ego": pa.array([v in equipped for v in ids], pa.bool_()),
+                "x_m": col[0],
+                "y_m": col[1],
+                "speed_mps": col[2],
+                "accel_mps2": col[3],
+                "lane": pa.array([x for r in self.rows for x in r[6]], pa.string()),
+                "pos_m": col[4],
+            }
+        )
         if self._writer is None:
             self._writer = pq.ParquetWriter(self.out / "trajectories.parquet", table.schema)
         self._writer.write_table(table)
@@ -217,16 +245,22 @@ class EquippedCars(StepListener):
                     self._writer.close()
                     files.append("trajectories.parquet")
                 files += write_signals(self.out, self.bridge)
-                info |= {"trajectory_rows": self.n_rows,
-                         "safety_interventions": self.fleet.safety_interventions()}
+                info |= {
+                    "trajectory_rows": self.n_rows,
+                    "safety_interventions": self.fleet.safety_interventions(),
+                }
                 record_bridge(info, self.bridge, close=False)  # the script closes SUMO
             except Exception as err:  # what was recorded is still written
                 error = err
             wall = time.perf_counter() - self._wall0
-            info |= {"end_time_s": self.state.end_time_s or 0.0, "wall_time_s": wall,
-                     "ego_contacts": self.state.contacts}  # fmt: skip
+            info |= {
+                "end_time_s": self.state.end_time_s or 0.0,
+                "wall_time_s": wall,
+                "ego_contacts": self.state.contacts,
+            }
             try:
-                return finish_run(self.out, info, files, self.state.ended_by, error,
-                                  highway_metrics)  # fmt: skip
+                return finish_run(
+                    self.out, info, files, self.state.ended_by, error, highway_metrics
+                )
             finally:
                 self._claim.__exit__(None, None, None)

@@ -14,7 +14,6 @@ if TYPE_CHECKING:  # pyarrow is imported after the loop (start-up stays short)
     pass
 
 
-
 NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
 """Settings every default run directory's name already carries."""
 
@@ -35,8 +34,9 @@ def settings_label(overrides: Sequence[str]) -> str:
     return "set-" + hashlib.sha256("\n".join(rest).encode()).hexdigest()[:8]
 
 
-def default_out_dir(scn: Scenario, condition: str, trace: Path | None = None,
-                    overrides: Sequence[str] = ()) -> Path:  # fmt: skip
+def default_out_dir(
+    scn: Scenario, condition: str, trace: Path | None = None, overrides: Sequence[str] = ()
+) -> Path:
     """``results/<name>-<condition>-seed<S>[-p<K>-pop<P> | -trace-<file>][-<settings>]``:
     one per session.
 

@@ -82,8 +82,15 @@ LOOKAHEAD_M = 500.0  # the built roads' look-ahead (a stopping distance from 40 
 OPEN_ROAD_FCD = ("x", "y", "speed", "acceleration", "lane", "pos")
 
 
-FCD_TYPES = {"id": "string", "x": "float64", "y": "float64", "speed": "float32",
-             "acceleration": "float32", "lane": "string", "pos": "float32"}  # fmt: skip
+FCD_TYPES = {
+    "id": "string",
+    "x": "float64",
+    "y": "float64",
+    "speed": "float32",
+    "acceleration": "float32",
+    "lane": "string",
+    "pos": "float32",
+}
 """The types of SUMO's FCD Parquet columns (``vehicle_`` + name) for these attributes."""
 
 
@@ -123,8 +130,9 @@ def run_highway_session(
     try:
         with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
             try:
-                return _run_highway(scn, out, bare or scn.condition == "idm", tuple(overrides),
-                                    stop, progress, fmt)  # fmt: skip
+                return _run_highway(
+                    scn, out, bare or scn.condition == "idm", tuple(overrides), stop, progress, fmt
+                )
             except SumocfgError:  # before the first step: what was staged goes
                 shutil.rmtree(out / "sumo", ignore_errors=True)
                 raise
@@ -137,10 +145,14 @@ def run_highway_session(
 
 
 def _run_highway(
-    scn: OpenRoadScenario, out: Path, bare: bool, overrides: tuple[str, ...],
-    stop: threading.Event | None = None, progress: Callable | None = None,
+    scn: OpenRoadScenario,
+    out: Path,
+    bare: bool,
+    overrides: tuple[str, ...],
+    stop: threading.Event | None = None,
+    progress: Callable | None = None,
     fmt: str = "parquet",
-) -> HighwayResult:  # fmt: skip
+) -> HighwayResult:
     from hsc_cosim.metrics.open_road import highway_metrics
 
     sumo_dir = out / "sumo"
@@ -166,15 +178,15 @@ def _run_highway(
         info["network"] = network_entry(out, net_file)
         try:
             road = OpenRoad(scn, net_file, main_route, bridge, info, bare)
-            fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True,
-                          track_limits=scn.kind == "sumocfg")  # fmt: skip
+            fleet = Fleet(
+                Chain(scn, scn.max_equipped), sync_speed=True, track_limits=scn.kind == "sumocfg"
+            )
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
             failure = None
             if scn.failure.enabled:  # every equipped sensor fails; the session runs on
                 failure = FailurePlan(scn.failure.time_s, math.inf, 0.0, math.inf, math.inf)
                 info["failure_time_s"] = scn.failure.time_s
-            step_loop(bridge, road, fleet, scn.n_steps, state, failure, stop,
-                      progress=progress)
+            step_loop(bridge, road, fleet, scn.n_steps, state, failure, stop, progress=progress)
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()
@@ -205,14 +217,19 @@ def _run_highway(
                 error = error or err
         wall = time.perf_counter() - wall0
         t = state.end_time_s or 0.0
-        info |= {"end_time_s": t, "wall_time_s": wall, "ego_contacts": state.contacts,
-                 "real_time_factor": t / wall if wall > 0 else None}  # fmt: skip
+        info |= {
+            "end_time_s": t,
+            "wall_time_s": wall,
+            "ego_contacts": state.contacts,
+            "real_time_factor": t / wall if wall > 0 else None,
+        }
         metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
     return HighwayResult(out, info, metrics)
 
 
-def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare: bool,
-               info: dict) -> tuple[SumoBridge, Path, tuple[str, ...]]:  # fmt: skip
+def start_sumo(
+    scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare: bool, info: dict
+) -> tuple[SumoBridge, Path, tuple[str, ...]]:
     """Start SUMO for an open-road session: the highway's built road, or a researcher's
     configuration staged into ``sumo_dir`` (:func:`hsc_cosim.sumo.staging.stage`). Returns the
     bridge, the network file and the main road's edges (the jam trigger's; none on a
@@ -223,11 +240,19 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
     warm_s = edge_output_begin_s(scn)  # SUMO's time when the metrics start
     edges = None
     if warm_s < scn.start_s + scn.duration_s:  # else no window: the metrics say so
-        edges = write_edge_output(sumo_dir / "edges.add.xml", warm_s,
-                                  traffic=scn.kind == "sumocfg", emissions=scn.metrics.emissions)
+        edges = write_edge_output(
+            sumo_dir / "edges.add.xml",
+            warm_s,
+            traffic=scn.kind == "sumocfg",
+            emissions=scn.metrics.emissions,
+        )
         info["edge_output_begin_s"] = warm_s
-    common = dict(fcd_file=fcd, fcd_attributes=OPEN_ROAD_FCD, tripinfo_file=out / "tripinfo.xml",
-                  speed_mode=mode)  # fmt: skip
+    common = dict(
+        fcd_file=fcd,
+        fcd_attributes=OPEN_ROAD_FCD,
+        tripinfo_file=out / "tripinfo.xml",
+        speed_mode=mode,
+    )
     if scn.kind == "sumocfg":
         cfg = read_sumocfg(scn.sumocfg)
         info["inputs"] = input_digests(cfg)
@@ -236,11 +261,19 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
         bridge, refused = None, ""
         with sumo_messages() as said:  # SUMO's reason if it refuses to load the files
             try:
-                bridge = SumoBridge(None, None, scn.step_length_s, scn.seed,
-                                    sumo_dir / "sumo.log", equipped_type=equipping(scn),
-                                    config_file=staged, keep=keep | {"time-to-teleport"},
-                                    begin_s=scn.begin_s, end_s=scn.begin_s + scn.duration_s,
-                                    **common)  # fmt: skip
+                bridge = SumoBridge(
+                    None,
+                    None,
+                    scn.step_length_s,
+                    scn.seed,
+                    sumo_dir / "sumo.log",
+                    equipped_type=equipping(scn),
+                    config_file=staged,
+                    keep=keep | {"time-to-teleport"},
+                    begin_s=scn.begin_s,
+                    end_s=scn.begin_s + scn.duration_s,
+                    **common,
+                )
             except SumoError as err:  # libsumo's own message: SUMO's reason after a first run
                 refused = " ".join(str(err).removeprefix("SUMO did not start: ").split())
         if bridge is None:
@@ -251,15 +284,32 @@ def start_sumo(scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare
         bridge.watch_signals()
         return bridge, cfg.inputs["net-file"][0], scn.metrics.route
     hw = build_road(scn, sumo_dir, sumo_dir / "highway.rou.xml", info)
-    bridge = SumoBridge(hw.net_file, sumo_dir / "highway.rou.xml", scn.step_length_s,
-                        scn.seed, sumo_dir / "sumo.log", equipped_type=EQUIPPED,
-                        additional_files=[edges] if edges else [], **common)  # fmt: skip
+    bridge = SumoBridge(
+        hw.net_file,
+        sumo_dir / "highway.rou.xml",
+        scn.step_length_s,
+        scn.seed,
+        sumo_dir / "sumo.log",
+        equipped_type=EQUIPPED,
+        additional_files=[edges] if edges else [],
+        **common,
+    )
     return bridge, hw.net_file, hw.main_route
 
 
-SESSION_OPTIONS = frozenset({"fcd-output", "fcd-output.attributes", "tripinfo-output", "log",
-                             "step-length", "seed", "begin", "end",
-                             "collision.check-junctions"})  # fmt: skip
+SESSION_OPTIONS = frozenset(
+    {
+        "fcd-output",
+        "fcd-output.attributes",
+        "tripinfo-output",
+        "log",
+        "step-length",
+        "seed",
+        "begin",
+        "end",
+        "collision.check-junctions",
+    }
+)
 """A configuration's options the session sets itself (its outputs, its timing, the
 collision checks its metrics count)."""
 
@@ -268,8 +318,13 @@ EMISSION_COLUMNS = {"sampledSeconds": "sampled_s", "fuel_abs": "fuel_mg", "CO2_a
 """``emissions.csv``: SUMO's edge-based emissions (HBEFA, mg) by edge and interval."""
 
 
-TRAFFIC_COLUMNS = {"sampledSeconds": "sampled_s", "speed": "speed_mps",
-                   "density": "density_veh_per_km", "entered": "entered", "left": "left"}
+TRAFFIC_COLUMNS = {
+    "sampledSeconds": "sampled_s",
+    "speed": "speed_mps",
+    "density": "density_veh_per_km",
+    "entered": "entered",
+    "left": "left",
+}
 """``edges.csv``: SUMO's edge-based traffic measures by edge and interval (a
 configuration's network; speed: distance driven over time spent, density per km of
 edge, all lanes)."""
@@ -284,8 +339,16 @@ def convert_edge_output(xml_file: Path, csv_file: Path, columns: dict[str, str])
     for _, el in ET.iterparse(xml_file):
         if el.tag == "interval":
             for e in el.iter("edge"):
-                rows.append(",".join([el.get("begin"), el.get("end"), e.get("id"),
-                                      *(e.get(a, "") for a in columns)]))  # fmt: skip
+                rows.append(
+                    ",".join(
+                        [
+                            el.get("begin"),
+                            el.get("end"),
+                            e.get("id"),
+                            *(e.get(a, "") for a in columns),
+                        ]
+                    )
+                )
             el.clear()
     write_text("\n".join(rows) + "\n", csv_file)
     xml_file.unlink()
@@ -325,8 +388,11 @@ def equipping(scn: SumocfgScenario) -> Callable[[str, str, str], bool]:
     seed, share = scn.seed, scn.penetration
 
     def is_equipped(vid: str, vtype: str, vclass: str) -> bool:
-        return ((not types or vtype in types) and (not classes or vclass in classes)
-                and equipped(vid, seed, share))  # fmt: skip
+        return (
+            (not types or vtype in types)
+            and (not classes or vclass in classes)
+            and equipped(vid, seed, share)
+        )
 
     return is_equipped
 
@@ -351,8 +417,15 @@ class OpenRoad(Road):
     The jam trigger slows one car down once (:meth:`sense`).
     """
 
-    def __init__(self, scn: OpenRoadScenario, net_file: Path, main_route: Sequence[str],
-                 bridge: SumoBridge, info: dict, bare: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scn: OpenRoadScenario,
+        net_file: Path,
+        main_route: Sequence[str],
+        bridge: SumoBridge,
+        info: dict,
+        bare: bool = False,
+    ) -> None:
         net = sumolib.net.readNet(str(net_file), withInternal=False)
         self.dead_ends = dead_end_lanes(net)
         self.offsets: dict[str, float] = {}
@@ -373,8 +446,12 @@ class OpenRoad(Road):
         self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
         self.number: dict[str, int] = {}  # each equipped car's place in the order of entry
         self.rows = 0
-        info |= {"equipped_inserted": 0, "equipped_seated": 0, "equipped_over_slots": 0,
-                 "jam_trigger_vehicle": None}  # fmt: skip
+        info |= {
+            "equipped_inserted": 0,
+            "equipped_seated": 0,
+            "equipped_over_slots": 0,
+            "jam_trigger_vehicle": None,
+        }
 
     def sense(self, k: int, t: float, fleet: Fleet) -> tuple[Sequence[str], np.ndarray]:
         """Trigger the jam when due; fill the equipped cars' readings (``fleet``)."""
@@ -390,9 +467,16 @@ class OpenRoad(Road):
             self.waiting.clear()
         n = len(fleet.ids)
         if n:
-            self.bridge.leaders(fleet.ids, self.look_m, fleet.speed_mps[:n], fleet.gap_m[:n],
-                                fleet.leader_speed_mps[:n], fleet.limit_mps[:n],
-                                self.dead_ends, self.stop_lines)  # fmt: skip
+            self.bridge.leaders(
+                fleet.ids,
+                self.look_m,
+                fleet.speed_mps[:n],
+                fleet.gap_m[:n],
+                fleet.leader_speed_mps[:n],
+                fleet.limit_mps[:n],
+                self.dead_ends,
+                self.stop_lines,
+            )
         self.sensed_k = k
         return fleet.ids, fleet.gap_m[:n]
 
@@ -434,11 +518,22 @@ class OpenRoad(Road):
             rng = np.random.default_rng([scn.population.seed, k, scn.seed, self.cond_index, n_eq])
         if self.kind == "driver":
             params = participant(scn.population, k)
-        limit_mps = (scn.network.speed_limit_mps if scn.kind == "highway"  # the desired speed's
-                     else self.bridge.allowed_speed_mps(vid))  # reference: the car's limit
-        fleet.chain.activate(slot, self.kind, v0, scn.condition == "haptic",
-                             scn.condition != "manual", params, rng,
-                             limit_mps, mean_mps)  # fmt: skip
+        limit_mps = (
+            scn.network.speed_limit_mps
+            if scn.kind == "highway"  # the desired speed's
+            else self.bridge.allowed_speed_mps(vid)
+        )  # reference: the car's limit
+        fleet.chain.activate(
+            slot,
+            self.kind,
+            v0,
+            scn.condition == "haptic",
+            scn.condition != "manual",
+            params,
+            rng,
+            limit_mps,
+            mean_mps,
+        )
 
     def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
         """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,

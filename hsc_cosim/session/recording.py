@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     import pandas as pd
     import pyarrow as pa
 
+
 def convert_fcd(
     fcd_file: Path,
     stem: Path,

@@ -87,14 +87,21 @@ def make_ego(
     chain = Chain(scn, 1)
     haptic, controller = condition == "haptic", condition != "manual"
     if pedal_input is not None:
-        chain.activate(0, "external", haptic=haptic, controller=controller,
-                       rng=session_rng(scn, condition))  # a noisy sensor's errors
+        chain.activate(
+            0, "external", haptic=haptic, controller=controller, rng=session_rng(scn, condition)
+        )  # a noisy sensor's errors
     else:
         kind = "supervised" if condition == "automated" else "driver"
         params = participant(scn.population, scn.participant)
-        chain.activate(0, kind, haptic=haptic, controller=controller, params=params,
-                       rng=session_rng(scn, condition),
-                       speed_limit_mps=scn.network.speed_limit_mps)  # fmt: skip
+        chain.activate(
+            0,
+            kind,
+            haptic=haptic,
+            controller=controller,
+            params=params,
+            rng=session_rng(scn, condition),
+            speed_limit_mps=scn.network.speed_limit_mps,
+        )
     return SingleCar(chain, pedal_input, on_substep)
 
 
@@ -216,8 +223,9 @@ def _run(
     error: BaseException | None = None
     try:
         net = scn.network
-        ring = build_ring(sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps,
-                          net.lane_width_m, net.arc_points)  # fmt: skip
+        ring = build_ring(
+            sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
+        )
         info["ring_length_m"] = ring.length_m
         info["network"] = network_entry(out, ring.net_file)
         rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
@@ -227,13 +235,21 @@ def _run(
         if not sumo_ego:
             car = make_ego(scn, condition, pedal_input, hooks.on_substep)
             fleet = Fleet(car.chain, car)
-        bridge = SumoBridge(ring.net_file, sumo_dir / "ring.rou.xml", scn.step_length_s,
-                            info["sumo_seed"], sumo_dir / "sumo.log", None,
-                            equipped_type="" if sumo_ego else EGO_TYPE,
-                            speed_mode=SPEED_MODE_EXACT, gui=hooks.gui)  # fmt: skip
+        bridge = SumoBridge(
+            ring.net_file,
+            sumo_dir / "ring.rou.xml",
+            scn.step_length_s,
+            info["sumo_seed"],
+            sumo_dir / "sumo.log",
+            None,
+            equipped_type="" if sumo_ego else EGO_TYPE,
+            speed_mode=SPEED_MODE_EXACT,
+            gui=hooks.gui,
+        )
         try:
-            road = RingRoad(scn, ring, placement.veh_ids, bridge, fleet,
-                            session_rows(scn, failure_s))  # fmt: skip
+            road = RingRoad(
+                scn, ring, placement.veh_ids, bridge, fleet, session_rows(scn, failure_s)
+            )
             info["kernel"] = road.kernel
             if hooks.attach is not None:
                 hooks.attach(road)
@@ -242,11 +258,25 @@ def _run(
             plan = None
             if failure_s is not None:
                 fc = scn.failure
-                plan = FailurePlan(failure_s, fc.observe_s, fc.end_after_reaction_s,
-                                   fc.max_after_s, scn.metrics.brake_threshold_frac)  # fmt: skip
-            step_loop(bridge, road, fleet, road.n_rows, state, plan, hooks.stop,
-                      getattr(pedal_input, "end_s", None),
-                      scn.collision_action == "stop", hooks.progress)  # fmt: skip
+                plan = FailurePlan(
+                    failure_s,
+                    fc.observe_s,
+                    fc.end_after_reaction_s,
+                    fc.max_after_s,
+                    scn.metrics.brake_threshold_frac,
+                )
+            step_loop(
+                bridge,
+                road,
+                fleet,
+                road.n_rows,
+                state,
+                plan,
+                hooks.stop,
+                getattr(pedal_input, "end_s", None),
+                scn.collision_action == "stop",
+                hooks.progress,
+            )
         finally:
             with shielded(f"what was recorded in {out}"):
                 record_bridge(info, bridge)
@@ -256,8 +286,11 @@ def _run(
         files = []
         if road is not None and state.rows:
             try:
-                files.append(road.write_trajectories(out / "trajectories", fmt, state.rows,
-                                                     scn.output.chunk_steps).name)  # fmt: skip
+                files.append(
+                    road.write_trajectories(
+                        out / "trajectories", fmt, state.rows, scn.output.chunk_steps
+                    ).name
+                )
                 files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
             except Exception as err:  # e.g. a full disk: the files are incomplete
                 files.clear()
@@ -282,8 +315,9 @@ def _run(
 
 
 @njit(cache=True)
-def sense_ring(k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m, lengths_m,
-               loop_m, ego) -> tuple[float, int]:  # fmt: skip
+def sense_ring(
+    k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m, lengths_m, loop_m, ego
+) -> tuple[float, int]:
     """The ego's (car 0's) gap to and index of its leader at row ``k``, recorded in ``ego``.
 
     A car's ring coordinate is its initial one plus its odometer since, modulo the loop;
@@ -319,16 +353,42 @@ def record_ring(k, slots, applied_speed_mps, failed, ego) -> None:
     e.accelerator_force_n, e.brake_pedal_force_n = s.accelerator_force_n, s.brake_pedal_force_n
     e.drive_force_n, e.brake_force_n = s.drive_force_n, s.brake_force_n
     e.accel_mps2 = s.accel_mps2
-    e.accelerator_stiffness_n_per_rad, e.driver_brake = (s.accelerator_stiffness_n_per_rad,
-                                                         s.driver_brake)  # fmt: skip
+    e.accelerator_stiffness_n_per_rad, e.driver_brake = (
+        s.accelerator_stiffness_n_per_rad,
+        s.driver_brake,
+    )
     e.applied_speed_mps = applied_speed_mps
     e.failure = 1.0 if failed else 0.0
 
 
 @njit(cache=True)
-def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m,
-              lengths_m, loop_m, ego, slots, delay, noise, used, blocks, gap_m, lead_mps,
-              failed_a, u_mps, ext, n_sub, car, c) -> tuple[float, int, bool, bool]:  # fmt: skip
+def ring_step(
+    k,
+    t_s,
+    failed,
+    dist_m,
+    speed_mps,
+    accel_mps2,
+    step_s,
+    ring0_m,
+    dist0_m,
+    lengths_m,
+    loop_m,
+    ego,
+    slots,
+    delay,
+    noise,
+    used,
+    blocks,
+    gap_m,
+    lead_mps,
+    failed_a,
+    u_mps,
+    ext,
+    n_sub,
+    car,
+    c,
+) -> tuple[float, int, bool, bool]:
     """One SUMO step of the ring's synthetic ego in one call: sense row ``k``
     (:func:`sense_ring`), advance the chain's slot 0 through its ``n_sub`` sub-steps
     (:func:`hsc_cosim.models.chain.advance`) and record the row (:func:`record_ring`).
@@ -336,13 +396,30 @@ def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, di
     Returns the gap, the leader's index, whether the chain's noise needs a refill, and
     whether the ego is in contact: then the chain has not run (the engine decides).
     """
-    gap, j = sense_ring(k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m,
-                        lengths_m, loop_m, ego)  # fmt: skip
+    gap, j = sense_ring(
+        k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m, lengths_m, loop_m, ego
+    )
     if gap <= 0.0:
         return gap, j, False, True
     gap_m[0], lead_mps[0], failed_a[0] = gap, speed_mps[k, j], failed
-    refill = advance(slots, delay, noise, used, blocks, gap_m, lead_mps, failed_a, u_mps, ext,
-                     t_s, n_sub, n_sub, car, c, True)  # fmt: skip
+    refill = advance(
+        slots,
+        delay,
+        noise,
+        used,
+        blocks,
+        gap_m,
+        lead_mps,
+        failed_a,
+        u_mps,
+        ext,
+        t_s,
+        n_sub,
+        n_sub,
+        car,
+        c,
+        True,
+    )
     record_ring(k, slots, slots[0].speed_mps, failed, ego)
     return gap, j, refill, False
 
@@ -350,8 +427,21 @@ def ring_step(k, t_s, failed, dist_m, speed_mps, accel_mps2, step_s, ring0_m, di
 def chain_args(car: SingleCar) -> tuple:
     """The ego's chain as :func:`ring_step` takes it, after the sensor's arguments."""
     ch = car.chain
-    return (ch.slots, ch.delay, ch.noise, ch.used, ch.blocks, car._gap, car._lead, car._failed,
-            ch._u, ch.ext, ch.substeps, ch.car, ch.c)  # fmt: skip
+    return (
+        ch.slots,
+        ch.delay,
+        ch.noise,
+        ch.used,
+        ch.blocks,
+        car._gap,
+        car._lead,
+        car._failed,
+        ch._u,
+        ch.ext,
+        ch.substeps,
+        ch.car,
+        ch.c,
+    )
 
 
 def sample_ring_args() -> list[tuple[object, tuple]]:
@@ -359,8 +449,17 @@ def sample_ring_args() -> list[tuple[object, tuple]]:
     from which :func:`hsc_cosim.aot.build` compiles them ahead of time."""
     n, rows = 3, 2
     ego = np.full(rows, np.nan, dtype=EGO_ROW)
-    sensor = (np.zeros((rows, n)), np.ones((rows, n)), np.zeros((rows, n)), 0.1,
-              np.array([0.0, 10.0, 20.0]), np.zeros(n), np.full(n, 4.0), 30.0, ego)  # fmt: skip
+    sensor = (
+        np.zeros((rows, n)),
+        np.ones((rows, n)),
+        np.zeros((rows, n)),
+        0.1,
+        np.array([0.0, 10.0, 20.0]),
+        np.zeros(n),
+        np.full(n, 4.0),
+        30.0,
+        ego,
+    )
     chain = chain_args(make_ego(Scenario(), "haptic"))
     return [(sense_ring, (1, 0.1, *sensor)), (ring_step, (1, 0.1, False, *sensor, *chain))]
 
@@ -414,14 +513,24 @@ class RingRoad(Road):
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         car = fleet.car if fleet is not None else None
         self._compiled = car is not None and car.pedal_input is None
-        self._sensor = (self.dist_m, self.speed_m, self.accel_m, self.sumo_step_s, self.ring0_m,
-                        self.dist0_m, self.lengths_m, self.loop_m, self.ego)  # fmt: skip
+        self._sensor = (
+            self.dist_m,
+            self.speed_m,
+            self.accel_m,
+            self.sumo_step_s,
+            self.ring0_m,
+            self.dist0_m,
+            self.lengths_m,
+            self.loop_m,
+            self.ego,
+        )
         self._sense_ring = ahead_of_time(sense_ring, 0, 0.0, *self._sensor) or sense_ring
         self._ring_step = ring_step  # compiled ahead of time, or numba's entry point
         if self._compiled:
             self._chain = chain_args(car)
-            self._ring_step = ahead_of_time(ring_step, 0, 0.0, False, *self._sensor,
-                                            *self._chain) or ring_step  # fmt: skip
+            self._ring_step = (
+                ahead_of_time(ring_step, 0, 0.0, False, *self._sensor, *self._chain) or ring_step
+            )
         self.kernel = "numba" if self._sense_ring is sense_ring else "ahead of time"
         if fleet is not None:
             fleet.add(EGO_ID, 0)
@@ -523,19 +632,23 @@ class RingRoad(Road):
                 ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
                 gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
                 x, y = self.ring.xy(ring)
-                stream.write(arrow_table({
-                    "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
-                    "veh_id": cars(np.tile(np.arange(n), m)),
-                    "is_ego": np.tile(np.arange(n) == 0, m),
-                    "s_m": (dist - self.dist0_m).ravel(),
-                    "ring_m": ring.ravel().astype(f32),
-                    "x_m": x.ravel().astype(f32),
-                    "y_m": y.ravel().astype(f32),
-                    "speed_mps": self.speed_m[k0:k1].ravel().astype(f32),
-                    "accel_mps2": self.accel_m[k0:k1].ravel().astype(f32),
-                    "gap_m": gap.ravel().astype(f32),
-                    "leader_id": cars(leader),
-                }))  # fmt: skip
+                stream.write(
+                    arrow_table(
+                        {
+                            "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
+                            "veh_id": cars(np.tile(np.arange(n), m)),
+                            "is_ego": np.tile(np.arange(n) == 0, m),
+                            "s_m": (dist - self.dist0_m).ravel(),
+                            "ring_m": ring.ravel().astype(f32),
+                            "x_m": x.ravel().astype(f32),
+                            "y_m": y.ravel().astype(f32),
+                            "speed_mps": self.speed_m[k0:k1].ravel().astype(f32),
+                            "accel_mps2": self.accel_m[k0:k1].ravel().astype(f32),
+                            "gap_m": gap.ravel().astype(f32),
+                            "leader_id": cars(leader),
+                        }
+                    )
+                )
             return stream.close()
         finally:
             stream.abort()

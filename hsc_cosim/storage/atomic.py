@@ -22,7 +22,6 @@ if TYPE_CHECKING:  # pandas is imported where a table is read (start-up stays sh
     import pyarrow as pa
 
 
-
 FORMATS = ("parquet", "csv")
 
 
@@ -43,8 +42,11 @@ def shielded(what: str) -> Iterator[None]:
 
     def hold(signum: int, frame: object) -> None:
         if not held:
-            print(f"hsc-cosim: writing {what}; the interrupt acts once it is written",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"hsc-cosim: writing {what}; the interrupt acts once it is written",
+                file=sys.stderr,
+                flush=True,
+            )
         held.append(signum)
 
     before = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -81,8 +83,9 @@ def signals_held(tracker: bool = True) -> Iterator[None]:
 
         resource_tracker.ensure_running()
     held: list[int] = []
-    before = {sig: signal.signal(sig, lambda signum, frame: held.append(signum))
-              for sig in HELD_SIGNALS}  # fmt: skip
+    before = {
+        sig: signal.signal(sig, lambda signum, frame: held.append(signum)) for sig in HELD_SIGNALS
+    }
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, HELD_SIGNALS)
     try:
         yield
@@ -154,8 +157,13 @@ class TableStream:
         else:
             if not hasattr(df, "to_csv"):  # an Arrow table
                 df = df.to_pandas()
-            df.to_csv(self.tmp, index=False, float_format="%.9g", mode="a" if self.chunks else "w",
-                      header=not self.chunks)  # fmt: skip
+            df.to_csv(
+                self.tmp,
+                index=False,
+                float_format="%.9g",
+                mode="a" if self.chunks else "w",
+                header=not self.chunks,
+            )
         self.chunks += 1
 
     def close(self) -> Path:
@@ -184,11 +192,17 @@ def table_batches(path: Path, columns: Sequence[str], batch_rows: int) -> Iterat
     import pyarrow as pa
     import pyarrow.csv as pv
 
-    types = {"veh_id": pa.string(), "lane": pa.string(), "leader_id": pa.string(),
-             "is_ego": pa.bool_()}  # fmt: skip
-    reader = pv.open_csv(path, read_options=pv.ReadOptions(block_size=64 * batch_rows),
-                         convert_options=pv.ConvertOptions(include_columns=list(columns),
-                                                           column_types=types))  # fmt: skip
+    types = {
+        "veh_id": pa.string(),
+        "lane": pa.string(),
+        "leader_id": pa.string(),
+        "is_ego": pa.bool_(),
+    }
+    reader = pv.open_csv(
+        path,
+        read_options=pv.ReadOptions(block_size=64 * batch_rows),
+        convert_options=pv.ConvertOptions(include_columns=list(columns), column_types=types),
+    )
     yield from reader
 
 
@@ -202,8 +216,7 @@ def arrow_table(columns: dict[str, np.ndarray | tuple[np.ndarray, Sequence[str]]
         if a.dtype == bool:
             bits = np.packbits(a, bitorder="little")
             return pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(bits)])
-        return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size,
-                                     [None, pa.py_buffer(a)])  # fmt: skip
+        return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)])
 
     def strings(names: Sequence[str]) -> pa.Array:
         data = [n.encode() for n in names]
@@ -211,8 +224,12 @@ def arrow_table(columns: dict[str, np.ndarray | tuple[np.ndarray, Sequence[str]]
         buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))]
         return pa.Array.from_buffers(pa.string(), len(data), buffers)
 
-    arrays = [pa.DictionaryArray.from_arrays(array(c[0]), strings(c[1]))
-              if isinstance(c, tuple) else array(c) for c in columns.values()]  # fmt: skip
+    arrays = [
+        pa.DictionaryArray.from_arrays(array(c[0]), strings(c[1]))
+        if isinstance(c, tuple)
+        else array(c)
+        for c in columns.values()
+    ]
     return pa.Table.from_arrays(arrays, names=list(columns))
 
 
@@ -243,8 +260,13 @@ def _numbers(a: pa.Array) -> np.ndarray:
         bits = np.unpackbits(np.frombuffer(buffers[1], np.uint8), bitorder="little")
         values = bits[a.offset : a.offset + n].astype(bool)
     else:
-        kind = "f" if pa.types.is_floating(a.type) else "u" if pa.types.is_unsigned_integer(
-            a.type) else "i"  # fmt: skip
+        kind = (
+            "f"
+            if pa.types.is_floating(a.type)
+            else "u"
+            if pa.types.is_unsigned_integer(a.type)
+            else "i"
+        )
         dtype = np.dtype(f"{kind}{a.type.bit_width // 8}")
         values = np.frombuffer(buffers[1], dtype, count=n, offset=a.offset * dtype.itemsize)
     if a.null_count:

@@ -39,24 +39,48 @@ Tree = dict  # name (or "*": any name) -> None for a file, a Tree for a folder, 
 
 # folder of anything (a SUMO configuration's inputs and outputs, staged by the run)
 SUMO_TREE: Tree = {
-    **dict.fromkeys(("ring.net.xml", "ring.rou.xml", "highway.net.xml", "highway.rou.xml",
-                     "fcd.parquet", "emissions.add.xml", "edges.add.xml", "emissions.xml",
-                     "edges.xml", "sumo.log", "scenario.sumocfg")),
-    "inputs": ..., "outputs": ...,
-}  # fmt: skip
+    **dict.fromkeys(
+        (
+            "ring.net.xml",
+            "ring.rou.xml",
+            "highway.net.xml",
+            "highway.rou.xml",
+            "fcd.parquet",
+            "emissions.add.xml",
+            "edges.add.xml",
+            "emissions.xml",
+            "edges.xml",
+            "sumo.log",
+            "scenario.sumocfg",
+        )
+    ),
+    "inputs": ...,
+    "outputs": ...,
+}
 
 
 RUN_TREE: Tree = {
-    **dict.fromkeys(("trajectories.parquet", "trajectories.csv", "ego.parquet", "ego.csv",
-                     "metrics.json", "run.json", "tripinfo.xml", "emissions.csv", "edges.csv",
-                     "time_space.png", ".lock")),
+    **dict.fromkeys(
+        (
+            "trajectories.parquet",
+            "trajectories.csv",
+            "ego.parquet",
+            "ego.csv",
+            "metrics.json",
+            "run.json",
+            "tripinfo.xml",
+            "emissions.csv",
+            "edges.csv",
+            "time_space.png",
+            ".lock",
+        )
+    ),
     "sumo": SUMO_TREE,
-}  # fmt: skip
+}
 """Everything a run directory may hold (both formats): what ``--force`` may replace."""
 
 
-COMPLETE_ENDINGS = ("duration", "takeover", "no_takeover", "collision", "trace_end",
-                    "script_end")  # fmt: skip
+COMPLETE_ENDINGS = ("duration", "takeover", "no_takeover", "collision", "trace_end", "script_end")
 """``run.json`` ``ended_by`` values of a session that ran to its end."""
 
 
@@ -106,13 +130,18 @@ def run_file(run_dir: str | os.PathLike, name: str) -> Path:
         elif mode is not None and not path.resolve().is_relative_to(run_dir.resolve()):
             why = "a name outside the run directory"
     if why is not None:
-        raise ValueError(f"{run_dir}/run.json: lists {str(name)!r}, {why}; only regular files "
-                         "inside the run directory are read")  # fmt: skip
+        raise ValueError(
+            f"{run_dir}/run.json: lists {str(name)!r}, {why}; only regular files "
+            "inside the run directory are read"
+        )
     return path
 
 
-def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = None,
-               ) -> pd.DataFrame:  # fmt: skip
+def read_table(
+    run_dir: str | os.PathLike,
+    name: str,
+    run_info: dict | None = None,
+) -> pd.DataFrame:
     """Read the run's table ``name`` (``trajectories``, ``ego``): the file its ``run.json``
     lists (:func:`listed`), Parquet or CSV."""
     import pandas as pd
@@ -123,8 +152,9 @@ def read_table(run_dir: str | os.PathLike, name: str, run_info: dict | None = No
     return pd.read_csv(path, dtype={"veh_id": str, "leader_id": str})
 
 
-def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
-                 run_info: dict | None = None) -> dict[str, np.ndarray]:  # fmt: skip
+def read_columns(
+    run_dir: str | os.PathLike, name: str, columns: Sequence[str], run_info: dict | None = None
+) -> dict[str, np.ndarray]:
     """``columns`` of the run's table ``name`` as NumPy arrays (the file :func:`listed`),
     read by Arrow without a pandas frame (:func:`numpy_columns`): what the metrics need
     of a session."""
@@ -135,9 +165,13 @@ def read_columns(run_dir: str | os.PathLike, name: str, columns: Sequence[str],
         return numpy_columns(pq.ParquetFile(path).read(columns=list(columns)))
     import pyarrow.csv as pv
 
-    table = pv.read_csv(path, convert_options=pv.ConvertOptions(
-        include_columns=list(columns), column_types={"veh_id": "string", "leader_id": "string"}))
-    return numpy_columns(table)  # fmt: skip
+    table = pv.read_csv(
+        path,
+        convert_options=pv.ConvertOptions(
+            include_columns=list(columns), column_types={"veh_id": "string", "leader_id": "string"}
+        ),
+    )
+    return numpy_columns(table)
 
 
 def manifest(run_dir: Path, names: Iterable[str]) -> dict[str, dict]:
@@ -206,8 +240,9 @@ def locked(directory: Path, what: str = "directory", reentrant: bool = True) -> 
     key = directory.resolve()
     if key in _HELD:  # this process holds it already
         if not reentrant:
-            raise DirectoryError(f"{directory}: this process is already writing this {what}; "
-                                 "wait for it to end")  # fmt: skip
+            raise DirectoryError(
+                f"{directory}: this process is already writing this {what}; wait for it to end"
+            )
         yield
         return
     fd = os.open(directory / LOCK_NAME, os.O_RDONLY | os.O_CREAT, 0o644)
@@ -237,8 +272,10 @@ def _foreign(path: Path, tree: Tree) -> Path | None:
     for child in sorted(path.iterdir()):
         sub = tree.get(child.name, _MISSING)
         if sub is _MISSING:  # a pattern: "*" (any name), "grid-*.png"
-            sub = next((v for k, v in tree.items() if "*" in k and fnmatch.fnmatchcase(
-                child.name, k)), _MISSING)  # fmt: skip
+            sub = next(
+                (v for k, v in tree.items() if "*" in k and fnmatch.fnmatchcase(child.name, k)),
+                _MISSING,
+            )
         if child.name.endswith(".tmp") and child.is_file() and not child.is_symlink():
             continue
         if sub is _MISSING:
@@ -262,9 +299,13 @@ REPLACE_HINT = "use --force to replace it, or another --out"
 
 @contextlib.contextmanager
 def claimed(
-    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT,
+    directory: Path,
+    tree: Tree,
+    force: bool,
+    what: str,
+    hint: str = REPLACE_HINT,
     reentrant: bool = True,
-) -> Iterator[None]:  # fmt: skip
+) -> Iterator[None]:
     """Take ``directory`` for a new ``what``: refused, locked, then emptied (:func:`clear`).
 
     The refusal comes before anything is written (no lock file is left in a directory
@@ -272,8 +313,9 @@ def claimed(
     as there).
     """
     if not reentrant and Path(directory).resolve() in _HELD:  # before anything is cleared
-        raise DirectoryError(f"{directory}: this process is already writing this {what}; "
-                             "wait for it to end")  # fmt: skip
+        raise DirectoryError(
+            f"{directory}: this process is already writing this {what}; wait for it to end"
+        )
     clear(directory, tree, force, what, hint, delete=False)
     with locked(directory, what, reentrant):
         clear(directory, tree, force, what, hint)
@@ -281,9 +323,13 @@ def claimed(
 
 
 def clear(
-    directory: Path, tree: Tree, force: bool, what: str, hint: str = REPLACE_HINT,
+    directory: Path,
+    tree: Tree,
+    force: bool,
+    what: str,
+    hint: str = REPLACE_HINT,
     delete: bool = True,
-) -> None:  # fmt: skip
+) -> None:
     """Make ``directory`` empty of a ``what`` (entries known to ``tree``), losing nothing else.
 
     A directory holding anything ``tree`` does not know, at any depth, is refused (one

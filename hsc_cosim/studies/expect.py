@@ -54,17 +54,23 @@ def parse_expect(text: str, groups: dict[str, str], metrics: Iterable[str]) -> E
     operator or a bound that is not a finite number."""
     m = PATTERN.fullmatch(text)
     if m is None:
-        raise ValueError(f"--expect {text!r}: GROUP:METRIC OP BOUND, e.g. "
-                         "automated:jam_dissipated>=0.95 (OP one of >= <= > <)")  # fmt: skip
+        raise ValueError(
+            f"--expect {text!r}: GROUP:METRIC OP BOUND, e.g. "
+            "automated:jam_dissipated>=0.95 (OP one of >= <= > <)"
+        )
     group, metric, op, raw = m.groups()
     if group_key(group) not in groups:
         names = ", ".join(g.removesuffix(".0") if g[0].isdigit() else g for g in groups)
-        raise ValueError(f"--expect {text!r}: {group!r} is not one of this study's "
-                         f"conditions or shares ({names})")  # fmt: skip
+        raise ValueError(
+            f"--expect {text!r}: {group!r} is not one of this study's "
+            f"conditions or shares ({names})"
+        )
     known = sorted(metrics)
     if metric not in known:
-        raise ValueError(f"--expect {text!r}: {metric!r} is not a metric of this study "
-                         f"(e.g. {', '.join(known[:4])})")  # fmt: skip
+        raise ValueError(
+            f"--expect {text!r}: {metric!r} is not a metric of this study "
+            f"(e.g. {', '.join(known[:4])})"
+        )
     try:
         bound = float(raw)
     except ValueError:
@@ -91,9 +97,12 @@ class Result:
     def text(self) -> str:
         """What was found, in words: ``0.25 over 4 sessions``, or why there is no value."""
         if self.value is None:
-            got = ("no complete session" if not self.complete else
-                   f"undefined in all {self.complete} complete sessions (their warnings in "
-                   "metrics.csv)")  # fmt: skip
+            got = (
+                "no complete session"
+                if not self.complete
+                else f"undefined in all {self.complete} complete sessions (their warnings in "
+                "metrics.csv)"
+            )
         else:
             got = f"{self.value:.4g} over {self.n} sessions"
         if self.failed:
@@ -149,6 +158,9 @@ def write_junit(results: Sequence[Result], path: Path, suite: str) -> None:
         e = r.expectation
         case = ET.SubElement(root, "testcase", classname=suite, name=e.text)
         if not r.held:
-            ET.SubElement(case, "failure", message=f"{e.metric} of {e.group}: {r.text}, "
-                          f"expected {e.op} {e.bound:g}")  # fmt: skip
+            ET.SubElement(
+                case,
+                "failure",
+                message=f"{e.metric} of {e.group}: {r.text}, expected {e.op} {e.bound:g}",
+            )
     write_text(ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n", path)

@@ -32,20 +32,51 @@ from hsc_cosim.storage.rundir import RUN_TREE, Tree, verify_run
 
 SESSION_COLUMNS = ("session", "participant", "condition", "status", "reason", "wall_time_s")
 MANIFEST = "study.json"
-FIGURES = tuple(f"{name}.{ext}" for name in (
-    "participant_signals", "neighbour_speeds", "boxplots", "gap_after_failure",
-    "min_gap_after_failure", "time_space", "acceptance",  # the ring study's
-    "speed_std_mps", "mean_speed_mps", "flow_veh_per_h", "travel_time_s", "time_loss_s",
-    "co2_g_per_km", "teleports",
-    "stop_and_go_share", "fuel_ml_per_km", "collisions", "emergency_brakings",
-    "equipped_emergency_brakings", "safety_interventions", "collisions_after_failure",
-    "emergency_brakings_after_failure", "equipped_emergency_brakings_after_failure",
-    "lane_time_space",  # the highway study's (by metric, and one lane of one session)
-) for ext in ("png", "pdf"))  # fmt: skip
+FIGURES = tuple(
+    f"{name}.{ext}"
+    for name in (
+        "participant_signals",
+        "neighbour_speeds",
+        "boxplots",
+        "gap_after_failure",
+        "min_gap_after_failure",
+        "time_space",
+        "acceptance",  # the ring study's
+        "speed_std_mps",
+        "mean_speed_mps",
+        "flow_veh_per_h",
+        "travel_time_s",
+        "time_loss_s",
+        "co2_g_per_km",
+        "teleports",
+        "stop_and_go_share",
+        "fuel_ml_per_km",
+        "collisions",
+        "emergency_brakings",
+        "equipped_emergency_brakings",
+        "safety_interventions",
+        "collisions_after_failure",
+        "emergency_brakings_after_failure",
+        "equipped_emergency_brakings_after_failure",
+        "lane_time_space",  # the highway study's (by metric, and one lane of one session)
+    )
+    for ext in ("png", "pdf")
+)
 PROVENANCE = "provenance.json"
-STUDY_FILES = (MANIFEST, PROVENANCE, "sessions.csv", "metrics.csv", "stats.csv",
-               "summary.csv", "report.md", "report.html", "protocol.json", "acceptance.csv",
-               "acceptance_stats.csv", ".lock")  # fmt: skip
+STUDY_FILES = (
+    MANIFEST,
+    PROVENANCE,
+    "sessions.csv",
+    "metrics.csv",
+    "stats.csv",
+    "summary.csv",
+    "report.md",
+    "report.html",
+    "protocol.json",
+    "acceptance.csv",
+    "acceptance_stats.csv",
+    ".lock",
+)
 STUDY_TREE: Tree = {
     **dict.fromkeys(STUDY_FILES),
     "figures": {**dict.fromkeys(FIGURES), "grid-*.png": None, "grid-*.pdf": None},
@@ -54,8 +85,14 @@ STUDY_TREE: Tree = {
 """Everything a study directory may hold: what ``--force`` may replace."""
 DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "summary.csv", "report.md", "report.html")
 """Files rebuilt by every study run and analysis (removed first, so none is ever stale)."""
-ANALYSIS = ("metrics.csv", "stats.csv", "summary.csv", "acceptance_stats.csv", "report.md",
-            "report.html")  # fmt: skip
+ANALYSIS = (
+    "metrics.csv",
+    "stats.csv",
+    "summary.csv",
+    "acceptance_stats.csv",
+    "report.md",
+    "report.html",
+)
 """The files of a study's analysis (with its figures)."""
 RESUME_HINT = "use --resume to continue it, --force to replace it, or another --out"
 
@@ -87,8 +124,9 @@ class Session:
         if self.penetration is None:
             return "-".join([f"{self.participant:02d}-{self.condition}", *cells])
         parts = [f"p{rate_label(self.penetration)}", self.condition, self.controller]
-        return "-".join([p for p in parts if p] + ([f"s{self.seed}"] if self.seed is not None
-                                                   else []) + cells)  # fmt: skip
+        return "-".join(
+            [p for p in parts if p] + ([f"s{self.seed}"] if self.seed is not None else []) + cells
+        )
 
 
 def rate_label(rate: float) -> str:
@@ -110,8 +148,12 @@ def value_label(value: object) -> str:
 
 GRID_VALUE = r"[A-Za-z0-9_.+-]{1,40}"
 """What a grid value may be spelt as (it names directories)."""
-GRID_AXES = {"kind": "the scenario file's", "condition": "--conditions",
-             "participant": "--participants", "penetration": "--penetrations"}  # fmt: skip
+GRID_AXES = {
+    "kind": "the scenario file's",
+    "condition": "--conditions",
+    "participant": "--participants",
+    "penetration": "--penetrations",
+}
 """Keys a grid cannot vary: a study's own axes (and the flag that varies them)."""
 
 
@@ -154,15 +196,13 @@ def grid_scenario(scenario: dict, cell: dict[str, object]) -> dict:
     wherever the study runs."""
     scenario = copy.deepcopy(scenario)
     for key, value in cell.items():
-        if key == "sumocfg" and isinstance(value, str) and isinstance(scenario.get("sumocfg"),
-                                                                        str):  # fmt: skip
+        if key == "sumocfg" and isinstance(value, str) and isinstance(scenario.get("sumocfg"), str):
             value = str(Path(scenario["sumocfg"]).parent / value)
         set_key(scenario, key, value)
     return scenario
 
 
-def check_grid(scenario: dict, grid: dict[str, list],
-               varied: dict[str, str] | None = None) -> None:  # fmt: skip
+def check_grid(scenario: dict, grid: dict[str, list], varied: dict[str, str] | None = None) -> None:
     """Every grid value set on the study's scenario (a JSON mapping) and validated as its
     sessions will run it; a one-line :class:`~hsc_cosim.scenario.schema.ScenarioError` naming
     ``--grid KEY`` if one is refused: a key the study varies itself (:data:`GRID_AXES`,
@@ -179,13 +219,16 @@ def check_grid(scenario: dict, grid: dict[str, list],
         labels = [value_label(v) for v in values]
         bad = next((lab for lab in labels if not re.fullmatch(GRID_VALUE, lab)), None)
         if bad is not None:
-            raise ScenarioError(f"--grid {key}: {bad[:40]!r} cannot name a directory (letters, "
-                                "digits, ._+- only)")  # fmt: skip
+            raise ScenarioError(
+                f"--grid {key}: {bad[:40]!r} cannot name a directory (letters, digits, ._+- only)"
+            )
         twice = next((i for i, lab in enumerate(labels) if lab in labels[:i]), None)
         if twice is not None:
             first = values[labels.index(labels[twice])]
-            raise ScenarioError(f"--grid {key}: a value twice ({first!r} and "
-                                f"{values[twice]!r} are both {labels[twice]})")  # fmt: skip
+            raise ScenarioError(
+                f"--grid {key}: a value twice ({first!r} and "
+                f"{values[twice]!r} are both {labels[twice]})"
+            )
         for value in values:
             data = grid_scenario(scenario, {key: value})
             validate_scenario(data, f"--grid {key}", (Override(key, value, f"--grid {key}"),))
@@ -196,7 +239,8 @@ def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
     drive) once, as participant 1."""
     conds = tuple(conditions)
     return ([Session(1, "idm")] if "idm" in conds else []) + [
-        Session(k, c) for k in range(1, participants + 1) for c in conds if c != "idm"]
+        Session(k, c) for k in range(1, participants + 1) for c in conds if c != "idm"
+    ]
 
 
 def highway_sessions(
@@ -247,8 +291,13 @@ STUDY_DRIVERS = ("synthetic", "live")
 a live pedal (``hsc-cosim experiment``, a human study). Each takes only its own runs."""
 
 
-def make_plan(scn: AnyScenario, todo: Sequence[Session], overrides: Sequence[str] = (),
-              drivers: str = "synthetic", grid: dict[str, list] | None = None) -> dict:  # fmt: skip
+def make_plan(
+    scn: AnyScenario,
+    todo: Sequence[Session],
+    overrides: Sequence[str] = (),
+    drivers: str = "synthetic",
+    grid: dict[str, list] | None = None,
+) -> dict:
     """What a study is: its ``study.json`` (compared on ``--resume``)."""
     return {
         "kind": scn.kind,
@@ -297,8 +346,9 @@ def read_plan(out: Path) -> dict:
     try:
         plan = read_json(path)
         # a study made before the key: human if it holds a participant protocol
-        plan.setdefault("drivers", "live" if (Path(out) / "protocol.json").exists()
-                        else "synthetic")  # fmt: skip
+        plan.setdefault(
+            "drivers", "live" if (Path(out) / "protocol.json").exists() else "synthetic"
+        )
         plan.setdefault("grid", {})
         check_plan(plan, f"{path}: scenario")
     except (ValueError, KeyError, TypeError) as err:
@@ -320,14 +370,17 @@ def check_plan(plan: dict, source: str = "scenario") -> None:
         raise ValueError("no sessions, or a session twice")
     for s in todo:
         highway = s.penetration is not None
-        if (not isinstance(s.participant, int) or isinstance(s.participant, bool)
-                or not 1 <= s.participant <= 100_000 or s.condition not in CONDITIONS
-                or highway != (scn.kind in OPEN_ROADS)
-                or (highway and not 0 <= s.penetration <= 1)
-                or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
-                or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
-                or not (s.grid is None or isinstance(s.grid, dict))
-                ):  # fmt: skip
+        if (
+            not isinstance(s.participant, int)
+            or isinstance(s.participant, bool)
+            or not 1 <= s.participant <= 100_000
+            or s.condition not in CONDITIONS
+            or highway != (scn.kind in OPEN_ROADS)
+            or (highway and not 0 <= s.penetration <= 1)
+            or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
+            or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
+            or not (s.grid is None or isinstance(s.grid, dict))
+        ):
             raise ValueError(f"session {s.name!r} is not one of this study's kind")
 
 
@@ -339,8 +392,11 @@ def differences(a: object, b: object, key: str = "") -> list[str]:
             out += differences(a.get(k), b.get(k), f"{key}.{k}" if key else str(k))
         return out
     if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
-                for d in differences(x, y, f"{key}[{i}]")]  # fmt: skip
+        return [
+            d
+            for i, (x, y) in enumerate(zip(a, b, strict=True))
+            for d in differences(x, y, f"{key}[{i}]")
+        ]
     return [] if a == b else [f"{key} {_short(a)} (the study's: {_short(b)})"]
 
 
@@ -425,17 +481,21 @@ def refuse_human(out: Path, command: str) -> None:
             with contextlib.suppress(ValueError, KeyError, TypeError):
                 drivers = read_json(Path(out) / MANIFEST).get("drivers")
         if drivers == "live":
-            raise StudyError(f"{out}: a human study (hsc-cosim experiment): {command} never "
-                             "writes into it (its drives and answers cannot be redone or "
-                             "filled by synthetic sessions); use another --out")  # fmt: skip
+            raise StudyError(
+                f"{out}: a human study (hsc-cosim experiment): {command} never "
+                "writes into it (its drives and answers cannot be redone or "
+                "filled by synthetic sessions); use another --out"
+            )
 
 
 def same_study(plan: dict, out: Path) -> None:
     """Refuse (one line, the first difference) to resume ``out`` as another study."""
     stored = read_plan(out)
-    diff = [d for key in ("kind", "drivers", "scenario", "grid", "inputs", "sessions",
-                          "versions")
-            for d in differences(plan.get(key), stored.get(key), key)]  # fmt: skip
+    diff = [
+        d
+        for key in ("kind", "drivers", "scenario", "grid", "inputs", "sessions", "versions")
+        for d in differences(plan.get(key), stored.get(key), key)
+    ]
     diff = [d.removeprefix("scenario.") for d in diff]
     if diff:
         more = f" (+{len(diff) - 1} more)" if len(diff) > 1 else ""
@@ -451,11 +511,21 @@ def complete_sessions(out: Path) -> tuple[int, int]:
 
 POPULATIONS = "populations.json"
 POPULATIONS_TREE: Tree = {
-    **dict.fromkeys((POPULATIONS, "populations.csv", "pooled.csv", "pooled_stats.csv",
-                     "predictive.csv", "predictive_check.png", "predictive_check.pdf",
-                     "report.md", ".lock")),
+    **dict.fromkeys(
+        (
+            POPULATIONS,
+            "populations.csv",
+            "pooled.csv",
+            "pooled_stats.csv",
+            "predictive.csv",
+            "predictive_check.png",
+            "predictive_check.pdf",
+            "report.md",
+            ".lock",
+        )
+    ),
     "*": STUDY_TREE,
-}  # fmt: skip
+}
 """A validation directory: one study per population seed (``pop<seed>/``) and the pooled files."""
 
 

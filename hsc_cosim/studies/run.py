@@ -96,10 +96,12 @@ def invocation(argv: Sequence[str], scenario_file: str | Path | None) -> dict:
     commit = None
     with contextlib.suppress(OSError, subprocess.SubprocessError):
         git = ["git", "-C", str(root)]
-        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=5, check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run([*git, "status", "--porcelain", "--", "."], capture_output=True,
-                               text=True, timeout=5).stdout.strip()  # fmt: skip
+        head = subprocess.run(
+            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [*git, "status", "--porcelain", "--", "."], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
         commit = head + (" (dirty)" if dirty else "")
     cpu = ""
     with contextlib.suppress(OSError), Path("/proc/cpuinfo").open() as f:
@@ -192,8 +194,14 @@ def run_one(scenario: dict, s: Session, out: str, overrides: Sequence[str] = ())
         from hsc_cosim.session.engine import SessionHooks
 
         scn = validate_scenario(session_scenario(scenario, s))
-        run_session(scn, s.condition, run_dir(Path(out), s), hooks=SessionHooks(stop=stop),
-                    force=True, overrides=overrides)  # fmt: skip
+        run_session(
+            scn,
+            s.condition,
+            run_dir(Path(out), s),
+            hooks=SessionHooks(stop=stop),
+            force=True,
+            overrides=overrides,
+        )
 
     return _guarded(s, work)
 
@@ -204,8 +212,7 @@ def run_one_highway(scenario: dict, s: Session, out: str, overrides: Sequence[st
 
     def work(stop: threading.Event) -> None:
         scn = validate_scenario(session_scenario(scenario, s))
-        run_highway_session(scn, run_dir(Path(out), s), force=True, overrides=overrides,
-                            stop=stop)  # fmt: skip
+        run_highway_session(scn, run_dir(Path(out), s), force=True, overrides=overrides, stop=stop)
 
     return _guarded(s, work)
 
@@ -252,9 +259,13 @@ def _worker_init(parent_pid: int, period_s: float = 0.2) -> None:
 
 
 def _local(
-    jobs: list[Session], scenario: dict, out: str, workers: int, job: Callable,
+    jobs: list[Session],
+    scenario: dict,
+    out: str,
+    workers: int,
+    job: Callable,
     overrides: Sequence[str],
-) -> Iterator[dict]:  # fmt: skip
+) -> Iterator[dict]:
     """Rows as sessions finish, on a process pool that survives dying workers.
 
     At most ``workers`` sessions are in flight. When a worker dies the pool breaks and the
@@ -270,8 +281,9 @@ def _local(
         alone = not pending
         queue = [suspects.pop(0)] if alone else pending
         width = 1 if alone else workers
-        with ProcessPoolExecutor(width, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(os.getpid(),)) as pool:  # fmt: skip
+        with ProcessPoolExecutor(
+            width, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        ) as pool:
             futures: dict = {}
             broken = False
             try:
@@ -329,8 +341,9 @@ def _connect(address: str, timeout_s: float | None = None) -> object:
         raise StudyError(f"--scheduler {address}: cannot reach the scheduler ({err})") from None
 
 
-def _dask_job(job: Callable, stop_name: str, scenario: dict, s: Session, out: str,
-              overrides: Sequence[str]) -> dict:  # fmt: skip
+def _dask_job(
+    job: Callable, stop_name: str, scenario: dict, s: Session, out: str, overrides: Sequence[str]
+) -> dict:
     """``job`` on a Dask worker, ended (what it recorded written) once the study's
     distributed event ``stop_name`` is set: the study's Ctrl-C."""
     from distributed import Event
@@ -357,9 +370,13 @@ def _dask_job(job: Callable, stop_name: str, scenario: dict, s: Session, out: st
 
 
 def _dask(
-    jobs: list[Session], scenario: dict, out: str, client: object, job: Callable,
+    jobs: list[Session],
+    scenario: dict,
+    out: str,
+    client: object,
+    job: Callable,
     overrides: Sequence[str],
-) -> Iterator[dict]:  # fmt: skip
+) -> Iterator[dict]:
     """Rows as sessions finish on the Dask cluster of ``client``. Ctrl-C sets the study's
     stop event: running sessions end and write what they recorded, the others never
     start, and the study waits for them before it returns."""
@@ -369,8 +386,10 @@ def _dask(
 
     name = f"hsc-cosim-stop-{uuid.uuid4().hex}"
     stop = Event(name, client=client)
-    futures = {client.submit(_dask_job, job, name, scenario, s, out, overrides, pure=False): s
-               for s in jobs}  # fmt: skip
+    futures = {
+        client.submit(_dask_job, job, name, scenario, s, out, overrides, pure=False): s
+        for s in jobs
+    }
     try:
         for f in as_completed(futures):
             try:
@@ -391,11 +410,13 @@ class StudyFailed(RuntimeError):
 
 
 def plan_study(
-    scn: AnyScenario, participants: int = 24,
+    scn: AnyScenario,
+    participants: int = 24,
     conditions: Iterable[str] = ("manual", "haptic", "automated"),
-    todo: list[Session] | None = None, overrides: Sequence[str] = (),
+    todo: list[Session] | None = None,
+    overrides: Sequence[str] = (),
     grid: dict[str, list] | None = None,
-) -> tuple[list[Session], dict]:  # fmt: skip
+) -> tuple[list[Session], dict]:
     """The sessions and the ``study.json`` of a study (:func:`run_study`'s arguments),
     checked as :func:`~hsc_cosim.studies.plan.read_plan` checks a manifest (:class:`StudyError`
     if not: no study directory is ever left that cannot be analysed or resumed).
@@ -479,8 +500,9 @@ def run_study(
     if not resuming:  # refused before the scheduler is reached or anything written
         clear(out, STUDY_TREE, force, "study", RESUME_HINT, delete=False)
     client = _connect(scheduler) if scheduler else None  # before the directory is touched
-    taken = locked(out, "study") if resuming else claimed(out, STUDY_TREE, force, "study",
-                                                          RESUME_HINT)  # fmt: skip
+    taken = (
+        locked(out, "study") if resuming else claimed(out, STUDY_TREE, force, "study", RESUME_HINT)
+    )
     try:
         with taken:
             if resuming:
@@ -509,14 +531,18 @@ def refuse_unguarded_main(what: str) -> None:
 
     main = sys.modules.get("__main__")
     if getattr(main, "__name__", "") == "__mp_main__":  # a worker importing the script
-        print(f"hsc-cosim: error: a worker process imported {getattr(main, '__file__', '')} "
-              f"and reached {what}: call it under if __name__ == \"__main__\":",
-              file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"hsc-cosim: error: a worker process imported {getattr(main, '__file__', '')} "
+            f'and reached {what}: call it under if __name__ == "__main__":',
+            file=sys.stderr,
+            flush=True,
+        )
         os._exit(2)
     file = getattr(main, "__file__", None)
     frame = sys._getframe(1)
-    while frame is not None and not (frame.f_globals is vars(main)
-                                     and frame.f_code.co_name == "<module>"):  # fmt: skip
+    while frame is not None and not (
+        frame.f_globals is vars(main) and frame.f_code.co_name == "<module>"
+    ):
         frame = frame.f_back
     if frame is None or not file or not str(file).endswith(".py"):
         return  # not from a script's top level (a notebook, a function, the command line)
@@ -532,15 +558,19 @@ def refuse_unguarded_main(what: str) -> None:
             return False
         sides = [t.left, *t.comparators]
         return {type(x) for x in sides} == {ast.Name, ast.Constant} and all(
-            x.id == "__name__" if isinstance(x, ast.Name) else x.value == "__main__"
-            for x in sides)  # fmt: skip
+            x.id == "__name__" if isinstance(x, ast.Name) else x.value == "__main__" for x in sides
+        )
 
-    if not any(main_guard(n) and n.body[0].lineno <= line <= (n.body[-1].end_lineno or line)
-               for n in ast.walk(tree)):  # fmt: skip
-        raise StudyError(f"{file}, line {line}: {what} is called outside if __name__ == "
-                         "\"__main__\": (the study's worker processes import the script "
-                         "again and would run it once more); put the call under that "
-                         "guard")  # fmt: skip
+    if not any(
+        main_guard(n) and n.body[0].lineno <= line <= (n.body[-1].end_lineno or line)
+        for n in ast.walk(tree)
+    ):
+        raise StudyError(
+            f"{file}, line {line}: {what} is called outside if __name__ == "
+            '"__main__": (the study\'s worker processes import the script '
+            "again and would run it once more); put the call under that "
+            "guard"
+        )
 
 
 def check_lab_directory(out: Path) -> None:
@@ -556,20 +586,29 @@ def check_lab_directory(out: Path) -> None:
     if not entries:
         return
     if not (out / MANIFEST).exists():
-        raise StudyError(f"{out}: holds {entries[0].name!r} and is not a study; a human study "
-                         "needs a new directory (choose another --out)")  # fmt: skip
+        raise StudyError(
+            f"{out}: holds {entries[0].name!r} and is not a study; a human study "
+            "needs a new directory (choose another --out)"
+        )
     plan = read_plan(out)
     if plan["drivers"] != "live":
-        raise StudyError(f"{out}: a synthetic study (hsc-cosim study); people's drives go "
-                         "into a human study of their own (choose another --out)")  # fmt: skip
+        raise StudyError(
+            f"{out}: a synthetic study (hsc-cosim study); people's drives go "
+            "into a human study of their own (choose another --out)"
+        )
     try:
         clear(out, STUDY_TREE, True, "study", delete=False)  # anything a study does not hold
     except OSError as err:
         raise StudyError(str(err)) from None
 
 
-def add_participant(out: Path, scn: AnyScenario, participant: int,
-                    conditions: Sequence[str], overrides: Sequence[str] = ()) -> dict:  # fmt: skip
+def add_participant(
+    out: Path,
+    scn: AnyScenario,
+    participant: int,
+    conditions: Sequence[str],
+    overrides: Sequence[str] = (),
+) -> dict:
     """The human study of ``out`` with ``participant``'s sessions in it (it grows one
     participant at a time): created if new, else checked to be a human study of the same
     scenario and build (:class:`StudyError` naming the first difference) and extended.
@@ -579,15 +618,23 @@ def add_participant(out: Path, scn: AnyScenario, participant: int,
     check_lab_directory(sumo_path(out))
     Path(out).mkdir(parents=True, exist_ok=True)
     mine = [Session(participant, c) for c in conditions]
-    plan = make_plan(scn.model_copy(update={"participant": 1}), mine,  # each session sets its own
-                     overrides, drivers="live")  # fmt: skip
+    plan = make_plan(
+        scn.model_copy(update={"participant": 1}),
+        mine,  # each session sets its own
+        overrides,
+        drivers="live",
+    )
     if (Path(out) / MANIFEST).exists():
         stored = read_plan(out)
-        diff = [d for key in ("kind", "scenario", "versions")
-                for d in differences(plan.get(key), stored.get(key), key)]  # fmt: skip
+        diff = [
+            d
+            for key in ("kind", "scenario", "versions")
+            for d in differences(plan.get(key), stored.get(key), key)
+        ]
         if diff:
-            raise StudyError(f"{out}: another study ({diff[0].removeprefix('scenario.')}); "
-                             "use another --out")  # fmt: skip
+            raise StudyError(
+                f"{out}: another study ({diff[0].removeprefix('scenario.')}); use another --out"
+            )
         known = {s.name for s in plan_sessions(stored)}
         stored["sessions"] += [asdict(s) for s in mine if s.name not in known]
         plan = stored
@@ -597,9 +644,15 @@ def add_participant(out: Path, scn: AnyScenario, participant: int,
 
 
 def _execute(
-    out: Path, plan: dict, todo: list[Session], job: Callable, workers: int, resume: bool,
-    client: object | None, progress: Callable[[dict], None] | None,
-) -> pd.DataFrame:  # fmt: skip
+    out: Path,
+    plan: dict,
+    todo: list[Session],
+    job: Callable,
+    workers: int,
+    resume: bool,
+    client: object | None,
+    progress: Callable[[dict], None] | None,
+) -> pd.DataFrame:
     """Run the sessions that are not complete; write ``sessions.csv`` however it ends."""
     pending, rows = [], []
     for s in todo:
@@ -685,8 +738,11 @@ def run_populations(
     out = Path(out)
     resuming = resume and (out / POPULATIONS).exists()
     tables = []
-    taken = locked(out, "validation") if resuming else claimed(
-        out, POPULATIONS_TREE, force, "validation", RESUME_HINT)  # fmt: skip
+    taken = (
+        locked(out, "validation")
+        if resuming
+        else claimed(out, POPULATIONS_TREE, force, "validation", RESUME_HINT)
+    )
     with taken:
         if resuming:
             stored = read_json(out / POPULATIONS)
@@ -695,9 +751,24 @@ def run_populations(
         else:
             write_json({"seeds": list(seeds)}, out / POPULATIONS)
         for seed in seeds:
-            pop = scn.model_copy(update={"population": scn.population.model_copy(
-                update={"seed": seed})})  # fmt: skip
-            tables.append(run_study(pop, out / f"pop{seed}", participants, conditions, workers,
-                                    resume, None, progress, None, None, False,
-                                    [*overrides, f"population.seed={seed}"], started))  # fmt: skip
+            pop = scn.model_copy(
+                update={"population": scn.population.model_copy(update={"seed": seed})}
+            )
+            tables.append(
+                run_study(
+                    pop,
+                    out / f"pop{seed}",
+                    participants,
+                    conditions,
+                    workers,
+                    resume,
+                    None,
+                    progress,
+                    None,
+                    None,
+                    False,
+                    [*overrides, f"population.seed={seed}"],
+                    started,
+                )
+            )
     return tables

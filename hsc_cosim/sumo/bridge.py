@@ -62,8 +62,10 @@ def sumo_path(path: Path) -> Path:
     """``path`` if SUMO can be given files inside it; ``ValueError`` (one line) if not:
     SUMO reads a comma in a file option as a separator of several files."""
     if "," in str(Path(path).absolute()):
-        raise ValueError(f"{path}: SUMO cannot use a directory whose path has a comma (it "
-                         "separates file lists); choose another --out")  # fmt: skip
+        raise ValueError(
+            f"{path}: SUMO cannot use a directory whose path has a comma (it "
+            "separates file lists); choose another --out"
+        )
     return Path(path)
 
 
@@ -156,15 +158,21 @@ class SumoBridge:
         end_s: float | None = None,
     ) -> None:
         options = {
-            "net-file": net_file, "route-files": route_file, "step-length": repr(step_length_s),
-            "seed": seed, "time-to-teleport": -1, "collision.action": "warn",
-            "collision.mingap-factor": 0, "no-step-log": "true", "log": log_file,
+            "net-file": net_file,
+            "route-files": route_file,
+            "step-length": repr(step_length_s),
+            "seed": seed,
+            "time-to-teleport": -1,
+            "collision.action": "warn",
+            "collision.mingap-factor": 0,
+            "no-step-log": "true",
+            "log": log_file,
             "duration-log.disable": "true",
             # a configuration's junctions: collisions there are counted too
             "collision.check-junctions": "true" if config_file is not None else None,
             "begin": None if begin_s is None else repr(begin_s),
             "end": None if end_s is None else repr(end_s),
-        }  # fmt: skip
+        }
         if fcd_file is not None:
             options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
         if tripinfo_file is not None:  # no emission device: the edges' output has them
@@ -183,8 +191,11 @@ class SumoBridge:
         self._setup(step_length_s, equipped_type, speed_mode)
 
     @classmethod
-    def attached(cls, equipped_type: str | Callable[[str, str, str], bool],
-                 speed_mode: int | None = SPEED_MODE_RIGHT_OF_WAY) -> SumoBridge:  # fmt: skip
+    def attached(
+        cls,
+        equipped_type: str | Callable[[str, str, str], bool],
+        speed_mode: int | None = SPEED_MODE_RIGHT_OF_WAY,
+    ) -> SumoBridge:
         """The simulation a researcher's script has started (libsumo, or TraCI's current
         connection), stepped by that script (:class:`hsc_cosim.session.listener.EquippedCars`);
         :class:`SumoError` if none runs."""
@@ -195,10 +206,17 @@ class SumoBridge:
         bridge.in_network = bridge.max_running = _sim.vehicle.getIDCount()  # there already
         return bridge
 
-    def _setup(self, step_length_s: float, equipped_type: str | Callable[[str, str, str], bool],
-               speed_mode: int | None) -> None:  # fmt: skip
-        self.is_equipped = (equipped_type if callable(equipped_type)
-                            else lambda v, vtype, vclass: vtype == equipped_type)  # fmt: skip
+    def _setup(
+        self,
+        step_length_s: float,
+        equipped_type: str | Callable[[str, str, str], bool],
+        speed_mode: int | None,
+    ) -> None:
+        self.is_equipped = (
+            equipped_type
+            if callable(equipped_type)
+            else lambda v, vtype, vclass: vtype == equipped_type
+        )
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
         self.cars: dict[str, tuple[float, ...]] = {}  # decels, top speed, factor, accel, length
@@ -248,8 +266,9 @@ class SumoBridge:
         self.teleports += teleported
         if sim.getCollidingVehiclesNumber():
             t = sim.getTime()
-            self.sumo_collisions.extend((t, c.collider, c.victim, c.lane)
-                                        for c in sim.getCollisions())  # fmt: skip
+            self.sumo_collisions.extend(
+                (t, c.collider, c.victim, c.lane) for c in sim.getCollisions()
+            )
         departed = sim.getDepartedIDList()
         arrived = sim.getArrivedNumber()
         if not departed and not arrived and not teleported:
@@ -257,8 +276,9 @@ class SumoBridge:
         self.inserted += len(departed)
         self.in_network += len(departed) - arrived  # the count changes only so
         self.max_running = max(self.max_running, self.in_network)
-        equipped = [v for v in departed
-                    if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))]
+        equipped = [
+            v for v in departed if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))
+        ]
         gone = list(sim.getArrivedIDList()) if arrived else []
         if teleported:
             jumping = list(sim.getStartingTeleportIDList())
@@ -320,8 +340,9 @@ class SumoBridge:
             self.controlled.add(vid)
 
     @staticmethod
-    def read_cars(ids: Sequence[str], dist: np.ndarray, speed: np.ndarray,
-                  accel: np.ndarray | None = None) -> None:  # fmt: skip
+    def read_cars(
+        ids: Sequence[str], dist: np.ndarray, speed: np.ndarray, accel: np.ndarray | None = None
+    ) -> None:
         """Fill ``dist`` and ``speed`` (and ``accel``: SUMO's acceleration over the last
         step) with every car's odometer and speed, ``ids`` order: what SUMO's FCD output
         would write of them, without its cost."""
@@ -331,8 +352,9 @@ class SumoBridge:
             if accel is not None:
                 accel[:] = list(map(_get_acceleration, ids))
         except _sim.TraCIException as err:
-            raise SumoError(f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: "
-                            f"{err}") from None  # fmt: skip
+            raise SumoError(
+                f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: {err}"
+            ) from None
 
     @staticmethod
     def speed_mps(vid: str) -> float:
@@ -361,19 +383,31 @@ class SumoBridge:
         veh = _sim.vehicle
         ids = list(veh.getIDList())
         xy = list(map(veh.getPosition, ids))
-        return (ids, [p[0] for p in xy], [p[1] for p in xy], list(map(_get_speed, ids)),
-                list(map(_get_acceleration, ids)), list(map(veh.getLaneID, ids)),
-                list(map(veh.getLanePosition, ids)))  # fmt: skip
+        return (
+            ids,
+            [p[0] for p in xy],
+            [p[1] for p in xy],
+            list(map(_get_speed, ids)),
+            list(map(_get_acceleration, ids)),
+            list(map(veh.getLaneID, ids)),
+            list(map(veh.getLanePosition, ids)),
+        )
 
     @staticmethod
     def running() -> set[str]:
         return set(_sim.vehicle.getIDList())
 
     def leaders(
-        self, ids: Sequence[str], look_m: float, speed_mps: np.ndarray, gap_m: np.ndarray,
-        leader_speed_mps: np.ndarray, limit_mps: np.ndarray, dead_end_lanes: dict[str, float],
+        self,
+        ids: Sequence[str],
+        look_m: float,
+        speed_mps: np.ndarray,
+        gap_m: np.ndarray,
+        leader_speed_mps: np.ndarray,
+        limit_mps: np.ndarray,
+        dead_end_lanes: dict[str, float],
         stop_lines: bool = False,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Fill speeds, gaps, leader speeds and lane speed limits of ``ids`` in place.
 
         ``getLeader`` measures from the follower's front plus its minGap, so the
@@ -404,8 +438,9 @@ class SumoBridge:
                     if to_end < gap_m[j]:
                         gap_m[j], leader_speed_mps[j] = to_end, 0.0
             if stop_lines:
-                to_line, limit_mps[j] = self.ahead(vid, float(speed_mps[j]), float(gap_m[j]),
-                                                   float(limit_mps[j]))  # fmt: skip
+                to_line, limit_mps[j] = self.ahead(
+                    vid, float(speed_mps[j]), float(gap_m[j]), float(limit_mps[j])
+                )
                 to_line += self.min_gap(vid)  # seen as a car standing a minGap beyond it
                 if to_line < gap_m[j]:
                     gap_m[j], leader_speed_mps[j] = to_line, 0.0
@@ -417,8 +452,9 @@ class SumoBridge:
             mg = self.min_gaps_m[vid] = _sim.vehicle.getMinGap(vid)
         return mg
 
-    def ahead(self, vid: str, speed_mps: float, gap_m: float,
-              limit_mps: float) -> tuple[float, float]:  # fmt: skip
+    def ahead(
+        self, vid: str, speed_mps: float, gap_m: float, limit_mps: float
+    ) -> tuple[float, float]:
         """What a car keeps ahead on its way, as SUMO's drivers do: the distance from its
         front to the first stop line nearer than ``gap_m`` where SUMO's own driver would
         stop now (:func:`hsc_cosim.models.traffic_rules.stop_line_ahead`: red and yellow lights,
@@ -439,9 +475,14 @@ class SumoBridge:
         car = self.cars.get(vid)
         if car is None:  # a car's vType and speed factor: read once
             d, e = veh.getDecel(vid), veh.getEmergencyDecel(vid)
-            car = self.cars[vid] = (d, stop_decel_mps2(d, e, self.yellow_min_decel),
-                                    veh.getMaxSpeed(vid), veh.getSpeedFactor(vid),
-                                    veh.getAccel(vid), veh.getLength(vid))  # fmt: skip
+            car = self.cars[vid] = (
+                d,
+                stop_decel_mps2(d, e, self.yellow_min_decel),
+                veh.getMaxSpeed(vid),
+                veh.getSpeedFactor(vid),
+                veh.getAccel(vid),
+                veh.getLength(vid),
+            )
         decel, stop_decel, top_mps, factor, accel, length_m = car
         horizon = limit_mps * limit_mps / decel  # where a lower limit can matter (b/2)
         stop, step, foes = math.inf, self.step_length_s, None
@@ -459,8 +500,9 @@ class SumoBridge:
                         foes = veh.getJunctionFoes(vid, gap_m)
                     passage = (seen, seen + link_m + length_m)
                     blocked = self._blocked(via, passage, speed_mps, accel, limit_mps, foes)
-                if stop_line_ahead(state, opened, blocked, seen, speed_mps, decel, stop_decel,
-                                   step):  # fmt: skip
+                if stop_line_ahead(
+                    state, opened, blocked, seen, speed_mps, decel, stop_decel, step
+                ):
                     stop = seen
             for ahead_lane, at_m in ((via, seen), (to_lane, seen + link_m)):
                 if ahead_lane:
@@ -486,8 +528,15 @@ class SumoBridge:
         self.halts[vid] = (lane, since)
         return t - since >= STOP_SIGN_WAIT_S - 1e-9
 
-    def _blocked(self, via: str, passage_m: tuple[float, float], speed_mps: float,
-                 accel_mps2: float, limit_mps: float, foes: Sequence[tuple]) -> bool:  # fmt: skip
+    def _blocked(
+        self,
+        via: str,
+        passage_m: tuple[float, float],
+        speed_mps: float,
+        accel_mps2: float,
+        limit_mps: float,
+        foes: Sequence[tuple],
+    ) -> bool:
         """Whether a foe the car must yield to on the junction of ``via`` is in its way
         (:func:`hsc_cosim.models.traffic_rules.foe_blocks`): ``foes`` from ``getJunctionFoes``;
         the car, speeding up from ``speed_mps``, enters the junction and has left it
@@ -611,8 +660,10 @@ def _use_running() -> None:
     try:
         traci.getConnection()
     except traci.TraCIException:
-        raise SumoError("no SUMO simulation is running: start it (libsumo.start or "
-                        "traci.start) before attaching the equipped cars") from None
+        raise SumoError(
+            "no SUMO simulation is running: start it (libsumo.start or "
+            "traci.start) before attaching the equipped cars"
+        ) from None
     _use_traci_calls()
 
 
@@ -633,20 +684,43 @@ class ReplayBridge:
     or headless (libsumo, for checks).
     """
 
-    def __init__(self, net_file: Path, step_length_s: float, log_file: Path,
-                 gui: bool = False) -> None:  # fmt: skip
-        args = ["sumo-gui" if gui else "sumo", "--net-file", str(net_file), "--step-length",
-                repr(step_length_s), "--no-step-log", "true", "--log", str(log_file),
-                "--collision.action", "none", "--time-to-teleport", "-1",
-                "--duration-log.disable", "true", "--no-warnings", "true"]  # fmt: skip
+    def __init__(
+        self, net_file: Path, step_length_s: float, log_file: Path, gui: bool = False
+    ) -> None:
+        args = [
+            "sumo-gui" if gui else "sumo",
+            "--net-file",
+            str(net_file),
+            "--step-length",
+            repr(step_length_s),
+            "--no-step-log",
+            "true",
+            "--log",
+            str(log_file),
+            "--collision.action",
+            "none",
+            "--time-to-teleport",
+            "-1",
+            "--duration-log.disable",
+            "true",
+            "--no-warnings",
+            "true",
+        ]
         _start(args, gui)
         edges = [e for e in _sim.edge.getIDList() if not e.startswith(":")]
         _sim.route.add("replay", edges[:1])
         _sim.vehicletype.setSpeedFactor("DEFAULT_VEHTYPE", 1.0)
         self.present: set[str] = set()
 
-    def place(self, ids: Sequence[str], x: np.ndarray, y: np.ndarray, angle_deg: np.ndarray,
-              speed: np.ndarray, length_m: dict[str, float]) -> None:  # fmt: skip
+    def place(
+        self,
+        ids: Sequence[str],
+        x: np.ndarray,
+        y: np.ndarray,
+        angle_deg: np.ndarray,
+        speed: np.ndarray,
+        length_m: dict[str, float],
+    ) -> None:
         """Put the cars of the next step where they were (an angle NaN: the lane's); remove
         the ones gone."""
         veh = _sim.vehicle

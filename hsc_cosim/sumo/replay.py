@@ -24,8 +24,9 @@ from hsc_cosim.storage.atomic import sha256
 from hsc_cosim.storage.rundir import read_table, run_file, verify_run
 
 
-def replay(run_dir: str | os.PathLike, gui: bool = False, speed: float | None = None,
-           every: int = 1) -> dict:  # fmt: skip
+def replay(
+    run_dir: str | os.PathLike, gui: bool = False, speed: float | None = None, every: int = 1
+) -> dict:
     """Replay the run in ``run_dir``; return the steps played and, headless, the largest
     distance between a car's recorded and replayed position [m].
 
@@ -64,8 +65,14 @@ def replay(run_dir: str | os.PathLike, gui: bool = False, speed: float | None = 
             now = rows.get(frame, nobody)
             ids = now["veh_id"].astype(str).tolist()
             xy = now[["x_m", "y_m"]].to_numpy(dtype=float)
-            bridge.place(ids, xy[:, 0], xy[:, 1], np.full(len(ids), np.nan),
-                         now["speed_mps"].to_numpy(dtype=float), lengths)  # fmt: skip
+            bridge.place(
+                ids,
+                xy[:, 0],
+                xy[:, 1],
+                np.full(len(ids), np.nan),
+                now["speed_mps"].to_numpy(dtype=float),
+                lengths,
+            )
             bridge.step()
             if not gui and ids:
                 worst = max(worst, float(np.max(np.hypot(*(bridge.positions(ids) - xy).T))))
@@ -89,8 +96,10 @@ def run_network(run: Path, info: dict) -> Path:
     """
     name = info.get("network")
     if not isinstance(name, str) or not name:
-        raise ValueError(f"{run}/run.json: names no network (a run of an earlier version): a "
-                         "replay needs the network the run drove on")  # fmt: skip
+        raise ValueError(
+            f"{run}/run.json: names no network (a run of an earlier version): a "
+            "replay needs the network the run drove on"
+        )
     if not Path(name).is_absolute():
         if name not in (info.get("files") or {}):
             raise ValueError(f"{run}/run.json: its network {name} is not in its manifest")
@@ -106,6 +115,8 @@ def run_network(run: Path, info: dict) -> Path:
     if not regular:
         raise ValueError(f"{name}: the network {run} drove on is missing (not a regular file)")
     if sha256(path) != digest:
-        raise ValueError(f"{name}: not the network {run} drove on (changed since: its SHA-256 "
-                         "differs from run.json's inputs)")  # fmt: skip
+        raise ValueError(
+            f"{name}: not the network {run} drove on (changed since: its SHA-256 "
+            "differs from run.json's inputs)"
+        )
     return path

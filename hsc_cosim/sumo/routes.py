@@ -95,8 +95,7 @@ def write_ring_routes(
     per_lane = max(1, round(t.density_veh_per_km_lane * ring.length_m / 1000.0))
     spacing = ring.length_m / per_lane
     jitter = min(t.placement_jitter_m, 0.5 * (spacing - t.length_m - t.min_gap_m))
-    v_eq = idm_equilibrium_speed_mps(spacing - t.length_m, n.speed_limit_mps, t.tau_s,
-                                     t.min_gap_m)  # fmt: skip
+    v_eq = idm_equilibrium_speed_mps(spacing - t.length_m, n.speed_limit_mps, t.tau_s, t.min_gap_m)
     fastest = max(scn.vehicle.max_speed_mps, 2.0 * n.speed_limit_mps)
     laps = math.ceil(scn.duration_s * fastest / ring.length_m) + 2
     lines = ["<routes>\n", *_vtypes(scn)]
@@ -133,11 +132,15 @@ def write_edge_output(path: Path, begin_s: float, traffic: bool, emissions: bool
     :func:`convert_edge_output`)."""
     lines = []
     if traffic:
-        lines.append(f'    <edgeData id="traffic" file="edges.xml" begin="{begin_s!r}" '
-                     'excludeEmpty="true"/>\n')  # fmt: skip
+        lines.append(
+            f'    <edgeData id="traffic" file="edges.xml" begin="{begin_s!r}" '
+            'excludeEmpty="true"/>\n'
+        )
     if emissions:
-        lines.append(f'    <edgeData id="emissions" type="emissions" file="emissions.xml" '
-                     f'begin="{begin_s!r}" excludeEmpty="true"/>\n')  # fmt: skip
+        lines.append(
+            f'    <edgeData id="emissions" type="emissions" file="emissions.xml" '
+            f'begin="{begin_s!r}" excludeEmpty="true"/>\n'
+        )
     if not lines:
         return None
     path.write_text("<additional>\n" + "".join(lines) + "</additional>\n", encoding="utf-8")
@@ -151,14 +154,28 @@ def build_road(scn: HighwayScenario, sumo_dir: Path, routes: Path, info: dict) -
     if n.layout == "ring":
         edges = max(2, math.ceil(n.length_m / RING_EDGE_M))
         points = math.ceil(2.0 * math.pi / edges / 0.05)  # chords of 0.05 rad: 1e-4 short
-        ring = build_ring(sumo_dir, n.length_m / (2.0 * math.pi), n.lanes, n.speed_limit_mps,
-                          n.lane_width_m, arc_points=points, edges=edges)  # fmt: skip
-        info["vehicles_placed"] = write_ring_routes(scn, ring, routes,
-                                                    np.random.default_rng(scn.seed))  # fmt: skip
+        ring = build_ring(
+            sumo_dir,
+            n.length_m / (2.0 * math.pi),
+            n.lanes,
+            n.speed_limit_mps,
+            n.lane_width_m,
+            arc_points=points,
+            edges=edges,
+        )
+        info["vehicles_placed"] = write_ring_routes(
+            scn, ring, routes, np.random.default_rng(scn.seed)
+        )
         hw = HighwayNetwork(ring.net_file, ring.length_m, n.lanes, math.nan, ring.edge_ids, ())
     else:
-        hw = build_highway(sumo_dir, n.length_m, n.lanes, n.speed_limit_mps, n.ramp_at_m,
-                           accel_lane_m=n.accel_lane_m)  # fmt: skip
+        hw = build_highway(
+            sumo_dir,
+            n.length_m,
+            n.lanes,
+            n.speed_limit_mps,
+            n.ramp_at_m,
+            accel_lane_m=n.accel_lane_m,
+        )
         write_highway_routes(scn, hw, routes)
     info["road_length_m"] = hw.length_m
     return hw
@@ -224,11 +241,15 @@ def write_routes(
     extra = "".join(f' {k}="{v}"' for k, v in sorted(t.eidm_params.items()))
     # SUMO's driverstate device (perception errors of any car-following model, at a fixed
     # awareness: nothing in the session changes it)
-    device = "/>\n" if t.awareness == 1.0 else (
-        '>\n    <param key="has.driverstate.device" value="true"/>\n'
-        f'    <param key="device.driverstate.initialAwareness" value="{t.awareness}"/>\n'
-        "  </vType>\n"
-    )  # fmt: skip
+    device = (
+        "/>\n"
+        if t.awareness == 1.0
+        else (
+            '>\n    <param key="has.driverstate.device" value="true"/>\n'
+            f'    <param key="device.driverstate.initialAwareness" value="{t.awareness}"/>\n'
+            "  </vType>\n"
+        )
+    )
 
     def idm_type(vid: str, a: float, sf: float, length: float, min_gap: float) -> str:
         return (

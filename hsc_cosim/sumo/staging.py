@@ -56,8 +56,12 @@ class _Outputs:
         return str(self.targets[original])
 
 
-def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(),
-          additional: Sequence[Path] = ()) -> tuple[Path, dict]:  # fmt: skip
+def stage(
+    cfg: SumoConfig,
+    sumo_dir: Path,
+    dropped: Collection[str] = frozenset(),
+    additional: Sequence[Path] = (),
+) -> tuple[Path, dict]:
     """Write the configuration SUMO runs into ``sumo_dir`` (see the module docstring).
 
     ``dropped`` names options the session sets itself (its own outputs, its timing);
@@ -74,8 +78,10 @@ def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(
     outputs = _Outputs(sumo_dir / "outputs")
     root = ET.Element("configuration")
     section = ET.SubElement(root, "options")
-    files = [*_stage_additional(cfg, sumo_dir / "inputs", outputs, changes, run_dir),
-             *(str(Path(f).absolute()) for f in additional)]  # fmt: skip
+    files = [
+        *_stage_additional(cfg, sumo_dir / "inputs", outputs, changes, run_dir),
+        *(str(Path(f).absolute()) for f in additional),
+    ]
     for name, value in cfg.options.items():
         if cfg.sections.get(name) == "gui_only" or name in dropped or name in META_OPTIONS:
             changes["dropped"].append(name)
@@ -87,8 +93,10 @@ def stage(cfg: SumoConfig, sumo_dir: Path, dropped: Collection[str] = frozenset(
             value = ",".join(files)
         elif name in OUTPUT_OPTIONS:
             base = Path.cwd() if name in CWD_RELATIVE else cfg.path.parent
-            names = [outputs.target(str(base / f) if f not in UNWRITTEN else f)
-                     for f in split_files(value)]  # fmt: skip
+            names = [
+                outputs.target(str(base / f) if f not in UNWRITTEN else f)
+                for f in split_files(value)
+            ]
             value = ",".join(names)
             changes["redirected"][name] = ",".join(_rel(n, run_dir) for n in names)
         ET.SubElement(section, name, value=value)
@@ -103,8 +111,9 @@ def _rel(name: str, run_dir: Path) -> str:
     return name if name in UNWRITTEN else str(Path(name).relative_to(run_dir))
 
 
-def _stage_additional(cfg: SumoConfig, folder: Path, outputs: _Outputs, changes: dict,
-                      run_dir: Path) -> list[str]:  # fmt: skip
+def _stage_additional(
+    cfg: SumoConfig, folder: Path, outputs: _Outputs, changes: dict, run_dir: Path
+) -> list[str]:
     """The additional files SUMO loads: each original (by absolute path) unless it or a
     file it includes writes an output, else its rewritten copy in ``folder``."""
     staged: dict[Path, Path] = {}
@@ -131,8 +140,15 @@ def _stage_additional(cfg: SumoConfig, folder: Path, outputs: _Outputs, changes:
     ]
 
 
-def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Path,
-             copy: Callable[[Path], Path], needs_copy: Callable[[Path], bool]) -> None:  # fmt: skip
+def _rewrite(
+    src: Path,
+    dst: Path,
+    outputs: _Outputs,
+    changes: dict,
+    run_dir: Path,
+    copy: Callable[[Path], Path],
+    needs_copy: Callable[[Path], bool],
+) -> None:
     """Copy the additional file ``src`` to ``dst`` element by element (streamed): outputs
     into the run, inputs by absolute path (an include that writes outputs: its copy)."""
     parser = _parser(src)
@@ -155,8 +171,9 @@ def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Pa
             for i in range(0, len(attrs), 2):
                 attr, value = attrs[i], attrs[i + 1]
                 if DETECTOR_OUTPUTS.get(name) == attr and value:
-                    target = outputs.target(value if value in UNWRITTEN
-                                            else os.path.normpath(src.parent / value))  # fmt: skip
+                    target = outputs.target(
+                        value if value in UNWRITTEN else os.path.normpath(src.parent / value)
+                    )
                     ident = values.get("id")
                     where = f"{src}: {name}" + (f" {ident}" if ident else "") + f" {attr}"
                     changes["redirected"][where] = _rel(target, run_dir)
@@ -168,8 +185,12 @@ def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Pa
                     attrs[i + 1] = str(target_in)
                 elif CWD_INPUTS.get(name) == attr and value:
                     attrs[i + 1] = str(Path(value).absolute())
-            out.write(f"<{name}" + "".join(f' {a}="{_attr(v)}"' for a, v in
-                                           zip(attrs[::2], attrs[1::2], strict=True)))  # fmt: skip
+            out.write(
+                f"<{name}"
+                + "".join(
+                    f' {a}="{_attr(v)}"' for a, v in zip(attrs[::2], attrs[1::2], strict=True)
+                )
+            )
             pending = True
 
         def end(name: str) -> None:
@@ -196,7 +217,14 @@ def _rewrite(src: Path, dst: Path, outputs: _Outputs, changes: dict, run_dir: Pa
 
 def _attr(value: str) -> str:
     """An attribute value escaped for double quotes (white space kept as written)."""
-    for a, b in (("&", "&amp;"), ("<", "&lt;"), (">", "&gt;"), ('"', "&quot;"), ("\n", "&#10;"),
-                 ("\r", "&#13;"), ("\t", "&#9;")):  # fmt: skip
+    for a, b in (
+        ("&", "&amp;"),
+        ("<", "&lt;"),
+        (">", "&gt;"),
+        ('"', "&quot;"),
+        ("\n", "&#10;"),
+        ("\r", "&#13;"),
+        ("\t", "&#9;"),
+    ):
         value = value.replace(a, b)
     return value
