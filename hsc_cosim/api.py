@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from hsc_cosim.scenario.schema import AnyScenario
-    from hsc_cosim.session.engine import RunResult
+    from hsc_cosim.session.record import RunResult
 
 
 def _path(value: object, name: str) -> Path:
@@ -128,9 +128,9 @@ def run(
     if scn.kind in OPEN_ROADS:  # the condition is a key of the scenario, as --condition sets
         if condition is not None:
             scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
-        from hsc_cosim.session.open_road import open_road_out_dir, run_highway_session
+        from hsc_cosim.session.open_road import run_highway_session
 
-        target = target if target is not None else open_road_out_dir(scn, overrides)
+        target = target if target is not None else default_out_dir(scn, overrides=overrides)
         return run_highway_session(scn, target, force=force, overrides=overrides)
     condition = condition or scn.condition
     if target is None:

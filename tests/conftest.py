@@ -11,7 +11,7 @@ import pytest
 
 from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.scenario.schema import Scenario
-from hsc_cosim.session.engine import RunResult
+from hsc_cosim.session.record import RunResult
 from hsc_cosim.session.ring import run_session
 
 ROOT = Path(__file__).resolve().parents[1]

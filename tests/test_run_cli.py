@@ -12,7 +12,7 @@ import pytest
 
 from hsc_cosim import __version__
 from hsc_cosim.cli import main
-from hsc_cosim.session.engine import SessionError
+from hsc_cosim.session.record import SessionError
 from hsc_cosim.session.ring import run_session
 from hsc_cosim.storage.rundir import read_table, verify_run
 

@@ -141,7 +141,7 @@ def test_a_session_without_any_vehicle_fails_with_its_reason(tmp_path):
 def test_a_session_whose_metrics_fail_ends_by_error(tmp_path):
     """A complete session whose metrics raise is not complete: ended_by error, the reason
     in run.json, the files kept; a partial run's metrics that fail stay a warning."""
-    from hsc_cosim.session.engine import SessionError, finish_run
+    from hsc_cosim.session.record import SessionError, finish_run
 
     def broken(out: Path, info: dict) -> dict:
         raise IndexError("arrays used as indices must be of integer (or boolean) type")

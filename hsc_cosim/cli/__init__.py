@@ -581,9 +581,9 @@ def _run_highway(args: argparse.Namespace, scn: AnyScenario, overrides: list[str
     for flag in ("participant", "pedal_trace"):
         if getattr(args, flag) is not None:
             return _fail(f"--{flag.replace('_', '-')}: does not apply to a highway scenario")
-    from hsc_cosim.session.open_road import open_road_out_dir
+    from hsc_cosim.session.naming import default_out_dir
 
-    out = args.out or open_road_out_dir(scn, overrides)
+    out = args.out or default_out_dir(scn, overrides=overrides)
     with _progress_bar(scn.duration_s) as progress:
         result = run_highway_session(
             scn, out, force=args.force, overrides=overrides, progress=progress, fmt=args.format
@@ -1508,7 +1508,7 @@ def main(argv: list[str] | None = None) -> int:
         args.argv = list(sys.argv[1:] if argv is None else argv)
         if args.command != "view":  # the view ends on SIGTERM itself, with its count
             previous = signal.signal(signal.SIGTERM, _interrupt)
-        from hsc_cosim.session.engine import SessionError
+        from hsc_cosim.session.record import SessionError
         from hsc_cosim.studies.plan import StudyError
 
         try:

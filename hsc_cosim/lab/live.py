@@ -669,7 +669,7 @@ def drive_live(
     Automated sessions supervise the live pedals (a press takes over); ``scene``
     sends the scene stream. ``stop`` (:class:`hsc_cosim.session.engine.StopRequest`) ends the
     session after its current step: Ctrl-C, or a pedal lost (``pedal_lost``). Returns
-    :class:`hsc_cosim.session.engine.RunResult`.
+    :class:`hsc_cosim.session.record.RunResult`.
     """
     from hsc_cosim.models.pedal_sources import Supervised
     from hsc_cosim.session.engine import SessionHooks, StopRequest

@@ -1,13 +1,48 @@
-"""The ring's geometry of trajectories: leaders and gaps from ring coordinates.
+"""The trajectory tables' schemas, and the ring's geometry of trajectories (leaders and
+gaps from ring coordinates).
 
-The ego table's columns (:data:`EGO_COLUMNS`) are recorded by
-:class:`hsc_cosim.session.ring.RingRoad`; the run directory's files are written by
-:mod:`hsc_cosim.storage.atomic`.
+A run's ``trajectories`` table has the columns of :data:`RING_TRAJECTORY` (the ring,
+recorded by :class:`hsc_cosim.session.ring.RingRoad`) or :data:`OPEN_ROAD_TRAJECTORY` (an
+open road or a configuration's network: SUMO's FCD converted, or a script's cars read by
+the step listener); the ring's ego table has :data:`EGO_COLUMNS`.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+RING_TRAJECTORY: dict[str, str] = {
+    "t_s": "float64",
+    "veh_id": "dictionary",
+    "is_ego": "bool",
+    "s_m": "float64",
+    "ring_m": "float32",
+    "x_m": "float32",
+    "y_m": "float32",
+    "speed_mps": "float32",
+    "accel_mps2": "float32",
+    "gap_m": "float32",
+    "leader_id": "dictionary",
+}
+"""The ring's trajectory columns and their Arrow types: per step every car in placement
+order; ``s_m`` the distance driven since the start, ``ring_m`` the ring coordinate;
+float32 positions (30 micrometres at the ring's 264 m), time and ``s_m`` float64; car ids
+a dictionary of the ring's cars."""
+
+OPEN_ROAD_TRAJECTORY: dict[str, str] = {
+    "t_s": "float64",
+    "veh_id": "string",
+    "is_ego": "bool",
+    "x_m": "float32",
+    "y_m": "float32",
+    "speed_mps": "float32",
+    "accel_mps2": "float32",
+    "lane": "string",
+    "pos_m": "float32",
+}
+"""An open road's trajectory columns and their Arrow types (SUMO's FCD output's 32-bit
+floats): ``t_s`` SUMO's time when the state is read, ``is_ego`` an equipped car, ``lane``
+and ``pos_m`` its lane and position on it."""
 
 EGO_COLUMNS: tuple[str, ...] = (
     "t_s",

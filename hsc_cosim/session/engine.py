@@ -1,31 +1,24 @@
-"""The session engine: one step loop for every session, and how a session ends.
+"""The session engine: one step loop for every session.
 
 :func:`step_loop` runs every session (the ring's ego, an open road's equipped cars, a
 live pedal, a pedal trace): a road's sensor reads what the equipped cars' chains need
-(:class:`hsc_cosim.session.ring.RingRoad`, :class:`hsc_cosim.session.open_road.OpenRoad`), the chain
-(:mod:`hsc_cosim.models.chain`) advances them through the :class:`Fleet`, their speeds are set,
-SUMO steps. Whatever ends a session (its duration, the driver's takeover, a collision,
-Ctrl-C, a lost pedal, an error in SUMO or in our code), :func:`finish_run` writes what
-was recorded and ``run.json`` last, saying how it ended (``ended_by``, and ``error``).
+(:class:`hsc_cosim.session.ring.RingRoad`, :class:`hsc_cosim.session.open_road.OpenRoad`),
+the chain (:mod:`hsc_cosim.models.chain`) advances them through the :class:`Fleet`, their
+speeds are set, SUMO steps. How a session ends and what it writes:
+:mod:`hsc_cosim.session.record`.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import platform
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from hsc_cosim import __version__, source_digest
 from hsc_cosim.models.chain import Chain, SingleCar
-from hsc_cosim.storage.atomic import write_json
-from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, manifest
-from hsc_cosim.sumo.bridge import SumoBridge, sumo_version
+from hsc_cosim.sumo.bridge import SumoBridge
 
 
 class StopRequest(threading.Event):
@@ -62,152 +55,6 @@ class SessionHooks:
 
 PROGRESS_STEPS = 1000
 """Steps between two calls of a session's progress callback."""
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """Where a session was written and its headline outcome."""
-
-    out_dir: Path
-    run_info: dict
-    metrics: dict
-
-
-class SessionError(RuntimeError):
-    """A session that ended by an error; what was recorded is written (``out_dir``)."""
-
-    def __init__(self, message: str, out_dir: Path) -> None:
-        super().__init__(message)
-        self.out_dir = out_dir
-
-
-def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
-    """Close SUMO (its output files complete; not a script's simulation: ``close``
-    False) and note its teleports and collisions."""
-    if close:
-        bridge.close()
-    info |= {
-        "teleports": bridge.teleports,
-        "vehicles_inserted": bridge.inserted,
-        "max_vehicles_in_network": bridge.max_running,
-        "equipped_teleported": bridge.released,
-        "sumo_collisions": [
-            {"t_s": t, "collider": a, "victim": b, "lane": lane}
-            for t, a, b, lane in bridge.sumo_collisions
-        ],
-    }
-
-
-def write_signals(out: Path, bridge: SumoBridge) -> list[str]:
-    """``signals.json``: every traffic light's controlled links (per link index, its
-    ``[from, to, via]`` lanes) and its state changes (``[SUMO's time, state]``), which
-    the red-light counts read; nothing (an empty list) on a network without lights."""
-    if not bridge.signal_links:
-        return []
-    write_json({"links": bridge.signal_links, "states": bridge.signals}, out / "signals.json")
-    return ["signals.json"]
-
-
-def network_entry(out: Path, net_file: Path) -> str:
-    """``run.json`` ``network``: the network a session drives on, as a file of the run
-    (its name, listed in the manifest) or, outside it (a configuration's own), by absolute
-    path (its SHA-256 is in ``inputs``). A replay plays on it once it is verified."""
-    net = Path(net_file).absolute()
-    try:
-        return net.relative_to(Path(out).absolute()).as_posix()
-    except ValueError:
-        return str(net)
-
-
-def versions() -> dict[str, str]:
-    """The software a run was made with (``run.json`` ``versions``)."""
-    return {
-        "hsc_cosim": __version__,
-        "source_digest": source_digest(),
-        "sumo": sumo_version(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-    }
-
-
-def finish_run(
-    out: Path,
-    info: dict,
-    files: list[str],
-    ended_by: str,
-    error: BaseException | None,
-    metrics_of: Callable[[Path, dict], dict],
-) -> dict:
-    """Write ``metrics.json`` (if the tables were written) and ``run.json`` (last).
-
-    ``run.json`` gets how the session ended (``error`` overrides ``ended_by``) and the
-    size and SHA-256 of every file; then ``error`` is re-raised
-    (:func:`raise_session_error`). Returns the metrics.
-
-    A session never ends complete without its metrics: one that ran to its end but
-    recorded nothing, or whose metrics cannot be computed (no vehicle ever in the
-    network, a bug), ends by ``error`` with the reason, what it recorded kept and listed.
-    A partial run's metrics that cannot be computed are only a warning (it is
-    incomplete anyway).
-    """
-    if error is not None:
-        ended_by = "interrupted" if isinstance(error, KeyboardInterrupt) else "error"
-        info["error"] = f"{type(error).__name__}: {error}"
-    elif not files and ended_by in COMPLETE_ENDINGS:
-        error = MetricsError("nothing was recorded: the session has no metrics")
-    info |= {"ended_by": ended_by, "interrupted": ended_by == "interrupted"}
-    metrics: dict = {}
-    try:
-        info["files"] = manifest(out, files)  # the metrics read only what is listed
-    except OSError as err:
-        raise_session_error(err, out, False)
-    if files:  # the tables were written
-        try:
-            metrics = metrics_of(out, info)
-        except Exception as err:  # a partial run's data may not support every metric
-            reason = f"metrics not computed: {type(err).__name__}: {err}"
-            metrics = {"warnings": [reason]}
-            if error is None:  # the session ran to its end: without metrics it failed
-                error = MetricsError(reason)
-        if "collisions" in metrics:
-            info["collisions"] = metrics["collisions"]
-    if isinstance(error, MetricsError):
-        info |= {
-            "ended_by": "error",
-            "interrupted": False,
-            "error": str(error),
-            "recording_ended_by": ended_by,
-        }
-    try:
-        if files:
-            write_json(metrics, out / "metrics.json")
-            info["files"] |= manifest(out, ["metrics.json"])
-        write_json(info, out / "run.json")
-    except OSError as err:  # a full disk: say so, naming the run
-        raise_session_error(err, out, False)
-    raise_session_error(error, out, bool(files))
-    return metrics
-
-
-class MetricsError(RuntimeError):
-    """A session that ran to its end without metrics (its ``run.json`` says why)."""
-
-
-def raise_session_error(error: BaseException | None, out: Path, recorded: bool) -> None:
-    """Re-raise what ended a session after its files were written.
-
-    ``KeyboardInterrupt`` as it is; a failed write (a full disk) as ``OSError`` naming
-    the run directory; anything else as :class:`SessionError`.
-    """
-    if error is None:
-        return
-    if isinstance(error, KeyboardInterrupt):
-        raise error
-    if isinstance(error, OSError) and not isinstance(error, DirectoryError) and error.errno:
-        raise OSError(error.errno, os.strerror(error.errno), str(out)) from error
-    where = f"; what was recorded is in {out}" if recorded else ""
-    what = str(error) if isinstance(error, MetricsError) else f"{type(error).__name__}: {error}"
-    raise SessionError(f"{what}{where}", out) from error
 
 
 class Fleet:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -36,18 +35,15 @@ from traci import StepListener
 from hsc_cosim.models.chain import Chain
 from hsc_cosim.scenario.schema import SumocfgScenario
 from hsc_cosim.scenario.sumocfg import SumoConfig, input_digests, read_sumocfg
-from hsc_cosim.session.engine import (
-    Fleet,
-    LoopState,
-    Stepper,
-    finish_run,
+from hsc_cosim.session.engine import Fleet, LoopState, Stepper
+from hsc_cosim.session.open_road import equipping
+from hsc_cosim.session.record import (
+    RunRecord,
     network_entry,
     record_bridge,
-    versions,
     write_signals,
 )
-from hsc_cosim.session.open_road import equipping
-from hsc_cosim.storage.atomic import shielded
+from hsc_cosim.session.recording import open_road_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_RULES, SumoBridge
 
@@ -111,21 +107,22 @@ class EquippedCars(StepListener):
         from hsc_cosim.session.open_road import OpenRoad
 
         net = cfg.inputs["net-file"][0]
-        self.info: dict = {
-            "scenario": scn.model_dump(mode="json"),
-            "overrides": overrides,
-            "kind": "sumocfg",
-            "listener": True,
-            "bare": False,
-            "seed": scn.seed,
-            "penetration": scn.penetration,
-            "condition": scn.condition,
-            "driver": "synthetic",
-            "versions": versions(),
-            "inputs": input_digests(cfg),
-            "sumocfg": {"file": str(cfg.path), "stepped_by": "script"},
-            "network": network_entry(self.out, net),
-        }
+        self.record = RunRecord(
+            self.out,
+            scn,
+            overrides,
+            kind="sumocfg",
+            listener=True,
+            bare=False,
+            seed=scn.seed,
+            penetration=scn.penetration,
+            condition=scn.condition,
+            driver="synthetic",
+            inputs=input_digests(cfg),
+            sumocfg={"file": str(cfg.path), "stepped_by": "script"},
+            network=network_entry(self.out, net),
+        )
+        self.info = self.record.info
         self.bridge, self.scn = bridge, scn
         self.road = OpenRoad(scn, net, scn.metrics.route, bridge, self.info)
         self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True, track_limits=True)
@@ -136,7 +133,6 @@ class EquippedCars(StepListener):
         self.rows: list[tuple] = []
         self.n_rows = self._written = 0  # rows recorded, rows in the file
         self._writer = None
-        self._wall0 = time.perf_counter()
         self._last_s = -math.inf  # SUMO's time at the last step
         self.closed = False
 
@@ -186,8 +182,15 @@ class EquippedCars(StepListener):
         """Called when the listener is removed (``removeStepListener``): :meth:`close`."""
         self.close()
 
+    def _close_table(self) -> list[str]:
+        """The rows still held written, the table closed; its name (none without rows)."""
+        self._flush()
+        if self._writer is None:
+            return []
+        self._writer.close()
+        return ["trajectories.parquet"]
+
     def _flush(self) -> None:
-        import pyarrow as pa
         import pyarrow.parquet as pq
 
         if not self.rows:
@@ -199,16 +202,16 @@ class EquippedCars(StepListener):
             np.concatenate([np.asarray(r[i], dtype=float) for r in self.rows]).astype(np.float32)
             for i in (2, 3, 4, 5, 7)
         ]  # as SUMO's FCD output: 32-bit floats
-        table = pa.table(
+        table = open_road_table(
             {
                 "t_s": np.repeat([r[0] for r in self.rows], n),
-                "veh_id": pa.array(ids, pa.string()),
-                "is_ego": pa.array([v in equipped for v in ids], pa.bool_()),
+                "veh_id": ids,
+                "is_ego": [v in equipped for v in ids],
                 "x_m": col[0],
                 "y_m": col[1],
                 "speed_mps": col[2],
                 "accel_mps2": col[3],
-                "lane": pa.array([x for r in self.rows for x in r[6]], pa.string()),
+                "lane": [x for r in self.rows for x in r[6]],
                 "pos_m": col[4],
             }
         )
@@ -234,33 +237,21 @@ class EquippedCars(StepListener):
         if self.closed:
             return {}
         self.closed = True
-        self.info["equipped_released"] = self.bridge.release_all()
-        error: BaseException | None = None
-        files: list[str] = []
-        info = self.info
-        with shielded(f"what was recorded in {self.out}"):
-            try:
-                self._flush()
-                if self._writer is not None:
-                    self._writer.close()
-                    files.append("trajectories.parquet")
-                files += write_signals(self.out, self.bridge)
-                info |= {
-                    "trajectory_rows": self.n_rows,
-                    "safety_interventions": self.fleet.safety_interventions(),
-                }
-                record_bridge(info, self.bridge, close=False)  # the script closes SUMO
-            except Exception as err:  # what was recorded is still written
-                error = err
-            wall = time.perf_counter() - self._wall0
+        record, info = self.record, self.info
+        info["equipped_released"] = self.bridge.release_all()
+        with record.ending():
+            record.write(self._close_table, lambda: write_signals(self.out, self.bridge))
             info |= {
-                "end_time_s": self.state.end_time_s or 0.0,
-                "wall_time_s": wall,
-                "ego_contacts": self.state.contacts,
+                "trajectory_rows": self.n_rows,
+                "safety_interventions": self.fleet.safety_interventions(),
             }
+            record.write(lambda: record_bridge(info, self.bridge, close=False))  # the script's SUMO
             try:
-                return finish_run(
-                    self.out, info, files, self.state.ended_by, error, highway_metrics
-                )
+                return record.finish(
+                    self.state.ended_by,
+                    highway_metrics,
+                    end_time_s=self.state.end_time_s or 0.0,
+                    ego_contacts=self.state.contacts,
+                ).metrics
             finally:
                 self._claim.__exit__(None, None, None)

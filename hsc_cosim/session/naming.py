@@ -1,18 +1,13 @@
-"""Where a session's run goes: its directory named by scenario, condition, seeds and
-the settings given."""
+"""Where a session's run goes: its directory named by scenario, condition, seeds, the
+share of equipped cars and the settings given (one namer for every road)."""
 
 from __future__ import annotations
 
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from hsc_cosim.scenario.schema import Scenario
-
-if TYPE_CHECKING:  # pyarrow is imported after the loop (start-up stays short)
-    pass
-
+from hsc_cosim.scenario.schema import AnyScenario
 
 NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
 """Settings every default run directory's name already carries."""
@@ -35,18 +30,28 @@ def settings_label(overrides: Sequence[str]) -> str:
 
 
 def default_out_dir(
-    scn: Scenario, condition: str, trace: Path | None = None, overrides: Sequence[str] = ()
+    scn: AnyScenario,
+    condition: str | None = None,
+    trace: Path | None = None,
+    overrides: Sequence[str] = (),
 ) -> Path:
-    """``results/<name>-<condition>-seed<S>[-p<K>-pop<P> | -trace-<file>][-<settings>]``:
-    one per session.
+    """``results/<name>-<condition>-...[-<settings>]``: one per session.
 
-    Every setting that makes a different session names a different directory (the ``idm``
-    baseline has no participant; other command-line settings: :func:`settings_label`).
+    On the ring ``-seed<S>`` and the participant (``-p<K>-pop<P>``; the ``idm`` baseline
+    has none) or the pedal trace (``-trace-<file>``); on an open road
+    ``-pen<share>-seed<S>``. Every setting that makes a different session names a
+    different directory (other command-line settings: :func:`settings_label`).
+    ``condition`` defaults to the scenario's.
     """
-    parts = [scn.name, condition, f"seed{scn.seed}"]
-    if trace is not None:
-        parts.append("trace-" + re.sub(r"[^A-Za-z0-9._-]", "_", trace.stem)[:40])
-    elif condition != "idm":
-        parts += [f"p{scn.participant}", f"pop{scn.population.seed}"]
+    condition = condition or scn.condition
+    penetration = getattr(scn, "penetration", None)  # an open road's share of equipped cars
+    if penetration is not None:
+        parts = [scn.name, condition, f"pen{penetration:g}", f"seed{scn.seed}"]
+    else:
+        parts = [scn.name, condition, f"seed{scn.seed}"]
+        if trace is not None:
+            parts.append("trace-" + re.sub(r"[^A-Za-z0-9._-]", "_", trace.stem)[:40])
+        elif condition != "idm":
+            parts += [f"p{scn.participant}", f"pop{scn.population.seed}"]
     label = settings_label(overrides)
     return Path("results") / "-".join([*parts, label] if label else parts)

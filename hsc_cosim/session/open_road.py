@@ -23,14 +23,13 @@ so memory stays flat.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import shutil
 import sys
 import threading
 import time
-import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -47,20 +46,15 @@ from hsc_cosim.scenario.sumocfg import (
     read_sumocfg,
     sumo_errors,
 )
-from hsc_cosim.session.engine import (
-    FailurePlan,
-    Fleet,
-    LoopState,
-    Road,
-    finish_run,
-    network_entry,
-    record_bridge,
-    step_loop,
-    versions,
-    write_signals,
+from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, Road, step_loop
+from hsc_cosim.session.record import RunRecord, RunResult, network_entry, write_signals
+from hsc_cosim.session.recording import (
+    EMISSION_COLUMNS,
+    TRAFFIC_COLUMNS,
+    convert_edge_output,
+    convert_fcd,
+    open_road_table,
 )
-from hsc_cosim.session.recording import convert_fcd
-from hsc_cosim.storage.atomic import shielded, write_text
 from hsc_cosim.storage.rundir import LOCK_NAME, RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import (
     SPEED_MODE_RIGHT_OF_WAY,
@@ -94,13 +88,6 @@ FCD_TYPES = {
 """The types of SUMO's FCD Parquet columns (``vehicle_`` + name) for these attributes."""
 
 
-@dataclass(frozen=True)
-class HighwayResult:
-    out_dir: Path
-    run_info: dict
-    metrics: dict
-
-
 def run_highway_session(
     scn: OpenRoadScenario,
     out_dir: Path,
@@ -110,7 +97,7 @@ def run_highway_session(
     stop: threading.Event | None = None,
     progress: Callable[[float, float], None] | None = None,
     fmt: str = "parquet",
-) -> HighwayResult:
+) -> RunResult:
     """Run one open-road session into ``out_dir``; ``bare`` leaves equipped cars to SUMO;
     a set ``stop`` ends it after the current step (``interrupted``); ``progress`` as in
     :func:`hsc_cosim.session.engine.step_loop`; ``fmt``: the trajectories' format.
@@ -121,7 +108,7 @@ def run_highway_session(
     (:func:`hsc_cosim.metrics.open_road.highway_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
-    re-raised as :class:`hsc_cosim.session.engine.SessionError`. A configuration SUMO refuses to
+    re-raised as :class:`hsc_cosim.session.record.SessionError`. A configuration SUMO refuses to
     load is :class:`hsc_cosim.scenario.sumocfg.SumocfgError` (SUMO's reason, one line), and nothing
     of the run is left.
     """
@@ -152,28 +139,27 @@ def _run_highway(
     stop: threading.Event | None = None,
     progress: Callable | None = None,
     fmt: str = "parquet",
-) -> HighwayResult:
+) -> RunResult:
     from hsc_cosim.metrics.open_road import highway_metrics
 
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()
-    wall0 = time.perf_counter()
-    info: dict = {
-        "scenario": scn.model_dump(mode="json"),
-        "overrides": list(overrides),
-        "kind": scn.kind,
-        "bare": bare,
-        "seed": scn.seed,
-        "penetration": scn.penetration,
-        "condition": scn.condition,
-        "driver": "synthetic",  # the equipped cars' drivers (the others are SUMO's)
-        "versions": versions(),
-    }
+    record = RunRecord(
+        out,
+        scn,
+        overrides,
+        kind=scn.kind,
+        bare=bare,
+        seed=scn.seed,
+        penetration=scn.penetration,
+        condition=scn.condition,
+        driver="synthetic",  # the equipped cars' drivers (the others are SUMO's)
+    )
+    info = record.info
     fcd = sumo_dir / "fcd.parquet"
-    error: BaseException | None = None
     state = LoopState()
     road = fleet = bridge = None
-    try:
+    with record.running(passing=(SumocfgError,)):  # SUMO refused it: nothing ran
         bridge, net_file, main_route = start_sumo(scn, out, sumo_dir, fcd, bare, info)
         info["network"] = network_entry(out, net_file)
         try:
@@ -190,41 +176,29 @@ def _run_highway(
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()
-            with shielded(f"what was recorded in {out}"):
-                record_bridge(info, bridge)
-    except SumocfgError:  # SUMO refused the configuration: nothing ran
-        raise
-    except BaseException as err:  # write what was recorded, then re-raise
-        error = err
-    with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
-        files = write_signals(out, bridge) if bridge is not None else []
+            record.closing(bridge)
+    with record.ending():
+        if bridge is not None:
+            record.write(lambda: write_signals(out, bridge))
         if road is not None and fcd.exists():
-            try:
-                table = road.trajectories(scn.step_length_s)
-                files.append(convert_fcd(fcd, out / "trajectories", fmt, table, 500_000).name)
-                info["trajectory_rows"] = road.rows
-            except Exception as err:  # SUMO's file is incomplete after a crash
-                error = error or err
+            table = road.trajectories(scn.step_length_s)
+            record.write(lambda: convert_fcd(fcd, out / "trajectories", fmt, table, 500_000).name)
+            info["trajectory_rows"] = road.rows
         fcd.unlink(missing_ok=True)  # converted (or unusable)
-        files += [name for name in ("tripinfo.xml", "sumo/sumo.log") if (out / name).exists()]
-        if files and not Path(info.get("network", "/")).is_absolute():  # built here: listed
-            files.append(info["network"])
+        record.files += [n for n in ("tripinfo.xml", "sumo/sumo.log") if (out / n).exists()]
+        if record.files and not Path(info.get("network", "/")).is_absolute():  # built here
+            record.files.append(info["network"])
         for name, columns in (("emissions", EMISSION_COLUMNS), ("edges", TRAFFIC_COLUMNS)):
-            try:
-                if convert_edge_output(sumo_dir / f"{name}.xml", out / f"{name}.csv", columns):
-                    files.append(f"{name}.csv")
-            except (ET.ParseError, OSError, TypeError) as err:  # incomplete after a crash
-                error = error or err
-        wall = time.perf_counter() - wall0
+            record.write(functools.partial(convert_edge_output, sumo_dir, out, name, columns))
+        wall = time.perf_counter() - record.wall0
         t = state.end_time_s or 0.0
-        info |= {
-            "end_time_s": t,
-            "wall_time_s": wall,
-            "ego_contacts": state.contacts,
-            "real_time_factor": t / wall if wall > 0 else None,
-        }
-        metrics = finish_run(out, info, files, state.ended_by, error, highway_metrics)
-    return HighwayResult(out, info, metrics)
+        return record.finish(
+            state.ended_by,
+            highway_metrics,
+            end_time_s=t,
+            ego_contacts=state.contacts,
+            real_time_factor=t / wall if wall > 0 else None,
+        )
 
 
 def start_sumo(
@@ -312,56 +286,6 @@ SESSION_OPTIONS = frozenset(
 )
 """A configuration's options the session sets itself (its outputs, its timing, the
 collision checks its metrics count)."""
-
-
-EMISSION_COLUMNS = {"sampledSeconds": "sampled_s", "fuel_abs": "fuel_mg", "CO2_abs": "co2_mg"}
-"""``emissions.csv``: SUMO's edge-based emissions (HBEFA, mg) by edge and interval."""
-
-
-TRAFFIC_COLUMNS = {
-    "sampledSeconds": "sampled_s",
-    "speed": "speed_mps",
-    "density": "density_veh_per_km",
-    "entered": "entered",
-    "left": "left",
-}
-"""``edges.csv``: SUMO's edge-based traffic measures by edge and interval (a
-configuration's network; speed: distance driven over time spent, density per km of
-edge, all lanes)."""
-
-
-def convert_edge_output(xml_file: Path, csv_file: Path, columns: dict[str, str]) -> bool:
-    """SUMO's edge-based output -> ``csv_file`` (``begin_s, end_s, edge`` and ``columns``:
-    SUMO's attribute -> our column, SUMO's units); False if SUMO wrote none."""
-    if not xml_file.exists():
-        return False
-    rows = [",".join(["begin_s", "end_s", "edge", *columns.values()])]
-    for _, el in ET.iterparse(xml_file):
-        if el.tag == "interval":
-            for e in el.iter("edge"):
-                rows.append(
-                    ",".join(
-                        [
-                            el.get("begin"),
-                            el.get("end"),
-                            e.get("id"),
-                            *(e.get(a, "") for a in columns),
-                        ]
-                    )
-                )
-            el.clear()
-    write_text("\n".join(rows) + "\n", csv_file)
-    xml_file.unlink()
-    return True
-
-
-def open_road_out_dir(scn: OpenRoadScenario, overrides: Sequence[str] = ()) -> Path:
-    """``results/<name>-<condition>-pen<share>-seed<S>[-<settings>]``: one per session."""
-    from hsc_cosim.session.naming import settings_label
-
-    label = settings_label(overrides)
-    default = f"{scn.name}-{scn.condition}-pen{scn.penetration:g}-seed{scn.seed}"
-    return Path("results") / (f"{default}-{label}" if label else default)
 
 
 def lookahead_m(scn: OpenRoadScenario, reaction_s: float = 2.0) -> float:
@@ -536,9 +460,9 @@ class OpenRoad(Road):
         )
 
     def trajectories(self, step_s: float) -> Callable[[pa.Table], pa.Table]:
-        """Trajectory rows from SUMO's FCD: ``t_s, veh_id, is_ego`` (equipped), ``x_m,
-        y_m, speed_mps, accel_mps2, lane, pos_m``; ``t_s`` is SUMO's time when the
-        state is read (FCD's label plus one step, as on the ring). Built in Arrow, column
+        """Trajectory rows from SUMO's FCD (:func:`hsc_cosim.session.recording.
+        open_road_table`); ``t_s`` is SUMO's time when the state is read (FCD's label plus
+        one step, as on the ring). Built in Arrow, column
         by column (no Python object per row). SUMO writes a time step without a car as a
         row without a vehicle (no ``vehicle_*`` columns at all when no car ever drove):
         such rows are left out, so the table holds cars only (none: no rows)."""
@@ -553,13 +477,13 @@ class OpenRoad(Road):
             self.rows += b.num_rows
             equipped = pa.array(sorted(self.equipped), type=pa.string())
             ids = b["vehicle_id"]
-            return pa.table(
+            return open_road_table(
                 {
                     "t_s": pc.add(b["timestep_time"], step_s),
                     "veh_id": ids,
                     "is_ego": pc.is_in(ids, value_set=equipped),
-                    "x_m": pc.cast(b["vehicle_x"], pa.float32()),
-                    "y_m": pc.cast(b["vehicle_y"], pa.float32()),
+                    "x_m": b["vehicle_x"],
+                    "y_m": b["vehicle_y"],
                     "speed_mps": b["vehicle_speed"],
                     "accel_mps2": b["vehicle_acceleration"],
                     "lane": b["vehicle_lane"],

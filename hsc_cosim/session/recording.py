@@ -1,4 +1,5 @@
-"""Recording an open road: SUMO's FCD output turned into the run's trajectory table.
+"""Recording an open road: SUMO's FCD output turned into the run's trajectory table, and
+SUMO's edge-based outputs into CSV tables.
 
 The ring records every car from its own sensor (:meth:`hsc_cosim.session.ring.RingRoad.
 write_trajectories`); an open road, where cars enter and leave and change lanes, takes
@@ -8,11 +9,13 @@ SUMO's FCD output (Parquet) and converts it after the session, batch by batch.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hsc_cosim.storage.atomic import TableStream
+from hsc_cosim.metrics.trajectory import OPEN_ROAD_TRAJECTORY
+from hsc_cosim.storage.atomic import TableStream, write_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -55,3 +58,62 @@ def convert_fcd(
         return stream.close()
     finally:
         stream.abort()
+
+
+EMISSION_COLUMNS = {"sampledSeconds": "sampled_s", "fuel_abs": "fuel_mg", "CO2_abs": "co2_mg"}
+"""``emissions.csv``: SUMO's edge-based emissions (HBEFA, mg) by edge and interval."""
+
+
+TRAFFIC_COLUMNS = {
+    "sampledSeconds": "sampled_s",
+    "speed": "speed_mps",
+    "density": "density_veh_per_km",
+    "entered": "entered",
+    "left": "left",
+}
+"""``edges.csv``: SUMO's edge-based traffic measures by edge and interval (a
+configuration's network; speed: distance driven over time spent, density per km of
+edge, all lanes)."""
+
+
+def convert_edge_output(sumo_dir: Path, out: Path, name: str, columns: dict[str, str]) -> list[str]:
+    """SUMO's edge-based output ``sumo_dir/name.xml`` -> ``out/name.csv`` (``begin_s,
+    end_s, edge`` and ``columns``: SUMO's attribute -> our column, SUMO's units); returns
+    the file written (none if SUMO wrote none)."""
+    xml_file, csv_file = sumo_dir / f"{name}.xml", out / f"{name}.csv"
+    if not xml_file.exists():
+        return []
+    rows = [",".join(["begin_s", "end_s", "edge", *columns.values()])]
+    for _, el in ET.iterparse(xml_file):
+        if el.tag == "interval":
+            for e in el.iter("edge"):
+                rows.append(
+                    ",".join(
+                        [
+                            el.get("begin"),
+                            el.get("end"),
+                            e.get("id"),
+                            *(e.get(a, "") for a in columns),
+                        ]
+                    )
+                )
+            el.clear()
+    write_text("\n".join(rows) + "\n", csv_file)
+    xml_file.unlink()
+    return [csv_file.name]
+
+
+def open_road_table(columns: Mapping[str, object]) -> pa.Table:
+    """An open road's trajectory rows (:data:`~hsc_cosim.metrics.trajectory.
+    OPEN_ROAD_TRAJECTORY`: its columns in its order, each of its type) from ``columns``
+    (Arrow arrays or NumPy arrays by name)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    def column(values: object, kind: str) -> pa.Array | pa.ChunkedArray:
+        t = pa.type_for_alias(kind)
+        if isinstance(values, pa.Array | pa.ChunkedArray):
+            return values if values.type == t else pc.cast(values, t)
+        return pa.array(values, t)
+
+    return pa.table({name: column(columns[name], k) for name, k in OPEN_ROAD_TRAJECTORY.items()})

@@ -9,14 +9,13 @@ was recorded is written and ``run.json`` says how it ended.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hsc_cosim.metrics.trajectory import EGO_COLUMNS, ring_gaps
+from hsc_cosim.metrics.trajectory import EGO_COLUMNS, RING_TRAJECTORY, ring_gaps
 from hsc_cosim.models.chain import Chain, SingleCar, advance
 from hsc_cosim.models.driver import participant
 from hsc_cosim.models.kernels import ahead_of_time, entry_point, njit
@@ -27,23 +26,19 @@ from hsc_cosim.session.engine import (
     Fleet,
     LoopState,
     Road,
-    RunResult,
     SessionHooks,
-    finish_run,
-    network_entry,
-    record_bridge,
     step_loop,
-    versions,
 )
-from hsc_cosim.storage.atomic import FORMATS, TableStream, arrow_table, shielded, write_table
+from hsc_cosim.session.naming import default_out_dir
+from hsc_cosim.session.record import RunRecord, RunResult, network_entry
+from hsc_cosim.storage.atomic import FORMATS, TableStream, arrow_table, write_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_EXACT, SumoBridge, SumoError, sumo_path
-from hsc_cosim.sumo.routes import EGO_ID, write_routes
+from hsc_cosim.sumo.routes import EGO_ID, Placement, write_routes
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring, ring_pose
 
 if TYPE_CHECKING:  # pyarrow is imported after the loop (start-up stays short)
     import pyarrow as pa
-from hsc_cosim.session.naming import default_out_dir
 
 EGO_TYPE = "t_ego"  # the ego's vType in the ring's routes (hsc_cosim.sumo.routes)
 
@@ -195,42 +190,32 @@ def _run(
     hooks: SessionHooks,
     overrides: tuple[str, ...],
 ) -> RunResult:
-    wall0 = time.perf_counter()
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()
     sumo_ego = condition == "idm"
     failure_s = scn.failure.time_s if scn.failure_in(condition) else None
-    info: dict = {
-        "scenario": scn.model_dump(mode="json"),
-        "overrides": list(overrides),
-        "condition": condition,
-        "seed": scn.seed,
-        "sumo_seed": sumo_seed(scn),  # given to SumoBridge below
-        "participant": None if sumo_ego or pedal_input is not None else scn.participant,
-        "population_seed": None if sumo_ego else scn.population.seed,
-        "pedal_source": pedal_source_name(condition, pedal_input),
-        "driver": driver_kind(condition, pedal_input),
-        "failure_time_s": failure_s,
-        "format": fmt,
-        "step_length_s": scn.step_length_s,
-        "substep_s": scn.substep_s,
-        "ego_id": EGO_ID,
-        "versions": versions(),
-    }
+    record = RunRecord(
+        out,
+        scn,
+        overrides,
+        condition=condition,
+        seed=scn.seed,
+        sumo_seed=sumo_seed(scn),  # given to SumoBridge
+        participant=None if sumo_ego or pedal_input is not None else scn.participant,
+        population_seed=None if sumo_ego else scn.population.seed,
+        pedal_source=pedal_source_name(condition, pedal_input),
+        driver=driver_kind(condition, pedal_input),
+        failure_time_s=failure_s,
+        format=fmt,
+        step_length_s=scn.step_length_s,
+        substep_s=scn.substep_s,
+        ego_id=EGO_ID,
+    )
     state = LoopState()
     road: RingRoad | None = None
     car = None
-    error: BaseException | None = None
-    try:
-        net = scn.network
-        ring = build_ring(
-            sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
-        )
-        info["ring_length_m"] = ring.length_m
-        info["network"] = network_entry(out, ring.net_file)
-        rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
-        placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
-        info["vehicles"] = list(placement.veh_ids)
+    with record.running():
+        ring, placement = _build(scn, sumo_dir, out, record.info, sumo_ego)
         fleet = None
         if not sumo_ego:
             car = make_ego(scn, condition, pedal_input, hooks.on_substep)
@@ -239,7 +224,7 @@ def _run(
             ring.net_file,
             sumo_dir / "ring.rou.xml",
             scn.step_length_s,
-            info["sumo_seed"],
+            record.info["sumo_seed"],
             sumo_dir / "sumo.log",
             None,
             equipped_type="" if sumo_ego else EGO_TYPE,
@@ -250,68 +235,88 @@ def _run(
             road = RingRoad(
                 scn, ring, placement.veh_ids, bridge, fleet, session_rows(scn, failure_s)
             )
-            info["kernel"] = road.kernel
-            if hooks.attach is not None:
-                hooks.attach(road)
-            if hooks.gui:
-                bridge.track(EGO_ID)
-            plan = None
-            if failure_s is not None:
-                fc = scn.failure
-                plan = FailurePlan(
-                    failure_s,
-                    fc.observe_s,
-                    fc.end_after_reaction_s,
-                    fc.max_after_s,
-                    scn.metrics.brake_threshold_frac,
-                )
-            step_loop(
-                bridge,
-                road,
-                fleet,
-                road.n_rows,
-                state,
-                plan,
-                hooks.stop,
-                getattr(pedal_input, "end_s", None),
-                scn.collision_action == "stop",
-                hooks.progress,
-            )
+            record.info["kernel"] = road.kernel
+            _drive(scn, road, bridge, fleet, state, failure_s, pedal_input, hooks)
         finally:
-            with shielded(f"what was recorded in {out}"):
-                record_bridge(info, bridge)
-    except BaseException as err:  # write what was recorded, then re-raise
-        error = err
-    with shielded(f"what was recorded in {out}"):  # a second Ctrl-C never loses them
-        files = []
+            record.closing(bridge)
+    with record.ending():
         if road is not None and state.rows:
-            try:
-                files.append(
-                    road.write_trajectories(
-                        out / "trajectories", fmt, state.rows, scn.output.chunk_steps
-                    ).name
-                )
-                files.append(write_table(road.ego_table(state.rows), out / "ego", fmt).name)
-            except Exception as err:  # e.g. a full disk: the files are incomplete
-                files.clear()
-                error = error or err
-        if files and (sumo_dir / "sumo.log").exists():
-            files.append("sumo/sumo.log")  # SUMO's warnings and collisions, hashed like the rest
-        if files and "network" in info:
-            files.append(info["network"])  # what a replay plays on, verified like the rest
-        info |= {
-            "steps": state.rows,
-            "end_time_s": state.end_time_s,
-            "ego_contacts": state.contacts,
-            "wall_time_s": time.perf_counter() - wall0,
-        }
-        if hooks.info is not None and car is not None:
-            info["live"] = hooks.info(car)
-        ended_by = state.ended_by if road is not None else "error"
+            rows, chunk = state.rows, scn.output.chunk_steps
+            record.write(
+                lambda: road.write_trajectories(out / "trajectories", fmt, rows, chunk).name,
+                lambda: write_table(road.ego_table(rows), out / "ego", fmt).name,
+            )
+        if record.files and (sumo_dir / "sumo.log").exists():
+            record.files.append("sumo/sumo.log")  # SUMO's warnings, hashed like the rest
+        if record.files and "network" in record.info:
+            record.files.append(record.info["network"])  # what a replay plays on, verified
+        live = {"live": hooks.info(car)} if hooks.info is not None and car is not None else {}
         from hsc_cosim.metrics.ring import compute_metrics
 
-        metrics = finish_run(out, info, files, ended_by, error, compute_metrics)
-    return RunResult(out, info, metrics)
+        return record.finish(
+            state.ended_by if road is not None else "error",
+            compute_metrics,
+            steps=state.rows,
+            end_time_s=state.end_time_s,
+            ego_contacts=state.contacts,
+            **live,
+        )
+
+
+def _build(
+    scn: Scenario, sumo_dir: Path, out: Path, info: dict, sumo_ego: bool
+) -> tuple[RingNetwork, Placement]:
+    """The ring's network and routes in ``sumo_dir`` (``info`` gets the ring's length, the
+    network and the cars)."""
+    net = scn.network
+    ring = build_ring(
+        sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
+    )
+    info["ring_length_m"] = ring.length_m
+    info["network"] = network_entry(out, ring.net_file)
+    rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
+    placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
+    info["vehicles"] = list(placement.veh_ids)
+    return ring, placement
+
+
+def _drive(
+    scn: Scenario,
+    road: RingRoad,
+    bridge: SumoBridge,
+    fleet: Fleet | None,
+    state: LoopState,
+    failure_s: float | None,
+    pedal_input: PedalInput | None,
+    hooks: SessionHooks,
+) -> None:
+    """The ring's step loop: its failure plan, its live hooks, its end."""
+    if hooks.attach is not None:
+        hooks.attach(road)
+    if hooks.gui:
+        bridge.track(EGO_ID)
+    plan = None
+    if failure_s is not None:
+        fc = scn.failure
+        plan = FailurePlan(
+            failure_s,
+            fc.observe_s,
+            fc.end_after_reaction_s,
+            fc.max_after_s,
+            scn.metrics.brake_threshold_frac,
+        )
+    step_loop(
+        bridge,
+        road,
+        fleet,
+        road.n_rows,
+        state,
+        plan,
+        hooks.stop,
+        getattr(pedal_input, "end_s", None),
+        scn.collision_action == "stop",
+        hooks.progress,
+    )
 
 
 @njit(cache=True)
@@ -610,13 +615,10 @@ class RingRoad(Road):
         """Write the first ``rows`` rows as ``stem.fmt``, ``chunk_steps`` steps a chunk
         (a Parquet row group or a CSV append: memory stays flat however long the run).
 
-        Columns: ``t_s, veh_id, is_ego, s_m`` (distance driven since the start),
-        ``ring_m, x_m, y_m, speed_mps, accel_mps2, gap_m, leader_id``; rows by step, the
-        cars in placement order. Positions, speeds and gaps are float32 (about 7
-        significant digits: 30 micrometres at the ring's 264 m); time and ``s_m`` float64.
-        Built in Arrow, column by column (car ids as a dictionary of the ring's cars).
+        Columns: :data:`~hsc_cosim.metrics.trajectory.RING_TRAJECTORY`; rows by step, the
+        cars in placement order. Built in Arrow, column by column.
         """
-        n, f32 = self.n_veh, np.float32
+        n = self.n_veh
         index = np.int8 if n < 128 else np.int16  # as pandas' categorical codes
 
         def cars(i: np.ndarray) -> tuple[np.ndarray, Sequence[str]]:
@@ -632,20 +634,24 @@ class RingRoad(Road):
                 ring = (self.ring0_m + dist - self.dist0_m) % self.loop_m
                 gap, leader = ring_gaps(ring, self.lengths_m, self.loop_m)
                 x, y = self.ring.xy(ring)
+                columns = {
+                    "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
+                    "veh_id": cars(np.tile(np.arange(n), m)),
+                    "is_ego": np.tile(np.arange(n) == 0, m),
+                    "s_m": (dist - self.dist0_m).ravel(),
+                    "ring_m": ring.ravel(),
+                    "x_m": x.ravel(),
+                    "y_m": y.ravel(),
+                    "speed_mps": self.speed_m[k0:k1].ravel(),
+                    "accel_mps2": self.accel_m[k0:k1].ravel(),
+                    "gap_m": gap.ravel(),
+                    "leader_id": cars(leader),
+                }
                 stream.write(
                     arrow_table(
                         {
-                            "t_s": np.repeat(self.ego["t_s"][k0:k1], n),
-                            "veh_id": cars(np.tile(np.arange(n), m)),
-                            "is_ego": np.tile(np.arange(n) == 0, m),
-                            "s_m": (dist - self.dist0_m).ravel(),
-                            "ring_m": ring.ravel().astype(f32),
-                            "x_m": x.ravel().astype(f32),
-                            "y_m": y.ravel().astype(f32),
-                            "speed_mps": self.speed_m[k0:k1].ravel().astype(f32),
-                            "accel_mps2": self.accel_m[k0:k1].ravel().astype(f32),
-                            "gap_m": gap.ravel().astype(f32),
-                            "leader_id": cars(leader),
+                            c: columns[c] if kind == "dictionary" else columns[c].astype(kind)
+                            for c, kind in RING_TRAJECTORY.items()
                         }
                     )
                 )
