@@ -25,7 +25,7 @@ from hsc_cosim.analysis.grid import grid_section
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t
 
 from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS, compute_metrics
-from hsc_cosim.scenario.schema import OPEN_ROADS
+from hsc_cosim.scenario.kinds import OPEN_ROADS
 from hsc_cosim.storage.atomic import read_json, write_csv, write_text
 from hsc_cosim.storage.rundir import locked
 from hsc_cosim.studies.plan import (

@@ -15,6 +15,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from hsc_cosim.scenario.conditions import CONDITIONS
+from hsc_cosim.scenario.controllers import CONTROLLERS
+
 DPI = 200
 OKABE_ITO = {
     "orange": "#E69F00",
@@ -26,12 +29,9 @@ OKABE_ITO = {
     "purple": "#CC79A7",
     "black": "#000000",
 }
-CONDITION_COLOURS = {
-    "idm": OKABE_ITO["black"],
-    "manual": OKABE_ITO["vermillion"],
-    "haptic": OKABE_ITO["blue"],
-    "automated": OKABE_ITO["green"],
-}
+CONDITION_COLOURS = {name: OKABE_ITO[c.colour] for name, c in CONDITIONS.items()}
+CONDITION_LINES = {name: c.line_style for name, c in CONDITIONS.items()}
+CONTROLLER_COLOURS = {name: OKABE_ITO[k.colour] for name, k in CONTROLLERS.items()}
 PEDAL_COLOURS = {"accelerator": OKABE_ITO["orange"], "brake": OKABE_ITO["purple"]}
 FAILURE_STYLE = {"color": "black", "ls": "--", "lw": 0.9}
 COLLISION_STYLE = {"marker": "X", "color": "black", "s": 36, "zorder": 5}

@@ -28,6 +28,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
+
 if TYPE_CHECKING:
     import pandas as pd
 
@@ -116,26 +118,26 @@ def run(
     ``run.json`` content and its metrics. Every argument is checked before the session
     starts (:class:`hsc_cosim.scenario.schema.ScenarioError`).
     """
-    from hsc_cosim.scenario.schema import CONDITIONS, OPEN_ROADS, ScenarioError
+    from hsc_cosim import session
+    from hsc_cosim.scenario.conditions import CONDITIONS
+    from hsc_cosim.scenario.kinds import KINDS
+    from hsc_cosim.scenario.schema import ScenarioError
     from hsc_cosim.session.naming import default_out_dir
-    from hsc_cosim.session.ring import run_session
 
     if condition is not None and (not isinstance(condition, str) or condition not in CONDITIONS):
         raise ScenarioError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
     target = _path(out, "out") if out is not None else None
     force = _flag(force, "force")
     scn, overrides = scenario(path, settings)
-    if scn.kind in OPEN_ROADS:  # the condition is a key of the scenario, as --condition sets
+    if KINDS[scn.kind].open_road:  # the condition is a key of the scenario, as --condition sets
         if condition is not None:
             scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
-        from hsc_cosim.session.open_road import run_highway_session
-
-        target = target if target is not None else default_out_dir(scn, overrides=overrides)
-        return run_highway_session(scn, target, force=force, overrides=overrides)
-    condition = condition or scn.condition
+        condition = None
+    else:
+        condition = condition or scn.condition
     if target is None:
         target = default_out_dir(scn, condition, overrides=overrides)
-    return run_session(scn, condition, target, force=force, overrides=overrides)
+    return session.run(scn, target, condition=condition, force=force, overrides=overrides)
 
 
 OPEN_ROAD_RATES = (0.0, 0.02, 0.05, 0.1)
@@ -147,7 +149,7 @@ def study(
     out: str | os.PathLike,
     settings: Mapping[str, object] | None = None,
     participants: int = 24,
-    conditions: Iterable[str] = ("manual", "haptic", "automated"),
+    conditions: Iterable[str] = PAPER_CONDITIONS,
     workers: int = 2,
     resume: bool = False,
     force: bool = False,
@@ -170,7 +172,9 @@ def study(
     do not stop the others; once the report is written they raise
     :class:`hsc_cosim.studies.run.StudyFailed` (``resume=True`` runs them again).
     """
-    from hsc_cosim.scenario.schema import CONDITIONS, MAX_PARTICIPANTS, MAX_SEED, OPEN_ROADS
+    from hsc_cosim.scenario.conditions import CONDITIONS
+    from hsc_cosim.scenario.kinds import OPEN_ROADS
+    from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED
     from hsc_cosim.storage.rundir import locked
     from hsc_cosim.studies.plan import (
         StudyError,
@@ -299,21 +303,10 @@ def analyze_study(
     >>> analyze_study("results/study")  # doctest: +SKIP
     PosixPath('results/study/report.md')
     """
-    from hsc_cosim.scenario.schema import OPEN_ROADS
-    from hsc_cosim.studies.plan import StudyError, read_plan
-
-    if read_plan(Path(study_dir))["kind"] in OPEN_ROADS:
-        if compare is not None:
-            raise StudyError("--compare: ring studies only")
-        from hsc_cosim.analysis.highway_report import analyze_highway
-
-        return analyze_highway(Path(study_dir), recompute=recompute)
-    if compare is not None and read_plan(Path(compare))["kind"] != "ring":
-        raise StudyError(f"--compare: {compare} is not a ring study")
-    from hsc_cosim.analysis.report import analyze
+    from hsc_cosim.analysis import analyze
 
     return analyze(
-        study_dir, recompute=recompute, compare=Path(compare) if compare is not None else None
+        Path(study_dir), recompute=recompute, compare=Path(compare) if compare is not None else None
     )
 
 
@@ -337,7 +330,8 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
     hsc_cosim.scenario.schema.ScenarioError
         ``run_dir`` is not a run directory (no readable ``run.json``).
     """
-    from hsc_cosim.scenario.schema import OPEN_ROADS, ScenarioError
+    from hsc_cosim.metrics import run_metrics as metrics_of
+    from hsc_cosim.scenario.schema import ScenarioError
     from hsc_cosim.storage.atomic import read_json
 
     run_dir = _path(run_dir, "run_dir")
@@ -345,10 +339,4 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
         info = read_json(run_dir / "run.json")
     except (OSError, ValueError) as err:
         raise ScenarioError(f"{run_dir}: not a run directory ({err})") from None
-    if info.get("kind") in OPEN_ROADS:
-        from hsc_cosim.metrics.open_road import highway_metrics
-
-        return highway_metrics(run_dir, info)
-    from hsc_cosim.metrics.ring import compute_metrics
-
-    return compute_metrics(run_dir, info)
+    return metrics_of(run_dir, info)

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.models.follower_stopper import D_MPS2, DX0_M, follower_stopper_speed
+from hsc_cosim.models.follower_stopper import follower_stopper_speed
+from hsc_cosim.scenario.controllers import FOLLOWER_STOPPER_D_MPS2 as D_MPS2
+from hsc_cosim.scenario.controllers import FOLLOWER_STOPPER_DX0_M as DX0_M
 
 U = 7.0
 

@@ -20,13 +20,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hsc_cosim import __version__
+from hsc_cosim.scenario.conditions import CONDITIONS, FAILURE_CONDITIONS, PAPER_CONDITIONS
+from hsc_cosim.scenario.controllers import CONTROLLERS
+from hsc_cosim.scenario.kinds import OPEN_ROADS
 from hsc_cosim.scenario.load import Override, load_scenario, parse_set
 from hsc_cosim.scenario.schema import (
-    CONDITIONS,
-    CONTROLLER_KINDS,
     MAX_PARTICIPANTS,
     MAX_SEED,
-    OPEN_ROADS,
     AnyScenario,
     ScenarioError,
 )
@@ -37,8 +37,6 @@ EPILOG = (
     "Quick start: README.md; every command, option and scenario key: the documentation "
     "site (docs/, mkdocs serve)."
 )
-LIVE_CONDITIONS = ("manual", "haptic", "automated")  # the paper's: a study's default
-STUDY_CONDITIONS = ("idm", *LIVE_CONDITIONS)  # idm: SUMO drives (the baseline)
 DEFAULT_PENETRATIONS = "0,0.01,0.02,0.05,0.1"
 
 
@@ -144,7 +142,9 @@ def _parser() -> argparse.ArgumentParser:
     r = cmd("run", "run one session and write its run directory")
     _scenario_args(r)
     r.add_argument(
-        "--condition", choices=CONDITIONS, help="who drives the ego (the scenario's condition)"
+        "--condition",
+        choices=tuple(CONDITIONS),
+        help="who drives the ego (the scenario's condition)",
     )
     r.add_argument("--out", type=Path, help="run directory (results/<name>-<condition>-...)")
     r.add_argument(
@@ -173,7 +173,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     st.add_argument(
         "--conditions",
-        default=",".join(LIVE_CONDITIONS),
+        default=",".join(PAPER_CONDITIONS),
         help="comma-separated conditions of every participant",
     )
     st.add_argument("--out", type=Path, default=Path("results") / "study", help="study directory")
@@ -241,7 +241,7 @@ def _parser() -> argparse.ArgumentParser:
     lv = cmd("live", "drive a session with a live pedal, paced to wall-clock time")
     _scenario_args(lv, live=True)
     lv.add_argument(
-        "--condition", choices=LIVE_CONDITIONS, required=True, help="who drives the ego"
+        "--condition", choices=PAPER_CONDITIONS, required=True, help="who drives the ego"
     )
     _pedal_args(lv)
     _view_args(lv)
@@ -662,10 +662,10 @@ def _progress_bar(duration_s: float, least_s: float = 600.0):
 
 def _conditions(text: str) -> tuple[str, ...]:
     conditions = tuple(c.strip() for c in text.split(",") if c.strip())
-    bad = [c for c in conditions if c not in STUDY_CONDITIONS]
+    bad = [c for c in conditions if c not in CONDITIONS]
     if bad or not conditions or len(set(conditions)) < len(conditions):
         raise UsageError(
-            f"--conditions: a comma-separated list of {', '.join(STUDY_CONDITIONS)}"
+            f"--conditions: a comma-separated list of {', '.join(CONDITIONS)}"
             f" without repeats, not {text!r}"
         )
     return conditions
@@ -948,9 +948,9 @@ def _seeds(text: str, flag: str = "--population-seeds") -> list[int]:
 
 def _controllers(text: str) -> list[str]:
     kinds = [k.strip() for k in text.split(",") if k.strip()]
-    if not kinds or len(set(kinds)) < len(kinds) or not set(kinds) <= set(CONTROLLER_KINDS):
+    if not kinds or len(set(kinds)) < len(kinds) or not set(kinds) <= set(CONTROLLERS):
         raise UsageError(
-            f"--controllers: a comma-separated list of {', '.join(CONTROLLER_KINDS)}"
+            f"--controllers: a comma-separated list of {', '.join(CONTROLLERS)}"
             f" without repeats, not {text!r}"
         )
     return kinds
@@ -1190,13 +1190,13 @@ def _live_summary(result) -> str:
 
 def _failure_warning(scn, conditions: tuple[str, ...]) -> None:
     """Warn when drives that should meet the silent failure end before it."""
-    failing = [c for c in conditions if c in ("haptic", "automated")]
+    failing = [c for c in conditions if c in FAILURE_CONDITIONS]
     if failing and scn.failure.enabled and not scn.failure_in(failing[0]):
         _warn(
             f"the drives last {scn.duration_s:g} s and the silent failure is at "
             f"{scn.failure.time_s:g} s: no {'/'.join(failing)} drive will meet it"
         )
-    elif scn.failure.enabled is False and any(c != "manual" for c in conditions):
+    elif scn.failure.enabled is False and failing:
         _warn("failure.enabled is false: no drive meets the silent failure")
 
 
@@ -1265,11 +1265,11 @@ def _experiment(args: argparse.Namespace) -> int:
         return _fail(str(err))
     check_lab_directory(args.out)  # nothing is written into a directory that is not ours
     setup = _LiveSetup(args)  # bad pedal or view options are refused before anything is written
-    _failure_warning(scn, xp.CONDITIONS)
+    _failure_warning(scn, PAPER_CONDITIONS)
     step = ["the start"]
     try:
         with locked(args.out, "study"):
-            plan = add_participant(args.out, scn, args.participant, xp.CONDITIONS, overrides)
+            plan = add_participant(args.out, scn, args.participant, PAPER_CONDITIONS, overrides)
             record_invocation(args.out, invocation(args.argv, args.scenario), resumed=True)
             try:
                 order = xp.record_order(args.out, args.participant, order, args.order)

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim.lab import questionnaire as acceptance
+from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 from hsc_cosim.storage.atomic import read_json, write_json
 from hsc_cosim.storage.rundir import verify_run
 
-CONDITIONS = ("manual", "haptic", "automated")
-LETTERS = {"M": "manual", "H": "haptic", "A": "automated"}
+LETTERS = {c[0].upper(): c for c in PAPER_CONDITIONS}  # M, H, A
 PROTOCOL = "protocol.json"
 PRACTICE = "practice"
 
@@ -36,7 +36,7 @@ class ProtocolError(ValueError):
     """A protocol that cannot be run as asked; the message is one line."""
 
 
-def latin_square(conditions: Sequence[str] = CONDITIONS) -> list[tuple[str, ...]]:
+def latin_square(conditions: Sequence[str] = PAPER_CONDITIONS) -> list[tuple[str, ...]]:
     """A balanced Latin square (Williams 1949) of the conditions' orders.
 
     For ``n`` conditions, rows ``r`` of ``(r, r + 1, r - 1, r + 2, r - 2, ...) mod n``;
@@ -56,7 +56,7 @@ def parse_order(text: str) -> tuple[str, ...]:
     """``M,H,A`` or ``manual,haptic,automated`` (each condition once)."""
     parts = [p.strip() for p in text.split(",") if p.strip()]
     order = tuple(LETTERS.get(p.upper(), p.lower()) for p in parts)
-    if sorted(order) != sorted(CONDITIONS):
+    if sorted(order) != sorted(PAPER_CONDITIONS):
         raise ProtocolError(
             f"--order: latin, random, or the three conditions once each (M,H,A), not {text!r}"
         )
@@ -71,7 +71,7 @@ def participant_order(participant: int, how: str, seed: int) -> tuple[str, ...]:
         rows = latin_square()
         return rows[(participant - 1) % len(rows)]
     if how == "random":
-        perms = list(itertools.permutations(CONDITIONS))
+        perms = list(itertools.permutations(PAPER_CONDITIONS))
         return perms[int(np.random.default_rng([seed, participant]).integers(len(perms)))]
     return parse_order(how)
 
@@ -120,7 +120,7 @@ def read_protocol(study: Path) -> dict[int, dict]:
             if not (key.isascii() and key.isdigit() and 1 <= int(key) <= 100_000):
                 raise ValueError(f"participant {key[:20]!r} is not a number 1-100000")
             order = entry.get("order") if isinstance(entry, dict) else None
-            if not isinstance(order, list) or sorted(map(str, order)) != sorted(CONDITIONS):
+            if not isinstance(order, list) or sorted(map(str, order)) != sorted(PAPER_CONDITIONS):
                 raise ValueError(f"participant {key}'s order is not the three conditions once")
             out[int(key)] = {"order": tuple(order), "how": str(entry.get("how", ""))}
     except ValueError as err:

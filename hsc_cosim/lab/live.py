@@ -57,6 +57,7 @@ from hsc_cosim.lab.wire import (
     is_number,
     parse_pedal,
 )
+from hsc_cosim.scenario.conditions import CONDITIONS
 
 # The wait reads again as long as time remains, so the bound only caps the work done past
 # a deadline: the costliest 1024-byte JSON takes ~40 us to parse, 16 of them < 1 ms, half
@@ -678,7 +679,7 @@ def drive_live(
     stop = stop if stop is not None else StopRequest()
     pacer = Pacer()
     live = LivePedals(link, pacer, timeout_s, calibration=calibration, stop=stop)
-    source = Supervised(live) if condition == "automated" else live
+    source = Supervised(live) if CONDITIONS[condition].automated else live
     session = LiveSession(link, pacer, scene)
     hooks = SessionHooks(session.on_substep, stop, session.info, gui, session.attach)
     return run_session(scn, condition, out, fmt, source, hooks, force, overrides)

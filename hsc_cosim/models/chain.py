@@ -35,7 +35,6 @@ import numpy as np
 from hsc_cosim.models import driver as drv
 from hsc_cosim.models.controllers import (
     ADAPTIVE_FOLLOWER_STOPPER,
-    CONTROLLER_KINDS,
     HEADWAY_FOLLOWER_STOPPER,
     PI_SATURATION,
     mean_speed_update,
@@ -49,6 +48,7 @@ from hsc_cosim.models.pedal_controller import ACCELERATE, BRAKE, pedal_mode
 from hsc_cosim.models.pedal_sources import PedalInput
 from hsc_cosim.models.pid import pid_update
 from hsc_cosim.models.powertrain import car_of, lag_gain, powertrain_step
+from hsc_cosim.scenario.controllers import CONTROLLERS
 
 FAILED_SENSOR_GAP_M = 1000.0  # paper section III: the silent failure's gap reading
 AUTOMATED, DRIVER, SUPERVISED, EXTERNAL = 0, 1, 2, 3
@@ -164,7 +164,7 @@ def params_of(scn) -> Params:
     r = scn.sensor
     return Params(
         dt,
-        CONTROLLER_KINDS[c.kind],
+        CONTROLLERS[c.kind].code,
         tuple(c.dx0_m),
         tuple(c.d_mps2),
         c.headway_s,

@@ -28,14 +28,11 @@ from __future__ import annotations
 import math
 
 from hsc_cosim.models.kernels import njit
+from hsc_cosim.scenario.controllers import CONTROLLERS
 
-FOLLOWER_STOPPER, ADAPTIVE_FOLLOWER_STOPPER, HEADWAY_FOLLOWER_STOPPER, PI_SATURATION = 0, 1, 2, 3
-CONTROLLER_KINDS = {
-    "follower_stopper": FOLLOWER_STOPPER,
-    "adaptive_follower_stopper": ADAPTIVE_FOLLOWER_STOPPER,
-    "headway_follower_stopper": HEADWAY_FOLLOWER_STOPPER,
-    "pi_saturation": PI_SATURATION,
-}
+ADAPTIVE_FOLLOWER_STOPPER = CONTROLLERS["adaptive_follower_stopper"].code
+HEADWAY_FOLLOWER_STOPPER = CONTROLLERS["headway_follower_stopper"].code
+PI_SATURATION = CONTROLLERS["pi_saturation"].code
 
 
 @njit(cache=True)

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 from hsc_cosim.models.kernels import njit
-
-DX0_M: tuple[float, float, float] = (4.5, 5.25, 6.0)
-D_MPS2: tuple[float, float, float] = (1.5, 1.0, 0.5)
+from hsc_cosim.scenario.controllers import FOLLOWER_STOPPER_D_MPS2, FOLLOWER_STOPPER_DX0_M
 
 
 @njit(cache=True)
@@ -14,8 +12,8 @@ def follower_stopper_speed(
     speed_mps: float,
     leader_speed_mps: float,
     u_mps: float,
-    dx0_m: tuple[float, float, float] = DX0_M,
-    d_mps2: tuple[float, float, float] = D_MPS2,
+    dx0_m: tuple[float, float, float] = FOLLOWER_STOPPER_DX0_M,
+    d_mps2: tuple[float, float, float] = FOLLOWER_STOPPER_D_MPS2,
     headway_s: float = 0.0,
 ) -> float:
     """Target speed ``v_cmd`` of the FollowerStopper (paper eq. 1 and 2).

@@ -18,9 +18,9 @@ import yaml
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "1")
 from pydantic import ValidationError
 
+from hsc_cosim.scenario.kinds import KINDS
 from hsc_cosim.scenario.schema import (
     MAX_FILE_BYTES,
-    MODELS,
     AnyScenario,
     EquippedConfig,
     ScenarioError,
@@ -187,7 +187,7 @@ def derived_substep_s(step_s: float) -> float:
 def model_defaults(data: dict) -> dict:
     """The default scenario (JSON) of ``data``'s kind (every key with its default)."""
     kind = str(data.get("kind", "ring"))
-    model = MODELS.get(kind)
+    model = KINDS[kind].model if kind in KINDS else None
     required = {"sumocfg": ""} if kind == "sumocfg" else {}  # a key without a default
     return model(**required).model_dump(mode="json") if model is not None else {}
 
@@ -221,9 +221,9 @@ def validate_scenario(
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: the top level must be a mapping of keys")
     kind = data.get("kind", "ring")
-    model = MODELS.get(kind) if isinstance(kind, str) else None
+    model = KINDS[kind].model if isinstance(kind, str) and kind in KINDS else None
     if model is None:
-        raise ScenarioError(f"{source}: kind: must be one of {', '.join(MODELS)}")
+        raise ScenarioError(f"{source}: kind: must be one of {', '.join(KINDS)}")
     try:
         text = json.dumps(data, allow_nan=True, default=str)
         return model.model_validate_json(text)

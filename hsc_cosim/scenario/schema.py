@@ -12,18 +12,19 @@ from __future__ import annotations
 
 import math
 import os
-from typing import ClassVar, Literal, get_args
+from typing import ClassVar, Literal
 
 # pydantic looks for plugins in every installed distribution's entry points (importlib.
 # metadata, 30 ms of each start here); the scenarios use none
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "1")
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-Condition = Literal["idm", "manual", "haptic", "automated"]
-
-
-CONDITIONS: tuple[str, ...] = get_args(Condition)
-
+from hsc_cosim.scenario.conditions import CONDITIONS, ConditionName
+from hsc_cosim.scenario.controllers import (
+    FOLLOWER_STOPPER_D_MPS2,
+    FOLLOWER_STOPPER_DX0_M,
+    ControllerKindName,
+)
 
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a C int
 
@@ -149,19 +150,11 @@ class PidConfig(_Model):
     kd: float = Field(ge=-1000, le=1000)
 
 
-ControllerKind = Literal[
-    "follower_stopper", "adaptive_follower_stopper", "headway_follower_stopper", "pi_saturation"
-]
-
-
-CONTROLLER_KINDS: tuple[str, ...] = get_args(ControllerKind)
-
-
 class ControllerConfig(_Model):
     """The target-speed law (the paper's FollowerStopper, eq. 1-2, or another of
     :mod:`hsc_cosim.models.controllers`), its safety layer and the pedal controller (eq. 3)."""
 
-    kind: ControllerKind = "follower_stopper"
+    kind: ControllerKindName = "follower_stopper"
     u_mps: float = Field(7.0, gt=0, le=70, description="U, the FollowerStopper's maximum speed")
     window_s: float = Field(
         60.0, gt=0, le=3600, description="adaptive U and PI: the mean speed's window"
@@ -176,8 +169,8 @@ class ControllerConfig(_Model):
     )
     safety_reaction_s: float = Field(0.5, ge=0, le=5)
     safety_min_gap_m: float = Field(2.0, ge=0, le=50)
-    dx0_m: tuple[float, float, float] = (4.5, 5.25, 6.0)
-    d_mps2: tuple[float, float, float] = (1.5, 1.0, 0.5)
+    dx0_m: tuple[float, float, float] = FOLLOWER_STOPPER_DX0_M
+    d_mps2: tuple[float, float, float] = FOLLOWER_STOPPER_D_MPS2
     headway_s: float = Field(
         0.0, ge=0, le=10, description="headway_follower_stopper: thresholds grow by headway_s * v"
     )
@@ -481,7 +474,7 @@ class Scenario(_Timing):
 
     kind: Literal["ring"] = "ring"
     name: str = Field("ring", pattern=NAME_PATTERN, description="label and default directory")
-    condition: Condition = "automated"
+    condition: ConditionName = "automated"
     participant: int = Field(1, ge=1, le=MAX_PARTICIPANTS, description="1-based")
     collision_action: Literal["stop", "continue"] = "stop"
     network: NetworkConfig = NetworkConfig()
@@ -508,7 +501,7 @@ class Scenario(_Timing):
         then runs on past ``duration_s`` until the driver has taken over.
         """
         f = self.failure
-        return f.enabled and f.time_s <= self.duration_s and condition in ("haptic", "automated")
+        return f.enabled and f.time_s <= self.duration_s and CONDITIONS[condition].failure
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -610,7 +603,7 @@ class _OpenRoad(_Timing):
 
     duration_s: float = Field(900.0, gt=0, le=MAX_DURATION_S)
     penetration: float = Field(0.05, ge=0, le=1, description="share of equipped cars")
-    condition: Condition = Field("automated", description="idm: SUMO drives the equipped too")
+    condition: ConditionName = Field("automated", description="idm: SUMO drives the equipped too")
 
     @field_validator("penetration")
     @classmethod
@@ -693,7 +686,7 @@ class NetworkControllerConfig(HighwayControllerConfig):
     """The controller on a configuration's network: the PI with saturation of Stern et al.
     (2018), as ``net osm`` writes it (the open road's wave damper, ``docs/networks.md``)."""
 
-    kind: ControllerKind = "pi_saturation"
+    kind: ControllerKindName = "pi_saturation"
 
 
 class SumocfgScenario(_OpenRoad):
@@ -721,14 +714,3 @@ AnyScenario = Scenario | HighwayScenario | SumocfgScenario
 
 
 OpenRoadScenario = HighwayScenario | SumocfgScenario
-
-
-MODELS: dict[str, type[Scenario] | type[HighwayScenario] | type[SumocfgScenario]] = {
-    "ring": Scenario,
-    "highway": HighwayScenario,
-    "sumocfg": SumocfgScenario,
-}
-
-
-OPEN_ROADS = ("highway", "sumocfg")
-"""Scenario kinds of open roads (equipped shares, SUMO's traffic)."""

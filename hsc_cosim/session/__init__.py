@@ -1,2 +1,43 @@
 """A session: the engine's step loop, the ring and the open road, a script's step
 listener, and what a session records and writes."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hsc_cosim.scenario.schema import AnyScenario
+    from hsc_cosim.session.record import RunResult
+
+
+def run(
+    scn: AnyScenario,
+    out_dir: Path,
+    *,
+    condition: str | None = None,
+    force: bool = False,
+    overrides: Sequence[str] = (),
+    stop: threading.Event | None = None,
+) -> RunResult:
+    """Run one session of any kind of scenario into ``out_dir`` (the one dispatch on
+    :data:`hsc_cosim.scenario.kinds.KINDS`).
+
+    ``condition``: the ring's (default the scenario's); an open road's is its scenario
+    key. A set ``stop`` ends the session after the current step (``interrupted``).
+    """
+    from hsc_cosim.scenario.kinds import KINDS
+
+    if KINDS[scn.kind].open_road:
+        from hsc_cosim.session.open_road import run_highway_session
+
+        if condition not in (None, scn.condition):
+            raise ValueError(f"an open road's condition is its scenario's, not {condition!r}")
+        return run_highway_session(scn, out_dir, force=force, overrides=overrides, stop=stop)
+    from hsc_cosim.session.engine import SessionHooks
+    from hsc_cosim.session.ring import run_session
+
+    hooks = SessionHooks(stop=stop)
+    return run_session(scn, condition, out_dir, hooks=hooks, force=force, overrides=overrides)

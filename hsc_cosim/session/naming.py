@@ -7,6 +7,7 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
+from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.schema import AnyScenario
 
 NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
@@ -51,7 +52,7 @@ def default_out_dir(
         parts = [scn.name, condition, f"seed{scn.seed}"]
         if trace is not None:
             parts.append("trace-" + re.sub(r"[^A-Za-z0-9._-]", "_", trace.stem)[:40])
-        elif condition != "idm":
+        elif CONDITIONS[condition].participant:
             parts += [f"p{scn.participant}", f"pop{scn.population.seed}"]
     label = settings_label(overrides)
     return Path("results") / "-".join([*parts, label] if label else parts)

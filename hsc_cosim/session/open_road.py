@@ -38,6 +38,8 @@ import sumolib
 
 from hsc_cosim.models.chain import Chain
 from hsc_cosim.models.driver import participant
+from hsc_cosim.scenario.conditions import CONDITIONS, car_stream
+from hsc_cosim.scenario.kinds import KINDS
 from hsc_cosim.scenario.schema import OpenRoadScenario, SumocfgScenario
 from hsc_cosim.scenario.sumocfg import (
     SumocfgError,
@@ -118,7 +120,13 @@ def run_highway_session(
         with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
             try:
                 return _run_highway(
-                    scn, out, bare or scn.condition == "idm", tuple(overrides), stop, progress, fmt
+                    scn,
+                    out,
+                    bare or not CONDITIONS[scn.condition].participant,
+                    tuple(overrides),
+                    stop,
+                    progress,
+                    fmt,
                 )
             except SumocfgError:  # before the first step: what was staged goes
                 shutil.rmtree(out / "sumo", ignore_errors=True)
@@ -165,7 +173,9 @@ def _run_highway(
         try:
             road = OpenRoad(scn, net_file, main_route, bridge, info, bare)
             fleet = Fleet(
-                Chain(scn, scn.max_equipped), sync_speed=True, track_limits=scn.kind == "sumocfg"
+                Chain(scn, scn.max_equipped),
+                sync_speed=True,
+                track_limits=KINDS[scn.kind].own_network,
             )
             road.traffic(fleet, *bridge.step())  # the first step: SUMO inserts its first cars
             failure = None
@@ -209,7 +219,7 @@ def start_sumo(
     bridge, the network file and the main road's edges (the jam trigger's; none on a
     configuration's network). ``info`` gets what was built, staged and added."""
     mode = None if bare else SPEED_MODE_RIGHT_OF_WAY  # bare: SUMO drives them too
-    if scn.kind == "sumocfg" and not bare:  # junction foes, which getLeader cannot see
+    if KINDS[scn.kind].own_network and not bare:  # junction foes, which getLeader cannot see
         mode = SPEED_MODE_RULES
     warm_s = edge_output_begin_s(scn)  # SUMO's time when the metrics start
     edges = None
@@ -217,7 +227,7 @@ def start_sumo(
         edges = write_edge_output(
             sumo_dir / "edges.add.xml",
             warm_s,
-            traffic=scn.kind == "sumocfg",
+            traffic=KINDS[scn.kind].own_network,
             emissions=scn.metrics.emissions,
         )
         info["edge_output_begin_s"] = warm_s
@@ -227,7 +237,7 @@ def start_sumo(
         tripinfo_file=out / "tripinfo.xml",
         speed_mode=mode,
     )
-    if scn.kind == "sumocfg":
+    if KINDS[scn.kind].own_network:
         cfg = read_sumocfg(scn.sumocfg)
         info["inputs"] = input_digests(cfg)
         staged, changes = stage(cfg, sumo_dir, SESSION_OPTIONS, [edges] if edges else [])
@@ -297,7 +307,7 @@ def lookahead_m(scn: OpenRoadScenario, reaction_s: float = 2.0) -> float:
     ``reaction_s``: ``v t + v^2 / (2 b)`` (a leader farther away cannot call for
     braking yet), at least 100 m.
     """
-    if scn.kind == "highway":
+    if not KINDS[scn.kind].own_network:
         return LOOKAHEAD_M
     v, b = scn.vehicle.max_speed_mps, scn.controller.safety_decel_mps2 or 3.0
     return max(100.0, v * reaction_s + v * v / (2.0 * b))
@@ -358,14 +368,15 @@ class OpenRoad(Road):
             self.offsets[e] = s
             s += net.getEdge(e).getLength()
         self.main_route = tuple(main_route)
-        if scn.kind == "sumocfg":  # the route of the time-space figure (metrics.route)
+        if KINDS[scn.kind].own_network:  # the route of the time-space figure (metrics.route)
             info |= {"route_offsets_m": dict(self.offsets), "road_length_m": s}
         self.jam_trigger = getattr(scn, "jam_trigger", None)
         self.look_m = lookahead_m(scn)
-        self.stop_lines = scn.kind == "sumocfg"  # signals, stop signs, junction foes
+        self.stop_lines = KINDS[scn.kind].own_network  # signals, stop signs, junction foes
         self.scn, self.bridge, self.info, self.bare = scn, bridge, info, bare
-        self.kind = "automated" if scn.condition == "automated" else "driver"
-        self.cond_index = ("manual", "haptic", "automated", "idm").index(scn.condition)
+        self.condition = CONDITIONS[scn.condition]
+        self.kind = "automated" if self.condition.automated else "driver"
+        self.cond_index = car_stream(scn.condition)
         self.equipped: set[str] = set()
         self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
         self.number: dict[str, int] = {}  # each equipped car's place in the order of entry
@@ -444,15 +455,15 @@ class OpenRoad(Road):
             params = participant(scn.population, k)
         limit_mps = (
             scn.network.speed_limit_mps
-            if scn.kind == "highway"  # the desired speed's
+            if not KINDS[scn.kind].own_network  # the desired speed's
             else self.bridge.allowed_speed_mps(vid)
         )  # reference: the car's limit
         fleet.chain.activate(
             slot,
             self.kind,
             v0,
-            scn.condition == "haptic",
-            scn.condition != "manual",
+            self.condition.haptic,
+            self.condition.controller,
             params,
             rng,
             limit_mps,

@@ -20,7 +20,8 @@ from hsc_cosim.models.chain import Chain, SingleCar, advance
 from hsc_cosim.models.driver import participant
 from hsc_cosim.models.kernels import ahead_of_time, entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
-from hsc_cosim.scenario.schema import CONDITIONS, Scenario
+from hsc_cosim.scenario.conditions import CONDITIONS, ring_stream
+from hsc_cosim.scenario.schema import Scenario
 from hsc_cosim.session.engine import (
     FailurePlan,
     Fleet,
@@ -61,7 +62,7 @@ def sumo_seed(scn: Scenario) -> int:
 def session_rng(scn: Scenario, condition: str) -> np.random.Generator:
     """Within-session randomness of the driver: fixed by population seed, participant,
     scenario seed and condition, so a session is reproducible and conditions differ."""
-    key = [scn.population.seed, scn.participant, scn.seed, CONDITIONS.index(condition)]
+    key = [scn.population.seed, scn.participant, scn.seed, ring_stream(condition)]
     return np.random.default_rng(key)
 
 
@@ -77,16 +78,17 @@ def make_ego(
     (``manual`` runs no controller); ``automated``: the automation, supervised by the
     participant. A ``pedal_input`` replaces the participant's foot (trace, live pedal).
     """
-    if condition == "idm":
-        raise ValueError("condition 'idm' has no co-simulated pedals")
+    cond = CONDITIONS[condition]
+    if not cond.participant:
+        raise ValueError(f"condition {condition!r} has no co-simulated pedals")
     chain = Chain(scn, 1)
-    haptic, controller = condition == "haptic", condition != "manual"
+    haptic, controller = cond.haptic, cond.controller
     if pedal_input is not None:
         chain.activate(
             0, "external", haptic=haptic, controller=controller, rng=session_rng(scn, condition)
         )  # a noisy sensor's errors
     else:
-        kind = "supervised" if condition == "automated" else "driver"
+        kind = "supervised" if cond.automated else "driver"
         params = participant(scn.population, scn.participant)
         chain.activate(
             0,
@@ -109,11 +111,11 @@ def session_rows(scn: Scenario, failure_s: float | None) -> int:
 
 
 def pedal_source_name(condition: str, pedal_input: PedalInput | None) -> str | None:
-    if condition == "idm":
+    if not CONDITIONS[condition].participant:
         return None
     if pedal_input is not None:
         return getattr(pedal_input, "name", type(pedal_input).__name__)
-    return "SupervisedAutomation" if condition == "automated" else "SyntheticDriver"
+    return "SupervisedAutomation" if CONDITIONS[condition].automated else "SyntheticDriver"
 
 
 DRIVERS = ("sumo", "synthetic", "live", "trace", "constant")
@@ -123,7 +125,7 @@ synthetic participant, a person on a live pedal, a recorded pedal trace, fixed p
 
 def driver_kind(condition: str, pedal_input: PedalInput | None) -> str:
     """Who drives the ego (:data:`DRIVERS`); a supervised input is its inner one's."""
-    if condition == "idm":
+    if not CONDITIONS[condition].participant:
         return "sumo"
     if pedal_input is None:
         return "synthetic"
@@ -192,7 +194,7 @@ def _run(
 ) -> RunResult:
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()
-    sumo_ego = condition == "idm"
+    sumo_ego = not CONDITIONS[condition].participant
     failure_s = scn.failure.time_s if scn.failure_in(condition) else None
     record = RunRecord(
         out,

@@ -18,12 +18,12 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from hsc_cosim import __version__, source_digest
+from hsc_cosim.scenario.conditions import CONDITIONS
+from hsc_cosim.scenario.controllers import CONTROLLERS
+from hsc_cosim.scenario.kinds import OPEN_ROADS
 from hsc_cosim.scenario.load import Override, set_key, validate_scenario
 from hsc_cosim.scenario.schema import (
-    CONDITIONS,
-    CONTROLLER_KINDS,
     MAX_SEED,
-    OPEN_ROADS,
     AnyScenario,
     ScenarioError,
 )
@@ -238,8 +238,9 @@ def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
     """Participants 1..N, each in every condition; ``idm`` (SUMO drives the ego: nobody's
     drive) once, as participant 1."""
     conds = tuple(conditions)
-    return ([Session(1, "idm")] if "idm" in conds else []) + [
-        Session(k, c) for k in range(1, participants + 1) for c in conds if c != "idm"
+    nobody = [c for c in conds if not CONDITIONS[c].participant]
+    return [Session(1, c) for c in nobody] + [
+        Session(k, c) for k in range(1, participants + 1) for c in conds if c not in nobody
     ]
 
 
@@ -377,7 +378,7 @@ def check_plan(plan: dict, source: str = "scenario") -> None:
             or s.condition not in CONDITIONS
             or highway != (scn.kind in OPEN_ROADS)
             or (highway and not 0 <= s.penetration <= 1)
-            or (s.controller is not None and s.controller not in CONTROLLER_KINDS)
+            or (s.controller is not None and s.controller not in CONTROLLERS)
             or not (s.seed is None or (type(s.seed) is int and 0 <= s.seed <= MAX_SEED))
             or not (s.grid is None or isinstance(s.grid, dict))
         ):

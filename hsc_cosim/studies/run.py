@@ -32,8 +32,10 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
+from hsc_cosim.scenario.kinds import KINDS
 from hsc_cosim.scenario.load import validate_scenario
-from hsc_cosim.scenario.schema import OPEN_ROADS, AnyScenario
+from hsc_cosim.scenario.schema import AnyScenario
 from hsc_cosim.storage.atomic import (
     read_json,
     release_signals,
@@ -187,32 +189,21 @@ def _guarded(s: Session, work: Callable[[threading.Event], object]) -> dict:
 
 
 def run_one(scenario: dict, s: Session, out: str, overrides: Sequence[str] = ()) -> dict:
-    """Run one ring session in this process; never raises (the reason goes into the row)."""
-    from hsc_cosim.session.ring import run_session
+    """Run one session of any kind in this process (with its ``metrics.json``); never
+    raises (the reason goes into the row)."""
+    from hsc_cosim import session
 
     def work(stop: threading.Event) -> None:
-        from hsc_cosim.session.engine import SessionHooks
-
         scn = validate_scenario(session_scenario(scenario, s))
-        run_session(
+        condition = None if KINDS[scn.kind].open_road else s.condition
+        session.run(
             scn,
-            s.condition,
             run_dir(Path(out), s),
-            hooks=SessionHooks(stop=stop),
+            condition=condition,
             force=True,
             overrides=overrides,
+            stop=stop,
         )
-
-    return _guarded(s, work)
-
-
-def run_one_highway(scenario: dict, s: Session, out: str, overrides: Sequence[str] = ()) -> dict:
-    """Run one highway session at ``s.penetration`` (with its ``metrics.json``)."""
-    from hsc_cosim.session.open_road import run_highway_session
-
-    def work(stop: threading.Event) -> None:
-        scn = validate_scenario(session_scenario(scenario, s))
-        run_highway_session(scn, run_dir(Path(out), s), force=True, overrides=overrides, stop=stop)
 
     return _guarded(s, work)
 
@@ -412,7 +403,7 @@ class StudyFailed(RuntimeError):
 def plan_study(
     scn: AnyScenario,
     participants: int = 24,
-    conditions: Iterable[str] = ("manual", "haptic", "automated"),
+    conditions: Iterable[str] = PAPER_CONDITIONS,
     todo: list[Session] | None = None,
     overrides: Sequence[str] = (),
     grid: dict[str, list] | None = None,
@@ -435,7 +426,7 @@ def run_study(
     scn: AnyScenario,
     out: Path,
     participants: int = 24,
-    conditions: Iterable[str] = ("manual", "haptic", "automated"),
+    conditions: Iterable[str] = PAPER_CONDITIONS,
     workers: int = 2,
     resume: bool = False,
     scheduler: str | None = None,
@@ -468,8 +459,7 @@ def run_study(
         Called with every finished row (for a progress bar).
     job : callable, optional
         Runs one session in a worker, ``job(scenario_dict, session, out, overrides) ->
-        row``; a module-level function (it is pickled). Default :func:`run_one`, or
-        :func:`run_one_highway` for a highway scenario.
+        row``; a module-level function (it is pickled). Default :func:`run_one`.
     todo : list of Session, optional
         The sessions, instead of participants x conditions (the highway study).
     force : bool
@@ -494,7 +484,7 @@ def run_study(
     refuse_unguarded_main("run_study")
     out = sumo_path(Path(out))
     todo, plan = plan_study(scn, participants, conditions, todo, overrides, grid)
-    job = job or (run_one_highway if scn.kind in OPEN_ROADS else run_one)
+    job = job or run_one
     refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()
     if not resuming:  # refused before the scheduler is reached or anything written
