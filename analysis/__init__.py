@@ -10,8 +10,21 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     (the analysis's one dispatch on :data:`hsc_cosim.scenario.kinds.KINDS`); return the
     report's path. ``compare``: a second ring study to set beside it."""
     from hsc_cosim.scenario.kinds import KINDS
-    from hsc_cosim.studies.plan import StudyError, read_plan
+    from hsc_cosim.studies.plan import StudyError, read_plan, read_populations
 
+    seeds = read_populations(study)
+    if seeds is not None:  # a study per population, then pooled
+        if compare is not None:
+            raise StudyError("--compare: a single study, not a --population-seeds validation")
+        from hsc_cosim.analysis.pooled import analyze_populations, remove_pooled
+
+        from hsc_cosim.storage.rundir import locked
+
+        with locked(study, "validation"):
+            remove_pooled(study)  # a population that fails leaves no old pooling
+            for seed in seeds:
+                analyze(study / f"pop{seed}", recompute=recompute)
+            return analyze_populations(study, seeds)
     if KINDS[read_plan(study)["kind"]].open_road:
         if compare is not None:
             raise StudyError("--compare: ring studies only")
@@ -23,3 +36,17 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     from hsc_cosim.analysis.report import analyze as analyze_ring
 
     return analyze_ring(study, recompute=recompute, compare=compare)
+
+
+def metric_keys(kind: str) -> list[str]:
+    """The metrics a study of scenario kind ``kind`` tabulates (``metrics.csv``'s
+    columns an ``--expect`` may name)."""
+    from hsc_cosim.scenario.kinds import KINDS
+
+    if KINDS[kind].open_road:
+        from hsc_cosim.analysis.highway_report import metric_keys as open_road_keys
+
+        return open_road_keys(kind)
+    from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS
+
+    return [*METRIC_KEYS, *EXTRA_KEYS]

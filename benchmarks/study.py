@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def timed_study(scn, out: Path, participants: int, workers: int) -> tuple[float, int]:
     t0 = time.perf_counter()
-    table = run_study(scn, out, participants, workers=workers)
+    table = run_study(scn, out, participants=participants, workers=workers)
     analyze(out)
     return time.perf_counter() - t0, int((table["status"] == "ok").sum())
 

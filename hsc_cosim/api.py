@@ -24,7 +24,8 @@ listener: :class:`hsc_cosim.session.listener.EquippedCars`.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -33,8 +34,11 @@ from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 if TYPE_CHECKING:
     import pandas as pd
 
+    from hsc_cosim.lab.setup import PedalOptions, ViewOptions
+    from hsc_cosim.scenario.load import Override
     from hsc_cosim.scenario.schema import AnyScenario
     from hsc_cosim.session.record import RunResult
+    from hsc_cosim.studies.request import StudyRequest
 
 
 def _path(value: object, name: str) -> Path:
@@ -76,21 +80,21 @@ def _flag(value: object, name: str) -> bool:
     return value
 
 
-def scenario(
-    path: str | os.PathLike, settings: Mapping[str, object] | None = None
-) -> tuple[AnyScenario, list[str]]:
-    """Load a scenario file with ``settings`` applied and checked as ``--set`` would be.
+Settings = Mapping[str, object] | Sequence["Override"] | None
+"""Scenario keys as ``--set`` takes them, ``{"traffic.tau_s": 1.2}``, or
+:class:`~hsc_cosim.scenario.load.Override` s (which name their source, as the command
+line's flags do)."""
 
-    Returns the scenario and the settings as ``KEY=VALUE`` strings (what ``run.json``
-    ``overrides`` holds). Raises :class:`hsc_cosim.scenario.schema.ScenarioError` (one line) for
-    a key that does not exist, a value the scenario refuses or an argument of another
-    type; every function here raises it (or :class:`hsc_cosim.studies.plan.StudyError`, one of
-    its kind) for an input it cannot use.
-    """
-    from hsc_cosim.scenario.load import Override, load_scenario
+
+def overrides_of(settings: Settings, **keys: object) -> tuple[Override, ...]:
+    """``settings`` and then ``keys`` as overrides, checked (one-line
+    :class:`~hsc_cosim.scenario.schema.ScenarioError` naming what is wrong)."""
+    from hsc_cosim.scenario.load import Override
     from hsc_cosim.scenario.schema import ScenarioError
 
-    path = _path(path, "path")
+    extra = tuple(Override(k, v, k) for k, v in keys.items())
+    if isinstance(settings, tuple | list) and all(isinstance(x, Override) for x in settings):
+        return (*settings, *extra)
     if settings is not None and not isinstance(settings, Mapping):
         raise ScenarioError(
             "settings: a mapping of scenario keys to values, e.g. "
@@ -99,7 +103,25 @@ def scenario(
     bad = next((k for k in settings or {} if not isinstance(k, str)), None)
     if bad is not None:
         raise ScenarioError(f"settings: the keys are dotted names, not {bad!r}")
-    ovs = [Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()]
+    return (*(Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()), *extra)
+
+
+def scenario(
+    path: str | os.PathLike, settings: Settings = None, **keys: object
+) -> tuple[AnyScenario, list[str]]:
+    """Load a scenario file with ``settings`` (then ``keys``) applied and checked as
+    ``--set`` would be.
+
+    Returns the scenario and the settings as ``KEY=VALUE`` strings (what ``run.json``
+    ``overrides`` holds). Raises :class:`hsc_cosim.scenario.schema.ScenarioError` (one line) for
+    a key that does not exist, a value the scenario refuses or an argument of another
+    type; every function here raises it (or :class:`hsc_cosim.studies.plan.StudyError`, one of
+    its kind) for an input it cannot use.
+    """
+    from hsc_cosim.scenario.load import load_scenario
+
+    path = _path(path, "path")
+    ovs = overrides_of(settings, **keys)
     return load_scenario(path, *ovs), [str(ov) for ov in ovs]
 
 
@@ -107,16 +129,23 @@ def run(
     path: str | os.PathLike,
     condition: str | None = None,
     out: str | os.PathLike | None = None,
-    settings: Mapping[str, object] | None = None,
+    settings: Settings = None,
     force: bool = False,
+    *,
+    pedal_trace: str | os.PathLike | None = None,
+    fmt: str = "parquet",
+    progress: Callable[[float, float], None] | None = None,
 ) -> RunResult:
     """Run one session (``hsc-cosim run``) of the scenario file (ring, highway or a
     ``.sumocfg``) with ``settings``.
 
     ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
-    existing run there is refused unless ``force``. Returns where it was written, its
-    ``run.json`` content and its metrics. Every argument is checked before the session
-    starts (:class:`hsc_cosim.scenario.schema.ScenarioError`).
+    existing run there is refused unless ``force``. ``pedal_trace``: a CSV of
+    ``t_s,accelerator,brake`` replacing the ring participant's foot (with ``automated``
+    the trace supervises). ``fmt``: ``parquet`` or ``csv``; ``progress(t_s, end_s)`` as
+    the session advances. Returns where it was written, its ``run.json`` content and
+    its metrics. Every argument is checked before the session starts
+    (:class:`hsc_cosim.scenario.schema.ScenarioError`).
     """
     from hsc_cosim import session
     from hsc_cosim.scenario.conditions import CONDITIONS
@@ -127,140 +156,191 @@ def run(
     if condition is not None and (not isinstance(condition, str) or condition not in CONDITIONS):
         raise ScenarioError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
     target = _path(out, "out") if out is not None else None
+    trace = _path(pedal_trace, "pedal_trace") if pedal_trace is not None else None
     force = _flag(force, "force")
     scn, overrides = scenario(path, settings)
+    source = None
     if KINDS[scn.kind].open_road:  # the condition is a key of the scenario, as --condition sets
+        if trace is not None:
+            raise ScenarioError("pedal_trace: does not apply to an open road")
         if condition is not None:
-            scn, overrides = scenario(path, {**(settings or {}), "condition": condition})
+            scn, overrides = scenario(path, settings, condition=condition)
         condition = None
     else:
         condition = condition or scn.condition
+        source = _trace_pedals(scn, condition, trace) if trace is not None else None
     if target is None:
-        target = default_out_dir(scn, condition, overrides=overrides)
-    return session.run(scn, target, condition=condition, force=force, overrides=overrides)
+        target = default_out_dir(scn, condition, trace, overrides)
+    return session.run(
+        scn,
+        target,
+        condition=condition,
+        force=force,
+        overrides=overrides,
+        pedal_input=source,
+        fmt=fmt,
+        progress=progress,
+    )
 
 
-OPEN_ROAD_RATES = (0.0, 0.02, 0.05, 0.1)
-""":func:`study`'s default shares of equipped cars (open roads)."""
+def _trace_pedals(scn: AnyScenario, condition: str, trace: Path):
+    """The pedal trace ``trace`` as the ring ego's input, checked to cover the session
+    (:class:`~hsc_cosim.scenario.schema.ScenarioError` if not)."""
+    from hsc_cosim.models.pedal_sources import Supervised, TracePedals
+    from hsc_cosim.scenario.conditions import CONDITIONS
+    from hsc_cosim.scenario.schema import ScenarioError
+
+    if not CONDITIONS[condition].participant:
+        raise ScenarioError(f"pedal_trace: needs a co-simulated condition, not {condition}")
+    source = TracePedals.from_csv(trace)
+    if source.end_s < scn.duration_s:
+        lasts = f"the session lasts {scn.duration_s:g} s (--duration shortens it)"
+        raise ScenarioError(f"pedal_trace: {trace} ends at {source.end_s:g} s, {lasts}")
+    if source.start_s > scn.step_length_s:
+        raise ScenarioError(
+            f"pedal_trace: {trace} starts at {source.start_s:g} s, "
+            f"after the session's first step ({scn.step_length_s:g} s)"
+        )
+    if source.ignored_columns:
+        ignored = ", ".join(source.ignored_columns)
+        warnings.warn(f"pedal_trace: ignoring column(s) {ignored}", stacklevel=3)
+    if CONDITIONS[condition].automated:
+        warnings.warn(
+            "automated with a pedal trace: the automation drives until the trace "
+            "presses a pedal beyond 5 %, then the trace drives",
+            stacklevel=3,
+        )
+        source = Supervised(source)
+    return source
 
 
 def study(
     path: str | os.PathLike,
     out: str | os.PathLike,
-    settings: Mapping[str, object] | None = None,
+    settings: Settings = None,
+    *,
     participants: int = 24,
     conditions: Iterable[str] = PAPER_CONDITIONS,
     workers: int = 2,
     resume: bool = False,
     force: bool = False,
-    penetrations: Iterable[float] = OPEN_ROAD_RATES,
+    penetrations: Iterable[float] | None = None,
+    controllers: Iterable[str] | None = None,
     traffic_seeds: Iterable[int] | None = None,
     grid: Mapping[str, Iterable[object]] | None = None,
+    population_seeds: Iterable[int] | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[dict], None] | None = None,
 ) -> Path:
     """Run a study (``hsc-cosim study``) and its analysis; return the report's path.
 
-    A ring scenario: ``participants`` x ``conditions``; an open road (highway, a
-    ``.sumocfg``): ``penetrations`` x ``conditions`` x ``traffic_seeds`` (default: the
-    scenario's seed). ``grid`` (scenario key -> values) runs every session once per
-    combination (``--grid``). The sessions run in ``workers`` spawned processes, which
-    import the calling script again: call this under ``if __name__ == "__main__":`` in
-    a script (a notebook needs nothing; a script without it is refused, naming the
-    line). ``resume`` and ``force`` are the command line's ``--resume`` and ``--force``.
+    A ring scenario: ``participants`` x ``conditions``, or one such study per
+    ``population_seeds`` (each into ``out/pop<seed>/``, then pooled); an open road
+    (highway, a ``.sumocfg``): ``penetrations`` (default
+    :data:`hsc_cosim.studies.request.OPEN_ROAD_RATES`) x ``conditions`` x
+    ``controllers`` x ``traffic_seeds`` (defaults: the scenario's). ``grid`` (scenario key
+    -> values) runs every session once per combination (``--grid``). The sessions run in
+    ``workers`` spawned processes (or on the Dask ``scheduler``), which import the calling
+    script again: call this under ``if __name__ == "__main__":`` in a script (a notebook
+    needs nothing; a script without it is refused, naming the line). ``progress`` is
+    called with every finished session's row.
 
     Every argument is checked before anything is written
-    (:class:`hsc_cosim.scenario.schema.ScenarioError`, one line naming it). Sessions that fail
+    (:class:`hsc_cosim.studies.plan.StudyError`, one line naming it). Sessions that fail
     do not stop the others; once the report is written they raise
     :class:`hsc_cosim.studies.run.StudyFailed` (``resume=True`` runs them again).
     """
-    from hsc_cosim.scenario.conditions import CONDITIONS
-    from hsc_cosim.scenario.kinds import OPEN_ROADS
-    from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED
-    from hsc_cosim.storage.rundir import locked
-    from hsc_cosim.studies.plan import (
-        StudyError,
-        check_grid,
-        complete_sessions,
-        highway_sessions,
-    )
-    from hsc_cosim.studies.run import StudyFailed, plan_study, refuse_unguarded_main, run_study
+    from hsc_cosim.studies.run import refuse_unguarded_main
 
     refuse_unguarded_main("api.study")
-    out = _path(out, "out")
-    resume, force = _flag(resume, "resume"), _flag(force, "force")
-    if resume and force:
-        raise StudyError("resume and force: choose one")
-    for name, value, hi in (
-        ("participants", participants, MAX_PARTICIPANTS),
-        ("workers", workers, 256),
-    ):
-        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= hi:
-            raise StudyError(f"{name}: an int in 1-{hi}, not {value!r}")
-    conds = _items(conditions, "conditions", str, f"conditions ({', '.join(CONDITIONS)})")
-    if not set(conds) <= set(CONDITIONS) or len(set(conds)) < len(conds):
-        raise StudyError(
-            f"conditions: a list of {', '.join(CONDITIONS)} without repeats, not {conds!r}"
-        )
-    if grid is not None and not isinstance(grid, Mapping):
-        raise StudyError(
-            f"grid: a mapping of scenario keys to lists of values, not {type(grid).__name__}"
-        )
-    grid_values = {}
-    for key, values in (grid or {}).items():
-        if not isinstance(key, str):
-            raise StudyError(f"grid: the keys are dotted scenario keys, not {key!r}")
-        grid_values[key] = _items(
-            values,
-            f"grid[{key!r}]",
-            (str, int, float),
-            "values (str, int, float or bool)",
-            bools=True,
-        )
-    scn, overrides = scenario(path, settings)
-    todo = None
-    if scn.kind in OPEN_ROADS:
-        shares = _items(penetrations, "penetrations", (int, float), "shares in [0, 1]")
-        rates = [float(p) + 0.0 for p in shares]  # + 0.0: -0 is 0
-        if not all(0 <= p <= 1 for p in rates) or len(set(rates)) < len(rates):
-            raise StudyError(
-                f"penetrations: distinct shares of equipped cars in [0, 1], not {rates!r}"
-            )
-        seeds = None
-        if traffic_seeds is not None:
-            seeds = _items(traffic_seeds, "traffic_seeds", int, f"seeds in 0-{MAX_SEED}")
-            if not all(0 <= x <= MAX_SEED for x in seeds) or len(set(seeds)) < len(seeds):
-                raise StudyError(
-                    f"traffic_seeds: distinct seeds in 0-{MAX_SEED}, not {seeds[:10]!r}"
-                )
-        todo = highway_sessions(rates, tuple(conds), None, seeds)
-    elif traffic_seeds is not None or penetrations is not OPEN_ROAD_RATES:
-        raise StudyError(
-            "penetrations, traffic_seeds: apply to open roads (highway, sumocfg), "
-            f"not to the {scn.kind} scenario {path}"
-        )
-    varied = {"seed": "traffic_seeds"} if traffic_seeds is not None else {}
-    check_grid(scn.model_dump(mode="json"), grid_values, varied)  # as the sessions run them
-    plan_study(scn, participants, tuple(conds), todo, overrides, grid_values)  # no file yet
-    with locked(out, "study"):
-        run_study(
-            scn,
+    return execute_study(
+        prepare_study(
+            path,
             out,
-            participants,
-            tuple(conds),
-            workers,
-            resume,
+            settings,
+            participants=participants,
+            conditions=conditions,
+            workers=workers,
+            resume=resume,
             force=force,
-            overrides=overrides,
-            todo=todo,
-            grid=grid_values,
-        )
-        report = analyze_study(out)
-    done, total = complete_sessions(out)
+            penetrations=penetrations,
+            controllers=controllers,
+            traffic_seeds=traffic_seeds,
+            grid=grid,
+            population_seeds=population_seeds,
+            scheduler=scheduler,
+        ),
+        progress,
+    )
+
+
+def prepare_study(
+    path: str | os.PathLike, out: str | os.PathLike, settings=None, **arguments: object
+) -> StudyRequest:
+    """:func:`study`'s arguments checked, its scenario loaded and its sessions planned
+    (nothing written); :func:`study` runs what this returns."""
+    from hsc_cosim.studies.request import study_request
+    from hsc_cosim.studies.run import plan_study
+
+    out = _path(out, "out")
+    scn, overrides = scenario(path, settings)
+    req = study_request(scn, out, overrides=overrides, **arguments)
+    plan_study(
+        scn,
+        participants=req.participants,
+        conditions=req.conditions,
+        todo=req.todo,
+        overrides=req.overrides,
+        grid=req.grid,
+    )  # as study.json will be checked, before any file
+    return req
+
+
+def execute_study(
+    req: StudyRequest,
+    progress: Callable[[dict], None] | None = None,
+    started: dict | None = None,
+) -> Path:
+    """Run a study :func:`prepare_study` checked, and its analysis (a lock held from the
+    sessions to the report); ``started``: how it was started, for ``provenance.json``
+    (:func:`hsc_cosim.studies.run.invocation`). Returns the report's path or raises
+    :class:`hsc_cosim.studies.run.StudyFailed` as :func:`study` does."""
+    from hsc_cosim.analysis import analyze
+    from hsc_cosim.storage.rundir import locked
+    from hsc_cosim.studies.plan import complete_sessions
+    from hsc_cosim.studies.run import StudyFailed, run_populations, run_study
+
+    runs = dict(
+        participants=req.participants,
+        conditions=req.conditions,
+        workers=req.workers,
+        resume=req.resume,
+        force=req.force,
+        overrides=req.overrides,
+        progress=progress,
+        started=started,
+    )
+    if req.population_seeds is not None:
+        from hsc_cosim.analysis.pooled import analyze_populations
+
+        with locked(req.out, "validation"):
+            run_populations(req.scn, req.out, seeds=req.population_seeds, **runs)
+            for seed in req.population_seeds:
+                analyze(req.out / f"pop{seed}")
+            report = analyze_populations(req.out, req.population_seeds)
+        dirs = [req.out / f"pop{seed}" for seed in req.population_seeds]
+    else:
+        with locked(req.out, "study"):
+            run_study(
+                req.scn, req.out, scheduler=req.scheduler, todo=req.todo, grid=req.grid, **runs
+            )
+            report = analyze(req.out)
+        dirs = [req.out]
+    counts = [complete_sessions(d) for d in dirs]
+    done, total = sum(c[0] for c in counts), sum(c[1] for c in counts)
     if done < total:
-        raise StudyFailed(
-            f"{out}: {total - done} of {total} sessions failed (each one's reason "
-            f"in {out / 'sessions.csv'}; report {report}); resume=True runs them "
-            "again"
-        )
+        where = req.out / ("pop*" if req.population_seeds is not None else "")
+        raise StudyFailed(report, done, total, where)
     return report
 
 
@@ -340,3 +420,115 @@ def run_metrics(run_dir: str | os.PathLike) -> dict:
     except (OSError, ValueError) as err:
         raise ScenarioError(f"{run_dir}: not a run directory ({err})") from None
     return metrics_of(run_dir, info)
+
+
+def live(
+    path: str | os.PathLike,
+    condition: str,
+    out: str | os.PathLike | None = None,
+    settings: Settings = None,
+    *,
+    pedal: PedalOptions | None = None,
+    view: ViewOptions | None = None,
+    fmt: str = "parquet",
+    force: bool = False,
+) -> RunResult:
+    """Drive one ring session on a live pedal, paced to wall-clock time (``hsc-cosim
+    live``); returns it as :func:`run` does (``run_info["ended_by"]`` says how it
+    ended: ``pedal_lost`` when the pedal was gone too long, never analysed).
+
+    Waits for the pedal's first reading (:class:`hsc_cosim.lab.setup.NoPedal` if none
+    comes); Ctrl-C or SIGTERM ends the drive with everything written.
+    """
+    from hsc_cosim.lab.setup import LiveSetup, PedalOptions, ViewOptions, failure_warning
+    from hsc_cosim.models.chain import warm_up
+    from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
+    from hsc_cosim.scenario.schema import ScenarioError
+    from hsc_cosim.session.naming import default_out_dir
+    from hsc_cosim.storage.rundir import RUN_TREE, clear
+
+    if condition not in PAPER_CONDITIONS:
+        raise ScenarioError(f"condition: one of {', '.join(PAPER_CONDITIONS)}, not {condition!r}")
+    scn, overrides = scenario(path, settings)
+    if scn.kind != "ring":
+        raise ScenarioError(f"{path}: live sessions run on the ring")
+    target = _path(out, "out") if out is not None else None
+    target = target or default_out_dir(scn, f"live-{condition}", overrides=overrides)
+    clear(target, RUN_TREE, _flag(force, "force"), "run", delete=False)  # before the pedal
+    setup = LiveSetup(pedal or PedalOptions(), view or ViewOptions())
+    if (text := failure_warning(scn, (condition,))) is not None:
+        warnings.warn(text, stacklevel=2)
+    try:
+        warm_up(scn)  # the chain's kernel is compiled before the clock starts
+        return setup.drive(
+            scn, condition, target, condition, fmt=fmt, force=force, overrides=overrides
+        )
+    finally:
+        setup.close()
+
+
+def experiment(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    participant: int,
+    settings: Settings = None,
+    *,
+    order: str = "latin",
+    practice_s: float = 120.0,
+    pedal: PedalOptions | None = None,
+    view: ViewOptions | None = None,
+    confirm: Callable[[str], object] = input,
+    ask_line: Callable[[str], str] = input,
+    on_drive: Callable[[RunResult], None] | None = None,
+    started: dict | None = None,
+) -> str:
+    """One participant through the paper's protocol into the human study ``out``
+    (``hsc-cosim experiment``): a manual practice drive of ``practice_s``, the three
+    conditions in ``order`` (``latin``: a balanced Latin square by participant,
+    ``random`` or ``M,H,A``), each followed by its questionnaire.
+
+    Resumes where the participant stopped (a drive whose pedal was lost is driven
+    again, never counted). ``confirm`` waits for the operator before each drive,
+    ``ask_line`` reads the answers, ``on_drive`` sees every drive's result. Returns
+    ``complete``, ``input_ended``, ``interrupted`` or raises
+    :class:`hsc_cosim.lab.setup.NoPedal`.
+    """
+    from hsc_cosim.lab import experiment as xp
+    from hsc_cosim.lab.setup import LiveSetup, PedalOptions, ViewOptions, failure_warning
+    from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
+    from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, ScenarioError
+    from hsc_cosim.studies.run import check_lab_directory
+
+    out = _path(out, "out")
+    scn, overrides = scenario(path, settings)
+    if scn.kind != "ring":
+        raise ScenarioError(f"{path}: experiments run on the ring")
+    if not isinstance(participant, int) or not 1 <= participant <= MAX_PARTICIPANTS:
+        raise ScenarioError(f"participant: must lie in 1-{MAX_PARTICIPANTS}")
+    if not 1 <= practice_s <= 3600:
+        raise ScenarioError("practice_s: must lie in [1, 3600] s")
+    try:
+        chosen = xp.participant_order(participant, order, scn.population.seed)
+        xp.read_protocol(out)
+    except xp.ProtocolError as err:
+        raise ScenarioError(str(err)) from None
+    check_lab_directory(out)  # nothing is written into a directory that is not ours
+    setup = LiveSetup(pedal or PedalOptions(), view or ViewOptions())  # refused before a file
+    if (text := failure_warning(scn, PAPER_CONDITIONS)) is not None:
+        warnings.warn(text, stacklevel=2)
+    try:
+        return xp.run_participant(
+            out,
+            scn,
+            participant,
+            overrides=overrides,
+            order=(order, chosen),
+            practice_s=practice_s,
+            setup=setup,
+            confirm=confirm,
+            ask_line=ask_line,
+            on_drive=on_drive,
+            started=started,
+        )
+    finally:
+        setup.close()

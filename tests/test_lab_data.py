@@ -827,7 +827,9 @@ def test_study_errors_name_human_studies(tmp_path):
     with pytest.raises(StudyError, match="a human study"):
         from hsc_cosim.studies.run import run_study
 
-        run_study(load_scenario(RING_YAML), human, 1, ("manual",), resume=True)
+        run_study(
+            load_scenario(RING_YAML), human, participants=1, conditions=("manual",), resume=True
+        )
 
 
 @pytest.mark.sumo

@@ -68,22 +68,30 @@ def test_failing_session_does_not_stop_the_study(short, tmp_path):
     (tmp_path / "runs" / "02-manual").write_text("not a run")  # not a study's: never replaced
     for force in (False, True):
         with pytest.raises(OSError, match="holds 'runs/02-manual', which is not part of a study"):
-            run_study(short, tmp_path, 3, ("manual",), workers=2, force=force)
+            run_study(
+                short, tmp_path, participants=3, conditions=("manual",), workers=2, force=force
+            )
     assert (tmp_path / "runs" / "02-manual").read_text() == "not a run"
     (tmp_path / "runs" / "02-manual").unlink()
-    table = run_study(short, tmp_path, 3, ("manual",), workers=2, force=True)
+    table = run_study(
+        short, tmp_path, participants=3, conditions=("manual",), workers=2, force=True
+    )
     assert (table["status"] == "ok").all()
     (tmp_path / "runs" / "02-manual.txt").mkdir()
     (tmp_path / "runs" / "02-manual.txt" / "x").write_text("")
-    table = run_study(short, tmp_path, 3, ("manual",), workers=2, resume=True)
+    table = run_study(
+        short, tmp_path, participants=3, conditions=("manual",), workers=2, resume=True
+    )
     assert list(table["status"]) == ["skipped"] * 3
 
 
 def test_a_session_that_cannot_run_is_recorded(short, tmp_path):
-    run_study(short, tmp_path, 3, ("manual",), workers=2)
+    run_study(short, tmp_path, participants=3, conditions=("manual",), workers=2)
     (tmp_path / "runs" / "02-manual" / "notes.txt").write_text("mine")  # not a run's file
     (tmp_path / "runs" / "02-manual" / "run.json").unlink()
-    table = run_study(short, tmp_path, 3, ("manual",), workers=2, resume=True)
+    table = run_study(
+        short, tmp_path, participants=3, conditions=("manual",), workers=2, resume=True
+    )
     status = dict(zip(table["session"], table["status"], strict=True))
     assert status == {"01-manual": "skipped", "02-manual": "failed", "03-manual": "skipped"}
     assert "notes.txt" in table.set_index("session").loc["02-manual", "reason"]
@@ -91,7 +99,9 @@ def test_a_session_that_cannot_run_is_recorded(short, tmp_path):
 
 
 def test_a_dying_worker_fails_only_its_session(short, tmp_path):
-    table = run_study(short, tmp_path, 3, ("manual",), workers=2, job=crash_participant_2)
+    table = run_study(
+        short, tmp_path, participants=3, conditions=("manual",), workers=2, job=crash_participant_2
+    )
     status = dict(zip(table["participant"], table["status"], strict=True))
     assert status == {1: "ok", 2: "failed", 3: "ok"}
     assert "died" in table.set_index("participant").loc[2, "reason"]
@@ -100,14 +110,16 @@ def test_a_dying_worker_fails_only_its_session(short, tmp_path):
 
 
 def test_resume_after_an_interrupted_study(short, tmp_path):
-    first = run_study(short, tmp_path, 2, ("manual", "haptic"), workers=2)
+    first = run_study(short, tmp_path, participants=2, conditions=("manual", "haptic"), workers=2)
     assert (first["status"] == "ok").all()
     # interrupt a session: a run directory without run.json is incomplete
     broken = tmp_path / "runs" / "02-haptic"
     mtimes = {p.name: (p / "run.json").stat().st_mtime_ns for p in (tmp_path / "runs").iterdir()}
     (broken / "run.json").unlink()
     assert not complete(tmp_path, "02-haptic")
-    again = run_study(short, tmp_path, 2, ("manual", "haptic"), workers=2, resume=True)
+    again = run_study(
+        short, tmp_path, participants=2, conditions=("manual", "haptic"), workers=2, resume=True
+    )
     status = dict(zip(again["session"], again["status"], strict=True))
     assert status == {
         "01-manual": "skipped",
@@ -324,7 +336,7 @@ def test_unreachable_scheduler_is_one_line_and_writes_nothing(short, tmp_path, c
     out = tmp_path / "study"
     monkeypatch.setattr("hsc_cosim.studies.run.SCHEDULER_TIMEOUT_S", 1.0)
     with pytest.raises(StudyError, match="cannot reach the scheduler"):
-        run_study(short, out, 2, ("manual",), scheduler="tcp://127.0.0.1:9")
+        run_study(short, out, participants=2, conditions=("manual",), scheduler="tcp://127.0.0.1:9")
     assert not out.exists()  # refused before the directory is touched: a rerun is not refused
     assert main(study_cli(out, "--scheduler", "127.0.0.1:9")) == 2
     assert "tcp://HOST:PORT" in capsys.readouterr().err
@@ -335,7 +347,13 @@ def test_dask_local_cluster(short, tmp_path):
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
-        table = run_study(short, tmp_path, 2, ("manual",), scheduler=cluster.scheduler_address)
+        table = run_study(
+            short,
+            tmp_path,
+            participants=2,
+            conditions=("manual",),
+            scheduler=cluster.scheduler_address,
+        )
     assert (table["status"] == "ok").all() and len(table) == 2
     assert complete(tmp_path, "02-manual")
 

@@ -30,6 +30,7 @@ from hsc_cosim.storage.rundir import verify_run
 LETTERS = {c[0].upper(): c for c in PAPER_CONDITIONS}  # M, H, A
 PROTOCOL = "protocol.json"
 PRACTICE = "practice"
+PRACTICE_CONDITION = "manual"  # the practice drive: a passive pedal, nothing automated
 
 
 class ProtocolError(ValueError):
@@ -243,3 +244,74 @@ def run_protocol(
                 "analysed). Check the pedal; the step starts again."
             )
     return "complete"
+
+
+class ProtocolInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a participant's protocol; ``where`` names the step (what was
+    recorded is written; running it again resumes)."""
+
+    def __init__(self, where: str) -> None:
+        super().__init__(where)
+        self.where = where
+
+
+def run_participant(
+    study: Path,
+    scn,
+    participant: int,
+    *,
+    overrides: Sequence[str],
+    order: tuple[str, tuple[str, ...]],
+    practice_s: float,
+    setup,
+    confirm: Callable[[str], object],
+    ask_line: Callable[[str], str],
+    on_drive: Callable | None = None,
+    started: dict | None = None,
+    say: Callable[[str], None] = print,
+) -> str:
+    """Add the participant to the human study ``study`` and run the protocol's steps not
+    yet done (:func:`run_protocol`) on the live set-up ``setup``
+    (:class:`hsc_cosim.lab.setup.LiveSetup`), the study locked throughout. ``order``:
+    how it was asked and the conditions' order. Returns how the protocol ended;
+    :class:`ProtocolInterrupted` on Ctrl-C."""
+    from hsc_cosim.models.chain import warm_up
+    from hsc_cosim.scenario.load import validate_scenario
+    from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, locked
+    from hsc_cosim.studies.plan import Session, session_scenario
+    from hsc_cosim.studies.run import add_participant, record_invocation
+
+    step = "the start"
+    try:
+        with locked(study, "study"):
+            plan = add_participant(study, scn, participant, PAPER_CONDITIONS, overrides)
+            record_invocation(study, started, resumed=True)
+            chosen = record_order(study, participant, order[1], order[0])
+            say(f"participant {participant}: order {', '.join(chosen)}")
+            warm_up(scn)
+
+            def drive(what: str, out: Path, practice: bool) -> str:
+                nonlocal step
+                step = f"the {what} drive"
+                condition = PRACTICE_CONDITION if practice else what
+                mine = session_scenario(plan["scenario"], Session(participant, condition))
+                if practice:
+                    mine["duration_s"] = practice_s
+                result = setup.drive(
+                    validate_scenario(mine), condition, out, what, overrides=overrides
+                )
+                if on_drive is not None:
+                    on_drive(result)
+                ended = result.run_info["ended_by"]
+                if ended in COMPLETE_ENDINGS:
+                    return "done"
+                return "void" if ended == "pedal_lost" else "interrupted"
+
+            def prompt(msg: str) -> None:
+                nonlocal step
+                step = "a prompt"
+                confirm(msg)
+
+            return run_protocol(study, plan, participant, chosen, drive, prompt, ask_line, say)
+    except KeyboardInterrupt:
+        raise ProtocolInterrupted(step) from None

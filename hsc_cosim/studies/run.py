@@ -399,9 +399,17 @@ class StudyFailed(RuntimeError):
     """Sessions of a study failed (each one's reason in ``sessions.csv``); the study and
     its report are written, and ``resume`` (``--resume``) runs them again."""
 
+    def __init__(self, report: Path, done: int, total: int, where: Path) -> None:
+        super().__init__(
+            f"{where}: {total - done} of {total} sessions failed (each one's reason in "
+            f"{where / 'sessions.csv'}; report {report}); resume=True runs them again"
+        )
+        self.report, self.done, self.total, self.where = report, done, total, where
+
 
 def plan_study(
     scn: AnyScenario,
+    *,
     participants: int = 24,
     conditions: Iterable[str] = PAPER_CONDITIONS,
     todo: list[Session] | None = None,
@@ -425,6 +433,7 @@ def plan_study(
 def run_study(
     scn: AnyScenario,
     out: Path,
+    *,
     participants: int = 24,
     conditions: Iterable[str] = PAPER_CONDITIONS,
     workers: int = 2,
@@ -483,7 +492,14 @@ def run_study(
 
     refuse_unguarded_main("run_study")
     out = sumo_path(Path(out))
-    todo, plan = plan_study(scn, participants, conditions, todo, overrides, grid)
+    todo, plan = plan_study(
+        scn,
+        participants=participants,
+        conditions=conditions,
+        todo=todo,
+        overrides=overrides,
+        grid=grid,
+    )
     job = job or run_one
     refuse_human(out, "study")
     resuming = resume and (out / MANIFEST).exists()
@@ -709,6 +725,7 @@ def _session_table(out: Path, plan: dict, todo: list[Session], rows: list[dict])
 def run_populations(
     scn: AnyScenario,
     out: Path,
+    *,
     seeds: Sequence[int],
     participants: int,
     conditions: Iterable[str],
@@ -748,17 +765,13 @@ def run_populations(
                 run_study(
                     pop,
                     out / f"pop{seed}",
-                    participants,
-                    conditions,
-                    workers,
-                    resume,
-                    None,
-                    progress,
-                    None,
-                    None,
-                    False,
-                    [*overrides, f"population.seed={seed}"],
-                    started,
+                    participants=participants,
+                    conditions=conditions,
+                    workers=workers,
+                    resume=resume,
+                    progress=progress,
+                    overrides=[*overrides, f"population.seed={seed}"],
+                    started=started,
                 )
             )
     return tables
