@@ -52,10 +52,11 @@ def main(run: Path, out: Path, kernel: bool) -> None:
     call = None
     if kernel:
         from hsc_cosim.models.kernels import ahead_of_time, entry_point
-        from hsc_cosim.scenario.schema import Scenario
-        from hsc_cosim.session.ring import EGO_ROW, chain_args, make_ego, ring_step
+        from hsc_cosim.scenario.schema import RingScenario
+        from hsc_cosim.session.ring import make_ego
+        from hsc_cosim.session.ring_road import EGO_ROW, chain_args, ring_step
 
-        car = make_ego(Scenario(), info["condition"])
+        car = make_ego(RingScenario(), info["condition"])
         ch = car.chain
         ego = np.zeros(rows, dtype=EGO_ROW)
         accel = np.zeros_like(speed)

@@ -37,7 +37,7 @@ from pathlib import Path
 import sumolib
 
 from hsc_cosim.scenario.load import load_scenario
-from hsc_cosim.scenario.schema import HighwayScenario
+from hsc_cosim.scenario.open_road import HighwayScenario
 from hsc_cosim.session.open_road import OPEN_ROAD_FCD, run_highway_session
 from hsc_cosim.sumo.routes import write_edge_output
 

@@ -78,11 +78,12 @@ def _leaves(model: type, prefix: str = "") -> list[tuple[str, object, str, str]]
 
 
 def _keys_table() -> str:
-    from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
+    from hsc_cosim.scenario.open_road import HighwayScenario, SumocfgScenario
+    from hsc_cosim.scenario.schema import RingScenario
 
     out = []
     for title, model in (
-        ("Ring scenarios (`kind: ring`)", Scenario),
+        ("Ring scenarios (`kind: ring`)", RingScenario),
         ("Highway scenarios (`kind: highway`)", HighwayScenario),
         ("SUMO configurations (`kind: sumocfg`)", SumocfgScenario),
     ):
@@ -95,7 +96,8 @@ def _keys_table() -> str:
 
 
 def _known_keys() -> set[str]:
-    from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
+    from hsc_cosim.scenario.open_road import HighwayScenario, SumocfgScenario
+    from hsc_cosim.scenario.schema import RingScenario
 
     keys: set[str] = set()
 
@@ -105,7 +107,7 @@ def _known_keys() -> set[str]:
             if isinstance(v, dict):
                 walk(v, prefix + k + ".")
 
-    for model in (Scenario, HighwayScenario, SumocfgScenario):
+    for model in (RingScenario, HighwayScenario, SumocfgScenario):
         required = {"sumocfg": ""} if model is SumocfgScenario else {}
         walk(model(**required).model_dump(mode="json"), "")
     return keys

@@ -3,7 +3,7 @@
 ``traffic.sigma`` was written into SUMO's IDM vType, which ignores it: a key that
 did nothing. This script looks for more such keys, by measurement:
 
-1. every leaf key of the ring :class:`hsc_cosim.scenario.schema.Scenario` (dotted paths,
+1. every leaf key of the ring :class:`hsc_cosim.scenario.schema.RingScenario` (dotted paths,
    ``controller.dx0_m[1]`` for a tuple element), with its value in scenarios/ring.yaml;
 2. a perturbed valid value for each: a number moved by 20 % (10, 25 or 30 % if that is
    out of bounds or refused by a validator; a 0 moved to a small absolute value), an
@@ -66,12 +66,8 @@ sys.path.insert(0, str(ROOT))
 from pydantic import BaseModel  # noqa: E402
 
 from hsc_cosim.scenario.load import load_scenario, validate_scenario  # noqa: E402
-from hsc_cosim.scenario.schema import (  # noqa: E402
-    EIDM_ATTRIBUTES,
-    HighwayScenario,
-    Scenario,
-    ScenarioError,
-)
+from hsc_cosim.scenario.open_road import HighwayScenario  # noqa: E402
+from hsc_cosim.scenario.schema import EIDM_ATTRIBUTES, RingScenario, ScenarioError  # noqa: E402
 
 RING_YAML = ROOT / "scenarios" / "ring.yaml"
 HIGHWAY_YAML = ROOT / "scenarios" / "highway.yaml"
@@ -784,7 +780,7 @@ def ring_audit(runner: Runner, log) -> list[Row]:
     scn = load_scenario(RING_YAML)
     defaults = scn.model_dump(mode="json")
     base = with_keys(defaults, SHORT)
-    all_leaves = leaves(Scenario, scn)
+    all_leaves = leaves(RingScenario, scn)
     rows = {lf.key: Row(lf.key, get_key(defaults, lf.key)) for lf in all_leaves}
     for lf in all_leaves:
         lf.primary = primary_condition(lf.key)

@@ -23,6 +23,7 @@ listener: :class:`hsc_cosim.session.listener.EquippedCars`.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -35,8 +36,8 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from hsc_cosim.lab.setup import PedalOptions, ViewOptions
+    from hsc_cosim.scenario.kinds import AnyScenario
     from hsc_cosim.scenario.load import Override
-    from hsc_cosim.scenario.schema import AnyScenario
     from hsc_cosim.session.record import RunResult
     from hsc_cosim.studies.request import StudyRequest
 
@@ -142,7 +143,8 @@ def run(
     ``out`` defaults to ``results/<name>-<condition>-...`` as on the command line; an
     existing run there is refused unless ``force``. ``pedal_trace``: a CSV of
     ``t_s,accelerator,brake`` replacing the ring participant's foot (with ``automated``
-    the trace supervises). ``fmt``: ``parquet`` or ``csv``; ``progress(t_s, end_s)`` as
+    the automation drives until the trace presses a pedal beyond 5 %, then the trace
+    drives). ``fmt``: ``parquet`` or ``csv``; ``progress(t_s, end_s)`` as
     the session advances. Returns where it was written, its ``run.json`` content and
     its metrics. Every argument is checked before the session starts
     (:class:`hsc_cosim.scenario.schema.ScenarioError`).
@@ -204,14 +206,7 @@ def _trace_pedals(scn: AnyScenario, condition: str, trace: Path):
     if source.ignored_columns:
         ignored = ", ".join(source.ignored_columns)
         warnings.warn(f"pedal_trace: ignoring column(s) {ignored}", stacklevel=3)
-    if CONDITIONS[condition].automated:
-        warnings.warn(
-            "automated with a pedal trace: the automation drives until the trace "
-            "presses a pedal beyond 5 %, then the trace drives",
-            stacklevel=3,
-        )
-        source = Supervised(source)
-    return source
+    return Supervised(source) if CONDITIONS[condition].automated else source
 
 
 def study(
@@ -285,7 +280,7 @@ def prepare_study(
     out = _path(out, "out")
     scn, overrides = scenario(path, settings)
     req = study_request(scn, out, overrides=overrides, **arguments)
-    plan_study(
+    planned, _ = plan_study(
         scn,
         participants=req.participants,
         conditions=req.conditions,
@@ -293,7 +288,7 @@ def prepare_study(
         overrides=req.overrides,
         grid=req.grid,
     )  # as study.json will be checked, before any file
-    return req
+    return dataclasses.replace(req, n_sessions=len(planned))
 
 
 def execute_study(
@@ -497,7 +492,7 @@ def experiment(
     from hsc_cosim.lab.setup import LiveSetup, PedalOptions, ViewOptions, failure_warning
     from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
     from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, ScenarioError
-    from hsc_cosim.studies.run import check_lab_directory
+    from hsc_cosim.studies.human import check_lab_directory
 
     out = _path(out, "out")
     scn, overrides = scenario(path, settings)

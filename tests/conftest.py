@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from hsc_cosim.scenario.load import load_scenario
-from hsc_cosim.scenario.schema import Scenario
+from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.session.record import RunResult
 from hsc_cosim.session.ring import run_session
 
@@ -19,7 +19,7 @@ RING_YAML = ROOT / "scenarios" / "ring.yaml"
 
 
 @pytest.fixture(scope="session")
-def ring_scenario() -> Scenario:
+def ring_scenario() -> RingScenario:
     return load_scenario(RING_YAML)
 
 

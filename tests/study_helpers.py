@@ -3,7 +3,7 @@
 import os
 
 from hsc_cosim.studies.plan import Session
-from hsc_cosim.studies.run import run_one
+from hsc_cosim.studies.workers import run_one
 
 
 def crash_participant_2(scenario: dict, s: Session, out: str, overrides=()) -> dict:

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from hsc_cosim.models.chain import SIGNALS, Chain, SingleCar
+from hsc_cosim.models.chain import Chain, SingleCar
 from hsc_cosim.models.driver import participant
 from hsc_cosim.models.pedal_sources import ConstantPedals
-from hsc_cosim.scenario.schema import Scenario
+from hsc_cosim.models.slots import SIGNALS
+from hsc_cosim.scenario.schema import RingScenario
 
 # (kind, haptic, controller, participant, activation step, failure step, deactivation step)
 CARS = [
@@ -21,14 +22,14 @@ CARS = [
 
 def activate(ch: Chain, slot: int, car, v0: float) -> None:
     kind, haptic, controller, k, *_ = car
-    scn = Scenario()
+    scn = RingScenario()
     rng = np.random.default_rng([11, k])
     ch.activate(slot, kind, v0, haptic, controller, participant(scn.population, k), rng, 7.0)
 
 
 def test_many_slots_equal_single_cars():
     """Mixed kinds, switched on and off at different steps, through noise-block refills."""
-    scn = Scenario()
+    scn = RingScenario()
     n, steps = len(CARS), 1000  # 5000 sub-steps: every driver refills its 4096-draw blocks
     fleet = Chain(scn, n)
     singles = [Chain(scn, 1) for _ in range(n)]
@@ -64,7 +65,7 @@ def test_many_slots_equal_single_cars():
 
 
 def test_the_failed_sensor_reads_1000_m():
-    ch = Chain(Scenario(), 2)
+    ch = Chain(RingScenario(), 2)
     for i in range(2):
         ch.activate(i, "automated", 4.0)
     ch.step(0.0, np.array([8.0, 8.0]), np.array([4.0, 4.0]), np.array([False, True]))
@@ -74,7 +75,7 @@ def test_the_failed_sensor_reads_1000_m():
 
 def test_external_pedals_and_haptic_stiffness():
     """A pedal input drives the car; on a haptic pedal the chain gives eq. 4's stiffness."""
-    scn = Scenario()
+    scn = RingScenario()
     ch = Chain(scn, 1)
     ch.activate(0, "external", 5.0, haptic=True)
     car = SingleCar(ch, ConstantPedals(0.8, 0.0))
@@ -88,7 +89,7 @@ def test_external_pedals_and_haptic_stiffness():
 def test_a_chain_that_takes_over_starts_from_the_cars_mean_speed():
     """A car SUMO drove before keeps its history: its running mean (the PI's and the
     adaptive U) starts at its mean speed so far, not at its speed at the take-over."""
-    scn = Scenario(controller={"kind": "pi_saturation", "window_s": 180.0})
+    scn = RingScenario(controller={"kind": "pi_saturation", "window_s": 180.0})
     fresh, taken = Chain(scn, 1), Chain(scn, 1)
     fresh.activate(0, "automated", 1.0)
     taken.activate(0, "automated", 1.0, mean_speed_mps=9.0)
@@ -101,7 +102,7 @@ def test_a_chain_that_takes_over_starts_from_the_cars_mean_speed():
 
 def radar_readings(sensor: dict, seed: int = 3, steps: int = 400) -> tuple[np.ndarray, ...]:
     """Sub-step by sub-step, the gap the automation read and the true gap."""
-    ch = Chain(Scenario(sensor=sensor), 1)
+    ch = Chain(RingScenario(sensor=sensor), 1)
     ch.activate(0, "automated", 4.0, rng=np.random.default_rng(seed))
     gap, lead = np.array([8.0]), np.array([4.0])
     read, true = [], []
@@ -136,7 +137,7 @@ def test_a_noisy_sensor_needs_a_generator_and_a_whole_cycle():
     from hsc_cosim.scenario.load import validate_scenario
     from hsc_cosim.scenario.schema import ScenarioError
 
-    ch = Chain(Scenario(sensor={"range_noise_m": 0.1}), 1)
+    ch = Chain(RingScenario(sensor={"range_noise_m": 0.1}), 1)
     with pytest.raises(ValueError, match="generator"):
         ch.activate(0, "automated", 4.0)
     with pytest.raises(ScenarioError, match=r"sensor\.period_s: must be a whole number of"):

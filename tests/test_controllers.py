@@ -8,7 +8,8 @@ import pytest
 from hsc_cosim.models.chain import Chain
 from hsc_cosim.models.controllers import mean_speed_update, pi_saturation_speed, safe_speed
 from hsc_cosim.scenario.load import validate_scenario
-from hsc_cosim.scenario.schema import HighwayScenario, Scenario, ScenarioError
+from hsc_cosim.scenario.open_road import HighwayScenario
+from hsc_cosim.scenario.schema import RingScenario, ScenarioError
 
 
 def test_mean_speed_lags_like_the_box_window():
@@ -98,8 +99,8 @@ def test_the_safety_layer_caps_and_counts():
 
 
 def test_controller_kind_is_validated():
-    assert Scenario().controller.kind == "follower_stopper"
-    assert Scenario().controller.safety_decel_mps2 == 0.0  # the paper's ring: as published
+    assert RingScenario().controller.kind == "follower_stopper"
+    assert RingScenario().controller.safety_decel_mps2 == 0.0  # the paper's ring: as published
     assert HighwayScenario().controller.safety_decel_mps2 == 3.0
     with pytest.raises(ScenarioError, match="headway_follower_stopper"):
         validate_scenario({"controller": {"headway_s": 1.0}}, "test")

@@ -13,10 +13,10 @@ from hsc_cosim.models.chain import Chain, SingleCar
 from hsc_cosim.models.driver import PARAMETERS, draw, idm_accel, participant
 from hsc_cosim.models.pedal_sources import TracePedals
 from hsc_cosim.models.powertrain import car_of, pedals_for_accel, powertrain_step
-from hsc_cosim.scenario.schema import DriverConfig, PopulationConfig, Scenario, VehicleConfig
+from hsc_cosim.scenario.schema import DriverConfig, PopulationConfig, RingScenario, VehicleConfig
 
 DT = 0.02
-QUIET = Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0))
+QUIET = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0))
 CAR = car_of(VehicleConfig())
 
 
@@ -121,7 +121,7 @@ def test_reaction_delay():
 def stop_behind_standing_car(
     params,
     haptic: bool = False,
-    scn: Scenario | None = None,
+    scn: RingScenario | None = None,
     leader_mps: float = 0.0,
     ttc_log: list | None = None,
 ) -> tuple[float, float]:
@@ -129,7 +129,7 @@ def stop_behind_standing_car(
 
     ``ttc_log`` collects ``(time to collision, brake)`` at every step.
     """
-    car = SingleCar(Driver(params, haptic=haptic, seed=3, scn=scn or Scenario(), speed=6.0).ch)
+    car = SingleCar(Driver(params, haptic=haptic, seed=3, scn=scn or RingScenario(), speed=6.0).ch)
     gap = min_gap = 80.0
     for k in range(600):
         v = car.step(k * 0.1, gap, leader_mps, False)
@@ -141,7 +141,7 @@ def stop_behind_standing_car(
     return min_gap, car.speed_mps
 
 
-def leader_brakes(scn: Scenario) -> list[tuple[float, float, float]]:
+def leader_brakes(scn: RingScenario) -> list[tuple[float, float, float]]:
     """Following at 6 m/s, 14 m behind, the leader brakes at 2 m/s² to 1 m/s (a wave's
     tail). Returns ``(time to collision, brake, gap)`` every 0.1 s."""
     params = quiet_params(alarm_ttc_s=4.0, anticipation=0.0)
@@ -162,9 +162,9 @@ def test_a_looming_leader_is_answered_with_the_brake_pedal():
     harder than the same driver without looming braking, who leaves most to the engine
     (a car coasting in a low gear: the open roads' 900 N of engine braking)."""
     low_gear = VehicleConfig()
-    on = leader_brakes(Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0), vehicle=low_gear))
+    on = leader_brakes(RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0), vehicle=low_gear))
     no_looming = DriverConfig(speed_error_inv_ttc=0.0, looming_braking=False)
-    off = leader_brakes(Scenario(driver=no_looming, vehicle=low_gear))
+    off = leader_brakes(RingScenario(driver=no_looming, vehicle=low_gear))
 
     def first_press(log: list) -> int:
         return next(k for k, (_, brake, _) in enumerate(log) if brake > 0.05)
@@ -279,7 +279,7 @@ def test_driver_learns_from_a_pedal_that_pushes_back():
 def test_haptic_feedback_lowers_desired_speed_only_in_haptic():
     """Settled at 5 m/s, the driver meets a standing car 15 m ahead: the controller wants the
     pedal released at once, the driver's foot follows a reaction time later."""
-    sensitive = Scenario(driver=DriverConfig(speed_error_inv_ttc=0.0, stiffness_jnd=0.1))
+    sensitive = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, stiffness_jnd=0.1))
     for haptic in (False, True):
         d = Driver(
             quiet_params(cue_learning_rate_per_s=1.0), haptic=haptic, speed=5.0, scn=sensitive

@@ -8,7 +8,8 @@ import pytest
 from pydantic import ValidationError
 
 from hsc_cosim.scenario.load import load_scenario
-from hsc_cosim.scenario.schema import HighwayScenario, ScenarioError
+from hsc_cosim.scenario.open_road import HighwayScenario
+from hsc_cosim.scenario.schema import ScenarioError
 from hsc_cosim.session.open_road import run_highway_session
 from tests.conftest import RING_YAML
 

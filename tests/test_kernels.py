@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from hsc_cosim.models import kernels
-from hsc_cosim.session.ring import ring_step, sample_ring_args, sense_ring
+from hsc_cosim.session.ring import sample_ring_args
+from hsc_cosim.session.ring_road import ring_step, sense_ring
 
 from .conftest import RING_YAML
 

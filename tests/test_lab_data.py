@@ -26,8 +26,8 @@ from hsc_cosim.lab.pedal_emulator import LabProfile, make_profile, run_emulator
 from hsc_cosim.lab.view import dial_kmh
 from hsc_cosim.lab.wire import encode_pedal, encode_scene
 from hsc_cosim.scenario.load import load_scenario
+from hsc_cosim.studies.human import add_participant
 from hsc_cosim.studies.plan import Session, StudyError, check_session
-from hsc_cosim.studies.run import add_participant
 from tests.conftest import RING_YAML
 from tests.test_live import free_port
 

@@ -4,12 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hsc_cosim.metrics.ring import (
-    contact_events,
-    jam_lifetimes,
-    origin_crossings,
-    rising_edges,
-)
+from hsc_cosim.metrics.ring import contact_events, jam_lifetimes, origin_crossings, rising_edges
 from hsc_cosim.metrics.trajectory import ring_gaps
 
 T = np.round(np.arange(0.0, 480.05, 0.1), 1)
@@ -63,7 +58,7 @@ def test_ring_gaps_bumper_to_bumper_and_overlap():
 def test_the_ring_sensor_agrees_with_ring_gaps():
     """The session's compiled sensor (the ego is car 0) finds every car's leader and gap
     as the trajectory table's :func:`ring_gaps` does, from odometers past the loop."""
-    from hsc_cosim.session.ring import EGO_ROW, sense_ring
+    from hsc_cosim.session.ring_road import EGO_ROW, sense_ring
 
     rng = np.random.default_rng(3)
     ring = rng.uniform(0, 100.0, (50, 6))
@@ -94,7 +89,7 @@ def test_the_ring_sensor_agrees_with_ring_gaps():
 def test_metrics_of_a_hand_made_run_directory(tmp_path):
     """A run directory written by hand: every metric has a known answer."""
     from hsc_cosim.metrics.ring import compute_metrics
-    from hsc_cosim.scenario.schema import Scenario
+    from hsc_cosim.scenario.schema import RingScenario
     from hsc_cosim.storage.atomic import write_json, write_table
     from hsc_cosim.storage.rundir import manifest
 
@@ -131,7 +126,7 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
     )
     write_table(ego, tmp_path / "ego", "parquet")
     info = {
-        "scenario": Scenario().model_dump(mode="json"),
+        "scenario": RingScenario().model_dump(mode="json"),
         "vehicles": ids,
         "step_length_s": dt,
         "ring_length_m": loop,

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from hsc_cosim.models.chain import Chain, controller_targets
+from hsc_cosim.models.automation import controller_targets
+from hsc_cosim.models.chain import Chain
 from hsc_cosim.models.pedal_controller import ACCELERATE, BRAKE, COAST, pedal_mode
 from hsc_cosim.models.pid import pid_update
-from hsc_cosim.scenario.schema import Scenario
+from hsc_cosim.scenario.schema import RingScenario
 
 
 class Pid:
@@ -33,7 +34,7 @@ def test_mode_around_the_dead_band(error, mode):
 
 def controller(scn=None):
     """``update(v_cmd, v)``: the chain's controller of an automated slot at a gap giving v_cmd."""
-    ch = Chain(scn or Scenario(), 1)
+    ch = Chain(scn or RingScenario(), 1)
     ch.activate(0, "automated")
     s = ch.slots[0]
 

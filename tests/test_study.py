@@ -334,7 +334,7 @@ def test_ctrl_c_reports_the_sessions_complete_on_disk(tmp_path):
 
 def test_unreachable_scheduler_is_one_line_and_writes_nothing(short, tmp_path, capsys, monkeypatch):
     out = tmp_path / "study"
-    monkeypatch.setattr("hsc_cosim.studies.run.SCHEDULER_TIMEOUT_S", 1.0)
+    monkeypatch.setattr("hsc_cosim.studies.workers.SCHEDULER_TIMEOUT_S", 1.0)
     with pytest.raises(StudyError, match="cannot reach the scheduler"):
         run_study(short, out, participants=2, conditions=("manual",), scheduler="tcp://127.0.0.1:9")
     assert not out.exists()  # refused before the directory is touched: a rerun is not refused

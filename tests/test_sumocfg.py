@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import sumolib
 
-from hsc_cosim.scenario.schema import HighwayScenario
+from hsc_cosim.scenario.open_road import HighwayScenario
 from hsc_cosim.scenario.sumocfg import SumocfgError, equipped, read_sumocfg
 from hsc_cosim.sumo.routes import build_road
 from hsc_cosim.sumo.staging import stage

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from hsc_cosim.scenario.kinds import AnyScenario
 from hsc_cosim.scenario.load import Override, load_scenario, parse_set
-from hsc_cosim.scenario.schema import AnyScenario
 
 if TYPE_CHECKING:
     from hsc_cosim.lab.setup import PedalOptions, ViewOptions

@@ -137,7 +137,8 @@ def _net_config(model: type, **values: object) -> None:
 
 
 def _net(args: argparse.Namespace) -> int:
-    from hsc_cosim.scenario.schema import HighwayNetConfig, NetworkConfig
+    from hsc_cosim.scenario.open_road import HighwayNetConfig
+    from hsc_cosim.scenario.schema import NetworkConfig
     from hsc_cosim.sumo_net.highway import build_highway
     from hsc_cosim.sumo_net.osm import build_osm, write_demand, write_osm_scenario
     from hsc_cosim.sumo_net.ring import build_ring
@@ -215,8 +216,13 @@ def _run(args: argparse.Namespace) -> int:
     from hsc_cosim import api
     from hsc_cosim.analysis.summary import summary_table
 
-    duration_s = load(args)[0].duration_s
-    with progress_bar(duration_s) as progress:
+    scn = load(args)[0]
+    if args.pedal_trace is not None and CONDITIONS[args.condition or scn.condition].automated:
+        print(
+            "automated with a pedal trace: the automation drives until the trace "
+            "presses a pedal beyond 5 %, then the trace drives"
+        )
+    with progress_bar(scn.duration_s) as progress:
         result = api.run(
             args.scenario,
             args.condition,

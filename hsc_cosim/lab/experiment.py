@@ -278,8 +278,9 @@ def run_participant(
     from hsc_cosim.models.chain import warm_up
     from hsc_cosim.scenario.load import validate_scenario
     from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, locked
+    from hsc_cosim.studies.human import add_participant
     from hsc_cosim.studies.plan import Session, session_scenario
-    from hsc_cosim.studies.run import add_participant, record_invocation
+    from hsc_cosim.studies.run import record_invocation
 
     step = "the start"
     try:

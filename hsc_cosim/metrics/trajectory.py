@@ -2,7 +2,7 @@
 gaps from ring coordinates).
 
 A run's ``trajectories`` table has the columns of :data:`RING_TRAJECTORY` (the ring,
-recorded by :class:`hsc_cosim.session.ring.RingRoad`) or :data:`OPEN_ROAD_TRAJECTORY` (an
+recorded by :class:`hsc_cosim.session.ring_road.RingRoad`) or :data:`OPEN_ROAD_TRAJECTORY` (an
 open road or a configuration's network: SUMO's FCD converted, or a script's cars read by
 the step listener); the ring's ego table has :data:`EGO_COLUMNS`.
 """

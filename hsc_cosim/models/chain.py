@@ -28,284 +28,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 
 from hsc_cosim.models import driver as drv
-from hsc_cosim.models.controllers import (
-    ADAPTIVE_FOLLOWER_STOPPER,
-    HEADWAY_FOLLOWER_STOPPER,
-    PI_SATURATION,
-    mean_speed_update,
-    pi_saturation_speed,
-    safe_speed,
-)
-from hsc_cosim.models.follower_stopper import follower_stopper_speed
+from hsc_cosim.models.automation import controller_targets, radar
 from hsc_cosim.models.haptic_pedal import haptic_stiffness
 from hsc_cosim.models.kernels import entry_point, njit
-from hsc_cosim.models.pedal_controller import ACCELERATE, BRAKE, pedal_mode
 from hsc_cosim.models.pedal_sources import PedalInput
-from hsc_cosim.models.pid import pid_update
-from hsc_cosim.models.powertrain import car_of, lag_gain, powertrain_step
-from hsc_cosim.scenario.controllers import CONTROLLERS
-
-FAILED_SENSOR_GAP_M = 1000.0  # paper section III: the silent failure's gap reading
-AUTOMATED, DRIVER, SUPERVISED, EXTERNAL = 0, 1, 2, 3
-KINDS = {"automated": AUTOMATED, "driver": DRIVER, "supervised": SUPERVISED, "external": EXTERNAL}
-BLOCK = 4096  # normal draws per noise block
-
-SIGNALS = (
-    "speed_mps",
-    "drive_force_n",
-    "brake_force_n",
-    "accel_mps2",
-    "accelerator",
-    "brake",
-    "accelerator_target",
-    "brake_target",
-    "v_cmd_mps",
-    "sensed_gap_m",
-    "accelerator_stiffness_n_per_rad",
-    "accelerator_force_n",
-    "brake_pedal_force_n",
-    "driver_brake",
+from hsc_cosim.models.powertrain import car_of, powertrain_step
+from hsc_cosim.models.slots import (
+    AUTOMATED,
+    BLOCK,
+    DRIVER,
+    EXTERNAL,
+    KINDS,
+    SIGNALS,
+    SLOT,
+    SUPERVISED,
+    params_of,
 )
-SLOT = np.dtype(
-    [("kind", "i8"), ("active", "?"), ("haptic", "?"), ("controller", "?")]
-    + [(name, "f8") for name in SIGNALS]
-    + [
-        ("mode", "i8"),
-        ("acc_integral", "f8"),
-        ("acc_prev", "f8"),
-        ("brk_integral", "f8"),
-        ("brk_prev", "f8"),
-    ]
-    + [
-        ("k", "i8"),
-        ("nbuf", "i8"),
-        ("desired_speed_mps", "f8"),
-        ("min_desired_speed_mps", "f8"),
-        ("v_prev", "f8"),
-        ("accel_felt_mps2", "f8"),
-        ("intervening", "?"),
-        ("on_brake", "?"),
-        ("switch_left_s", "f8"),
-        ("acc_angle_rad", "f8"),
-        ("acc_rate_radps", "f8"),
-        ("brk_angle_rad", "f8"),
-        ("brk_rate_radps", "f8"),
-        ("foot_b_acc", "f8"),
-        ("foot_b_brk", "f8"),
-        ("haptic_cue", "f8"),
-    ]
-    + [("detected_s", "f8"), ("intervene_s", "f8"), ("intervened", "?")]
-    + [
-        ("mean_speed_mps", "f8"),
-        ("law_cmd_mps", "f8"),
-        ("safety_interventions", "i8"),
-        ("safety_capped", "?"),
-    ]
-    + [("radar_gap_m", "f8"), ("radar_leader_mps", "f8"), ("radar_wait", "i8")]
-    + [("held_accel_mps2", "f8")]
-    + [(name, "f8") for name in drv.PARAMETERS]
-)
-"""One equipped car's record: chain signals, controller and driver memory, participant."""
-
-
-class Params(NamedTuple):
-    """The chain's constants (controller, pedals, driver model), SI units."""
-
-    dt_s: float
-    law: int
-    dx0_m: tuple[float, float, float]
-    d_mps2: tuple[float, float, float]
-    headway_s: float
-    window_s: float
-    u_margin_mps: float
-    pi: tuple[float, float, float, float, float]
-    safety: tuple[float, float, float]
-    coast_band_mps: float
-    acc_pid: tuple[float, float, float]
-    brk_pid: tuple[float, float, float]
-    servo_gain: float
-    k_acc: float
-    b_acc: float
-    k_brk: float
-    b_brk: float
-    inertia: float
-    travel: float
-    kh_release: float
-    kh_press: float
-    k_min: float
-    speed_error_inv_ttc: float
-    idm_delta: float
-    stiffness_jnd: float
-    pedal_switch_s: float
-    looming_braking: bool
-    cue_learning: bool
-    foot_damping_ratio: float
-    ou_phi: tuple[float, float, float, float, float, float]
-    ou_q: tuple[float, float, float, float, float, float]
-    sensor: tuple[float, float, int]
-
-
-def params_of(scn) -> Params:
-    """The :class:`Params` of a ring or highway scenario."""
-    c, p, d = scn.controller, scn.pedals, scn.driver
-    dt = scn.step_length_s / scn.substeps
-    corr = (
-        d.noise_correlation_s,
-        d.noise_correlation_s,
-        d.attention_correlation_s,
-        d.pedal_noise_correlation_s,
-    )
-    phi = (*(math.exp(-dt / x) for x in corr), 0.0, 0.0)  # the radar's errors: white
-    r = scn.sensor
-    return Params(
-        dt,
-        CONTROLLERS[c.kind].code,
-        tuple(c.dx0_m),
-        tuple(c.d_mps2),
-        c.headway_s,
-        c.window_s,
-        c.u_margin_mps,
-        (*c.pi_gaps_m, c.pi_catch_mps, c.pi_gamma_m, c.pi_safe_gap_m),
-        (c.safety_decel_mps2, c.safety_reaction_s, c.safety_min_gap_m),
-        c.coast_band_mps,
-        (c.accel_pid.kp, c.accel_pid.ki, c.accel_pid.kd),
-        (c.brake_pid.kp, c.brake_pid.ki, c.brake_pid.kd),
-        lag_gain.py_func(dt, c.pedal_servo_tau_s),
-        p.accelerator_stiffness_n_per_rad,
-        p.accelerator_damping_n_s_per_rad,
-        p.brake_stiffness_n_per_rad,
-        p.brake_damping_n_s_per_rad,
-        p.inertia_n_s2_per_rad,
-        p.travel_rad,
-        p.kh_release_n_per_rad2,
-        p.kh_press_n_per_rad2,
-        p.min_stiffness_n_per_rad,
-        d.speed_error_inv_ttc,
-        d.idm_delta,
-        d.stiffness_jnd,
-        d.pedal_switch_s,
-        d.looming_braking,
-        d.cue_learning,
-        d.foot_damping_ratio,
-        phi,
-        tuple(math.sqrt(1.0 - x * x) for x in phi),
-        (r.range_noise_m, r.range_rate_noise_mps, r.every(dt)),
-    )
-
-
-@njit(cache=True)
-def target_speed(s, gap_m, leader_speed_mps, u_mps, c, new_step) -> float:
-    """``v_cmd`` of slot ``s``'s law (``controller.kind``), under the safety layer.
-
-    The car's mean speed is updated every sub-step; the PI with saturation's recursion
-    once per SUMO step (``new_step``: its first sub-step), so its integral action does
-    not depend on the sub-step; ``U`` is the road's (``u_mps``)
-    except for the adaptive FollowerStopper (mean speed + ``u_margin_mps``, at most
-    the road's). With ``safety_decel_mps2`` above 0 the command never exceeds
-    :func:`hsc_cosim.models.controllers.safe_speed` for the sensed gap; each time the cap
-    starts to bind counts one intervention (``safety_interventions``).
-    """
-    v = s.speed_mps
-    s.mean_speed_mps = mean_speed_update(s.mean_speed_mps, v, c.dt_s, c.window_s)
-    if c.law == PI_SATURATION:
-        if new_step:
-            g_l, g_u, catch, gamma, safe_gap = c.pi
-            cmd = pi_saturation_speed(
-                gap_m,
-                v,
-                leader_speed_mps,
-                s.mean_speed_mps,
-                s.law_cmd_mps,
-                g_l,
-                g_u,
-                catch,
-                gamma,
-                safe_gap,
-            )
-            s.law_cmd_mps = min(cmd, u_mps)
-        cmd = s.law_cmd_mps
-    else:
-        u = u_mps
-        if c.law == ADAPTIVE_FOLLOWER_STOPPER:
-            u = min(max(s.mean_speed_mps + c.u_margin_mps, 0.1), u_mps)
-        headway = c.headway_s if c.law == HEADWAY_FOLLOWER_STOPPER else 0.0
-        cmd = follower_stopper_speed(gap_m, v, leader_speed_mps, u, c.dx0_m, c.d_mps2, headway)
-    decel, reaction, min_gap = c.safety
-    if decel > 0.0:
-        cap = safe_speed(gap_m, leader_speed_mps, decel, reaction, min_gap)
-        capped = cap < cmd
-        if capped and not s.safety_capped:
-            s.safety_interventions += 1
-        s.safety_capped = capped
-        cmd = min(cmd, cap)
-    return cmd
-
-
-@njit(cache=True)
-def controller_targets(
-    s, gap_m, leader_speed_mps, failed, u_mps, c, new_step=True
-) -> tuple[float, float]:
-    """Target ``(accelerator, brake)`` of slot ``s``: the target-speed law and eq. 3.
-
-    ``v_cmd`` of the scenario's law (:func:`target_speed`) from the sensed gap (1000 m
-    once ``failed``), then the accelerate / coast / brake selection of eq. 3 with its two
-    PIDs: the accelerator PID on ``v_cmd - v``, the brake PID on the overspeed
-    ``v - v_cmd``, gains as printed (the brake PID's ``Ki`` negative). A PID whose mode
-    becomes inactive is reset, so each press starts from the proportional action. Sets
-    ``sensed_gap_m``, ``v_cmd_mps``.
-    """
-    v = s.speed_mps
-    seen = FAILED_SENSOR_GAP_M if failed else gap_m
-    v_cmd = target_speed(s, seen, leader_speed_mps, u_mps, c, new_step)
-    error = v_cmd - v
-    mode = pedal_mode(error, c.coast_band_mps)
-    if mode != s.mode:
-        if s.mode == ACCELERATE:
-            s.acc_integral, s.acc_prev = 0.0, math.nan
-        elif s.mode == BRAKE:
-            s.brk_integral, s.brk_prev = 0.0, math.nan
-        s.mode = mode
-    s.sensed_gap_m, s.v_cmd_mps = seen, v_cmd
-    if mode == ACCELERATE:
-        kp, ki, kd = c.acc_pid
-        out, s.acc_integral = pid_update(error, c.dt_s, kp, ki, kd, s.acc_integral, s.acc_prev)
-        s.acc_prev = error
-        return out, 0.0
-    if mode == BRAKE:
-        kp, ki, kd = c.brk_pid
-        out, s.brk_integral = pid_update(-error, c.dt_s, kp, ki, kd, s.brk_integral, s.brk_prev)
-        s.brk_prev = -error
-        return 0.0, out
-    return 0.0, 0.0
-
-
-@njit(cache=True)
-def radar(s, noise, used, block, gap_m, leader_speed_mps, c) -> tuple[float, float]:
-    """What slot ``s``'s gap sensor reads: ``(gap, leader speed)`` (``scenario.sensor``).
-
-    A new reading every ``every`` sub-steps, the truth plus independent normal errors
-    of the range and of the range rate (a radar's measurement noise and cycle; typical
-    automotive radars: range ±0.1-0.4 m, speed ±0.03-0.12 m/s, 5-20 readings a second,
-    3GPP TR 22.837 table 5.28.6-1), held in between. An ideal sensor (no errors, every
-    sub-step) reads the truth.
-    """
-    range_sd, rate_sd, every = c.sensor
-    if every == 1 and range_sd == 0.0 and rate_sd == 0.0:
-        return gap_m, leader_speed_mps
-    if s.radar_wait <= 0:
-        s.radar_wait = every
-        s.radar_gap_m, s.radar_leader_mps = gap_m, leader_speed_mps
-        if range_sd > 0.0:
-            s.radar_gap_m += range_sd * drv.noise_step(noise, used, block, drv.RANGE, c)
-        if rate_sd > 0.0:
-            s.radar_leader_mps += rate_sd * drv.noise_step(noise, used, block, drv.RANGE_RATE, c)
-    s.radar_wait -= 1
-    return s.radar_gap_m, s.radar_leader_mps
 
 
 @njit(cache=True)
@@ -413,7 +155,7 @@ class Chain:
 
     Parameters
     ----------
-    scn : Scenario or HighwayScenario
+    scn : RingScenario, HighwayScenario or SumocfgScenario
         Controller, vehicle, pedals, driver model, step and sub-step.
     n_slots : int
         Most equipped cars at once.

@@ -15,10 +15,10 @@ normal draws from the car's generator. Between people, the parameters are drawn 
 
 The per-sub-step functions are compiled (numba) and act on one car's slot of
 :class:`hsc_cosim.models.chain.Chain`: ``s`` its record
-(:data:`hsc_cosim.models.chain.SLOT`), ``buf``
+(:data:`hsc_cosim.models.slots.SLOT`), ``buf``
 its delay line (gap, own speed, leader speed; 3 x width), ``noise`` / ``used`` /
 ``block`` its four noise processes (state, draws used, blocks of draws) and ``c`` the
-chain's :class:`hsc_cosim.models.chain.Params`.
+chain's :class:`hsc_cosim.models.slots.Params`.
 """
 
 from __future__ import annotations
@@ -122,7 +122,7 @@ def idm_accel(
 
 
 GAP_ERROR, SPEED_ERROR, ATTENTION, PEDAL_NOISE = 0, 1, 2, 3  # the noise processes
-RANGE, RANGE_RATE = 4, 5  # the gap sensor's errors (hsc_cosim.models.chain.radar), if noisy
+RANGE, RANGE_RATE = 4, 5  # the gap sensor's errors (hsc_cosim.models.automation.radar), if noisy
 
 
 @njit(cache=True)

@@ -100,7 +100,7 @@ def entry_point(kernel: Kernel, *args: object) -> Callable:
     """The compiled function behind a kernel already called with ``args``.
 
     Calling it skips the dispatcher's resolution of the argument types, which for the
-    chain's named-tuple constants (:class:`hsc_cosim.models.chain.Params`, the powertrain's
+    chain's named-tuple constants (:class:`hsc_cosim.models.slots.Params`, the powertrain's
     car) costs about 11 us a call, more than a ring step's whole kernel. It accepts
     only arguments of the types of ``args`` (the caller passes the same arrays every
     step); the overload is looked up by their types, so another caller's compilation

@@ -5,7 +5,7 @@ reports and what it does; the schema's ``controller.kind``, the kernel's codes, 
 command line's ``--controllers`` and the highway report's colours are read from
 :data:`CONTROLLERS`. A new built-in law is its compiled function in
 :mod:`hsc_cosim.models.controllers` (or a module of its own), its branch in
-:func:`hsc_cosim.models.chain.target_speed` and one entry here; its keys go in
+:func:`hsc_cosim.models.automation.target_speed` and one entry here; its keys go in
 :class:`hsc_cosim.scenario.schema.ControllerConfig`.
 
 References

@@ -8,7 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from hsc_cosim.scenario.schema import HighwayScenario, Scenario, SumocfgScenario
+from hsc_cosim.scenario.open_road import HighwayScenario, SumocfgScenario
+from hsc_cosim.scenario.schema import RingScenario
+
+AnyScenario = RingScenario | HighwayScenario | SumocfgScenario
+"""A scenario of any kind."""
 
 
 @dataclass(frozen=True)
@@ -22,7 +26,7 @@ class ScenarioKind:
     """
 
     name: str
-    model: type[Scenario] | type[HighwayScenario] | type[SumocfgScenario]
+    model: type[RingScenario] | type[HighwayScenario] | type[SumocfgScenario]
     open_road: bool
     own_network: bool
 
@@ -31,7 +35,7 @@ KINDS = MappingProxyType(
     {
         k.name: k
         for k in (
-            ScenarioKind("ring", Scenario, open_road=False, own_network=False),
+            ScenarioKind("ring", RingScenario, open_road=False, own_network=False),
             ScenarioKind("highway", HighwayScenario, open_road=True, own_network=False),
             ScenarioKind("sumocfg", SumocfgScenario, open_road=True, own_network=True),
         )

@@ -18,13 +18,9 @@ import yaml
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "1")
 from pydantic import ValidationError
 
-from hsc_cosim.scenario.kinds import KINDS
-from hsc_cosim.scenario.schema import (
-    MAX_FILE_BYTES,
-    AnyScenario,
-    EquippedConfig,
-    ScenarioError,
-)
+from hsc_cosim.scenario.kinds import KINDS, AnyScenario
+from hsc_cosim.scenario.open_road import EquippedConfig
+from hsc_cosim.scenario.schema import MAX_FILE_BYTES, ScenarioError
 
 
 @dataclass(frozen=True)
@@ -297,12 +293,7 @@ def _from_sumocfg(data: dict, path: Path) -> dict:
     file ``path``) and its SUMO options as the defaults of the keys the scenario leaves
     out: ``step_length_s`` (and a ``substep_s`` that divides it), ``begin_s``,
     ``duration_s`` (end minus begin) and ``seed``."""
-    from hsc_cosim.scenario.sumocfg import (
-        SumocfgError,
-        check_equipped,
-        check_route,
-        read_sumocfg,
-    )
+    from hsc_cosim.scenario.sumocfg import SumocfgError, check_equipped, check_route, read_sumocfg
 
     if data.get("kind") != "sumocfg" or not isinstance(data.get("sumocfg"), str):
         return data

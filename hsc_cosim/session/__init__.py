@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from hsc_cosim.models.pedal_sources import PedalInput
-    from hsc_cosim.scenario.schema import AnyScenario
+    from hsc_cosim.scenario.kinds import AnyScenario
     from hsc_cosim.session.record import RunResult
 
 

@@ -2,7 +2,7 @@
 
 :func:`step_loop` runs every session (the ring's ego, an open road's equipped cars, a
 live pedal, a pedal trace): a road's sensor reads what the equipped cars' chains need
-(:class:`hsc_cosim.session.ring.RingRoad`, :class:`hsc_cosim.session.open_road.OpenRoad`),
+(:class:`hsc_cosim.session.ring_road.RingRoad`, :class:`hsc_cosim.session.open_road.OpenRoad`),
 the chain (:mod:`hsc_cosim.models.chain`) advances them through the :class:`Fleet`, their
 speeds are set, SUMO steps. How a session ends and what it writes:
 :mod:`hsc_cosim.session.record`.

@@ -33,16 +33,11 @@ import numpy as np
 from traci import StepListener
 
 from hsc_cosim.models.chain import Chain
-from hsc_cosim.scenario.schema import SumocfgScenario
+from hsc_cosim.scenario.open_road import SumocfgScenario
 from hsc_cosim.scenario.sumocfg import SumoConfig, input_digests, read_sumocfg
 from hsc_cosim.session.engine import Fleet, LoopState, Stepper
 from hsc_cosim.session.open_road import equipping
-from hsc_cosim.session.record import (
-    RunRecord,
-    network_entry,
-    record_bridge,
-    write_signals,
-)
+from hsc_cosim.session.record import RunRecord, network_entry, record_bridge, write_signals
 from hsc_cosim.session.recording import open_road_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_RULES, SumoBridge

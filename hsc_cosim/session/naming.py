@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hsc_cosim.scenario.conditions import CONDITIONS
-from hsc_cosim.scenario.schema import AnyScenario
+from hsc_cosim.scenario.kinds import AnyScenario
 
 NAMED_KEYS = ("seed", "participant", "population.seed", "penetration", "condition")
 """Settings every default run directory's name already carries."""

@@ -40,7 +40,7 @@ from hsc_cosim.models.chain import Chain
 from hsc_cosim.models.driver import participant
 from hsc_cosim.scenario.conditions import CONDITIONS, car_stream
 from hsc_cosim.scenario.kinds import KINDS
-from hsc_cosim.scenario.schema import OpenRoadScenario, SumocfgScenario
+from hsc_cosim.scenario.open_road import OpenRoadScenario, SumocfgScenario
 from hsc_cosim.scenario.sumocfg import (
     SumocfgError,
     equipped,

@@ -1,7 +1,7 @@
 """Recording an open road: SUMO's FCD output turned into the run's trajectory table, and
 SUMO's edge-based outputs into CSV tables.
 
-The ring records every car from its own sensor (:meth:`hsc_cosim.session.ring.RingRoad.
+The ring records every car from its own sensor (:meth:`hsc_cosim.session.ring_road.RingRoad.
 write_trajectories`); an open road, where cars enter and leave and change lanes, takes
 SUMO's FCD output (Parquet) and converts it after the session, batch by batch.
 """

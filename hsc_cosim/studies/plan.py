@@ -20,13 +20,9 @@ from pathlib import Path
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.controllers import CONTROLLERS
-from hsc_cosim.scenario.kinds import OPEN_ROADS
+from hsc_cosim.scenario.kinds import OPEN_ROADS, AnyScenario
 from hsc_cosim.scenario.load import Override, set_key, validate_scenario
-from hsc_cosim.scenario.schema import (
-    MAX_SEED,
-    AnyScenario,
-    ScenarioError,
-)
+from hsc_cosim.scenario.schema import MAX_SEED, ScenarioError
 from hsc_cosim.storage.atomic import read_json
 from hsc_cosim.storage.rundir import RUN_TREE, Tree, verify_run
 

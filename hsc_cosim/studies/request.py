@@ -14,8 +14,8 @@ from pathlib import Path
 
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.controllers import CONTROLLERS
-from hsc_cosim.scenario.kinds import KINDS
-from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED, AnyScenario
+from hsc_cosim.scenario.kinds import KINDS, AnyScenario
+from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED
 from hsc_cosim.studies.plan import Session, StudyError, check_grid, highway_sessions
 
 OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
@@ -41,6 +41,8 @@ class StudyRequest:
     grid: dict[str, list]
     population_seeds: list[int] | None
     scheduler: str | None
+    n_sessions: int = 0
+    """The sessions of one study (of each population's), once planned."""
 
 
 def items(
@@ -77,7 +79,7 @@ def _flag(value: object, name: str) -> bool:
 
 def _distinct(values: list, name: str, what: str, ok) -> list:
     if not all(ok(x) for x in values) or len(set(values)) < len(values):
-        raise StudyError(f"{name}: distinct {what}, not {values[:10]!r}")
+        raise StudyError(f"{name}: distinct {what} (without repeats), not {values[:10]!r}")
     return values
 
 
@@ -138,6 +140,24 @@ def _open_road_sessions(
     return highway_sessions(rates, request["conditions"], kinds, seeds)
 
 
+def _conditions(value: object) -> tuple[str, ...]:
+    """The study's conditions (default the paper's three), each known, none twice."""
+    from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
+
+    what = f"conditions of {', '.join(CONDITIONS)}"
+    conds = items(PAPER_CONDITIONS if value is None else value, "conditions", str, what)
+    return tuple(_distinct(conds, "conditions", what, CONDITIONS.__contains__))
+
+
+def _ring_only(scn: AnyScenario, **arguments: object) -> None:
+    """:class:`StudyError` for an open road's argument given to a ring study."""
+    for name, value in arguments.items():
+        if value is not None:
+            raise StudyError(
+                f"{name}: applies to open roads (highway, sumocfg), not to the {scn.kind} scenario"
+            )
+
+
 def study_request(
     scn: AnyScenario,
     out: Path,
@@ -158,19 +178,8 @@ def study_request(
     """Check a study's arguments (their types, bounds and the combinations that cannot
     run together) and the sessions they make; :class:`StudyError` naming the first
     argument that cannot be used. ``conditions`` default: the paper's three."""
-    from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
-
     if _flag(resume, "resume") and _flag(force, "force"):
         raise StudyError("resume and force: choose one")
-    conds = items(
-        PAPER_CONDITIONS if conditions is None else conditions,
-        "conditions",
-        str,
-        f"conditions ({', '.join(CONDITIONS)})",
-    )
-    _distinct(
-        conds, "conditions", f"conditions of {', '.join(CONDITIONS)}", CONDITIONS.__contains__
-    )
     if scheduler is not None and not (
         isinstance(scheduler, str) and scheduler.startswith("tcp://")
     ):
@@ -178,23 +187,19 @@ def study_request(
             f"scheduler: {scheduler!r} is not tcp://HOST:PORT (tls:// needs "
             "certificates, which hsc-cosim does not configure)"
         )
-    request = {"overrides": tuple(str(ov) for ov in overrides), "conditions": tuple(conds)}
+    request = {
+        "overrides": tuple(str(ov) for ov in overrides),
+        "conditions": _conditions(conditions),
+    }
     open_road = KINDS[scn.kind].open_road
     todo = None
     if open_road:
         rates = OPEN_ROAD_RATES if penetrations is None else penetrations
         todo = _open_road_sessions(request, rates, controllers, traffic_seeds)
     else:
-        for name, value in (
-            ("penetrations", penetrations),
-            ("controllers", controllers),
-            ("traffic_seeds", traffic_seeds),
-        ):
-            if value is not None:
-                raise StudyError(
-                    f"{name}: applies to open roads (highway, sumocfg), "
-                    f"not to the {scn.kind} scenario"
-                )
+        _ring_only(
+            scn, penetrations=penetrations, controllers=controllers, traffic_seeds=traffic_seeds
+        )
     pops = None
     if population_seeds is not None:
         pops = _seeds(population_seeds, "population_seeds")

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hsc_cosim.scenario.schema import HighwayScenario, OpenRoadScenario, Scenario
+from hsc_cosim.scenario.open_road import HighwayScenario, OpenRoadScenario
+from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.sumo_net.highway import HighwayNetwork, build_highway
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
 
@@ -196,7 +197,9 @@ def traffic_ids(n: int) -> tuple[str, ...]:
     return tuple(f"car{i:02d}" for i in range(1, n + 1))
 
 
-def initial_placement(scn: Scenario, ring_length_m: float, rng: np.random.Generator) -> Placement:
+def initial_placement(
+    scn: RingScenario, ring_length_m: float, rng: np.random.Generator
+) -> Placement:
     """Ego first, then the traffic cars behind it (paper: bunched behind the ego).
 
     ``bunched``: the traffic cars stand at ``bunched_spacing_m`` front-to-front behind
@@ -225,7 +228,7 @@ def _truncated_normal(rng: np.random.Generator, mean: float, std: float, n: int)
 
 
 def write_routes(
-    scn: Scenario, ring: RingNetwork, path: Path, rng: np.random.Generator, ego_is_sumo: bool
+    scn: RingScenario, ring: RingNetwork, path: Path, rng: np.random.Generator, ego_is_sumo: bool
 ) -> Placement:
     """Write the route file and return the placement it encodes.
 
