@@ -11,32 +11,37 @@ Parquet) and the session reads each equipped car's leader (``getLeader``).
 from __future__ import annotations
 
 import contextlib
-import importlib.metadata
 import math
-import os
 import subprocess
-import sys
-import tempfile
-from collections.abc import Callable, Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 
 import libsumo
 import numpy as np
 
-from hsc_cosim.models.traffic_rules import (
-    HALTING_SPEED_MPS,
-    RED_STATES,
-    STOP_SIGN_REACH_M,
-    STOP_SIGN_WAIT_S,
-    STOP_STATES,
-    TLS_YELLOW_MIN_DECEL_MPS2,
-    YELLOW_STATES,
-    approach_speed_mps,
-    foe_blocks,
-    stop_decel_mps2,
-    stop_line_ahead,
-    time_to_cover_s,
+from hsc_cosim.models.traffic_rules import TLS_YELLOW_MIN_DECEL_MPS2, stop_decel_mps2
+from hsc_cosim.sumo.launch import (
+    SumoError,
+    replay_args,
+    session_args,
+    sumo_messages,
+    sumo_path,
+    sumo_version,
 )
+from hsc_cosim.sumo.way_ahead import Car, Lane, WayAhead
+
+__all__ = [
+    "SPEED_MODE_EXACT",
+    "SPEED_MODE_RIGHT_OF_WAY",
+    "SPEED_MODE_RULES",
+    "SPEED_MODE_SUMO",
+    "ReplayBridge",
+    "SumoBridge",
+    "SumoError",
+    "sumo_messages",
+    "sumo_path",
+    "sumo_version",
+]
 
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
 # the simulation's API (libsumo, or TraCI to a sumo-gui process) and the calls of the step
@@ -54,67 +59,11 @@ SPEED_MODE_RULES = 25
 SPEED_MODE_SUMO = 31  # SUMO's default: every check on
 
 
-class SumoError(RuntimeError):
-    """SUMO refused to start or lost a vehicle."""
-
-
-def sumo_path(path: Path) -> Path:
-    """``path`` if SUMO can be given files inside it; ``ValueError`` (one line) if not:
-    SUMO reads a comma in a file option as a separator of several files."""
-    if "," in str(Path(path).absolute()):
-        raise ValueError(
-            f"{path}: SUMO cannot use a directory whose path has a comma (it "
-            "separates file lists); choose another --out"
-        )
-    return Path(path)
-
-
-@contextlib.contextmanager
-def sumo_messages() -> Iterator[list[str]]:
-    """What SUMO prints to standard error during the block (libsumo writes to this
-    process's file descriptor 2: its reasons for refusing to load, its warnings), as the
-    one string of the yielded list after the block; the caller decides what to show."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    text: list[str] = []
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield text
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            text.append(tmp.read().decode("utf-8", "replace"))
-
-
-def sumo_version() -> str:
-    """Version of the SUMO wheels in use."""
-    return importlib.metadata.version("eclipse-sumo")
-
-
 class SumoBridge:
     """Start, step, sense and command one libsumo simulation.
 
     Parameters
     ----------
-    net_file, route_file : Path
-        The network and the demand.
-    step_length_s : float
-        SUMO's step.
-    seed : int
-        SUMO's ``--seed``.
-    log_file : Path
-        SUMO's messages (warnings, collisions).
-    fcd_file : Path, optional
-        SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``.
-    tripinfo_file : Path, optional
-        Trip information (each finished trip's duration). No emission device: SUMO's
-        edge-based emission output (``additional_files``) is the same without it, and the
-        device would compute every car's emissions a second time (a fifth of SUMO's step
-        with 10,000 cars).
-    additional_files : sequence of Path
-        SUMO additional files (detectors, edge-based emission output).
     equipped_type : str or callable
         Cars of this vType (or for whose id, vType and vClass it returns True) are
         reported when they depart; :meth:`take_control` switches one to ``speed_mode``
@@ -123,14 +72,8 @@ class SumoBridge:
         :data:`SPEED_MODE_EXACT` (the ring: ``setSpeed`` applied as given, contacts
         detected by us) or :data:`SPEED_MODE_RIGHT_OF_WAY` (open roads); None leaves
         the equipped cars to SUMO (a bare run).
-    gui : bool
-        Run sumo-gui (the caller checks that a display exists).
-    config_file : Path, optional
-        A SUMO configuration (``-c``) with the network, demand and options; the options
-        above are given on the command line after it (SUMO lets them win), except those
-        named in ``keep`` (the configuration's own).
-    begin_s, end_s : float, optional
-        SUMO's ``--begin`` and ``--end`` (default: SUMO's, or the configuration's).
+    others
+        SUMO's files and options (:func:`hsc_cosim.sumo.launch.session_args`).
 
     SUMO runs without teleports (``--time-to-teleport -1``) and reports collisions
     without resolving them (``--collision.action warn``). A car that teleports (where a
@@ -157,34 +100,22 @@ class SumoBridge:
         begin_s: float | None = None,
         end_s: float | None = None,
     ) -> None:
-        options = {
-            "net-file": net_file,
-            "route-files": route_file,
-            "step-length": repr(step_length_s),
-            "seed": seed,
-            "time-to-teleport": -1,
-            "collision.action": "warn",
-            "collision.mingap-factor": 0,
-            "no-step-log": "true",
-            "log": log_file,
-            "duration-log.disable": "true",
-            # a configuration's junctions: collisions there are counted too
-            "collision.check-junctions": "true" if config_file is not None else None,
-            "begin": None if begin_s is None else repr(begin_s),
-            "end": None if end_s is None else repr(end_s),
-        }
-        if fcd_file is not None:
-            options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
-        if tripinfo_file is not None:  # no emission device: the edges' output has them
-            options["tripinfo-output"] = tripinfo_file
-        if additional_files:
-            options["additional-files"] = ",".join(str(f) for f in additional_files)
-        args = ["sumo-gui" if gui else "sumo"]
-        if config_file is not None:
-            args += ["-c", str(config_file)]
-        for name, value in options.items():
-            if value is not None and name not in keep:
-                args += [f"--{name}", str(value)]
+        args = session_args(
+            net_file,
+            route_file,
+            step_length_s,
+            seed,
+            log_file,
+            fcd_file=fcd_file,
+            fcd_attributes=fcd_attributes,
+            tripinfo_file=tripinfo_file,
+            gui=gui,
+            additional_files=additional_files,
+            config_file=config_file,
+            keep=keep,
+            begin_s=begin_s,
+            end_s=end_s,
+        )
         self.args = args[1:]
         """SUMO's command line (a configuration's run lists what the session added)."""
         _start(args, gui)
@@ -219,9 +150,10 @@ class SumoBridge:
         )
         self.step_length_s = step_length_s
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
-        self.cars: dict[str, tuple[float, ...]] = {}  # decels, top speed, factor, accel, length
-        self.halts: dict[str, tuple[str, float]] = {}  # lane of a stop sign, halted since
-        self.lanes: dict[str, tuple[float, float, frozenset[str]]] = {}  # length, limit, next
+        self.cars: dict[str, Car] = {}  # decels, top speed, factor, accel, length
+        self.lanes: dict[str, Lane] = {}  # length, limit, next
+        foes = lambda vid, within_m: _sim.vehicle.getJunctionFoes(vid, within_m)  # noqa: E731
+        self.way = WayAhead(step_length_s, self._lane, foes, self.speed_mps)
         self.signals: dict[str, list[tuple[float, str]]] = {}  # each light's state changes
         self.signal_links: dict[str, list] = {}
         self.yellow_min_decel = TLS_YELLOW_MIN_DECEL_MPS2
@@ -292,7 +224,7 @@ class SumoBridge:
         for v in gone:
             self.min_gaps_m.pop(v, None)
             self.cars.pop(v, None)
-            self.halts.pop(v, None)
+            self.way.halts.pop(v, None)
             self.controlled.discard(v)
         return equipped, [_get_speed(v) for v in equipped], gone
 
@@ -455,23 +387,16 @@ class SumoBridge:
     def ahead(
         self, vid: str, speed_mps: float, gap_m: float, limit_mps: float
     ) -> tuple[float, float]:
-        """What a car keeps ahead on its way, as SUMO's drivers do: the distance from its
-        front to the first stop line nearer than ``gap_m`` where SUMO's own driver would
-        stop now (:func:`hsc_cosim.models.traffic_rules.stop_line_ahead`: red and yellow lights,
-        stop signs, foes with right of way in its way: ``getJunctionFoes`` and
-        :func:`hsc_cosim.models.traffic_rules.foe_blocks`), or to the end of its lane when
-        the lane does
-        not lead on along its route (it must change lanes first), ``inf`` if none; and
-        its speed limit ``limit_mps`` here lowered for the limits ahead, the junctions'
-        turning speeds among them (:func:`hsc_cosim.models.traffic_rules.approach_speed_mps`,
-        braking at half its ``decel``, so the chain's pedals keep up).
+        """What ``vid`` keeps ahead on its way, as SUMO's drivers do
+        (:meth:`hsc_cosim.sumo.way_ahead.WayAhead.stop_and_limit`, from its links, lanes
+        and junction foes): the distance from its front to the stop line where SUMO's own
+        driver would stop now, or to the end of a lane it must leave (``inf`` if none),
+        and ``limit_mps`` lowered for the limits ahead.
         """
         veh = _sim.vehicle
         lane = veh.getLaneID(vid)
         if not lane or lane[0] == ":":  # on a junction: past the line
             return math.inf, limit_mps
-        length, _, leads_to = self._lane(lane)
-        seen = length - veh.getLanePosition(vid)
         car = self.cars.get(vid)
         if car is None:  # a car's vType and speed factor: read once
             d, e = veh.getDecel(vid), veh.getEmergencyDecel(vid)
@@ -483,74 +408,19 @@ class SumoBridge:
                 veh.getAccel(vid),
                 veh.getLength(vid),
             )
-        decel, stop_decel, top_mps, factor, accel, length_m = car
-        horizon = limit_mps * limit_mps / decel  # where a lower limit can matter (b/2)
-        stop, step, foes = math.inf, self.step_length_s, None
-        for k, (to_lane, prio, opened, _, via, state, _, link_m) in enumerate(
-            veh.getNextLinks(vid)
-        ):
-            if k == 0 and to_lane not in leads_to:  # the route goes on from another lane
-                return min(seen, gap_m), limit_mps
-            if k == 0 and state in STOP_STATES:
-                opened = opened or self._halted(vid, lane, seen, speed_mps)
-            if stop == math.inf and seen < gap_m:
-                blocked = False
-                if not prio and state not in RED_STATES and state not in YELLOW_STATES:
-                    if foes is None:  # the junctions' foes within the look-ahead
-                        foes = veh.getJunctionFoes(vid, gap_m)
-                    passage = (seen, seen + link_m + length_m)
-                    blocked = self._blocked(via, passage, speed_mps, accel, limit_mps, foes)
-                if stop_line_ahead(
-                    state, opened, blocked, seen, speed_mps, decel, stop_decel, step
-                ):
-                    stop = seen
-            for ahead_lane, at_m in ((via, seen), (to_lane, seen + link_m)):
-                if ahead_lane:
-                    v = min(top_mps, self._lane(ahead_lane)[1] * factor)
-                    if v < limit_mps:
-                        limit_mps = min(limit_mps, approach_speed_mps(v, at_m, 0.5 * decel))
-            seen += link_m + self._lane(to_lane)[0]
-            if seen > max(gap_m, horizon):
-                break
-        return stop, limit_mps
+        return self.way.stop_and_limit(
+            vid,
+            lane,
+            veh.getLanePosition(vid),
+            veh.getNextLinks(vid),
+            car,
+            speed_mps,
+            gap_m,
+            limit_mps,
+            _sim.simulation.getTime(),
+        )
 
-    def _halted(self, vid: str, lane: str, seen_m: float, speed_mps: float) -> bool:
-        """Whether ``vid`` has halted at the stop sign at the end of ``lane`` (at most
-        :data:`~hsc_cosim.models.traffic_rules.STOP_SIGN_REACH_M` short of the line, for
-        :data:`~hsc_cosim.models.traffic_rules.STOP_SIGN_WAIT_S`): then it need not halt there
-        again, as SUMO remembers a halt (``myHaveStoppedFor``), however it creeps on."""
-        t = _sim.simulation.getTime()
-        lane_was, since = self.halts.get(vid, ("", math.inf))
-        if lane_was != lane:
-            since = math.inf
-        if speed_mps < HALTING_SPEED_MPS and seen_m <= STOP_SIGN_REACH_M:
-            since = min(since, t)
-        self.halts[vid] = (lane, since)
-        return t - since >= STOP_SIGN_WAIT_S - 1e-9
-
-    def _blocked(
-        self,
-        via: str,
-        passage_m: tuple[float, float],
-        speed_mps: float,
-        accel_mps2: float,
-        limit_mps: float,
-        foes: Sequence[tuple],
-    ) -> bool:
-        """Whether a foe the car must yield to on the junction of ``via`` is in its way
-        (:func:`hsc_cosim.models.traffic_rules.foe_blocks`): ``foes`` from ``getJunctionFoes``;
-        the car, speeding up from ``speed_mps``, enters the junction and has left it
-        after ``passage_m`` (SUMO's link times: a foe must keep clear of the whole
-        passage)."""
-        here = _junction(via)
-        mine = [f for f in foes if f[7] and _junction(f[5]) == here]
-        if not mine:
-            return False
-        accel = accel_mps2 if speed_mps < 1.0 else 0.0  # moving: it keeps its speed
-        ego = tuple(time_to_cover_s(d, max(speed_mps, 1e-3), accel, limit_mps) for d in passage_m)
-        return any(foe_blocks(ego, (f[2], f[4]), self.speed_mps(f[0])) for f in mine)
-
-    def _lane(self, lane: str) -> tuple[float, float, frozenset[str]]:
+    def _lane(self, lane: str) -> Lane:
         """A lane's length, speed limit and the lanes its links lead to (read once)."""
         known = self.lanes.get(lane)
         if known is None:
@@ -608,11 +478,6 @@ class SumoBridge:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-
-
-def _junction(internal_lane: str) -> str:
-    """The junction of an internal lane (``:<junction>_<link>_<lane>``)."""
-    return internal_lane.rsplit("_", 2)[0]
 
 
 def _start(args: list[str], gui: bool) -> None:
@@ -687,25 +552,7 @@ class ReplayBridge:
     def __init__(
         self, net_file: Path, step_length_s: float, log_file: Path, gui: bool = False
     ) -> None:
-        args = [
-            "sumo-gui" if gui else "sumo",
-            "--net-file",
-            str(net_file),
-            "--step-length",
-            repr(step_length_s),
-            "--no-step-log",
-            "true",
-            "--log",
-            str(log_file),
-            "--collision.action",
-            "none",
-            "--time-to-teleport",
-            "-1",
-            "--duration-log.disable",
-            "true",
-            "--no-warnings",
-            "true",
-        ]
+        args = replay_args(net_file, step_length_s, log_file, gui)
         _start(args, gui)
         edges = [e for e in _sim.edge.getIDList() if not e.startswith(":")]
         _sim.route.add("replay", edges[:1])
