@@ -491,7 +491,7 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
     the GUI's: a SUMO with a new one fails here."""
     import xml.etree.ElementTree as ET
 
-    from hsc_cosim.scenario.sumocfg import (
+    from hsc_cosim.scenario.sumo_options import (
         INPUT_OPTIONS,
         META_OPTIONS,
         OUTPUT_OPTIONS,

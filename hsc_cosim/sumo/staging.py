@@ -11,24 +11,26 @@ from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from xml.parsers import expat
 
-from hsc_cosim.scenario.sumocfg import (
+from hsc_cosim.scenario.sumo_files import (
     CWD_INPUTS,
-    CWD_RELATIVE,
     DETECTOR_OUTPUTS,
     FILE_INPUTS,
     INCLUDES,
+    SumocfgError,
+    feed_file,
+    included,
+    scan,
+    xml_parser,
+)
+from hsc_cosim.scenario.sumo_options import (
+    CWD_RELATIVE,
     META_OPTIONS,
     OUTPUT_OPTIONS,
     OVERRIDDEN_OPTIONS,
     UNWRITTEN,
-    SumocfgError,
-    SumoConfig,
-    _feed,
-    _parser,
-    included,
-    scan,
     split_files,
 )
+from hsc_cosim.scenario.sumocfg import SumoConfig
 
 
 class _Outputs:
@@ -151,7 +153,7 @@ def _rewrite(
 ) -> None:
     """Copy the additional file ``src`` to ``dst`` element by element (streamed): outputs
     into the run, inputs by absolute path (an include that writes outputs: its copy)."""
-    parser = _parser(src)
+    parser = xml_parser(src)
     parser.ordered_attributes = True
     parser.buffer_text = True
     with open(dst, "w", encoding="utf-8") as out:
@@ -209,7 +211,7 @@ def _rewrite(
         parser.EndElementHandler = end
         parser.CharacterDataHandler = text
         try:
-            _feed(parser, src)
+            feed_file(parser, src)
         except (expat.ExpatError, EOFError, gzip.BadGzipFile) as err:
             raise SumocfgError(f"{src}: not valid XML ({err})") from None
         out.write("\n")
