@@ -123,7 +123,7 @@ class _CommentFilter:
         self.tail = b""
         self.inside: bytes | None = None  # the construct being passed: its opener
 
-    def feed_file(self, data: bytes, final: bool = False) -> bytes:
+    def feed(self, data: bytes, final: bool = False) -> bytes:
         buf, out, i = self.tail + data, [], 0
         while True:
             if self.inside is None:
