@@ -15,9 +15,9 @@ import time
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.lab import live
-from hsc_cosim.lab.live import UdpPedalLink, axis_fraction
+from hsc_cosim.lab import pedal_link
 from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
+from hsc_cosim.lab.pedal_link import UdpPedalLink, axis_fraction
 from hsc_cosim.lab.wire import DatagramError, encode_command, parse_address, parse_pedal
 from hsc_cosim.models.haptic_pedal import haptic_stiffness
 from hsc_cosim.storage.rundir import read_table, verify_run
@@ -160,7 +160,7 @@ def test_poll_survives_overflow_and_unexpected_errors(monkeypatch):
         def broken(data: bytes):
             raise RuntimeError("a bug")
 
-        monkeypatch.setattr(live, "parse_pedal", broken)
+        monkeypatch.setattr(pedal_link, "parse_pedal", broken)
         peer.sendto(datagram(), link.address)
         drain(link, 3)
         assert (link.stats.malformed, link.stats.accepted, link.latest) == (3, 0, None)
@@ -206,9 +206,9 @@ def test_one_poll_reads_a_bounded_number_of_datagrams():
             peer.sendto(b"garbage", link.address)
         select.select([link.sock], [], [], 5.0)
         link.poll()
-        assert link.stats.received == live.MAX_DATAGRAMS_PER_POLL
+        assert link.stats.received == pedal_link.MAX_DATAGRAMS_PER_POLL
         link.poll()  # more were waiting: the next poll reads the next batch
-        assert link.stats.received == 2 * live.MAX_DATAGRAMS_PER_POLL
+        assert link.stats.received == 2 * pedal_link.MAX_DATAGRAMS_PER_POLL
     finally:
         peer.close()
         link.close()
@@ -227,7 +227,7 @@ def test_dropped_datagrams_are_logged_at_a_limited_rate(caplog, monkeypatch):
         assert link.stats.malformed == 2000
         records = [r for r in caplog.records if r.name == "hsc_cosim.lab.live"]
         assert 1 <= len(records) <= 10
-        monkeypatch.setattr(live, "DROP_LOG_INTERVAL_S", 0.01)
+        monkeypatch.setattr(pedal_link, "DROP_LOG_INTERVAL_S", 0.01)
         time.sleep(0.02)
         link.poll()  # nothing waiting: the summary of the suppressed drops is due
         messages = [r.getMessage() for r in caplog.records if r.name == "hsc_cosim.lab.live"]
@@ -263,7 +263,7 @@ def test_wait_until_keeps_its_deadline_under_a_flood():
             overrun_s.append(time.perf_counter() - deadline)
         assert flood.poll() is None, "the flood ended before the measurement"
         assert 0.0 <= min(overrun_s) and max(overrun_s) < 0.1, overrun_s  # generous: shared CPUs
-        assert link.stats.malformed > 10 * live.MAX_DATAGRAMS_PER_POLL
+        assert link.stats.malformed > 10 * pedal_link.MAX_DATAGRAMS_PER_POLL
     finally:
         flood.kill()
         flood.wait()

@@ -177,17 +177,23 @@ def run_emulator(
                     stats.sent += 1
                 except OSError:
                     pass
-            for _ in range(256):  # bounded: a flood never stops the sending
-                try:
-                    data, addr = sock.recvfrom(65536)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # nothing listening yet
-                    break
-                take(data, tuple(addr[:2]))
+            _read_waiting(sock, take)
             delay = t0 + (n + 1) * dt - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
     finally:
         sock.close()
     return stats
+
+
+def _read_waiting(sock: socket.socket, take: Callable[[bytes, tuple], None]) -> None:
+    """Hand ``take`` each datagram waiting in ``sock`` with its sender, 256 at most
+    (bounded: a flood never stops the sending)."""
+    for _ in range(256):
+        try:
+            data, addr = sock.recvfrom(65536)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:  # nothing listening yet
+            break
+        take(data, tuple(addr[:2]))
