@@ -27,7 +27,7 @@ from hsc_cosim.lab.experiment import (
     participant_order,
     steps,
 )
-from hsc_cosim.lab.live import PedalCalibration
+from hsc_cosim.lab.pedal_calibration import PedalCalibration
 from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
 from hsc_cosim.lab.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from tests.conftest import RING_YAML

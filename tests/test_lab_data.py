@@ -21,7 +21,7 @@ import pytest
 from hsc_cosim.cli import main
 from hsc_cosim.lab import questionnaire as acceptance
 from hsc_cosim.lab.experiment import ProtocolError, latin_square, read_protocol
-from hsc_cosim.lab.live import PedalCalibration
+from hsc_cosim.lab.pedal_calibration import PedalCalibration
 from hsc_cosim.lab.pedal_emulator import LabProfile, make_profile, run_emulator
 from hsc_cosim.lab.view import dial_kmh
 from hsc_cosim.lab.wire import encode_pedal, encode_scene

@@ -11,7 +11,8 @@ import pytest
 import sumolib
 
 from hsc_cosim.scenario.open_road import HighwayScenario
-from hsc_cosim.scenario.sumocfg import SumocfgError, equipped, read_sumocfg
+from hsc_cosim.scenario.sumo_files import SumocfgError
+from hsc_cosim.scenario.sumocfg import equipped, read_sumocfg
 from hsc_cosim.sumo.routes import build_road
 from hsc_cosim.sumo.staging import stage
 

@@ -19,7 +19,8 @@ from hsc_cosim import api
 from hsc_cosim.cli import main
 from hsc_cosim.scenario.load import Override, load_scenario
 from hsc_cosim.scenario.schema import ScenarioError
-from hsc_cosim.scenario.sumocfg import SumocfgError, input_digests, read_sumocfg
+from hsc_cosim.scenario.sumo_files import SumocfgError
+from hsc_cosim.scenario.sumocfg import input_digests, read_sumocfg
 
 from .test_sumocfg import _junction_folder, make_user_folder
 
@@ -491,7 +492,7 @@ def test_every_file_option_of_this_sumo_is_classified(tmp_path):
     the GUI's: a SUMO with a new one fails here."""
     import xml.etree.ElementTree as ET
 
-    from hsc_cosim.scenario.sumocfg import (
+    from hsc_cosim.scenario.sumo_options import (
         INPUT_OPTIONS,
         META_OPTIONS,
         OUTPUT_OPTIONS,

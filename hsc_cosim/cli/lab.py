@@ -255,7 +255,8 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _pedal_check(args: argparse.Namespace) -> int:
-    from hsc_cosim.lab.live import PedalCalibration, wait_for_pedal
+    from hsc_cosim.lab.pedal_calibration import PedalCalibration
+    from hsc_cosim.lab.pedal_link import wait_for_pedal
     from hsc_cosim.lab.setup import open_link
 
     if not 0.05 <= args.sample <= 10:

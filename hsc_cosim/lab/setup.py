@@ -15,14 +15,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from hsc_cosim.lab.live import (
-    JoystickInput,
-    PedalCalibration,
-    SceneStream,
-    UdpPedalLink,
-    drive_live,
-    wait_for_pedal,
-)
+from hsc_cosim.lab.live import SceneStream, drive_live
+from hsc_cosim.lab.pedal_calibration import PedalCalibration
+from hsc_cosim.lab.pedal_link import JoystickInput, UdpPedalLink, wait_for_pedal
 from hsc_cosim.lab.wire import parse_address, resolve_address
 from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS
 from hsc_cosim.session.engine import StopRequest

@@ -293,7 +293,8 @@ def _from_sumocfg(data: dict, path: Path) -> dict:
     file ``path``) and its SUMO options as the defaults of the keys the scenario leaves
     out: ``step_length_s`` (and a ``substep_s`` that divides it), ``begin_s``,
     ``duration_s`` (end minus begin) and ``seed``."""
-    from hsc_cosim.scenario.sumocfg import SumocfgError, check_equipped, check_route, read_sumocfg
+    from hsc_cosim.scenario.sumo_files import SumocfgError
+    from hsc_cosim.scenario.sumocfg import check_equipped, check_route, read_sumocfg
 
     if data.get("kind") != "sumocfg" or not isinstance(data.get("sumocfg"), str):
         return data

@@ -41,13 +41,8 @@ from hsc_cosim.models.driver import participant
 from hsc_cosim.scenario.conditions import CONDITIONS, car_stream
 from hsc_cosim.scenario.kinds import KINDS
 from hsc_cosim.scenario.open_road import OpenRoadScenario, SumocfgScenario
-from hsc_cosim.scenario.sumocfg import (
-    SumocfgError,
-    equipped,
-    input_digests,
-    read_sumocfg,
-    sumo_errors,
-)
+from hsc_cosim.scenario.sumo_files import SumocfgError
+from hsc_cosim.scenario.sumocfg import equipped, input_digests, read_sumocfg, sumo_errors
 from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, Road, step_loop
 from hsc_cosim.session.record import RunRecord, RunResult, network_entry, write_signals
 from hsc_cosim.session.recording import (
@@ -58,14 +53,8 @@ from hsc_cosim.session.recording import (
     open_road_table,
 )
 from hsc_cosim.storage.rundir import LOCK_NAME, RUN_TREE, claimed
-from hsc_cosim.sumo.bridge import (
-    SPEED_MODE_RIGHT_OF_WAY,
-    SPEED_MODE_RULES,
-    SumoBridge,
-    SumoError,
-    sumo_messages,
-    sumo_path,
-)
+from hsc_cosim.sumo.bridge import SPEED_MODE_RIGHT_OF_WAY, SPEED_MODE_RULES, SumoBridge
+from hsc_cosim.sumo.launch import SumoError, sumo_messages, sumo_path
 from hsc_cosim.sumo.staging import stage
 
 if TYPE_CHECKING:

@@ -22,7 +22,8 @@ import numpy as np
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.storage.atomic import shielded, write_json
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, manifest
-from hsc_cosim.sumo.bridge import SumoBridge, sumo_version
+from hsc_cosim.sumo.bridge import SumoBridge
+from hsc_cosim.sumo.launch import sumo_version
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,8 @@ from hsc_cosim.session.record import RunRecord, RunResult, network_entry
 from hsc_cosim.session.ring_road import EGO_ROW, RingRoad, chain_args, ring_step, sense_ring
 from hsc_cosim.storage.atomic import FORMATS, write_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
-from hsc_cosim.sumo.bridge import SPEED_MODE_EXACT, SumoBridge, sumo_path
+from hsc_cosim.sumo.bridge import SPEED_MODE_EXACT, SumoBridge
+from hsc_cosim.sumo.launch import sumo_path
 from hsc_cosim.sumo.routes import EGO_ID, Placement, write_routes
 from hsc_cosim.sumo_net.ring import RingNetwork, build_ring
 

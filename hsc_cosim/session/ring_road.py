@@ -16,7 +16,8 @@ from hsc_cosim.models.kernels import ahead_of_time, entry_point, njit
 from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.session.engine import Fleet, Road
 from hsc_cosim.storage.atomic import TableStream, arrow_table
-from hsc_cosim.sumo.bridge import SumoBridge, SumoError
+from hsc_cosim.sumo.bridge import SumoBridge
+from hsc_cosim.sumo.launch import SumoError
 from hsc_cosim.sumo.routes import EGO_ID
 from hsc_cosim.sumo_net.ring import RingNetwork, ring_pose
 

@@ -64,7 +64,7 @@ def add_participant(
     participant at a time): created if new, else checked to be a human study of the same
     scenario and build (:class:`StudyError` naming the first difference) and extended.
     The study's analysis is removed: it no longer covers every participant."""
-    from hsc_cosim.sumo.bridge import sumo_path
+    from hsc_cosim.sumo.launch import sumo_path
 
     check_lab_directory(sumo_path(out))
     Path(out).mkdir(parents=True, exist_ok=True)

@@ -313,7 +313,8 @@ def scenario_inputs(scenario: dict) -> dict[str, str]:
     the networks the tool builds): part of what a study and its runs are."""
     if scenario.get("kind") != "sumocfg":
         return {}
-    from hsc_cosim.scenario.sumocfg import SumocfgError, input_digests, read_sumocfg
+    from hsc_cosim.scenario.sumo_files import SumocfgError
+    from hsc_cosim.scenario.sumocfg import input_digests, read_sumocfg
 
     try:
         return input_digests(read_sumocfg(scenario["sumocfg"]))

@@ -181,7 +181,7 @@ def run_study(
     different one (``resume``) or the scheduler cannot be reached; ``DirectoryError`` if
     another process writes ``out``; ``KeyboardInterrupt`` after writing ``sessions.csv``.
     """
-    from hsc_cosim.sumo.bridge import sumo_path
+    from hsc_cosim.sumo.launch import sumo_path
 
     refuse_unguarded_main("run_study")
     out = sumo_path(Path(out))
