@@ -21,6 +21,8 @@ from scipy import stats as sps
 from hsc_cosim.lab import questionnaire as acceptance
 
 SCORES = ("usefulness", "satisfaction")
+SCORE_BOUNDS = (-2.0, 2.0)
+"""A score is a mean of ratings from -2 to +2 (Van der Laan et al. 1997): so is its interval."""
 PAPER = {  # (t, p) as printed: one-sample against 0, and haptic versus automated
     ("usefulness", "haptic"): ("8.0656", "< 0.0001"),
     ("usefulness", "automated"): ("4.5859", "0.0001"),
@@ -51,7 +53,7 @@ def acceptance_tests(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def _row(score: str, test: str, v: np.ndarray, t: float, p: float) -> dict:
-    lo, hi = mean_ci(v, metric=score if test in acceptance.SYSTEMS else None)
+    lo, hi = mean_ci(v, bounds=SCORE_BOUNDS if test in acceptance.SYSTEMS else None)
     paper_t, paper_p = PAPER[(score, test)]
     return {
         "score": score,
@@ -86,7 +88,7 @@ def acceptance_figure(table: pd.DataFrame, out: Path) -> Path:
                 label=system if k == 0 else None,
             )
             if v.size:
-                lo, hi = mean_ci(v, metric=score)
+                lo, hi = mean_ci(v, bounds=SCORE_BOUNDS)
                 err = [[v.mean() - lo], [hi - v.mean()]] if np.isfinite(lo) else None
                 ax.errorbar(x + 0.3, v.mean(), yerr=err, fmt="D", color=colour, capsize=3)
     ax.axhline(0.0, color="black", lw=0.6)

@@ -25,17 +25,13 @@ from hsc_cosim.analysis.style import (
     save_figure,
 )
 
+from hsc_cosim.metrics.registry import RING, of_kind
 from hsc_cosim.storage.atomic import read_json, release_signals, signals_held
 from hsc_cosim.storage.rundir import read_table
 
 CONDITIONS = ("manual", "haptic", "automated")
-BOXES = (
-    ("ego_speed_std_mps", "ego speed std [m/s]"),
-    ("braking_instances", "braking instances [-]"),
-    ("platoon_speed_std_mps", "platoon speed std [m/s]"),
-    ("jam_lifetime_s", "jam lifetime [s]"),
-    ("throughput_veh_per_min", "throughput [veh/min]"),
-)
+BOXES = tuple((m.key, m.heading) for m in of_kind(RING) if m.figure == "boxplots")
+"""The metrics of the box plots (key, axis label): the registry's."""
 CLOSE_GAP_M = 3.0  # a gap this small before the failure is flagged in gap_after_failure
 
 

@@ -21,91 +21,32 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.document import fmt_cell, small_n_lines, warning_lines, write_report
 from hsc_cosim.analysis.grid import grid_section
-from hsc_cosim.analysis.report import (
-    appendix,
-    collect_metrics,
-    fmt_cell,
-    provenance,
-    small_n_lines,
-    warning_lines,
-    write_csv,
-    write_report,
-)
+from hsc_cosim.analysis.provenance import appendix, provenance
+from hsc_cosim.analysis.report import collect_metrics
 from hsc_cosim.analysis.rules import rules_section
-from hsc_cosim.analysis.stats import BOUNDS, mean_ci, poisson_ci
+from hsc_cosim.analysis.stats import mean_ci, poisson_ci
 from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
 
 from hsc_cosim.metrics.open_road import highway_metrics
-from hsc_cosim.storage.atomic import read_json
+from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, bounds, of_kind, scale
+from hsc_cosim.metrics.registry import metric_keys as metric_keys
+from hsc_cosim.storage.atomic import read_json, write_csv
 from hsc_cosim.storage.rundir import locked
 from hsc_cosim.studies.plan import acts_at_zero, read_plan, remove_derived, value_label
 
-METRICS = (
-    ("speed_std_mps", "speed std [m/s]"),
-    ("stop_and_go_share", "share of car-time in stop-and-go [-]"),
-    ("flow_veh_per_h", "flow [veh/h]"),
-    ("mean_speed_mps", "mean speed [m/s]"),
-    ("fuel_ml_per_km", "fuel [ml/km]"),
-    ("travel_time_s", "travel time of completed trips [s]"),
-    ("time_loss_s", "time loss per completed trip [s]"),
-    ("co2_g_per_km", "CO2 [g/km]"),
-    ("collisions", "collisions [per session]"),
-    ("emergency_brakings", "emergency brakings of plain cars [per session]"),
-    ("equipped_emergency_brakings", "emergency brakings of equipped cars [per session]"),
-    ("safety_interventions", "safety-layer interventions [steps per session]"),
-    ("teleports", "teleports [per session]"),
-    ("collisions_after_failure", "collisions after the failure [per session]"),
-    ("emergency_brakings_after_failure", "emergency brakings of plain cars after the failure"),
-    (
-        "equipped_emergency_brakings_after_failure",
-        "emergency brakings of equipped cars after the failure",
-    ),
-)
-TRAFFIC = (
-    "speed_std_mps",
-    "stop_and_go_share",
-    "flow_veh_per_h",
-    "mean_speed_mps",
-    "fuel_ml_per_km",
-    "travel_time_s",
-    "time_loss_s",
-    "co2_g_per_km",
-)
-EVENTS = (
-    "collisions",
-    "emergency_brakings",
-    "equipped_emergency_brakings",
-    "teleports",
-    "collisions_after_failure",
-    "emergency_brakings_after_failure",
-    "equipped_emergency_brakings_after_failure",
-)
-"""Counts of events: their intervals are exact Poisson ones (Garwood) of the total."""
-CHANGES = (
-    "speed_std_mps",
-    "stop_and_go_share",
-    "flow_veh_per_h",
-    "fuel_ml_per_km",
-    "travel_time_s",
-    "time_loss_s",
-)
-"""Metrics whose relative change against 0 % the report tabulates."""
 TRIPS_NOTE = (
     "Travel time and time loss are of completed trips: cars that departed after "
     "the warm-up and arrived before the session's end (SUMO's tripinfo, written on "
     "arrival); a car still on the road at the end is not counted."
 )
-PER_GROUP = ("speed_std_mps", "mean_speed_mps", "stop_and_go_share", "travel_time_s", "time_loss_s")
-"""A configuration's metrics that ``network_metrics`` also gives of plain and equipped cars."""
 
 
-def metric_keys(kind: str) -> list[str]:
-    """Every metric of an open-road study's ``metrics.csv`` (what ``--expect`` may name)."""
-    keys = [k for k, _ in METRICS] + ["equipped_share", "vehicles"]
-    if kind == "sumocfg":
-        keys += [f"{group}_{k}" for group in ("plain", "equipped") for k in PER_GROUP]
-    return keys
+def reported(kind: str) -> tuple[Metric, ...]:
+    """The metrics an open-road study of ``kind`` reports (traffic, then safety), each
+    with a figure of its own: the registry's, in its order."""
+    return tuple(m for m in of_kind(kind) if TRAFFIC in m.tables or SAFETY in m.tables)
 
 
 LINE_STYLES = {"automated": "-", "haptic": "--", "manual": ":"}
@@ -142,8 +83,8 @@ def _matches(d: pd.DataFrame, key: str, value: object) -> pd.Series:
 def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd.DataFrame:
     """Per line (condition, controller, grid cell) and rate, over seeds: mean, 95 % CI, n,
     and the change against 0 % paired by seed (mean and 95 % CI of ``x / x_0 - 1``).
-    Event counts (:data:`EVENTS`) get the exact Poisson interval of their total over
-    seeds, divided by the number of seeds. A line's 0 % sessions are those with its
+    Event counts (the registry's ``count`` scale) get the exact Poisson interval of their
+    total over seeds, divided by the number of seeds. A line's 0 % sessions are those with its
     values of the grid keys that act without equipped cars."""
     grid = [k for k in grid if k in ok]
     zero = ok[ok["penetration"] == 0]
@@ -166,10 +107,10 @@ def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd
                 )
                 finite = v[np.isfinite(v)]
                 lo, hi = mean_ci(finite, metric=key)
-                if key in EVENTS and finite.size:
+                if scale(key) == "count" and finite.size:
                     lo, hi = (x / finite.size for x in poisson_ci(int(finite.sum())))
                 clo, chi = mean_ci(rel)
-                if BOUNDS.get(key, (-np.inf,))[0] == 0 and np.isfinite(clo):
+                if bounds(key)[0] == 0 and np.isfinite(clo):
                     clo = max(clo, -1.0)  # x >= 0: x / x_0 - 1 >= -100 %
                 rows.append(
                     {
@@ -268,11 +209,15 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     plan = read_plan(study)
     grid = list(plan["grid"])
     ok = metrics[metrics["status"] == "ok"]
-    keys = [k for k, _ in METRICS if k in ok and ok[k].notna().any()]
+    shown = {m.key: m for m in reported(plan["kind"]) if m.key in ok and ok[m.key].notna().any()}
+    keys = list(shown)
     summary = summarize(ok, keys, grid)
     write_csv(summary, study / "summary.csv")
-    labels = dict(METRICS)
-    figures = [_figure(summary, k, labels[k], study / "figures" / f"{k}.png", grid) for k in keys]
+    labels = {k: m.heading for k, m in shown.items()}
+    figures = [
+        _figure(summary, k, labels[k], study / "figures" / f"{shown[k].figure}.png", grid)
+        for k in keys
+    ]
     caption = "against the share of equipped cars: mean over traffic seeds with 95 % intervals"
     captions = {f: f"{labels[k]} {caption}" for f, k in zip(figures, keys, strict=True)}
     title, prov = provenance(study, plan, ok)
@@ -306,9 +251,13 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             "",
         ]
     tables = (
-        ("Traffic", [k for k in keys if k in TRAFFIC], False),
-        ("Safety (counts per session)", [k for k in keys if k not in TRAFFIC], False),
-        ("Change against 0 % (paired by seed)", [k for k in CHANGES if k in keys], True),
+        ("Traffic", [k for k in keys if TRAFFIC in shown[k].tables], False),
+        ("Safety (counts per session)", [k for k in keys if SAFETY in shown[k].tables], False),
+        (
+            "Change against 0 % (paired by seed)",
+            [k for k in keys if CHANGE in shown[k].tables],
+            True,
+        ),
     )
     for heading, cols, pct in tables:
         if not cols:
@@ -339,7 +288,9 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             lines += ["", TRIPS_NOTE]
         parts += [*lines, ""]
     parts += rules
-    lines, grid_figs, grid_caps = grid_section(study, ok, plan["grid"], list(METRICS))
+    lines, grid_figs, grid_caps = grid_section(
+        study, ok, plan["grid"], [(m.key, m.heading) for m in reported(plan["kind"])]
+    )
     parts += lines
     figures += grid_figs
     captions |= grid_caps

@@ -26,35 +26,30 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from hsc_cosim.analysis.report import fmt_cell, stats_table
-from hsc_cosim.analysis.stats import ALPHA, PAPER, binomial_ci, comparisons, mean_ci
+from hsc_cosim.analysis.document import fmt_cell
+from hsc_cosim.analysis.report import stats_table
+from hsc_cosim.analysis.stats import (
+    ALPHA,
+    PAPER,
+    binomial_ci,
+    comparisons,
+    mean_ci,
+    with_events,
+)
 
+from hsc_cosim.metrics.registry import POOLED as POOLED_TABLE
+from hsc_cosim.metrics.registry import RING, of_kind
 from hsc_cosim.storage.atomic import write_csv, write_text
 
 CONDITIONS = ("manual", "haptic", "automated")
-PAPER_EVENTS = {  # section IV, of 24
-    "jam_not_dissipated": {"manual": 9, "haptic": 2, "automated": 0},
-    "collision_after_failure": {"haptic": 0, "automated": 5},
-}
-MEANS = (
-    "ego_speed_std_mps",
-    "platoon_speed_std_mps",
-    "jam_lifetime_s",
-    "braking_instances",
-    "throughput_veh_per_min",
-    "mean_speed_mps",
-    "ego_mean_gap_m",
-    "ego_mean_speed_mps",
-    "min_gap_after_failure_m",
-)
-ORDERED = ("ego_speed_std_mps", "platoon_speed_std_mps", "jam_lifetime_s")  # A < H < M
-
-
-def events(ok: pd.DataFrame) -> pd.DataFrame:
-    """The event columns of a metrics table (``jam_not_dissipated`` from ``jam_dissipated``)."""
-    out = ok.copy()
-    out["jam_not_dissipated"] = ~out["jam_dissipated"].astype("boolean")
-    return out
+POOLED_METRICS = of_kind(RING, POOLED_TABLE)
+"""The pooled metrics, in the registry's order."""
+PAPER_EVENTS = {m.key: dict(m.paper_counts) for m in POOLED_METRICS if m.paper_counts}
+"""The paper's event counts per condition (section IV, of 24)."""
+ORDERED = tuple(m.key for m in of_kind(RING) if m.paper_ordered)
+"""The paper's order automated < haptic < manual (each population is checked against it)."""
+MEANS = (*ORDERED, *(m.key for m in POOLED_METRICS if m.scale != "flag" and m.key not in ORDERED))
+"""The pooled means: the ordered metrics first (the paper's headline), then the others."""
 
 
 def agreement(stats: pd.DataFrame) -> int:
@@ -69,7 +64,7 @@ def agreement(stats: pd.DataFrame) -> int:
 
 def population_row(seed: int, ok: pd.DataFrame) -> dict:
     """One population's headline: undissipated and collision counts, order, agreement."""
-    ev = events(ok)
+    ev = with_events(ok)
     row: dict = {"population_seed": seed, "sessions": len(ok)}
     for metric, conds in PAPER_EVENTS.items():
         for c in conds:
@@ -93,7 +88,7 @@ def population_row(seed: int, ok: pd.DataFrame) -> dict:
 
 def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
     """Every event rate and mean per condition, pooled, with its 95 % interval and the paper's."""
-    ev = events(ok)
+    ev = with_events(ok)
     rows = []
     for metric, conds in PAPER_EVENTS.items():
         for c in conds:
@@ -289,7 +284,7 @@ def predictive_check(studies: list[pd.DataFrame]) -> pd.DataFrame:
             if (r["metric"], r["a"], r["b"]) in PAPER and np.isfinite(r["abs_statistic"]):
                 values.setdefault(key, []).append(float(r["abs_statistic"]))
                 paper[key] = abs(PAPER[r["metric"], r["a"], r["b"]][0])
-        ev = events(ok)
+        ev = with_events(ok)
         for metric, conds in PAPER_EVENTS.items():
             for c, k in conds.items():
                 d = ev.loc[ev["condition"] == c, metric].dropna().astype(bool)

@@ -18,21 +18,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-ALPHA = 0.05
+from hsc_cosim.metrics.registry import RING, Metric, of_kind
+from hsc_cosim.metrics.registry import bounds as metric_bounds
 
-#: metric -> conditions it is compared between (the paper's comparisons)
-CONTINUOUS: dict[str, tuple[str, ...]] = {
-    "ego_speed_std_mps": ("manual", "haptic", "automated"),
-    "braking_instances": ("manual", "haptic", "automated"),
-    "platoon_speed_std_mps": ("manual", "haptic", "automated"),
-    "jam_lifetime_s": ("manual", "haptic", "automated"),
-    "throughput_veh_per_min": ("manual", "haptic", "automated"),
-    "min_gap_after_failure_m": ("haptic", "automated"),
-}
-EVENTS: dict[str, tuple[str, ...]] = {
-    "jam_not_dissipated": ("manual", "haptic", "automated"),
-    "collision_after_failure": ("haptic", "automated"),
-}
+ALPHA = 0.05
 
 #: (metric, condition a, condition b) -> (|statistic|, p) printed in the paper
 PAPER: dict[tuple[str, str, str], tuple[float, float]] = {
@@ -109,54 +98,6 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
     )
 
 
-NOT_NEGATIVE = (
-    "ego_speed_std_mps",
-    "platoon_speed_std_mps",
-    "braking_instances",
-    "jam_lifetime_s",
-    "jam_lifetime_first_free_s",
-    "throughput_veh_per_min",
-    "mean_speed_mps",
-    "ego_mean_speed_mps",
-    "reaction_time_s",
-    "teleports",
-    "speed_std_mps",
-    "flow_veh_per_h",
-    "travel_time_s",
-    "time_loss_s",
-    "fuel_ml_per_km",
-    "co2_g_per_km",
-    "safety_interventions",
-    "collisions",
-    "emergency_brakings",
-    "equipped_emergency_brakings",
-    "collisions_after_failure",
-    "emergency_brakings_after_failure",
-    "equipped_emergency_brakings_after_failure",
-    "vehicles",
-)
-"""Spreads, speeds, times, rates and counts: never below zero (a time loss neither: SUMO's
-``timeLoss`` is the time lost against driving at the desired speed)."""
-BOUNDS: dict[str, tuple[float, float]] = {
-    **dict.fromkeys(NOT_NEGATIVE, (0.0, np.inf)),
-    **{
-        f"{group}_{k}": (0.0, np.inf)
-        for group in ("plain", "equipped")
-        for k in ("speed_std_mps", "mean_speed_mps", "travel_time_s", "time_loss_s")
-    },
-    **{
-        k: (0.0, 1.0)
-        for k in (
-            "stop_and_go_share",
-            "plain_stop_and_go_share",
-            "equipped_stop_and_go_share",
-            "equipped_share",
-        )
-    },
-    "usefulness": (-2.0, 2.0),
-    "satisfaction": (-2.0, 2.0),
-}
-"""The values a quantity can take: its interval never reaches beyond them."""
 SMALL_N = 10
 """Below this many values an interval or a test is fragile: the reports say so."""
 
@@ -165,16 +106,18 @@ def mean_ci(
     values: Sequence[float],
     level: float = 0.95,
     metric: str | None = None,
+    bounds: tuple[float, float] | None = None,
 ) -> tuple[float, float]:
     """The ``level`` confidence interval of the mean (Student's t; NaN below two values),
-    truncated to the values ``metric`` can take (:data:`BOUNDS`: a speed's spread is not
-    negative, a share not above 1): a truncated t interval, as the reports state."""
+    truncated to the values ``metric`` can take (its registered bounds,
+    :func:`hsc_cosim.metrics.registry.bounds`: a speed's spread is not negative, a share not
+    above 1) or to ``bounds``: a truncated t interval, as the reports state."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size < 2:
         return float("nan"), float("nan")
     half = sps.t.ppf(0.5 + level / 2, v.size - 1) * np.std(v, ddof=1) / np.sqrt(v.size)
-    lo, hi = BOUNDS.get(metric or "", (-np.inf, np.inf))
+    lo, hi = bounds if bounds is not None else metric_bounds(metric or "")
     return float(max(np.mean(v) - half, lo)), float(min(np.mean(v) + half, hi))
 
 
@@ -255,24 +198,44 @@ def _paired(table: pd.DataFrame, metric: str, a: str, b: str) -> tuple[np.ndarra
     return both[a].to_numpy(), both[b].to_numpy()
 
 
+def with_events(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with the events derived from its flags (``jam_not_dissipated`` from
+    ``jam_dissipated``: :attr:`~hsc_cosim.metrics.registry.Metric.negates`), as nullable
+    booleans (an undefined flag stays undefined)."""
+    out = table.copy()
+    for m in of_kind(RING):
+        if m.negates is not None and m.negates in out:
+            out[m.key] = ~out[m.negates].astype("boolean")
+    return out
+
+
+def compared() -> tuple[tuple[str, tuple[Metric, ...]], ...]:
+    """The paper's comparisons by test: its continuous metrics and counts (paired t),
+    then its events (McNemar), each between the conditions it names."""
+    tested = [m for m in of_kind(RING) if m.compared]
+    return (
+        ("paired t", tuple(m for m in tested if m.scale != "flag")),
+        ("McNemar", tuple(m for m in tested if m.scale == "flag")),
+    )
+
+
 def comparisons(table: pd.DataFrame) -> pd.DataFrame:
     """Every comparison the paper makes, from a per-session metrics table.
 
     ``table`` has one row per session with ``participant``, ``condition`` and the metric
-    columns (``jam_dissipated`` is turned into ``jam_not_dissipated``). Returns one row per
-    metric and condition pair: the test, the means (or event counts), the statistic, the
-    p-value, significance, and the paper's statistic and p-value.
+    columns (the events derived by :func:`with_events`). Returns one row per metric and
+    condition pair: the test, the means (or event counts), the statistic, the p-value,
+    significance, and the paper's statistic and p-value.
     """
-    t = table.copy()
-    if "jam_dissipated" in t:
-        t["jam_not_dissipated"] = ~t["jam_dissipated"].astype("boolean")
+    t = with_events(table)
     present = set(t["condition"])
     rows = []
-    for kind, metrics in (("paired t", CONTINUOUS), ("McNemar", EVENTS)):
-        for metric, conds in metrics.items():
+    for kind, metrics in compared():
+        for m in metrics:
+            metric = m.key
             if metric not in t:
                 continue
-            for a, b in combinations([c for c in conds if c in present], 2):
+            for a, b in combinations([c for c in m.compared if c in present], 2):
                 x, y = _paired(t, metric, a, b)
                 if kind == "paired t":
                     res = paired_t(x.astype(float), y.astype(float))

@@ -120,14 +120,11 @@ def test_an_interval_keeps_to_its_metrics_bounds(metric):
     assert lo == 0.0 and hi > 40
 
 
-def test_every_reported_metric_has_bounds():
-    from hsc_cosim.analysis.highway_report import METRICS, metric_keys
-    from hsc_cosim.analysis.report import SUMMARY
-    from hsc_cosim.analysis.stats import BOUNDS
+def test_only_gaps_are_unbounded_metrics():
+    from hsc_cosim.metrics.registry import METRICS, UNBOUNDED
 
-    reported = {k for k, _ in METRICS} | set(metric_keys("sumocfg")) | {k for k, _ in SUMMARY}
-    negative = {"min_gap_after_failure_m"}  # a gap after a collision is below 0
-    assert reported - negative - set(BOUNDS) == set()
+    unbounded = {m.key for m in METRICS if m.bounds == UNBOUNDED}
+    assert unbounded == {"ego_mean_gap_m", "min_gap_after_failure_m"}  # below 0 in contact
 
 
 @sumo

@@ -17,8 +17,8 @@ the socket's receive buffer is full are never seen, so they cannot be counted.
 
 Without a pedal datagram for ``timeout_s`` (0.2 s) the ego goes to a safe state
 (accelerator released, braking). A drive whose pedal is lost for more than
-:data:`PEDAL_LOSS_LIMIT_S` in all ends at once as ``pedal_lost``: it is incomplete, so
-it is never analysed and an experiment drives it again.
+:data:`~hsc_cosim.storage.rundir.PEDAL_LOSS_LIMIT_S` in all ends at once as
+``pedal_lost``: it is incomplete, so it is never analysed and an experiment drives it again.
 
 Scene stream (opt-in, ``hsc-cosim live --scene HOST:PORT``): after every sub-step (at
 most ``scene_hz`` a second) the ring (centred on the origin, counter-clockwise) and the
@@ -57,6 +57,7 @@ from hsc_cosim.lab.wire import (
     is_number,
     parse_pedal,
 )
+from hsc_cosim.storage.rundir import PEDAL_LOSS_LIMIT_S
 
 # The wait reads again as long as time remains, so the bound only caps the work done past
 # a deadline: the costliest 1024-byte JSON takes ~40 us to parse, 16 of them < 1 ms, half
@@ -64,10 +65,6 @@ from hsc_cosim.lab.wire import (
 # sub-step, read one by one as they arrive, so the bound never holds back a real peer.
 MAX_DATAGRAMS_PER_POLL = 16
 DROP_LOG_INTERVAL_S = 1.0  # at most one log line per kind of dropped datagram per interval
-PEDAL_LOSS_LIMIT_S = 1.0
-"""The most a drive may spend without pedal datagrams, in all, from the last datagram
-before each loss to the first after it: at the ring's 7 m/s the car covers 7 m with the
-participant out of the loop, so a longer loss no longer measures the participant."""
 log = logging.getLogger("hsc_cosim.lab.live")
 
 

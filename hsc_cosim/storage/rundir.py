@@ -82,6 +82,11 @@ RUN_TREE: Tree = {
 
 COMPLETE_ENDINGS = ("duration", "takeover", "no_takeover", "collision", "trace_end", "script_end")
 """``run.json`` ``ended_by`` values of a session that ran to its end."""
+PEDAL_LOSS_LIMIT_S = 1.0
+"""The most a live drive may spend without pedal datagrams, in all, from the last datagram
+before each loss to the first after it; past it the drive ends as ``pedal_lost``, which is
+not complete: at the ring's 7 m/s the car covers 7 m with the participant out of the loop,
+so a longer loss no longer measures the participant."""
 
 
 LOCK_NAME = ".lock"

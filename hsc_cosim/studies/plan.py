@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from hsc_cosim import __version__, source_digest
+from hsc_cosim.metrics.registry import figure_names
 from hsc_cosim.scenario.load import Override, set_key, validate_scenario
 from hsc_cosim.scenario.schema import (
     CONDITIONS,
@@ -32,36 +33,19 @@ from hsc_cosim.storage.rundir import RUN_TREE, Tree, verify_run
 
 SESSION_COLUMNS = ("session", "participant", "condition", "status", "reason", "wall_time_s")
 MANIFEST = "study.json"
-FIGURES = tuple(
-    f"{name}.{ext}"
-    for name in (
-        "participant_signals",
-        "neighbour_speeds",
-        "boxplots",
-        "gap_after_failure",
-        "min_gap_after_failure",
-        "time_space",
-        "acceptance",  # the ring study's
-        "speed_std_mps",
-        "mean_speed_mps",
-        "flow_veh_per_h",
-        "travel_time_s",
-        "time_loss_s",
-        "co2_g_per_km",
-        "teleports",
-        "stop_and_go_share",
-        "fuel_ml_per_km",
-        "collisions",
-        "emergency_brakings",
-        "equipped_emergency_brakings",
-        "safety_interventions",
-        "collisions_after_failure",
-        "emergency_brakings_after_failure",
-        "equipped_emergency_brakings_after_failure",
-        "lane_time_space",  # the highway study's (by metric, and one lane of one session)
-    )
-    for ext in ("png", "pdf")
+REPORT_FIGURES = (
+    "participant_signals",
+    "neighbour_speeds",
+    "gap_after_failure",
+    "time_space",
+    "acceptance",  # the ring study's
+    "lane_time_space",  # the highway study's: one lane of one session
 )
+"""The reports' figures that draw no metric of their own (those come from the registry)."""
+FIGURES = tuple(
+    f"{name}.{ext}" for name in (*REPORT_FIGURES, *figure_names()) for ext in ("png", "pdf")
+)
+"""Every figure a study's analysis writes in ``figures/`` (the grid's apart)."""
 PROVENANCE = "provenance.json"
 STUDY_FILES = (
     MANIFEST,
