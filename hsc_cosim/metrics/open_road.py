@@ -34,6 +34,7 @@ import csv
 import math
 import re
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,96 @@ def road_fuel_mg(emissions_csv: Path) -> float | None:
         return sum(float(r["fuel_mg"]) for r in csv.DictReader(f))
 
 
+@dataclass
+class _RoadSamples:
+    """Speed sums of the samples after the warm-up, each car's first time past the flow
+    detector, and whether each car seen is equipped (its ``is_ego``)."""
+
+    n: float = 0.0
+    s1: float = 0.0
+    s2: float = 0.0
+    slow: float = 0.0
+    first_past: dict[str, float] = field(default_factory=dict)
+    seen: dict[str, bool] = field(default_factory=dict)
+
+
+def _road_samples(
+    run_dir: Path, info: dict, warmup_s: float, slow_mps: float, x_det: float
+) -> _RoadSamples:
+    """One pass over a highway's ``trajectories.parquet``, batch by batch."""
+    s = _RoadSamples()
+    cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
+    for batch in table_batches(listed(run_dir, "trajectories", info), cols, 500_000):
+        b = batch.to_pandas().dropna(subset=["veh_id"])  # a step without a car: no sample
+        firsts = b.drop_duplicates("veh_id")
+        s.seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
+        past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
+        for vid, t in past.groupby("veh_id")["t_s"].min().items():
+            s.first_past.setdefault(vid, t)
+        v = b.loc[b["t_s"] >= warmup_s, "speed_mps"].to_numpy()
+        s.n += v.size
+        s.s1 += v.sum()
+        s.s2 += np.square(v).sum()
+        s.slow += np.count_nonzero(v < slow_mps)
+    return s
+
+
+def _highway_flow(
+    info: dict, s: _RoadSamples, warmup_s: float, end_s: float, x_det: float, warnings: list[str]
+) -> float | None:
+    """Cars past the detector after the warm-up per hour (the closed ring: ``N v / L``)."""
+    passed = sum(1 for t in s.first_past.values() if t >= warmup_s)
+    hours = max(end_s - warmup_s, 1e-9) / 3600.0
+    flow: float | None = passed / hours
+    if info.get("layout") == "ring":
+        flow = len(s.seen) * float(s.s1 / s.n) / info["road_length_m"] * 3600.0
+    elif not s.first_past:  # nobody got there: the flow is unknown, not zero
+        flow = None
+        warnings.append(
+            f"no car reached the flow detector at {x_det:g} m in the session: "
+            "flow_veh_per_h is undefined"
+        )
+    return flow
+
+
+def _completed_trips(
+    run_dir: Path, info: dict, warmup_s: float, warnings: list[str]
+) -> list[tuple[str | None, float, float]]:
+    """Each trip that departed after the warm-up (SUMO's ``tripinfo.xml``, written on
+    arrival): the car, its duration and its ``timeLoss`` (NaN without)."""
+    trips = []
+    tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
+    if tripinfo is not None:
+        for _, el in ET.iterparse(tripinfo):
+            if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
+                trips.append(
+                    (el.get("id"), float(el.get("duration")), float(el.get("timeLoss", "nan")))
+                )
+            el.clear()
+    return trips
+
+
+def _highway_fuel(run_dir: Path, info: dict, km: float, warnings: list[str]) -> float | None:
+    """Fuel burnt on the road after the warm-up per kilometre driven then (ml/km)."""
+    emissions = None
+    if info["scenario"]["metrics"].get("emissions", True):
+        emissions = _listed(run_dir, "emissions.csv", info, warnings)
+    else:
+        warnings.append("metrics.emissions is false: no fuel_ml_per_km")
+    fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
+    if fuel_mg is not None and _driven_enough(km, warnings):
+        return float(fuel_mg / GASOLINE_G_PER_L / km)
+    return None
+
+
+def _no_window(end_s: float, warmup_s: float) -> str:
+    """The warning of a session with no analysis window."""
+    return (
+        f"no analysis window: the session ends at {end_s:g} s, not after the "
+        f"{warmup_s:g} s warm-up; the metrics are undefined"
+    )
+
+
 def highway_metrics(
     run_dir: str | Path,
     run_info: dict | None = None,
@@ -124,32 +215,17 @@ def highway_metrics(
     m = info["scenario"].get("metrics", {})
     warmup_s = m.get("warmup_s", 120.0) if warmup_s is None else warmup_s
     slow_mps = m.get("slow_mps", 10.0) if slow_mps is None else slow_mps
-    length = info["road_length_m"]
-    x_det = 0.9 * length if detector_x_m is None else detector_x_m
-    n = s1 = s2 = slow = 0.0
-    first_past: dict[str, float] = {}
-    seen: dict[str, bool] = {}
-    cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
-    for batch in table_batches(listed(run_dir, "trajectories", info), cols, 500_000):
-        b = batch.to_pandas().dropna(subset=["veh_id"])  # a step without a car: no sample
-        firsts = b.drop_duplicates("veh_id")
-        seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
-        past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
-        for vid, t in past.groupby("veh_id")["t_s"].min().items():
-            first_past.setdefault(vid, t)
-        v = b.loc[b["t_s"] >= warmup_s, "speed_mps"].to_numpy()
-        n += v.size
-        s1 += v.sum()
-        s2 += np.square(v).sum()
-        slow += np.count_nonzero(v < slow_mps)
+    x_det = 0.9 * info["road_length_m"] if detector_x_m is None else detector_x_m
+    s = _road_samples(run_dir, info, warmup_s, slow_mps, x_det)
     end = info.get("end_time_s") or info["scenario"]["duration_s"]
-    no_vehicle(seen, end)
+    no_vehicle(s.seen, end)
     warnings = []
-    if end <= warmup_s or not n:
-        warnings.append(
-            f"no analysis window: the session ends at {end:g} s, not after the "
-            f"{warmup_s:g} s warm-up; the metrics are undefined"
-        )
+    seen = {
+        "equipped_share": float(np.mean(list(s.seen.values()))) if s.seen else None,
+        "vehicles": len(s.seen),
+    }
+    if end <= warmup_s or not s.n:
+        warnings.append(_no_window(end, warmup_s))
         keys = (
             "speed_std_mps",
             "mean_speed_mps",
@@ -161,53 +237,25 @@ def highway_metrics(
         return {
             "penetration": info["penetration"],
             **dict.fromkeys(keys),
-            "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
-            "vehicles": len(seen),
+            **seen,
             "warnings": warnings,
         }
-    mean = s1 / n
-    std = float(np.sqrt(max(s2 / n - mean * mean, 0.0)))
-    passed = sum(1 for t in first_past.values() if t >= warmup_s)
-    hours = max(end - warmup_s, 1e-9) / 3600.0
-    flow: float | None = passed / hours
-    if info.get("layout") == "ring":
-        flow = len(seen) * float(mean) / length * 3600.0
-    elif not first_past:  # nobody got there: the flow is unknown, not zero
-        flow = None
-        warnings.append(
-            f"no car reached the flow detector at {x_det:g} m in the session: "
-            "flow_veh_per_h is undefined"
-        )
-    durations = []
-    tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
-    if tripinfo is not None:
-        for _, el in ET.iterparse(tripinfo):
-            if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
-                durations.append(float(el.get("duration")))
-            el.clear()
-    emissions = None
-    if info["scenario"]["metrics"].get("emissions", True):
-        emissions = _listed(run_dir, "emissions.csv", info, warnings)
-    else:
-        warnings.append("metrics.emissions is false: no fuel_ml_per_km")
-    fuel_mg = road_fuel_mg(emissions) if emissions is not None else None
-    km = s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
-    fuel = None
-    if fuel_mg is not None and _driven_enough(km, warnings):
-        fuel = float(fuel_mg / GASOLINE_G_PER_L / km)
-    counts = event_counts(run_dir, info, seen, warmup_s, warnings)
+    mean = s.s1 / s.n
+    flow = _highway_flow(info, s, warmup_s, end, x_det, warnings)
+    durations = [d for _, d, _ in _completed_trips(run_dir, info, warmup_s, warnings)]
+    km = s.s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
+    fuel = _highway_fuel(run_dir, info, km, warnings)
     return {
         "penetration": info["penetration"],
-        "speed_std_mps": std,
+        "speed_std_mps": float(np.sqrt(max(s.s2 / s.n - mean * mean, 0.0))),
         "mean_speed_mps": float(mean),
         "flow_veh_per_h": flow,
-        "stop_and_go_share": float(slow / n) if n else None,
+        "stop_and_go_share": float(s.slow / s.n) if s.n else None,
         "travel_time_s": float(np.mean(durations)) if durations else None,
         "fuel_ml_per_km": fuel,
-        **counts,
+        **event_counts(run_dir, info, s.seen, warmup_s, warnings),
         "safety_interventions": info.get("safety_interventions", 0),
-        "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
-        "vehicles": len(seen),
+        **seen,
         "warnings": warnings,
     }
 
@@ -341,6 +389,106 @@ def _signals(run_dir: Path, info: dict, warnings: list[str]) -> tuple[dict, dict
     ), states
 
 
+def _network_samples(
+    run_dir: Path, info: dict, warmup_s: float, slow_mps: float, moves: _Moves
+) -> tuple[_Moments, _Moments, dict[str, int], dict[str, bool]]:
+    """One pass over a configuration's ``trajectories.parquet``: the speed moments of all,
+    plain and equipped cars, and by edge (internal junction lanes left out), the edges'
+    indices, whether each car seen is equipped; ``moves`` gathers the lane changes."""
+    import pyarrow.compute as pc
+
+    groups = _Moments(3)  # all, plain, equipped
+    edge_ids: dict[str, int] = {}
+    edges = _Moments(0)
+    seen: dict[str, bool] = {}
+    columns = ["t_s", "veh_id", "is_ego", "speed_mps", "lane"]
+    for batch in table_batches(listed(run_dir, "trajectories", info), columns, 500_000):
+        moves.add(batch)
+        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().dropna().drop_duplicates("veh_id")
+        for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
+            seen.setdefault(vid, bool(ego))
+        keep = pc.and_(pc.greater_equal(batch["t_s"], warmup_s), pc.is_valid(batch["lane"]))
+        b = batch.filter(keep)  # a step without a car (a null lane) has no sample
+        if not b.num_rows:
+            continue
+        v = b["speed_mps"].to_numpy(zero_copy_only=False).astype(float)
+        ego = b["is_ego"].to_numpy(zero_copy_only=False).astype(np.int64)
+        groups.add(np.zeros(v.size, dtype=np.int64), v, slow_mps, 3)
+        groups.add(1 + ego, v, slow_mps, 3)
+        lanes = pc.dictionary_encode(b["lane"])  # a record batch's column: one array
+        codes = []
+        for lane in lanes.dictionary.to_pylist():
+            edge = lane.rpartition("_")[0] if not lane.startswith(":") else ""
+            codes.append(edge_ids.setdefault(edge, len(edge_ids)) if edge else -1)
+        idx = np.asarray(codes, dtype=np.int64)[lanes.indices.to_numpy(zero_copy_only=False)]
+        if len(edge_ids) > edges.n.size:
+            grown = _Moments(len(edge_ids))
+            for name in ("n", "s1", "s2", "slow"):
+                getattr(grown, name)[: edges.n.size] = getattr(edges, name)
+            edges = grown
+        on = idx >= 0
+        edges.add(idx[on], v[on], slow_mps, len(edge_ids))
+    return groups, edges, edge_ids, seen
+
+
+def _edge_flow(
+    run_dir: Path, info: dict, hours: float, per_edge: dict, warnings: list[str]
+) -> float | None:
+    """The edges' flows (``edges.csv``) weighted by their lengths: the distance driven over
+    the edges' length and the time (Edie 1963); each edge's flow and density go to
+    ``per_edge``."""
+    driven_km = length_km = 0.0
+    table = _listed(run_dir, "edges.csv", info, warnings)
+    if table is not None:
+        with table.open(encoding="utf-8", newline="") as f:
+            for r in csv.DictReader(f):
+                sampled, speed, density = (
+                    float(r[k] or 0.0) for k in ("sampled_s", "speed_mps", "density_veh_per_km")
+                )
+                if density <= 0:
+                    continue
+                span_h = (float(r["end_s"]) - float(r["begin_s"])) / 3600.0
+                driven_km += sampled * speed / 1000.0
+                length_km += sampled / 3600.0 / span_h / density  # L = time spent / (T k)
+                per_edge.setdefault(r["edge"], {}).update(
+                    flow_veh_per_h=density * speed * 3.6, density_veh_per_km=density
+                )
+    return driven_km / hours / length_km if length_km > 0 else None
+
+
+def _trip_means(
+    run_dir: Path, info: dict, warmup_s: float, seen: dict[str, bool], warnings: list[str]
+) -> dict[str, float | None]:
+    """Mean travel time and time loss of the completed trips: all, plain and equipped."""
+    trips: dict[str, list[tuple[float, float]]] = {"": [], "plain_": [], "equipped_": []}
+    for vid, duration, loss in _completed_trips(run_dir, info, warmup_s, warnings):
+        trips[""].append((duration, loss))
+        trips["equipped_" if seen.get(vid, False) else "plain_"].append((duration, loss))
+    out = {}
+    for prefix, rows in trips.items():
+        a = np.array(rows).reshape(-1, 2)
+        out[prefix + "travel_time_s"] = float(a[:, 0].mean()) if rows else None
+        out[prefix + "time_loss_s"] = float(a[:, 1].mean()) if rows else None
+    return out
+
+
+def _network_emissions(
+    run_dir: Path, info: dict, km: float, warnings: list[str]
+) -> dict[str, float | None]:
+    """Fuel and CO2 per kilometre driven after the warm-up (SUMO's edge-based emissions)."""
+    out: dict[str, float | None] = {"fuel_ml_per_km": None, "co2_g_per_km": None}
+    if info["scenario"]["metrics"].get("emissions", True):
+        emissions = _listed(run_dir, "emissions.csv", info, warnings)
+        if emissions is not None and _driven_enough(km, warnings):
+            with emissions.open(encoding="utf-8", newline="") as f:
+                rows = list(csv.DictReader(f))
+            out["fuel_ml_per_km"] = sum(float(r["fuel_mg"]) for r in rows) / GASOLINE_G_PER_L / km
+            out["co2_g_per_km"] = sum(float(r["co2_mg"]) for r in rows) / 1000.0 / km
+    else:
+        warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
+    return out
+
+
 def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     """Metrics of a session on a SUMO configuration's network, ``metrics.warmup_s`` after
     its begin on, from SUMO's own outputs.
@@ -371,8 +519,6 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     - ``plain_vehicle_h``, ``equipped_vehicle_h``: the hours each group drove (the
       exposure of the rules' rates in a study's report).
     """
-    import pyarrow.compute as pc
-
     run_dir = Path(run_dir)
     info = read_json(run_dir / "run.json") if run_info is None else run_info
     m = info["scenario"]["metrics"]
@@ -380,49 +526,16 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     warmup_s, slow_mps = begin_s + m["warmup_s"], m["slow_mps"]  # SUMO's time
     step_s = info["scenario"]["step_length_s"]
     warnings: list[str] = []
-    groups = _Moments(3)  # all, plain, equipped
-    edge_ids: dict[str, int] = {}
-    edges = _Moments(0)
-    seen: dict[str, bool] = {}
     signals = _signals(run_dir, info, warnings)
     moves = _Moves({a for a, _ in signals[0]} if signals else set())
-    columns = ["t_s", "veh_id", "is_ego", "speed_mps", "lane"]
-    for batch in table_batches(listed(run_dir, "trajectories", info), columns, 500_000):
-        moves.add(batch)
-        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().dropna().drop_duplicates("veh_id")
-        for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
-            seen.setdefault(vid, bool(ego))
-        keep = pc.and_(pc.greater_equal(batch["t_s"], warmup_s), pc.is_valid(batch["lane"]))
-        b = batch.filter(keep)  # a step without a car (a null lane) has no sample
-        if not b.num_rows:
-            continue
-        v = b["speed_mps"].to_numpy(zero_copy_only=False).astype(float)
-        ego = b["is_ego"].to_numpy(zero_copy_only=False).astype(np.int64)
-        groups.add(np.zeros(v.size, dtype=np.int64), v, slow_mps, 3)
-        groups.add(1 + ego, v, slow_mps, 3)
-        lanes = pc.dictionary_encode(b["lane"])  # a record batch's column: one array
-        codes = []
-        for lane in lanes.dictionary.to_pylist():
-            edge = lane.rpartition("_")[0] if not lane.startswith(":") else ""
-            codes.append(edge_ids.setdefault(edge, len(edge_ids)) if edge else -1)
-        idx = np.asarray(codes, dtype=np.int64)[lanes.indices.to_numpy(zero_copy_only=False)]
-        if len(edge_ids) > edges.n.size:
-            grown = _Moments(len(edge_ids))
-            for name in ("n", "s1", "s2", "slow"):
-                getattr(grown, name)[: edges.n.size] = getattr(edges, name)
-            edges = grown
-        on = idx >= 0
-        edges.add(idx[on], v[on], slow_mps, len(edge_ids))
+    groups, edges, edge_ids, seen = _network_samples(run_dir, info, warmup_s, slow_mps, moves)
     end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
     no_vehicle(seen, end)
     out: dict = {"penetration": info["penetration"]}
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}
     if end <= warmup_s:
-        warnings.append(
-            f"no analysis window: the session ends at {end:g} s, not after the "
-            f"{warmup_s:g} s warm-up; the metrics are undefined"
-        )
+        warnings.append(_no_window(end, warmup_s))
     elif not groups.n[0]:
         warnings.append(
             f"no analysis window: no vehicle was in the network after the "
@@ -430,47 +543,9 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         )
     per_edge = {e: edges.summary(i) for e, i in edge_ids.items()}
     hours = max(end - warmup_s, 1e-9) / 3600.0
-    driven_km = length_km = 0.0
-    table = _listed(run_dir, "edges.csv", info, warnings)
-    if table is not None:
-        with table.open(encoding="utf-8", newline="") as f:
-            for r in csv.DictReader(f):
-                sampled, speed, density = (
-                    float(r[k] or 0.0) for k in ("sampled_s", "speed_mps", "density_veh_per_km")
-                )
-                if density <= 0:
-                    continue
-                span_h = (float(r["end_s"]) - float(r["begin_s"])) / 3600.0
-                driven_km += sampled * speed / 1000.0
-                length_km += sampled / 3600.0 / span_h / density  # L = time spent / (T k)
-                per_edge.setdefault(r["edge"], {}).update(
-                    flow_veh_per_h=density * speed * 3.6, density_veh_per_km=density
-                )
-    out["flow_veh_per_h"] = driven_km / hours / length_km if length_km > 0 else None
-    trips: dict[str, list[tuple[float, float]]] = {"": [], "plain_": [], "equipped_": []}
-    tripinfo = _listed(run_dir, "tripinfo.xml", info, warnings)
-    if tripinfo is not None:
-        for _, el in ET.iterparse(tripinfo):
-            if el.tag == "tripinfo" and float(el.get("depart", 0.0)) >= warmup_s:
-                trip = (float(el.get("duration")), float(el.get("timeLoss", "nan")))
-                trips[""].append(trip)
-                trips["equipped_" if seen.get(el.get("id"), False) else "plain_"].append(trip)
-            el.clear()
-    for prefix, rows in trips.items():
-        a = np.array(rows).reshape(-1, 2)
-        out[prefix + "travel_time_s"] = float(a[:, 0].mean()) if rows else None
-        out[prefix + "time_loss_s"] = float(a[:, 1].mean()) if rows else None
-    km = groups.s1[0] * step_s / 1000.0
-    out["fuel_ml_per_km"] = out["co2_g_per_km"] = None
-    if m.get("emissions", True):
-        emissions = _listed(run_dir, "emissions.csv", info, warnings)
-        if emissions is not None and _driven_enough(km, warnings):
-            with emissions.open(encoding="utf-8", newline="") as f:
-                rows = list(csv.DictReader(f))
-            out["fuel_ml_per_km"] = sum(float(r["fuel_mg"]) for r in rows) / GASOLINE_G_PER_L / km
-            out["co2_g_per_km"] = sum(float(r["co2_mg"]) for r in rows) / 1000.0 / km
-    else:
-        warnings.append("metrics.emissions is false: no fuel_ml_per_km, co2_g_per_km")
+    out["flow_veh_per_h"] = _edge_flow(run_dir, info, hours, per_edge, warnings)
+    out |= _trip_means(run_dir, info, warmup_s, seen, warnings)
+    out |= _network_emissions(run_dir, info, groups.s1[0] * step_s / 1000.0, warnings)
     if signals is not None:
         out |= signal_passes(moves.moves, *signals, after_s=warmup_s)
     out |= {
