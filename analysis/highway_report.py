@@ -200,6 +200,51 @@ def _figure(
     return save_figure(fig, out)
 
 
+def _table_lines(summary: pd.DataFrame, shown: dict[str, Metric], grid: Sequence[str]) -> list[str]:
+    """The traffic, safety and change tables: per line and rate, each metric's cell."""
+    keys = list(shown)
+    labels = {k: m.heading for k, m in shown.items()}
+    out: list[str] = []
+    tables = (
+        ("Traffic", [k for k in keys if TRAFFIC in shown[k].tables], False),
+        ("Safety (counts per session)", [k for k in keys if SAFETY in shown[k].tables], False),
+        (
+            "Change against 0 % (paired by seed)",
+            [k for k in keys if CHANGE in shown[k].tables],
+            True,
+        ),
+    )
+    for heading, cols, pct in tables:
+        if not cols:
+            continue
+        lines = [
+            f"## {heading}",
+            "",
+            "| controller | condition | "
+            + "".join(f"`{k}` | " for k in grid)
+            + "equipped [%] | n | "
+            + " | ".join(labels[k] for k in cols)
+            + " |",
+            "|---|---|" + "---|" * len(grid) + "---|---|" + "---|" * len(cols),
+        ]
+        wide = summary[summary["metric"].isin(cols)]
+        for (ctrl, cond, *cell, pen), g in wide.groupby(
+            ["controller", "condition", *grid, "penetration"]
+        ):
+            if pct and pen == 0:
+                continue
+            by = g.set_index("metric")
+            values = "".join(f"{value_label(v)} | " for v in cell)
+            row = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
+            lines.append(
+                f"| {ctrl} | {cond} | {values}{100 * pen:g} | {int(by['n'].max())} | {row} |"
+            )
+        if {"travel_time_s", "time_loss_s"} & set(cols):
+            lines += ["", TRIPS_NOTE]
+        out += [*lines, ""]
+    return out
+
+
 def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     for col in ("controller", "seed"):
         if col not in metrics:
@@ -250,43 +295,7 @@ def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
             "so the tables below are empty (see the failed sessions).",
             "",
         ]
-    tables = (
-        ("Traffic", [k for k in keys if TRAFFIC in shown[k].tables], False),
-        ("Safety (counts per session)", [k for k in keys if SAFETY in shown[k].tables], False),
-        (
-            "Change against 0 % (paired by seed)",
-            [k for k in keys if CHANGE in shown[k].tables],
-            True,
-        ),
-    )
-    for heading, cols, pct in tables:
-        if not cols:
-            continue
-        lines = [
-            f"## {heading}",
-            "",
-            "| controller | condition | "
-            + "".join(f"`{k}` | " for k in grid)
-            + "equipped [%] | n | "
-            + " | ".join(labels[k] for k in cols)
-            + " |",
-            "|---|---|" + "---|" * len(grid) + "---|---|" + "---|" * len(cols),
-        ]
-        wide = summary[summary["metric"].isin(cols)]
-        for (ctrl, cond, *cell, pen), g in wide.groupby(
-            ["controller", "condition", *grid, "penetration"]
-        ):
-            if pct and pen == 0:
-                continue
-            by = g.set_index("metric")
-            values = "".join(f"{value_label(v)} | " for v in cell)
-            row = " | ".join(_cell(by.loc[k], pct=pct) for k in cols)
-            lines.append(
-                f"| {ctrl} | {cond} | {values}{100 * pen:g} | {int(by['n'].max())} | {row} |"
-            )
-        if {"travel_time_s", "time_loss_s"} & set(cols):
-            lines += ["", TRIPS_NOTE]
-        parts += [*lines, ""]
+    parts += _table_lines(summary, shown, grid)
     parts += rules
     lines, grid_figs, grid_caps = grid_section(
         study, ok, plan["grid"], [(m.key, m.heading) for m in reported(plan["kind"])]

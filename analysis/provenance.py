@@ -15,6 +15,115 @@ from hsc_cosim.storage.rundir import PEDAL_LOSS_LIMIT_S
 from hsc_cosim.studies.plan import PROVENANCE, plan_sessions, value_label
 
 
+def _open_road_design(study: Path, plan: dict) -> tuple[str, dict[str, list]]:
+    """An open-road study's title and its design: rates, conditions, controllers, seeds."""
+    scn = plan["scenario"]
+    sessions = plan_sessions(plan)
+    design = {
+        "rates": sorted({s.penetration for s in sessions}),
+        "conditions": list(dict.fromkeys(s.condition for s in sessions)),
+        "controllers": list(
+            dict.fromkeys(s.controller or scn["controller"]["kind"] for s in sessions)
+        ),
+        "seeds": sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions}),
+    }
+
+    def n(k: int, what: str) -> str:
+        return f"{k} {what}" if k != 1 else f"1 {what.removesuffix('s')}"
+
+    what = (
+        f"Configuration study {study.name} (`{Path(scn['sumocfg']).name}`)"
+        if plan["kind"] == "sumocfg"
+        else f"Highway study {study.name}"
+    )
+    title = (
+        f"{what}: {n(len(design['rates']), 'rates')} x "
+        f"{n(len(design['conditions']), 'conditions')} x "
+        f"{n(len(design['controllers']), 'controllers')} x "
+        f"{n(len(design['seeds']), 'traffic seeds')}"
+    )
+    return title, design
+
+
+def _seeds_line(plan: dict, design: dict[str, list] | None, participants: list[int]) -> str:
+    """The seeds and the design: enough to draw the same traffic and people again."""
+    scn = plan["scenario"]
+    if design is None:
+        conditions = list(dict.fromkeys(s.condition for s in plan_sessions(plan)))
+        return (
+            f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's "
+            f"noise from it and the participant), population seed {scn['population']['seed']}, "
+            f"participants {participants[0]}-{participants[-1]}, conditions "
+            f"{', '.join(conditions)}"
+        )
+    drawn = (
+        "SUMO's and the equipped cars' draw; the demand is the configuration's"
+        if plan["kind"] == "sumocfg"
+        else "SUMO's and the demand's"
+    )
+    return (
+        f"- **Seeds**: traffic seeds {', '.join(map(str, design['seeds']))} ({drawn}), "
+        f"population seed {scn['population']['seed']}; rates "
+        f"{', '.join(f'{100 * r:g} %' for r in design['rates'])}, conditions "
+        f"{', '.join(design['conditions'])}, controllers {', '.join(design['controllers'])}"
+    )
+
+
+def _command_lines(study: Path) -> list[str]:
+    """The commands that made the study (``provenance.json``), where and on what machine."""
+    try:
+        calls = read_json(study / PROVENANCE)["invocations"]
+    except (OSError, ValueError, KeyError):
+        calls = []
+    if not calls:
+        return [
+            f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
+            "provenance was kept)"
+        ]
+    first = calls[0]
+    m = first.get("machine", {})
+    return [
+        f"- **Command**: `{first['command']}` in `{first['cwd']}`, started "
+        f"{first['started_utc']}; scenario file `{first['scenario_file']}` (SHA-256 "
+        f"`{(first.get('scenario_sha256') or '-')[:16]}`)",
+        f"- **Commit**: `{first.get('commit') or 'not a git checkout'}`",
+        f"- **Machine**: {m.get('platform')}, {m.get('cpu')}, {m.get('cpus')} CPUs, "
+        f"Python {m.get('python')}",
+        *(f"- **Resumed**: `{c['command']}`, {c['started_utc']}" for c in calls[1:]),
+    ]
+
+
+def _rerun_line(plan: dict, design: dict[str, list] | None, participants: list[int]) -> str:
+    """How to run the study again from the report alone (a live study: with people)."""
+    grid = "".join(
+        f" --grid {k}={','.join(map(value_label, vs))}" for k, vs in plan.get("grid", {}).items()
+    )
+    if design is None:
+        conditions = list(dict.fromkeys(s.condition for s in plan_sessions(plan)))
+        synthetic = (
+            f"`hsc-cosim study scenario.json --participants {len(participants)} "
+            f"--conditions {','.join(conditions)}{grid} --out NEW_DIR`"
+        )
+    else:
+        flags = (
+            f"--penetrations {','.join(f'{r:g}' for r in design['rates'])} --conditions "
+            f"{','.join(design['conditions'])} --controllers {','.join(design['controllers'])} "
+            f"--traffic-seeds {','.join(map(str, design['seeds']))}"
+        )
+        synthetic = f"`hsc-cosim study scenario.json {flags}{grid} --out NEW_DIR`"
+    if plan["drivers"] == "live":
+        return (
+            "- **Rerun**: people's drives cannot be rerun; the same protocol with each "
+            "participant in the scenario's own order, per participant `hsc-cosim experiment "
+            "scenario.json --participant K --out NEW_DIR` (the appendix saved as "
+            f"`scenario.json`); synthetic participants in their place: {synthetic}"
+        )
+    return (
+        "- **Rerun**: save the appendix as `scenario.json` and run "
+        f"{synthetic} (the same seeds give identical files)"
+    )
+
+
 def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str]]:
     """The report's title and its provenance block: enough to rerun the study.
 
@@ -28,104 +137,24 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"{scn['name']}: {len(participants)} participants x {len(conditions)} conditions "
         "(haptic shared control against phantom jams)"
     )
-    highway = plan["kind"] in OPEN_ROADS
-    if highway:
-        rates = sorted({s.penetration for s in sessions})
-        seeds = sorted({s.seed if s.seed is not None else scn["seed"] for s in sessions})
-        controllers = list(
-            dict.fromkeys(s.controller or scn["controller"]["kind"] for s in sessions)
-        )
-
-        def n(k: int, what: str) -> str:
-            return f"{k} {what}" if k != 1 else f"1 {what.removesuffix('s')}"
-
-        what = (
-            f"Configuration study {study.name} (`{Path(scn['sumocfg']).name}`)"
-            if plan["kind"] == "sumocfg"
-            else f"Highway study {study.name}"
-        )
-        title = (
-            f"{what}: {n(len(rates), 'rates')} x "
-            f"{n(len(conditions), 'conditions')} x {n(len(controllers), 'controllers')} x "
-            f"{n(len(seeds), 'traffic seeds')}"
-        )
-        flags = (
-            f"--penetrations {','.join(f'{r:g}' for r in rates)} --conditions "
-            f"{','.join(conditions)} --controllers {','.join(controllers)} "
-            f"--traffic-seeds {','.join(map(str, seeds))}"
-        )
+    design = None
+    if plan["kind"] in OPEN_ROADS:
+        title, design = _open_road_design(study, plan)
     versions = plan["versions"]
     if len(ok):
         versions = read_json(study / "runs" / str(ok["session"].iloc[0]) / "run.json")["versions"]
-    try:
-        calls = read_json(study / PROVENANCE)["invocations"]
-    except (OSError, ValueError, KeyError):
-        calls = []
     digest = hashlib.sha256(scenario_text(plan).encode()).hexdigest()
-    lines = [
+    return title, [
         f"- **Scenario**: `{scn['name']}`, resolved (its file with every override applied: "
         f"the appendix, whose text has SHA-256 `{digest[:16]}`); overrides: "
         + (", ".join(f"`{o}`" for o in plan["overrides"]) or "none"),
-        (
-            f"- **Seeds**: traffic seeds {', '.join(map(str, seeds))} ("
-            + (
-                "SUMO's and the equipped cars' draw; the demand is the configuration's"
-                if plan["kind"] == "sumocfg"
-                else "SUMO's and the demand's"
-            )
-            + "), "
-            f"population seed {scn['population']['seed']}; rates "
-            f"{', '.join(f'{100 * r:g} %' for r in rates)}, conditions {', '.join(conditions)}, "
-            f"controllers {', '.join(controllers)}"
-            if highway
-            else f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's "
-            f"noise from it and the participant), population seed {scn['population']['seed']}, "
-            f"participants {participants[0]}-{participants[-1]}, conditions "
-            f"{', '.join(conditions)}"
-        ),
+        _seeds_line(plan, design, participants),
         f"- **Build**: hsc-cosim {versions.get('hsc_cosim')} (source digest "
         f"`{versions.get('source_digest')}`), SUMO {versions.get('sumo', '-')}, Python "
         f"{versions.get('python', '-')}, numpy {versions.get('numpy', '-')}",
+        *_command_lines(study),
+        _rerun_line(plan, design, participants),
     ]
-    if calls:
-        first = calls[0]
-        m = first.get("machine", {})
-        lines += [
-            f"- **Command**: `{first['command']}` in `{first['cwd']}`, started "
-            f"{first['started_utc']}; scenario file `{first['scenario_file']}` (SHA-256 "
-            f"`{(first.get('scenario_sha256') or '-')[:16]}`)",
-            f"- **Commit**: `{first.get('commit') or 'not a git checkout'}`",
-            f"- **Machine**: {m.get('platform')}, {m.get('cpu')}, {m.get('cpus')} CPUs, "
-            f"Python {m.get('python')}",
-        ]
-        lines += [f"- **Resumed**: `{c['command']}`, {c['started_utc']}" for c in calls[1:]]
-    else:
-        lines.append(
-            f"- **Command**: not recorded (no `{PROVENANCE}`: a study made before "
-            "provenance was kept)"
-        )
-    grid = "".join(
-        f" --grid {k}={','.join(map(value_label, vs))}" for k, vs in plan.get("grid", {}).items()
-    )
-    synthetic = (
-        f"`hsc-cosim study scenario.json --participants {len(participants)} "
-        f"--conditions {','.join(conditions)}{grid} --out NEW_DIR`"
-    )
-    if highway:
-        synthetic = f"`hsc-cosim study scenario.json {flags}{grid} --out NEW_DIR`"
-    if plan["drivers"] == "live":
-        lines.append(
-            "- **Rerun**: people's drives cannot be rerun; the same protocol with each "
-            "participant in the scenario's own order, per participant `hsc-cosim experiment "
-            "scenario.json --participant K --out NEW_DIR` (the appendix saved as "
-            f"`scenario.json`); synthetic participants in their place: {synthetic}"
-        )
-    else:
-        lines.append(
-            "- **Rerun**: save the appendix as `scenario.json` and run "
-            f"{synthetic} (the same seeds give identical files)"
-        )
-    return title, lines
 
 
 def live_lines(study: Path, ok: pd.DataFrame) -> list[str]:

@@ -326,9 +326,15 @@ FIGURE_CAPTIONS = {
 }
 
 
-def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
-    remove_derived(study)
-    plan = read_plan(study)
+ACCEPTANCE_CAPTION = (
+    "Acceptance (paper fig. 15): every participant's score per "
+    "system; diamonds: means with 95 % intervals."
+)
+
+
+def _tables(study: Path, plan: dict, recompute: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Write ``metrics.csv`` (every session) and ``stats.csv`` (the paper's comparisons of
+    the complete ones, paired within a grid cell); return both tables."""
     metrics = collect_metrics(study, recompute)
     for key in (*METRIC_KEYS, *EXTRA_KEYS):  # a study without a complete session has none
         if key not in metrics:
@@ -345,6 +351,28 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         )
     stats = comparisons(paired)
     write_csv(stats, study / "stats.csv")
+    return metrics, stats
+
+
+def _definition_lines(settings: dict, n_tests: int) -> list[str]:
+    """The window's and the metrics' definitions (the registry's), then the statistics."""
+    named = (WINDOW, *((q.label, q.definition) for q in SUMMARY_METRICS))
+    return [
+        *(f"- **{name}**: {text.format(**settings)}" for name, text in named),
+        "",
+        *(
+            f"{text.format(m=n_tests, alpha=ALPHA, expected=n_tests * ALPHA)}\n"
+            for text in STATISTICS
+        ),
+    ]
+
+
+def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
+    remove_derived(study)
+    plan = read_plan(study)
+    metrics, stats = _tables(study, plan, recompute)
+    ok = metrics[metrics["status"] == "ok"]
+    grid = plan["grid"]
     first = (
         np.logical_and.reduce([metrics[k] == v[0] for k, v in grid.items()])
         if grid
@@ -352,7 +380,6 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
     )  # the figures: the grid's first cell
     figures, figure_notes = all_figures(study, metrics[first])
     failed = metrics[metrics["status"] == "failed"]
-    title, prov = provenance(study, plan, ok)
     table, spread_notes = metric_table(metrics)
     scn = plan["scenario"]
     m = scn["metrics"] | {
@@ -360,25 +387,9 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "cars": scn["traffic"]["n_vehicles"] + 1,
     }
     n_tests = int(stats["pvalue"].notna().sum()) if len(stats) else 0
+    title, header = _header_lines(study, plan, ok, len(failed))
     parts = [
-        f"# {title}",
-        "",
-        f"{ok['participant'].nunique()} participants, {len(ok)} sessions complete, "
-        f"{len(failed)} failed. "
-        + (
-            "Human participants (`hsc-cosim experiment`, live pedal; orders in `protocol.json`); "
-            if plan["drivers"] == "live"
-            else "Synthetic participants (the driver model of hsc-cosim); "
-        )
-        + "the paper's values are from its section IV.",
-        "",
-        "## Provenance",
-        "",
-        *prov,
-        "",
-        *(live_lines(study, ok) if plan["drivers"] == "live" else []),
-        *small_n_lines(ok),
-        *warning_lines(ok),
+        *header,
         "## Metrics per condition",
         "",
         table,
@@ -391,15 +402,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
         "## Definitions",
         "",
-        *(
-            f"- **{name}**: {text.format(**m)}"
-            for name, text in (WINDOW, *((q.label, q.definition) for q in SUMMARY_METRICS))
-        ),
-        "",
-        *(
-            f"{text.format(m=n_tests, alpha=ALPHA, expected=n_tests * ALPHA)}\n"
-            for text in STATISTICS
-        ),
+        *_definition_lines(m, n_tests),
         "## Figures",
         "",
         (
@@ -429,13 +432,35 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         tail = [*compare_section(study, compare, ok), *tail]
     if accept_fig is not None:
         figures["acceptance"] = accept_fig
-        captions[accept_fig] = (
-            "Acceptance (paper fig. 15): every participant's score per "
-            "system; diamonds: means with 95 % intervals."
-        )
+        captions[accept_fig] = ACCEPTANCE_CAPTION
     return write_report(
         study, parts, figures.values(), failed, captions, title, [*tail, *appendix(plan)]
     )
+
+
+def _header_lines(study: Path, plan: dict, ok: pd.DataFrame, failed: int) -> tuple[str, list[str]]:
+    """The report's title and its head: who drove, the provenance, notices on the sessions."""
+    title, prov = provenance(study, plan, ok)
+    return title, [
+        f"# {title}",
+        "",
+        f"{ok['participant'].nunique()} participants, {len(ok)} sessions complete, "
+        f"{failed} failed. "
+        + (
+            "Human participants (`hsc-cosim experiment`, live pedal; orders in `protocol.json`); "
+            if plan["drivers"] == "live"
+            else "Synthetic participants (the driver model of hsc-cosim); "
+        )
+        + "the paper's values are from its section IV.",
+        "",
+        "## Provenance",
+        "",
+        *prov,
+        "",
+        *(live_lines(study, ok) if plan["drivers"] == "live" else []),
+        *small_n_lines(ok),
+        *warning_lines(ok),
+    ]
 
 
 def no_comparison(ok: pd.DataFrame) -> str:
