@@ -351,3 +351,12 @@ def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
     )
     ego_after = a[~before & a["is_ego"]]["speed_mps"].to_numpy()
     assert not np.array_equal(ego_after, b[(b["t_s"] >= 150.0) & b["is_ego"]]["speed_mps"])
+
+
+def test_the_registry_names_every_metric_of_a_highway_session(short_run):
+    from hsc_cosim.metrics.open_road import highway_metrics
+    from hsc_cosim.metrics.registry import OTHER_KEYS, metric_keys
+
+    _, r = short_run
+    computed = set(highway_metrics(r.out_dir)) - set(OTHER_KEYS)
+    assert computed <= set(metric_keys("highway")) and "speed_std_mps" in computed

@@ -428,3 +428,12 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
     for col in ("veh_id", "is_ego", "speed_mps", "pos_m", "lane"):
         assert (a[col].to_numpy() == b[col].to_numpy()).all(), col
     assert metrics["speed_std_mps"] == pytest.approx(ours.metrics["speed_std_mps"], rel=1e-9)
+
+
+def test_the_registry_names_every_metric_of_a_configuration_session(rate_runs):
+    from hsc_cosim.metrics.open_road import network_metrics
+    from hsc_cosim.metrics.registry import OTHER_KEYS, metric_keys
+
+    _, runs = rate_runs
+    computed = set(network_metrics(runs[0.1].out_dir)) - set(OTHER_KEYS)
+    assert computed <= set(metric_keys("sumocfg")) and "junction_collisions" in computed

@@ -5,11 +5,18 @@ definition and the source it follows), what it can take (``scale`` and ``bounds`
 reports truncate intervals to them), on which scenario kinds it is measured, and where the
 reports show it (``tables``, ``figure``, the paper's comparisons ``compared`` and counts
 ``paper_counts``). :mod:`hsc_cosim.analysis.report`, :mod:`~hsc_cosim.analysis.stats`,
-:mod:`~hsc_cosim.analysis.pooled`, :mod:`~hsc_cosim.analysis.highway_report` and the
-study's file list (:data:`hsc_cosim.studies.plan.FIGURES`) read it, so a new metric is its
-computation (:mod:`hsc_cosim.metrics.ring` or :mod:`~hsc_cosim.metrics.open_road`) plus
-one entry here. Definitions are format strings over the scenario's ``metrics`` settings
-(the ring's also ``observe_s``, the failure's, and ``cars``).
+:mod:`~hsc_cosim.analysis.pooled`, :mod:`~hsc_cosim.analysis.highway_report`, the box
+plots and the study's file list (:data:`hsc_cosim.studies.plan.FIGURES`) read it.
+Definitions are format strings over the scenario's ``metrics`` settings (the ring's also
+``observe_s``, the failure's, and ``cars``).
+
+A new metric is two steps: compute it under its key in :mod:`hsc_cosim.metrics.ring`
+(``compute_metrics`` and ``METRIC_KEYS``) or :mod:`~hsc_cosim.metrics.open_road`, then add its :class:`Metric` to ``_RING_METRICS`` or
+``_OPEN_ROAD_METRICS`` below. Its ``tables`` put it in the reports (``SUMMARY``: the ring's
+tables and definitions; ``POOLED``; ``TRAFFIC``, ``SAFETY``, ``CHANGE``: the open road's,
+with a figure ``figures/<figure>.png`` each), ``compared`` in the paper's paired tests, and
+``--expect`` may name it. ``tests/test_metrics_registry.py`` checks that the registry and
+the computations name the same keys.
 """
 
 from __future__ import annotations
