@@ -11,8 +11,8 @@ Definitions are format strings over the scenario's ``metrics`` settings (the rin
 ``observe_s``, the failure's, and ``cars``).
 
 A new metric is two steps: compute it under its key in :mod:`hsc_cosim.metrics.ring`
-(``compute_metrics`` and ``METRIC_KEYS``) or :mod:`~hsc_cosim.metrics.open_road`, then add its :class:`Metric` to ``_RING_METRICS`` or
-``_OPEN_ROAD_METRICS`` below. Its ``tables`` put it in the reports (``SUMMARY``: the ring's
+(``compute_metrics`` and ``METRIC_KEYS``) or :mod:`~hsc_cosim.metrics.open_road`, then
+add its :class:`Metric` to ``_RING_METRICS`` or ``_OPEN_ROAD_METRICS`` below. Its ``tables`` put it in the reports (``SUMMARY``: the ring's
 tables and definitions; ``POOLED``; ``TRAFFIC``, ``SAFETY``, ``CHANGE``: the open road's,
 with a figure ``figures/<figure>.png`` each), ``compared`` in the paper's paired tests, and
 ``--expect`` may name it. ``tests/test_metrics_registry.py`` checks that the registry and
