@@ -12,11 +12,12 @@ Definitions are format strings over the scenario's ``metrics`` settings (the rin
 
 A new metric is two steps: compute it under its key in :mod:`hsc_cosim.metrics.ring`
 (``compute_metrics`` and ``METRIC_KEYS``) or :mod:`~hsc_cosim.metrics.open_road`, then
-add its :class:`Metric` to ``_RING_METRICS`` or ``_OPEN_ROAD_METRICS`` below. Its ``tables`` put it in the reports (``SUMMARY``: the ring's
-tables and definitions; ``POOLED``; ``TRAFFIC``, ``SAFETY``, ``CHANGE``: the open road's,
-with a figure ``figures/<figure>.png`` each), ``compared`` in the paper's paired tests, and
-``--expect`` may name it. ``tests/test_metrics_registry.py`` checks that the registry and
-the computations name the same keys.
+add its :class:`Metric` to ``_RING_METRICS`` or ``_OPEN_ROAD_METRICS`` below. Its
+``tables`` put it in the reports (``SUMMARY``: the ring's tables and definitions;
+``POOLED``; ``TRAFFIC``, ``SAFETY``, ``CHANGE``: the open road's, each with a figure
+``figures/<figure>.png``), ``compared`` in the paper's paired tests, and ``--expect`` may
+name it. ``tests/test_metrics_registry.py`` checks that the registry and the computations
+name the same keys.
 """
 
 from __future__ import annotations
