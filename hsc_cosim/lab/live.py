@@ -6,8 +6,8 @@ the calibration :mod:`hsc_cosim.lab.pedal_calibration`'s, the wire protocols
 
 Without a pedal datagram for ``timeout_s`` (0.2 s) the ego goes to a safe state
 (accelerator released, braking). A drive whose pedal is lost for more than
-:data:`PEDAL_LOSS_LIMIT_S` in all ends at once as ``pedal_lost``: it is incomplete, so
-it is never analysed and an experiment drives it again.
+:data:`~hsc_cosim.storage.rundir.PEDAL_LOSS_LIMIT_S` in all ends at once as
+``pedal_lost``: it is incomplete, so it is never analysed and an experiment drives it again.
 
 Scene stream (opt-in, ``hsc-cosim live --scene HOST:PORT``): after every sub-step (at
 most ``scene_hz`` a second) the ring (centred on the origin, counter-clockwise) and the
@@ -36,11 +36,7 @@ from hsc_cosim.lab.pedal_calibration import PedalCalibration
 from hsc_cosim.lab.pedal_link import UdpPedalLink, log
 from hsc_cosim.lab.wire import PROTOCOL_VERSION, encode_command, encode_scene
 from hsc_cosim.scenario.conditions import CONDITIONS
-
-PEDAL_LOSS_LIMIT_S = 1.0
-"""The most a drive may spend without pedal datagrams, in all, from the last datagram
-before each loss to the first after it: at the ring's 7 m/s the car covers 7 m with the
-participant out of the loop, so a longer loss no longer measures the participant."""
+from hsc_cosim.storage.rundir import PEDAL_LOSS_LIMIT_S
 
 
 @dataclass
