@@ -26,10 +26,10 @@ from hsc_cosim.analysis.style import (
 )
 
 from hsc_cosim.metrics.registry import RING, of_kind
+from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS, PAPER_CONDITIONS
 from hsc_cosim.storage.atomic import read_json, release_signals, signals_held
 from hsc_cosim.storage.rundir import read_table
 
-CONDITIONS = ("manual", "haptic", "automated")
 BOXES = tuple((m.key, m.heading) for m in of_kind(RING) if m.figure == "boxplots")
 """The metrics of the box plots (key, axis label): the registry's."""
 CLOSE_GAP_M = 3.0  # a gap this small before the failure is flagged in gap_after_failure
@@ -53,7 +53,7 @@ def representative(metrics: pd.DataFrame) -> int:
 def _conditions(ok: pd.DataFrame, participant: int) -> list[str]:
     """The conditions of ``participant`` among the verified sessions ``ok``."""
     done = set(ok.loc[ok["participant"] == participant, "condition"])
-    return [c for c in CONDITIONS if c in done]
+    return [c for c in PAPER_CONDITIONS if c in done]
 
 
 def _failure_s(ok: pd.DataFrame, condition: str) -> float | None:
@@ -157,7 +157,7 @@ def boxplots(metrics: pd.DataFrame, out: Path) -> Path:
     panel shows the whole distribution, censored lifetimes included: the Kaplan-Meier
     share of jams still alive against time (crosses: censored).
     """
-    conds = [c for c in CONDITIONS if c in set(metrics["condition"])]
+    conds = [c for c in PAPER_CONDITIONS if c in set(metrics["condition"])]
     fig, axes = plt.subplots(1, len(BOXES) + 1, figsize=(2.3 * (len(BOXES) + 1), 3.2))
     survival_ax, axes = axes[-1], axes[:-1]
     for ax, (key, label) in zip(axes, BOXES, strict=True):
@@ -232,7 +232,7 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float 
     The failure is the dashed line; a collision (the gap reaching 0) is a black cross;
     a gap below :data:`CLOSE_GAP_M` before the failure is a ring at its minimum.
     """
-    conds = [c for c in ("haptic", "automated") if c in set(ok["condition"])]
+    conds = [c for c in FAILURE_CONDITIONS if c in set(ok["condition"])]
     fig, axes = plt.subplots(
         1, max(len(conds), 1), figsize=(4.6 * max(len(conds), 1), 3.2), squeeze=False, sharey=True
     )
@@ -281,7 +281,7 @@ def gap_after_failure(study: Path, ok: pd.DataFrame, out: Path, before_s: float 
 
 def min_gap_after_failure(metrics: pd.DataFrame, out: Path) -> Path:
     """Minimum gap in the 15 s after the failure, haptic and automated (paper fig. 14)."""
-    conds = [c for c in ("haptic", "automated") if c in set(metrics["condition"])]
+    conds = [c for c in FAILURE_CONDITIONS if c in set(metrics["condition"])]
     fig, ax = plt.subplots(figsize=(3.8, 3.2))
     gaps = pd.to_numeric(metrics["min_gap_after_failure_m"], errors="coerce")
     data = [gaps[metrics["condition"] == c].dropna().to_numpy() for c in conds]

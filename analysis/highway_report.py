@@ -27,7 +27,13 @@ from hsc_cosim.analysis.provenance import appendix, provenance
 from hsc_cosim.analysis.report import collect_metrics
 from hsc_cosim.analysis.rules import rules_section
 from hsc_cosim.analysis.stats import mean_ci, poisson_ci
-from hsc_cosim.analysis.style import CONDITION_COLOURS, OKABE_ITO, plt, save_figure
+from hsc_cosim.analysis.style import (
+    CONDITION_COLOURS,
+    CONDITION_LINES,
+    CONTROLLER_COLOURS,
+    plt,
+    save_figure,
+)
 
 from hsc_cosim.metrics.open_road import highway_metrics
 from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, bounds, of_kind, scale
@@ -47,21 +53,6 @@ def reported(kind: str) -> tuple[Metric, ...]:
     """The metrics an open-road study of ``kind`` reports (traffic, then safety), each
     with a figure of its own: the registry's, in its order."""
     return tuple(m for m in of_kind(kind) if TRAFFIC in m.tables or SAFETY in m.tables)
-
-
-LINE_STYLES = {"automated": "-", "haptic": "--", "manual": ":"}
-CONTROLLER_COLOURS = dict(
-    zip(
-        (
-            "follower_stopper",
-            "adaptive_follower_stopper",
-            "headway_follower_stopper",
-            "pi_saturation",
-        ),
-        (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["purple"], OKABE_ITO["green"]),
-        strict=True,
-    )
-)
 
 
 def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
@@ -187,7 +178,7 @@ def _figure(
             line["mean"],
             yerr=np.nan_to_num(err),
             color=colour,
-            ls=LINE_STYLES.get(cond, "-"),
+            ls=CONDITION_LINES.get(cond, "-"),
             marker="o",
             ms=3,
             capsize=2,

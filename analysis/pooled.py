@@ -39,9 +39,9 @@ from hsc_cosim.analysis.stats import (
 
 from hsc_cosim.metrics.registry import POOLED as POOLED_TABLE
 from hsc_cosim.metrics.registry import RING, of_kind
+from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 from hsc_cosim.storage.atomic import write_csv, write_text
 
-CONDITIONS = ("manual", "haptic", "automated")
 POOLED_METRICS = of_kind(RING, POOLED_TABLE)
 """The pooled metrics, in the registry's order."""
 PAPER_EVENTS = {m.key: dict(m.paper_counts) for m in POOLED_METRICS if m.paper_counts}
@@ -77,7 +77,7 @@ def population_row(seed: int, ok: pd.DataFrame) -> dict:
     means = ok.groupby("condition")[list(ORDERED)].mean(numeric_only=True)
     row["ordered_as_paper"] = int(
         sum(
-            all(c in means.index for c in CONDITIONS)
+            all(c in means.index for c in PAPER_CONDITIONS)
             and means.loc["automated", k] < means.loc["haptic", k] < means.loc["manual", k]
             for k in ORDERED
         )
@@ -113,7 +113,7 @@ def pooled_table(ok: pd.DataFrame) -> pd.DataFrame:
     for metric in MEANS:
         if metric not in ok:
             continue
-        for c in CONDITIONS:
+        for c in PAPER_CONDITIONS:
             v = pd.to_numeric(ok.loc[ok["condition"] == c, metric], errors="coerce").to_numpy()
             v = v[np.isfinite(v)]
             m = float(v.mean()) if v.size else float("nan")

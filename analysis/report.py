@@ -30,6 +30,7 @@ from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t, with
 
 from hsc_cosim.metrics.registry import RING, SUMMARY, metric, of_kind
 from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS, compute_metrics
+from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.storage.atomic import read_json, write_csv
 from hsc_cosim.storage.rundir import locked
 from hsc_cosim.studies.plan import (
@@ -138,7 +139,7 @@ def collect_metrics(
 
 
 def _conds(ok: pd.DataFrame) -> list[str]:
-    return [c for c in ("idm", "manual", "haptic", "automated") if c in set(ok["condition"])]
+    return [c for c in CONDITIONS if c in set(ok["condition"])]
 
 
 def metric_table(metrics: pd.DataFrame) -> tuple[str, list[str]]:
@@ -467,12 +468,12 @@ def no_comparison(ok: pd.DataFrame) -> str:
     """Why the report has no comparison: the paper's tests pair one participant's drives
     in two of manual, haptic and automated; idm (SUMO's car, nobody's drive) runs once,
     a baseline in the tables, never paired."""
-    paired = [c for c in _conds(ok) if c != "idm"]
+    paired = [c for c in _conds(ok) if CONDITIONS[c].participant]
     has = f"this study has only {paired[0]}" if paired else "this study has none"
     idm = (
         "; idm (SUMO drives the ego: nobody's drive) runs once per grid cell as "
         "participant 1, a baseline in the tables above, not a paired condition"
-        if "idm" in _conds(ok)
+        if len(paired) < len(_conds(ok))
         else ""
     )
     if len(paired) >= 2:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
     from hsc_cosim.lab.setup import PedalOptions, ViewOptions
     from hsc_cosim.scenario.kinds import AnyScenario
-    from hsc_cosim.scenario.load import Override
+    from hsc_cosim.scenario.load import Settings
     from hsc_cosim.session.record import RunResult
     from hsc_cosim.studies.request import StudyRequest
 
@@ -51,64 +51,8 @@ def _path(value: object, name: str) -> Path:
     return Path(value)
 
 
-def _items(
-    value: object, name: str, kind: type | tuple[type, ...], what: str, bools: bool = False
-) -> list:
-    """An iterable argument as a list of ``kind`` (never a string taken letter by
-    letter, never a bool for a number), or a one-line
-    :class:`~hsc_cosim.scenario.schema.ScenarioError` naming ``name``."""
-    from hsc_cosim.scenario.schema import ScenarioError
-
-    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable):
-        raise ScenarioError(
-            f"{name}: a list of {what}, not {type(value).__name__} {str(value)[:40]!r}"
-        )
-    items = list(value)
-    bad = next(
-        (x for x in items if not isinstance(x, kind) or (isinstance(x, bool) and not bools)), None
-    )
-    if bad is not None or not items:
-        got = "nothing" if not items else f"{type(bad).__name__} {bad!r}"
-        raise ScenarioError(f"{name}: a list of {what}, without repeats; got {got}")
-    return items
-
-
-def _flag(value: object, name: str) -> bool:
-    from hsc_cosim.scenario.schema import ScenarioError
-
-    if not isinstance(value, bool):
-        raise ScenarioError(f"{name}: True or False, not {value!r}")
-    return value
-
-
-Settings = Mapping[str, object] | Sequence["Override"] | None
-"""Scenario keys as ``--set`` takes them, ``{"traffic.tau_s": 1.2}``, or
-:class:`~hsc_cosim.scenario.load.Override` s (which name their source, as the command
-line's flags do)."""
-
-
-def overrides_of(settings: Settings, **keys: object) -> tuple[Override, ...]:
-    """``settings`` and then ``keys`` as overrides, checked (one-line
-    :class:`~hsc_cosim.scenario.schema.ScenarioError` naming what is wrong)."""
-    from hsc_cosim.scenario.load import Override
-    from hsc_cosim.scenario.schema import ScenarioError
-
-    extra = tuple(Override(k, v, k) for k, v in keys.items())
-    if isinstance(settings, tuple | list) and all(isinstance(x, Override) for x in settings):
-        return (*settings, *extra)
-    if settings is not None and not isinstance(settings, Mapping):
-        raise ScenarioError(
-            "settings: a mapping of scenario keys to values, e.g. "
-            f"{{'traffic.tau_s': 1.2}}, not {type(settings).__name__}"
-        )
-    bad = next((k for k in settings or {} if not isinstance(k, str)), None)
-    if bad is not None:
-        raise ScenarioError(f"settings: the keys are dotted names, not {bad!r}")
-    return (*(Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()), *extra)
-
-
 def scenario(
-    path: str | os.PathLike, settings: Settings = None, **keys: object
+    path: str | os.PathLike, settings: Settings | None = None, **keys: object
 ) -> tuple[AnyScenario, list[str]]:
     """Load a scenario file with ``settings`` (then ``keys``) applied and checked as
     ``--set`` would be.
@@ -119,10 +63,10 @@ def scenario(
     type; every function here raises it (or :class:`hsc_cosim.studies.plan.StudyError`, one of
     its kind) for an input it cannot use.
     """
-    from hsc_cosim.scenario.load import load_scenario
+    from hsc_cosim.scenario.load import load_scenario, settings_overrides
 
     path = _path(path, "path")
-    ovs = overrides_of(settings, **keys)
+    ovs = settings_overrides(settings, **keys)
     return load_scenario(path, *ovs), [str(ov) for ov in ovs]
 
 
@@ -130,7 +74,7 @@ def run(
     path: str | os.PathLike,
     condition: str | None = None,
     out: str | os.PathLike | None = None,
-    settings: Settings = None,
+    settings: Settings | None = None,
     force: bool = False,
     *,
     pedal_trace: str | os.PathLike | None = None,
@@ -154,12 +98,13 @@ def run(
     from hsc_cosim.scenario.kinds import KINDS
     from hsc_cosim.scenario.schema import ScenarioError
     from hsc_cosim.session.naming import default_out_dir
+    from hsc_cosim.studies.request import flag
 
     if condition is not None and (not isinstance(condition, str) or condition not in CONDITIONS):
         raise ScenarioError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
     target = _path(out, "out") if out is not None else None
     trace = _path(pedal_trace, "pedal_trace") if pedal_trace is not None else None
-    force = _flag(force, "force")
+    force = flag(force, "force")
     scn, overrides = scenario(path, settings)
     source = None
     if KINDS[scn.kind].open_road:  # the condition is a key of the scenario, as --condition sets
@@ -212,7 +157,7 @@ def _trace_pedals(scn: AnyScenario, condition: str, trace: Path):
 def study(
     path: str | os.PathLike,
     out: str | os.PathLike,
-    settings: Settings = None,
+    settings: Settings | None = None,
     *,
     participants: int = 24,
     conditions: Iterable[str] = PAPER_CONDITIONS,
@@ -232,7 +177,7 @@ def study(
     A ring scenario: ``participants`` x ``conditions``, or one such study per
     ``population_seeds`` (each into ``out/pop<seed>/``, then pooled); an open road
     (highway, a ``.sumocfg``): ``penetrations`` (default
-    :data:`hsc_cosim.studies.request.OPEN_ROAD_RATES`) x ``conditions`` x
+    :data:`hsc_cosim.scenario.open_road.OPEN_ROAD_RATES`) x ``conditions`` x
     ``controllers`` x ``traffic_seeds`` (defaults: the scenario's). ``grid`` (scenario key
     -> values) runs every session once per combination (``--grid``). The sessions run in
     ``workers`` spawned processes (or on the Dask ``scheduler``), which import the calling
@@ -421,7 +366,7 @@ def live(
     path: str | os.PathLike,
     condition: str,
     out: str | os.PathLike | None = None,
-    settings: Settings = None,
+    settings: Settings | None = None,
     *,
     pedal: PedalOptions | None = None,
     view: ViewOptions | None = None,
@@ -441,6 +386,7 @@ def live(
     from hsc_cosim.scenario.schema import ScenarioError
     from hsc_cosim.session.naming import default_out_dir
     from hsc_cosim.storage.rundir import RUN_TREE, clear
+    from hsc_cosim.studies.request import flag
 
     if condition not in PAPER_CONDITIONS:
         raise ScenarioError(f"condition: one of {', '.join(PAPER_CONDITIONS)}, not {condition!r}")
@@ -448,8 +394,8 @@ def live(
     if scn.kind != "ring":
         raise ScenarioError(f"{path}: live sessions run on the ring")
     target = _path(out, "out") if out is not None else None
-    target = target or default_out_dir(scn, f"live-{condition}", overrides=overrides)
-    clear(target, RUN_TREE, _flag(force, "force"), "run", delete=False)  # before the pedal
+    target = target or default_out_dir(scn, condition, overrides=overrides, live=True)
+    clear(target, RUN_TREE, flag(force, "force"), "run", delete=False)  # before the pedal
     setup = LiveSetup(pedal or PedalOptions(), view or ViewOptions())
     if (text := failure_warning(scn, (condition,))) is not None:
         warnings.warn(text, stacklevel=2)
@@ -466,7 +412,7 @@ def experiment(
     path: str | os.PathLike,
     out: str | os.PathLike,
     participant: int,
-    settings: Settings = None,
+    settings: Settings | None = None,
     *,
     order: str = "latin",
     practice_s: float = 120.0,

@@ -1,4 +1,4 @@
-# An open road for penetration-rate studies (issue 6): a straight three-lane highway of
+# An open road for penetration-rate studies: a straight three-lane highway of
 # 5 km with an on-ramp at 2 km, SUMO traffic (IDM, LC2013 lane changing) and a share of
 # equipped cars whose longitudinal control is the chain (hsc_cosim/chain.py, a slot per car).
 # A temporary slow-down of one car at 4 km triggers stop-and-go waves.

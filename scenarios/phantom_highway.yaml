@@ -1,4 +1,4 @@
-# Phantom jams at highway speed without a bottleneck (issue 15): a closed three-lane ring of
+# Phantom jams at highway speed without a bottleneck: a closed three-lane ring of
 # 3 km (network.layout: ring), filled at the start with 35 cars per km and lane, evenly spaced
 # (+-3 m) at the IDM's equilibrium speed. SUMO's IDM (a = 0.5, b = 1.5, T = 1.5 s, delta 4,
 # s0 = 2 m) with LC2013 lane changing and speedFactor spread 0.1; no jam trigger, nobody enters

@@ -1,4 +1,4 @@
-# The single-lane variant of phantom_highway.yaml (issue 15): a closed one-lane ring of 5 km
+# The single-lane variant of phantom_highway.yaml: a closed one-lane ring of 5 km
 # with 35 cars per km, the same traffic (SUMO's IDM a = 0.5, b = 1.5, T = 1.5 s, s0 = 2 m,
 # speedFactor spread 0.1) at the IDM's equilibrium speed, +-3 m jitter, no lane changes
 # possible, no jam trigger. Waves form on their own and persist (docs/phantom_waves.md).

@@ -88,7 +88,7 @@ def test_rates_keep_their_names_and_sessions_their_numbers(capsys):
     a, b = Session(1, "automated", 0.1234567), Session(2, "automated", 0.1234568)
     assert a.name != b.name and a.name == "p0.1234567-automated"
     assert Session(1, "automated", 0.05).name == "p0.05-automated"
-    from hsc_cosim.cli import _penetrations
+    from hsc_cosim.cli.study import _penetrations
 
     assert _penetrations("-0,0.1") == [0.0, 0.1] and str(_penetrations("-0")[0]) == "0.0"
     assert main(["study", str(HIGHWAY), "--penetrations", "0,-0"]) == 2
@@ -344,9 +344,9 @@ def test_the_file_is_valid_on_its_own_and_dotted_keys_keep_defaults(tmp_path):
 
 
 def test_help_shows_defaults_only_where_there_are_some(capsys):
-    from hsc_cosim.cli import _parser
+    from hsc_cosim.cli import parser as make_parser
 
-    parser = _parser()
+    parser = make_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     for name, command in sub.choices.items():
         text = command.format_help()

@@ -11,8 +11,8 @@ from pathlib import Path
 from hsc_cosim.cli.common import UsageError, scenario_args, settings_of
 from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 from hsc_cosim.scenario.load import parse_set
+from hsc_cosim.scenario.open_road import OPEN_ROAD_RATES
 from hsc_cosim.scenario.schema import MAX_SEED
-from hsc_cosim.studies.request import OPEN_ROAD_RATES
 
 Command = Callable[[str, str], argparse.ArgumentParser]
 DEFAULT_PENETRATIONS = ",".join(f"{p:g}" for p in OPEN_ROAD_RATES)

@@ -20,6 +20,8 @@ import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from hsc_cosim.scenario.conditions import CONDITIONS
+
 ITEMS: tuple[tuple[str, str], ...] = (
     ("useful", "useless"),
     ("pleasant", "unpleasant"),
@@ -35,8 +37,8 @@ ITEMS: tuple[tuple[str, str], ...] = (
 MIRRORED = (3, 6, 8)
 USEFULNESS = (1, 3, 5, 7, 9)
 SATISFACTION = (2, 4, 6, 8)
-SYSTEMS = ("haptic", "automated")
-"""The conditions whose system is rated (the manual condition has none)."""
+SYSTEMS = tuple(n for n, c in CONDITIONS.items() if c.controller)
+"""The conditions whose system is rated: those the automation works in (haptic, automated)."""
 COLUMNS = (
     "participant",
     "system",

@@ -26,6 +26,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS, PAPER_CONDITIONS
+
 Scale = Literal["continuous", "count", "flag"]
 """``continuous``: a quantity (t intervals; the paper's paired t-test); ``count``: events
 in a session (on open roads an exact Poisson interval of the total); ``flag``: yes or no
@@ -46,8 +48,6 @@ against 0 % paired by seed."""
 NOT_NEGATIVE = (0.0, math.inf)
 SHARE = (0.0, 1.0)
 UNBOUNDED = (-math.inf, math.inf)
-MANUAL_HAPTIC_AUTOMATED = ("manual", "haptic", "automated")
-WITH_FAILURE = ("haptic", "automated")
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ def _of_groups(m: Metric) -> tuple[Metric, Metric]:
     )
 
 
-_RING_PAPER = dict(kinds=(RING,), compared=MANUAL_HAPTIC_AUTOMATED)
+_RING_PAPER = dict(kinds=(RING,), compared=PAPER_CONDITIONS)
 _BOX = dict(figure="boxplots", tables=(SUMMARY, POOLED))
 _RING_METRICS = (
     Metric(
@@ -244,7 +244,7 @@ _RING_METRICS = (
         bounds=UNBOUNDED,  # a gap after a collision is below 0
         figure="min_gap_after_failure",
         tables=(SUMMARY, POOLED),
-        compared=WITH_FAILURE,
+        compared=FAILURE_CONDITIONS,
     ),
     Metric(
         "reaction_time_s",
@@ -265,7 +265,7 @@ _RING_METRICS = (
         "flag",
         SHARE,
         tables=(SUMMARY, POOLED),
-        compared=WITH_FAILURE,
+        compared=FAILURE_CONDITIONS,
         paper_counts=(("haptic", 0), ("automated", 5)),
     ),
     Metric(

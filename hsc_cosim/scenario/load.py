@@ -8,6 +8,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +38,29 @@ class Override:
 
     def __str__(self) -> str:
         return f"{self.key}={json.dumps(self.value)}"
+
+
+Settings = Mapping[str, object] | Sequence[Override]
+"""Scenario keys as ``--set`` takes them, ``{"traffic.tau_s": 1.2}``, or
+:class:`~hsc_cosim.scenario.load.Override` s (which name their source, as the command
+line's flags do)."""
+
+
+def settings_overrides(settings: Settings | None, **keys: object) -> tuple[Override, ...]:
+    """``settings`` and then ``keys`` as overrides, checked (one-line
+    :class:`~hsc_cosim.scenario.schema.ScenarioError` naming what is wrong)."""
+    extra = tuple(Override(k, v, k) for k, v in keys.items())
+    if isinstance(settings, tuple | list) and all(isinstance(x, Override) for x in settings):
+        return (*settings, *extra)
+    if settings is not None and not isinstance(settings, Mapping):
+        raise ScenarioError(
+            "settings: a mapping of scenario keys to values, e.g. "
+            f"{{'traffic.tau_s': 1.2}}, not {type(settings).__name__}"
+        )
+    bad = next((k for k in settings or {} if not isinstance(k, str)), None)
+    if bad is not None:
+        raise ScenarioError(f"settings: the keys are dotted names, not {bad!r}")
+    return (*(Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()), *extra)
 
 
 IGNORED_BY_SUMO = {

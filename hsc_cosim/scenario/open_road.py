@@ -25,6 +25,9 @@ from hsc_cosim.scenario.schema import (
     VehicleConfig,
 )
 
+OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
+"""The shares of equipped cars (``penetration``) a study of an open road runs unless told."""
+
 
 class HighwayControllerConfig(ControllerConfig):
     """A highway's controller: U the highway's limit, the safety layer on."""

@@ -226,7 +226,7 @@ class SensorConfig(SchemaModel):
 RING_ENGINE_BRAKE_N = 350.0
 """The ring's car: the paper's simulator has an accelerator and a brake pedal only, so its
 car has an automatic gearbox, whose torque converter passes little engine braking at the
-ring's speeds (calibrated for issue 25 on population seeds 1-10: docs/fidelity.md); the
+ring's speeds (calibrated on population seeds 1-10: docs/fidelity.md); the
 open roads keep the 900 N of a car coasting in a low gear."""
 
 

@@ -30,7 +30,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-from traci import StepListener
 
 from hsc_cosim.models.chain import Chain
 from hsc_cosim.scenario.open_road import SumocfgScenario
@@ -40,7 +39,7 @@ from hsc_cosim.session.open_road import equipping
 from hsc_cosim.session.record import RunRecord, network_entry, record_bridge, write_signals
 from hsc_cosim.session.recording import open_road_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
-from hsc_cosim.sumo.bridge import SPEED_MODE_RULES, SumoBridge
+from hsc_cosim.sumo.bridge import SPEED_MODE_RULES, StepListener, SumoBridge
 
 BATCH_ROWS = 200_000  # trajectory rows written at once
 
@@ -73,10 +72,11 @@ class EquippedCars(StepListener):
         settings: Mapping[str, object] | None = None,
         force: bool = False,
     ) -> None:
-        from hsc_cosim.api import scenario as load
+        from hsc_cosim.scenario.load import load_scenario, settings_overrides
         from hsc_cosim.scenario.schema import ScenarioError
 
-        scn, overrides = load(scenario, settings)
+        ovs = settings_overrides(settings)
+        scn, overrides = load_scenario(scenario, *ovs), [str(ov) for ov in ovs]
         if scn.kind != "sumocfg":
             raise ScenarioError(f"{scenario}: a step listener takes a sumocfg scenario")
         bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_RULES)

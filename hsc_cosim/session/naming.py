@@ -35,8 +35,10 @@ def default_out_dir(
     condition: str | None = None,
     trace: Path | None = None,
     overrides: Sequence[str] = (),
+    live: bool = False,
 ) -> Path:
-    """``results/<name>-<condition>-...[-<settings>]``: one per session.
+    """``results/<name>-<condition>-...[-<settings>]``: one per session (``live-<condition>``
+    for a drive on a live pedal).
 
     On the ring ``-seed<S>`` and the participant (``-p<K>-pop<P>``; the ``idm`` baseline
     has none) or the pedal trace (``-trace-<file>``); on an open road
@@ -49,7 +51,7 @@ def default_out_dir(
     if penetration is not None:
         parts = [scn.name, condition, f"pen{penetration:g}", f"seed{scn.seed}"]
     else:
-        parts = [scn.name, condition, f"seed{scn.seed}"]
+        parts = [scn.name, f"live-{condition}" if live else condition, f"seed{scn.seed}"]
         if trace is not None:
             parts.append("trace-" + re.sub(r"[^A-Za-z0-9._-]", "_", trace.stem)[:40])
         elif CONDITIONS[condition].participant:

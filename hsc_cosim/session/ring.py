@@ -173,20 +173,18 @@ def run_session(
         return _run(scn, condition, out, fmt, pedal_input, hooks, tuple(overrides))
 
 
-def _run(
+def _record(
     scn: RingScenario,
     condition: str,
     out: Path,
     fmt: str,
     pedal_input: PedalInput | None,
-    hooks: SessionHooks,
     overrides: tuple[str, ...],
-) -> RunResult:
-    sumo_dir = out / "sumo"
-    sumo_dir.mkdir()
+    failure_s: float | None,
+) -> RunRecord:
+    """The ring session's ``run.json`` record, with what is known before it runs."""
     sumo_ego = not CONDITIONS[condition].participant
-    failure_s = scn.failure.time_s if scn.failure_in(condition) else None
-    record = RunRecord(
+    return RunRecord(
         out,
         scn,
         overrides,
@@ -203,6 +201,22 @@ def _run(
         substep_s=scn.substep_s,
         ego_id=EGO_ID,
     )
+
+
+def _run(
+    scn: RingScenario,
+    condition: str,
+    out: Path,
+    fmt: str,
+    pedal_input: PedalInput | None,
+    hooks: SessionHooks,
+    overrides: tuple[str, ...],
+) -> RunResult:
+    sumo_dir = out / "sumo"
+    sumo_dir.mkdir()
+    sumo_ego = not CONDITIONS[condition].participant
+    failure_s = scn.failure.time_s if scn.failure_in(condition) else None
+    record = _record(scn, condition, out, fmt, pedal_input, overrides, failure_s)
     state = LoopState()
     road: RingRoad | None = None
     car = None

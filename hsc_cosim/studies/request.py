@@ -15,11 +15,9 @@ from pathlib import Path
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.controllers import CONTROLLERS
 from hsc_cosim.scenario.kinds import KINDS, AnyScenario
+from hsc_cosim.scenario.open_road import OPEN_ROAD_RATES
 from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED
 from hsc_cosim.studies.plan import Session, StudyError, check_grid, highway_sessions
-
-OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
-"""The shares of equipped cars of an open road's study unless given."""
 
 MAX_WORKERS = 256
 MAX_POPULATIONS = 1000
@@ -71,7 +69,8 @@ def _count(value: object, name: str, hi: int) -> int:
     return value
 
 
-def _flag(value: object, name: str) -> bool:
+def flag(value: object, name: str) -> bool:
+    """``value`` if it is a bool, else a one-line :class:`StudyError` naming ``name``."""
     if not isinstance(value, bool):
         raise StudyError(f"{name}: True or False, not {value!r}")
     return value
@@ -154,7 +153,8 @@ def _ring_only(scn: AnyScenario, **arguments: object) -> None:
     for name, value in arguments.items():
         if value is not None:
             raise StudyError(
-                f"{name}: applies to open roads (highway, sumocfg), not to the {scn.kind} scenario"
+                f"{name}: does not apply to the {scn.kind} scenario (they apply to open "
+                "roads: highway, sumocfg)"
             )
 
 
@@ -178,7 +178,7 @@ def study_request(
     """Check a study's arguments (their types, bounds and the combinations that cannot
     run together) and the sessions they make; :class:`StudyError` naming the first
     argument that cannot be used. ``conditions`` default: the paper's three."""
-    if _flag(resume, "resume") and _flag(force, "force"):
+    if flag(resume, "resume") and flag(force, "force"):
         raise StudyError("resume and force: choose one")
     if scheduler is not None and not (
         isinstance(scheduler, str) and scheduler.startswith("tcp://")
