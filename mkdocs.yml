@@ -46,6 +46,7 @@ nav:
       - Scenario reference: scenarios.md
       - Command reference: cli.md
       - Python API: api.md
+      - Package reference: package.md
   - Evidence:
       - Fidelity: fidelity.md
       - Traffic calibration: calibration.md

@@ -1,4 +1,5 @@
-"""Metrics, statistics and figures from exported run directories (never imports SUMO)."""
+"""The analysis of studies from their files (never SUMO): tables, statistics, figures and
+reports of the ring and the open roads, and the one dispatch on a study's kind."""
 
 from __future__ import annotations
 
@@ -28,9 +29,9 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     if KINDS[read_plan(study)["kind"]].open_road:
         if compare is not None:
             raise StudyError("--compare: ring studies only")
-        from hsc_cosim.analysis.highway_report import analyze_highway
+        from hsc_cosim.analysis.open_road_report import analyze_open_road
 
-        return analyze_highway(study, recompute=recompute)
+        return analyze_open_road(study, recompute=recompute)
     if compare is not None and KINDS[read_plan(compare)["kind"]].open_road:
         raise StudyError(f"--compare: {compare} is not a ring study")
     from hsc_cosim.analysis.report import analyze as analyze_ring
@@ -44,7 +45,7 @@ def metric_keys(kind: str) -> list[str]:
     from hsc_cosim.scenario.kinds import KINDS
 
     if KINDS[kind].open_road:
-        from hsc_cosim.analysis.highway_report import metric_keys as open_road_keys
+        from hsc_cosim.analysis.open_road_report import metric_keys as open_road_keys
 
         return open_road_keys(kind)
     from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS

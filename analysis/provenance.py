@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from hsc_cosim.scenario.schema import OPEN_ROADS
+from hsc_cosim.scenario.kinds import OPEN_ROADS
 from hsc_cosim.storage.atomic import read_json
 from hsc_cosim.storage.rundir import PEDAL_LOSS_LIMIT_S
 from hsc_cosim.studies.plan import PROVENANCE, plan_sessions, value_label

@@ -9,7 +9,7 @@ the same network, cars and seed, side by side:
 - SUMO alone: the ``sumo`` binary on the network and routes the co-simulation wrote,
   with its native FCD output (the same attributes) as Parquet, as a whole process; and
   the same with the session's other outputs (trip information, edge emissions);
-- bare: ``run_highway_session(..., bare=True)``: the session engine with SUMO driving
+- bare: ``run_open_road_session(..., bare=True)``: the session engine with SUMO driving
   the equipped cars too (FCD converted into ``trajectories.parquet``);
 - co-simulation: the automated chain drives the equipped cars (one slot each).
 
@@ -38,7 +38,7 @@ import sumolib
 
 from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.scenario.open_road import HighwayScenario
-from hsc_cosim.session.open_road import OPEN_ROAD_FCD, run_highway_session
+from hsc_cosim.session.open_road import OPEN_ROAD_FCD, run_open_road_session
 from hsc_cosim.sumo.routes import write_edge_output
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -130,7 +130,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for bare in (True, False):
             out = Path(tmp) / ("bare" if bare else "cosim")
-            runs[bare] = run_highway_session(scn, out, bare=bare).run_info
+            runs[bare] = run_open_road_session(scn, out, bare=bare).run_info
         alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
         same = alone if a.no_emissions else sumo_alone(Path(tmp) / "cosim", Path(tmp), True)
     b, c = runs[True], runs[False]
@@ -179,7 +179,7 @@ def child(a: argparse.Namespace) -> None:
         return step(self)
 
     SumoBridge.step = sampled_step
-    r = run_highway_session(
+    r = run_open_road_session(
         scenario(a.vehicles, float(a.child[0]), a.penetration), Path(a.child[1])
     )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

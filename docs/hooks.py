@@ -33,9 +33,9 @@ KEY = re.compile(r"`([a-z_]+(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:=[^`]*)?`")
 
 
 def _cli_reference() -> str:
-    from hsc_cosim.cli import _parser
+    from hsc_cosim.cli import parser as make_parser
 
-    parser = _parser()
+    parser = make_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     parts = ["```", parser.format_help().rstrip(), "```", ""]
     for name, command in sub.choices.items():

@@ -5,6 +5,7 @@ of a size a reader takes in (docs/development.md)."""
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import pytest
@@ -65,6 +66,12 @@ def _imports(path: Path, top_level_only: bool = False) -> list[tuple[int, str]]:
                 sub = f"{node.module}.{a.name}"
                 found.append((node.lineno, sub if sub in MODULES else node.module))
     return found
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_every_module_imports(module):
+    """A name imported from where it no longer lives fails here, not in a user's session."""
+    importlib.import_module(module)
 
 
 def test_every_module_sits_on_a_floor():

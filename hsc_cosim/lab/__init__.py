@@ -1,2 +1,2 @@
-"""The lab: live pedals and their wire protocol, the driver's view, the pedal
-emulator, the experiment's protocol and the acceptance questionnaire."""
+"""The lab: live pedals, their wire protocol and calibration, the live set-up, the driver's
+view, the pedal emulator, the experiment's protocol and the acceptance questionnaire."""

@@ -326,4 +326,13 @@ def drive_live(
     source = Supervised(live) if CONDITIONS[condition].automated else live
     session = LiveSession(link, pacer, scene)
     hooks = SessionHooks(session.on_substep, stop, session.info, gui, session.attach)
-    return run_session(scn, condition, out, fmt, source, hooks, force, overrides)
+    return run_session(
+        scn,
+        condition,
+        out,
+        fmt=fmt,
+        pedal_input=source,
+        hooks=hooks,
+        force=force,
+        overrides=overrides,
+    )

@@ -1,5 +1,5 @@
-"""Metrics from a run's files (no SUMO): the ring's (the paper's section IV), an open
-road's and a configuration's network, and the trajectory geometry they share."""
+"""Metrics from a run's files (no SUMO): the ring's (the paper's section IV), an open road's
+and a network's, the trajectory geometry they share, and their registry."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ def run_metrics(run_dir: Path, info: dict) -> dict:
 
     kind = KINDS.get(str(info.get("kind", "ring")))
     if kind is not None and kind.open_road:
-        from hsc_cosim.metrics.open_road import highway_metrics
+        from hsc_cosim.metrics.open_road import open_road_metrics
 
-        return highway_metrics(run_dir, info)
+        return open_road_metrics(run_dir, info)
     from hsc_cosim.metrics.ring import compute_metrics
 
     return compute_metrics(run_dir, info)

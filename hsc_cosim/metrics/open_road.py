@@ -195,7 +195,7 @@ def _no_window(end_s: float, warmup_s: float) -> str:
     )
 
 
-def highway_metrics(
+def open_road_metrics(
     run_dir: str | Path,
     run_info: dict | None = None,
     warmup_s: float | None = None,

@@ -5,7 +5,7 @@ definition and the source it follows), what it can take (``scale`` and ``bounds`
 reports truncate intervals to them), on which scenario kinds it is measured, and where the
 reports show it (``tables``, ``figure``, the paper's comparisons ``compared`` and counts
 ``paper_counts``). :mod:`hsc_cosim.analysis.report`, :mod:`~hsc_cosim.analysis.stats`,
-:mod:`~hsc_cosim.analysis.pooled`, :mod:`~hsc_cosim.analysis.highway_report`, the box
+:mod:`~hsc_cosim.analysis.pooled`, :mod:`~hsc_cosim.analysis.open_road_report`, the box
 plots and the study's file list (:data:`hsc_cosim.studies.plan.FIGURES`) read it.
 Definitions are format strings over the scenario's ``metrics`` settings (the ring's also
 ``observe_s``, the failure's, and ``cars``).

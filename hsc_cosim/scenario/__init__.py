@@ -1,2 +1,2 @@
-"""What a session is: the scenario's schema, reading it (YAML, `--set`, a SUMO
-configuration), and the kinds and conditions a scenario may have."""
+"""What a session is: the schema (the ring, the open roads), reading it (YAML, `--set`, a
+SUMO configuration), and the registries of conditions, controllers and scenario kinds."""

@@ -29,7 +29,7 @@ OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
 """The shares of equipped cars (``penetration``) a study of an open road runs unless told."""
 
 
-class HighwayControllerConfig(ControllerConfig):
+class OpenRoadControllerConfig(ControllerConfig):
     """A highway's controller: U the highway's limit, the safety layer on."""
 
     u_mps: float = Field(33.33, gt=0, le=70, description="U where no lane limit applies")
@@ -83,16 +83,16 @@ class JamTriggerConfig(SchemaModel):
     duration_s: float = Field(20.0, gt=0, le=MAX_DURATION_S)
 
 
-class HighwayMetricsConfig(SchemaModel):
+class OpenRoadMetricsConfig(SchemaModel):
     """The highway metrics' window and stop-and-go threshold
-    (:func:`hsc_cosim.metrics.open_road.highway_metrics`)."""
+    (:func:`hsc_cosim.metrics.open_road.open_road_metrics`)."""
 
     warmup_s: float = Field(120.0, ge=0, le=MAX_DURATION_S, description="metrics start here")
     slow_mps: float = Field(10.0, gt=0, le=70, description="stop-and-go: slower than this")
     emissions: bool = Field(True, description="SUMO's edge emissions (fuel; a fifth of its step)")
 
 
-class HighwayFailureConfig(SchemaModel):
+class OpenRoadFailureConfig(SchemaModel):
     """A silent failure of every equipped car's gap sensor at once (paper section III at
     highway speed): from ``time_s`` the chains read a free road (1000 m) and the session
     runs on to its end. Manual drivers do not use the sensor; haptic drivers feel the
@@ -121,9 +121,9 @@ class _OpenRoad(Timing):
 
     participants: int = Field(24, ge=1, le=MAX_PARTICIPANTS, description="car k: k mod N")
     max_equipped: int = Field(400, ge=1, le=5000, description="slots of the chain")
-    metrics: HighwayMetricsConfig = HighwayMetricsConfig()
-    controller: HighwayControllerConfig = HighwayControllerConfig()
-    failure: HighwayFailureConfig = HighwayFailureConfig()
+    metrics: OpenRoadMetricsConfig = OpenRoadMetricsConfig()
+    controller: OpenRoadControllerConfig = OpenRoadControllerConfig()
+    failure: OpenRoadFailureConfig = OpenRoadFailureConfig()
     sensor: SensorConfig = SensorConfig()
     vehicle: VehicleConfig = VehicleConfig()
     pedals: PedalConfig = PedalConfig()
@@ -184,14 +184,14 @@ class EquippedConfig(SchemaModel):
     classes: tuple[str, ...] = ("passenger",)
 
 
-class NetworkMetricsConfig(HighwayMetricsConfig):
+class NetworkMetricsConfig(OpenRoadMetricsConfig):
     """The metrics of a SUMO configuration's network; ``route``: the edges, in driving
     order, of the time-space figure (``time_space.png`` in the run directory)."""
 
     route: tuple[str, ...] = ()
 
 
-class NetworkControllerConfig(HighwayControllerConfig):
+class NetworkControllerConfig(OpenRoadControllerConfig):
     """The controller on a configuration's network: the PI with saturation of Stern et al.
     (2018), as ``net osm`` writes it (the open road's wave damper, ``docs/networks.md``)."""
 

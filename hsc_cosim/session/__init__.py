@@ -37,15 +37,24 @@ def run(
     from hsc_cosim.scenario.kinds import KINDS
 
     if KINDS[scn.kind].open_road:
-        from hsc_cosim.session.open_road import run_highway_session
+        from hsc_cosim.session.open_road import run_open_road_session
 
         if condition not in (None, scn.condition) or pedal_input is not None:
             raise ValueError("an open road's drivers are its scenario's (condition, no pedal)")
-        return run_highway_session(
+        return run_open_road_session(
             scn, out_dir, force=force, overrides=overrides, stop=stop, progress=progress, fmt=fmt
         )
     from hsc_cosim.session.engine import SessionHooks
     from hsc_cosim.session.ring import run_session
 
     hooks = SessionHooks(progress=progress, stop=stop)
-    return run_session(scn, condition, out_dir, fmt, pedal_input, hooks, force, overrides)
+    return run_session(
+        scn,
+        condition,
+        out_dir,
+        fmt=fmt,
+        pedal_input=pedal_input,
+        hooks=hooks,
+        force=force,
+        overrides=overrides,
+    )

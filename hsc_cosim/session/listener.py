@@ -227,7 +227,7 @@ class EquippedCars(StepListener):
         teleports is, and the listener does nothing more (SUMO's step manager removes it
         at its next step, :meth:`step`).
         """
-        from hsc_cosim.metrics.open_road import highway_metrics
+        from hsc_cosim.metrics.open_road import open_road_metrics
 
         if self.closed:
             return {}
@@ -244,7 +244,7 @@ class EquippedCars(StepListener):
             try:
                 return record.finish(
                     self.state.ended_by,
-                    highway_metrics,
+                    open_road_metrics,
                     end_time_s=self.state.end_time_s or 0.0,
                     ego_contacts=self.state.contacts,
                 ).metrics

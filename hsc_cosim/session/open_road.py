@@ -79,9 +79,10 @@ FCD_TYPES = {
 """The types of SUMO's FCD Parquet columns (``vehicle_`` + name) for these attributes."""
 
 
-def run_highway_session(
+def run_open_road_session(
     scn: OpenRoadScenario,
     out_dir: Path,
+    *,
     bare: bool = False,
     force: bool = False,
     overrides: Sequence[str] = (),
@@ -96,7 +97,7 @@ def run_highway_session(
     Writes ``trajectories.FMT`` (every car every step, ``is_ego`` marking equipped
     cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
     warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
-    (:func:`hsc_cosim.metrics.open_road.highway_metrics`) and ``run.json`` (last). An
+    (:func:`hsc_cosim.metrics.open_road.open_road_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then
     re-raised as :class:`hsc_cosim.session.record.SessionError`. A configuration SUMO refuses to
@@ -108,7 +109,7 @@ def run_highway_session(
     try:
         with claimed(out, RUN_TREE, force, "run"):  # idm: SUMO drives the equipped cars too
             try:
-                return _run_highway(
+                return _run_open_road(
                     scn,
                     out,
                     bare or not CONDITIONS[scn.condition].participant,
@@ -128,7 +129,7 @@ def run_highway_session(
         raise
 
 
-def _run_highway(
+def _run_open_road(
     scn: OpenRoadScenario,
     out: Path,
     bare: bool,
@@ -137,7 +138,7 @@ def _run_highway(
     progress: Callable | None = None,
     fmt: str = "parquet",
 ) -> RunResult:
-    from hsc_cosim.metrics.open_road import highway_metrics
+    from hsc_cosim.metrics.open_road import open_road_metrics
 
     sumo_dir = out / "sumo"
     sumo_dir.mkdir()
@@ -193,7 +194,7 @@ def _run_highway(
         t = state.end_time_s or 0.0
         return record.finish(
             state.ended_by,
-            highway_metrics,
+            open_road_metrics,
             end_time_s=t,
             ego_contacts=state.contacts,
             real_time_factor=t / wall if wall > 0 else None,

@@ -126,6 +126,7 @@ def run_session(
     scn: RingScenario,
     condition: str | None = None,
     out_dir: Path | None = None,
+    *,
     fmt: str = "parquet",
     pedal_input: PedalInput | None = None,
     hooks: SessionHooks | None = None,

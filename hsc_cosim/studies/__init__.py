@@ -1,2 +1,2 @@
-"""Studies: the plan of sessions, running them (processes or Dask), resuming, and
-the expectations that gate a study in CI."""
+"""Studies: the plan of sessions, their checked arguments, where they run (processes or
+Dask), resuming, studies of people, and the expectations that gate a study in CI."""

@@ -224,7 +224,7 @@ def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
     ]
 
 
-def highway_sessions(
+def open_road_sessions(
     penetrations: Iterable[float],
     conditions: Iterable[str],
     controllers: Sequence[str] | None = None,

@@ -17,7 +17,7 @@ from hsc_cosim.scenario.controllers import CONTROLLERS
 from hsc_cosim.scenario.kinds import KINDS, AnyScenario
 from hsc_cosim.scenario.open_road import OPEN_ROAD_RATES
 from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, MAX_SEED
-from hsc_cosim.studies.plan import Session, StudyError, check_grid, highway_sessions
+from hsc_cosim.studies.plan import Session, StudyError, check_grid, open_road_sessions
 
 MAX_WORKERS = 256
 MAX_POPULATIONS = 1000
@@ -136,7 +136,7 @@ def _open_road_sessions(
         seeds = _seeds(traffic_seeds, "traffic_seeds", most=10**6)
         if _sets(request["overrides"], "seed"):
             raise StudyError("traffic_seeds: not with the scenario's seed set (choose one)")
-    return highway_sessions(rates, request["conditions"], kinds, seeds)
+    return open_road_sessions(rates, request["conditions"], kinds, seeds)
 
 
 def _conditions(value: object) -> tuple[str, ...]:

@@ -19,6 +19,9 @@ from pathlib import Path
 import libsumo
 import numpy as np
 
+# the base of a step listener, re-exported (libsumo imports traci itself)
+from traci import StepListener as StepListener
+
 from hsc_cosim.models.traffic_rules import TLS_YELLOW_MIN_DECEL_MPS2, stop_decel_mps2
 from hsc_cosim.sumo.launch import SumoError, replay_args, session_args
 from hsc_cosim.sumo.way_ahead import Car, Lane, WayAhead

@@ -35,7 +35,7 @@ from hsc_cosim.analysis.style import (
     save_figure,
 )
 
-from hsc_cosim.metrics.open_road import highway_metrics
+from hsc_cosim.metrics.open_road import open_road_metrics
 from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, bounds, of_kind, scale
 from hsc_cosim.metrics.registry import metric_keys as metric_keys
 from hsc_cosim.storage.atomic import read_json, write_csv
@@ -55,14 +55,14 @@ def reported(kind: str) -> tuple[Metric, ...]:
     return tuple(m for m in of_kind(kind) if TRAFFIC in m.tables or SAFETY in m.tables)
 
 
-def analyze_highway(study: str | Path, recompute: bool = False) -> Path:
+def analyze_open_road(study: str | Path, recompute: bool = False) -> Path:
     """Write ``metrics.csv``, ``summary.csv``, ``figures/<metric>.png`` and the report."""
     study = Path(study)
     with locked(study, "study"):
         remove_derived(study)
-        metrics = collect_metrics(study, recompute, highway_metrics)
+        metrics = collect_metrics(study, recompute, open_road_metrics)
         kind = read_plan(study)["scenario"]["controller"]["kind"]
-        return _analyze_highway(study, metrics, kind)
+        return _analyze_open_road(study, metrics, kind)
 
 
 def _matches(d: pd.DataFrame, key: str, value: object) -> pd.Series:
@@ -236,7 +236,7 @@ def _table_lines(summary: pd.DataFrame, shown: dict[str, Metric], grid: Sequence
     return out
 
 
-def _analyze_highway(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
+def _analyze_open_road(study: Path, metrics: pd.DataFrame, kind: str) -> Path:
     for col in ("controller", "seed"):
         if col not in metrics:
             metrics[col] = None
