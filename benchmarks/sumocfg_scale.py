@@ -3,7 +3,7 @@
 Two networks, each a SUMO configuration as ``hsc-cosim net osm`` writes it (demand by
 SUMO's ``randomTrips.py``, step 0.5 s):
 
-- ``nairobi``: ``examples/nairobi-cbd.osm.gz`` (576 edges, traffic signals), one departure
+- ``nairobi``: ``data/nairobi-cbd.osm.gz`` (576 edges, traffic signals), one departure
   every 3 s for 1800 s (600 cars);
 - ``grid``: a ``netgenerate`` city grid (``--size`` x ``--size`` junctions 200 m apart, two
   lanes each way, traffic lights), one departure every ``--period`` s for 1800 s.
@@ -37,7 +37,7 @@ HSC = ROOT / ".venv" / "bin" / "hsc-cosim"
 
 
 def nairobi(folder: Path) -> Path:
-    net = build_osm(ROOT / "examples" / "nairobi-cbd.osm.gz", folder)
+    net = build_osm(ROOT / "data" / "nairobi-cbd.osm.gz", folder)
     demand = write_demand(net.net_file, folder / "nairobi-cbd.rou.xml", 1, 3.0, 1800.0, 5.0)
     return write_osm_scenario(net, demand, 1800.0)[0]
 

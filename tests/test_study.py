@@ -567,7 +567,7 @@ def test_several_populations_are_pooled_with_intervals(tmp_path, capsys):
         ("pedal_activity.py", [], "| manual | "),
     ):
         proc = subprocess.run(
-            [sys.executable, str(ROOT / "docs" / script), str(out), *extra],
+            [sys.executable, str(ROOT / "experiments" / script), str(out), *extra],
             capture_output=True,
             text=True,
             check=False,

@@ -21,7 +21,7 @@ def actionlint(*files) -> subprocess.CompletedProcess:
     assert node, "make test needs Node.js (actionlint)"
     assert (NODE_MODULES / "actionlint").is_dir(), "make test installs actionlint (npm)"
     return subprocess.run(
-        [node, str(ROOT / "tests" / "actionlint.cjs"), *map(str, files)],
+        [node, str(ROOT / "tools" / "actionlint.cjs"), *map(str, files)],
         env=os.environ | {"NODE_PATH": str(NODE_MODULES)},
         capture_output=True,
         text=True,

@@ -62,7 +62,7 @@ EIDM_ATTRIBUTES = (
 )
 """SUMO's EIDM vType attributes beyond those of every IDM (SUMOXMLDefinitions, SUMO 1.28)
 that act: ``vehdynamics`` and ``maxvehpreview`` are read by SUMO and change nothing
-(identical trajectories at 1, 2 and 3; ``docs/key_audit.py``), so they are refused."""
+(identical trajectories at 1, 2 and 3; ``experiments/key_audit.py``), so they are refused."""
 
 
 class ScenarioError(ValueError):

@@ -7,7 +7,7 @@ analysis window (75 s to the failure or the end): the share of time the accelera
 above 45 %, its standard deviation, the share of time the brake is pressed and the ego's
 speed standard deviation; medians over the sessions::
 
-    .venv/bin/python docs/pedal_activity.py results/validation
+    .venv/bin/python experiments/pedal_activity.py results/validation
 """
 
 from __future__ import annotations

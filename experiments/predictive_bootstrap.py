@@ -6,7 +6,7 @@ three sessions, paired) and draws ``--studies`` 24-participant studies with repl
 then runs the same check as the pooled analysis (``hsc_cosim.analysis.pooled``) on them.
 It is a screen, not the validation: the validation runs one study per unseen population::
 
-    .venv/bin/python docs/predictive_bootstrap.py results/calibration
+    .venv/bin/python experiments/predictive_bootstrap.py results/calibration
 """
 
 from __future__ import annotations

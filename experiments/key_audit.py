@@ -34,7 +34,7 @@ trajectories (the ring-layout keys also on scenarios/phantom_highway.yaml).
 
 Run from the repository root::
 
-    .venv/bin/python docs/key_audit.py    # about 12 min on two idle cores
+    .venv/bin/python experiments/key_audit.py    # about 12 min on two idle cores
 
 Everything is written under ``--out`` (default /tmp/keyaudit): the run directories,
 ``key_audit.json`` (every comparison) and ``key_audit.md`` (the table, also printed).

@@ -5,11 +5,12 @@ the safety layer, SUMO driving the equipped cars until ``controller.start_s``, 6
 traffic seed 1, 5 % equipped, 1500 s: ``docs/figures/phantom_lane_time_space.png`` (and
 its PDF), lane 0, from :func:`hsc_cosim.analysis.figures.lane_time_space`.
 
-Run: ``.venv/bin/python docs/phantom_time_space.py`` (about a minute).
+Run: ``.venv/bin/python experiments/phantom_time_space.py`` (about a minute).
 """
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from pathlib import Path
 
@@ -22,11 +23,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "docs" / "figures" / "phantom_lane_time_space.png"
+    )
+    a = ap.parse_args()
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", penetration=0.05)
     with tempfile.TemporaryDirectory() as tmp:
         run = run_highway_session(scn, Path(tmp) / "run").out_dir
-        out = ROOT / "docs" / "figures" / "phantom_lane_time_space.png"
-        print(lane_time_space(run, out, lane=0, start_s=scn.controller.start_s))
+        print(lane_time_space(run, a.out, lane=0, start_s=scn.controller.start_s))
 
 
 if __name__ == "__main__":

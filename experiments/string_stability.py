@@ -5,11 +5,12 @@ A platoon of cars ``a = f(s, v, v_lead)`` is string stable iff, at the equilibri
 gap, own speed and leader speed; from |G(iw)| <= 1 at small w of the follower's
 transfer function G = (f_s + f_l s) / (s**2 - f_v s + f_s)).
 
-    .venv/bin/python docs/string_stability.py
+    .venv/bin/python experiments/string_stability.py
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 
 from scipy.optimize import brentq
@@ -32,6 +33,7 @@ def criterion(gap_m: float, a: float) -> tuple[float, float]:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     loop_m, n_cars = 264.06, 21
     gap_all_idm = loop_m / n_cars - L_CAR
     gap_with_ego = (loop_m - n_cars * L_CAR - 5.27) / (n_cars - 1)  # automated ego at 5.27 m

@@ -2,8 +2,8 @@
 
 Regenerates the tables of docs/calibration.md::
 
-    .venv/bin/python docs/calibrate_traffic.py --seeds 1-50
-    .venv/bin/python docs/calibrate_traffic.py --seeds 1-10 --grid traffic.accel_mps2=0.6,0.8
+    .venv/bin/python experiments/calibrate_traffic.py --seeds 1-50
+    .venv/bin/python experiments/calibrate_traffic.py --seeds 1-10 --grid traffic.accel_mps2=0.6,0.8
 
 Every scenario key can be set (``--set KEY=VALUE``, as ``hsc-cosim run``) and one key swept
 (``--grid KEY=V1,V2,...``). Each session runs the default scenario's first 480 s without the
