@@ -27,7 +27,7 @@ def ring_scenario() -> Scenario:
 def session_runs(tmp_path_factory, ring_scenario) -> dict[tuple[str, int], RunResult]:
     """Full 480 s sessions of the default scenario for two seeds, idm and automated.
 
-    The silent failure is off here (its tests are in ``test_conditions_sumo``).
+    The silent failure is off here (its tests are in ``tests/session/test_ring_conditions.py``).
     """
     out = tmp_path_factory.mktemp("runs")
     runs = {}

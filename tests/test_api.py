@@ -9,8 +9,7 @@ import pytest
 
 from hsc_cosim import api
 from hsc_cosim.scenario.schema import ScenarioError
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 SHORT = {"duration_s": 100, "failure.enabled": False}
@@ -42,7 +41,7 @@ def test_a_study_and_its_sessions_as_one_table(tmp_path):
 
 
 def test_a_configuration_study_with_a_grid_from_python(tmp_path):
-    from .test_sumocfg import make_user_folder
+    from tests.sumo.test_staging import make_user_folder
 
     cfg = make_user_folder(tmp_path) / "my.sumocfg"
     r = api.run(cfg, "automated", tmp_path / "one", {"penetration": 0.2, "duration_s": 30.0})
@@ -74,7 +73,7 @@ def test_a_configuration_study_with_a_grid_from_python(tmp_path):
 
 @pytest.fixture(scope="module")
 def user_cfg(tmp_path_factory):
-    from .test_sumocfg import make_user_folder
+    from tests.sumo.test_staging import make_user_folder
 
     return make_user_folder(tmp_path_factory.mktemp("cfg")) / "my.sumocfg"
 

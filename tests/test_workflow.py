@@ -10,7 +10,7 @@ import subprocess
 
 import yaml
 
-from .conftest import ROOT
+from tests.conftest import ROOT
 
 WORKFLOW = ROOT / ".github" / "workflows" / "test.yml"
 NODE_MODULES = ROOT / ".venv" / "npm" / "node_modules"

@@ -12,8 +12,7 @@ import pytest
 from hsc_cosim.models.driver import participant
 from hsc_cosim.scenario.load import Override, load_scenario, parse_set
 from hsc_cosim.scenario.schema import ScenarioError
-
-from .conftest import RING_YAML, ROOT
+from tests.conftest import RING_YAML, ROOT
 
 
 def test_default_scenario_is_the_paper_setup():

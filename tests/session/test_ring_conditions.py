@@ -8,8 +8,7 @@ from hsc_cosim.cli import main
 from hsc_cosim.scenario.schema import Dist
 from hsc_cosim.session.ring import run_session
 from hsc_cosim.storage.rundir import read_table
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 

@@ -9,8 +9,7 @@ import csv
 import pytest
 
 from hsc_cosim.cli import main
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 STUDY = [

@@ -10,8 +10,7 @@ from pathlib import Path
 import pytest
 
 from hsc_cosim.cli import main
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 STUDY = [
     "study",

@@ -20,8 +20,7 @@ from hsc_cosim.cli import main
 from hsc_cosim.scenario.load import Override, load_scenario
 from hsc_cosim.scenario.schema import ScenarioError
 from hsc_cosim.scenario.sumocfg import SumocfgError, input_digests, read_sumocfg
-
-from .test_sumocfg import _junction_folder, make_user_folder
+from tests.sumo.test_staging import _junction_folder, make_user_folder
 
 pytestmark = pytest.mark.sumo
 GAME = Path(sumo.SUMO_HOME) / "tools" / "game"  # the wheel's
@@ -459,7 +458,7 @@ def test_trajectories_in_the_format_asked_and_help_names_sumocfg(user, tmp_path,
 def test_a_bare_configuration_gets_the_controller_net_osm_writes(user):
     from hsc_cosim.scenario.load import validate_scenario
 
-    osm = (Path(__file__).resolve().parents[1] / "sumo_net" / "osm.py").read_text()
+    osm = (Path(__file__).resolve().parents[2] / "sumo_net" / "osm.py").read_text()
     assert "controller: {kind: pi_saturation}" in osm
     assert load_scenario(user / "my.sumocfg").controller.kind == "pi_saturation"
     yaml_cfg = validate_scenario({"kind": "sumocfg", "sumocfg": str(user / "my.sumocfg")})

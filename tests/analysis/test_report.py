@@ -13,8 +13,7 @@ from hsc_cosim.analysis.stats import holm, mcnemar, mean_ci, paired_t
 from scipy import stats as sps
 
 from hsc_cosim.cli import main
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FIGURES = (

@@ -16,8 +16,7 @@ from hsc_cosim.models.pedal_sources import ConstantPedals
 from hsc_cosim.scenario.load import Override, load_scenario
 from hsc_cosim.session.ring import run_session
 from hsc_cosim.storage.rundir import read_table
-
-from .conftest import RING_YAML, ROOT
+from tests.conftest import RING_YAML, ROOT
 
 pytestmark = pytest.mark.sumo
 

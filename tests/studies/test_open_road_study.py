@@ -13,8 +13,7 @@ import pytest
 
 from hsc_cosim.cli import main
 from hsc_cosim.studies.plan import highway_sessions, with_grid
-
-from .test_sumocfg import make_user_folder
+from tests.sumo.test_staging import make_user_folder
 
 sumo = pytest.mark.sumo
 

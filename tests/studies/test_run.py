@@ -24,9 +24,8 @@ from hsc_cosim.studies.plan import (
     sessions,
 )
 from hsc_cosim.studies.run import run_study
-
-from .conftest import RING_YAML, ROOT
-from .study_helpers import crash_participant_2
+from tests.conftest import RING_YAML, ROOT
+from tests.studies.helpers import crash_participant_2
 
 pytestmark = pytest.mark.sumo
 CLI = [sys.executable, "-m", "hsc_cosim.cli"]

@@ -1,4 +1,4 @@
-"""Results that never lie (issue 22): what is read, named, interrupted, tested and reported
+"""Results that never lie: what is read, named, interrupted, tested and reported
 is what happened. Real SUMO, real processes, a real Dask scheduler."""
 
 from __future__ import annotations

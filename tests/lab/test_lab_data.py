@@ -1,5 +1,5 @@
 """Human data that can be trusted: a lab's drives and answers are never faked, lost or
-mixed (issue 21). Real SUMO, real processes, the real wire protocols."""
+mixed. Real SUMO, real processes, the real wire protocols."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.studies.plan import Session, StudyError, check_session
 from hsc_cosim.studies.run import add_participant
 from tests.conftest import RING_YAML
-from tests.test_live import free_port
+from tests.lab.test_live import free_port
 
 SHORT = [
     "--duration",

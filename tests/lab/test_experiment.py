@@ -31,7 +31,7 @@ from hsc_cosim.lab.live import PedalCalibration
 from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
 from hsc_cosim.lab.wire import MAX_SCENE_BYTES, encode_scene, parse_scene
 from tests.conftest import RING_YAML
-from tests.test_live import free_port
+from tests.lab.test_live import free_port
 
 
 def test_latin_square_is_balanced():

@@ -14,8 +14,7 @@ import pytest
 
 from hsc_cosim.models import kernels
 from hsc_cosim.session.ring import ring_step, sample_ring_args, sense_ring
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
 

@@ -15,8 +15,7 @@ from hsc_cosim.cli import main
 from hsc_cosim.session.record import SessionError
 from hsc_cosim.session.ring import run_session
 from hsc_cosim.storage.rundir import read_table, verify_run
-
-from .conftest import RING_YAML, ROOT
+from tests.conftest import RING_YAML, ROOT
 
 pytestmark = pytest.mark.sumo
 RUN = ["run", str(RING_YAML), "--duration", "20"]

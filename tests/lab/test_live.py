@@ -21,8 +21,7 @@ from hsc_cosim.lab.pedal_emulator import make_profile, run_emulator
 from hsc_cosim.lab.wire import DatagramError, encode_command, parse_address, parse_pedal
 from hsc_cosim.models.haptic_pedal import haptic_stiffness
 from hsc_cosim.storage.rundir import read_table, verify_run
-
-from .conftest import RING_YAML
+from tests.conftest import RING_YAML
 
 K, TRAVEL = 100.0, 0.30  # the default pedal
 
