@@ -58,6 +58,21 @@ def study_cli(out: Path, *extra: str, participants: int = 2, duration: float = 2
     ]
 
 
+@pytest.fixture(scope="session")
+def finished_study(tmp_path_factory) -> Path:
+    """The study of ``study_cli(out)`` (four short sessions), run once per test process;
+    the tests that only read or damage it take a copy (:func:`copy_of`)."""
+    out = tmp_path_factory.mktemp("shared") / "study"
+    assert main(study_cli(out)) == 0
+    return out
+
+
+def copy_of(study: Path, out: Path) -> Path:
+    """A copy of a finished study at ``out``, its files with their times."""
+    shutil.copytree(study, out, symlinks=True)
+    return out
+
+
 def test_failing_session_does_not_stop_the_study(short, tmp_path):
     (tmp_path / "runs").mkdir(parents=True)
     (tmp_path / "study.json").write_text("{}")  # not a study: refused without --force
@@ -119,9 +134,10 @@ def test_resume_after_an_interrupted_study(short, tmp_path):
         assert (tmp_path / "runs" / name / "run.json").stat().st_mtime_ns == mtimes[name]
 
 
-def test_corrupt_runs_are_failed_in_the_analysis_and_rerun_on_resume(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_corrupt_runs_are_failed_in_the_analysis_and_rerun_on_resume(
+    finished_study, tmp_path, capsys
+):
+    out = copy_of(finished_study, tmp_path / "study")
     runs = out / "runs"
     text = (runs / "01-haptic" / "run.json").read_text()
     (runs / "01-haptic" / "run.json").write_text(text[: len(text) // 2])  # truncated JSON
@@ -143,9 +159,8 @@ def test_corrupt_runs_are_failed_in_the_analysis_and_rerun_on_resume(tmp_path, c
     assert table.loc["01-manual", "status"] == "skipped"
 
 
-def test_stale_sessions_csv_never_marks_missing_runs_ok(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_stale_sessions_csv_never_marks_missing_runs_ok(finished_study, tmp_path, capsys):
+    out = copy_of(finished_study, tmp_path / "study")
     capsys.readouterr()
     assert main(study_cli(out)) == 2  # a new study into a finished one: refused
     err = capsys.readouterr().err.strip().splitlines()
@@ -160,9 +175,8 @@ def test_stale_sessions_csv_never_marks_missing_runs_ok(tmp_path, capsys):
     assert complete_sessions(out) == (2, 4)
 
 
-def test_a_study_directory_refuses_other_settings(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_a_study_directory_refuses_other_settings(finished_study, tmp_path, capsys):
+    out = copy_of(finished_study, tmp_path / "study")
     capsys.readouterr()
     for extra, needle in (
         (["--seed", "9"], "seed 9"),
@@ -412,9 +426,8 @@ def test_sumo_warnings_go_to_the_session_log_not_the_console(tmp_path):
     assert "Warning" not in proc.stderr and "Warning" not in proc.stdout
 
 
-def test_force_never_deletes_what_is_not_the_studys(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_force_never_deletes_what_is_not_the_studys(finished_study, tmp_path, capsys):
+    out = copy_of(finished_study, tmp_path / "study")
     assert {p.name for p in (out / "figures").iterdir()} <= set(FIGURES)
     for extra in ("figures/my_annotated.png", "runs/01-manual/notes.txt", "runs/extra/keep.csv"):
         path = out / extra
@@ -429,9 +442,8 @@ def test_force_never_deletes_what_is_not_the_studys(tmp_path, capsys):
     assert main([*study_cli(out), "--force"]) == 0
 
 
-def test_a_study_with_no_usable_session_is_reported_not_crashed(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_a_study_with_no_usable_session_is_reported_not_crashed(finished_study, tmp_path, capsys):
+    out = copy_of(finished_study, tmp_path / "study")
     shutil.rmtree(out / "runs")
     assert main(["analyze", str(out)]) == 0
     report = (out / "report.md").read_text()
@@ -441,9 +453,8 @@ def test_a_study_with_no_usable_session_is_reported_not_crashed(tmp_path, capsys
     assert metrics["reason"].str.contains("run.json: missing").all()
 
 
-def test_an_incomplete_manifest_is_not_a_complete_run(tmp_path):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_an_incomplete_manifest_is_not_a_complete_run(finished_study, tmp_path):
+    out = copy_of(finished_study, tmp_path / "study")
     run = out / "runs" / "01-manual"
     info = json.loads((run / "run.json").read_text())
     del info["files"]["ego.parquet"]
@@ -462,9 +473,8 @@ def test_an_incomplete_manifest_is_not_a_complete_run(tmp_path):
         (lambda p: p["scenario"].update(seed=-1), "seed"),
     ],
 )
-def test_a_hand_edited_manifest_is_one_line(tmp_path, capsys, edit, needle):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_a_hand_edited_manifest_is_one_line(finished_study, tmp_path, capsys, edit, needle):
+    out = copy_of(finished_study, tmp_path / "study")
     plan = json.loads((out / "study.json").read_text())
     edit(plan)
     (out / "study.json").write_text(json.dumps(plan))
@@ -474,9 +484,8 @@ def test_a_hand_edited_manifest_is_one_line(tmp_path, capsys, edit, needle):
     assert len(err) == 1 and "study.json" in err[0] and needle in err[0], err
 
 
-def test_resume_names_the_first_differing_session(tmp_path, capsys):
-    out = tmp_path / "study"
-    assert main(study_cli(out)) == 0
+def test_resume_names_the_first_differing_session(finished_study, tmp_path, capsys):
+    out = copy_of(finished_study, tmp_path / "study")
     capsys.readouterr()
     swapped = [a if a != "manual,haptic" else "haptic,manual" for a in study_cli(out, "--resume")]
     assert main(swapped) == 2
