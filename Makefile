@@ -52,12 +52,13 @@ $(ACTIONLINT):
 	npm install --silent --no-audit --no-fund --prefix $(VENV)/npm actionlint@2.0.6
 
 # ruff, the documentation site built strictly (a broken link, a stale generated page or a
-# scenario key that does not exist fails), then every test on two processes
+# scenario key that does not exist fails), then every test on two processes (the tests that
+# share a fixture's sessions on one of them: tests/conftest.py SHARED_RUNS)
 test: install browser $(ACTIONLINT)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mkdocs build --strict --site-dir .site  # not --quiet: it hides the warnings strict counts
-	$(BIN)/python -m pytest -q -n $(WORKERS)
+	$(BIN)/python -m pytest -q -n $(WORKERS) --dist loadgroup
 
 # the pure models and parsers only (no SUMO): well under a minute
 test-fast: install $(ACTIONLINT)

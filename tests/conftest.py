@@ -18,6 +18,28 @@ ROOT = Path(__file__).resolve().parents[1]
 RING_YAML = ROOT / "scenarios" / "ring.yaml"
 
 
+SHARED_RUNS = (
+    "session_runs",  # below: four full ring sessions
+    "finished_study",  # tests/studies/test_run.py
+    "study",  # tests/analysis/test_report.py: nine full sessions and their report
+    "grid_study",  # tests/studies/test_grid.py
+    "short_run",  # tests/session/test_open_road.py
+    "config_run",  # tests/session/test_session_end.py
+    "rate_runs",  # tests/sumo/test_staging.py
+)
+"""Fixtures that run sessions or a study once for several tests. ``make test`` runs with
+``--dist loadgroup``: the tests that use one run on one worker, so it is run once."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Each test that uses a fixture of :data:`SHARED_RUNS` joins that fixture's xdist group."""
+    for item in items:
+        shared = [name for name in SHARED_RUNS if name in getattr(item, "fixturenames", ())]
+        if shared:
+            module = item.module.__name__ if item.module else ""
+            item.add_marker(pytest.mark.xdist_group(f"{module}:{shared[0]}"))
+
+
 @pytest.fixture(scope="session")
 def ring_scenario() -> Scenario:
     return load_scenario(RING_YAML)
