@@ -53,7 +53,7 @@ CONFIGS = (
 
 def one(name: str, penetration: float, controller: dict, seed: int) -> dict:
     from hsc_cosim.scenario.load import load_scenario
-    from hsc_cosim.session.open_road import run_highway_session
+    from hsc_cosim.session.open_road import run_open_road_session
 
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", seed=seed)
     scn = scn.model_copy(
@@ -63,7 +63,7 @@ def one(name: str, penetration: float, controller: dict, seed: int) -> dict:
         }
     )
     with tempfile.TemporaryDirectory() as tmp:
-        r = run_highway_session(scn, Path(tmp) / "run")
+        r = run_open_road_session(scn, Path(tmp) / "run")
     m = r.metrics
     return {
         "name": name,
@@ -104,7 +104,7 @@ def main() -> None:
         "(3 m/s², 0.5 s, 2 m), 1500 s, metrics over 900-1500 s. Mean over the calibration "
         "seeds; the change is against no equipped car on the same seed. Collisions and "
         "emergency brakings of plain cars are totals over the seeds "
-        "(`hsc_cosim/highway_metrics.py`). The penetration study validates the choice on "
+        "(`hsc_cosim/open_road_metrics.py`). The penetration study validates the choice on "
         "other seeds (README).",
         "",
         "| controller | speed std [m/s] (change) | stop-and-go < 5 m/s (change) | flow [veh/h] "

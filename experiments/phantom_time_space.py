@@ -17,7 +17,7 @@ from pathlib import Path
 from hsc_cosim.analysis.figures import lane_time_space
 
 from hsc_cosim.scenario.load import load_scenario
-from hsc_cosim.session.open_road import run_highway_session
+from hsc_cosim.session.open_road import run_open_road_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,7 @@ def main() -> None:
     a = ap.parse_args()
     scn = load_scenario(ROOT / "scenarios" / "phantom_highway.yaml", penetration=0.05)
     with tempfile.TemporaryDirectory() as tmp:
-        run = run_highway_session(scn, Path(tmp) / "run").out_dir
+        run = run_open_road_session(scn, Path(tmp) / "run").out_dir
         print(lane_time_space(run, a.out, lane=0, start_s=scn.controller.start_s))
 
 

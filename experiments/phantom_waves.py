@@ -31,11 +31,11 @@ VARIANTS = ("phantom_highway", "phantom_highway_1lane")
 
 def one(variant: str, seed: int) -> dict:
     from hsc_cosim.scenario.load import load_scenario
-    from hsc_cosim.session.open_road import run_highway_session
+    from hsc_cosim.session.open_road import run_open_road_session
 
     scn = load_scenario(ROOT / "scenarios" / f"{variant}.yaml", seed=seed)
     with tempfile.TemporaryDirectory() as tmp:
-        r = run_highway_session(scn, Path(tmp) / "run", bare=True)
+        r = run_open_road_session(scn, Path(tmp) / "run", bare=True)
         t = pq.read_table(
             Path(tmp) / "run" / "trajectories.parquet", columns=["t_s", "veh_id", "speed_mps"]
         ).to_pandas()

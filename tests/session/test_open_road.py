@@ -10,7 +10,7 @@ from pydantic import ValidationError
 from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.scenario.open_road import HighwayScenario
 from hsc_cosim.scenario.schema import ScenarioError
-from hsc_cosim.session.open_road import run_highway_session
+from hsc_cosim.session.open_road import run_open_road_session
 from tests.conftest import RING_YAML
 
 pytestmark = pytest.mark.sumo
@@ -24,7 +24,7 @@ def short_run(tmp_path_factory):
         network={"length_m": 2500.0, "ramp_at_m": 1000.0},
         jam_trigger={"time_s": 100.0, "position_m": 2000.0},
     )
-    return scn, run_highway_session(scn, tmp_path_factory.mktemp("hw") / "run")
+    return scn, run_open_road_session(scn, tmp_path_factory.mktemp("hw") / "run")
 
 
 def test_equipped_cars_drive_without_teleports_or_collisions(short_run):
@@ -59,7 +59,7 @@ def test_equipped_cars_with_synthetic_drivers(tmp_path, condition):
         network={"length_m": 2000.0, "ramp_at_m": 800.0},
         jam_trigger={"time_s": 60.0, "position_m": 1500.0},
     )
-    info = run_highway_session(scn, tmp_path / condition).run_info
+    info = run_open_road_session(scn, tmp_path / condition).run_info
     assert info["condition"] == condition and info["equipped_inserted"] > 10
     assert info["teleports"] == 0 and info["sumo_collisions"] == []
     traj = pd.read_parquet(tmp_path / condition / "trajectories.parquet")
@@ -78,7 +78,7 @@ def test_without_edge_emissions_the_fuel_is_unknown_and_trips_carry_none(tmp_pat
         network={"length_m": 1500.0, "ramp_at_m": 600.0},
         jam_trigger={"enabled": False},
     )
-    r = run_highway_session(scn, tmp_path / "run")
+    r = run_open_road_session(scn, tmp_path / "run")
     assert "emissions.csv" not in r.run_info["files"]
     assert r.metrics["fuel_ml_per_km"] is None
     assert "metrics.emissions is false: no fuel_ml_per_km" in r.metrics["warnings"]
@@ -235,7 +235,7 @@ def test_silent_failure_of_every_equipped_sensor_on_the_highway(tmp_path):
         controller={"u_mps": 30.0, "kind": "pi_saturation"},
         failure={"enabled": True, "time_s": 150.0},
     )
-    r = run_highway_session(scn, tmp_path / "run")
+    r = run_open_road_session(scn, tmp_path / "run")
     assert r.run_info["ended_by"] == "duration" and r.run_info["end_time_s"] >= 199.0
     assert r.run_info["failure_time_s"] == 150.0
     contacts = r.run_info["ego_contacts"]
@@ -278,7 +278,7 @@ def test_closed_ring_layout_has_no_bottleneck_and_waves(tmp_path):
         jam_trigger={"enabled": False},
         controller={"u_mps": 30.0},
     )
-    r = run_highway_session(scn, tmp_path / "ring")
+    r = run_open_road_session(scn, tmp_path / "ring")
     info = r.run_info
     assert info["layout"] == "ring" and info["vehicles_placed"] == 140
     assert info["vehicles_inserted"] == 140  # every car at once, at the start
@@ -342,8 +342,8 @@ def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
         "jam_trigger": {"enabled": False},
     }
     late = HighwayScenario(**ring, controller={"kind": "pi_saturation", "start_s": 150.0})
-    r = run_highway_session(late, tmp_path / "late")
-    bare = run_highway_session(HighwayScenario(**ring), tmp_path / "bare", bare=True)
+    r = run_open_road_session(late, tmp_path / "late")
+    bare = run_open_road_session(HighwayScenario(**ring), tmp_path / "bare", bare=True)
     assert r.run_info["equipped_seated"] == r.run_info["equipped_inserted"] > 5
     a, b = (pd.read_parquet(x.out_dir / "trajectories.parquet") for x in (r, bare))
     before = a["t_s"] < 150.0
@@ -355,9 +355,9 @@ def test_equipped_cars_follow_sumo_until_the_chains_take_over(tmp_path):
 
 
 def test_the_registry_names_every_metric_of_a_highway_session(short_run):
-    from hsc_cosim.metrics.open_road import highway_metrics
+    from hsc_cosim.metrics.open_road import open_road_metrics
     from hsc_cosim.metrics.registry import OTHER_KEYS, metric_keys
 
     _, r = short_run
-    computed = set(highway_metrics(r.out_dir)) - set(OTHER_KEYS)
+    computed = set(open_road_metrics(r.out_dir)) - set(OTHER_KEYS)
     assert computed <= set(metric_keys("highway")) and "speed_std_mps" in computed

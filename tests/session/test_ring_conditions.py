@@ -139,7 +139,7 @@ def test_streaming_output_equals_in_memory(ring_scenario, tmp_path, fmt):
     runs = {}
     for chunk in (0, 170):
         s = scn.model_copy(update={"output": scn.output.model_copy(update={"chunk_steps": chunk})})
-        runs[chunk] = run_session(s, "haptic", tmp_path / f"{fmt}-{chunk}", fmt)
+        runs[chunk] = run_session(s, "haptic", tmp_path / f"{fmt}-{chunk}", fmt=fmt)
     whole, chunked = (read_table(runs[c].out_dir, "trajectories") for c in (0, 170))
     pd.testing.assert_frame_equal(whole, chunked)
     steps = runs[170].run_info["steps"]

@@ -21,7 +21,7 @@ from hsc_cosim.cli import main
 from hsc_cosim.scenario.load import load_scenario, parse_set
 from hsc_cosim.scenario.schema import ScenarioError
 from hsc_cosim.storage.rundir import read_table, verify_run
-from hsc_cosim.studies.plan import Session, highway_sessions
+from hsc_cosim.studies.plan import Session, open_road_sessions
 from tests.conftest import RING_YAML
 
 ROOT = RING_YAML.parents[1]
@@ -93,7 +93,7 @@ def test_rates_keep_their_names_and_sessions_their_numbers(capsys):
     assert _penetrations("-0,0.1") == [0.0, 0.1] and str(_penetrations("-0")[0]) == "0.0"
     assert main(["study", str(HIGHWAY), "--penetrations", "0,-0"]) == 2
     assert "distinct" in capsys.readouterr().err
-    todo = highway_sessions([0, 0.05], ["automated"], None, [1, 2, 3])
+    todo = open_road_sessions([0, 0.05], ["automated"], None, [1, 2, 3])
     assert [s.participant for s in todo] == [1, 2, 3, 4, 5, 6]  # one number per session
     hw = load_scenario(HIGHWAY, parse_set("penetration=-0.0"))
     assert str(hw.penetration) == "0.0"
@@ -521,7 +521,7 @@ def test_pooled_rates_without_sessions_and_paired_comparisons():
 
 def test_penetration_figures_set_their_lines_apart(tmp_path, monkeypatch):
     """Two lines at the same rates: their points (and error bars) do not overlap."""
-    import hsc_cosim.analysis.highway_report as hr
+    import hsc_cosim.analysis.open_road_report as hr
 
     drawn = {}
     monkeypatch.setattr(hr, "save_figure", lambda fig, out: drawn.setdefault("fig", fig) and out)

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.cli import main
-from hsc_cosim.studies.plan import highway_sessions, with_grid
+from hsc_cosim.studies.plan import open_road_sessions, with_grid
 from tests.sumo.test_staging import make_user_folder
 
 sumo = pytest.mark.sumo
@@ -36,7 +36,7 @@ def folder(tmp_path_factory):
 
 def test_a_grid_of_controller_keys_runs_zero_percent_once():
     todo = with_grid(
-        highway_sessions([0.0, 0.2], ["automated"]),
+        open_road_sessions([0.0, 0.2], ["automated"]),
         {"controller.u_mps": [20, 30], "traffic.tau_s": [1.0, 1.2]},
     )
     assert [s.name for s in todo] == [

@@ -129,10 +129,10 @@ def test_the_equipped_sets_are_nested_across_shares_and_near_the_share():
 
 def _run(cfg, out, **keys):
     from hsc_cosim.scenario.load import Override, load_scenario
-    from hsc_cosim.session.open_road import run_highway_session
+    from hsc_cosim.session.open_road import run_open_road_session
 
     ovs = [Override(k, v, k) for k, v in keys.items()]
-    return run_highway_session(load_scenario(cfg, *ovs), out)
+    return run_open_road_session(load_scenario(cfg, *ovs), out)
 
 
 def _equipped_ids(run) -> set[str]:

@@ -8,7 +8,7 @@ import pytest
 from hsc_cosim.metrics import registry
 from hsc_cosim.metrics.registry import METRICS, RING, SUMMARY, metric_keys, of_kind
 from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS
-from hsc_cosim.scenario.schema import Scenario
+from hsc_cosim.scenario.schema import RingScenario
 
 
 def test_the_ring_registry_lists_what_the_ring_metrics_compute():
@@ -27,7 +27,7 @@ def test_a_metric_is_registered_once_per_kind():
 
 
 def test_every_ring_definition_formats_with_the_scenarios_settings():
-    scn = Scenario().model_dump()
+    scn = RingScenario().model_dump()
     settings = scn["metrics"] | {
         "observe_s": scn["failure"]["observe_s"],
         "cars": scn["traffic"]["n_vehicles"] + 1,
