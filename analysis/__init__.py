@@ -34,20 +34,6 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
         return analyze_open_road(study, recompute=recompute)
     if compare is not None and KINDS[read_plan(compare)["kind"]].open_road:
         raise StudyError(f"--compare: {compare} is not a ring study")
-    from hsc_cosim.analysis.report import analyze as analyze_ring
+    from hsc_cosim.analysis.report import analyze_ring
 
     return analyze_ring(study, recompute=recompute, compare=compare)
-
-
-def metric_keys(kind: str) -> list[str]:
-    """The metrics a study of scenario kind ``kind`` tabulates (``metrics.csv``'s
-    columns an ``--expect`` may name)."""
-    from hsc_cosim.scenario.kinds import KINDS
-
-    if KINDS[kind].open_road:
-        from hsc_cosim.analysis.open_road_report import metric_keys as open_road_keys
-
-        return open_road_keys(kind)
-    from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS
-
-    return [*METRIC_KEYS, *EXTRA_KEYS]

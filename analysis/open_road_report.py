@@ -37,7 +37,6 @@ from hsc_cosim.analysis.style import (
 
 from hsc_cosim.metrics.open_road import open_road_metrics
 from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, bounds, of_kind, scale
-from hsc_cosim.metrics.registry import metric_keys as metric_keys
 from hsc_cosim.storage.atomic import read_json, write_csv
 from hsc_cosim.storage.rundir import locked
 from hsc_cosim.studies.plan import acts_at_zero, read_plan, remove_derived, value_label

@@ -296,7 +296,7 @@ def stats_table(stats: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def analyze(study: str | Path, recompute: bool = False, compare: Path | None = None) -> Path:
+def analyze_ring(study: str | Path, recompute: bool = False, compare: Path | None = None) -> Path:
     """Write ``metrics.csv``, ``stats.csv``, ``figures/``, ``report.md`` and ``report.html``;
     return the Markdown report's path. With ``compare`` (another ring study) the report
     puts this study's participants beside that study's (:func:`compare_section`).
@@ -488,4 +488,4 @@ def no_comparison(ok: pd.DataFrame) -> str:
 
 
 if __name__ == "__main__":
-    print(analyze(sys.argv[1], recompute=True))
+    print(analyze_ring(sys.argv[1], recompute=True))

@@ -1,7 +1,7 @@
 """The full study, analysis and figures included: wall time and parallel speed-up.
 
 Runs the default study (24 participants x manual, haptic, automated, then
-``analysis.report.analyze``) with ``--workers`` (default 2) and with one worker, side by
+``analysis.report.analyze_ring``) with ``--workers`` (default 2) and with one worker, side by
 side in this run, and prints both wall times and the speed-up. Target: the parallel study
 in at most 60 s on the 2-core development machine.
 
@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hsc_cosim.analysis.report import analyze
+from hsc_cosim.analysis.report import analyze_ring as analyze
 
 from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.studies.run import run_study

@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -15,6 +16,9 @@ from hsc_cosim.scenario.load import Override, load_scenario, parse_set
 
 if TYPE_CHECKING:
     from hsc_cosim.lab.setup import PedalOptions, ViewOptions
+
+Command = Callable[[str, str], argparse.ArgumentParser]
+"""Adds a command's parser: ``cmd(name, help_text)`` (each family's ``add_commands`` takes it)."""
 
 EPILOG = (
     "Quick start: README.md; every command, option and scenario key: the documentation "

@@ -9,10 +9,10 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from hsc_cosim.cli.common import (
+    Command,
     fail,
     pedal_args,
     pedal_options,
@@ -25,8 +25,6 @@ from hsc_cosim.cli.common import (
 from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 from hsc_cosim.storage.atomic import FORMATS
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS
-
-Command = Callable[[str, str], argparse.ArgumentParser]
 
 
 def add_commands(cmd: Command) -> None:

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Callable
 from pathlib import Path
 
 from hsc_cosim.cli.common import (
+    Command,
     HelpFormatter,
     UsageError,
     fail,
@@ -21,8 +21,6 @@ from hsc_cosim.cli.common import (
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.schema import MAX_SEED
 from hsc_cosim.storage.atomic import FORMATS
-
-Command = Callable[[str, str], argparse.ArgumentParser]
 
 
 def add_commands(cmd: Command) -> None:

@@ -8,13 +8,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from hsc_cosim.cli.common import UsageError, scenario_args, settings_of
+from hsc_cosim.cli.common import Command, UsageError, scenario_args, settings_of
 from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
 from hsc_cosim.scenario.load import parse_set
 from hsc_cosim.scenario.open_road import OPEN_ROAD_RATES
 from hsc_cosim.scenario.schema import MAX_SEED
 
-Command = Callable[[str, str], argparse.ArgumentParser]
 DEFAULT_PENETRATIONS = ",".join(f"{p:g}" for p in OPEN_ROAD_RATES)
 
 
@@ -222,7 +221,7 @@ def _failed_sessions(out: Path, failed: int, total: int) -> int:
 
 def _expectations(args: argparse.Namespace, req) -> list:
     """The study's ``--expect`` checked before anything runs (one line and exit 2 if not)."""
-    from hsc_cosim.analysis import metric_keys
+    from hsc_cosim.metrics.registry import metric_keys
     from hsc_cosim.studies.expect import group_key, parse_expect
 
     if not args.expect:
@@ -299,19 +298,14 @@ def _quiet_distributed() -> None:
             logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
-def _interrupted(args: argparse.Namespace, req) -> int:
+def _complete(req) -> tuple[int, int]:
+    """Sessions complete on disk, and in all, of the study (of each population's)."""
     from hsc_cosim.studies.plan import complete_sessions
 
     pops = req.population_seeds
-    dirs = [args.out / f"pop{seed}" for seed in pops] if pops else [args.out]
+    dirs = [req.out / f"pop{seed}" for seed in pops] if pops else [req.out]
     counts = [complete_sessions(d) for d in dirs if (d / "study.json").exists()]
-    done, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
-    print(
-        f"\nhsc-cosim: interrupted; {done} of {n} sessions complete in {args.out}; "
-        "rerun with --resume to finish",
-        file=sys.stderr,
-    )
-    return 130
+    return sum(c[0] for c in counts), sum(c[1] for c in counts)
 
 
 def _study(args: argparse.Namespace) -> int:
@@ -330,7 +324,13 @@ def _study(args: argparse.Namespace) -> int:
     except StudyFailed as err:
         report, failed = err.report, err
     except KeyboardInterrupt:
-        return _interrupted(args, req)
+        done, n = _complete(req)
+        print(
+            f"\nhsc-cosim: interrupted; {done} of {n} sessions complete in {args.out}; "
+            "rerun with --resume to finish",
+            file=sys.stderr,
+        )
+        return 130
     finally:
         for bar in bars:
             bar.close()
@@ -341,18 +341,6 @@ def _study(args: argparse.Namespace) -> int:
     code = 0 if pops else _check_expectations(args, expectations)
     where = args.out / "pop*" if pops else args.out
     return _failed_sessions(where, total - done, total) or code
-
-
-def _complete(req) -> tuple[int, int]:
-    from hsc_cosim.studies.plan import complete_sessions
-
-    pops = req.population_seeds
-    counts = (
-        [complete_sessions(req.out / f"pop{s}") for s in pops]
-        if pops
-        else [complete_sessions(req.out)]
-    )
-    return sum(c[0] for c in counts), sum(c[1] for c in counts)
 
 
 def _analyze(args: argparse.Namespace) -> int:

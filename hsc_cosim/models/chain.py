@@ -42,9 +42,9 @@ from hsc_cosim.models.slots import (
     BLOCK,
     DRIVER,
     EXTERNAL,
-    KINDS,
     SIGNALS,
     SLOT,
+    SLOT_KINDS,
     SUPERVISED,
     params_of,
 )
@@ -214,7 +214,7 @@ class Chain:
         """
         self.slots[slot] = np.zeros((), dtype=SLOT)
         s = self.slots[slot]
-        s["kind"] = KINDS[kind]
+        s["kind"] = SLOT_KINDS[kind]
         s["active"], s["haptic"], s["controller"] = True, haptic, controller
         s["speed_mps"] = s["mean_speed_mps"] = s["law_cmd_mps"] = speed_mps
         if mean_speed_mps is not None:

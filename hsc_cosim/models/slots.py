@@ -19,7 +19,12 @@ FAILED_SENSOR_GAP_M = 1000.0  # paper section III: the silent failure's gap read
 AUTOMATED, DRIVER, SUPERVISED, EXTERNAL = 0, 1, 2, 3
 
 
-KINDS = {"automated": AUTOMATED, "driver": DRIVER, "supervised": SUPERVISED, "external": EXTERNAL}
+SLOT_KINDS = {
+    "automated": AUTOMATED,
+    "driver": DRIVER,
+    "supervised": SUPERVISED,
+    "external": EXTERNAL,
+}
 
 
 BLOCK = 4096  # normal draws per noise block

@@ -214,7 +214,7 @@ def check_grid(scenario: dict, grid: dict[str, list], varied: dict[str, str] | N
             validate_scenario(data, f"--grid {key}", (Override(key, value, f"--grid {key}"),))
 
 
-def sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
+def ring_sessions(participants: int, conditions: Iterable[str]) -> list[Session]:
     """Participants 1..N, each in every condition; ``idm`` (SUMO drives the ego: nobody's
     drive) once, as participant 1."""
     conds = tuple(conditions)

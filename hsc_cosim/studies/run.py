@@ -44,9 +44,9 @@ from hsc_cosim.studies.plan import (
     foreign,
     make_plan,
     refuse_human,
+    ring_sessions,
     run_dir,
     same_study,
-    sessions,
     with_grid,
 )
 
@@ -137,7 +137,7 @@ def plan_study(
     checked as :func:`~hsc_cosim.studies.plan.read_plan` checks a manifest (:class:`StudyError`
     if not: no study directory is ever left that cannot be analysed or resumed).
     Nothing is written."""
-    todo = list(todo) if todo is not None else sessions(participants, tuple(conditions))
+    todo = list(todo) if todo is not None else ring_sessions(participants, tuple(conditions))
     todo = with_grid(todo, grid or {})
     plan = make_plan(scn, todo, overrides, grid=grid)
     try:

@@ -361,7 +361,7 @@ def test_a_users_analysis_module_never_shadows_the_package(tmp_path):
     (tmp_path / "sumo_net.py").write_text("MINE = True\n")
     code = (
         "import analysis, sumo_net; assert analysis.MINE and sumo_net.MINE; "
-        "from hsc_cosim.analysis.report import analyze; "
+        "from hsc_cosim.analysis.report import analyze_ring as analyze; "
         "from hsc_cosim.sumo_net.ring import build_ring; print('ok')"
     )
     r = subprocess.run(

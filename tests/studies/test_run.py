@@ -21,7 +21,7 @@ from hsc_cosim.studies.plan import (
     check_session,
     complete_sessions,
     read_plan,
-    sessions,
+    ring_sessions,
 )
 from hsc_cosim.studies.run import run_study
 from tests.conftest import RING_YAML, ROOT
@@ -38,7 +38,7 @@ def short(ring_scenario):
 
 def complete(out: Path, name: str) -> bool:
     plan = read_plan(out)
-    s = next(s for s in sessions(100, ("manual", "haptic", "automated")) if s.name == name)
+    s = next(s for s in ring_sessions(100, ("manual", "haptic", "automated")) if s.name == name)
     return check_session(out, plan, s)[1] is None
 
 
@@ -478,7 +478,10 @@ def test_an_incomplete_manifest_is_not_a_complete_run(finished_study, tmp_path):
     del info["files"]["ego.parquet"]
     (run / "run.json").write_text(json.dumps(info))
     assert not complete(out, "01-manual")
-    assert "lists no ego file" in check_session(out, read_plan(out), sessions(1, ("manual",))[0])[1]
+    assert (
+        "lists no ego file"
+        in check_session(out, read_plan(out), ring_sessions(1, ("manual",))[0])[1]
+    )
 
 
 @pytest.mark.parametrize(
