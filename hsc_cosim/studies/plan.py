@@ -87,8 +87,9 @@ class StudyError(ScenarioError):
 @dataclass(frozen=True)
 class Session:
     """One participant in one condition (ring), or one penetration rate in one
-    condition (highway), with a ``controller.kind`` and a traffic ``seed`` when the
-    study varies them."""
+    condition (an open road), with a ``controller.kind`` and a traffic ``seed`` when the
+    study varies them. On an open road ``participant`` numbers the sessions (the field
+    of ``study.json`` and ``sessions.csv`` keeps its name, so earlier studies resume)."""
 
     participant: int
     condition: str
