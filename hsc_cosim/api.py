@@ -94,6 +94,7 @@ def run(
     (:class:`hsc_cosim.scenario.schema.ScenarioError`).
     """
     from hsc_cosim import session
+    from hsc_cosim.models.plugins import check_scenario
     from hsc_cosim.scenario.conditions import CONDITIONS
     from hsc_cosim.scenario.kinds import KINDS
     from hsc_cosim.scenario.schema import ScenarioError
@@ -106,6 +107,7 @@ def run(
     trace = _path(pedal_trace, "pedal_trace") if pedal_trace is not None else None
     force = flag(force, "force")
     scn, overrides = scenario(path, settings)
+    check_scenario(scn)
     source = None
     if KINDS[scn.kind].open_road:  # the condition is a key of the scenario, as --condition sets
         if trace is not None:
@@ -219,11 +221,13 @@ def prepare_study(
 ) -> StudyRequest:
     """:func:`study`'s arguments checked, its scenario loaded and its sessions planned
     (nothing written); :func:`study` runs what this returns."""
+    from hsc_cosim.models.plugins import check_scenario
     from hsc_cosim.studies.request import study_request
     from hsc_cosim.studies.run import plan_study
 
     out = _path(out, "out")
     scn, overrides = scenario(path, settings)
+    check_scenario(scn)
     req = study_request(scn, out, overrides=overrides, **arguments)
     planned, _ = plan_study(
         scn,

@@ -11,6 +11,7 @@ from hsc_cosim.models.controllers import (
     ADAPTIVE_FOLLOWER_STOPPER,
     HEADWAY_FOLLOWER_STOPPER,
     PI_SATURATION,
+    PLUGIN,
     mean_speed_update,
     pi_saturation_speed,
     safe_speed,
@@ -30,13 +31,16 @@ def target_speed(s, gap_m, leader_speed_mps, u_mps, c, new_step) -> float:
     once per SUMO step (``new_step``: its first sub-step), so its integral action does
     not depend on the sub-step; ``U`` is the road's (``u_mps``)
     except for the adaptive FollowerStopper (mean speed + ``u_margin_mps``, at most
-    the road's). With ``safety_decel_mps2`` above 0 the command never exceeds
+    the road's); a plugin's command is what its law left in ``law_cmd_mps``
+    (:mod:`hsc_cosim.models.plugins`). With ``safety_decel_mps2`` above 0 the command never exceeds
     :func:`hsc_cosim.models.controllers.safe_speed` for the sensed gap; each time the cap
     starts to bind counts one intervention (``safety_interventions``).
     """
     v = s.speed_mps
     s.mean_speed_mps = mean_speed_update(s.mean_speed_mps, v, c.dt_s, c.window_s)
-    if c.law == PI_SATURATION:
+    if c.law == PLUGIN:  # a user's law, called from Python before the sub-steps
+        cmd = s.law_cmd_mps
+    elif c.law == PI_SATURATION:
         if new_step:
             g_l, g_u, catch, gamma, safe_gap = c.pi
             cmd = pi_saturation_speed(

@@ -36,12 +36,14 @@ from hsc_cosim.models.automation import controller_targets, radar
 from hsc_cosim.models.haptic_pedal import haptic_stiffness
 from hsc_cosim.models.kernels import entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
+from hsc_cosim.models.plugins import MEMORY, PluginError, Readings, checked_speeds, load_law
 from hsc_cosim.models.powertrain import car_of, powertrain_step
 from hsc_cosim.models.slots import (
     AUTOMATED,
     BLOCK,
     DRIVER,
     EXTERNAL,
+    FAILED_SENSOR_GAP_M,
     SIGNALS,
     SLOT,
     SLOT_KINDS,
@@ -185,6 +187,11 @@ class Chain:
         self._u = np.full(n_slots, scn.controller.u_mps)
         self._no_failure = np.zeros(n_slots, dtype=bool)
         self._advance = advance  # its compiled entry point after the first call
+        c = scn.controller
+        self.law = load_law(c.target, c.params) if c.kind == "plugin" else None
+        self.law_target, self.law_every_substep = c.target, c.rate == "substep"
+        self.memory = np.zeros((n_slots, MEMORY))
+        self._seated = np.zeros(n_slots, dtype=bool)  # since the law's last call
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -234,6 +241,7 @@ class Chain:
         s["accelerator_stiffness_n_per_rad"] = self.c.k_acc
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
         s["intervene_s"] = math.inf
+        self.memory[slot], self._seated[slot] = 0.0, True
         if s["kind"] in (DRIVER, SUPERVISED):
             if params is None or rng is None:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
@@ -300,10 +308,30 @@ class Chain:
     ) -> None:
         """Advance ``n_sub`` sub-steps; ``gap_m`` (float array) is propagated in place.
 
-        ``start``: the first of them begins a SUMO step.
+        ``start``: the first of them begins a SUMO step. A plugin law is asked first
+        (``controller.rate: step``) or before each sub-step (``substep``); the noise is
+        refilled after the ``n_sub`` sub-steps either way, so the draws are the same.
         """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
+        refill = False
+        if self.law is None or not self.law_every_substep:
+            if self.law is not None and start:
+                self._ask_law(t_s, gap_m, leader_speed_mps, failed, u)
+            refill = self._advance_slots(t_s, gap_m, leader_speed_mps, failed, u, n_sub, start)
+        else:
+            for j in range(n_sub):
+                t = t_s + j * self.dt_s
+                self._ask_law(t, gap_m, leader_speed_mps, failed, u)
+                one = self._advance_slots(
+                    t, gap_m, leader_speed_mps, failed, u, 1, start and j == 0
+                )
+                refill = refill or one
+        if refill:
+            self._refill(self.substeps)
+
+    def _advance_slots(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
+        """The compiled kernel over every active slot; whether the noise needs a refill."""
         # the entry point takes exactly the first call's types (numba's dispatcher spends
         # ~0.3 ms a call resolving the named tuples): plain floats and ints, the same arrays
         plain = type(t_s) is float and type(n_sub) is int
@@ -325,10 +353,40 @@ class Chain:
             self.c,
             start,
         )
-        if (self._advance if plain else advance)(*args):
-            self._refill(self.substeps)
+        refill = (self._advance if plain else advance)(*args)
         if self._advance is advance and plain:
             self._advance = entry_point(advance, *args)
+        return bool(refill)
+
+    def _ask_law(self, t_s, gap_m, leader_speed_mps, failed, u_mps) -> None:
+        """The user's law's commands for every car whose controller runs, left in
+        ``law_cmd_mps`` (the kernel's plugin law reads them); :class:`PluginError` for an
+        answer that is not one finite, non-negative speed per car."""
+        s = self.slots
+        cars = np.flatnonzero(s["active"] & s["controller"])
+        if cars.size == 0:
+            return
+        readings = Readings(
+            float(t_s),
+            cars,
+            self._seated[cars],
+            np.where(failed[cars], FAILED_SENSOR_GAP_M, gap_m[cars]),
+            s["speed_mps"][cars],
+            leader_speed_mps[cars].copy(),
+            u_mps[cars].copy(),
+            self.memory[cars],
+        )
+        try:
+            out = self.law.target_speeds(readings)
+        except Exception as err:
+            said = str(err).splitlines()[0] if str(err) else ""
+            raise PluginError(
+                f"controller.target {self.law_target!r}: target_speeds raised "
+                f"{type(err).__name__} at t = {t_s:g} s: {said}"
+            ) from None
+        self.memory[cars] = readings.memory  # the rows it wrote (fancy indexing copied them)
+        s["law_cmd_mps"][cars] = checked_speeds(self.law_target, out, cars.size)
+        self._seated[cars] = False
 
 
 class SingleCar:

@@ -33,6 +33,7 @@ from hsc_cosim.scenario.controllers import CONTROLLERS
 ADAPTIVE_FOLLOWER_STOPPER = CONTROLLERS["adaptive_follower_stopper"].code
 HEADWAY_FOLLOWER_STOPPER = CONTROLLERS["headway_follower_stopper"].code
 PI_SATURATION = CONTROLLERS["pi_saturation"].code
+PLUGIN = CONTROLLERS["plugin"].code  # the command a user's law left in the slot
 
 
 @njit(cache=True)

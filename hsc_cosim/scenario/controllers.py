@@ -26,6 +26,7 @@ ControllerKindName = Literal[
     "adaptive_follower_stopper",
     "headway_follower_stopper",
     "pi_saturation",
+    "plugin",
 ]
 """The schema's ``controller.kind``: the registry's names, in its order."""
 
@@ -71,6 +72,12 @@ CONTROLLERS = MappingProxyType(
                 "thresholds grow with headway_s * v",
             ),
             ControllerKind("pi_saturation", 3, "green", "Stern et al.'s PI with saturation"),
+            ControllerKind(
+                "plugin",
+                4,
+                "vermillion",
+                "a user's law (controller.target), called with every equipped car at once",
+            ),
         )
     }
 )

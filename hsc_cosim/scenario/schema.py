@@ -178,6 +178,17 @@ class ControllerConfig(SchemaModel):
     accel_pid: PidConfig = PidConfig(kp=1.0, ki=0.01, kd=0.05)
     brake_pid: PidConfig = PidConfig(kp=0.7, ki=-0.04, kd=0.1)
     pedal_servo_tau_s: float = Field(0.05, ge=0, le=10, description="active-pedal position lag")
+    target: str = Field(
+        "",
+        max_length=200,
+        description="plugin: the law, module:Class or an hsc_cosim.controllers entry point",
+    )
+    params: dict[str, float | int | bool | str] = Field(
+        default_factory=dict, description="plugin: the law's keyword arguments"
+    )
+    rate: Literal["step", "substep"] = Field(
+        "step", description="plugin: the law is called every SUMO step or every sub-step"
+    )
 
     @model_validator(mode="after")
     def _ordered(self) -> ControllerConfig:
@@ -187,6 +198,10 @@ class ControllerConfig(SchemaModel):
             raise ValueError("controller.d_mps2: must lie in (0, 50] m/s²")
         if not 0 <= self.pi_gaps_m[0] < self.pi_gaps_m[1] <= 1000:
             raise ValueError("controller.pi_gaps_m: g_l < g_u, within [0, 1000] m")
+        if bool(self.target) != (self.kind == "plugin"):
+            raise ValueError("controller.target: given exactly with controller.kind: plugin")
+        if self.params and self.kind != "plugin":
+            raise ValueError("controller.params: the keyword arguments of a plugin law only")
         if (self.headway_s > 0) != (self.kind == "headway_follower_stopper"):
             raise ValueError(
                 "controller.headway_s: above 0 exactly with controller.kind: "

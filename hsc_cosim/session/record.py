@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim import __version__, source_digest
+from hsc_cosim.models.plugins import identity
 from hsc_cosim.storage.atomic import shielded, write_json
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, manifest
 from hsc_cosim.sumo.bridge import SumoBridge
@@ -190,6 +191,9 @@ class RunRecord:
             **info,
             "versions": versions(),
         }
+        c = getattr(scenario, "controller", None)
+        if c is not None and c.kind == "plugin":  # whose law, which version, which source
+            self.info["controller_plugin"] = identity(c.target, c.params)
         self.files: list[str] = []
         self.error: BaseException | None = None
         self.wall0 = time.perf_counter()

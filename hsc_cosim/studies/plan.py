@@ -19,6 +19,7 @@ from pathlib import Path
 
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.metrics.registry import figure_names
+from hsc_cosim.models.plugins import identity
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.controllers import CONTROLLERS
 from hsc_cosim.scenario.kinds import OPEN_ROADS, AnyScenario
@@ -289,8 +290,16 @@ def make_plan(
         "inputs": study_inputs(scn.model_dump(mode="json"), todo),
         "overrides": list(overrides),
         "sessions": [asdict(s) for s in todo],
-        "versions": {"hsc_cosim": __version__, "source_digest": source_digest()},
+        "versions": {"hsc_cosim": __version__, "source_digest": source_digest(), **_law(scn)},
     }
+
+
+def _law(scn: AnyScenario) -> dict[str, str | None]:
+    """A plugin law's source digest (``--resume`` refuses a study whose law changed)."""
+    c = scn.controller
+    if c.kind != "plugin":
+        return {}
+    return {"controller_plugin": identity(c.target, c.params)["source_sha256"]}
 
 
 def scenario_inputs(scenario: dict) -> dict[str, str]:
@@ -428,6 +437,9 @@ def foreign(path: Path, plan: dict, s: Session, info: dict) -> str | None:
     build = info.get("versions", {}).get("source_digest")
     if build != plan["versions"]["source_digest"]:
         return f"{path}: made by another build of hsc-cosim ({build})"
+    law = (info.get("controller_plugin") or {}).get("source_sha256")
+    if law != plan["versions"].get("controller_plugin"):
+        return f"{path}: made by another source of the plugin law ({law})"
     return None
 
 
