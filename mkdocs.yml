@@ -42,6 +42,7 @@ nav:
   - Experiments with participants: experiment.md
   - Highways: highway.md
   - Your own SUMO scenario: networks.md
+  - Your own controller: plugins.md
   - Reference:
       - Scenario reference: scenarios.md
       - Command reference: cli.md

@@ -7,7 +7,8 @@ car of the session at once (NumPy arrays, one entry per car) once per SUMO step
 returns the cars' commanded speeds ``v_cmd``; the rest of the chain is unchanged: the
 safety layer caps them, the pedal controller (paper eq. 3) and the pedals follow them.
 ``controller.target`` names the law: ``module:Class`` (instantiated with
-``controller.params`` as keyword arguments) or the name of an entry point of the group
+``controller.params`` as keyword arguments; the current directory is on the import path,
+as for ``python -m``) or the name of an entry point of the group
 :data:`ENTRY_POINTS` (an installed package's laws). A law may keep what it needs per car in
 ``readings.memory`` (zeroed when a car is seated; ``readings.new`` marks those cars).
 """
@@ -17,6 +18,8 @@ from __future__ import annotations
 import hashlib
 import importlib
 import inspect
+import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
@@ -73,6 +76,9 @@ def _resolve(target: str) -> object:
             )
         target = found[0].value
     module, _, attr = target.partition(":")
+    here = os.getcwd()
+    if here not in sys.path:  # a user's module beside their scenario, as `python -m` finds it
+        sys.path.insert(0, here)
     try:
         obj: object = importlib.import_module(module)
     except Exception as err:  # the user's module: any error there is theirs to see
