@@ -15,6 +15,7 @@ as for ``python -m``) or the name of an entry point of the group
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import inspect
@@ -23,6 +24,7 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -127,11 +129,10 @@ def identity(target: str, params: Mapping[str, object]) -> dict:
     module = inspect.getmodule(factory)
     digest = version = distribution = None
     if module is not None:
-        try:
-            source = inspect.getsource(module)
-            digest = hashlib.sha256(source.encode()).hexdigest()[:16]
-        except (OSError, TypeError):
-            pass
+        path = getattr(module, "__file__", None)
+        if path is not None:  # the file as it is now (not as it was first imported)
+            with contextlib.suppress(OSError):
+                digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
         top = module.__name__.split(".")[0]
         names = metadata.packages_distributions().get(top) or []
         if names:
