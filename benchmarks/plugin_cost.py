@@ -7,8 +7,8 @@ on). Three settings on each, alternating, ``--repeat`` times: the built-in law, 
 asked once per SUMO step (``controller.rate: step``) and before every sub-step
 (``substep``). Prints each one's median session wall time (``run.json`` ``wall_time_s``)
 and its ratio to the built-in (the issue's target: at most 1.15 at the step rate), and how
-far the step rate's trajectory strays from the built-in's (the sub-step rate is the same
-law: 0).
+far each strays from the built-in: the ring ego's largest speed difference (m/s; the
+silent failure off, so every session drives 480 s), the closed ring's speed std.
 
 Run: ``.venv/bin/python benchmarks/plugin_cost.py [--repeat 3] [--vehicles 10000]
 [--duration 60]``
@@ -48,8 +48,9 @@ def with_law(scn, setting: dict):
 
 
 def ring_run(setting: dict, out: Path) -> tuple[float, np.ndarray]:
-    scn = with_law(load_scenario(ROOT / "scenarios" / "ring.yaml"), setting)
-    r = run_session(scn, "automated", out)
+    ring = load_scenario(ROOT / "scenarios" / "ring.yaml")  # no failure: the same drive to time
+    ring = ring.model_copy(update={"failure": ring.failure.model_copy(update={"enabled": False})})
+    r = run_session(with_law(ring, setting), "automated", out)
     speed = pq.read_table(out / "ego.parquet", columns=["speed_mps"]).column(0).to_numpy()
     return r.run_info["wall_time_s"], speed
 
@@ -79,14 +80,15 @@ def main() -> None:
             times: dict[str, list[float]] = {name: [] for name in SETTINGS}
             last: dict[str, np.ndarray] = {}
             for i in range(a.repeat):
-                for name, setting in SETTINGS.items():
-                    wall, values = run(setting, Path(tmp) / f"{len(times[name])}-{i}-{name}")
+                for j, (name, setting) in enumerate(SETTINGS.items()):
+                    wall, values = run(setting, Path(tmp) / f"{len(road)}-{i}-{j}")
                     times[name].append(wall)
                     last[name] = values
             base = statistics.median(times["built-in"])
             print(f"{road}: median session wall time over {a.repeat} alternating runs")
             for name, ts in times.items():
-                stray = float(np.max(np.abs(last[name] - last["built-in"])))
+                n = min(len(last[name]), len(last["built-in"]))
+                stray = float(np.max(np.abs(last[name][:n] - last["built-in"][:n])))
                 wall = statistics.median(ts)
                 print(f"  {name:17s} {wall:8.3f} s  x{wall / base:5.2f}  |difference| {stray:.3g}")
 
