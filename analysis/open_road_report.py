@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from hsc_cosim.analysis.document import fmt_cell, small_n_lines, warning_lines, write_report
 from hsc_cosim.analysis.grid import grid_section
+from hsc_cosim.analysis.paired import change_ci, matches, relative_change, zero_baseline
 from hsc_cosim.analysis.provenance import appendix, provenance
 from hsc_cosim.analysis.report import collect_metrics
 from hsc_cosim.analysis.rules import rules_section
@@ -36,10 +37,10 @@ from hsc_cosim.analysis.style import (
 )
 
 from hsc_cosim.metrics.open_road import open_road_metrics
-from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, bounds, of_kind, scale
+from hsc_cosim.metrics.registry import CHANGE, SAFETY, TRAFFIC, Metric, of_kind, scale
 from hsc_cosim.storage.atomic import read_json, write_csv
 from hsc_cosim.storage.rundir import locked
-from hsc_cosim.studies.plan import acts_at_zero, read_plan, remove_derived, value_label
+from hsc_cosim.studies.plan import read_plan, remove_derived, value_label
 
 TRIPS_NOTE = (
     "Travel time and time loss are of completed trips: cars that departed after "
@@ -64,12 +65,6 @@ def analyze_open_road(study: str | Path, recompute: bool = False) -> Path:
         return _analyze_open_road(study, metrics, kind)
 
 
-def _matches(d: pd.DataFrame, key: str, value: object) -> pd.Series:
-    """Rows of ``d`` whose grid ``key`` is ``value`` (by the value's label: 6 is 6.0)."""
-    label = value_label(value)
-    return d[key].map(lambda v: v is not None and v == v and value_label(v) == label).astype(bool)
-
-
 def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd.DataFrame:
     """Per line (condition, controller, grid cell) and rate, over seeds: mean, 95 % CI, n,
     and the change against 0 % paired by seed (mean and 95 % CI of ``x / x_0 - 1``).
@@ -82,26 +77,19 @@ def summarize(ok: pd.DataFrame, keys: list[str], grid: Sequence[str] = ()) -> pd
     lines = ok[ok["penetration"] > 0][["condition", "controller", *grid]].drop_duplicates()
     for cond, ctrl, *cell in lines.itertuples(index=False):
         mine = ok[(ok["penetration"] > 0) & (ok["condition"] == cond) & (ok["controller"] == ctrl)]
-        own = zero
         for key, value in zip(grid, cell, strict=True):
-            mine = mine.loc[_matches(mine, key, value)]
-            if acts_at_zero(key):
-                own = own.loc[_matches(own, key, value)]
-        base = own.drop_duplicates("seed").set_index("seed")
+            mine = mine.loc[matches(mine, key, value)]
+        base = zero_baseline(zero, grid, cell)
         for pen, d in pd.concat([base.reset_index(), mine]).groupby("penetration"):
             for key in keys:
                 v = pd.to_numeric(d[key], errors="coerce").to_numpy(dtype=float)
                 b = pd.to_numeric(base[key], errors="coerce").reindex(d["seed"]).to_numpy(float)
-                rel = np.where(
-                    np.isfinite(b) & (b != 0), v / np.where(b != 0, b, 1.0) - 1.0, np.nan
-                )
+                rel = relative_change(v, b)
                 finite = v[np.isfinite(v)]
                 lo, hi = mean_ci(finite, metric=key)
                 if scale(key) == "count" and finite.size:
                     lo, hi = (x / finite.size for x in poisson_ci(int(finite.sum())))
-                clo, chi = mean_ci(rel)
-                if bounds(key)[0] == 0 and np.isfinite(clo):
-                    clo = max(clo, -1.0)  # x >= 0: x / x_0 - 1 >= -100 %
+                clo, chi = change_ci(rel, key)
                 rows.append(
                     {
                         "condition": cond,

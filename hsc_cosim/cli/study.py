@@ -90,8 +90,9 @@ def _study_parser(cmd: Command) -> None:
         default=[],
         metavar="GROUP:METRIC>=BOUND",
         help="what the study must show, e.g. automated:jam_dissipated>=0.95 (a "
-        "condition or a highway share; the mean over its sessions; repeatable): "
-        "exit status 1 if one fails",
+        "condition, a highway share or controller=KIND; the mean over its sessions) or "
+        "against a baseline of the study, 0.05:stop_and_go_share<=0:-10%% (the paired "
+        "change's 95 %% interval; repeatable): exit status 1 if one fails",
     )
     st.add_argument(
         "--junit",
@@ -197,11 +198,12 @@ def _check_expectations(args: argparse.Namespace, expectations: list) -> int:
     """Print each expectation's result, write ``--junit``; 1 if one fails, else 0."""
     if not expectations:
         return 0
-    from hsc_cosim.studies.expect import check, write_junit
+    from hsc_cosim.analysis.paired import check_study
+    from hsc_cosim.studies.expect import write_junit
 
-    results = check(expectations, args.out / "metrics.csv")
+    results = check_study(expectations, args.out)
     for r in results:
-        print(f"expect {r.expectation.text}: {r.text}: {'ok' if r.held else 'FAILED'}")
+        print(f"expect {r.name}: {r.text}: {'ok' if r.held else 'FAILED'}")
     if args.junit is not None:
         write_junit(results, args.junit, f"hsc-cosim study {args.out}")
     return 0 if all(r.held for r in results) else 1
@@ -232,8 +234,11 @@ def _expectations(args: argparse.Namespace, req) -> list:
         raise UsageError("--expect: not with --population-seeds (expect of one study)")
     if args.junit is not None:
         _junit_target(args)
+    todo = req.todo or []
+    kinds = [s.controller for s in todo if s.controller] + req.grid.get("controller.kind", [])
     groups = {group_key(c): "condition" for c in req.conditions}
-    groups |= {group_key(str(s.penetration)): "penetration" for s in req.todo or []}
+    groups |= {group_key(str(s.penetration)): "penetration" for s in todo}
+    groups |= {group_key(f"controller={k}"): "controller" for k in kinds if todo}
     try:
         return [parse_expect(text, groups, metric_keys(req.scn.kind)) for text in args.expect]
     except ValueError as err:
