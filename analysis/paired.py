@@ -104,7 +104,8 @@ def check_change(
     unit = "seed" if open_road else "participant"
     by_unit = all(CONDITIONS[c].participant for c in conds if c in CONDITIONS)
     out = []
-    for cell in mine[keys].drop_duplicates().itertuples(index=False):
+    cells = mine[keys].drop_duplicates().itertuples(index=False) if keys else [()] * bool(len(mine))
+    for cell in cells:
         line = dict(zip(keys, cell, strict=True))
         m, b = mine, base
         for key, value in line.items():
@@ -114,7 +115,7 @@ def check_change(
         label = ", ".join(f"{k}={value_label(v)}" for k, v in line.items())
         out.append(_line_result(e, m, b, unit if by_unit else None, label))
     if not out:  # the group has no session at all (a resumed study, an edited plan)
-        out.append(Result(e, None, False, 0, 0, 0, paired_by=unit))
+        out.append(Result(e, None, False, 0, 0, 0, paired_by=f"by {unit}"))
     return out if len(out) > 1 else [replace(out[0], line="")]
 
 
@@ -125,7 +126,7 @@ def _line_result(
     failed = int((m["status"] != "ok").sum() + (b["status"] != "ok").sum())
     m, b = m[m["status"] == "ok"], b[b["status"] == "ok"]
     complete = len(m) + len(b)
-    how = unit or "grid cell: idm runs once"
+    how = f"by {unit}" if unit else "each against idm's one session"
     if e.metric not in m or e.metric not in b:
         return Result(e, None, False, 0, complete, failed, line=line, paired_by=how)
     if unit is None:  # one side is idm, one session per cell: every other one against it

@@ -212,7 +212,7 @@ class Result:
                 "metrics.csv)"
             )
             if self.complete and e.baseline is not None:
-                got = f"no pair of complete sessions defines it (paired by {self.paired_by})"
+                got = f"no pair of complete sessions defines it ({self.paired_by})"
         elif e.baseline is None:
             got = f"{self.value:.4g} over {self.n} sessions"
         else:
@@ -221,7 +221,7 @@ class Result:
                 f"{100 * x:+.3g} %" if e.relative else f"{x:+.4g}" for x in (self.value, lo, hi)
             ]
             interval = f" [{cells[1]}, {cells[2]}]" if math.isfinite(lo) else " (no interval)"
-            got = f"{cells[0]}{interval} over {self.n} pairs (by {self.paired_by})"
+            got = f"{cells[0]}{interval} over {self.n} pairs ({self.paired_by})"
         if self.failed:
             total = self.complete + self.failed
             got += f", and {self.failed} of the {total} sessions it covers failed"

@@ -7,7 +7,9 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pandas as pd
 import pytest
+from scipy import stats as sps
 
 from hsc_cosim.cli import main
 from tests.conftest import RING_YAML
@@ -62,6 +64,9 @@ def test_a_study_passes_and_fails_its_expectations_with_a_junit_report(tmp_path,
         ("automated:collisions=>0", "GROUP:METRIC OP BOUND"),
         ("automated:collisions<=nan", "is not a finite number"),
         ("automated:collisions<=1e999", "is not a finite number"),
+        ("automated:collisions<=haptic", "the baseline 'haptic' is not one of this study's"),
+        ("automated:collisions<=automated:-10%", "is not another condition of the study"),
+        ("automated:collisions<=idm:ten%", "the change 'ten%' is not a finite number"),
     ],
 )
 def test_a_bad_expectation_is_one_line_and_nothing_runs(tmp_path, capsys, expect, needle):
@@ -147,3 +152,43 @@ def test_junit_is_refused_up_front_where_it_would_overwrite(tmp_path, capsys, wh
     assert not any((tmp_path / "s").iterdir())  # nothing ran
     if before is not None:
         assert path.read_bytes() == before
+
+
+@pytest.mark.sumo
+def test_an_expectation_against_idm_is_checked_on_the_paired_change(tmp_path, capsys):
+    """``<= idm``: no worse than SUMO's own car; ``idm:-99%``: a reduction the automation
+    does not reach. Each participant's session against idm's one; the JUnit report
+    carries the estimate and its interval."""
+    junit = tmp_path / "junit.xml"
+    args = [*STUDY, "--out", str(tmp_path / "s"), "--participants", "3"]
+    args[args.index("automated")] = "idm,automated"
+    code = main(
+        [
+            *args,
+            "--expect",
+            "automated:platoon_speed_std_mps<=idm",
+            "--expect",
+            "automated:platoon_speed_std_mps<=idm:-99%",
+            "--junit",
+            str(junit),
+        ]
+    )
+    out = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("expect ")]
+    assert code == 1, out
+    assert len(out) == 2 and out[0].endswith(": ok") and out[1].endswith(": FAILED"), out
+    assert "over 3 pairs (each against idm's one session)" in out[0]
+    table = pd.read_csv(tmp_path / "s" / "metrics.csv").set_index("condition")
+    idm = table.loc["idm", "platoon_speed_std_mps"]
+    d = table.loc["automated", "platoon_speed_std_mps"].to_numpy() - idm
+    lo, hi = sps.t.interval(0.95, d.size - 1, loc=d.mean(), scale=sps.sem(d))
+    assert hi <= 0  # the automation is no worse than SUMO's car: the whole interval
+    cases = ET.parse(junit).getroot().findall("testcase")
+    props = {p.get("name"): p.get("value") for p in cases[0].iter("property")}
+    assert float(props["estimate"]) == pytest.approx(d.mean())
+    assert float(props["ci_low"]) == pytest.approx(lo) and float(props["ci_high"]) == pytest.approx(
+        hi
+    )
+    assert props["change"] == "difference" and props["baseline"] == "idm"
+    assert cases[0].find("failure") is None
+    failure = cases[1].find("failure").get("message")
+    assert "expected <= -99 % against idm" in failure and " %, " in failure
