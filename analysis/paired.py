@@ -99,7 +99,6 @@ def check_change(
         mine, base = (t[pd.to_numeric(t["penetration"]) > 0] for t in (mine, base))
     keys = _line_keys(e, open_road, grid)
     zero = e.column == "penetration" and float(str(e.baseline)) == 0
-    shared = [k for k in keys if not zero or (k in grid and acts_at_zero(k))]
     conds = (e.value, str(e.baseline)) if e.column == "condition" and not open_road else ()
     unit = "seed" if open_road else "participant"
     by_unit = all(CONDITIONS[c].participant for c in conds if c in CONDITIONS)
@@ -110,8 +109,9 @@ def check_change(
         m, b = mine, base
         for key, value in line.items():
             m = m.loc[matches(m, key, value)]
-            if key in shared:
-                b = b.loc[matches(b, key, value)]
+            b = b if zero else b.loc[matches(b, key, value)]
+        if zero:  # the line's 0 % sessions, as the change table has them
+            b = zero_baseline(base, grid, [line[k] for k in grid]).reset_index()
         label = ", ".join(f"{k}={value_label(v)}" for k, v in line.items())
         out.append(_line_result(e, m, b, unit if by_unit else None, label))
     if not out:  # the group has no session at all (a resumed study, an edited plan)

@@ -224,7 +224,12 @@ class Result:
             got = f"{cells[0]}{interval} over {self.n} pairs ({self.paired_by})"
         if self.failed:
             total = self.complete + self.failed
-            got += f", and {self.failed} of the {total} sessions it covers failed"
+            whose = (
+                f"the group's {total} sessions"
+                if e.baseline is None
+                else f"the {total} sessions of the group and its baseline"
+            )
+            got += f", and {self.failed} of {whose} failed"
         return got
 
 

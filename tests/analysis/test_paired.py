@@ -98,7 +98,7 @@ def test_a_failed_session_fails_its_line_and_no_other():
     results = {r.line: r for r in _check("0.2:speed_std_mps<=0:-1%", _open_road("failed"))}
     pi = results["condition=automated, controller=pi_saturation"]
     assert not pi.held and pi.failed == 1 and pi.n == 2
-    assert "1 of the 6 sessions it covers failed" in pi.text
+    assert "1 of the 6 sessions of the group and its baseline failed" in pi.text
     assert results["condition=automated, controller=follower_stopper"].held
     (r,) = _check(
         "controller=follower_stopper:speed_std_mps<=controller=pi_saturation:+5",
@@ -183,3 +183,24 @@ def test_a_bad_baseline_is_one_line(text, needle):
 def test_the_grammar(text, baseline, bound, relative):
     e = parse_expect(text, OPEN_ROAD_GROUPS, ["speed_std_mps"])
     assert (e.baseline, e.relative) == (baseline, relative) and e.bound == pytest.approx(bound)
+
+
+def test_a_grid_of_a_controller_key_pairs_each_value_with_the_one_zero_baseline():
+    """A key that does not act at 0 % (``controller.u_mps``): each value a line of its
+    own, each paired with the 0 % sessions (which have no value for it)."""
+    t = _open_road().query("controller == 'follower_stopper'").copy()
+    t["controller.u_mps"] = np.where(t["penetration"] > 0, 20.0, np.nan)
+    other = t[t["penetration"] > 0].assign(
+        **{"controller.u_mps": 30.0, "speed_std_mps": [11.0, 13.0, 12.0]}
+    )
+    table = pd.concat([t, other], ignore_index=True)
+    e = parse_expect("0.2:speed_std_mps<=0:+0%", OPEN_ROAD_GROUPS, ["speed_std_mps"])
+    results = {r.line: r for r in check_change(e, table, True, ["controller.u_mps"])}
+    assert set(results) == {
+        "condition=automated, controller=follower_stopper, controller.u_mps=20",
+        "condition=automated, controller=follower_stopper, controller.u_mps=30",
+    }
+    at_30 = results["condition=automated, controller=follower_stopper, controller.u_mps=30"]
+    rel = np.array([11.0 / 11, 13.0 / 10, 12.0 / 12]) - 1  # seeds 3, 1, 2 against 0 %
+    assert at_30.n == 3 and at_30.value == pytest.approx(rel.mean()) and not at_30.held
+    assert results["condition=automated, controller=follower_stopper, controller.u_mps=20"].held
