@@ -371,9 +371,9 @@ class Chain:
             cars,
             self._seated[cars],
             np.where(failed[cars], FAILED_SENSOR_GAP_M, gap_m[cars]),
-            s["speed_mps"][cars],
-            leader_speed_mps[cars].copy(),
-            u_mps[cars].copy(),
+            s["speed_mps"][cars],  # each a copy already: indexing by an array copies
+            leader_speed_mps[cars],
+            u_mps[cars],
             self.memory[cars],
         )
         try:
