@@ -5,13 +5,14 @@ Two roads: the paper's ring (the automated ego, one car) and the phantom highway
 ring at ``--vehicles`` cars with ``--penetration`` equipped (FollowerStopper, safety layer
 on). Three settings on each, alternating, ``--repeat`` times: the built-in law, the plugin
 asked once per SUMO step (``controller.rate: step``) and before every sub-step
-(``substep``). Prints each one's median session wall time (``run.json`` ``wall_time_s``)
+(``substep``), and the cheapest law there is once per step (``SpeedLimit``: what asking a
+law costs by itself). Prints each one's median session wall time (``run.json`` ``wall_time_s``)
 and its ratio to the built-in (the issue's target: at most 1.15 at the step rate), and how
 far each strays from the built-in: the ring ego's largest speed difference (m/s; the
 silent failure off, so every session drives 480 s), the closed ring's speed std.
 
 Run: ``.venv/bin/python benchmarks/plugin_cost.py [--repeat 3] [--vehicles 10000]
-[--duration 60]``
+[--duration 60] [--roads ring,closed]``
 """
 
 from __future__ import annotations
@@ -40,7 +41,15 @@ SETTINGS = {
     "built-in": {"kind": "follower_stopper"},
     "plugin, step": {"kind": "plugin", "target": LAW, "rate": "step"},
     "plugin, sub-step": {"kind": "plugin", "target": LAW, "rate": "substep"},
+    "null law, step": {"kind": "plugin", "target": "plugin_cost:SpeedLimit", "rate": "step"},
 }
+
+
+class SpeedLimit:
+    """The cheapest law there is (every car at U): what asking a law costs by itself."""
+
+    def target_speeds(self, r):
+        return r.speed_limit_mps
 
 
 def with_law(scn, setting: dict):
@@ -68,6 +77,7 @@ def main() -> None:
     p.add_argument("--vehicles", type=int, default=10_000)
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--penetration", type=float, default=0.05)
+    p.add_argument("--roads", default="ring,closed", help="ring, closed or both")
     a = p.parse_args()
     roads = {
         "ring (1 equipped car)": ring_run,
@@ -75,6 +85,7 @@ def main() -> None:
             a, s, o
         ),
     }
+    roads = {k: v for k, v in roads.items() if k.split()[0] in a.roads.replace(",", " ").split()}
     with tempfile.TemporaryDirectory() as tmp:
         for road, run in roads.items():
             times: dict[str, list[float]] = {name: [] for name in SETTINGS}

@@ -36,8 +36,7 @@ class VectorFollowerStopper:
         half_dv2 = 0.5 * dv * dv
         dx1, dx2, dx3 = (x + half_dv2 / d for x, d in zip(self.dx0, self.d, strict=True))
         ramp = np.minimum(np.maximum(vl, 0.0), u)
-        return np.select(
-            [gap <= dx1, gap <= dx2, gap <= dx3],
-            [0.0, ramp * (gap - dx1) / (dx2 - dx1), ramp + (u - ramp) * (gap - dx2) / (dx3 - dx2)],
-            u,
-        )
+        # eq. 1 as two ramps: 0 below dx1, up to the leader's speed at dx2, up to U at dx3
+        up = np.minimum(np.maximum((gap - dx1) / (dx2 - dx1), 0.0), 1.0)
+        on = np.minimum(np.maximum((gap - dx2) / (dx3 - dx2), 0.0), 1.0)
+        return ramp * up + (u - ramp) * on

@@ -80,6 +80,7 @@ def run(
     pedal_trace: str | os.PathLike | None = None,
     fmt: str = "parquet",
     progress: Callable[[float, float], None] | None = None,
+    law: object | None = None,
 ) -> RunResult:
     """Run one session (``hsc-cosim run``) of the scenario file (ring, highway or a
     ``.sumocfg``) with ``settings``.
@@ -89,12 +90,29 @@ def run(
     ``t_s,accelerator,brake`` replacing the ring participant's foot (with ``automated``
     the automation drives until the trace presses a pedal beyond 5 %, then the trace
     drives). ``fmt``: ``parquet`` or ``csv``; ``progress(t_s, end_s)`` as
-    the session advances. Returns where it was written, its ``run.json`` content and
-    its metrics. Every argument is checked before the session starts
-    (:class:`hsc_cosim.scenario.schema.ScenarioError`).
+    the session advances. ``law``: a target-speed law's class (built with
+    ``controller.params``) or instance (used as it is) becomes the controller
+    (:mod:`hsc_cosim.models.plugins`). Returns where it was written, its ``run.json``
+    content and its metrics. Every argument is checked before the session starts
+    (:class:`hsc_cosim.scenario.schema.ScenarioError`,
+    :class:`hsc_cosim.models.plugins.PluginError`).
     """
     from hsc_cosim import session
-    from hsc_cosim.models.plugins import check_scenario
+    from hsc_cosim.models.plugins import check_scenario, given
+    from hsc_cosim.scenario.load import with_law
+
+    if law is not None:
+        with given(law) as name:
+            return run(
+                path,
+                condition,
+                out,
+                with_law(settings, name),
+                force,
+                pedal_trace=pedal_trace,
+                fmt=fmt,
+                progress=progress,
+            )
     from hsc_cosim.scenario.conditions import CONDITIONS
     from hsc_cosim.scenario.kinds import KINDS
     from hsc_cosim.scenario.schema import ScenarioError
@@ -173,6 +191,7 @@ def study(
     population_seeds: Iterable[int] | None = None,
     scheduler: str | None = None,
     progress: Callable[[dict], None] | None = None,
+    law: type | None = None,
 ) -> Path:
     """Run a study (``hsc-cosim study``) and its analysis; return the report's path.
 
@@ -185,16 +204,21 @@ def study(
     ``workers`` spawned processes (or on the Dask ``scheduler``), which import the calling
     script again: call this under ``if __name__ == "__main__":`` in a script (a notebook
     needs nothing; a script without it is refused, naming the line). ``progress`` is
-    called with every finished session's row.
+    called with every finished session's row. ``law``: a target-speed law's class,
+    which the workers import by its module path, becomes the controller.
 
     Every argument is checked before anything is written
     (:class:`hsc_cosim.studies.plan.StudyError`, one line naming it). Sessions that fail
     do not stop the others; once the report is written they raise
     :class:`hsc_cosim.studies.run.StudyFailed` (``resume=True`` runs them again).
     """
+    from hsc_cosim.models.plugins import importable
+    from hsc_cosim.scenario.load import with_law
     from hsc_cosim.studies.run import refuse_unguarded_main
 
     refuse_unguarded_main("api.study")
+    if law is not None:
+        settings = with_law(settings, importable(law))
     return execute_study(
         prepare_study(
             path,

@@ -36,7 +36,14 @@ from hsc_cosim.models.automation import controller_targets, radar
 from hsc_cosim.models.haptic_pedal import haptic_stiffness
 from hsc_cosim.models.kernels import entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
-from hsc_cosim.models.plugins import MEMORY, PluginError, Readings, checked_speeds, load_law
+from hsc_cosim.models.plugins import (
+    MEMORY,
+    Deadline,
+    PluginError,
+    Readings,
+    checked_speeds,
+    load_law,
+)
 from hsc_cosim.models.powertrain import car_of, powertrain_step
 from hsc_cosim.models.slots import (
     AUTOMATED,
@@ -190,8 +197,10 @@ class Chain:
         c = scn.controller
         self.law = load_law(c.target, c.params) if c.kind == "plugin" else None
         self.law_target, self.law_every_substep = c.target, c.rate == "substep"
+        self._deadline = Deadline(c.target, c.timeout_s) if self.law is not None else None
         self.memory = np.zeros((n_slots, MEMORY))
         self._seated = np.zeros(n_slots, dtype=bool)  # since the law's last call
+        self._law_cars: tuple | None = None  # whose controller runs (cached)
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -242,6 +251,7 @@ class Chain:
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
         s["intervene_s"] = math.inf
         self.memory[slot], self._seated[slot] = 0.0, True
+        self._law_cars = None
         if s["kind"] in (DRIVER, SUPERVISED):
             if params is None or rng is None:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
@@ -276,6 +286,16 @@ class Chain:
 
     def deactivate(self, slot: int | np.ndarray) -> None:
         self.slots["active"][slot] = False
+        self._law_cars = None
+
+    def _cars_of_law(self) -> tuple[np.ndarray | slice, np.ndarray]:
+        """The slots whose controller runs, as an index (a slice when they are
+        consecutive: the readings are then cut, not gathered) and as an array."""
+        s = self.slots
+        car = np.flatnonzero(s["active"] & s["controller"])
+        if car.size and car[-1] - car[0] == car.size - 1:
+            return slice(int(car[0]), int(car[-1]) + 1), car
+        return car, car
 
     def _refill(self, reserve: int) -> None:
         """New draws for the processes that have fewer than ``reserve`` left (per slot)."""
@@ -361,31 +381,41 @@ class Chain:
     def _ask_law(self, t_s, gap_m, leader_speed_mps, failed, u_mps) -> None:
         """The user's law's commands for every car whose controller runs, left in
         ``law_cmd_mps`` (the kernel's plugin law reads them); :class:`PluginError` for an
-        answer that is not one finite, non-negative speed per car."""
-        s = self.slots
-        cars = np.flatnonzero(s["active"] & s["controller"])
-        if cars.size == 0:
+        answer that is not one finite, non-negative speed per car, an error or a hang."""
+        if self._law_cars is None:
+            self._law_cars = self._cars_of_law()
+        cars, car = self._law_cars
+        if car.size == 0:
             return
+        cut = type(cars) is slice
+
+        def read(a: np.ndarray) -> np.ndarray:  # the law's own copy (gathering copies)
+            return a[cars].copy() if cut else a[cars]
+
+        fail = failed[cars]
         readings = Readings(
             float(t_s),
-            cars,
-            self._seated[cars],
-            np.where(failed[cars], FAILED_SENSOR_GAP_M, gap_m[cars]),
-            s["speed_mps"][cars],  # each a copy already: indexing by an array copies
-            leader_speed_mps[cars],
-            u_mps[cars],
-            self.memory[cars],
+            car.copy(),
+            read(self._seated),
+            np.where(fail, FAILED_SENSOR_GAP_M, gap_m[cars]) if fail.any() else read(gap_m),
+            read(self.slots["speed_mps"]),
+            read(leader_speed_mps),
+            read(u_mps),
+            self.memory[cars],  # a view when cut: written in place
         )
         try:
-            out = self.law.target_speeds(readings)
+            out = self._deadline.call(self.law, readings)
+        except PluginError:
+            raise
         except Exception as err:
             said = str(err).splitlines()[0] if str(err) else ""
             raise PluginError(
                 f"controller.target {self.law_target!r}: target_speeds raised "
                 f"{type(err).__name__} at t = {t_s:g} s: {said}"
             ) from None
-        self.memory[cars] = readings.memory  # the rows it wrote (fancy indexing copied them)
-        s["law_cmd_mps"][cars] = checked_speeds(self.law_target, out, cars.size)
+        if not cut:
+            self.memory[cars] = readings.memory  # the rows it wrote (gathered: a copy)
+        self.slots["law_cmd_mps"][cars] = checked_speeds(self.law_target, out, car.size)
         self._seated[cars] = False
 
 

@@ -11,6 +11,9 @@ safety layer caps them, the pedal controller (paper eq. 3) and the pedals follow
 as for ``python -m``) or the name of an entry point of the group
 :data:`ENTRY_POINTS` (an installed package's laws). A law may keep what it needs per car in
 ``readings.memory`` (zeroed when a car is seated; ``readings.new`` marks those cars).
+Through :mod:`hsc_cosim.api` a law may also be given as a class or an instance
+(:func:`given`). A call that lasts longer than ``controller.timeout_s`` is stopped
+(:class:`Deadline`).
 """
 
 from __future__ import annotations
@@ -19,9 +22,13 @@ import contextlib
 import hashlib
 import importlib
 import inspect
+import math
 import os
+import signal
 import sys
-from collections.abc import Mapping
+import threading
+import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -38,6 +45,87 @@ MEMORY = 8
 
 class PluginError(ValueError):
     """A law that cannot be found, built or used; the message is one line naming it."""
+
+
+_GIVEN: dict[str, object] = {}  # target -> the class or instance given through the API
+
+
+@contextlib.contextmanager
+def given(law: object) -> Iterator[str]:
+    """Make a class or an instance usable as ``controller.target`` while the block runs;
+    yields its target, ``module:QualifiedName`` of the class (a class is built with
+    ``controller.params``, an instance is used as it is)."""
+    cls = law if isinstance(law, type) else type(law)
+    if not callable(getattr(cls, "target_speeds", None)):
+        raise PluginError(f"law {cls.__qualname__}: has no method target_speeds(readings)")
+    target = f"{cls.__module__}:{cls.__qualname__}"
+    _GIVEN[target] = law
+    try:
+        yield target
+    finally:
+        _GIVEN.pop(target, None)
+
+
+def importable(law: type) -> str:
+    """The target of a class that spawned processes can import by its module path, or
+    :class:`PluginError` (a class of ``__main__`` or of a function's body)."""
+    target = f"{law.__module__}:{law.__qualname__}"
+    if law.__module__ == "__main__" or "<locals>" in law.__qualname__:
+        raise PluginError(
+            f"law {target}: a study's workers import it by its module path; define it in "
+            "a module of its own (not __main__, not inside a function)"
+        )
+    return target
+
+
+class Deadline:
+    """Stops a law's call that lasts longer than ``timeout_s`` (a law that hangs).
+
+    A watchdog thread sends the main thread ``SIGUSR2`` when a call (:meth:`call`) has
+    run longer; its handler raises :class:`PluginError` inside the law. A call made
+    from another thread (a threaded Dask worker) runs without a deadline.
+    """
+
+    _watchdog: threading.Thread | None = None
+    _since = math.inf  # when the call under way began (monotonic), inf between calls
+    _limit_s = math.inf
+    _in_call = False
+
+    def __init__(self, target: str, timeout_s: float) -> None:
+        self.target, self.timeout_s = target, timeout_s
+        self.on = threading.current_thread() is threading.main_thread()
+        if self.on:
+            signal.signal(signal.SIGUSR2, self._expired)
+            if Deadline._watchdog is None:
+                main = threading.main_thread().ident
+                Deadline._watchdog = threading.Thread(target=self._watch, args=(main,), daemon=True)
+                Deadline._watchdog.start()
+
+    @staticmethod
+    def _watch(main: int) -> None:
+        while True:
+            time.sleep(0.05)
+            if time.monotonic() - Deadline._since > Deadline._limit_s:
+                Deadline._since = math.inf
+                signal.pthread_kill(main, signal.SIGUSR2)
+
+    def _expired(self, signum: int, frame: object) -> None:
+        if Deadline._in_call:  # not a call that has just returned
+            raise PluginError(
+                f"controller.target {self.target!r}: target_speeds did not answer within "
+                f"{self.timeout_s:g} s (controller.timeout_s)"
+            )
+
+    def call(self, law: TargetSpeedLaw, readings: Readings) -> object:
+        """``law.target_speeds(readings)`` within the deadline."""
+        if not self.on:
+            return law.target_speeds(readings)
+        Deadline._in_call, Deadline._limit_s = True, self.timeout_s
+        Deadline._since = time.monotonic()
+        try:
+            return law.target_speeds(readings)
+        finally:
+            Deadline._since, Deadline._in_call = math.inf, False
 
 
 @dataclass(frozen=True)
@@ -68,7 +156,10 @@ class TargetSpeedLaw(Protocol):
 
 
 def _resolve(target: str) -> object:
-    """The class (or factory) ``target`` names: ``module:attr`` or an entry point."""
+    """The class (or factory) ``target`` names: one given (:func:`given`), ``module:attr``
+    or an entry point."""
+    if target in _GIVEN:
+        return _GIVEN[target]
     if ":" not in target:
         found = [ep for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name == target]
         if not found:
@@ -96,11 +187,17 @@ def _resolve(target: str) -> object:
 
 
 def load_law(target: str, params: Mapping[str, object]) -> TargetSpeedLaw:
-    """A new instance of the law ``target`` built with ``params``, its method checked
-    (:class:`PluginError` naming it if not)."""
+    """The law ``target`` names, built with ``params`` (a class or a factory) or as it is
+    (an instance), its method checked (:class:`PluginError` naming it if not)."""
     factory = _resolve(target)
+    instance = not isinstance(factory, type) and hasattr(factory, "target_speeds")
+    if instance and params:
+        raise PluginError(
+            f"controller.target {target!r}: an instance takes no controller.params "
+            f"(given {dict(params)})"
+        )
     try:
-        law = factory(**params) if callable(factory) else factory
+        law = factory if instance else factory(**params)  # a class, or a factory
     except Exception as err:
         raise PluginError(
             f"controller.target {target!r}: {type(err).__name__} building it with "
@@ -124,8 +221,13 @@ def load_law(target: str, params: Mapping[str, object]) -> TargetSpeedLaw:
 def identity(target: str, params: Mapping[str, object]) -> dict:
     """What ``run.json`` records of the law: its name, params, the distribution and
     version it comes from (None for a module that is not installed) and the SHA-256 of
-    its module's source (a study refuses to resume with another)."""
+    its module's source (a study refuses to resume with another); ``given``: ``class``
+    or ``instance`` for a law given through the API (an instance's state is not
+    recorded), else None."""
     factory = _resolve(target)
+    given_as = None
+    if target in _GIVEN:
+        given_as = "class" if isinstance(factory, type) else "instance"
     module = inspect.getmodule(factory)
     digest = version = distribution = None
     if module is not None:
@@ -145,6 +247,7 @@ def identity(target: str, params: Mapping[str, object]) -> dict:
         "distribution": distribution,
         "version": version,
         "source_sha256": digest,
+        "given": given_as,
     }
 
 
@@ -152,7 +255,7 @@ def checked_speeds(target: str, out: object, n: int) -> np.ndarray:
     """The law's answer for ``n`` cars as float speeds, or :class:`PluginError` saying
     what it returned: another shape, NaN, an infinite or a negative speed."""
     try:
-        speeds = np.asarray(out, dtype=float)
+        speeds = out if type(out) is np.ndarray and out.dtype == float else np.asarray(out, float)
     except (TypeError, ValueError):
         raise PluginError(
             f"controller.target {target!r}: target_speeds returned {type(out).__name__}, "
@@ -163,9 +266,8 @@ def checked_speeds(target: str, out: object, n: int) -> np.ndarray:
             f"controller.target {target!r}: target_speeds returned shape {speeds.shape} "
             f"for {n} cars, not ({n},)"
         )
-    bad = ~np.isfinite(speeds) | (speeds < 0.0)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+    if n and not (speeds.min() >= 0.0 and speeds.max() < math.inf):  # NaN fails both
+        i = int(np.flatnonzero(~np.isfinite(speeds) | (speeds < 0.0))[0])
         raise PluginError(
             f"controller.target {target!r}: target_speeds returned {float(speeds[i])} m/s for a "
             "car (speeds are finite and not negative)"
@@ -173,10 +275,14 @@ def checked_speeds(target: str, out: object, n: int) -> np.ndarray:
     return speeds
 
 
-def try_law(target: str, params: Mapping[str, object]) -> None:
+def try_law(target: str, params: Mapping[str, object], timeout_s: float = 10.0) -> None:
     """Build the law and call it once on two cars' readings, before any session starts:
-    :class:`PluginError` (one line) for what it cannot do."""
+    :class:`PluginError` (one line) for what it cannot do, a hang included. An instance
+    given through the API (:func:`given`) is checked but not called: its state is the
+    user's."""
     law = load_law(target, params)
+    if law is _GIVEN.get(target):
+        return
     n = 2
     readings = Readings(
         0.0,
@@ -189,7 +295,9 @@ def try_law(target: str, params: Mapping[str, object]) -> None:
         np.zeros((n, MEMORY)),
     )
     try:
-        out = law.target_speeds(readings)
+        out = Deadline(target, timeout_s).call(law, readings)
+    except PluginError:
+        raise
     except Exception as err:
         raise PluginError(
             f"controller.target {target!r}: target_speeds raised {type(err).__name__}: "
@@ -209,4 +317,4 @@ def check_scenario(scn) -> None:
             "controller.kind plugin: its readings are the ideal sensor's; sensor.* noise "
             "applies to the built-in laws only"
         )
-    try_law(c.target, c.params)
+    try_law(c.target, c.params, c.timeout_s)

@@ -63,6 +63,15 @@ def settings_overrides(settings: Settings | None, **keys: object) -> tuple[Overr
     return (*(Override(k, v, f"settings[{k!r}]") for k, v in (settings or {}).items()), *extra)
 
 
+def with_law(settings: Settings | None, target: str) -> tuple[Override, ...]:
+    """``settings`` (checked) with the controller made the plugin law ``target``."""
+    return (
+        *settings_overrides(settings),
+        Override("controller.kind", "plugin", "law"),
+        Override("controller.target", target, "law"),
+    )
+
+
 IGNORED_BY_SUMO = {
     "sigma": "not a key: SUMO's IDM and EIDM ignore sigma (measured: identical trajectories at "
     "sigma 0 and 0.5 on the ring and the highway); EIDM's own driver errors are "

@@ -189,6 +189,9 @@ class ControllerConfig(SchemaModel):
     rate: Literal["step", "substep"] = Field(
         "step", description="plugin: the law is called every SUMO step or every sub-step"
     )
+    timeout_s: float = Field(
+        10.0, gt=0, le=3600, description="plugin: longest wall time of one call (else it hangs)"
+    )
 
     @model_validator(mode="after")
     def _ordered(self) -> ControllerConfig:

@@ -56,6 +56,9 @@ class EquippedCars(StepListener):
         The run directory (refused if it holds a run, unless ``force``).
     settings : mapping, optional
         Scenario keys as ``--set`` takes them, recorded in ``run.json``.
+    law : object, optional
+        A target-speed law's class (built with ``controller.params``) or instance: the
+        equipped cars' controller (:mod:`hsc_cosim.models.plugins`).
 
     Raises
     ------
@@ -71,7 +74,19 @@ class EquippedCars(StepListener):
         out: str | os.PathLike,
         settings: Mapping[str, object] | None = None,
         force: bool = False,
+        law: object | None = None,
     ) -> None:
+        from hsc_cosim.models.plugins import given
+        from hsc_cosim.scenario.load import with_law
+
+        if law is None:
+            self._open(scenario, out, settings, force)
+        else:
+            with given(law) as name:  # the chain holds the law once it is built
+                self._open(scenario, out, with_law(settings, name), force)
+
+    def _open(self, scenario, out, settings, force: bool) -> None:
+        from hsc_cosim.models.plugins import check_scenario
         from hsc_cosim.scenario.load import load_scenario, settings_overrides
         from hsc_cosim.scenario.schema import ScenarioError
 
@@ -79,6 +94,7 @@ class EquippedCars(StepListener):
         scn, overrides = load_scenario(scenario, *ovs), [str(ov) for ov in ovs]
         if scn.kind != "sumocfg":
             raise ScenarioError(f"{scenario}: a step listener takes a sumocfg scenario")
+        check_scenario(scn)
         bridge = SumoBridge.attached(equipping(scn), SPEED_MODE_RULES)
         if abs(bridge.step_length_s - scn.step_length_s) > 1e-9:
             raise ScenarioError(

@@ -23,7 +23,14 @@ from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, SessionHooks, step_loop
 from hsc_cosim.session.naming import default_out_dir
 from hsc_cosim.session.record import RunRecord, RunResult, network_entry
-from hsc_cosim.session.ring_road import EGO_ROW, RingRoad, chain_args, ring_step, sense_ring
+from hsc_cosim.session.ring_road import (
+    EGO_ROW,
+    RingRoad,
+    chain_args,
+    drive_ring,
+    ring_step,
+    sense_ring,
+)
 from hsc_cosim.storage.atomic import FORMATS, write_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_EXACT, SumoBridge
@@ -327,8 +334,9 @@ def _drive(
 
 
 def sample_ring_args() -> list[tuple[object, tuple]]:
-    """Arguments of the default ring's kernels (:func:`ring_step`, :func:`sense_ring`),
-    from which :func:`hsc_cosim.aot.build` compiles them ahead of time."""
+    """Arguments of the default ring's kernels (:func:`ring_step`, :func:`sense_ring`,
+    :func:`drive_ring`), from which :func:`hsc_cosim.aot.build` compiles them ahead of
+    time."""
     n, rows = 3, 2
     ego = np.full(rows, np.nan, dtype=EGO_ROW)
     sensor = (
@@ -343,4 +351,8 @@ def sample_ring_args() -> list[tuple[object, tuple]]:
         ego,
     )
     chain = chain_args(make_ego(RingScenario(), "haptic"))
-    return [(sense_ring, (1, 0.1, *sensor)), (ring_step, (1, 0.1, False, *sensor, *chain))]
+    return [
+        (sense_ring, (1, 0.1, *sensor)),
+        (ring_step, (1, 0.1, False, *sensor, *chain)),
+        (drive_ring, (1, 0.1, False, ego, *chain)),
+    ]

@@ -76,6 +76,51 @@ def record_ring(k, slots, applied_speed_mps, failed, ego) -> None:
 
 
 @njit(cache=True)
+def drive_ring(
+    k,
+    t_s,
+    failed,
+    ego,
+    slots,
+    delay,
+    noise,
+    used,
+    blocks,
+    gap_m,
+    lead_mps,
+    failed_a,
+    u_mps,
+    ext,
+    n_sub,
+    car,
+    c,
+) -> bool:
+    """Advance the chain's slot 0 through its ``n_sub`` sub-steps from the sensed
+    ``gap_m``, ``lead_mps`` and ``failed_a`` (:func:`hsc_cosim.models.chain.advance`) and
+    record row ``k`` (:func:`record_ring`); whether the chain's noise needs a refill."""
+    refill = advance(
+        slots,
+        delay,
+        noise,
+        used,
+        blocks,
+        gap_m,
+        lead_mps,
+        failed_a,
+        u_mps,
+        ext,
+        t_s,
+        n_sub,
+        n_sub,
+        car,
+        c,
+        True,
+    )
+    record_ring(k, slots, slots[0].speed_mps, failed, ego)
+    return refill
+
+
+@njit(cache=True)
 def ring_step(
     k,
     t_s,
@@ -104,8 +149,7 @@ def ring_step(
     c,
 ) -> tuple[float, int, bool, bool]:
     """One SUMO step of the ring's synthetic ego in one call: sense row ``k``
-    (:func:`sense_ring`), advance the chain's slot 0 through its ``n_sub`` sub-steps
-    (:func:`hsc_cosim.models.chain.advance`) and record the row (:func:`record_ring`).
+    (:func:`sense_ring`), then :func:`drive_ring`.
 
     Returns the gap, the leader's index, whether the chain's noise needs a refill, and
     whether the ego is in contact: then the chain has not run (the engine decides).
@@ -116,7 +160,11 @@ def ring_step(
     if gap <= 0.0:
         return gap, j, False, True
     gap_m[0], lead_mps[0], failed_a[0] = gap, speed_mps[k, j], failed
-    refill = advance(
+    refill = drive_ring(
+        k,
+        t_s,
+        failed,
+        ego,
         slots,
         delay,
         noise,
@@ -127,14 +175,10 @@ def ring_step(
         failed_a,
         u_mps,
         ext,
-        t_s,
-        n_sub,
         n_sub,
         car,
         c,
-        True,
     )
-    record_ring(k, slots, slots[0].speed_mps, failed, ego)
     return gap, j, refill, False
 
 
@@ -169,8 +213,9 @@ class RingRoad(Road):
     ego drives into its leader. The trajectories are these rows (:meth:`write_trajectories`),
     positions from the ring's lane geometry (:meth:`RingNetwork.xy`): SUMO's FCD output,
     which would cost SUMO half its step, is not needed. A synthetic ego's step (sensing,
-    the chain's sub-steps, the row) is one compiled call (:func:`ring_step`); a pedal
-    input (trace, live pedal) is read in Python every sub-step (:meth:`Road.command`).
+    the chain's sub-steps, the row) is one compiled call (:func:`ring_step`), two around a
+    plugin law asked once per step; with a plugin asked every sub-step or a pedal input
+    (trace, live pedal) the chain runs in Python sub-step by sub-step (:meth:`Road.command`).
     """
 
     def __init__(
@@ -206,7 +251,8 @@ class RingRoad(Road):
         self.k, self.t_s, self.j = 0, 0.0, 0  # the row sensed last, its time, the leader
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         car = fleet.car if fleet is not None else None
-        self._compiled = car is not None and car.pedal_input is None and car.chain.law is None
+        law = car.chain.law is not None and car.chain.law_every_substep if car else False
+        self._compiled = car is not None and car.pedal_input is None and not law
         self._sensor = (
             self.dist_m,
             self.speed_m,
@@ -220,10 +266,14 @@ class RingRoad(Road):
         )
         self._sense_ring = ahead_of_time(sense_ring, 0, 0.0, *self._sensor) or sense_ring
         self._ring_step = ring_step  # compiled ahead of time, or numba's entry point
+        self._drive_ring = drive_ring
         if self._compiled:
             self._chain = chain_args(car)
             self._ring_step = (
                 ahead_of_time(ring_step, 0, 0.0, False, *self._sensor, *self._chain) or ring_step
+            )
+            self._drive_ring = (
+                ahead_of_time(drive_ring, 0, 0.0, False, self.ego, *self._chain) or drive_ring
             )
         self.kernel = "numba" if self._sense_ring is sense_ring else "ahead of time"
         if fleet is not None:
@@ -248,15 +298,27 @@ class RingRoad(Road):
         return (EGO_ID,), self._gap
 
     def step(self, k: int, t: float, fleet: Fleet | None, failed: bool):
-        """Row ``k`` of a synthetic ego in one compiled call (:func:`ring_step`); else
-        :meth:`Road.step`."""
+        """Row ``k`` of a synthetic ego in one compiled call (:func:`ring_step`), or two
+        around a plugin law asked once per step (:func:`sense_ring`, the law,
+        :func:`drive_ring`); else :meth:`Road.step`."""
         if not self._compiled:
             return super().step(k, t, fleet, failed)
         car, ch = fleet.car, fleet.chain
-        args = (k, t, failed, *self._read(k, t), *self._chain)
-        gap, self.j, refill, contact = self._ring_step(*args)
-        if self._ring_step is ring_step:
-            self._ring_step = entry_point(ring_step, *args)
+        if ch.law is None:
+            args = (k, t, failed, *self._read(k, t), *self._chain)
+            gap, self.j, refill, contact = self._ring_step(*args)
+            if self._ring_step is ring_step:
+                self._ring_step = entry_point(ring_step, *args)
+        else:
+            gap, self.j = self._sense_ring(k, t, *self._read(k, t))
+            contact = gap <= 0.0
+            if not contact:
+                car._gap[0], car._lead[0], car._failed[0] = gap, self.speed_m[k, self.j], failed
+                ch._ask_law(t, car._gap, car._lead, car._failed, ch._u)
+                args = (k, t, failed, self.ego, *self._chain)
+                refill = self._drive_ring(*args)
+                if self._drive_ring is drive_ring:
+                    self._drive_ring = entry_point(drive_ring, *args)
         self._gap[0] = gap
         if contact:  # the engine notes the contact, then asks for the command (or stops)
             fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]
