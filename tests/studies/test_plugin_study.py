@@ -1,17 +1,20 @@
 """A user's law in a study: from their own folder or an installed package's entry point,
-over a grid of its params, gated by --expect, and a study that refuses to resume with
-another source of the law."""
+over a grid of its params, gated by --expect (which fails once its params are made
+worse), and a study that refuses to resume with another source of the law."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
 from hsc_cosim.cli import main
-from tests.conftest import RING_YAML
+from tests.conftest import RING_YAML, ROOT
 
 LAW = textwrap.dedent(
     """
@@ -22,7 +25,7 @@ LAW = textwrap.dedent(
             self.headway_s = headway_s
 
         def target_speeds(self, r):
-            return np.clip((r.gap_m - 3.0) / self.headway_s, 0.0, r.speed_limit_mps)
+            return np.clip((r.gap_m - 2.0) / self.headway_s, 0.0, r.speed_limit_mps)
     """
 )
 SHORT = ["--duration", "60", "--set", "failure.enabled=false"]
@@ -84,22 +87,73 @@ def test_a_study_of_a_users_law_over_its_params_gated_and_resumed_only_with_its_
     assert "versions.controller_plugin" in capsys.readouterr().err
 
 
-@pytest.mark.sumo
-def test_an_installed_packages_law_is_found_by_its_entry_point_name(tmp_path, monkeypatch):
-    site = tmp_path / "site"
-    pkg = site / "smooth_laws"
-    pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text(LAW)
-    info = site / "smooth_laws-1.2.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: smooth-laws\nVersion: 1.2\n")
-    (info / "top_level.txt").write_text("smooth_laws\n")
-    (info / "entry_points.txt").write_text(
-        "[hsc_cosim.controllers]\ncautious = smooth_laws:Cautious\n"
+PACKAGE = textwrap.dedent(
+    """
+    [build-system]
+    requires = ["setuptools>=61"]
+    build-backend = "setuptools.build_meta"
+
+    [project]
+    name = "smooth-laws"
+    version = "1.2"
+
+    [project.entry-points."hsc_cosim.controllers"]
+    smooth = "smooth_laws:VectorFollowerStopper"
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> Path:
+    """A user's own package, installed by pip (into a folder of its own) as their
+    repository's CI would: the FollowerStopper of ``examples/laws.py`` named by an entry
+    point."""
+    src = tmp_path_factory.mktemp("smooth-laws")
+    (src / "pyproject.toml").write_text(PACKAGE)
+    (src / "src" / "smooth_laws").mkdir(parents=True)
+    (src / "src" / "smooth_laws" / "__init__.py").write_text(
+        (ROOT / "examples" / "laws.py").read_text()
     )
-    monkeypatch.syspath_prepend(str(site))
-    out = tmp_path / "r"
-    assert main(["run", str(RING_YAML), *SHORT, *plugin("cautious"), "--out", str(out)]) == 0
-    law = json.loads((out / "run.json").read_text())["controller_plugin"]
-    assert law["module"] == "smooth_laws" and law["version"] == "1.2"
-    sys.modules.pop("smooth_laws", None)
+    site = src / "site"
+    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target"]
+    subprocess.run([*pip, str(site), str(src)], check=True, capture_output=True)
+    return site
+
+
+@pytest.mark.sumo
+def test_an_installed_packages_law_runs_a_study_over_its_params_and_its_gate_fails_worse(
+    installed, tmp_path
+):
+    """Two conditions x a grid over one param, gated on the wave; the same gate fails
+    once the thresholds are made worse (the jam is then not dissipated). Run as a user
+    would: a fresh process, the package on its path, not in the folder."""
+    env = {**os.environ, "PYTHONPATH": str(installed)}
+    wave = "--expect=automated:platoon_speed_std_mps<=1.0"
+    law = [*plugin("smooth"), "--set", "controller.rate=substep", "--set", "failure.enabled=false"]
+
+    def study(out: str, *extra: str) -> subprocess.CompletedProcess:
+        cli = [sys.executable, "-m", "hsc_cosim.cli", "study", str(RING_YAML), *law]
+        args = ["--participants", "1", "--conditions", "automated,haptic", "--workers", "2"]
+        return subprocess.run(
+            [*cli, *args, "--out", str(tmp_path / out), *extra],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+
+    good = study("good", "--grid", "controller.params.d_3_mps2=0.5,0.75", wave)
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert "4/4 sessions complete" in good.stdout and ": ok" in good.stdout
+    runs = sorted((tmp_path / "good" / "runs").iterdir())
+    laws = [json.loads((r / "run.json").read_text())["controller_plugin"] for r in runs]
+    assert {law["params"]["d_3_mps2"] for law in laws} == {0.5, 0.75}
+    assert {(law["distribution"], law["version"], law["module"]) for law in laws} == {
+        ("smooth-laws", "1.2", "smooth_laws")
+    }
+    tight = [f"--set=controller.params.dx0_{i}_m={x}" for i, x in ((1, 0.5), (2, 0.75), (3, 1.0))]
+    worse = study("worse", *tight, wave)
+    assert worse.returncode == 1, worse.stdout + worse.stderr
+    assert "expect automated:platoon_speed_std_mps<=1" in worse.stdout
+    assert "FAILED" in worse.stdout
