@@ -124,6 +124,26 @@ def _rerun_line(plan: dict, design: dict[str, list] | None, participants: list[i
     )
 
 
+def _law_lines(study: Path, ok: pd.DataFrame) -> list[str]:
+    """The plugin law the analysed sessions drove with (``run.json`` ``controller_plugin``):
+    its name, where it comes from, its source's digest and the params it was given."""
+    laws: dict[tuple, list[dict]] = {}
+    for name in ok["session"]:
+        law = read_json(study / "runs" / str(name) / "run.json").get("controller_plugin")
+        if law:
+            key = (law["target"], law.get("distribution"), law.get("version"), law.get("module"))
+            laws.setdefault((*key, law.get("source_sha256")), []).append(law.get("params") or {})
+    lines = []
+    for (target, dist, version, module, digest), params in laws.items():
+        source = f"{dist} {version}" if dist else "not installed"
+        given = sorted({json.dumps(p, sort_keys=True) for p in params})
+        lines.append(
+            f"- **Controller plug-in**: `{target}` (module `{module}`, {source}, source "
+            f"SHA-256 `{digest}`), params " + ", ".join(f"`{g}`" for g in given)
+        )
+    return lines
+
+
 def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str]]:
     """The report's title and its provenance block: enough to rerun the study.
 
@@ -152,6 +172,7 @@ def provenance(study: Path, plan: dict, ok: pd.DataFrame) -> tuple[str, list[str
         f"- **Build**: hsc-cosim {versions.get('hsc_cosim')} (source digest "
         f"`{versions.get('source_digest')}`), SUMO {versions.get('sumo', '-')}, Python "
         f"{versions.get('python', '-')}, numpy {versions.get('numpy', '-')}",
+        *_law_lines(study, ok),
         *_command_lines(study),
         _rerun_line(plan, design, participants),
     ]

@@ -152,6 +152,10 @@ def test_an_installed_packages_law_runs_a_study_over_its_params_and_its_gate_fai
     assert {(law["distribution"], law["version"], law["module"]) for law in laws} == {
         ("smooth-laws", "1.2", "smooth_laws")
     }
+    report = (tmp_path / "good" / "report.md").read_text()
+    named = [line for line in report.splitlines() if line.startswith("- **Controller plug-in**")]
+    assert len(named) == 1 and "`smooth` (module `smooth_laws`, smooth-laws 1.2" in named[0]
+    assert '{"d_3_mps2": 0.5}' in named[0] and '{"d_3_mps2": 0.75}' in named[0]
     tight = [f"--set=controller.params.dx0_{i}_m={x}" for i, x in ((1, 0.5), (2, 0.75), (3, 1.0))]
     worse = study("worse", *tight, wave)
     assert worse.returncode == 1, worse.stdout + worse.stderr
