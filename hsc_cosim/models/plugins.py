@@ -78,12 +78,18 @@ def importable(law: type) -> str:
     return target
 
 
+class _Hung(BaseException):
+    """Raised inside a law that has not answered in time (a ``BaseException``: a law's
+    ``except Exception`` does not swallow it)."""
+
+
 class Deadline:
     """Stops a law's call that lasts longer than ``timeout_s`` (a law that hangs).
 
     A watchdog thread sends the main thread ``SIGUSR2`` when a call (:meth:`call`) has
-    run longer; its handler raises :class:`PluginError` inside the law. A call made
-    from another thread (a threaded Dask worker) runs without a deadline.
+    run longer (and again after as long, until it returns); its handler raises inside
+    the law, and the call then raises :class:`PluginError`. A call made from another
+    thread (a threaded Dask worker) runs without a deadline.
     """
 
     _watchdog: threading.Thread | None = None
@@ -105,16 +111,15 @@ class Deadline:
     def _watch(main: int) -> None:
         while True:
             time.sleep(0.05)
-            if time.monotonic() - Deadline._since > Deadline._limit_s:
-                Deadline._since = math.inf
+            now = time.monotonic()
+            if now - Deadline._since > Deadline._limit_s:
+                Deadline._since = now  # again after as long, if it is still running
                 signal.pthread_kill(main, signal.SIGUSR2)
 
-    def _expired(self, signum: int, frame: object) -> None:
+    @staticmethod
+    def _expired(signum: int, frame: object) -> None:
         if Deadline._in_call:  # not a call that has just returned
-            raise PluginError(
-                f"controller.target {self.target!r}: target_speeds did not answer within "
-                f"{self.timeout_s:g} s (controller.timeout_s)"
-            )
+            raise _Hung
 
     def call(self, law: TargetSpeedLaw, readings: Readings) -> object:
         """``law.target_speeds(readings)`` within the deadline."""
@@ -124,6 +129,11 @@ class Deadline:
         Deadline._since = time.monotonic()
         try:
             return law.target_speeds(readings)
+        except _Hung:
+            raise PluginError(
+                f"controller.target {self.target!r}: target_speeds did not answer within "
+                f"{self.timeout_s:g} s (controller.timeout_s)"
+            ) from None
         finally:
             Deadline._since, Deadline._in_call = math.inf, False
 

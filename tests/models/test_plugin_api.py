@@ -33,15 +33,20 @@ class Counting:
 
 
 class Hangs:
-    """A law that stops answering from ``after_s`` on (a loop, then a sleep)."""
+    """A law that stops answering from ``after_s`` on: a loop, a sleep, or a sleep whose
+    errors it swallows."""
 
     def __init__(self, after_s: float = 5.0, how: str = "loop") -> None:
         self.after_s, self.how = after_s, how
 
     def target_speeds(self, r):
         while r.t_s >= self.after_s:
-            if self.how == "sleep":
-                time.sleep(3600)
+            try:
+                if self.how in ("sleep", "swallow"):
+                    time.sleep(3600)
+            except Exception:
+                if self.how != "swallow":
+                    raise
         return r.speed_limit_mps
 
 
@@ -131,7 +136,7 @@ def test_a_step_listener_drives_its_cars_by_a_given_instance(tmp_path):
 
 
 @pytest.mark.sumo
-@pytest.mark.parametrize("how", ["loop", "sleep"])
+@pytest.mark.parametrize("how", ["loop", "sleep", "swallow"])
 def test_a_law_that_hangs_mid_session_fails_it_with_the_reason(how, tmp_path):
     with pytest.raises(SessionError, match=r"did not answer within 0\.5 s"):
         api.run(
