@@ -21,6 +21,7 @@ import argparse
 import statistics
 import sys
 import tempfile
+import timeit
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +72,33 @@ def highway_run(a: argparse.Namespace, setting: dict, out: Path) -> tuple[float,
     return r.run_info["wall_time_s"], np.array([r.metrics["speed_std_mps"]])
 
 
+def law_floor(steps: int, base_s: float) -> None:
+    """The floor of a law asked once per step on the ring: the built-in session plus the
+    law's own calls on one car's readings (no glue at all), timed here in the same run."""
+    from examples.laws import VectorFollowerStopper
+    from hsc_cosim.models.plugins import MEMORY, Readings
+
+    one = np.ones(1)
+    r = Readings(
+        0.0,
+        np.zeros(1, int),
+        one > 0,
+        8.0 * one,
+        5.0 * one,
+        4.0 * one,
+        7.0 * one,
+        np.zeros((1, MEMORY)),
+    )
+    for name, law in (
+        ("NumPy FollowerStopper", VectorFollowerStopper()),
+        ("null law", SpeedLimit()),
+    ):
+        call_s = min(timeit.repeat(lambda law=law: law.target_speeds(r), number=2000, repeat=5))
+        call_s /= 2000
+        floor = (base_s + steps * call_s) / base_s
+        print(f"  floor, {name}: {call_s * 1e6:.1f} us a call x {steps} steps -> x{floor:.2f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--repeat", type=int, default=3)
@@ -102,6 +130,8 @@ def main() -> None:
                 stray = float(np.max(np.abs(last[name][:n] - last["built-in"][:n])))
                 wall = statistics.median(ts)
                 print(f"  {name:17s} {wall:8.3f} s  x{wall / base:5.2f}  |difference| {stray:.3g}")
+            if road.startswith("ring"):
+                law_floor(len(last["built-in"]), base)
 
 
 if __name__ == "__main__":

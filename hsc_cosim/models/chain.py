@@ -201,6 +201,8 @@ class Chain:
         self.memory = np.zeros((n_slots, MEMORY))
         self._seated = np.zeros(n_slots, dtype=bool)  # since the law's last call
         self._law_cars: tuple | None = None  # whose controller runs (cached)
+        self._news = False  # a car seated since the law's last call
+        self._speed_mps, self._law_cmd_mps = self.slots["speed_mps"], self.slots["law_cmd_mps"]
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -251,7 +253,7 @@ class Chain:
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
         s["intervene_s"] = math.inf
         self.memory[slot], self._seated[slot] = 0.0, True
-        self._law_cars = None
+        self._law_cars, self._news = None, True
         if s["kind"] in (DRIVER, SUPERVISED):
             if params is None or rng is None:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
@@ -397,8 +399,10 @@ class Chain:
             float(t_s),
             car.copy(),
             read(self._seated),
-            np.where(fail, FAILED_SENSOR_GAP_M, gap_m[cars]) if fail.any() else read(gap_m),
-            read(self.slots["speed_mps"]),
+            np.where(fail, FAILED_SENSOR_GAP_M, gap_m[cars])
+            if np.count_nonzero(fail)
+            else read(gap_m),
+            read(self._speed_mps),
             read(leader_speed_mps),
             read(u_mps),
             self.memory[cars],  # a view when cut: written in place
@@ -415,8 +419,9 @@ class Chain:
             ) from None
         if not cut:
             self.memory[cars] = readings.memory  # the rows it wrote (gathered: a copy)
-        self.slots["law_cmd_mps"][cars] = checked_speeds(self.law_target, out, car.size)
-        self._seated[cars] = False
+        self._law_cmd_mps[cars] = checked_speeds(self.law_target, out, car.size)
+        if self._news:
+            self._seated[cars], self._news = False, False
 
 
 class SingleCar:

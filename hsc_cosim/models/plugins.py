@@ -276,7 +276,11 @@ def checked_speeds(target: str, out: object, n: int) -> np.ndarray:
             f"controller.target {target!r}: target_speeds returned shape {speeds.shape} "
             f"for {n} cars, not ({n},)"
         )
-    if n and not (speeds.min() >= 0.0 and speeds.max() < math.inf):  # NaN fails both
+    if n < 32:  # a few cars: Python's floats are quicker than NumPy's reductions
+        ok = all(0.0 <= v < math.inf for v in speeds.tolist())
+    else:
+        ok = speeds.min() >= 0.0 and speeds.max() < math.inf  # NaN fails both
+    if not ok:
         i = int(np.flatnonzero(~np.isfinite(speeds) | (speeds < 0.0))[0])
         raise PluginError(
             f"controller.target {target!r}: target_speeds returned {float(speeds[i])} m/s for a "
