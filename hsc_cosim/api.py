@@ -386,6 +386,7 @@ def live(
     """
     from hsc_cosim.lab.setup import LiveSetup, PedalOptions, ViewOptions, failure_warning
     from hsc_cosim.models.chain import warm_up
+    from hsc_cosim.models.plugins import check_scenario
     from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
     from hsc_cosim.scenario.schema import ScenarioError
     from hsc_cosim.session.naming import default_out_dir
@@ -397,6 +398,7 @@ def live(
     scn, overrides = scenario(path, settings)
     if scn.kind != "ring":
         raise ScenarioError(f"{path}: live sessions run on the ring")
+    check_scenario(scn)  # a plugin law is refused before the pedal is opened
     target = _path(out, "out") if out is not None else None
     target = target or default_out_dir(scn, condition, overrides=overrides, live=True)
     clear(target, RUN_TREE, flag(force, "force"), "run", delete=False)  # before the pedal
@@ -440,6 +442,7 @@ def experiment(
     """
     from hsc_cosim.lab import experiment as xp
     from hsc_cosim.lab.setup import LiveSetup, PedalOptions, ViewOptions, failure_warning
+    from hsc_cosim.models.plugins import check_scenario
     from hsc_cosim.scenario.conditions import PAPER_CONDITIONS
     from hsc_cosim.scenario.schema import MAX_PARTICIPANTS, ScenarioError
     from hsc_cosim.studies.human import check_lab_directory
@@ -448,6 +451,7 @@ def experiment(
     scn, overrides = scenario(path, settings)
     if scn.kind != "ring":
         raise ScenarioError(f"{path}: experiments run on the ring")
+    check_scenario(scn)
     if not isinstance(participant, int) or not 1 <= participant <= MAX_PARTICIPANTS:
         raise ScenarioError(f"participant: must lie in 1-{MAX_PARTICIPANTS}")
     if not 1 <= practice_s <= 3600:

@@ -85,8 +85,9 @@ class LivePedals:
     """Pedal positions from the live link, one read per paced sub-step (a ``PedalInput``).
 
     On a haptic pedal the chain computes the accelerator stiffness of eq. 4 from the
-    live position and the controller's target, and it is sent back (the pedal's
-    mechanics run on the hardware). Without a valid datagram for ``timeout_s`` the ego
+    live position and the controller's target (or a plugin haptic law its target,
+    stiffness and added force), and it is sent back (the pedal's mechanics run on the
+    hardware). Without a valid datagram for ``timeout_s`` the ego
     goes to a safe state: accelerator released, brake applied progressively at
     ``safe_brake_rate`` per second up to ``safe_brake_max``; each such timeout is
     counted, timed and logged. Once the pedal has been lost for more than
@@ -252,6 +253,7 @@ class LiveSession:
     def on_substep(self, car, t_s: float, gap_m: float) -> None:
         """Send the command of the sub-step just computed (``car``: a ``SingleCar``)."""
         target = car.accelerator_target if car.uses_controller else math.nan
+        law = car.chain.haptic_law is not None  # a plugin's added force goes out too
         payload = encode_command(
             self.seq,
             t_s,
@@ -262,6 +264,7 @@ class LiveSession:
             car.v_cmd_mps,
             car.failed,
             automation=not car.pedal_input.in_control,
+            accelerator_feedback_force_n=car.accelerator_feedback_force_n if law else None,
         )
         self.link.send(payload)
         self.seq += 1

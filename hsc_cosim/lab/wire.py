@@ -13,7 +13,10 @@ datagram (UTF-8).
   "v_cmd_mps", "failure", "automation"}``: the stiffness ``K_hc`` of eq. 4 in N/rad and
   the target as a pedal fraction (null where not defined), whether the silent failure
   has happened, and whether the automation drives (automated condition, before the
-  driver intervenes).
+  driver intervenes). With a plugin haptic law (``haptic.kind: plugin``) the stiffness
+  and target are the law's, and ``"accelerator_feedback_force_n"`` is the force it adds
+  at the foot plate in N (positive pushes the foot back; absent with the paper's law,
+  which adds none).
 - **Scene**, session to a renderer (at most :data:`MAX_SCENE_BYTES`, one Ethernet
   frame): ``{"v": 1, "type": "scene", "seq": n, "t_sim_s", "ego": id, "road":
   {"radius_m"}, "vehicles": [[id, x_m, y_m, yaw_rad, speed_mps, length_m], ...]}``, the
@@ -39,7 +42,14 @@ PROTOCOL_VERSION = 1
 MAX_DATAGRAM_BYTES = 1024
 MAX_SCENE_BYTES = 1400  # one Ethernet frame's payload: a scene never fragments
 MAX_SEQ = 2**63  # seq lies in [0, MAX_SEQ): the range of a signed 64-bit counter
-COMMAND_FIELDS = ("accelerator_stiffness", "accelerator_target", "speed_mps", "gap_m", "v_cmd_mps")
+COMMAND_FIELDS = (
+    "accelerator_stiffness",
+    "accelerator_target",
+    "speed_mps",
+    "gap_m",
+    "v_cmd_mps",
+    "accelerator_feedback_force_n",
+)
 
 
 class DatagramError(ValueError):
@@ -148,23 +158,25 @@ def encode_command(
     v_cmd_mps: float,
     failure: bool,
     automation: bool = False,
+    accelerator_feedback_force_n: float | None = None,
 ) -> bytes:
-    """The command datagram sent back to the pedal bridge (NaN becomes null)."""
-    return json.dumps(
-        {
-            "v": PROTOCOL_VERSION,
-            "seq": seq,
-            "t_sim_s": round(t_sim_s, 6),
-            "accelerator_stiffness": _json_value(accelerator_stiffness),
-            "accelerator_target": _json_value(accelerator_target),
-            "speed_mps": _json_value(speed_mps),
-            "gap_m": _json_value(gap_m),
-            "v_cmd_mps": _json_value(v_cmd_mps),
-            "failure": bool(failure),
-            "automation": bool(automation),
-        },
-        separators=(",", ":"),
-    ).encode()
+    """The command datagram sent back to the pedal bridge (NaN becomes null); the added
+    force only when a plugin haptic law gives one (None: the field is left out)."""
+    msg = {
+        "v": PROTOCOL_VERSION,
+        "seq": seq,
+        "t_sim_s": round(t_sim_s, 6),
+        "accelerator_stiffness": _json_value(accelerator_stiffness),
+        "accelerator_target": _json_value(accelerator_target),
+        "speed_mps": _json_value(speed_mps),
+        "gap_m": _json_value(gap_m),
+        "v_cmd_mps": _json_value(v_cmd_mps),
+        "failure": bool(failure),
+        "automation": bool(automation),
+    }
+    if accelerator_feedback_force_n is not None:
+        msg["accelerator_feedback_force_n"] = _json_value(accelerator_feedback_force_n)
+    return json.dumps(msg, separators=(",", ":")).encode()
 
 
 def parse_command(data: bytes) -> dict:

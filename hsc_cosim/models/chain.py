@@ -32,12 +32,11 @@ from collections.abc import Callable
 import numpy as np
 
 from hsc_cosim.models import driver as drv
-from hsc_cosim.models.automation import controller_targets, radar
-from hsc_cosim.models.haptic_pedal import haptic_stiffness
+from hsc_cosim.models.haptic_laws import PedalReadings, ask, load_haptic_law
 from hsc_cosim.models.kernels import entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
 from hsc_cosim.models.plugins import MEMORY, PluginError, Readings, checked_speeds, load_law
-from hsc_cosim.models.powertrain import car_of, powertrain_step
+from hsc_cosim.models.powertrain import car_of
 from hsc_cosim.models.slots import (
     AUTOMATED,
     BLOCK,
@@ -50,24 +49,7 @@ from hsc_cosim.models.slots import (
     SUPERVISED,
     params_of,
 )
-
-
-@njit(cache=True)
-def _servo(s, acc_t: float, brk_t: float, c) -> None:
-    """Active pedals: first-order lag to the targets (exactly discretised)."""
-    s.accelerator += c.servo_gain * (acc_t - s.accelerator)
-    s.brake += c.servo_gain * (brk_t - s.brake)
-    s.accelerator_force_n = s.brake_pedal_force_n = s.accelerator_stiffness_n_per_rad = math.nan
-
-
-@njit(cache=True)
-def _drive(s, buf, noise, used, block, gap, vl, acc_t, car, c) -> None:
-    """A participant perceives, decides and moves the foot (haptic: and feels and learns)."""
-    drv.observe(s, buf, noise, used, block, gap, s.speed_mps, vl, c)
-    acc_int, brk_int = drv.intended_pedals(s, buf, noise, used, block, car, c)
-    if s.haptic:
-        drv.feel_stiffness(s, s.accelerator_stiffness_n_per_rad / c.k_acc - 1.0, c)
-    drv.actuate(s, acc_int, brk_int, acc_t, c)
+from hsc_cosim.models.substep import actuate, automate, low_noise, targets, work
 
 
 @njit(cache=True)
@@ -97,7 +79,6 @@ def advance(
     ``EXTERNAL`` slots. Returns True when a slot has fewer than ``reserve`` unused
     draws in a noise block (the caller refills them before the next call).
     """
-    dt = c.dt_s
     refill = False
     for i in range(slots.shape[0]):
         s = slots[i]
@@ -106,49 +87,13 @@ def advance(
         buf, nz, us, blk = delay[i], noise[i], used[i], blocks[i]
         gap, vl = gap_m[i], leader_speed_mps[i]
         for j in range(n_sub):
-            t = t_s + j * dt
-            acc_t = brk_t = 0.0
-            if s.controller:
-                sensed, sensed_vl = radar(s, nz, us, blk, gap, vl, c)
-                acc_t, brk_t = controller_targets(
-                    s, sensed, sensed_vl, failed[i], u_mps[i], c, j == 0 and start
-                )
-            if s.kind == AUTOMATED:
-                _servo(s, acc_t, brk_t, c)
-            elif s.kind == EXTERNAL:
-                s.accelerator, s.brake = ext[i, 0], ext[i, 1]
-                s.accelerator_stiffness_n_per_rad = c.k_acc
-                if s.haptic:
-                    s.accelerator_stiffness_n_per_rad = haptic_stiffness(
-                        s.accelerator * c.travel,
-                        acc_t * c.travel,
-                        c.k_acc,
-                        c.kh_release,
-                        c.kh_press,
-                        c.k_min,
-                    )
-            elif s.kind == DRIVER or s.intervened:
-                _drive(s, buf, nz, us, blk, gap, vl, acc_t, car, c)
-            else:  # SUPERVISED: the automation drives, the driver watches
-                drv.observe(s, buf, nz, us, blk, gap, s.speed_mps, vl, c)
-                if math.isnan(s.detected_s) and drv.hazard(s, buf):
-                    s.detected_s = t
-                    s.intervene_s = t + s.takeover_time_s * math.exp(
-                        s.attention_drift * nz[drv.ATTENTION]
-                    )
-                if t >= s.intervene_s:
-                    s.intervened = s.intervening = s.on_brake = True
-                _servo(s, acc_t, brk_t, c)
-                s.driver_brake = 0.0
-            s.accelerator_target, s.brake_target = acc_t, brk_t
-            s.speed_mps, s.drive_force_n, s.brake_force_n, s.accel_mps2 = powertrain_step(
-                car, s.speed_mps, s.drive_force_n, s.brake_force_n, s.accelerator, s.brake, dt
+            t = t_s + j * c.dt_s
+            acc_t, brk_t = targets(
+                s, nz, us, blk, gap, vl, failed[i], u_mps[i], c, j == 0 and start
             )
-            gap += (vl - s.speed_mps) * dt
+            gap = work(s, buf, nz, us, blk, gap, vl, acc_t, brk_t, ext[i, 0], ext[i, 1], t, car, c)
         gap_m[i] = gap
-        for j in range(us.shape[0]):
-            if us[j] > BLOCK - reserve:
-                refill = True
+        refill = low_noise(us, reserve) or refill
     return refill
 
 
@@ -192,6 +137,12 @@ class Chain:
         self.law_target, self.law_every_substep = c.target, c.rate == "substep"
         self.memory = np.zeros((n_slots, MEMORY))
         self._seated = np.zeros(n_slots, dtype=bool)  # since the law's last call
+        h = scn.haptic
+        self.haptic_law = load_haptic_law(h.target, h.params) if h.kind == "plugin" else None
+        self.haptic_target, self.haptic_every_substep = h.target, h.rate == "substep"
+        self.haptic_memory = np.zeros((n_slots, MEMORY))
+        self._haptic_seated = np.zeros(n_slots, dtype=bool)
+        self._entries: dict[str, Callable] = {}  # the split sub-step's kernels, compiled
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -242,6 +193,8 @@ class Chain:
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
         s["intervene_s"] = math.inf
         self.memory[slot], self._seated[slot] = 0.0, True
+        self.haptic_memory[slot], self._haptic_seated[slot] = 0.0, True
+        s["haptic_stiffness_n_per_rad"] = self.c.k_acc
         if s["kind"] in (DRIVER, SUPERVISED):
             if params is None or rng is None:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
@@ -314,6 +267,11 @@ class Chain:
         """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
+        if self.haptic_law is not None and self.feels_haptic_law:
+            refill = self._split_substeps(t_s, gap_m, leader_speed_mps, failed, u, n_sub, start)
+            if refill:
+                self._refill(self.substeps)
+            return
         refill = False
         if self.law is None or not self.law_every_substep:
             if self.law is not None and start:
@@ -329,6 +287,105 @@ class Chain:
                 refill = refill or one
         if refill:
             self._refill(self.substeps)
+
+    @property
+    def feels_haptic_law(self) -> bool:
+        """Whether a plugin haptic law acts: it is set and a haptic car is active."""
+        s = self.slots
+        return self.haptic_law is not None and bool((s["active"] & s["haptic"]).any())
+
+    @property
+    def python_laws(self) -> bool:
+        """Whether a user's law is asked from Python between the kernel's calls."""
+        return self.law is not None or self.feels_haptic_law
+
+    def _split_substeps(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
+        """The sub-steps with a plugin haptic law: where it is due, each sub-step is two
+        kernel calls (:func:`automate`, :func:`actuate`) around the law, which reads
+        the sub-step's command as the built-in law does; between them the sub-steps run
+        in one call (:func:`advance`) with its answer held. Whether to refill the noise."""
+        refill, j, dt, t_s = False, 0, self.dt_s, float(t_s)
+        every = self.law_every_substep or self.haptic_every_substep
+        slots, noise, used, blocks, c = self.slots, self.noise, self.used, self.blocks, self.c
+        while j < n_sub:
+            t = t_s + j * dt
+            first = start and j == 0
+            if self.law is not None and (self.law_every_substep or first):
+                self._ask_law(t, gap_m, leader_speed_mps, failed, u)
+            if self.haptic_every_substep or first:
+                self._kernel(
+                    automate,
+                    slots,
+                    noise,
+                    used,
+                    blocks,
+                    gap_m,
+                    leader_speed_mps,
+                    failed,
+                    u,
+                    c,
+                    first,
+                )
+                self._ask_haptic_law(t)
+                one = self._kernel(
+                    actuate,
+                    slots,
+                    self.delay,
+                    noise,
+                    used,
+                    blocks,
+                    gap_m,
+                    leader_speed_mps,
+                    self.ext,
+                    t,
+                    self.substeps,
+                    self.car,
+                    c,
+                )
+                j += 1
+            else:  # the law's answer held until it is due again
+                m = 1 if every else n_sub - j
+                one = self._advance_slots(t, gap_m, leader_speed_mps, failed, u, m, first)
+                j += m
+            refill = refill or one
+        return refill
+
+    def _kernel(self, kernel, *args):
+        """``kernel(*args)``, through its compiled entry point after the first call (the
+        same types every call; numba's dispatcher would resolve them each time)."""
+        fn = self._entries.get(kernel.__name__)
+        if fn is not None:
+            return fn(*args)
+        out = kernel(*args)
+        self._entries[kernel.__name__] = entry_point(kernel, *args)
+        return out
+
+    def _ask_haptic_law(self, t_s: float) -> None:
+        """The haptic law's target, stiffness and force for every active haptic car, left
+        in the slots (the kernel's pedals read them); :class:`PluginError` for an answer
+        out of range (:func:`hsc_cosim.models.haptic_laws.checked_feedback`)."""
+        s, c = self.slots, self.c
+        cars = np.flatnonzero(s["active"] & s["haptic"])
+        external = s["kind"][cars] == EXTERNAL  # a live or recorded pedal: its position now
+        readings = PedalReadings(
+            float(t_s),
+            cars,
+            self._haptic_seated[cars],
+            s["v_cmd_mps"][cars],
+            s["accelerator_target"][cars] * c.travel,
+            np.where(external, self.ext[cars, 0] * c.travel, s["acc_angle_rad"][cars]),
+            s["speed_mps"][cars],
+            s["sensed_gap_m"][cars],
+            self.haptic_memory[cars],
+            c.k_acc,
+            c.travel,
+        )
+        target_rad, stiffness, force = ask(self.haptic_law, self.haptic_target, readings)
+        self.haptic_memory[cars] = readings.memory
+        s["haptic_target"][cars] = target_rad / c.travel
+        s["haptic_stiffness_n_per_rad"][cars] = stiffness
+        s["haptic_force_n"][cars] = force
+        self._haptic_seated[cars] = False
 
     def _advance_slots(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
         """The compiled kernel over every active slot; whether the noise needs a refill."""

@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hsc_cosim.models.haptic_pedal import haptic_stiffness, pedal_step
+from hsc_cosim.models.haptic_pedal import PLUGIN_LAW, haptic_stiffness, pedal_step
 from hsc_cosim.models.kernels import njit
 from hsc_cosim.models.powertrain import pedals_for_accel
 from hsc_cosim.scenario.schema import Dist, PopulationConfig
@@ -305,7 +305,8 @@ def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> 
     ``F_foot = K S_int + k_f (S_int - S) - b_f v`` (the feedforward ``K S_int`` is the
     force the driver has learned the passive pedal needs). The accelerator is the
     spring-damper of eq. 5; on a haptic pedal its stiffness is eq. 4 around the
-    controller's target, so the pedal settles where foot and pedal forces balance. One
+    controller's target (or a plugin law's stiffness and added force, ``haptic.kind``),
+    so the pedal settles where foot and pedal forces balance. One
     foot serves both pedals and needs ``pedal_switch_s`` to move between them. Sets the
     slot's pedal angles, ``accelerator``, ``brake``, forces and stiffness.
     """
@@ -319,8 +320,10 @@ def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> 
     s_acc = acc_int * travel if on_pedal and not s.on_brake else 0.0
     s_brk = brk_int * travel if on_pedal and s.on_brake else 0.0
     k = c.k_acc
-    k_hc = k
-    if s.haptic:
+    k_hc, push = k, 0.0
+    if s.haptic and c.haptic_law == PLUGIN_LAW:  # what a user's law left in the slot
+        k_hc, push = s.haptic_stiffness_n_per_rad, s.haptic_force_n
+    elif s.haptic:
         k_hc = haptic_stiffness(
             s.acc_angle_rad, accelerator_target * travel, k, c.kh_release, c.kh_press, c.k_min
         )
@@ -337,6 +340,7 @@ def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> 
         bf,
         travel,
         dt,
+        push,
     )
     kf = s.foot_stiffness_n_per_rad if s_brk > 0.0 else 0.0
     bf = s.foot_b_brk if s_brk > 0.0 else 0.0
@@ -354,6 +358,9 @@ def actuate(s, acc_int: float, brk_int: float, accelerator_target: float, c) -> 
     )
     s.accelerator_stiffness_n_per_rad = k_hc
     s.accelerator_force_n = k_hc * s.acc_angle_rad
+    s.accelerator_feedback_force_n = push
+    if push != 0.0:
+        s.accelerator_force_n += push
     s.brake_pedal_force_n = c.k_brk * s.brk_angle_rad
     s.accelerator = s.acc_angle_rad / travel
     s.brake = s.brk_angle_rad / travel

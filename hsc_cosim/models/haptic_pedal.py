@@ -21,6 +21,12 @@ from hsc_cosim.models.kernels import njit
 KH_RELEASE_N_PER_RAD2 = 300.0  # pedal above target: must be released, it stiffens
 KH_PRESS_N_PER_RAD2 = 30.0  # pedal below target: must be pressed, it softens
 
+HAPTIC_LAWS = {"builtin": 0, "plugin": 1}
+"""The codes of ``haptic.kind`` the kernels dispatch on: eq. 4 compiled, or the target,
+stiffness and added force a user's law left in the slot (:mod:`hsc_cosim.models.haptic_laws`)."""
+
+PLUGIN_LAW = HAPTIC_LAWS["plugin"]
+
 
 @njit(cache=True)
 def haptic_stiffness(
@@ -61,11 +67,14 @@ def pedal_step(
     foot_damping_n_s_per_rad: float,
     travel_rad: float,
     dt_s: float,
+    feedback_force_n: float = 0.0,
 ) -> tuple[float, float]:
     """Advance pedal plus foot by ``dt_s``; return ``(angle, rate)`` (eq. 5 with the foot).
 
     The foot contributes ``foot_force_n`` (its force at ``S = 0``, i.e.
-    ``F_ff + k_f S_int``) minus ``k_f S + b_f v``; the pedal opposes with eq. 5. Backward
+    ``F_ff + k_f S_int``) minus ``k_f S + b_f v``; the pedal opposes with eq. 5 plus
+    ``feedback_force_n``, a force feedback law's added force at the foot plate (positive
+    pushes the foot back, as the spring does; the paper's law adds none). Backward
     Euler in stiffness and damping keeps a stiff foot stable at co-simulation
     sub-steps; the angle is limited by the end stops ``[0, travel_rad]``, where the
     rate is zeroed.
@@ -73,7 +82,7 @@ def pedal_step(
     k = stiffness_n_per_rad + foot_stiffness_n_per_rad
     b = damping_n_s_per_rad + foot_damping_n_s_per_rad
     m = inertia_n_s2_per_rad
-    rate = (rate_radps + dt_s / m * (foot_force_n - k * angle_rad)) / (
+    rate = (rate_radps + dt_s / m * (foot_force_n - feedback_force_n - k * angle_rad)) / (
         1.0 + dt_s * b / m + dt_s * dt_s * k / m
     )
     angle = angle_rad + dt_s * rate

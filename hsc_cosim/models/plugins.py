@@ -67,14 +67,15 @@ class TargetSpeedLaw(Protocol):
     def target_speeds(self, readings: Readings) -> np.ndarray: ...
 
 
-def _resolve(target: str) -> object:
-    """The class (or factory) ``target`` names: ``module:attr`` or an entry point."""
+def _resolve(target: str, group: str = ENTRY_POINTS, key: str = "controller") -> object:
+    """The class (or factory) ``target`` names: ``module:attr`` or an entry point of
+    ``group``; ``key`` is the scenario section its messages name."""
     if ":" not in target:
-        found = [ep for ep in metadata.entry_points(group=ENTRY_POINTS) if ep.name == target]
+        found = [ep for ep in metadata.entry_points(group=group) if ep.name == target]
         if not found:
             raise PluginError(
-                f"controller.target {target!r}: not module:Class, and no installed package "
-                f"names a law {target!r} (entry points {ENTRY_POINTS})"
+                f"{key}.target {target!r}: not module:Class, and no installed package "
+                f"names a law {target!r} (entry points {group})"
             )
         target = found[0].value
     module, _, attr = target.partition(":")
@@ -85,35 +86,42 @@ def _resolve(target: str) -> object:
         obj: object = importlib.import_module(module)
     except Exception as err:  # the user's module: any error there is theirs to see
         raise PluginError(
-            f"controller.target {target!r}: cannot import {module} ({type(err).__name__}: "
+            f"{key}.target {target!r}: cannot import {module} ({type(err).__name__}: "
             f"{str(err).splitlines()[0] if str(err) else ''})"
         ) from None
     for part in attr.split("."):
         if not hasattr(obj, part):
-            raise PluginError(f"controller.target {target!r}: {module} has no {attr}")
+            raise PluginError(f"{key}.target {target!r}: {module} has no {attr}")
         obj = getattr(obj, part)
     return obj
 
 
-def load_law(target: str, params: Mapping[str, object]) -> TargetSpeedLaw:
+def load_law(
+    target: str,
+    params: Mapping[str, object],
+    group: str = ENTRY_POINTS,
+    key: str = "controller",
+    method_name: str = "target_speeds",
+) -> TargetSpeedLaw:
     """A new instance of the law ``target`` built with ``params``, its method checked
-    (:class:`PluginError` naming it if not)."""
-    factory = _resolve(target)
+    (:class:`PluginError` naming it if not); ``group``, ``key`` and ``method_name`` as a
+    haptic law (:mod:`hsc_cosim.models.haptic_laws`) gives them."""
+    factory = _resolve(target, group, key)
     try:
         law = factory(**params) if callable(factory) else factory
     except Exception as err:
         raise PluginError(
-            f"controller.target {target!r}: {type(err).__name__} building it with "
-            f"controller.params {dict(params)}: {str(err).splitlines()[0] if str(err) else ''}"
+            f"{key}.target {target!r}: {type(err).__name__} building it with "
+            f"{key}.params {dict(params)}: {str(err).splitlines()[0] if str(err) else ''}"
         ) from None
-    method = getattr(law, "target_speeds", None)
+    method = getattr(law, method_name, None)
     if not callable(method):
-        raise PluginError(f"controller.target {target!r}: has no method target_speeds(readings)")
+        raise PluginError(f"{key}.target {target!r}: has no method {method_name}(readings)")
     try:
         inspect.signature(method).bind(None)
     except TypeError:
         raise PluginError(
-            f"controller.target {target!r}: target_speeds must take one argument (the "
+            f"{key}.target {target!r}: {method_name} must take one argument (the "
             f"readings), not {inspect.signature(method)}"
         ) from None
     except ValueError:  # a builtin without a signature: its call says
@@ -121,11 +129,13 @@ def load_law(target: str, params: Mapping[str, object]) -> TargetSpeedLaw:
     return law
 
 
-def identity(target: str, params: Mapping[str, object]) -> dict:
+def identity(
+    target: str, params: Mapping[str, object], group: str = ENTRY_POINTS, key: str = "controller"
+) -> dict:
     """What ``run.json`` records of the law: its name, params, the distribution and
     version it comes from (None for a module that is not installed) and the SHA-256 of
     its module's source (a study refuses to resume with another)."""
-    factory = _resolve(target)
+    factory = _resolve(target, group, key)
     module = inspect.getmodule(factory)
     digest = version = distribution = None
     if module is not None:
@@ -199,8 +209,12 @@ def try_law(target: str, params: Mapping[str, object]) -> None:
 
 
 def check_scenario(scn) -> None:
-    """A scenario's plugin law checked before any session runs (nothing for the
-    built-in laws): :class:`PluginError`, one line, for a law that cannot be used."""
+    """A scenario's plugin laws (target speed, haptic) checked before any session runs
+    (nothing for the built-in laws): :class:`PluginError`, one line, for a law that
+    cannot be used."""
+    from hsc_cosim.models.haptic_laws import check_haptic_law  # it builds on this module
+
+    check_haptic_law(scn)
     c = scn.controller
     if c.kind != "plugin":
         return

@@ -10,6 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hsc_cosim.models import driver as drv
+from hsc_cosim.models.haptic_pedal import HAPTIC_LAWS
 from hsc_cosim.models.powertrain import lag_gain
 from hsc_cosim.scenario.controllers import CONTROLLERS
 
@@ -45,6 +46,7 @@ SIGNALS = (
     "accelerator_force_n",
     "brake_pedal_force_n",
     "driver_brake",
+    "accelerator_feedback_force_n",
 )
 
 
@@ -85,6 +87,7 @@ SLOT = np.dtype(
     ]
     + [("radar_gap_m", "f8"), ("radar_leader_mps", "f8"), ("radar_wait", "i8")]
     + [("held_accel_mps2", "f8")]
+    + [("haptic_target", "f8"), ("haptic_stiffness_n_per_rad", "f8"), ("haptic_force_n", "f8")]
     + [(name, "f8") for name in drv.PARAMETERS]
 )
 """One equipped car's record: chain signals, controller and driver memory, participant."""
@@ -115,6 +118,7 @@ class Params(NamedTuple):
     kh_release: float
     kh_press: float
     k_min: float
+    haptic_law: int
     speed_error_inv_ttc: float
     idm_delta: float
     stiffness_jnd: float
@@ -162,6 +166,7 @@ def params_of(scn) -> Params:
         p.kh_release_n_per_rad2,
         p.kh_press_n_per_rad2,
         p.min_stiffness_n_per_rad,
+        HAPTIC_LAWS[scn.haptic.kind],
         d.speed_error_inv_ttc,
         d.idm_delta,
         d.stiffness_jnd,

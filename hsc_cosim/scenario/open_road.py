@@ -17,6 +17,7 @@ from hsc_cosim.scenario.schema import (
     NAME_PATTERN,
     ControllerConfig,
     DriverConfig,
+    HapticConfig,
     PedalConfig,
     PopulationConfig,
     SchemaModel,
@@ -127,6 +128,7 @@ class _OpenRoad(Timing):
     sensor: SensorConfig = SensorConfig()
     vehicle: VehicleConfig = VehicleConfig()
     pedals: PedalConfig = PedalConfig()
+    haptic: HapticConfig = HapticConfig()
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
 

@@ -284,6 +284,36 @@ class PedalConfig(SchemaModel):
     min_stiffness_n_per_rad: float = Field(1.0, gt=0, le=1e5, description="floor of K_hc")
 
 
+class HapticConfig(SchemaModel):
+    """The haptic pedal's feedback law: the paper's stiffness feedback (``builtin``,
+    eq. 4 with ``pedals.kh_*``) or a user's law (``plugin``,
+    :mod:`hsc_cosim.models.haptic_laws`): the pedal's target, its stiffness and an added
+    force from the automation's command, for every haptic car at once."""
+
+    kind: Literal["builtin", "plugin"] = Field(
+        "builtin", description="builtin: eq. 4 with pedals.kh_*; plugin: a user's law"
+    )
+    target: str = Field(
+        "",
+        max_length=200,
+        description="plugin: the law, module:Class or an hsc_cosim.haptic_laws entry point",
+    )
+    params: dict[str, float | int | bool | str] = Field(
+        default_factory=dict, description="plugin: the law's keyword arguments"
+    )
+    rate: Literal["step", "substep"] = Field(
+        "step", description="plugin: the law is called every SUMO step or every sub-step"
+    )
+
+    @model_validator(mode="after")
+    def _plugin_only(self) -> HapticConfig:
+        if bool(self.target) != (self.kind == "plugin"):
+            raise ValueError("haptic.target: given exactly with haptic.kind: plugin")
+        if self.params and self.kind != "plugin":
+            raise ValueError("haptic.params: the keyword arguments of a plugin law only")
+        return self
+
+
 def _normal_cdf(z: float) -> float:
     return 0.5 * math.erfc(-z / math.sqrt(2.0))
 
@@ -488,6 +518,7 @@ class RingScenario(Timing):
     sensor: SensorConfig = SensorConfig()
     vehicle: VehicleConfig = VehicleConfig(engine_brake_force_n=RING_ENGINE_BRAKE_N)
     pedals: PedalConfig = PedalConfig()
+    haptic: HapticConfig = HapticConfig()
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
     failure: FailureConfig = FailureConfig()

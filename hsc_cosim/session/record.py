@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim import __version__, source_digest
+from hsc_cosim.models.haptic_laws import haptic_identity
 from hsc_cosim.models.plugins import identity
 from hsc_cosim.storage.atomic import shielded, write_json
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, manifest
@@ -194,6 +195,9 @@ class RunRecord:
         c = getattr(scenario, "controller", None)
         if c is not None and c.kind == "plugin":  # whose law, which version, which source
             self.info["controller_plugin"] = identity(c.target, c.params)
+        h = getattr(scenario, "haptic", None)
+        if h is not None and h.kind == "plugin":
+            self.info["haptic_plugin"] = haptic_identity(h.target, h.params)
         self.files: list[str] = []
         self.error: BaseException | None = None
         self.wall0 = time.perf_counter()

@@ -206,7 +206,7 @@ class RingRoad(Road):
         self.k, self.t_s, self.j = 0, 0.0, 0  # the row sensed last, its time, the leader
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         car = fleet.car if fleet is not None else None
-        self._compiled = car is not None and car.pedal_input is None and car.chain.law is None
+        self._compiled = car is not None and car.pedal_input is None and not car.chain.python_laws
         self._sensor = (
             self.dist_m,
             self.speed_m,

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from hsc_cosim import __version__, source_digest
 from hsc_cosim.metrics.registry import figure_names
+from hsc_cosim.models.haptic_laws import haptic_identity
 from hsc_cosim.models.plugins import identity
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.controllers import CONTROLLERS
@@ -295,11 +296,13 @@ def make_plan(
 
 
 def _law(scn: AnyScenario) -> dict[str, str | None]:
-    """A plugin law's source digest (``--resume`` refuses a study whose law changed)."""
-    c = scn.controller
-    if c.kind != "plugin":
-        return {}
-    return {"controller_plugin": identity(c.target, c.params)["source_sha256"]}
+    """The plugin laws' source digests (``--resume`` refuses a study whose law changed)."""
+    c, h, laws = scn.controller, scn.haptic, {}
+    if c.kind == "plugin":
+        laws["controller_plugin"] = identity(c.target, c.params)["source_sha256"]
+    if h.kind == "plugin":
+        laws["haptic_plugin"] = haptic_identity(h.target, h.params)["source_sha256"]
+    return laws
 
 
 def scenario_inputs(scenario: dict) -> dict[str, str]:
@@ -437,9 +440,10 @@ def foreign(path: Path, plan: dict, s: Session, info: dict) -> str | None:
     build = info.get("versions", {}).get("source_digest")
     if build != plan["versions"]["source_digest"]:
         return f"{path}: made by another build of hsc-cosim ({build})"
-    law = (info.get("controller_plugin") or {}).get("source_sha256")
-    if law != plan["versions"].get("controller_plugin"):
-        return f"{path}: made by another source of the plugin law ({law})"
+    for key, what in (("controller_plugin", "plugin law"), ("haptic_plugin", "haptic law")):
+        law = (info.get(key) or {}).get("source_sha256")
+        if law != plan["versions"].get(key):
+            return f"{path}: made by another source of the {what} ({law})"
     return None
 
 
