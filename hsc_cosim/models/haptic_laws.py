@@ -155,7 +155,10 @@ def ask(law: HapticLaw, target: str, r: PedalReadings) -> tuple[np.ndarray, np.n
             f"haptic.target {target!r}: feedback raised {type(err).__name__} at "
             f"t = {r.t_s:g} s: {said}"
         ) from None
-    return checked_feedback(target, out, r.car.size, r.travel_rad)
+    try:
+        return checked_feedback(target, out, r.car.size, r.travel_rad)
+    except PluginError as err:
+        raise PluginError(f"{err} (t = {r.t_s:g} s)") from None
 
 
 def try_haptic_law(

@@ -54,3 +54,15 @@ def test_compliant_foot_follows_stiff_foot_overrules():
 
 def test_end_stops():
     assert settle(0.0, 2.0, foot_k=500.0, feedback=False)[0] == TRAVEL
+
+
+def test_an_added_force_pushes_the_foot_back_to_its_balance():
+    """A force feedback law's force at the foot plate: the pedal settles where the foot's
+    force equals the spring's plus the added force."""
+    intended, foot_k, push = 0.2, 300.0, 6.0
+    angle = rate = 0.0
+    for _ in range(500):
+        foot = K * intended + foot_k * intended
+        angle, rate = pedal_step(angle, rate, K, B, M, foot, foot_k, 5.0, TRAVEL, 0.02, push)
+    assert angle == pytest.approx(intended - push / (K + foot_k))
+    assert angle < intended and abs(rate) < 1e-6
