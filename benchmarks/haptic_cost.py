@@ -8,9 +8,12 @@ phantom highway's closed ring at ``--vehicles`` cars with ``--penetration`` equi
 a synthetic participant on a haptic pedal. Three settings on each, alternating,
 ``--repeat`` times: the built-in law, the plugin asked once per SUMO step
 (``haptic.rate: step``) and every sub-step (``substep``). Prints each one's median session
-wall time (``run.json`` ``wall_time_s``), its ratio to the built-in and how far each strays
-from the built-in: the ring ego's largest speed difference (m/s), the closed ring's
-speed std.
+wall time (``run.json`` ``wall_time_s``) and its ratio to the built-in, the median time
+of the co-simulation's own work (``Stepper.advance``: everything but SUMO's step, i.e.
+the sensing, the sub-steps of every equipped car with the law's calls, the recording and
+the speeds set; on a loaded machine SUMO's share varies more than the plug-in costs),
+and how far each strays from the built-in: the ring ego's largest speed difference
+(m/s), the closed ring's speed std.
 
 Run: ``.venv/bin/python benchmarks/haptic_cost.py [--repeat 3] [--vehicles 10000]
 [--duration 30]``
@@ -22,6 +25,7 @@ import argparse
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +38,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from highway_scale import scenario as closed_ring  # noqa: E402
 
 from hsc_cosim.scenario.load import load_scenario  # noqa: E402
+from hsc_cosim.session.engine import Stepper  # noqa: E402
 from hsc_cosim.session.open_road import run_open_road_session  # noqa: E402
 from hsc_cosim.session.ring import run_session  # noqa: E402
 
@@ -43,6 +48,21 @@ SETTINGS = {
     "plugin, step": {"kind": "plugin", "target": LAW, "rate": "step"},
     "plugin, sub-step": {"kind": "plugin", "target": LAW, "rate": "substep"},
 }
+
+
+CHAIN_S = [0.0]  # the co-simulation's own time in the session running now
+_advance = Stepper.advance
+
+
+def _timed_advance(self, k: int, t: float) -> bool:
+    t0 = time.perf_counter()
+    try:
+        return _advance(self, k, t)
+    finally:
+        CHAIN_S[0] += time.perf_counter() - t0
+
+
+Stepper.advance = _timed_advance
 
 
 def with_law(scn, setting: dict):
@@ -80,19 +100,27 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for road, run in roads.items():
             times: dict[str, list[float]] = {name: [] for name in SETTINGS}
+            chain: dict[str, list[float]] = {name: [] for name in SETTINGS}
             last: dict[str, np.ndarray] = {}
-            for i in range(a.repeat):
+            for i in range(-1, a.repeat):  # a first round unmeasured: numba loads its kernels
                 for j, (name, setting) in enumerate(SETTINGS.items()):
+                    CHAIN_S[0] = 0.0
                     wall, values = run(setting, Path(tmp) / f"{len(road)}-{i}-{j}")
-                    times[name].append(wall)
+                    if i >= 0:
+                        times[name].append(wall)
+                        chain[name].append(CHAIN_S[0])
                     last[name] = values
             base = statistics.median(times["built-in"])
-            print(f"{road}: median session wall time over {a.repeat} alternating runs")
+            base_chain = statistics.median(chain["built-in"])
+            print(f"{road}: medians over {a.repeat} alternating runs (session, own work)")
             for name, ts in times.items():
                 n = min(len(last[name]), len(last["built-in"]))
                 stray = float(np.max(np.abs(last[name][:n] - last["built-in"][:n])))
-                wall = statistics.median(ts)
-                print(f"  {name:17s} {wall:8.3f} s  x{wall / base:5.2f}  |difference| {stray:.3g}")
+                wall, own = statistics.median(ts), statistics.median(chain[name])
+                print(
+                    f"  {name:17s} {wall:8.3f} s  x{wall / base:5.2f}   own {own:7.3f} s  "
+                    f"x{own / base_chain:5.2f}   |difference| {stray:.3g}"
+                )
 
 
 if __name__ == "__main__":

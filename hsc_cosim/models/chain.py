@@ -262,12 +262,14 @@ class Chain:
         """Advance ``n_sub`` sub-steps; ``gap_m`` (float array) is propagated in place.
 
         ``start``: the first of them begins a SUMO step. A plugin law is asked first
-        (``controller.rate: step``) or before each sub-step (``substep``); the noise is
-        refilled after the ``n_sub`` sub-steps either way, so the draws are the same.
+        (``controller.rate: step``) or before each sub-step (``substep``), a plugin haptic
+        law between the automation and the pedals of its sub-steps
+        (:meth:`_split_substeps`); the noise is refilled after the ``n_sub`` sub-steps
+        either way, so the draws are the same.
         """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
-        if self.haptic_law is not None and self.feels_haptic_law:
+        if self.feels_haptic_law:
             refill = self._split_substeps(t_s, gap_m, leader_speed_mps, failed, u, n_sub, start)
             if refill:
                 self._refill(self.substeps)
@@ -306,6 +308,9 @@ class Chain:
         in one call (:func:`advance`) with its answer held. Whether to refill the noise."""
         refill, j, dt, t_s = False, 0, self.dt_s, float(t_s)
         every = self.law_every_substep or self.haptic_every_substep
+        # the kernels' entry points take the first call's types: the readings as arrays
+        leader_speed_mps = np.ascontiguousarray(leader_speed_mps, dtype=float)
+        failed, u = np.ascontiguousarray(failed, dtype=bool), np.ascontiguousarray(u, dtype=float)
         slots, noise, used, blocks, c = self.slots, self.noise, self.used, self.blocks, self.c
         while j < n_sub:
             t = t_s + j * dt
@@ -366,6 +371,8 @@ class Chain:
         out of range (:func:`hsc_cosim.models.haptic_laws.checked_feedback`)."""
         s, c = self.slots, self.c
         cars = np.flatnonzero(s["active"] & s["haptic"])
+        if cars.size == 0:
+            return
         external = s["kind"][cars] == EXTERNAL  # a live or recorded pedal: its position now
         readings = PedalReadings(
             float(t_s),
