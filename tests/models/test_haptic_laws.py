@@ -297,3 +297,31 @@ def test_a_law_that_breaks_mid_session_fails_it_with_the_reason_and_keeps_the_re
     info = json.loads((tmp_path / "r" / "run.json").read_text())
     assert info["ended_by"] == "error" and "-1.0 N/rad" in info["error"]
     assert re.search(r"\(t = 10\.0\d* s\)$", info["error"]) and info["steps"] >= 100
+
+
+@pytest.mark.sumo
+def test_on_an_open_road_every_haptic_driver_feels_the_plugin_as_the_built_in(tmp_path):
+    """The open road's equipped cars (synthetic participants on haptic pedals, one chain
+    of many slots, cars entering and leaving): the paper's law as a plug-in at its rate
+    gives the built-in's trajectories."""
+    import pandas as pd
+
+    from hsc_cosim.scenario.open_road import HighwayScenario
+    from hsc_cosim.session.open_road import run_open_road_session
+
+    road = {
+        "duration_s": 90.0,
+        "penetration": 0.2,
+        "condition": "haptic",
+        "network": {"length_m": 1500.0, "ramp_at_m": 600.0},
+        "jam_trigger": {"time_s": 40.0, "position_m": 1200.0},
+    }
+    law = {"kind": "plugin", "target": PAPER, "rate": "substep"}
+    a = run_open_road_session(HighwayScenario(**road), tmp_path / "a")
+    b = run_open_road_session(HighwayScenario(**road, haptic=law), tmp_path / "b")
+    assert b.run_info["haptic_plugin"]["target"] == PAPER
+    assert b.run_info["equipped_inserted"] == a.run_info["equipped_inserted"] > 10
+    x = pd.read_parquet(tmp_path / "a" / "trajectories.parquet")
+    y = pd.read_parquet(tmp_path / "b" / "trajectories.parquet")
+    assert len(x) == len(y) and (x["veh_id"] == y["veh_id"]).all()
+    assert np.abs(x["speed_mps"] - y["speed_mps"]).max() == 0.0, "not as the built-in"
