@@ -32,8 +32,7 @@ from collections.abc import Callable
 import numpy as np
 
 from hsc_cosim.models import driver as drv
-from hsc_cosim.models.automation import controller_targets, radar
-from hsc_cosim.models.haptic_pedal import haptic_stiffness
+from hsc_cosim.models.haptic_laws import PedalReadings, ask, load_haptic_law
 from hsc_cosim.models.kernels import entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
 from hsc_cosim.models.plugins import (
@@ -44,7 +43,7 @@ from hsc_cosim.models.plugins import (
     checked_speeds,
     load_law,
 )
-from hsc_cosim.models.powertrain import car_of, powertrain_step
+from hsc_cosim.models.powertrain import car_of
 from hsc_cosim.models.slots import (
     AUTOMATED,
     BLOCK,
@@ -57,24 +56,7 @@ from hsc_cosim.models.slots import (
     SUPERVISED,
     params_of,
 )
-
-
-@njit(cache=True)
-def _servo(s, acc_t: float, brk_t: float, c) -> None:
-    """Active pedals: first-order lag to the targets (exactly discretised)."""
-    s.accelerator += c.servo_gain * (acc_t - s.accelerator)
-    s.brake += c.servo_gain * (brk_t - s.brake)
-    s.accelerator_force_n = s.brake_pedal_force_n = s.accelerator_stiffness_n_per_rad = math.nan
-
-
-@njit(cache=True)
-def _drive(s, buf, noise, used, block, gap, vl, acc_t, car, c) -> None:
-    """A participant perceives, decides and moves the foot (haptic: and feels and learns)."""
-    drv.observe(s, buf, noise, used, block, gap, s.speed_mps, vl, c)
-    acc_int, brk_int = drv.intended_pedals(s, buf, noise, used, block, car, c)
-    if s.haptic:
-        drv.feel_stiffness(s, s.accelerator_stiffness_n_per_rad / c.k_acc - 1.0, c)
-    drv.actuate(s, acc_int, brk_int, acc_t, c)
+from hsc_cosim.models.substep import actuate, automate, low_noise, targets, work
 
 
 @njit(cache=True)
@@ -104,7 +86,6 @@ def advance(
     ``EXTERNAL`` slots. Returns True when a slot has fewer than ``reserve`` unused
     draws in a noise block (the caller refills them before the next call).
     """
-    dt = c.dt_s
     refill = False
     for i in range(slots.shape[0]):
         s = slots[i]
@@ -113,49 +94,13 @@ def advance(
         buf, nz, us, blk = delay[i], noise[i], used[i], blocks[i]
         gap, vl = gap_m[i], leader_speed_mps[i]
         for j in range(n_sub):
-            t = t_s + j * dt
-            acc_t = brk_t = 0.0
-            if s.controller:
-                sensed, sensed_vl = radar(s, nz, us, blk, gap, vl, c)
-                acc_t, brk_t = controller_targets(
-                    s, sensed, sensed_vl, failed[i], u_mps[i], c, j == 0 and start
-                )
-            if s.kind == AUTOMATED:
-                _servo(s, acc_t, brk_t, c)
-            elif s.kind == EXTERNAL:
-                s.accelerator, s.brake = ext[i, 0], ext[i, 1]
-                s.accelerator_stiffness_n_per_rad = c.k_acc
-                if s.haptic:
-                    s.accelerator_stiffness_n_per_rad = haptic_stiffness(
-                        s.accelerator * c.travel,
-                        acc_t * c.travel,
-                        c.k_acc,
-                        c.kh_release,
-                        c.kh_press,
-                        c.k_min,
-                    )
-            elif s.kind == DRIVER or s.intervened:
-                _drive(s, buf, nz, us, blk, gap, vl, acc_t, car, c)
-            else:  # SUPERVISED: the automation drives, the driver watches
-                drv.observe(s, buf, nz, us, blk, gap, s.speed_mps, vl, c)
-                if math.isnan(s.detected_s) and drv.hazard(s, buf):
-                    s.detected_s = t
-                    s.intervene_s = t + s.takeover_time_s * math.exp(
-                        s.attention_drift * nz[drv.ATTENTION]
-                    )
-                if t >= s.intervene_s:
-                    s.intervened = s.intervening = s.on_brake = True
-                _servo(s, acc_t, brk_t, c)
-                s.driver_brake = 0.0
-            s.accelerator_target, s.brake_target = acc_t, brk_t
-            s.speed_mps, s.drive_force_n, s.brake_force_n, s.accel_mps2 = powertrain_step(
-                car, s.speed_mps, s.drive_force_n, s.brake_force_n, s.accelerator, s.brake, dt
+            t = t_s + j * c.dt_s
+            acc_t, brk_t = targets(
+                s, nz, us, blk, gap, vl, failed[i], u_mps[i], c, j == 0 and start
             )
-            gap += (vl - s.speed_mps) * dt
+            gap = work(s, buf, nz, us, blk, gap, vl, acc_t, brk_t, ext[i, 0], ext[i, 1], t, car, c)
         gap_m[i] = gap
-        for j in range(us.shape[0]):
-            if us[j] > BLOCK - reserve:
-                refill = True
+        refill = low_noise(us, reserve) or refill
     return refill
 
 
@@ -203,6 +148,12 @@ class Chain:
         self._law_cars: tuple | None = None  # whose controller runs (cached)
         self._news = False  # a car seated since the law's last call
         self._speed_mps, self._law_cmd_mps = self.slots["speed_mps"], self.slots["law_cmd_mps"]
+        h = scn.haptic
+        self.haptic_law = load_haptic_law(h.target, h.params) if h.kind == "plugin" else None
+        self.haptic_target, self.haptic_every_substep = h.target, h.rate == "substep"
+        self.haptic_memory = np.zeros((n_slots, MEMORY))
+        self._haptic_seated = np.zeros(n_slots, dtype=bool)
+        self._entries: dict[str, Callable] = {}  # the split sub-step's kernels, compiled
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in SIGNALS:
@@ -254,6 +205,8 @@ class Chain:
         s["intervene_s"] = math.inf
         self.memory[slot], self._seated[slot] = 0.0, True
         self._law_cars, self._news = None, True
+        self.haptic_memory[slot], self._haptic_seated[slot] = 0.0, True
+        s["haptic_stiffness_n_per_rad"] = self.c.k_acc
         if s["kind"] in (DRIVER, SUPERVISED):
             if params is None or rng is None:
                 raise ValueError(f"a {kind} slot needs a participant and a generator")
@@ -331,11 +284,18 @@ class Chain:
         """Advance ``n_sub`` sub-steps; ``gap_m`` (float array) is propagated in place.
 
         ``start``: the first of them begins a SUMO step. A plugin law is asked first
-        (``controller.rate: step``) or before each sub-step (``substep``); the noise is
-        refilled after the ``n_sub`` sub-steps either way, so the draws are the same.
+        (``controller.rate: step``) or before each sub-step (``substep``), a plugin haptic
+        law between the automation and the pedals of its sub-steps
+        (:meth:`_split_substeps`); the noise is refilled after the ``n_sub`` sub-steps
+        either way, so the draws are the same.
         """
         failed = self._no_failure if failed is None else failed
         u = self._u if u_mps is None else u_mps
+        if self.feels_haptic_law:
+            refill = self._split_substeps(t_s, gap_m, leader_speed_mps, failed, u, n_sub, start)
+            if refill:
+                self._refill(self.substeps)
+            return
         refill = False
         if self.law is None or not self.law_every_substep:
             if self.law is not None and start:
@@ -351,6 +311,110 @@ class Chain:
                 refill = refill or one
         if refill:
             self._refill(self.substeps)
+
+    @property
+    def feels_haptic_law(self) -> bool:
+        """Whether a plugin haptic law acts: it is set and a haptic car is active."""
+        s = self.slots
+        return self.haptic_law is not None and bool((s["active"] & s["haptic"]).any())
+
+    @property
+    def python_laws(self) -> bool:
+        """Whether a user's law is asked from Python between the kernel's calls."""
+        return self.law is not None or self.feels_haptic_law
+
+    def _split_substeps(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
+        """The sub-steps with a plugin haptic law: where it is due, each sub-step is two
+        kernel calls (:func:`automate`, :func:`actuate`) around the law, which reads
+        the sub-step's command as the built-in law does; between them the sub-steps run
+        in one call (:func:`advance`) with its answer held. Whether to refill the noise."""
+        refill, j, dt, t_s = False, 0, self.dt_s, float(t_s)
+        every = self.law_every_substep or self.haptic_every_substep
+        # the kernels' entry points take the first call's types: the readings as arrays
+        leader_speed_mps = np.ascontiguousarray(leader_speed_mps, dtype=float)
+        failed, u = np.ascontiguousarray(failed, dtype=bool), np.ascontiguousarray(u, dtype=float)
+        slots, noise, used, blocks, c = self.slots, self.noise, self.used, self.blocks, self.c
+        while j < n_sub:
+            t = t_s + j * dt
+            first = start and j == 0
+            if self.law is not None and (self.law_every_substep or first):
+                self._ask_law(t, gap_m, leader_speed_mps, failed, u)
+            if self.haptic_every_substep or first:
+                self._kernel(
+                    automate,
+                    slots,
+                    noise,
+                    used,
+                    blocks,
+                    gap_m,
+                    leader_speed_mps,
+                    failed,
+                    u,
+                    c,
+                    first,
+                )
+                self._ask_haptic_law(t)
+                one = self._kernel(
+                    actuate,
+                    slots,
+                    self.delay,
+                    noise,
+                    used,
+                    blocks,
+                    gap_m,
+                    leader_speed_mps,
+                    self.ext,
+                    t,
+                    self.substeps,
+                    self.car,
+                    c,
+                )
+                j += 1
+            else:  # the law's answer held until it is due again
+                m = 1 if every else n_sub - j
+                one = self._advance_slots(t, gap_m, leader_speed_mps, failed, u, m, first)
+                j += m
+            refill = refill or one
+        return refill
+
+    def _kernel(self, kernel, *args):
+        """``kernel(*args)``, through its compiled entry point after the first call (the
+        same types every call; numba's dispatcher would resolve them each time)."""
+        fn = self._entries.get(kernel.__name__)
+        if fn is not None:
+            return fn(*args)
+        out = kernel(*args)
+        self._entries[kernel.__name__] = entry_point(kernel, *args)
+        return out
+
+    def _ask_haptic_law(self, t_s: float) -> None:
+        """The haptic law's target, stiffness and force for every active haptic car, left
+        in the slots (the kernel's pedals read them); :class:`PluginError` for an answer
+        out of range (:func:`hsc_cosim.models.haptic_laws.checked_feedback`)."""
+        s, c = self.slots, self.c
+        cars = np.flatnonzero(s["active"] & s["haptic"])
+        if cars.size == 0:
+            return
+        external = s["kind"][cars] == EXTERNAL  # a live or recorded pedal: its position now
+        readings = PedalReadings(
+            float(t_s),
+            cars,
+            self._haptic_seated[cars],
+            s["v_cmd_mps"][cars],
+            s["accelerator_target"][cars] * c.travel,
+            np.where(external, self.ext[cars, 0] * c.travel, s["acc_angle_rad"][cars]),
+            s["speed_mps"][cars],
+            s["sensed_gap_m"][cars],
+            self.haptic_memory[cars],
+            c.k_acc,
+            c.travel,
+        )
+        target_rad, stiffness, force = ask(self.haptic_law, self.haptic_target, readings)
+        self.haptic_memory[cars] = readings.memory
+        s["haptic_target"][cars] = target_rad / c.travel
+        s["haptic_stiffness_n_per_rad"][cars] = stiffness
+        s["haptic_force_n"][cars] = force
+        self._haptic_seated[cars] = False
 
     def _advance_slots(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
         """The compiled kernel over every active slot; whether the noise needs a refill."""
