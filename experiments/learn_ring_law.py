@@ -122,8 +122,9 @@ def terms(m: dict, run_dir: Path) -> dict:
     }
 
 
-def session_cost(job: tuple[dict, int, float]) -> float:
-    """One training session of a candidate (in a worker process): its cost."""
+def session_cost(job: tuple[dict, int, float]) -> tuple[float, bool]:
+    """One training session of a candidate (in a worker process): its cost, and whether
+    the supervisor took the car over."""
     from hsc_cosim import api
 
     params, seed, duration_s = job
@@ -131,7 +132,7 @@ def session_cost(job: tuple[dict, int, float]) -> float:
         run = Path(tmp) / "run"
         result = api.run(SCENARIO, "automated", run, law_settings(params, seed, duration_s))
         parts = terms(result.metrics, run)
-    return sum(WEIGHTS[k] * float(v) for k, v in parts.items())
+    return sum(WEIGHTS[k] * float(v) for k, v in parts.items()), bool(parts["takeover"])
 
 
 def to_params(x: np.ndarray) -> dict:
@@ -153,14 +154,16 @@ def train(a: argparse.Namespace, pool: ProcessPoolExecutor) -> dict:
         pop = np.clip(mean + spread * rng.standard_normal((a.population, len(BOX))), 0.0, 1.0)
         cands = [to_params(x) for x in pop]
         jobs = [(p, s, a.duration_s) for p in cands for s in a.train_seeds]
-        costs = np.array(list(pool.map(session_cost, jobs))).reshape(len(cands), -1).mean(axis=1)
+        done = np.array(list(pool.map(session_cost, jobs))).reshape(len(cands), -1, 2)
+        costs, took = done[:, :, 0].mean(axis=1), done[:, :, 1].sum(axis=1).astype(int)
         order = np.argsort(costs)
         elite = pop[order[: a.elite]]
         mean, spread = elite.mean(axis=0), elite.std(axis=0) + 0.02
         if costs[order[0]] < best[0]:
             best = (float(costs[order[0]]), cands[order[0]])
         rows += [
-            {"iteration": it, **p, "cost": float(c)} for p, c in zip(cands, costs, strict=True)
+            {"iteration": it, **p, "cost": float(c), "takeovers": int(k)}
+            for p, c, k in zip(cands, costs, took, strict=True)
         ]
         print(
             f"iteration {it}/{a.iterations}: best {costs[order[0]]:.3f}, elite mean "
@@ -418,7 +421,7 @@ def main() -> None:
             found = train(a, pool)
         saved = {k: v for k, v in found.items() if k != "history"}
         (a.out / "learned_law.json").write_text(json.dumps(saved, indent=2) + "\n")
-        cols = ["iteration", *BOX, "cost"]
+        cols = ["iteration", *BOX, "cost", "takeovers"]
         rows = [",".join(str(h[c]) for c in cols) for h in found["history"]]
         (a.out / "history.csv").write_text("\n".join([",".join(cols), *rows]) + "\n")
         print(f"learned: {json.dumps(found['params'])} -> {a.out / 'learned_law.json'}")

@@ -62,7 +62,7 @@ def test_the_learning_example_learns_a_law_and_tests_it_on_unseen_seeds(tmp_path
     assert all(lo <= found["params"][k] <= hi for k, (lo, hi) in box.items())
     assert found["training"]["sessions"] == 2 and found["training"]["train_seeds"] == [1]
     history = (out / "history.csv").read_text().splitlines()
-    assert len(history) == 3 and history[0].endswith(",cost")
+    assert len(history) == 3 and history[0].endswith(",cost,takeovers")
     sessions = pd.read_csv(out / "test_sessions.csv")
     laws = ["idm", "learned", "follower_stopper", "pi_saturation"]
     assert sorted(sessions["law"]) == sorted(laws * 2)
