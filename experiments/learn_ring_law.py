@@ -28,12 +28,12 @@ import json
 import math
 import multiprocessing
 import os
-import shutil
 import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -363,10 +363,11 @@ def evaluate(found: dict, a: argparse.Namespace) -> list[str]:
     return head + lines
 
 
-def check(a: argparse.Namespace) -> None:
-    """One line and exit status 2 for arguments that cannot run (before anything runs)."""
+def check(a: argparse.Namespace) -> dict | None:
+    """One line and exit status 2 for arguments that cannot run (before anything runs);
+    the law of ``--params``, checked as a session checks a plug-in."""
 
-    def refuse(msg: str) -> None:
+    def refuse(msg: str) -> NoReturn:
         print(f"learn_ring_law: {msg}", file=sys.stderr)
         raise SystemExit(2)
 
@@ -379,40 +380,77 @@ def check(a: argparse.Namespace) -> None:
     if a.stage != "evaluate" and set(a.train_seeds) & set(a.test_seeds):
         common = sorted(set(a.train_seeds) & set(a.test_seeds))
         refuse(f"--test-seeds: {common} are training seeds too (test on unseen traffic)")
-    if a.stage == "evaluate" and a.params is None:
-        refuse("--stage evaluate: needs --params FILE (a learned_law.json)")
-    if a.params is not None and not a.params.is_file():
-        refuse(f"--params {a.params}: no such file")
+    if (a.stage == "evaluate") != (a.params is not None):
+        refuse("--params FILE (a learned_law.json): exactly with --stage evaluate")
     if a.out.exists() and any(a.out.iterdir()):
         if not a.force:
             refuse(f"--out {a.out}: not empty (--force replaces what this script wrote)")
         if not (a.out / MARK).is_file():
             refuse(f"--out {a.out}: not made by this script (no {MARK}): not replaced")
+    if a.params is None:
+        return None
+    from hsc_cosim.models.plugins import PluginError, try_law
+
+    try:
+        found = json.loads(a.params.read_text())
+        params = found["params"]
+        target = found.get("target", TARGET)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        refuse(f"--params {a.params}: not a learned_law.json ({type(err).__name__}: {err})")
+    if target != TARGET or not isinstance(params, dict):
+        refuse(f"--params {a.params}: the params of {TARGET} (this file: {target})")
+    try:
+        try_law(TARGET, params)
+    except PluginError as err:
+        refuse(f"--params {a.params}: {err}")
+    return found
+
+
+OUTPUTS = (
+    "learned_law.json",
+    "history.csv",
+    "evaluation.md",
+    "test_sessions.csv",
+    *(f"figures/{n}.{e}" for n in ("learning_speed_std", "learning_curve") for e in ("png", "pdf")),
+)
+"""The files this script writes into ``--out`` (``--force`` deletes these only; the
+studies replace their own directories)."""
 
 
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stage", choices=("all", "train", "evaluate"), default="all")
-    ap.add_argument("--train-seeds", type=seed_list, default=seed_list("1-4"))
-    ap.add_argument("--test-seeds", type=seed_list, default=seed_list("1001-1020"))
-    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument(
+        "--stage",
+        choices=("all", "train", "evaluate"),
+        default="all",
+        help="train, test, or both (default)",
+    )
+    ap.add_argument(
+        "--train-seeds", type=seed_list, default=seed_list("1-4"), help="A-B or A,B,..."
+    )
+    ap.add_argument(
+        "--test-seeds",
+        type=seed_list,
+        default=seed_list("1001-1020"),
+        help="unseen traffic: none of the training seeds",
+    )
+    ap.add_argument("--iterations", type=int, default=8, help="of the cross-entropy method")
     ap.add_argument("--population", type=int, default=12, help="candidates per iteration")
     ap.add_argument("--elite", type=int, default=4, help="candidates the next mean is fit to")
     ap.add_argument("--rng-seed", type=int, default=0, help="the search's own generator")
     ap.add_argument("--duration-s", type=float, default=480.0, help="session length [s]")
     ap.add_argument("--workers", type=int, default=2, help="parallel sessions")
     ap.add_argument("--params", type=Path, help="evaluate: a learned_law.json to test")
-    ap.add_argument("--out", type=Path, default=Path("results/learn-ring"))
+    ap.add_argument("--out", type=Path, default=Path("results/learn-ring"), help="output directory")
     ap.add_argument("--force", action="store_true", help="replace what this script wrote")
     return ap
 
 
 def main() -> None:
     a = parser().parse_args()
-    check(a)
-    found = json.loads(a.params.read_text()) if a.params is not None else None
-    if a.out.exists() and a.force:
-        shutil.rmtree(a.out)
+    found = check(a)
+    for name in OUTPUTS if a.force else ():
+        (a.out / name).unlink(missing_ok=True)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / MARK).write_text(json.dumps({"argv": sys.argv[1:]}) + "\n")
     if a.stage != "evaluate":

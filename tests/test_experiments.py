@@ -87,3 +87,28 @@ def test_the_learning_example_refuses_to_test_on_its_training_seeds(tmp_path):
         "learn_ring_law: --test-seeds: [4] are training seeds too (test on unseen traffic)"
     )
     assert not out.exists()
+
+
+def test_the_learning_example_refuses_a_law_it_cannot_build(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(
+        json.dumps({"target": "examples.learned_law:LearnedLaw", "params": {"width_m": -1}})
+    )
+    out = tmp_path / "learn"
+    p = learn("--stage", "evaluate", "--params", str(bad), "--out", str(out))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert p.stderr.startswith(f"learn_ring_law: --params {bad}: controller.target ")
+    assert "ValueError building it" in p.stderr
+    assert not out.exists()
+
+
+def test_the_learning_example_replaces_only_a_directory_it_made(tmp_path):
+    out = tmp_path / "learn"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    p = learn("--out", str(out), "--force")
+    assert p.returncode == 2
+    assert p.stderr.strip() == (
+        f"learn_ring_law: --out {out}: not made by this script (no learn.json): not replaced"
+    )
+    assert [f.name for f in out.iterdir()] == ["notes.txt"]
