@@ -18,6 +18,7 @@ import numpy as np
 from hsc_cosim.models.chain import Chain, SingleCar
 from hsc_cosim.models.driver import participant
 from hsc_cosim.models.pedal_sources import PedalInput
+from hsc_cosim.models.slots import SUPERVISED
 from hsc_cosim.scenario.conditions import CONDITIONS, ring_stream
 from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, SessionHooks, step_loop
@@ -264,7 +265,10 @@ def _run(
             record.files.append("sumo/sumo.log")  # SUMO's warnings, hashed like the rest
         if record.files and "network" in record.info:
             record.files.append(record.info["network"])  # what a replay plays on, verified
-        live = {"live": hooks.info(car)} if hooks.info is not None and car is not None else {}
+        extra = {"live": hooks.info(car)} if hooks.info is not None and car is not None else {}
+        if car is not None and car.s["kind"] == SUPERVISED:  # the automated condition
+            taken = bool(car.s["intervened"])  # the supervising participant took over
+            extra["takeover_s"] = float(car.s["intervene_s"]) if taken else None
         from hsc_cosim.metrics.ring import compute_metrics
 
         return record.finish(
@@ -273,7 +277,7 @@ def _run(
             steps=state.rows,
             end_time_s=state.end_time_s,
             ego_contacts=state.contacts,
-            **live,
+            **extra,
         )
 
 

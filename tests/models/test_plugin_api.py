@@ -66,7 +66,16 @@ def test_an_instance_through_the_api_keeps_its_state_and_is_recorded(tmp_path):
     assert info["controller_plugin"]["target"].endswith("test_plugin_api:Counting")
     assert info["controller_plugin"]["source_sha256"]
     assert info["controller_plugin"]["given"] == "instance"
+    assert 0.0 < info["takeover_s"] <= 30.0  # held at 0.6 U into the jam: taken over
     assert 'controller.kind="plugin"' in info["overrides"]
+
+
+@pytest.mark.sumo
+def test_run_json_says_when_the_supervisor_took_over(tmp_path):
+    r = api.run(RING_YAML, "automated", tmp_path / "fs", {**SHORT, "failure.enabled": False})
+    assert r.run_info["takeover_s"] is None  # the FollowerStopper never alarms them
+    r = api.run(RING_YAML, "haptic", tmp_path / "h", SHORT)
+    assert "takeover_s" not in r.run_info  # nobody supervises: the participant drives
 
 
 @pytest.mark.sumo
