@@ -5,14 +5,16 @@ Two roads: the paper's ring (the automated ego, one car) and the phantom highway
 ring at ``--vehicles`` cars with ``--penetration`` equipped (FollowerStopper, safety layer
 on). Three settings on each, alternating, ``--repeat`` times: the built-in law, the plugin
 asked once per SUMO step (``controller.rate: step``) and before every sub-step
-(``substep``), and the cheapest law there is once per step (``SpeedLimit``: what asking a
-law costs by itself). Prints each one's median session wall time (``run.json`` ``wall_time_s``)
+(``substep``). Prints each one's median session wall time (``run.json`` ``wall_time_s``)
 and its ratio to the built-in (the issue's target: at most 1.15 at the step rate), and how
 far each strays from the built-in: the ring ego's largest speed difference (m/s; the
-silent failure off, so every session drives 480 s), the closed ring's speed std.
+silent failure off, so every session drives 480 s, on a traffic seed where the
+supervising participant takes over from none of the laws), the closed ring's speed std.
+On the ring it then prints the floor (the built-in session plus the law's own calls,
+timed alone) and the glue (what the step rate costs beyond the floor).
 
 Run: ``.venv/bin/python benchmarks/plugin_cost.py [--repeat 3] [--vehicles 10000]
-[--duration 60] [--roads ring,closed]``
+[--duration 60] [--roads ring,closed] [--seed 503]``
 """
 
 from __future__ import annotations
@@ -42,25 +44,24 @@ SETTINGS = {
     "built-in": {"kind": "follower_stopper"},
     "plugin, step": {"kind": "plugin", "target": LAW, "rate": "step"},
     "plugin, sub-step": {"kind": "plugin", "target": LAW, "rate": "substep"},
-    "null law, step": {"kind": "plugin", "target": "plugin_cost:SpeedLimit", "rate": "step"},
 }
-
-
-class SpeedLimit:
-    """The cheapest law there is (every car at U): what asking a law costs by itself."""
-
-    def target_speeds(self, r):
-        return r.speed_limit_mps
 
 
 def with_law(scn, setting: dict):
     return scn.model_copy(update={"controller": scn.controller.model_copy(update=setting)})
 
 
-def ring_run(setting: dict, out: Path) -> tuple[float, np.ndarray]:
+def ring_run(a: argparse.Namespace, setting: dict, out: Path) -> tuple[float, np.ndarray]:
     ring = load_scenario(ROOT / "scenarios" / "ring.yaml")  # no failure: the same drive to time
-    ring = ring.model_copy(update={"failure": ring.failure.model_copy(update={"enabled": False})})
+    ring = ring.model_copy(
+        update={
+            "failure": ring.failure.model_copy(update={"enabled": False}),
+            "seed": a.seed,
+        }
+    )
     r = run_session(with_law(ring, setting), "automated", out)
+    if r.run_info.get("takeover_s") is not None:  # then the participant drives: not comparable
+        print(f"  (taken over at {r.run_info['takeover_s']:.1f} s: {setting})")
     speed = pq.read_table(out / "ego.parquet", columns=["speed_mps"]).column(0).to_numpy()
     return r.run_info["wall_time_s"], speed
 
@@ -72,9 +73,10 @@ def highway_run(a: argparse.Namespace, setting: dict, out: Path) -> tuple[float,
     return r.run_info["wall_time_s"], np.array([r.metrics["speed_std_mps"]])
 
 
-def law_floor(steps: int, base_s: float) -> None:
+def law_floor(steps: int, base_s: float, step_s: float) -> None:
     """The floor of a law asked once per step on the ring: the built-in session plus the
-    law's own calls on one car's readings (no glue at all), timed here in the same run."""
+    law's own calls on one car's readings (no glue at all), timed here in the same run;
+    what the step rate's session costs beyond it is the glue."""
     from examples.laws import VectorFollowerStopper
     from hsc_cosim.models.plugins import MEMORY, Readings
 
@@ -89,14 +91,13 @@ def law_floor(steps: int, base_s: float) -> None:
         7.0 * one,
         np.zeros((1, MEMORY)),
     )
-    for name, law in (
-        ("NumPy FollowerStopper", VectorFollowerStopper()),
-        ("null law", SpeedLimit()),
-    ):
+    for name, law in (("NumPy FollowerStopper", VectorFollowerStopper()),):
         call_s = min(timeit.repeat(lambda law=law: law.target_speeds(r), number=2000, repeat=5))
         call_s /= 2000
         floor = (base_s + steps * call_s) / base_s
         print(f"  floor, {name}: {call_s * 1e6:.1f} us a call x {steps} steps -> x{floor:.2f}")
+        glue_s = step_s - base_s - steps * call_s
+        print(f"  glue at the step rate: {glue_s:.3f} s, {glue_s / steps * 1e6:.1f} us a step")
 
 
 def main() -> None:
@@ -106,9 +107,12 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--penetration", type=float, default=0.05)
     p.add_argument("--roads", default="ring,closed", help="ring, closed or both")
+    p.add_argument(
+        "--seed", type=int, default=503, help="the ring's seed (one its laws are not taken over on)"
+    )
     a = p.parse_args()
     roads = {
-        "ring (1 equipped car)": ring_run,
+        f"ring (1 equipped car, traffic seed {a.seed})": lambda s, o: ring_run(a, s, o),
         f"closed ring ({a.vehicles} cars, {a.penetration:g} equipped)": lambda s, o: highway_run(
             a, s, o
         ),
@@ -131,7 +135,7 @@ def main() -> None:
                 wall = statistics.median(ts)
                 print(f"  {name:17s} {wall:8.3f} s  x{wall / base:5.2f}  |difference| {stray:.3g}")
             if road.startswith("ring"):
-                law_floor(len(last["built-in"]), base)
+                law_floor(len(last["built-in"]), base, statistics.median(times["plugin, step"]))
 
 
 if __name__ == "__main__":
