@@ -14,7 +14,7 @@ On the ring it then prints the floor (the built-in session plus the law's own ca
 timed alone) and the glue (what the step rate costs beyond the floor).
 
 Run: ``.venv/bin/python benchmarks/plugin_cost.py [--repeat 3] [--vehicles 10000]
-[--duration 60] [--roads ring,closed] [--seed 503]``
+[--duration 60] [--roads ring,closed] [--seed 507]``
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def main() -> None:
     p.add_argument("--penetration", type=float, default=0.05)
     p.add_argument("--roads", default="ring,closed", help="ring, closed or both")
     p.add_argument(
-        "--seed", type=int, default=503, help="the ring's seed (one its laws are not taken over on)"
+        "--seed", type=int, default=507, help="the ring's seed (one its laws are not taken over on)"
     )
     a = p.parse_args()
     roads = {
