@@ -225,7 +225,9 @@ def progress_bar(duration_s: float, least_s: float = 600.0):
         os.dup2(saved, 2)
         os.close(saved)
         done.set()
-        reader.join()
+        # bounded: a Ctrl-C that lands while the bar holds tqdm's lock can leave the relay
+        # waiting on it for ever (SUMO's warnings are in sumo/sumo.log as well)
+        reader.join(timeout=2.0)
         bar.close()
         console.close()
         log.close()
