@@ -50,8 +50,14 @@ def _seeds_line(plan: dict, design: dict[str, list] | None, participants: list[i
     scn = plan["scenario"]
     if design is None:
         conditions = list(dict.fromkeys(s.condition for s in plan_sessions(plan)))
+        seeds = plan.get("grid", {}).get("seed")  # a --grid over the traffic seed
+        traffic = (
+            f"traffic seeds {', '.join(map(str, seeds))} (--grid)"
+            if seeds
+            else f"traffic seed {scn['seed']}"
+        )
         return (
-            f"- **Seeds**: traffic seed {scn['seed']} (each participant's cars and SUMO's "
+            f"- **Seeds**: {traffic} (each participant's cars and SUMO's "
             f"noise from it and the participant), population seed {scn['population']['seed']}, "
             f"participants {participants[0]}-{participants[-1]}, conditions "
             f"{', '.join(conditions)}"

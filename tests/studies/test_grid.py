@@ -96,3 +96,14 @@ def test_a_bad_grid_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, gri
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
     assert not out.exists()
+
+
+def test_the_reports_seeds_line_says_a_grid_over_the_traffic_seed(grid_study):
+    import json
+
+    from hsc_cosim.analysis.provenance import _seeds_line
+
+    plan = json.loads((grid_study / "study.json").read_text())
+    assert "traffic seed 1 (" in _seeds_line(plan, None, [1, 2])
+    plan["grid"] = {"seed": [1001, 1002]}
+    assert "traffic seeds 1001, 1002 (--grid)" in _seeds_line(plan, None, [1, 2])
