@@ -23,7 +23,14 @@ from hsc_cosim.scenario.schema import RingScenario
 from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, SessionHooks, step_loop
 from hsc_cosim.session.naming import default_out_dir
 from hsc_cosim.session.record import RunRecord, RunResult, network_entry
-from hsc_cosim.session.ring_road import EGO_ROW, RingRoad, chain_args, ring_step, sense_ring
+from hsc_cosim.session.ring_road import (
+    EGO_ROW,
+    RingRoad,
+    chain_args,
+    observe_ring,
+    ring_step,
+    sense_ring,
+)
 from hsc_cosim.storage.atomic import FORMATS, write_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_EXACT, SumoBridge
@@ -227,17 +234,7 @@ def _run(
         if not sumo_ego:
             car = make_ego(scn, condition, pedal_input, hooks.on_substep)
             fleet = Fleet(car.chain, car)
-        bridge = SumoBridge(
-            ring.net_file,
-            sumo_dir / "ring.rou.xml",
-            scn.step_length_s,
-            record.info["sumo_seed"],
-            sumo_dir / "sumo.log",
-            None,
-            equipped_type="" if sumo_ego else EGO_TYPE,
-            speed_mode=SPEED_MODE_EXACT,
-            gui=hooks.gui,
-        )
+        bridge = ring_bridge(scn, ring, sumo_dir, sumo_ego, hooks.gui)
         try:
             road = RingRoad(
                 scn, ring, placement.veh_ids, bridge, fleet, session_rows(scn, failure_s)
@@ -275,16 +272,45 @@ def _build(
 ) -> tuple[RingNetwork, Placement]:
     """The ring's network and routes in ``sumo_dir`` (``info`` gets the ring's length, the
     network and the cars)."""
-    net = scn.network
-    ring = build_ring(
-        sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
-    )
+    ring, placement = ring_files(scn, sumo_dir, sumo_ego)
     info["ring_length_m"] = ring.length_m
     info["network"] = network_entry(out, ring.net_file)
-    rng = np.random.default_rng([scn.seed, scn.participant])  # the cars: see sumo_seed
-    placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
     info["vehicles"] = list(placement.veh_ids)
     return ring, placement
+
+
+def ring_files(
+    scn: RingScenario, sumo_dir: Path, sumo_ego: bool, ring: RingNetwork | None = None
+) -> tuple[RingNetwork, Placement]:
+    """The ring's network (built unless ``ring`` is given) and its routes in ``sumo_dir``:
+    the cars placed and drawn from the scenario's seed and participant (see
+    :func:`sumo_seed`)."""
+    net = scn.network
+    if ring is None:
+        ring = build_ring(
+            sumo_dir, net.radius_m, net.lanes, net.speed_limit_mps, net.lane_width_m, net.arc_points
+        )
+    rng = np.random.default_rng([scn.seed, scn.participant])
+    placement = write_routes(scn, ring, sumo_dir / "ring.rou.xml", rng, ego_is_sumo=sumo_ego)
+    return ring, placement
+
+
+def ring_bridge(
+    scn: RingScenario, ring: RingNetwork, sumo_dir: Path, sumo_ego: bool, gui: bool = False
+) -> SumoBridge:
+    """SUMO started on the ring's files in ``sumo_dir`` (:func:`ring_files`), the ego in
+    speed mode 32 (our chain's speeds applied as given) unless SUMO drives it."""
+    return SumoBridge(
+        ring.net_file,
+        sumo_dir / "ring.rou.xml",
+        scn.step_length_s,
+        sumo_seed(scn),
+        sumo_dir / "sumo.log",
+        None,
+        equipped_type="" if sumo_ego else EGO_TYPE,
+        speed_mode=SPEED_MODE_EXACT,
+        gui=gui,
+    )
 
 
 def _drive(
@@ -343,4 +369,8 @@ def sample_ring_args() -> list[tuple[object, tuple]]:
         ego,
     )
     chain = chain_args(make_ego(RingScenario(), "haptic"))
-    return [(sense_ring, (1, 0.1, *sensor)), (ring_step, (1, 0.1, False, *sensor, *chain))]
+    return [
+        (sense_ring, (1, 0.1, *sensor)),
+        (ring_step, (1, 0.1, False, *sensor, *chain)),
+        (observe_ring, (1, 0.1, *sensor, 0.1, np.zeros(5))),
+    ]

@@ -4,6 +4,7 @@ ego each SUMO step, and :class:`RingRoad`, the session engine's road for the rin
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -55,6 +56,45 @@ def sense_ring(
     e.t_s, e.gap_m, e.leader_speed_mps = t_s, gap, v[j]
     e.speed_mps, e.accel_mps2 = v[0], accel_mps2[k, 0]
     return gap, j
+
+
+@njit(cache=True)
+def observe_ring(
+    k,
+    t_s,
+    dist_m,
+    speed_mps,
+    accel_mps2,
+    step_s,
+    ring0_m,
+    dist0_m,
+    lengths_m,
+    loop_m,
+    ego,
+    still_mps,
+    out,
+) -> int:
+    """:func:`sense_ring` of row ``k`` and the spread of the cars' speeds in one call:
+    ``out`` gets the ego's gap, its speed and its leader's, the standard deviation of
+    every car's speed (population) and how many cars are slower than ``still_mps``.
+    Returns the leader's index. An environment's observation and reward terms."""
+    gap, j = sense_ring(
+        k, t_s, dist_m, speed_mps, accel_mps2, step_s, ring0_m, dist0_m, lengths_m, loop_m, ego
+    )
+    v = speed_mps[k]
+    n = v.shape[0]
+    mean = 0.0
+    for i in range(n):
+        mean += v[i]
+    mean /= n
+    sq, standing = 0.0, 0
+    for i in range(n):
+        sq += (v[i] - mean) ** 2
+        if v[i] < still_mps:
+            standing += 1
+    out[0], out[1], out[2] = gap, v[0], v[j]
+    out[3], out[4] = math.sqrt(sq / n), standing
+    return j
 
 
 @njit(cache=True)
@@ -220,6 +260,9 @@ class RingRoad(Road):
         )
         self._sense_ring = ahead_of_time(sense_ring, 0, 0.0, *self._sensor) or sense_ring
         self._ring_step = ring_step  # compiled ahead of time, or numba's entry point
+        self._observe_ring = (
+            ahead_of_time(observe_ring, 0, 0.0, *self._sensor, 0.0, np.zeros(5)) or observe_ring
+        )
         if self._compiled:
             self._chain = chain_args(car)
             self._ring_step = (
@@ -232,10 +275,13 @@ class RingRoad(Road):
 
     def _read(self, k: int, t: float) -> tuple:
         """Read row ``k``: every car's odometer and speed (accelerations: :func:`sense_ring`);
-        return the sensor kernel's arguments after ``k, t_s``."""
-        self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
-        self.k = self.sensed_k = k
-        self.t_s = t
+        return the sensor kernel's arguments after ``k, t_s``. A row is read once: SUMO's
+        state does not change before it steps (an environment senses the row for its
+        observation, then steps the chain on it)."""
+        if k != self.sensed_k:
+            self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
+            self.k = self.sensed_k = k
+            self.t_s = t
         return self._sensor
 
     def sense(self, k: int, t: float, fleet: Fleet | None) -> tuple[Sequence[str], np.ndarray]:
@@ -246,6 +292,16 @@ class RingRoad(Road):
             fleet.gap_m[0], fleet.leader_speed_mps[0] = gap, self.speed_m[k, self.j]
         self._gap[0] = gap
         return (EGO_ID,), self._gap
+
+    def observe(self, k: int, t: float, fleet: Fleet | None, still_mps: float, out: np.ndarray):
+        """:meth:`sense` row ``k`` with the spread of the cars' speeds in ``out``
+        (:func:`observe_ring`): an environment's observation and reward terms."""
+        self.j = self._observe_ring(k, t, *self._read(k, t), still_mps, out)
+        if self._observe_ring is observe_ring:
+            self._observe_ring = entry_point(observe_ring, k, t, *self._sensor, still_mps, out)
+        if fleet is not None:
+            fleet.gap_m[0], fleet.leader_speed_mps[0] = out[0], out[2]
+        self._gap[0] = out[0]
 
     def step(self, k: int, t: float, fleet: Fleet | None, failed: bool):
         """Row ``k`` of a synthetic ego in one compiled call (:func:`ring_step`); else

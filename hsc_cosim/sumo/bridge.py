@@ -149,6 +149,12 @@ class SumoBridge:
         self.released = 0  # of them, given back to SUMO when they teleported
 
     @staticmethod
+    def simulation_loaded() -> bool:
+        """Whether this process already runs a libsumo simulation (libsumo runs one per
+        process: a second ``start`` would replace the first under its owner)."""
+        return bool(libsumo.simulation.isLoaded())
+
+    @staticmethod
     def mean_speed_mps(vid: str) -> float:
         """``vid``'s mean speed since it departed: its odometer over the time since."""
         elapsed = _sim.simulation.getTime() - _sim.vehicle.getDeparture(vid)

@@ -1,0 +1,198 @@
+"""``hsc_cosim/Ring-v0`` against SUMO alone, and two workers against one, side by side.
+
+Part 1, one SUMO step per action, every measurement in this process on the same ring
+files, alternating, best of ``--repeat``:
+
+* SUMO alone: libsumo's ``simulationStep`` in a loop, nothing else (no outputs, no
+  getters): what SUMO itself costs a step;
+* the floor: a bare libsumo loop that does what the environment must (every car's
+  odometer and speed read, the ring's compiled step, the ego's ``setSpeed``), as a
+  ``gymnasium.Env`` behind the wrappers ``gymnasium.make`` adds;
+* ``Ring-v0`` itself, unwrapped and through ``gymnasium.make``.
+
+Part 2, throughput in SUMO steps per second against the decision interval (1, 5, 10, 50
+SUMO steps an action): one environment in this process, and
+``gymnasium.vector.AsyncVectorEnv`` with two spawned workers (each its own libsumo).
+
+The policy is a constant target speed of 3 m/s (no contact in an episode). The targets
+(issue 33): ``Ring-v0`` at least 0.7x SUMO alone's steps per second; two workers at
+least 1.6x one at an interval chosen.
+
+Run: ``.venv/bin/python benchmarks/gym_env.py [--repeat 5] [--steps 4000]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import libsumo
+import numpy as np
+
+import hsc_cosim.envs  # noqa: F401 (registers Ring-v0)
+from hsc_cosim.envs.ring import RingEnv, ring_scenario
+from hsc_cosim.models.kernels import ahead_of_time
+from hsc_cosim.session.ring import make_ego, ring_bridge, ring_files
+from hsc_cosim.session.ring_road import EGO_ROW, chain_args, ring_step
+
+ACTION = np.array([3.0])
+INTERVALS = (1, 5, 10, 50)
+
+
+class Floor(gym.Env):
+    """The least an environment of the ring can do a step, on libsumo directly."""
+
+    metadata = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, sumo_dir: str = "") -> None:
+        self.observation_space = gym.spaces.Box(-1e3, 1e3, shape=(4,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(0.0, 7.0, shape=(1,), dtype=np.float64)
+        self.sumo_dir = Path(sumo_dir)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        scn = ring_scenario(None, {"seed": 1})
+        ring, _ = ring_files(scn, self.sumo_dir, False)
+        self.bridge = ring_bridge(scn, ring, self.sumo_dir, False)
+        libsumo.simulationStep()
+        self.ids = libsumo.vehicle.getIDList()
+        libsumo.vehicle.setSpeedMode(self.ids[0], 32)
+        rows, n = 5000, len(self.ids)
+        self.dist, self.speed = np.zeros((rows, n)), np.zeros((rows, n))
+        car = make_ego(scn, "automated")
+        self.slots = car.chain.slots
+        self.fixed = (
+            np.zeros((rows, n)),
+            0.1,
+            np.linspace(0, 250, n),
+            np.zeros(n),
+            np.full(n, 5.0),
+            264.0,
+            np.zeros(rows, dtype=EGO_ROW),
+            *chain_args(car),
+        )
+        self.call = ahead_of_time(ring_step, 0, 0.0, False, self.dist, self.speed, *self.fixed)
+        self.k = 0
+        return np.zeros(4), {}
+
+    def step(self, action):
+        lib = libsumo.libsumo._libsumo
+        k, ids = self.k, self.ids
+        self.dist[k] = [*map(lib.vehicle_getDistance, ids)]
+        self.speed[k] = [*map(lib.vehicle_getSpeed, ids)]
+        self.call(k, k * 0.1, False, self.dist, self.speed, *self.fixed)
+        lib.vehicle_setSpeed(ids[0], float(self.slots[0]["speed_mps"]))
+        lib.simulation_step(0.0)
+        self.k += 1
+        v = self.speed[k]
+        return np.array([0.0, v[0], v[-1], 7.0]), 0.0, False, False, {}
+
+    def close(self):
+        self.bridge.close()
+
+
+def rate(step, n: int) -> float:
+    """Steps per second of this process's CPU time (other work on the machine aside)."""
+    t0 = time.process_time()
+    for _ in range(n):
+        step(ACTION)
+    return n / (time.process_time() - t0)
+
+
+def sumo_alone(sumo_dir: Path, n: int) -> float:
+    scn = ring_scenario(None, {"seed": 1})
+    ring, _ = ring_files(scn, sumo_dir, False)
+    bridge = ring_bridge(scn, ring, sumo_dir, False)
+    step = libsumo.simulationStep
+    t0 = time.process_time()
+    for _ in range(n):
+        step()
+    elapsed = time.process_time() - t0
+    bridge.close()
+    return n / elapsed
+
+
+def part1(repeat: int, n: int, tmp: Path) -> None:
+    gym.register("hsc_cosim_bench/Floor-v0", entry_point=Floor)
+    best: dict[str, float] = {}
+
+    def note(name: str, value: float) -> None:
+        best[name] = max(best.get(name, 0.0), value)
+
+    for _ in range(repeat):
+        note("SUMO alone", sumo_alone(tmp, n))
+        floor = gym.make("hsc_cosim_bench/Floor-v0", sumo_dir=str(tmp))
+        floor.reset(seed=1)
+        note("floor (wrapped)", rate(floor.step, n))
+        floor.close()
+        env = RingEnv()
+        env.reset(seed=1)
+        note("Ring-v0 (unwrapped)", rate(env.step, n))
+        env.close()
+        env = gym.make("hsc_cosim/Ring-v0")
+        env.reset(seed=1)
+        note("Ring-v0 (gymnasium.make)", rate(env.step, n))
+        env.close()
+    alone = best["SUMO alone"]
+    print(
+        f"one SUMO step per action, {n} steps, best of {repeat} alternating runs "
+        f"(CPU time of this process; load average {os.getloadavg()[0]:.1f})"
+    )
+    print(f"{'':28s} {'steps/s':>9s} {'x SUMO alone':>13s}")
+    for name, value in best.items():
+        print(f"{name:28s} {value:9.0f} {value / alone:13.2f}")
+
+
+def vector_rate(envs, interval: int, n_sumo: int, n_envs: int) -> float:
+    """SUMO steps per second of ``envs`` (no episode ends within ``n_sumo`` steps)."""
+    envs.reset(seed=1)
+    actions = np.tile(ACTION, (n_envs, 1)) if n_envs > 1 else ACTION
+    decisions = n_sumo // interval
+    t0 = time.perf_counter()
+    for _ in range(decisions):
+        envs.step(actions)
+    return decisions * interval * n_envs / (time.perf_counter() - t0)
+
+
+def part2(repeat: int, n: int) -> None:
+    print(
+        f"\nthroughput [SUMO steps/s, wall time] against the decision interval, {n} SUMO "
+        f"steps an env (load average {os.getloadavg()[0]:.1f})"
+    )
+    print(f"{'interval':>8s} {'one env':>9s} {'2 workers':>10s} {'ratio':>6s}")
+    for interval in INTERVALS:
+        one = two = 0.0
+        for _ in range(repeat):
+            env = gym.make("hsc_cosim/Ring-v0", decision_steps=interval)
+            one = max(one, vector_rate(env, interval, n, 1))
+            env.close()
+            vec = gym.make_vec(
+                "hsc_cosim/Ring-v0",
+                num_envs=2,
+                vectorization_mode="async",
+                vector_kwargs={"context": "spawn"},
+                decision_steps=interval,
+            )
+            two = max(two, vector_rate(vec, interval, n, 2))
+            vec.close()
+        print(f"{interval:8d} {one:9.0f} {two:10.0f} {two / one:6.2f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=4000, help="SUMO steps a measurement")
+    ap.add_argument("--skip-vector", action="store_true", help="part 1 only")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        part1(a.repeat, a.steps, Path(tmp))
+    if not a.skip_vector:
+        part2(a.repeat, a.steps)
+
+
+if __name__ == "__main__":
+    main()
