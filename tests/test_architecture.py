@@ -20,6 +20,7 @@ FLOORS = (
     "sumo",
     "metrics",
     "session",
+    "envs",
     "studies",
     "lab",
     "analysis",
