@@ -33,7 +33,6 @@ from hsc_cosim.session.engine import Fleet, LoopState, Stepper
 from hsc_cosim.session.open_road import OpenRoad, start_sumo
 from hsc_cosim.sumo.bridge import SumoBridge
 
-
 STANDSTILL_MPS = MetricsConfig().standstill_speed_mps
 """Below this speed a car stands (the ring's ``metrics.standstill_speed_mps``)."""
 

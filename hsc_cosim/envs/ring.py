@@ -247,7 +247,8 @@ class RingEnv(gym.Env):
         self._road = road = RingRoad(scn, self._ring, placement.veh_ids, held.bridge, fleet, n_rows)
         self._fleet, self._chain = fleet, chain
         self._stepper = Stepper(held.bridge, road, fleet, LoopState())
-        self._slot = chain.slots[0]
+        # views of the ego's slot: the kernel reads a plug-in's command, the brake pedal
+        self._law_cmd, self._brake = chain.slots["law_cmd_mps"], chain.slots["brake"]
         self._last = n_rows - 1
         self._k, self._t = 0, held.bridge.time_s()
         road.observe(0, self._t, fleet, self._standstill_mps, self._out)
@@ -289,7 +290,7 @@ class RingEnv(gym.Env):
             v = float(action[0]) if hasattr(action, "__len__") else float(action)
             if v != v:
                 raise ValueError("Ring-v0: the target speed is NaN")
-            self._slot["law_cmd_mps"] = min(max(v, 0.0), self._u_mps)
+            self._law_cmd[0] = min(max(v, 0.0), self._u_mps)
             return
         acc, brk = float(action[0]), float(action[1])
         if acc != acc or brk != brk:
@@ -302,30 +303,32 @@ class RingEnv(gym.Env):
         row sensed; the reward terms integrated over the steps, and how the episode
         ended (``collision``, ``duration`` or None)."""
         road, fleet, bridge, stepper = self._road, self._fleet, self._held.bridge, self._stepper
-        slot, floor_m, still, out = (
-            self._slot,
+        brake, floor_m, still, out = (
+            self._brake,
             self.weights.gap_floor_m,
             self._standstill_mps,
             self._out,
         )
         spread = braking = short = standing = 0.0
         ended = None
+        k, t = self._k, self._t
         for _ in range(self.decision_steps):
-            stepper.advance(self._k, self._t)  # row k was sensed: the chain, the speed
+            stepper.advance(k, t)  # row k was sensed: the chain, the speed
             bridge.step()
-            self._k += 1
-            self._t = t = bridge.time_s()
-            road.observe(self._k, t, fleet, still, out)
-            gap = out[0]
-            spread += out[3]
-            standing += out[4]
-            braking += slot["brake"]
+            k += 1
+            t = bridge.time_s()
+            road.observe(k, t, fleet, still, out)
+            self._k, self._t = k, t
+            gap, _, _, sd, n_still = out.tolist()
+            spread += sd
+            standing += n_still
+            braking += brake[0]
             if gap < floor_m:
                 short += floor_m - gap
             if gap <= 0.0:
                 ended = "collision"
                 break
-            if self._k >= self._last:
+            if k >= self._last:
                 ended = "duration"
                 break
         dt = self._dt_s
