@@ -43,6 +43,7 @@ nav:
   - Highways: highway.md
   - Your own SUMO scenario: networks.md
   - Your own controller: plugins.md
+  - Learning environments: gym.md
   - Reference:
       - Scenario reference: scenarios.md
       - Command reference: cli.md
