@@ -217,7 +217,8 @@ class RingEnv(gym.Env):
         else:
             traffic_seed = int(self.np_random.integers(0, MAX_SEED, endpoint=True))
         self._start(traffic_seed)
-        return self._observe(), {"t_s": self._t, "traffic_seed": traffic_seed}
+        info = {"t_s": self._t, "traffic_seed": traffic_seed, "kernel": self._road.kernel}
+        return self._observe(), info
 
     def _start(self, traffic_seed: int) -> None:
         """SUMO on the ring of ``traffic_seed``, the ego's chain seated, row 0 sensed."""

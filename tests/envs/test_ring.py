@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -206,3 +208,32 @@ def test_make_finds_the_env_by_its_module_without_an_import():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["hsc_cosim/Ring-v0", "(4,)", "1"]
+
+
+EPISODE = (
+    "import hashlib, json, sys, numpy as np\n"
+    "from hsc_cosim.envs.ring import RingEnv\n"
+    "env = RingEnv(settings={'duration_s': 10.0})\n"
+    "obs, info = env.reset(seed=3)\n"
+    "rows = [obs]\n"
+    "for i in range(99):\n"
+    "    rows.append(env.step(np.array([1.0 + 0.05 * i]))[0])\n"
+    "env.close()\n"
+    "digest = hashlib.sha256(np.array(rows).tobytes()).hexdigest()\n"
+    "print(json.dumps([info['kernel'], digest, 'numba' in sys.modules]))\n"
+)
+
+
+def test_ahead_of_time_and_numba_step_the_same_episode_and_a_worker_imports_no_numba():
+    """A spawned worker starts without numba (the kernels compiled ahead of time by
+    ``make install``), and numba's kernels give the same episode to the bit."""
+    said = {}
+    for jit in (False, True):
+        env = os.environ | ({"HSC_COSIM_JIT": "1"} if jit else {})
+        out = subprocess.run(
+            [sys.executable, "-c", EPISODE], env=env, capture_output=True, text=True, check=True
+        )
+        said[jit] = json.loads(out.stdout.strip().splitlines()[-1])
+    assert said[False][0] == "ahead of time" and said[False][2] is False
+    assert said[True][0] == "numba"
+    assert said[False][1] == said[True][1]
