@@ -113,7 +113,11 @@ class OpenRoadCars:
         )
         extra: dict[str, object] = {"failure.enabled": False, "condition": "automated"}
         if action == "speed":
-            extra |= {"controller.kind": "plugin", "controller.target": AGENT_LAW}
+            extra |= {
+                "controller.kind": "plugin",
+                "controller.target": AGENT_LAW,
+                "controller.params": {},
+            }
         scn = load_scenario(scenario, *settings_overrides({**(settings or {}), **extra}))
         if not KINDS[scn.kind].open_road:
             raise ScenarioError(f"{scenario}: OpenRoadCars takes an open road, not kind {scn.kind}")

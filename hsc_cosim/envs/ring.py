@@ -176,7 +176,11 @@ class RingEnv(gym.Env):
         if duration_s is not None:
             extra["duration_s"] = duration_s
         if action == "speed":
-            extra |= {"controller.kind": "plugin", "controller.target": AGENT_LAW}
+            extra |= {
+                "controller.kind": "plugin",
+                "controller.target": AGENT_LAW,
+                "controller.params": {},
+            }
         scn = ring_scenario(scenario, {**(settings or {}), **extra})
         self.scenario = scn
         self.action = action
