@@ -12,7 +12,10 @@ files, alternating, best of ``--repeat``:
 
 Part 2, throughput in SUMO steps per second against the decision interval (1, 5, 10, 50
 SUMO steps an action): one environment in this process, and
-``gymnasium.vector.AsyncVectorEnv`` with two spawned workers (each its own libsumo).
+``gymnasium.vector.AsyncVectorEnv`` with two spawned workers (each its own libsumo), on
+the wall clock and on the CPU time of the busiest process (what two free cores would
+give). First, the machine's ceiling: SUMO alone in two processes at once against one (on
+a shared machine another's work takes the second core).
 
 The policy is a constant target speed of 3 m/s (no contact in an episode). The targets
 (issue 33): ``Ring-v0`` at least 0.7x SUMO alone's steps per second; two workers at
@@ -24,6 +27,7 @@ Run: ``.venv/bin/python benchmarks/gym_env.py [--repeat 5] [--steps 4000]``.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import tempfile
 import time
@@ -147,28 +151,69 @@ def part1(repeat: int, n: int, tmp: Path) -> None:
         print(f"{name:28s} {value:9.0f} {value / alone:13.2f}")
 
 
-def vector_rate(envs, interval: int, n_sumo: int, n_envs: int) -> float:
-    """SUMO steps per second of ``envs`` (no episode ends within ``n_sumo`` steps)."""
+def cpu_s(pid: int) -> float:
+    """User and system CPU seconds of process ``pid`` so far (Linux's /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def vector_rate(envs, interval: int, n_sumo: int, pids: list[int]) -> tuple[float, float]:
+    """SUMO steps per second of ``envs`` on the wall clock, and on the CPU time of the
+    busiest of the processes ``pids`` (no episode ends within ``n_sumo`` steps)."""
+    n_envs = max(len(pids), 1)
     envs.reset(seed=1)
-    actions = np.tile(ACTION, (n_envs, 1)) if n_envs > 1 else ACTION
+    actions = np.tile(ACTION, (n_envs, 1)) if pids else ACTION
     decisions = n_sumo // interval
+    before = [cpu_s(p) for p in pids] or [time.process_time()]
     t0 = time.perf_counter()
     for _ in range(decisions):
         envs.step(actions)
-    return decisions * interval * n_envs / (time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    after = [cpu_s(p) for p in pids] or [time.process_time()]
+    busiest = max(b - a for a, b in zip(before, after, strict=True))
+    steps = decisions * interval * n_envs
+    return steps / wall, steps / max(busiest, 1e-9)
+
+
+def _alone_in_a_process(n: int) -> float:
+    """Seconds ``n`` bare SUMO steps take in this (spawned) process."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return n / sumo_alone(Path(tmp), n)
+
+
+def ceiling(repeat: int, n: int) -> float:
+    """How many times one process's SUMO steps two processes make on this machine now:
+    SUMO alone in one spawned process, then in two at once (the best of ``repeat``)."""
+    ctx = multiprocessing.get_context("spawn")
+    best = 0.0
+    for _ in range(repeat):
+        with ctx.Pool(1) as pool:
+            (one,) = pool.map(_alone_in_a_process, [n])
+        with ctx.Pool(2) as pool:
+            two = max(pool.map(_alone_in_a_process, [n, n]))
+        best = max(best, 2.0 * one / two)
+    return best
 
 
 def part2(repeat: int, n: int) -> None:
     print(
-        f"\nthroughput [SUMO steps/s, wall time] against the decision interval, {n} SUMO "
-        f"steps an env (load average {os.getloadavg()[0]:.1f})"
+        f"\nSUMO alone in two processes at once: x{ceiling(repeat, 5 * n):.2f} one process's "
+        "steps (the machine's parallel ceiling now)"
     )
-    print(f"{'interval':>8s} {'one env':>9s} {'2 workers':>10s} {'ratio':>6s}")
+    print(
+        f"\nthroughput [SUMO steps/s] against the decision interval, {n} SUMO steps an "
+        f"env (load average {os.getloadavg()[0]:.1f}); wall clock, and on CPU time (the "
+        "busiest process's: what free cores would give)"
+    )
+    print(
+        f"{'interval':>8s} {'one env':>9s} {'2 workers':>10s} {'ratio':>6s}  "
+        f"{'one env CPU':>11s} {'2 workers CPU':>13s} {'ratio':>6s}"
+    )
     for interval in INTERVALS:
-        one = two = 0.0
+        best = np.zeros(4)
         for _ in range(repeat):
             env = gym.make("hsc_cosim/Ring-v0", decision_steps=interval)
-            one = max(one, vector_rate(env, interval, n, 1))
+            one, one_cpu = vector_rate(env, interval, n, [])
             env.close()
             vec = gym.make_vec(
                 "hsc_cosim/Ring-v0",
@@ -177,9 +222,15 @@ def part2(repeat: int, n: int) -> None:
                 vector_kwargs={"context": "spawn"},
                 decision_steps=interval,
             )
-            two = max(two, vector_rate(vec, interval, n, 2))
+            pids = [p.pid for p in vec.processes]
+            two, two_cpu = vector_rate(vec, interval, n, pids)
             vec.close()
-        print(f"{interval:8d} {one:9.0f} {two:10.0f} {two / one:6.2f}")
+            best = np.maximum(best, [one, two, one_cpu, two_cpu])
+        one, two, one_cpu, two_cpu = best
+        print(
+            f"{interval:8d} {one:9.0f} {two:10.0f} {two / one:6.2f}  "
+            f"{one_cpu:11.0f} {two_cpu:13.0f} {two_cpu / one_cpu:6.2f}"
+        )
 
 
 def main() -> None:
