@@ -14,9 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
-TERMS = ("speed_spread", "braking", "gap", "standing", "collision")
-"""The reward's terms, in the order of :class:`RewardWeights`."""
-
 
 @dataclass(frozen=True)
 class RewardWeights:
@@ -51,8 +48,3 @@ class RewardWeights:
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
-
-
-def step_reward(w: RewardWeights, terms: dict[str, float]) -> float:
-    """Minus the weighted sum of ``terms`` (each already integrated over the step)."""
-    return -sum(getattr(w, name) * terms[name] for name in TERMS)
