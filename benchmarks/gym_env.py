@@ -175,23 +175,42 @@ def vector_rate(envs, interval: int, n_sumo: int, pids: list[int]) -> tuple[floa
     return steps / wall, steps / max(busiest, 1e-9)
 
 
-def _alone_in_a_process(n: int) -> float:
-    """Seconds ``n`` bare SUMO steps take in this (spawned) process."""
+def _alone_in_a_process(n: int, barrier, results) -> None:
+    """``n`` bare SUMO steps in this (spawned) process, started with the others
+    (``barrier``); puts the wall-clock start and end (the system's monotonic clock)."""
     with tempfile.TemporaryDirectory() as tmp:
-        return n / sumo_alone(Path(tmp), n)
+        scn = ring_scenario(None, {"seed": 1})
+        ring, _ = ring_files(scn, Path(tmp), False)
+        bridge = ring_bridge(scn, ring, Path(tmp), False)
+        barrier.wait()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            libsumo.simulationStep()
+        results.put((t0, time.perf_counter()))
+        bridge.close()
 
 
 def ceiling(repeat: int, n: int) -> float:
     """How many times one process's SUMO steps two processes make on this machine now:
-    SUMO alone in one spawned process, then in two at once (the best of ``repeat``)."""
+    SUMO alone in one spawned process, then in two started together, on the wall clock
+    from the first start to the last end (the best of ``repeat``)."""
     ctx = multiprocessing.get_context("spawn")
     best = 0.0
     for _ in range(repeat):
-        with ctx.Pool(1) as pool:
-            (one,) = pool.map(_alone_in_a_process, [n])
-        with ctx.Pool(2) as pool:
-            two = max(pool.map(_alone_in_a_process, [n, n]))
-        best = max(best, 2.0 * one / two)
+        spans = []
+        for n_procs in (1, 2):
+            barrier, results = ctx.Barrier(n_procs), ctx.Queue()
+            procs = [
+                ctx.Process(target=_alone_in_a_process, args=(n, barrier, results))
+                for _ in range(n_procs)
+            ]
+            for p in procs:
+                p.start()
+            times = [results.get() for _ in procs]
+            for p in procs:
+                p.join()
+            spans.append(max(t[1] for t in times) - min(t[0] for t in times))
+        best = max(best, 2.0 * spans[0] / spans[1])
     return best
 
 
