@@ -11,7 +11,7 @@ files, alternating, best of ``--repeat``:
 * ``Ring-v0`` itself, unwrapped and through ``gymnasium.make``.
 
 Part 2, throughput in SUMO steps per second against the decision interval (1, 5, 10, 50
-SUMO steps an action): one environment in this process, and
+SUMO steps an action; 100 beside): one environment in this process, and
 ``gymnasium.vector.AsyncVectorEnv`` with two spawned workers (each its own libsumo), on
 the wall clock and on the CPU time of the busiest process (what two free cores would
 give). First, the machine's ceiling: SUMO alone in two processes at once against one (on
@@ -21,7 +21,8 @@ The policy is a constant target speed of 3 m/s (no contact in an episode). The t
 (issue 33): ``Ring-v0`` at least 0.7x SUMO alone's steps per second; two workers at
 least 1.6x one at an interval chosen.
 
-Run: ``.venv/bin/python benchmarks/gym_env.py [--repeat 5] [--steps 4000]``.
+Run: ``.venv/bin/python benchmarks/gym_env.py [--repeat 3] [--steps 4000]
+[--vector-steps 20000]`` (about four minutes).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from hsc_cosim.session.ring import make_ego, ring_bridge, ring_files
 from hsc_cosim.session.ring_road import EGO_ROW, chain_args, ring_step
 
 ACTION = np.array([3.0])
-INTERVALS = (1, 5, 10, 50)
+INTERVALS = (1, 5, 10, 50, 100)
 
 
 class Floor(gym.Env):
@@ -231,7 +232,8 @@ def part2(repeat: int, n: int) -> None:
     for interval in INTERVALS:
         best = np.zeros(4)
         for _ in range(repeat):
-            env = gym.make("hsc_cosim/Ring-v0", decision_steps=interval)
+            long = {"decision_steps": interval, "duration_s": n * 0.1 + 10.0}  # no episode end
+            env = gym.make("hsc_cosim/Ring-v0", **long)
             one, one_cpu = vector_rate(env, interval, n, [])
             env.close()
             vec = gym.make_vec(
@@ -239,7 +241,7 @@ def part2(repeat: int, n: int) -> None:
                 num_envs=2,
                 vectorization_mode="async",
                 vector_kwargs={"context": "spawn"},
-                decision_steps=interval,
+                **long,
             )
             pids = [p.pid for p in vec.processes]
             two, two_cpu = vector_rate(vec, interval, n, pids)
@@ -256,12 +258,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--steps", type=int, default=4000, help="SUMO steps a measurement")
+    ap.add_argument("--vector-steps", type=int, default=20000, help="SUMO steps an env, part 2")
     ap.add_argument("--skip-vector", action="store_true", help="part 1 only")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         part1(a.repeat, a.steps, Path(tmp))
     if not a.skip_vector:
-        part2(a.repeat, a.steps)
+        part2(a.repeat, a.vector_steps)
 
 
 if __name__ == "__main__":
