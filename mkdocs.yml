@@ -44,6 +44,7 @@ nav:
   - Your own SUMO scenario: networks.md
   - Your own controller: plugins.md
   - Learning a law: learning.md
+  - Learning environments: gym.md
   - Reference:
       - Scenario reference: scenarios.md
       - Command reference: cli.md
