@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from hsc_cosim.envs.reward import RewardWeights
-from hsc_cosim.envs.ring import ACTIONS, AGENT_LAW, OneSimulationPerProcess, _Held
+from hsc_cosim.envs.ring import AGENT_LAW, OneSimulationPerProcess, _Held, check_action
 from hsc_cosim.models.chain import Chain
 from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.scenario.kinds import KINDS
@@ -102,12 +102,7 @@ class OpenRoadCars:
         w_collision: float = 100.0,
         gap_floor_m: float = 2.0,
     ) -> None:
-        if action not in ACTIONS:
-            raise ValueError(f"action: one of {', '.join(ACTIONS)}, not {action!r}")
-        if not isinstance(decision_steps, int) or isinstance(decision_steps, bool):
-            raise TypeError(f"decision_steps: a whole number, not {decision_steps!r}")
-        if decision_steps < 1:
-            raise ValueError(f"decision_steps: at least 1, not {decision_steps}")
+        check_action(action, decision_steps)
         self.weights = RewardWeights(
             w_speed_spread, w_braking, w_gap, w_standing, w_collision, gap_floor_m
         )

@@ -52,6 +52,16 @@ OBSERVATION = ("gap_m", "speed_mps", "leader_speed_mps", "speed_limit_mps")
 MAX_SPEED_MPS = 100.0  # the observation's bound on a speed (the schema's top maxSpeed)
 
 
+def check_action(action: str, decision_steps: int) -> None:
+    """An environment's action kind and decision interval, or one line saying what is wrong."""
+    if action not in ACTIONS:
+        raise ValueError(f"action: one of {', '.join(ACTIONS)}, not {action!r}")
+    if not isinstance(decision_steps, int) or isinstance(decision_steps, bool):
+        raise TypeError(f"decision_steps: a whole number, not {decision_steps!r}")
+    if decision_steps < 1:
+        raise ValueError(f"decision_steps: at least 1, not {decision_steps}")
+
+
 class OneSimulationPerProcess(RuntimeError):
     """libsumo runs one simulation per process and this process already runs one."""
 
@@ -163,12 +173,7 @@ class RingEnv(gym.Env):
         w_collision: float = 100.0,
         gap_floor_m: float = 2.0,
     ) -> None:
-        if action not in ACTIONS:
-            raise ValueError(f"action: one of {', '.join(ACTIONS)}, not {action!r}")
-        if not isinstance(decision_steps, int) or isinstance(decision_steps, bool):
-            raise TypeError(f"decision_steps: a whole number, not {decision_steps!r}")
-        if decision_steps < 1:
-            raise ValueError(f"decision_steps: at least 1, not {decision_steps}")
+        check_action(action, decision_steps)
         self.weights = RewardWeights(
             w_speed_spread, w_braking, w_gap, w_standing, w_collision, gap_floor_m
         )
