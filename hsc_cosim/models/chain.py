@@ -150,6 +150,9 @@ class Chain:
         self._speed_mps, self._law_cmd_mps = self.slots["speed_mps"], self.slots["law_cmd_mps"]
         h = scn.haptic
         self.haptic_law = load_haptic_law(h.target, h.params) if h.kind == "plugin" else None
+        self._haptic_deadline = (
+            Deadline(h.target, h.timeout_s, "haptic", "feedback") if self.haptic_law else None
+        )
         self.haptic_target, self.haptic_every_substep = h.target, h.rate == "substep"
         self.haptic_memory = np.zeros((n_slots, MEMORY))
         self._haptic_seated = np.zeros(n_slots, dtype=bool)
@@ -409,7 +412,9 @@ class Chain:
             c.k_acc,
             c.travel,
         )
-        target_rad, stiffness, force = ask(self.haptic_law, self.haptic_target, readings)
+        target_rad, stiffness, force = ask(
+            self.haptic_law, self.haptic_target, readings, self._haptic_deadline
+        )
         self.haptic_memory[cars] = readings.memory
         s["haptic_target"][cars] = target_rad / c.travel
         s["haptic_stiffness_n_per_rad"][cars] = stiffness
@@ -472,7 +477,7 @@ class Chain:
             self.memory[cars],  # a view when cut: written in place
         )
         try:
-            out = self._deadline.call(self.law, readings)
+            out = self._deadline.call(self.law.target_speeds, readings)
         except PluginError:
             raise
         except Exception as err:

@@ -29,7 +29,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from hsc_cosim.models.plugins import MEMORY, PluginError, identity, load_law
+from hsc_cosim.models.plugins import MEMORY, Deadline, PluginError, identity, load_law
 
 ENTRY_POINTS = "hsc_cosim.haptic_laws"
 """The entry-point group under which an installed package names its haptic laws."""
@@ -144,11 +144,16 @@ def checked_feedback(
     return angle, k, force
 
 
-def ask(law: HapticLaw, target: str, r: PedalReadings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The law's checked answer to ``r`` (:func:`checked_feedback`); what it raises is
-    one :class:`PluginError` line naming it and the time."""
+def ask(
+    law: HapticLaw, target: str, r: PedalReadings, deadline: Deadline | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The law's checked answer to ``r`` (:func:`checked_feedback`), within ``deadline``
+    (:class:`hsc_cosim.models.plugins.Deadline`) if given; what it raises is one
+    :class:`PluginError` line naming it and the time."""
     try:
-        out = law.feedback(r)
+        out = law.feedback(r) if deadline is None else deadline.call(law.feedback, r)
+    except PluginError as err:
+        raise PluginError(f"{err} (t = {r.t_s:g} s)") from None
     except Exception as err:
         said = str(err).splitlines()[0] if str(err) else ""
         raise PluginError(
@@ -162,11 +167,15 @@ def ask(law: HapticLaw, target: str, r: PedalReadings) -> tuple[np.ndarray, np.n
 
 
 def try_haptic_law(
-    target: str, params: Mapping[str, object], stiffness_n_per_rad: float, travel_rad: float
+    target: str,
+    params: Mapping[str, object],
+    stiffness_n_per_rad: float,
+    travel_rad: float,
+    timeout_s: float = 10.0,
 ) -> None:
     """Build the law and ask it once for two cars (one pressing beyond its target, one
     short of it), before any session starts: :class:`PluginError` (one line) for what
-    it cannot do."""
+    it cannot do, a hang included."""
     law = load_haptic_law(target, params)
     n = 2
     r = PedalReadings(
@@ -182,7 +191,7 @@ def try_haptic_law(
         stiffness_n_per_rad,
         travel_rad,
     )
-    ask(law, target, r)
+    ask(law, target, r, Deadline(target, timeout_s, "haptic", "feedback"))
 
 
 def check_haptic_law(scn) -> None:
@@ -191,4 +200,6 @@ def check_haptic_law(scn) -> None:
     h = scn.haptic
     if h.kind == "plugin":
         p = scn.pedals
-        try_haptic_law(h.target, h.params, p.accelerator_stiffness_n_per_rad, p.travel_rad)
+        try_haptic_law(
+            h.target, h.params, p.accelerator_stiffness_n_per_rad, p.travel_rad, h.timeout_s
+        )

@@ -29,7 +29,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -98,8 +98,14 @@ class Deadline:
     _limit_s = math.inf
     _in_call = False
 
-    def __init__(self, target: str, timeout_s: float) -> None:
-        self.target, self.timeout_s = target, timeout_s
+    def __init__(
+        self,
+        target: str,
+        timeout_s: float,
+        key: str = "controller",
+        method: str = "target_speeds",
+    ) -> None:
+        self.target, self.timeout_s, self.key, self.method = target, timeout_s, key, method
         self.on = threading.current_thread() is threading.main_thread()
         if self.on:
             signal.signal(signal.SIGUSR2, self._expired)
@@ -122,18 +128,18 @@ class Deadline:
         if Deadline._in_call:  # not a call that has just returned
             raise _Hung
 
-    def call(self, law: TargetSpeedLaw, readings: Readings) -> object:
-        """``law.target_speeds(readings)`` within the deadline."""
+    def call(self, method: Callable[[object], object], readings: object) -> object:
+        """``method(readings)`` (the law's bound method) within the deadline."""
         if not self.on:
-            return law.target_speeds(readings)
+            return method(readings)
         Deadline._in_call, Deadline._limit_s = True, self.timeout_s
         Deadline._since = time.monotonic()
         try:
-            return law.target_speeds(readings)
+            return method(readings)
         except _Hung:
             raise PluginError(
-                f"controller.target {self.target!r}: target_speeds did not answer within "
-                f"{self.timeout_s:g} s (controller.timeout_s)"
+                f"{self.key}.target {self.target!r}: {self.method} did not answer within "
+                f"{self.timeout_s:g} s ({self.key}.timeout_s)"
             ) from None
         finally:
             Deadline._since, Deadline._in_call = math.inf, False
@@ -323,7 +329,7 @@ def try_law(target: str, params: Mapping[str, object], timeout_s: float = 10.0) 
         np.zeros((n, MEMORY)),
     )
     try:
-        out = Deadline(target, timeout_s).call(law, readings)
+        out = Deadline(target, timeout_s).call(law.target_speeds, readings)
     except PluginError:
         raise
     except Exception as err:

@@ -307,6 +307,9 @@ class HapticConfig(SchemaModel):
     rate: Literal["step", "substep"] = Field(
         "step", description="plugin: the law is called every SUMO step or every sub-step"
     )
+    timeout_s: float = Field(
+        10.0, gt=0, le=3600, description="plugin: longest wall time of one call (else it hangs)"
+    )
 
     @model_validator(mode="after")
     def _plugin_only(self) -> HapticConfig:

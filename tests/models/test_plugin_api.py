@@ -225,3 +225,41 @@ def min_gap_m(run) -> float:
 
 def mean_speed_mps(run) -> float:
     return float(np.nanmean(ego_column(run, "speed_mps")))
+
+
+class HapticHangs:
+    """A haptic law that stops answering from ``after_s`` on."""
+
+    def __init__(self, after_s: float = 5.0) -> None:
+        self.after_s = after_s
+
+    def feedback(self, r):
+        while r.t_s >= self.after_s:
+            time.sleep(3600)
+        from hsc_cosim.models.haptic_laws import Feedback
+
+        return Feedback(r.target_rad, np.full(len(r.car), r.stiffness_n_per_rad))
+
+
+HAPTIC_HANGS = {
+    "haptic.kind": "plugin",
+    "haptic.target": "tests.models.test_plugin_api:HapticHangs",
+    "haptic.timeout_s": 0.5,
+}
+
+
+@pytest.mark.sumo
+def test_a_haptic_law_that_hangs_mid_session_fails_it_with_the_reason(tmp_path):
+    with pytest.raises(SessionError, match=r"feedback did not answer within 0\.5 s"):
+        api.run(RING_YAML, "haptic", tmp_path / "h", {**SHORT, **HAPTIC_HANGS})
+    info = json.loads((tmp_path / "h" / "run.json").read_text())
+    assert info["ended_by"] == "error" and "haptic.timeout_s" in info["error"]
+
+
+def test_a_haptic_law_that_hangs_at_once_is_refused_before_anything_runs(tmp_path):
+    from hsc_cosim.models.plugins import check_scenario
+
+    scn, _ = api.scenario(RING_YAML, {**HAPTIC_HANGS, "haptic.params.after_s": 0.0})
+    with pytest.raises(PluginError, match=r"feedback did not answer within 0\.5 s") as err:
+        check_scenario(scn)
+    assert "\n" not in str(err.value)
