@@ -146,6 +146,7 @@ class Chain:
         self.memory = np.zeros((n_slots, MEMORY))
         self._seated = np.zeros(n_slots, dtype=bool)  # since the law's last call
         self._law_cars: tuple | None = None  # whose controller runs (cached)
+        self._haptic_cars: np.ndarray | None = None  # who feels a haptic pedal (cached)
         self._news = False  # a car seated since the law's last call
         self._speed_mps, self._law_cmd_mps = self.slots["speed_mps"], self.slots["law_cmd_mps"]
         h = scn.haptic
@@ -207,7 +208,7 @@ class Chain:
         s["driver_brake"] = math.nan if kind == "automated" else 0.0
         s["intervene_s"] = math.inf
         self.memory[slot], self._seated[slot] = 0.0, True
-        self._law_cars, self._news = None, True
+        self._law_cars, self._haptic_cars, self._news = None, None, True
         self.haptic_memory[slot], self._haptic_seated[slot] = 0.0, True
         s["haptic_stiffness_n_per_rad"] = self.c.k_acc
         if s["kind"] in (DRIVER, SUPERVISED):
@@ -244,7 +245,7 @@ class Chain:
 
     def deactivate(self, slot: int | np.ndarray) -> None:
         self.slots["active"][slot] = False
-        self._law_cars = None
+        self._law_cars = self._haptic_cars = None
 
     def _cars_of_law(self) -> tuple[np.ndarray | slice, np.ndarray]:
         """The slots whose controller runs, as an index (a slice when they are
@@ -315,16 +316,24 @@ class Chain:
         if refill:
             self._refill(self.substeps)
 
+    def _felt(self) -> np.ndarray:
+        """The active haptic cars' slots (cached until a car is seated or freed)."""
+        if self._haptic_cars is None:
+            s = self.slots
+            self._haptic_cars = np.flatnonzero(s["active"] & s["haptic"])
+        return self._haptic_cars
+
     @property
     def feels_haptic_law(self) -> bool:
         """Whether a plugin haptic law acts: it is set and a haptic car is active."""
-        s = self.slots
-        return self.haptic_law is not None and bool((s["active"] & s["haptic"]).any())
+        return self.haptic_law is not None and self._felt().size > 0
 
     @property
     def python_laws(self) -> bool:
-        """Whether a user's law is asked from Python between the kernel's calls."""
-        return self.law is not None or self.feels_haptic_law
+        """Whether a user's law is asked from Python between the sub-steps' kernel calls:
+        a target-speed law every sub-step, or a haptic law a car feels (a target-speed
+        law asked once a step is asked before them)."""
+        return (self.law is not None and self.law_every_substep) or self.feels_haptic_law
 
     def _split_substeps(self, t_s, gap_m, leader_speed_mps, failed, u, n_sub, start) -> bool:
         """The sub-steps with a plugin haptic law: where it is due, each sub-step is two
@@ -395,13 +404,13 @@ class Chain:
         in the slots (the kernel's pedals read them); :class:`PluginError` for an answer
         out of range (:func:`hsc_cosim.models.haptic_laws.checked_feedback`)."""
         s, c = self.slots, self.c
-        cars = np.flatnonzero(s["active"] & s["haptic"])
+        cars = self._felt()
         if cars.size == 0:
             return
         external = s["kind"][cars] == EXTERNAL  # a live or recorded pedal: its position now
         readings = PedalReadings(
             float(t_s),
-            cars,
+            cars.copy(),  # the law's own
             self._haptic_seated[cars],
             s["v_cmd_mps"][cars],
             s["accelerator_target"][cars] * c.travel,
@@ -459,21 +468,17 @@ class Chain:
         if car.size == 0:
             return
         cut = type(cars) is slice
-
-        def read(a: np.ndarray) -> np.ndarray:  # the law's own copy (gathering copies)
-            return a[cars].copy() if cut else a[cars]
-
         fail = failed[cars]
-        readings = Readings(
+        readings = Readings(  # each reading the law's own copy (gathering copies already)
             float(t_s),
             car.copy(),
-            read(self._seated),
+            _take(self._seated, cars, cut),
             np.where(fail, FAILED_SENSOR_GAP_M, gap_m[cars])
             if np.count_nonzero(fail)
-            else read(gap_m),
-            read(self._speed_mps),
-            read(leader_speed_mps),
-            read(u_mps),
+            else _take(gap_m, cars, cut),
+            _take(self._speed_mps, cars, cut),
+            _take(leader_speed_mps, cars, cut),
+            _take(u_mps, cars, cut),
             self.memory[cars],  # a view when cut: written in place
         )
         try:
@@ -491,6 +496,11 @@ class Chain:
         self._law_cmd_mps[cars] = checked_speeds(self.law_target, out, car.size)
         if self._news:
             self._seated[cars], self._news = False, False
+
+
+def _take(a: np.ndarray, cars: np.ndarray | slice, cut: bool) -> np.ndarray:
+    """``a[cars]`` as a copy of its own (a slice's view is copied; gathering copies)."""
+    return a[cars].copy() if cut else a[cars]
 
 
 class SingleCar:

@@ -291,13 +291,8 @@ class RingRoad(Road):
         self.k, self.t_s, self.j = 0, 0.0, 0  # the row sensed last, its time, the leader
         self._gap = np.zeros(1)  # the watched car's gap, returned every step (no allocation)
         car = fleet.car if fleet is not None else None
-        ch = car.chain if car is not None else None  # compiled unless a law runs between
-        self._compiled = (  # its sub-steps (a plugin every sub-step, a haptic plugin)
-            car is not None
-            and car.pedal_input is None
-            and not (ch.law is not None and ch.law_every_substep)
-            and not ch.feels_haptic_law
-        )
+        # compiled unless a pedal input or a user's law acts between the sub-steps
+        self._compiled = car is not None and car.pedal_input is None and not car.chain.python_laws
         self._sensor = (
             self.dist_m,
             self.speed_m,
