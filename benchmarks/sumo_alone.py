@@ -44,7 +44,7 @@ FLOOR = str(ROOT / "benchmarks" / "floor.py")
 WARM = """
 import json, sys, tempfile
 from pathlib import Path
-from hsc_cosim.scenario.schema import load_scenario
+from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.session.ring import run_session
 scn = load_scenario(Path(sys.argv[1]))
 with tempfile.TemporaryDirectory() as d:
