@@ -6,16 +6,18 @@ files, alternating, best of ``--repeat``:
 * SUMO alone: libsumo's ``simulationStep`` in a loop, nothing else (no outputs, no
   getters): what SUMO itself costs a step;
 * the floor: a bare libsumo loop that does what the environment must (every car's
-  odometer and speed read, the ring's compiled step, the ego's ``setSpeed``), as a
-  ``gymnasium.Env`` behind the wrappers ``gymnasium.make`` adds;
+  speed and the odometers of the ego and its leader read, the ring's compiled step, the
+  ego's ``setSpeed``), as a ``gymnasium.Env`` behind the wrappers ``gymnasium.make``
+  adds;
 * ``Ring-v0`` itself, unwrapped and through ``gymnasium.make``.
 
 Part 2, throughput in SUMO steps per second against the decision interval (1, 5, 10, 50
-SUMO steps an action; 100 beside): one environment in this process, and
+SUMO steps an action; 100 and 200 beside): one environment in this process, and
 ``gymnasium.vector.AsyncVectorEnv`` with two spawned workers (each its own libsumo), on
 the wall clock and on the CPU time of the busiest process (what two free cores would
-give). First, the machine's ceiling: SUMO alone in two processes at once against one (on
-a shared machine another's work takes the second core).
+give). First, the machine's ceiling: SUMO alone, and ``Ring-v0`` without the vector and
+its pipes, in two processes at once against one (on a shared machine another's work takes
+the second core).
 
 The policy is a constant target speed of 3 m/s (no contact in an episode). The targets
 (issue 33): ``Ring-v0`` at least 0.7x SUMO alone's steps per second; two workers at
@@ -40,64 +42,57 @@ import numpy as np
 
 import hsc_cosim.envs  # noqa: F401 (registers Ring-v0)
 from hsc_cosim.envs.ring import RingEnv, ring_scenario
-from hsc_cosim.models.kernels import ahead_of_time
-from hsc_cosim.session.ring import make_ego, ring_bridge, ring_files
-from hsc_cosim.session.ring_road import EGO_ROW, chain_args, ring_step
+from hsc_cosim.session.ring import ring_bridge, ring_files
 
 ACTION = np.array([3.0])
-INTERVALS = (1, 5, 10, 50, 100)
+INTERVALS = (1, 5, 10, 50, 100, 200)
 
 
 class Floor(gym.Env):
-    """The least an environment of the ring can do a step, on libsumo directly."""
+    """The least an environment of the ring can do a step, on libsumo directly: the
+    environment's own ring, chain and compiled kernels, driven by a bare loop (every
+    car's speed and the odometers of the ego and its leader read, the ring's compiled
+    step, the ego's ``setSpeed``, SUMO's step and time, the observation's kernel)."""
 
     metadata = {"render_modes": []}  # noqa: RUF012
 
-    def __init__(self, sumo_dir: str = "") -> None:
+    def __init__(self) -> None:
         self.observation_space = gym.spaces.Box(-1e3, 1e3, shape=(4,), dtype=np.float64)
         self.action_space = gym.spaces.Box(0.0, 7.0, shape=(1,), dtype=np.float64)
-        self.sumo_dir = Path(sumo_dir)
+        self.env: RingEnv | None = None
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        scn = ring_scenario(None, {"seed": 1})
-        ring, _ = ring_files(scn, self.sumo_dir, False)
-        self.bridge = ring_bridge(scn, ring, self.sumo_dir, False)
-        libsumo.simulationStep()
-        self.ids = libsumo.vehicle.getIDList()
-        libsumo.vehicle.setSpeedMode(self.ids[0], 32)
-        rows, n = 5000, len(self.ids)
-        self.dist, self.speed = np.zeros((rows, n)), np.zeros((rows, n))
-        car = make_ego(scn, "automated")
-        self.slots = car.chain.slots
-        self.fixed = (
-            np.zeros((rows, n)),
-            0.1,
-            np.linspace(0, 250, n),
-            np.zeros(n),
-            np.full(n, 5.0),
-            264.0,
-            np.zeros(rows, dtype=EGO_ROW),
-            *chain_args(car),
-        )
-        self.call = ahead_of_time(ring_step, 0, 0.0, False, self.dist, self.speed, *self.fixed)
-        self.k = 0
+        if self.env is not None:
+            self.env.close()
+        self.env = RingEnv()
+        self.env.reset(seed=seed)
+        road = self.env._road
+        self.road, self.ids, self.ego = road, road.ids, road.ids[0]
+        self.step_args, self.sensor = road._step_args, road._sensor
+        self.slot, self.law_cmd = self.env._chain.slots[0], self.env._law_cmd
+        self.out, self.k, self.j = np.zeros(5), 0, road.j
         return np.zeros(4), {}
 
     def step(self, action):
         lib = libsumo.libsumo._libsumo
-        k, ids = self.k, self.ids
-        self.dist[k] = [*map(lib.vehicle_getDistance, ids)]
-        self.speed[k] = [*map(lib.vehicle_getSpeed, ids)]
-        self.call(k, k * 0.1, False, self.dist, self.speed, *self.fixed)
-        lib.vehicle_setSpeed(ids[0], float(self.slots[0]["speed_mps"]))
+        road, k, j, ids = self.road, self.k, self.j, self.ids
+        t = lib.simulation_getTime()
+        self.law_cmd[0] = action[0]
+        self.road.speed_m[k] = [*map(lib.vehicle_getSpeed, ids)]
+        d = road.dist_m[k]
+        d[0], d[j] = lib.vehicle_getDistance(ids[0]), lib.vehicle_getDistance(ids[j])
+        road._ring_step(k, t, False, *self.step_args)
+        lib.vehicle_setSpeed(self.ego, float(self.slot["speed_mps"]))
         lib.simulation_step(0.0)
-        self.k += 1
-        v = self.speed[k]
-        return np.array([0.0, v[0], v[-1], 7.0]), 0.0, False, False, {}
+        k = self.k = k + 1
+        o = self.out
+        self.j = road._observe_ring(k, lib.simulation_getTime(), *self.sensor, 0.1, o)
+        return np.array([o[0], o[1], o[2], 7.0]), 0.0, False, False, {}
 
     def close(self):
-        self.bridge.close()
+        if self.env is not None:
+            self.env.close()
 
 
 def rate(step, n: int) -> float:
@@ -130,7 +125,7 @@ def part1(repeat: int, n: int, tmp: Path) -> None:
 
     for _ in range(repeat):
         note("SUMO alone", sumo_alone(tmp, n))
-        floor = gym.make("hsc_cosim_bench/Floor-v0", sumo_dir=str(tmp))
+        floor = gym.make("hsc_cosim_bench/Floor-v0")
         floor.reset(seed=1)
         note("floor (wrapped)", rate(floor.step, n))
         floor.close()
@@ -176,25 +171,33 @@ def vector_rate(envs, interval: int, n_sumo: int, pids: list[int]) -> tuple[floa
     return steps / wall, steps / max(busiest, 1e-9)
 
 
-def _alone_in_a_process(n: int, barrier, results) -> None:
-    """``n`` bare SUMO steps in this (spawned) process, started with the others
-    (``barrier``); puts the wall-clock start and end (the system's monotonic clock)."""
+def _alone_in_a_process(n: int, env: bool, barrier, results) -> None:
+    """``n`` bare SUMO steps in this (spawned) process, or ``n`` SUMO steps of ``Ring-v0``
+    at a decision interval of 50 (``env``), started with the others (``barrier``); puts
+    the wall-clock start and end (the system's monotonic clock)."""
     with tempfile.TemporaryDirectory() as tmp:
-        scn = ring_scenario(None, {"seed": 1})
-        ring, _ = ring_files(scn, Path(tmp), False)
-        bridge = ring_bridge(scn, ring, Path(tmp), False)
+        if env:
+            ring = gym.make("hsc_cosim/Ring-v0", decision_steps=50, duration_s=n * 0.1 + 10.0)
+            ring.reset(seed=1)
+            step, count, close = (lambda: ring.step(ACTION)), n // 50, ring.close
+        else:
+            scn = ring_scenario(None, {"seed": 1})
+            files, _ = ring_files(scn, Path(tmp), False)
+            step, count = libsumo.simulationStep, n
+            close = ring_bridge(scn, files, Path(tmp), False).close
         barrier.wait()
         t0 = time.perf_counter()
-        for _ in range(n):
-            libsumo.simulationStep()
+        for _ in range(count):
+            step()
         results.put((t0, time.perf_counter()))
-        bridge.close()
+        close()
 
 
-def ceiling(repeat: int, n: int) -> float:
+def ceiling(repeat: int, n: int, env: bool = False) -> float:
     """How many times one process's SUMO steps two processes make on this machine now:
-    SUMO alone in one spawned process, then in two started together, on the wall clock
-    from the first start to the last end (the best of ``repeat``)."""
+    SUMO alone (or ``Ring-v0`` at an interval of 50, ``env``) in one spawned process,
+    then in two started together, on the wall clock from the first start to the last
+    end (the best of ``repeat``)."""
     ctx = multiprocessing.get_context("spawn")
     best = 0.0
     for _ in range(repeat):
@@ -202,7 +205,7 @@ def ceiling(repeat: int, n: int) -> float:
         for n_procs in (1, 2):
             barrier, results = ctx.Barrier(n_procs), ctx.Queue()
             procs = [
-                ctx.Process(target=_alone_in_a_process, args=(n, barrier, results))
+                ctx.Process(target=_alone_in_a_process, args=(n, env, barrier, results))
                 for _ in range(n_procs)
             ]
             for p in procs:
@@ -218,7 +221,8 @@ def ceiling(repeat: int, n: int) -> float:
 def part2(repeat: int, n: int) -> None:
     print(
         f"\nSUMO alone in two processes at once: x{ceiling(repeat, 5 * n):.2f} one process's "
-        "steps (the machine's parallel ceiling now)"
+        "steps (the machine's parallel ceiling now); Ring-v0 at an interval of 50 in two "
+        f"processes at once (no vector, no pipes): x{ceiling(repeat, n, env=True):.2f}"
     )
     print(
         f"\nthroughput [SUMO steps/s] against the decision interval, {n} SUMO steps an "

@@ -2,9 +2,11 @@
 
 The ego of the ring session is the agent; SUMO drives the other cars. An episode is
 the ring session of the traffic seed ``reset`` chose, stepped by the agent: each action
-is held for ``decision_steps`` SUMO steps, and each SUMO step is the session engine's
-(:class:`hsc_cosim.session.engine.Stepper` on :class:`hsc_cosim.session.ring_road.
-RingRoad`: the ring's one compiled call of sensing, chain and record). Two actions:
+is held for ``decision_steps`` SUMO steps, and each SUMO step is the ring session's
+(:meth:`hsc_cosim.session.ring_road.RingRoad.advance_observed`: the ring's one compiled
+call of sensing, chain and record; then the ego's speed set, SUMO's step, the next row
+sensed).
+Two actions:
 
 * ``speed``: the target speed ``v_cmd`` [m/s], what a controller plug-in returns
   (:mod:`hsc_cosim.models.plugins`); the rest of the chain is unchanged (the safety
@@ -37,7 +39,7 @@ from hsc_cosim.envs.reward import RewardWeights
 from hsc_cosim.models.chain import Chain, SingleCar
 from hsc_cosim.scenario.load import load_scenario, set_key, settings_overrides, validate_scenario
 from hsc_cosim.scenario.schema import MAX_SEED, RingScenario, ScenarioError
-from hsc_cosim.session.engine import Fleet, LoopState, Stepper
+from hsc_cosim.session.engine import Fleet
 from hsc_cosim.session.ring import ring_bridge, ring_files, session_rows
 from hsc_cosim.session.ring_road import RingRoad
 from hsc_cosim.storage.atomic import write_table
@@ -209,6 +211,9 @@ class RingEnv(gym.Env):
         self._episode: dict[str, Any] | None = None
         self._standstill_mps = scn.metrics.standstill_speed_mps
         self._u_mps, self._dt_s = scn.controller.u_mps, scn.step_length_s
+        w = self.weights
+        self._speed_action = action == "speed"
+        self._w = (w.speed_spread, w.braking, w.gap, w.standing, w.collision)
         self._out = np.zeros(5)  # the sensed row: gap, speed, leader's, spread, standing
 
     # the episode ------------------------------------------------------------------
@@ -254,9 +259,16 @@ class RingEnv(gym.Env):
         fleet = Fleet(chain, car)
         held.bridge = ring_bridge(scn, self._ring, sumo_dir, False)
         n_rows = session_rows(scn, None)
-        self._road = road = RingRoad(scn, self._ring, placement.veh_ids, held.bridge, fleet, n_rows)
+        self._road = road = RingRoad(
+            scn,
+            self._ring,
+            placement.veh_ids,
+            held.bridge,
+            fleet,
+            n_rows,
+            self.record_dir is not None,
+        )
         self._fleet, self._chain = fleet, chain
-        self._stepper = Stepper(held.bridge, road, fleet, LoopState())
         # views of the ego's slot: the kernel reads a plug-in's command, the brake pedal
         self._law_cmd, self._brake = chain.slots["law_cmd_mps"], chain.slots["brake"]
         self._last = n_rows - 1
@@ -277,17 +289,16 @@ class RingEnv(gym.Env):
         if ep is None or ep["ended_by"] is not None:
             raise RuntimeError("Ring-v0: call reset() before step() (and after an episode ends)")
         self._command(action)
-        terms, ended = self._advance()
-        w = self.weights
+        obs, terms, ended = self._advance()
+        w_spread, w_braking, w_gap, w_standing, w_collision = self._w
         reward = -(
-            w.speed_spread * terms["speed_spread"]
-            + w.braking * terms["braking"]
-            + w.gap * terms["gap"]
-            + w.standing * terms["standing"]
-            + w.collision * terms["collision"]
+            w_spread * terms["speed_spread"]
+            + w_braking * terms["braking"]
+            + w_gap * terms["gap"]
+            + w_standing * terms["standing"]
+            + w_collision * terms["collision"]
         )
         ep["return"] += reward
-        obs = self._observe()
         info = {"t_s": self._t, "terms": terms}
         if ended is not None:
             ep["ended_by"] = ended
@@ -296,7 +307,7 @@ class RingEnv(gym.Env):
 
     def _command(self, action) -> None:
         """The agent's action where the chain reads it: clipped to the space, NaN refused."""
-        if self.action == "speed":
+        if self._speed_action:
             v = float(action[0]) if hasattr(action, "__len__") else float(action)
             if v != v:
                 raise ValueError("Ring-v0: the target speed is NaN")
@@ -308,28 +319,22 @@ class RingEnv(gym.Env):
         ext = self._chain.ext
         ext[0, 0], ext[0, 1] = min(max(acc, 0.0), 1.0), min(max(brk, 0.0), 1.0)
 
-    def _advance(self) -> tuple[dict[str, float], str | None]:
+    def _advance(self) -> tuple[np.ndarray, dict[str, float], str | None]:
         """The held action's SUMO steps: the session engine's step, SUMO's, the next
-        row sensed; the reward terms integrated over the steps, and how the episode
-        ended (``collision``, ``duration`` or None)."""
-        road, fleet, bridge, stepper = self._road, self._fleet, self._held.bridge, self._stepper
-        brake, floor_m, still, out = (
-            self._brake,
-            self.weights.gap_floor_m,
-            self._standstill_mps,
-            self._out,
-        )
+        row sensed; the observation after them, the reward terms integrated over the
+        steps, and how the episode ended (``collision``, ``duration`` or None)."""
+        road, out, advance = self._road, self._out, self._road.advance_observed
+        brake, floor_m, still = self._brake, self.weights.gap_floor_m, self._standstill_mps
         spread = braking = short = standing = 0.0
         ended = None
-        k, t = self._k, self._t
+        k, t, last = self._k, self._t, self._last
         for _ in range(self.decision_steps):
-            stepper.advance(k, t)  # row k was sensed: the chain, the speed
-            bridge.step()
+            # row k was sensed (no contact: the episode would have ended): the chain
+            # drives it, SUMO steps, row k + 1 is sensed
+            t = advance(k, t, still, out)
             k += 1
-            t = bridge.time_s()
-            road.observe(k, t, fleet, still, out)
             self._k, self._t = k, t
-            gap, _, _, sd, n_still = out.tolist()
+            gap, v, v_lead, sd, n_still = out.tolist()
             spread += sd
             standing += n_still
             braking += brake[0]
@@ -338,7 +343,7 @@ class RingEnv(gym.Env):
             if gap <= 0.0:
                 ended = "collision"
                 break
-            if k >= self._last:
+            if k >= last:
                 ended = "duration"
                 break
         dt = self._dt_s
@@ -349,7 +354,7 @@ class RingEnv(gym.Env):
             "standing": float(standing) * dt / road.n_veh,
             "collision": 1.0 if ended == "collision" else 0.0,
         }
-        return terms, ended
+        return np.array([gap, v, v_lead, self._u_mps]), terms, ended
 
     def _end_episode(self, ended_by: str) -> None:
         """Write the episode's recording if asked (once per episode)."""

@@ -304,7 +304,8 @@ class Stepper:
         if fleet is not None and fleet.ids:
             if speeds is None:
                 speeds = road.command(k, t, fleet, failed)
-            if not all(map(math.isfinite, speeds.tolist())):
+            values = speeds.tolist()
+            if not all(map(math.isfinite, values)):
                 raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
             if failed:
                 brake = float(fleet.chain.slots["driver_brake"][fleet.slot_of[fleet.ids[0]]])
@@ -316,5 +317,5 @@ class Stepper:
                 if t >= self.end_s - 1e-9:
                     state.ended_by = "takeover" if self.reaction_s is not None else "no_takeover"
                     return False
-            self.bridge.set_speeds(fleet.ids, speeds)
+            self.bridge.set_speeds(fleet.ids, values)
         return True

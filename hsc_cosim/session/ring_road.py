@@ -266,7 +266,9 @@ class RingRoad(Road):
         bridge: SumoBridge,
         fleet: Fleet | None,
         n_rows: int,
+        every_odometer: bool = True,
     ) -> None:
+        self.every_odometer = every_odometer
         self.ids = tuple(veh_ids)
         self.n_veh = len(self.ids)
         self.n_rows = n_rows
@@ -312,6 +314,7 @@ class RingRoad(Road):
         )
         if self._compiled:
             self._chain = chain_args(car)
+            self._step_args = (*self._sensor, *self._chain)
             self._ring_step = (
                 ahead_of_time(ring_step, 0, 0.0, False, *self._sensor, *self._chain) or ring_step
             )
@@ -322,14 +325,24 @@ class RingRoad(Road):
         if fleet is not None:
             fleet.add(EGO_ID, 0)
             bridge.take_control(EGO_ID)
+            # the ego's slot (a view) and its speed's entry in the fleet's commands
+            self._ego_slot, self._speed_out = fleet.chain.slots[0], fleet.speed_mps[:1]
+            self._car = fleet.car
 
     def _read(self, k: int, t: float) -> tuple:
         """Read row ``k``: every car's odometer and speed (accelerations: :func:`sense_ring`);
         return the sensor kernel's arguments after ``k, t_s``. A row is read once: SUMO's
         state does not change before it steps (an environment senses the row for its
-        observation, then steps the chain on it)."""
+        observation, then steps the chain on it). Without ``every_odometer`` (nothing
+        recorded) a row after the first holds the odometers of the ego and of its leader
+        only, NaN elsewhere: on the single lane no car comes between them (no lane
+        changes, no teleports, no insertions after the start), so :func:`sense_ring` finds
+        the same leader and gap; the ego that drives through its leader touches it first."""
         if k != self.sensed_k:
-            self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
+            if self.every_odometer or k == 0:
+                self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
+            else:
+                self.bridge.read_pair(self.ids, 0, self.j, self.dist_m[k], self.speed_m[k])
             self.k = self.sensed_k = k
             self.t_s = t
         return self._sensor
@@ -349,7 +362,7 @@ class RingRoad(Road):
         self.j = self._observe_ring(k, t, *self._read(k, t), still_mps, out)
         if self._observe_ring is observe_ring:
             self._observe_ring = entry_point(observe_ring, k, t, *self._sensor, still_mps, out)
-        if fleet is not None:
+        if fleet is not None and not self._compiled:  # the compiled step senses itself
             fleet.gap_m[0], fleet.leader_speed_mps[0] = out[0], out[2]
         self._gap[0] = out[0]
 
@@ -361,10 +374,10 @@ class RingRoad(Road):
             return super().step(k, t, fleet, failed)
         car, ch = fleet.car, fleet.chain
         if ch.law is None:
-            args = (k, t, failed, *self._read(k, t), *self._chain)
-            gap, self.j, refill, contact = self._ring_step(*args)
+            self._read(k, t)
+            gap, self.j, refill, contact = self._ring_step(k, t, failed, *self._step_args)
             if self._ring_step is ring_step:
-                self._ring_step = entry_point(ring_step, *args)
+                self._ring_step = entry_point(ring_step, k, t, failed, *self._step_args)
         else:
             gap, self.j = self._sense_ring(k, t, *self._read(k, t))
             contact = gap <= 0.0
@@ -382,8 +395,38 @@ class RingRoad(Road):
         if refill:
             ch._refill(ch.substeps)
         car.failed = failed
-        fleet.speed_mps[0] = ch.slots[0]["speed_mps"]
-        return (EGO_ID,), self._gap, fleet.speed_mps[:1]
+        out = self._speed_out
+        out[0] = self._ego_slot["speed_mps"]
+        return (EGO_ID,), self._gap, out
+
+    def advance_observed(self, k: int, t: float, still_mps: float, out: np.ndarray) -> float:
+        """An environment's SUMO step from row ``k`` (sensed, the ego not in contact):
+        the ego's compiled step (:func:`ring_step`, no failure), its speed set, SUMO's
+        step (counted only when every odometer is recorded), row ``k + 1`` read and
+        observed into ``out`` (:meth:`observe`); returns SUMO's time of row ``k + 1``.
+        What :meth:`step`, the session engine and :meth:`observe` do, in one call."""
+        if not self._compiled:
+            raise RuntimeError("advance_observed: the ego's chain is not compiled")
+        step = self._ring_step
+        _, self.j, refill, _ = step(k, t, False, *self._step_args)
+        if step is ring_step:
+            self._ring_step = entry_point(ring_step, k, t, False, *self._step_args)
+        if refill:
+            ch = self._car.chain
+            ch._refill(ch.substeps)
+        v = float(self._ego_slot["speed_mps"])
+        if not math.isfinite(v):
+            raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
+        self._speed_out[0] = v
+        bridge = self.bridge
+        bridge.set_speed(EGO_ID, v)
+        if self.every_odometer:
+            bridge.step()
+        else:
+            bridge.step_unnoted()
+        t = bridge.time_s()
+        self.observe(k + 1, t, None, still_mps, out)
+        return t
 
     def leader_id(self, vid: str) -> str:
         return self.ids[self.j]

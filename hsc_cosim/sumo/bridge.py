@@ -178,6 +178,13 @@ class SumoBridge:
         _step(0.0)
         return self.stepped()
 
+    @staticmethod
+    def step_unnoted() -> None:
+        """Advance one step and note nothing (:meth:`step` without its counts): for the
+        ring of an environment that records nothing, where no car departs, arrives or
+        teleports after the start and the ego's contacts are found by its sensor."""
+        _step(0.0)
+
     def stepped(self) -> tuple[list[str], list[float], list[str]]:
         """What the step just made changed: :meth:`step`'s return, whoever stepped."""
         sim, veh = _sim.simulation, _sim.vehicle
@@ -272,6 +279,19 @@ class SumoBridge:
             speed[:] = list(map(_get_speed, ids))
             if accel is not None:
                 accel[:] = list(map(_get_acceleration, ids))
+        except _sim.TraCIException as err:
+            raise SumoError(
+                f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: {err}"
+            ) from None
+
+    @staticmethod
+    def read_pair(ids: Sequence[str], i: int, j: int, dist: np.ndarray, speed: np.ndarray) -> None:
+        """Every car's speed into ``speed`` (``ids`` order) and the odometers of cars ``i``
+        and ``j`` only into ``dist``: :meth:`read_cars` of what a sensor of car ``i``
+        behind car ``j`` needs (a single lane, where the order of the cars is fixed)."""
+        try:
+            speed[:] = list(map(_get_speed, ids))
+            dist[i], dist[j] = _get_distance(ids[i]), _get_distance(ids[j])
         except _sim.TraCIException as err:
             raise SumoError(
                 f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: {err}"
@@ -425,9 +445,15 @@ class SumoBridge:
         return leader[0] if leader else ""
 
     @staticmethod
-    def set_speeds(ids: Sequence[str], speed_mps: np.ndarray) -> None:
-        """The cars move at exactly these speeds during the next step (their speed mode)."""
-        for vid, v in zip(ids, speed_mps.tolist(), strict=True):
+    def set_speed(vid: str, speed_mps: float) -> None:
+        """:meth:`set_speeds` of one car."""
+        _set_speed(vid, speed_mps)
+
+    @staticmethod
+    def set_speeds(ids: Sequence[str], speed_mps: Sequence[float]) -> None:
+        """The cars move at exactly these speeds (floats) during the next step (their
+        speed mode)."""
+        for vid, v in zip(ids, speed_mps, strict=True):
             _set_speed(vid, v)
 
     @staticmethod

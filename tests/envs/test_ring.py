@@ -178,6 +178,25 @@ def test_recording_is_off_unless_asked(tmp_path, made):
 
 
 @pytest.mark.parametrize(
+    ("action", "policy"),
+    [("speed", follow), ("pedals", lambda obs: np.array([1.0, 0.0]))],  # full throttle
+)
+def test_an_episode_recorded_or_not_is_the_same_bit_for_bit(tmp_path, made, action, policy):
+    """Unrecorded, a row after the first holds every speed but the odometers of the ego
+    and its leader only: the same observations, rewards and end (a contact among them)."""
+    lean_env = made("hsc_cosim/Ring-v0", settings=SHORT, action=action)
+    lean = episode(lean_env, 3, policy)
+    assert np.isnan(lean_env.unwrapped._road.dist_m[5]).sum() == 19
+    lean_env.close()
+    full_env = made("hsc_cosim/Ring-v0", settings=SHORT, action=action, record_dir=tmp_path)
+    full = episode(full_env, 3, policy)
+    assert not np.isnan(full_env.unwrapped._road.dist_m[5]).any()
+    assert np.array_equal(np.array(lean["obs"]), np.array(full["obs"]))
+    assert lean["reward"] == full["reward"] and lean["flags"] == full["flags"]
+    assert full["flags"][-1] == ((True, False) if action == "pedals" else (False, True))
+
+
+@pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
         ({"action": "brake"}, ValueError, "action: one of speed, pedals"),
