@@ -14,6 +14,9 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     from hsc_cosim.studies.plan import StudyError, read_plan, read_populations
 
     seeds = read_populations(study)
+    if recompute:  # before anything is removed
+        for each in [study / f"pop{seed}" for seed in seeds] if seeds is not None else [study]:
+            _recomputable(each, read_plan(each))
     if seeds is not None:  # a study per population, then pooled
         if compare is not None:
             raise StudyError("--compare: a single study, not a --population-seeds validation")
@@ -37,3 +40,16 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     from hsc_cosim.analysis.report import analyze_ring
 
     return analyze_ring(study, recompute=recompute, compare=compare)
+
+
+def _recomputable(study: Path, plan: dict) -> None:
+    """Refuse (one line) to recompute the metrics of a study whose sessions kept their
+    metrics only (``output.keep: metrics``): there are no trajectories to compute from."""
+    from hsc_cosim.storage.rundir import NotKeptError
+
+    if (plan["scenario"].get("output") or {}).get("keep") == "metrics":
+        raise NotKeptError(
+            f"{study}: has no trajectories to recompute its metrics from: its sessions kept "
+            "their metrics and run.json only (output.keep: metrics); hsc-cosim study "
+            "--resume rewrites its report from their metrics.json"
+        )

@@ -28,7 +28,7 @@ from hsc_cosim.analysis.style import (
 from hsc_cosim.metrics.registry import RING, of_kind
 from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS, PAPER_CONDITIONS
 from hsc_cosim.storage.atomic import read_json, release_signals, signals_held
-from hsc_cosim.storage.rundir import read_table
+from hsc_cosim.storage.rundir import NotKeptError, read_table
 
 BOXES = tuple((m.key, m.heading) for m in of_kind(RING) if m.figure == "boxplots")
 """The metrics of the box plots (key, axis label): the registry's."""
@@ -477,6 +477,9 @@ def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple
     }
     try:
         return str(makers[name](path)), ""
+    except NotKeptError:
+        plt.close("all")
+        return "", f"Figure {name} is not drawn: the sessions kept no trajectories (output.keep)."
     except Exception as err:
         plt.close("all")
         return "", f"Figure {name} could not be drawn: {type(err).__name__}: {err}"

@@ -327,5 +327,7 @@ def _time_space(study: Path, ok: pd.DataFrame) -> list[Path]:
     info = read_json(run / "run.json")
     if info.get("kind") == "sumocfg" and not info.get("route_offsets_m"):
         return []  # a configuration's network: only along the route it names
+    if info.get("kept") == "metrics":
+        return []  # no trajectories kept (output.keep: metrics)
     start = info["scenario"]["controller"].get("start_s") or None
     return [lane_time_space(run, study / "figures" / "lane_time_space.png", 0, start)]

@@ -45,7 +45,8 @@ def seed_list(text: str) -> list[int]:
 
 def one(job: tuple[str, tuple[str, ...], str, int]) -> tuple[tuple[str, ...], str, int, dict]:
     scenario, sets, condition, seed = job
-    ovs = [parse_set(s) for s in (*sets, "failure.enabled=false", f"seed={seed}")]
+    kept = ("output.keep=metrics",)  # the metrics are all it reads (--set output.keep=all)
+    ovs = [parse_set(s) for s in (*kept, *sets, "failure.enabled=false", f"seed={seed}")]
     scn = load_scenario(scenario, *ovs)
     with tempfile.TemporaryDirectory() as tmp:
         metrics = run_session(scn, condition, Path(tmp) / "run").metrics

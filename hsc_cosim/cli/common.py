@@ -69,6 +69,7 @@ FLAG_KEYS = (
     ("participant", "participant"),
     ("population_seed", "population.seed"),
     ("penetration", "penetration"),
+    ("keep", "output.keep"),
 )
 
 
@@ -122,6 +123,12 @@ def scenario_args(p: argparse.ArgumentParser, live: bool = False) -> None:
             "--population-seed",
             type=int,
             help="seed of the participant population (the scenario's population.seed)",
+        )
+        p.add_argument(
+            "--keep",
+            choices=("all", "metrics"),
+            help="what each run keeps: all its files, or metrics: metrics.json, run.json "
+            "and SUMO's log, no trajectories (the scenario's output.keep)",
         )
 
 

@@ -18,6 +18,7 @@ from hsc_cosim.scenario.schema import (
     ControllerConfig,
     DriverConfig,
     HapticConfig,
+    KeepConfig,
     PedalConfig,
     PopulationConfig,
     SchemaModel,
@@ -131,6 +132,7 @@ class _OpenRoad(Timing):
     haptic: HapticConfig = HapticConfig()
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
+    output: KeepConfig = KeepConfig()
 
     @model_validator(mode="after")
     def _failure_in_session(self) -> _OpenRoad:

@@ -458,8 +458,21 @@ class FailureConfig(SchemaModel):
         return self
 
 
-class OutputConfig(SchemaModel):
-    """How run files are written."""
+KeepName = Literal["all", "metrics"]
+"""What a run keeps once its metrics are computed (``output.keep``)."""
+
+
+class KeepConfig(SchemaModel):
+    """What a run keeps: ``all`` its files, or ``metrics``: ``metrics.json``, ``run.json``
+    and SUMO's log, every other file removed once the metrics are computed from it (its
+    size and SHA-256 kept in ``run.json`` ``discarded``): a study of many sessions
+    without their trajectories, which a replay or a recomputation then lacks."""
+
+    keep: KeepName = Field("all", description="all: every file; metrics: no trajectories")
+
+
+class OutputConfig(KeepConfig):
+    """How run files are written, and which are kept."""
 
     chunk_steps: int = Field(
         1000, ge=0, le=1_000_000, description="trajectory rows per Parquet row group (0: one)"

@@ -23,7 +23,7 @@ from hsc_cosim import __version__, source_digest
 from hsc_cosim.models.haptic_laws import haptic_identity
 from hsc_cosim.models.plugins import identity
 from hsc_cosim.storage.atomic import shielded, write_json
-from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, manifest
+from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, DirectoryError, discard, manifest
 from hsc_cosim.sumo.bridge import SumoBridge
 from hsc_cosim.sumo.launch import sumo_version
 
@@ -101,12 +101,17 @@ def finish_run(
     ended_by: str,
     error: BaseException | None,
     metrics_of: Callable[[Path, dict], dict],
+    keep: str = "all",
 ) -> dict:
     """Write ``metrics.json`` (if the tables were written) and ``run.json`` (last).
 
     ``run.json`` gets how the session ended (``error`` overrides ``ended_by``) and the
     size and SHA-256 of every file; then ``error`` is re-raised
     (:func:`raise_session_error`). Returns the metrics.
+
+    ``keep`` ``metrics`` (``output.keep``): a session that ended complete with its
+    metrics then removes every other file (:func:`hsc_cosim.storage.rundir.discard`;
+    ``run.json`` ``kept`` and ``discarded`` say so); one that did not keeps them all.
 
     A session never ends complete without its metrics: one that ran to its end but
     recorded nothing, or whose metrics cannot be computed (no vehicle ever in the
@@ -135,6 +140,12 @@ def finish_run(
                 error = MetricsError(reason)
         if "collisions" in metrics:
             info["collisions"] = metrics["collisions"]
+        if keep == "metrics" and error is None:  # computed from the files, then removed
+            try:
+                info["files"], info["discarded"] = discard(out, info["files"])
+            except OSError as err:
+                raise_session_error(err, out, False)
+    info["kept"] = "metrics" if "discarded" in info else "all"
     if isinstance(error, MetricsError):
         info |= {
             "ended_by": "error",
@@ -198,6 +209,8 @@ class RunRecord:
         h = getattr(scenario, "haptic", None)
         if h is not None and h.kind == "plugin":
             self.info["haptic_plugin"] = haptic_identity(h.target, h.params)
+        output = getattr(scenario, "output", None)  # a script's simulation keeps all
+        self.keep: str = output.keep if output is not None else "all"
         self.files: list[str] = []
         self.error: BaseException | None = None
         self.wall0 = time.perf_counter()
@@ -246,5 +259,7 @@ class RunRecord:
         """Write ``metrics.json`` and ``run.json`` (:func:`finish_run`) with ``info`` and
         the wall time added; re-raise what ended the session, else return the result."""
         self.info |= {**info, "wall_time_s": time.perf_counter() - self.wall0}
-        metrics = finish_run(self.out, self.info, self.files, ended_by, self.error, metrics_of)
+        metrics = finish_run(
+            self.out, self.info, self.files, ended_by, self.error, metrics_of, self.keep
+        )
         return RunResult(self.out, self.info, metrics)

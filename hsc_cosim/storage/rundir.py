@@ -10,6 +10,10 @@ A run directory (``FMT`` is ``parquet`` or ``csv``):
   SHA-256 of every other file. It is written last, so a directory without it, with
   one that does not parse, or whose files do not match it, is not a complete run.
 
+A run of ``output.keep: metrics`` (``run.json`` ``kept``) keeps only ``metrics.json``,
+``run.json`` and ``sumo/sumo.log`` (:func:`discard`): the others, once the metrics are
+computed from them, are removed, and ``run.json`` ``discarded`` lists them.
+
 Every file is written under a temporary name unique to the writing process and renamed
 into place. A directory is written by one process at a time: :func:`locked` holds an
 advisory lock (``flock``) that ends with the process, however it ends.
@@ -89,6 +93,12 @@ not complete: at the ring's 7 m/s the car covers 7 m with the participant out of
 so a longer loss no longer measures the participant."""
 
 
+KEEP_MODES = ("all", "metrics")
+"""``run.json`` ``kept``: every file of the run, or its metrics only (``output.keep``)."""
+KEPT_WITH_METRICS = ("metrics.json", "sumo/sumo.log")
+"""The files (beside ``run.json``) of a run that keeps its metrics only."""
+
+
 LOCK_NAME = ".lock"
 
 
@@ -99,6 +109,25 @@ class DirectoryError(OSError):
     """A directory that cannot be used (busy, not empty, not ours); one line."""
 
 
+class NotKeptError(ValueError):
+    """A file that a run did not keep (``output.keep: metrics``); one line."""
+
+
+def discard(run_dir: Path, files: dict[str, dict]) -> tuple[dict[str, dict], dict[str, dict]]:
+    """Remove the files of manifest ``files`` but :data:`KEPT_WITH_METRICS`, and the
+    SUMO files the session wrote (routes, additional files); return the manifests of
+    what is kept and of what was removed. A researcher's staged configuration
+    (``sumo/inputs``, ``sumo/outputs``) is left as it is."""
+    run_dir = Path(run_dir)
+    kept = {n: rec for n, rec in files.items() if n in KEPT_WITH_METRICS}
+    gone = {n: rec for n, rec in files.items() if n not in kept}
+    generated = [f"sumo/{n}" for n, sub in SUMO_TREE.items() if sub is None]
+    for name in [*gone, *generated]:
+        if name not in KEPT_WITH_METRICS:
+            run_file(run_dir, name).unlink(missing_ok=True)
+    return kept, gone
+
+
 def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) -> Path:
     """The file of ``run_dir`` that its manifest lists for ``name`` (``name.parquet``,
     ``name.csv``, or ``name`` itself); ``FileNotFoundError`` if it lists none. Only what
@@ -107,9 +136,16 @@ def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) 
     run_dir = Path(run_dir)
     info = read_json(run_dir / "run.json") if run_info is None else run_info
     files = info.get("files") or {}
-    for candidate in (*(f"{name}.{fmt}" for fmt in FORMATS), name):
+    candidates = (*(f"{name}.{fmt}" for fmt in FORMATS), name)
+    for candidate in candidates:
         if candidate in files:
             return run_file(run_dir, candidate)
+    if any(c in (info.get("discarded") or {}) for c in candidates):
+        what = name if name == "trajectories" else f"{name} file"
+        raise NotKeptError(
+            f"{run_dir}: has no {what}: the run kept its metrics and run.json only "
+            "(output.keep: metrics); run it again with --set output.keep=all"
+        )
     raise FileNotFoundError(f"{run_dir}/run.json: lists no {name} file")
 
 
@@ -192,8 +228,9 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
     """``(run_info, None)`` for a complete run directory, else ``(run_info or None, reason)``.
 
     Complete: ``run.json`` parses, says the session ran to its end, lists the
-    trajectories, the metrics and (ring) the ego table, and every file it lists has the
-    recorded size and SHA-256 (a truncated or rewritten file is caught).
+    trajectories (unless it ``kept`` its metrics only), the metrics and (ring) the ego
+    table, and every file it lists has the recorded size and SHA-256 (a truncated or
+    rewritten file is caught).
     """
     run_dir = Path(run_dir)
     try:
@@ -209,7 +246,12 @@ def verify_run(run_dir: Path) -> tuple[dict | None, str | None]:
         return info, f"{run_dir}/run.json: lists no files"
     stems = {name.split(".")[0] for name in files}
     open_road = info.get("kind") in ("highway", "sumocfg")
+    kept = info.get("kept", "all")  # a run of an earlier version kept all
+    if kept not in KEEP_MODES:
+        return info, f"{run_dir}/run.json: kept {kept!r}, not one of {KEEP_MODES}"
     needed = ("trajectories", "metrics") + (() if open_road else ("ego",))
+    if kept == "metrics":
+        needed = ("metrics",)
     missing = [stem for stem in needed if stem not in stems]
     if missing:
         return info, f"{run_dir}/run.json: lists no {missing[0]} file"

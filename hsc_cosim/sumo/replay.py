@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim.storage.atomic import sha256
-from hsc_cosim.storage.rundir import read_table, run_file, verify_run
+from hsc_cosim.storage.rundir import listed, read_table, run_file, verify_run
 
 
 def replay(
@@ -40,6 +40,7 @@ def replay(
     info, reason = verify_run(run)
     if reason is not None:
         raise ValueError(f"{run}: not a complete run to replay ({reason})")
+    listed(run, "trajectories", info)  # a run that kept its metrics only says so first
     net = run_network(run, info)
     traj = read_table(run, "trajectories", info)
     traj = traj[traj["veh_id"].notna()]  # an empty step as an earlier recording wrote it
