@@ -140,7 +140,8 @@ def finish_run(
                 error = MetricsError(reason)
         if "collisions" in metrics:
             info["collisions"] = metrics["collisions"]
-        if keep == "metrics" and error is None:  # computed from the files, then removed
+        complete = error is None and ended_by in COMPLETE_ENDINGS
+        if keep == "metrics" and complete:  # computed from the files, then removed
             try:
                 info["files"], info["discarded"] = discard(out, info["files"])
             except OSError as err:
