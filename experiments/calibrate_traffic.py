@@ -7,7 +7,9 @@ Regenerates the tables of docs/calibration.md::
 
 Every scenario key can be set (``--set KEY=VALUE``, as ``hsc-cosim run``) and one key swept
 (``--grid KEY=V1,V2,...``). Each session runs the default scenario's first 480 s without the
-silent failure, in its own process (libsumo: one simulation per process). A jam *persists*
+silent failure, in its own process (libsumo: one simulation per process), keeping its metrics
+only (``output.keep: metrics``; ``--set output.keep=all`` keeps its files in the temporary
+directory until it is removed). A jam *persists*
 when a car still stands in the last 30 s of the analysis window (``jam_lifetime_s`` = 405 s).
 """
 
