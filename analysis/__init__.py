@@ -16,7 +16,7 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     seeds = read_populations(study)
     if recompute:  # before anything is removed
         for each in [study / f"pop{seed}" for seed in seeds] if seeds is not None else [study]:
-            _recomputable(each, read_plan(each))
+            _recomputable(each)
     if seeds is not None:  # a study per population, then pooled
         if compare is not None:
             raise StudyError("--compare: a single study, not a --population-seeds validation")
@@ -42,11 +42,17 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
     return analyze_ring(study, recompute=recompute, compare=compare)
 
 
-def _recomputable(study: Path, plan: dict) -> None:
+def _recomputable(study: Path) -> None:
     """Refuse (one line) to recompute the metrics of a study whose sessions kept their
-    metrics only (``output.keep: metrics``): there are no trajectories to compute from."""
+    metrics only (``output.keep: metrics``): there are no trajectories to compute from.
+    A study that cannot be read is left to the analysis, which says so."""
     from hsc_cosim.storage.rundir import NotKeptError
+    from hsc_cosim.studies.plan import StudyError, read_plan
 
+    try:
+        plan = read_plan(study)
+    except StudyError:
+        return
     if (plan["scenario"].get("output") or {}).get("keep") == "metrics":
         raise NotKeptError(
             f"{study}: has no trajectories to recompute its metrics from: its sessions kept "
