@@ -342,7 +342,7 @@ class RingRoad(Road):
             if self.every_odometer or k == 0:
                 self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k])
             else:
-                self.bridge.read_pair(self.ids, 0, self.j, self.dist_m[k], self.speed_m[k])
+                self.bridge.read_cars(self.ids, self.dist_m[k], self.speed_m[k], None, (0, self.j))
             self.k = self.sensed_k = k
             self.t_s = t
         return self._sensor
@@ -419,11 +419,8 @@ class RingRoad(Road):
             raise FloatingPointError(f"t = {t:.1f} s: the chain gave a non-finite speed")
         self._speed_out[0] = v
         bridge = self.bridge
-        bridge.set_speed(EGO_ID, v)
-        if self.every_odometer:
-            bridge.step()
-        else:
-            bridge.step_unnoted()
+        bridge.set_speeds((EGO_ID,), (v,))
+        bridge.step(self.every_odometer)
         t = bridge.time_s()
         self.observe(k + 1, t, None, still_mps, out)
         return t

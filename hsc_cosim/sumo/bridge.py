@@ -171,19 +171,14 @@ class SumoBridge:
         """SUMO's time: that of the step to come (one step after FCD's label of the state)."""
         return _sim.simulation.getTime()
 
-    def step(self) -> tuple[list[str], list[float], list[str]]:
+    def step(self, noted: bool = True) -> tuple[list[str], list[float], list[str]]:
         """Advance one step; return the equipped cars that departed (with their insertion
         speeds) and the cars that arrived or started to teleport (given back to SUMO).
-        Teleports and SUMO's collisions are counted."""
+        Teleports and SUMO's collisions are counted. Without ``noted`` nothing is (the ring
+        of an environment that records nothing: no car departs, arrives or teleports after
+        the start, and the ego's sensor finds its contacts)."""
         _step(0.0)
-        return self.stepped()
-
-    @staticmethod
-    def step_unnoted() -> None:
-        """Advance one step and note nothing (:meth:`step` without its counts): for the
-        ring of an environment that records nothing, where no car departs, arrives or
-        teleports after the start and the ego's contacts are found by its sensor."""
-        _step(0.0)
+        return self.stepped() if noted else ([], [], [])
 
     def stepped(self) -> tuple[list[str], list[float], list[str]]:
         """What the step just made changed: :meth:`step`'s return, whoever stepped."""
@@ -269,29 +264,25 @@ class SumoBridge:
 
     @staticmethod
     def read_cars(
-        ids: Sequence[str], dist: np.ndarray, speed: np.ndarray, accel: np.ndarray | None = None
+        ids: Sequence[str],
+        dist: np.ndarray,
+        speed: np.ndarray,
+        accel: np.ndarray | None = None,
+        only: tuple[int, ...] | None = None,
     ) -> None:
         """Fill ``dist`` and ``speed`` (and ``accel``: SUMO's acceleration over the last
         step) with every car's odometer and speed, ``ids`` order: what SUMO's FCD output
-        would write of them, without its cost."""
+        would write of them, without its cost. With ``only``, the odometers of those cars
+        alone (a sensor's car and its leader on a single lane, where their order is fixed)."""
         try:
-            dist[:] = list(map(_get_distance, ids))
+            if only is None:
+                dist[:] = list(map(_get_distance, ids))
+            else:
+                for i in only:
+                    dist[i] = _get_distance(ids[i])
             speed[:] = list(map(_get_speed, ids))
             if accel is not None:
                 accel[:] = list(map(_get_acceleration, ids))
-        except _sim.TraCIException as err:
-            raise SumoError(
-                f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: {err}"
-            ) from None
-
-    @staticmethod
-    def read_pair(ids: Sequence[str], i: int, j: int, dist: np.ndarray, speed: np.ndarray) -> None:
-        """Every car's speed into ``speed`` (``ids`` order) and the odometers of cars ``i``
-        and ``j`` only into ``dist``: :meth:`read_cars` of what a sensor of car ``i``
-        behind car ``j`` needs (a single lane, where the order of the cars is fixed)."""
-        try:
-            speed[:] = list(map(_get_speed, ids))
-            dist[i], dist[j] = _get_distance(ids[i]), _get_distance(ids[j])
         except _sim.TraCIException as err:
             raise SumoError(
                 f"SUMO lost a car at t={_sim.simulation.getTime():.1f} s: {err}"
@@ -443,11 +434,6 @@ class SumoBridge:
         """SUMO's leader of ``vid`` within ``look_m`` ("" if none)."""
         leader = _sim.vehicle.getLeader(vid, look_m)
         return leader[0] if leader else ""
-
-    @staticmethod
-    def set_speed(vid: str, speed_mps: float) -> None:
-        """:meth:`set_speeds` of one car."""
-        _set_speed(vid, speed_mps)
 
     @staticmethod
     def set_speeds(ids: Sequence[str], speed_mps: Sequence[float]) -> None:
