@@ -27,6 +27,7 @@ from hsc_cosim.analysis.figures import all_figures, representative
 from hsc_cosim.analysis.grid import grid_section
 from hsc_cosim.analysis.provenance import appendix, live_lines, provenance
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t, with_events
+from hsc_cosim.analysis.stern import stern_section
 
 from hsc_cosim.metrics.registry import RING, SUMMARY, metric, of_kind
 from hsc_cosim.metrics.ring import EXTRA_KEYS, METRIC_KEYS, compute_metrics
@@ -401,6 +402,7 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
         "",
         stats_table(stats) if len(stats) else no_comparison(ok),
         "",
+        *stern_section(_stern_sessions(study, ok, list(grid)), m["cars"]),
         "## Definitions",
         "",
         *_definition_lines(m, n_tests),
@@ -437,6 +439,24 @@ def _analyze(study: Path, recompute: bool, compare: Path | None = None) -> Path:
     return write_report(
         study, parts, figures.values(), failed, captions, title, [*tail, *appendix(plan)]
     )
+
+
+def _stern_sessions(study: Path, ok: pd.DataFrame, grid: list[str]) -> list[dict]:
+    """The complete sessions as :func:`hsc_cosim.analysis.stern.stern_rows` takes them:
+    an experiment is a participant in a grid cell; each with its ``metrics.json``."""
+    out = []
+    for r in ok.to_dict("records"):
+        path = study / "runs" / r["session"] / "metrics.json"
+        metrics = read_json(path) if path.exists() else {}
+        cell = "|".join(str(r[k]) for k in grid)
+        out.append(
+            {
+                "experiment": f"{r['participant']}|{cell}",
+                "condition": r["condition"],
+                "metrics": metrics,
+            }
+        )
+    return out
 
 
 def _header_lines(study: Path, plan: dict, ok: pd.DataFrame, failed: int) -> tuple[str, list[str]]:

@@ -20,18 +20,10 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from hsc_cosim.analysis.stern import reduction, stern_rows, stern_table
+
 from hsc_cosim.scenario.load import load_scenario, parse_set
 from hsc_cosim.session.ring import run_session
-
-KEYS = (
-    "jam_lifetime_s",
-    "platoon_speed_std_mps",
-    "mean_speed_mps",
-    "ego_mean_speed_mps",
-    "ego_mean_gap_m",
-    "collisions",
-    "braking_instances",
-)
 
 
 def seed_list(text: str) -> list[int]:
@@ -49,7 +41,8 @@ def one(job: tuple[str, tuple[str, ...], str, int]) -> tuple[tuple[str, ...], st
     scn = load_scenario(scenario, *ovs)
     with tempfile.TemporaryDirectory() as tmp:
         metrics = run_session(scn, condition, Path(tmp) / "run").metrics
-    return sets, condition, seed, {k: metrics[k] for k in KEYS}
+    kept = {k: v for k, v in metrics.items() if k != "warnings"}
+    return sets, condition, seed, kept | {"cars": scn.traffic.n_vehicles + 1}
 
 
 def summary(rows: list[tuple[tuple[str, ...], str, int, dict]], label: str) -> list[str]:
@@ -77,26 +70,31 @@ def summary(rows: list[tuple[tuple[str, ...], str, int, dict]], label: str) -> l
 
 
 def reductions(rows: list[tuple[tuple[str, ...], str, int, dict]]) -> list[str]:
-    """Per setting: one automated car against none (``idm``), as Stern et al. (2018)
-    report it from the field (speed std -80.8 %, braking events -98.6 %): the change of
-    the mean platoon speed std and of the ego's braking events."""
+    """Per setting: one automated car against none (``idm``) on each traffic seed, Stern
+    et al. (2018)'s measures as they define them (every car's braking events at the tau
+    of the seed's ``idm`` session, kappa per vehicle per km, the speed std of all cars,
+    density x speed) and the paper's platoon speed std, each with its mean relative
+    change over the seeds and 95 % interval (field: speed std -80.8 %, kappa -98.6 %)."""
     lines = []
     for sets in dict.fromkeys(r[0] for r in rows):
-        by = {c: [m for s, cc, _, m in rows if s == sets and cc == c] for c in ("idm", "automated")}
-        if not all(by.values()):
+        mine = [r for r in rows if r[0] == sets]
+        if {"idm", "automated"} - {r[1] for r in mine}:
             continue
-        std, brk = (
-            (
-                statistics.fmean(m[k] for m in by["automated"])
-                / statistics.fmean(m[k] for m in by["idm"])
-                - 1
-            )
-            * 100
-            for k in ("platoon_speed_std_mps", "braking_instances")
-        )
+        sessions = [{"experiment": seed, "condition": c, "metrics": m} for _, c, seed, m in mine]
+        table = stern_rows(sessions, mine[0][3]["cars"], "idm")
+        table["platoon_speed_std_mps"] = [m["platoon_speed_std_mps"] for *_, m in mine]
+        tau = table.loc[table["condition"] == "idm", "tau_mps2"]
+        lines += [
+            "",
+            f"{' '.join(sets) or 'default'}: Stern's measures, tau {tau.min():.3f}-"
+            f"{tau.max():.3f} m/s² (each seed's idm session):",
+            "",
+            *stern_table(table, "idm"),
+        ]
+        change, (lo, hi), n = reduction(table, "platoon_speed_std_mps", "automated", "idm")
         lines.append(
-            f"{' '.join(sets) or 'default'}: automated vs idm: platoon speed std "
-            f"{std:+.1f} %, ego braking events {brk:+.1f} %"
+            f"\nplatoon speed std, automated vs idm: {100 * change:+.1f} % "
+            f"(95 % CI {100 * lo:+.1f} to {100 * hi:+.1f} %, {n} seeds)"
         )
     return lines
 
@@ -126,14 +124,20 @@ def main() -> None:
         rows = list(pool.map(one, jobs))
     print(
         "| setting | condition | sessions | jam persists | platoon std [m/s] | mean v [m/s] "
-        "| ego v [m/s] | ego gap [m] | ego brakings | collisions |"
+        "| ego v [m/s] | ego gap [m] | ego brake presses | collisions |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(summary(rows, lambda s: " ".join(s[len(args.set) :]) or "default")))
     print("\n".join(reductions(rows)))
     if args.per_seed:
         for sets, c, s, m in rows:
-            print(sets, c, s, {k: round(v, 3) if isinstance(v, float) else v for k, v in m.items()})
+            shown = {k: v for k, v in m.items() if not isinstance(v, dict)}
+            print(
+                sets,
+                c,
+                s,
+                {k: round(v, 3) if isinstance(v, float) else v for k, v in shown.items()},
+            )
 
 
 if __name__ == "__main__":

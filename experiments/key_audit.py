@@ -362,7 +362,6 @@ LABELS = {
 METRIC_THRESHOLDS = (
     "metrics.standstill_speed_mps",
     "metrics.brake_threshold_frac",
-    "metrics.idm_brake_decel_mps2",
 )
 """Metric definitions that act only where a measured value lies between two thresholds."""
 
@@ -553,7 +552,7 @@ def situations(key: str, base: dict, ctx: dict) -> list[Situation]:
             )
         ]
     if k in METRIC_THRESHOLDS:
-        cond = "idm" if k == "metrics.idm_brake_decel_mps2" else "haptic"
+        cond = "haptic"
         return [
             Situation(
                 "only where a measured value lies between the old and the new "

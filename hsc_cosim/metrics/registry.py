@@ -135,7 +135,7 @@ _RING_METRICS = (
         "-",
         "brake presses: rising edges of the brake pedal above "
         "{brake_threshold_frac:g} of its travel in the window",
-        "paper IV (the idm ego, without pedals: decelerations beyond metrics.idm_brake_decel_mps2)",
+        "paper IV (none for the idm ego, which has no pedals)",
         scale="count",
         **_RING_PAPER,
         **_BOX,
@@ -281,6 +281,40 @@ _RING_METRICS = (
         "collisions",
         "a car's bumper-to-bumper gap reaches 0 (rising edges, every car, the whole session)",
         "this project",
+        (RING,),
+    ),
+    Metric(
+        "accel_std_mps2",
+        "acceleration std",
+        "m/s²",
+        "mean over the {cars} cars of each car's acceleration standard deviation in the "
+        "window: Stern's tau when the session is its experiment's uncontrolled one",
+        "Stern et al. 2018",
+        (RING,),
+    ),
+    Metric(
+        "vehicle_km",
+        "distance driven",
+        "km",
+        "the distance every car drove in the window, summed (the denominator of Stern's kappa)",
+        "Stern et al. 2018",
+        (RING,),
+    ),
+    Metric(
+        "speed_std_all_mps",
+        "speed std of all cars",
+        "m/s",
+        "standard deviation of every car's speed at every instant of the window together",
+        "Stern et al. 2018",
+        (RING,),
+    ),
+    Metric(
+        "density_throughput_veh_per_h",
+        "throughput (density x speed)",
+        "veh/h",
+        "the ring's density ({cars} cars over its length) times the mean speed of all cars "
+        "in the window",
+        "Stern et al. 2018",
         (RING,),
     ),
 )
@@ -543,6 +577,8 @@ OTHER_KEYS = {
     "warnings": "why a metric is undefined (the reports list them)",
     "penetration": "the session's share of equipped cars: a setting, a column of its own",
     "per_edge": "a configuration's metrics by edge: in the run's files, not in the tables",
+    "braking_descents": "each car's descents of acceleration (the ring): Stern's braking "
+    "events at the tau of the session's uncontrolled one (hsc_cosim.metrics.stern)",
 }
 """Keys of ``metrics.json`` that are not metrics, and what they are."""
 

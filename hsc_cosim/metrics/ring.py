@@ -7,9 +7,9 @@ so old runs can be re-analysed without SUMO. Metric definitions and their parame
 - analysis window: from the transient (75 s) to the silent failure (haptic, automated)
   or the end of the session;
 - ``ego_speed_std_mps``: population std of the ego speed over the window;
-- ``braking_instances``: rising edges of the brake pedal above ``brake_threshold_frac``
-  in the window; for the ``idm`` ego (no pedals) rising edges of a deceleration beyond
-  ``idm_brake_decel_mps2``;
+- ``braking_instances``: the paper's brake presses, rising edges of the brake pedal above
+  ``brake_threshold_frac`` in the window; none (null) for the ``idm`` ego, which has no
+  pedals (Stern et al.'s braking events, below, count every car's decelerations alike);
 - ``platoon_speed_std_mps``: mean over all cars (ego included) of each car's speed std;
 - ``jam_lifetime_s``: the paper's "first moment at which none of the cars had zero
   speed anymore", read as *never again*: from the transient to the last instant a car
@@ -22,6 +22,12 @@ so old runs can be re-analysed without SUMO. Metric definitions and their parame
   participants who did not dissipate the jam);
 - ``throughput_veh_per_min``: crossings of the ring origin over the session per minute;
 - ``collisions``: events where a car's bumper-to-bumper gap reaches 0 (rising edges);
+- Stern et al. (2018)'s measures over the window, every car alike
+  (:mod:`hsc_cosim.metrics.stern`): ``accel_std_mps2`` (their ``tau`` when the session is
+  the uncontrolled one), ``vehicle_km``, ``speed_std_all_mps``,
+  ``density_throughput_veh_per_h`` and ``braking_descents`` (what counts the braking
+  events at any ``tau``: the analysis pairs a session with its experiment's uncontrolled
+  one);
 - safety after the silent failure (null without one): ``failure_time_s``;
   ``reaction_time_s`` from the failure to the driver's first brake press
   (``driver_brake`` above ``brake_threshold_frac``); ``min_gap_after_failure_m``, the
@@ -36,10 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hsc_cosim.metrics.stern import session_measures
 from hsc_cosim.storage.atomic import read_json
 from hsc_cosim.storage.rundir import COMPLETE_ENDINGS, read_columns
 
-TRAJECTORY_COLUMNS = ("t_s", "veh_id", "speed_mps", "gap_m", "ring_m")
+TRAJECTORY_COLUMNS = ("t_s", "veh_id", "speed_mps", "accel_mps2", "gap_m", "ring_m")
 EGO_METRIC_COLUMNS = ("t_s", "speed_mps", "brake", "accel_mps2", "gap_m", "driver_brake")
 """The columns of ``trajectories`` and ``ego`` the metrics read."""
 
@@ -58,7 +65,15 @@ METRIC_KEYS = (
     "min_gap_after_failure_m",
     "collision_after_failure",
 )
-EXTRA_KEYS = ("mean_speed_mps", "ego_mean_speed_mps", "ego_mean_gap_m")
+EXTRA_KEYS = (
+    "mean_speed_mps",
+    "ego_mean_speed_mps",
+    "ego_mean_gap_m",
+    "accel_std_mps2",
+    "vehicle_km",
+    "speed_std_all_mps",
+    "density_throughput_veh_per_h",
+)
 
 
 def rising_edges(active: np.ndarray) -> int:
@@ -186,20 +201,30 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     ego_speed = ego["speed_mps"][ego_win]
     brake = ego["brake"][ego_win]
     if np.isnan(brake).all():
-        braking = ego["accel_mps2"][ego_win] < -m["idm_brake_decel_mps2"]
+        presses = None
+        warnings.append(
+            "the ego has no pedals (idm): no braking instances (brake presses); Stern et "
+            "al.'s braking events count its decelerations as every car's"
+        )
     else:
-        braking = brake > m["brake_threshold_frac"]
+        presses = rising_edges(brake > m["brake_threshold_frac"])
     minutes = (end - t[0] + run_info["step_length_s"]) / 60.0
     ring = _wide(traj, "ring_m", veh_ids)
     out |= {
         "ego_speed_std_mps": _stat(np.std, ego_speed),
-        "braking_instances": rising_edges(braking),
+        "braking_instances": presses,
         "platoon_speed_std_mps": _stat(lambda v: np.std(v, axis=0).mean(), speed[win]),
         "throughput_veh_per_min": origin_crossings(ring[t <= end], run_info["ring_length_m"])
         / minutes,
         "mean_speed_mps": _stat(np.mean, speed[win]),
         "ego_mean_speed_mps": _stat(np.mean, ego_speed),
         "ego_mean_gap_m": _stat(np.mean, ego["gap_m"][ego_win]),
+        **session_measures(
+            speed[win],
+            _wide(traj, "accel_mps2", veh_ids)[win],
+            run_info["step_length_s"],
+            run_info["ring_length_m"],
+        ),
     }
     if end - start < m["sustained_window_s"]:
         warnings.append(

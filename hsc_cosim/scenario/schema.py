@@ -473,9 +473,6 @@ class MetricsConfig(SchemaModel):
     standstill_speed_mps: float = Field(0.1, gt=0, le=10, description="below this a car stands")
     sustained_window_s: float = Field(30.0, gt=0, le=MAX_DURATION_S)
     brake_threshold_frac: float = Field(0.05, gt=0, lt=1)
-    idm_brake_decel_mps2: float = Field(
-        0.5, gt=0, le=15, description="idm ego: a braking instance is a deceleration beyond this"
-    )
 
 
 class Timing(SchemaModel):

@@ -87,6 +87,14 @@ def test_report_says_how_to_rerun_and_reads_like_a_paper(study):
         "Acceptance (Van der Laan)",
     ):
         assert needle in text, needle
+    # Stern et al.'s measures: every session against its participant's manual session
+    stern = text.split("## Stern et al.'s measures", 1)[1].split("\n## ", 1)[0]
+    assert "`manual` session" in stern
+    rows = {
+        line.split("|")[1].strip(): line for line in stern.splitlines() if line.startswith("| ")
+    }
+    assert {"manual", "haptic", "automated"} <= set(rows)
+    assert "n = 3" in rows["automated"] and "95 % CI" in rows["automated"]
     stats = pd.read_csv(study / "stats.csv")
     assert (stats["abs_statistic"].dropna() >= 0).all()
     assert (stats["pvalue_holm"].dropna() >= stats["pvalue"].dropna() - 1e-12).all()

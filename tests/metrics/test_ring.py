@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from hsc_cosim.metrics.ring import contact_events, jam_lifetimes, origin_crossings, rising_edges
+from hsc_cosim.metrics.stern import braking_events, descents, events_at
 from hsc_cosim.metrics.trajectory import ring_gaps
 
 T = np.round(np.arange(0.0, 480.05, 0.1), 1)
@@ -99,10 +100,14 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
     speed = np.full((t.size, 3), 5.0)
     speed[t < 120.0, 1] = 0.0  # car b stands until 120 s: the jam's last standing instant 119.9
     ring = (np.array([0.0, 40.0, 70.0]) + np.cumsum(speed, axis=0) * dt) % loop
+    accel = np.zeros_like(speed)
+    for start in (60.0, 100.0, 130.0):  # car c brakes at 1 m/s² for 1 s: twice in the window
+        accel[(t >= start) & (t < start + 1.0), 2] = -1.0
     rows = {
         "t_s": np.repeat(t, 3),
         "veh_id": np.tile(ids, t.size),
         "speed_mps": speed.ravel(),
+        "accel_mps2": accel.ravel(),
         "ring_m": ring.ravel(),
         "gap_m": np.full(t.size * 3, 10.0),
     }
@@ -148,6 +153,16 @@ def test_metrics_of_a_hand_made_run_directory(tmp_path):
     assert m["min_gap_after_failure_m"] == pytest.approx(1.5)
     assert m["collision_after_failure"] is False
     assert m["collisions"] == 0
+    # Stern et al.'s measures over the window [75, 150]
+    win = (t >= 75.0) & (t <= 150.0)
+    assert m["vehicle_km"] == pytest.approx(speed[win].sum() * dt / 1000.0)
+    assert m["accel_std_mps2"] == pytest.approx(np.std(accel[win], axis=0).mean())
+    assert m["speed_std_all_mps"] == pytest.approx(np.std(speed[win]))
+    density = 3 / (loop / 1000.0)
+    assert m["density_throughput_veh_per_h"] == pytest.approx(density * speed[win].mean() * 3.6)
+    assert events_at(m, 0.5, 3) == pytest.approx((2 / 3, 2 / m["vehicle_km"]))
+    assert events_at(m, 1.0, 3) == (0.0, 0.0)  # -1.0 is not below -1.0
+    assert events_at(m, 0.01, 3) is None  # below the kept descents' floor: not counted
 
 
 def test_sorted_ring_gaps_equal_the_pairwise_definition():
@@ -163,3 +178,16 @@ def test_sorted_ring_gaps_equal_the_pairwise_definition():
     slow, slow_leader = _ring_gaps_pairwise(ring, lengths, 264.06)
     np.testing.assert_array_equal(fast_leader, slow_leader)
     np.testing.assert_array_equal(fast, slow)
+
+
+def test_descents_count_every_level_as_rising_edges_do():
+    """Stern's braking events at any tau from the kept descents equal the rising edges of
+    ``accel < -tau`` of every car (plateaus, a start below the level, one-step signals)."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a = np.round(rng.normal(0.0, 0.6, (rng.integers(1, 300), rng.integers(1, 5))), 1)
+        pairs = descents(a)
+        for tau in (0.05, 0.1, 0.3, 0.5, 0.55, 1.0, 2.0):
+            want = sum(rising_edges(a[:, i] < -tau) for i in range(a.shape[1]))
+            assert braking_events(pairs, tau) == want
+    assert braking_events(descents(np.array([[-1.0], [-1.0], [0.0], [-1.0]])), 0.5) == 2

@@ -150,3 +150,34 @@ def test_streaming_output_equals_in_memory(ring_scenario, tmp_path, fmt):
         groups = pq.ParquetFile(runs[170].out_dir / "trajectories.parquet").metadata.num_row_groups
         assert groups == -(-steps // 170)  # row groups of 170 steps
     assert not list(runs[170].out_dir.glob(".*.tmp"))
+
+
+def test_stern_braking_events_from_every_car_and_no_pedal_count_for_idm(ring_scenario, tmp_path):
+    """The idm ego has no pedals: no brake-press count, and a warning says so. Stern et
+    al.'s braking events of every car, at the tau of the idm session, are the rising edges
+    of ``accel < -tau`` in the trajectory file; one automated car cuts them by far."""
+    from hsc_cosim.metrics.ring import rising_edges
+    from hsc_cosim.metrics.stern import events_at
+
+    scn = ring_scenario.model_copy(
+        update={
+            "duration_s": 200.0,
+            "failure": ring_scenario.failure.model_copy(update={"enabled": False}),
+        }
+    )
+    idm = run_session(scn, "idm", tmp_path / "idm")
+    auto = run_session(scn, "automated", tmp_path / "a")
+    assert idm.metrics["braking_instances"] is None
+    assert any("no pedals" in w for w in idm.metrics["warnings"])
+    assert auto.metrics["braking_instances"] is not None
+    tau = idm.metrics["accel_std_mps2"]
+    assert 0.2 < tau < 1.0
+    for r in (idm, auto):
+        traj = read_table(r.out_dir, "trajectories")
+        win = traj[traj["t_s"] >= scn.metrics.transient_s]
+        accel = win["accel_mps2"].to_numpy(float).reshape(-1, 21)
+        want = sum(rising_edges(accel[:, i] < -tau) for i in range(21))
+        per_vehicle, kappa = events_at(r.metrics, tau, 21)
+        assert per_vehicle == pytest.approx(want / 21)
+        assert kappa == pytest.approx(want / r.metrics["vehicle_km"])
+    assert events_at(auto.metrics, tau, 21)[1] < 0.5 * events_at(idm.metrics, tau, 21)[1]
