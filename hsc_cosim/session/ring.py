@@ -20,7 +20,7 @@ from hsc_cosim.models.driver import participant
 from hsc_cosim.models.pedal_sources import PedalInput
 from hsc_cosim.models.slots import SUPERVISED
 from hsc_cosim.scenario.conditions import CONDITIONS, ring_stream
-from hsc_cosim.scenario.schema import RingScenario
+from hsc_cosim.scenario.schema import RingScenario, ScenarioError
 from hsc_cosim.session.engine import FailurePlan, Fleet, LoopState, SessionHooks, step_loop
 from hsc_cosim.session.naming import default_out_dir
 from hsc_cosim.session.record import RunRecord, RunResult, network_entry
@@ -177,6 +177,11 @@ def run_session(
     condition = condition or scn.condition
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
+    if scn.output.keep == "metrics" and driver_kind(condition, pedal_input) == "live":
+        raise ScenarioError(
+            "output.keep: metrics would discard a person's drive: a session on a live pedal "
+            "keeps every file (output.keep: all)"
+        )
     out = Path(out_dir) if out_dir is not None else default_out_dir(scn, condition)
     sumo_path(out)
     with claimed(out, RUN_TREE, force, "run"):

@@ -113,3 +113,20 @@ def test_a_highway_run_keeps_its_metrics_only(tmp_path):
     assert verify_run(cheap)[1] is None
     with pytest.raises(NotKeptError, match="has no trajectories"):
         api.run_metrics(cheap)
+
+
+def test_a_persons_drive_is_never_discarded(tmp_path):
+    """A session on a live pedal (a person) refuses output.keep: metrics before anything
+    runs: what a person did is kept whole."""
+    from hsc_cosim.models.pedal_sources import ConstantPedals
+    from hsc_cosim.scenario.schema import ScenarioError
+
+    class Person(ConstantPedals):
+        kind = "live"
+
+    scn = load_scenario(RING_YAML, parse_set("output.keep=metrics"), parse_set("duration_s=20"))
+    with pytest.raises(ScenarioError, match="a person's drive"):
+        run_session(scn, "manual", tmp_path / "live", pedal_input=Person())
+    assert not (tmp_path / "live").exists()
+    done = run_session(scn, "manual", tmp_path / "trace", pedal_input=ConstantPedals(0.2, 0.0))
+    assert done.run_info["kept"] == "metrics"  # a machine's input: its metrics are enough
