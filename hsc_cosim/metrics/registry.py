@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from hsc_cosim.metrics.stern import STERN_METRICS
 from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS, PAPER_CONDITIONS
 
 Scale = Literal["continuous", "count", "flag"]
@@ -283,40 +284,7 @@ _RING_METRICS = (
         "this project",
         (RING,),
     ),
-    Metric(
-        "accel_std_mps2",
-        "acceleration std",
-        "m/s²",
-        "mean over the {cars} cars of each car's acceleration standard deviation in the "
-        "window: Stern's tau when the session is its experiment's uncontrolled one",
-        "Stern et al. 2018",
-        (RING,),
-    ),
-    Metric(
-        "vehicle_km",
-        "distance driven",
-        "km",
-        "the distance every car drove in the window, summed (the denominator of Stern's kappa)",
-        "Stern et al. 2018",
-        (RING,),
-    ),
-    Metric(
-        "speed_std_all_mps",
-        "speed std of all cars",
-        "m/s",
-        "standard deviation of every car's speed at every instant of the window together",
-        "Stern et al. 2018",
-        (RING,),
-    ),
-    Metric(
-        "density_throughput_veh_per_h",
-        "throughput (density x speed)",
-        "veh/h",
-        "the ring's density ({cars} cars over its length) times the mean speed of all cars "
-        "in the window",
-        "Stern et al. 2018",
-        (RING,),
-    ),
+    *(Metric(*entry, "Stern et al. 2018", (RING,)) for entry in STERN_METRICS),
 )
 
 _SPEED_STD = Metric(

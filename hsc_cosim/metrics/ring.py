@@ -137,6 +137,18 @@ def failure_metrics(
     }
 
 
+def brake_presses(brake: np.ndarray, threshold: float, warnings: list[str]) -> int | None:
+    """The paper's braking instances: rising edges of the brake pedal above ``threshold``;
+    None for an ego without pedals (the ``idm`` ego: NaN), with a warning."""
+    if np.isnan(brake).all():
+        warnings.append(
+            "the ego has no pedals (idm): no braking instances (brake presses); Stern et "
+            "al.'s braking events count its decelerations as every car's"
+        )
+        return None
+    return rising_edges(brake > threshold)
+
+
 def _stat(fn, values: np.ndarray) -> float | None:
     """``fn(values)`` as a float, or None (JSON null) for an empty window."""
     return float(fn(values)) if values.size else None
@@ -199,15 +211,7 @@ def compute_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         )
         return out | {"warnings": warnings}
     ego_speed = ego["speed_mps"][ego_win]
-    brake = ego["brake"][ego_win]
-    if np.isnan(brake).all():
-        presses = None
-        warnings.append(
-            "the ego has no pedals (idm): no braking instances (brake presses); Stern et "
-            "al.'s braking events count its decelerations as every car's"
-        )
-    else:
-        presses = rising_edges(brake > m["brake_threshold_frac"])
+    presses = brake_presses(ego["brake"][ego_win], m["brake_threshold_frac"], warnings)
     minutes = (end - t[0] + run_info["step_length_s"]) / 60.0
     ring = _wide(traj, "ring_m", veh_ids)
     out |= {

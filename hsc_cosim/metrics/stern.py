@@ -30,6 +30,32 @@ interval starts has fallen below it once (as :func:`hsc_cosim.metrics.ring.risin
 counts an initially true signal)."""
 
 
+STERN_METRICS = (
+    (
+        "accel_std_mps2",
+        "acceleration std",
+        "m/s²",
+        "mean over the {cars} cars of each car's acceleration standard deviation in the "
+        "window: Stern's tau when the session is its experiment's uncontrolled one",
+    ),
+    ("vehicle_km", "distance driven", "km", "the distance every car drove in the window, summed"),
+    (
+        "speed_std_all_mps",
+        "speed std of all cars",
+        "m/s",
+        "standard deviation of every car's speed at every instant of the window together",
+    ),
+    (
+        "density_throughput_veh_per_h",
+        "throughput (density x speed)",
+        "veh/h",
+        "the ring's density ({cars} cars over its length) times the mean speed of all cars "
+        "in the window",
+    ),
+)
+"""The per-session measures (key, label, unit, definition) the metrics registry lists."""
+
+
 def descents(accel_mps2: np.ndarray, floor_mps2: float = DESCENT_FLOOR_MPS2) -> np.ndarray:
     """The descents of every car's acceleration: ``(m, M)`` pairs, one per maximal run of
     non-increasing steps that falls (from its first value ``M`` to its last ``m``), each
