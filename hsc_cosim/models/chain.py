@@ -238,7 +238,7 @@ class Chain:
             raise ValueError("a participant's delay exceeds the chain's delay line")
         self.delay[slot] = 0.0
         s["k"] = -1
-        s["desired_speed_mps"] = p.desired_speed_factor * limit
+        s["desired_speed_mps"] = s["own_desired_speed_mps"] = p.desired_speed_factor * limit
         s["min_desired_speed_mps"] = min(self._min_desired_factor * limit, s["desired_speed_mps"])
         s["foot_b_acc"] = drv.foot_damping.py_func(c.k_acc, c.b_acc, p.foot_stiffness_n_per_rad, c)
         s["foot_b_brk"] = drv.foot_damping.py_func(c.k_brk, c.b_brk, p.foot_stiffness_n_per_rad, c)

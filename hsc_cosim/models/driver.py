@@ -239,7 +239,9 @@ def intended_pedals(s, buf, noise, used, block, car, c) -> tuple[float, float]:
     ``looming_braking``), the driver answers with the brake pedal rather than the engine:
     the foot goes to the brake and presses it for at least the deceleration that matches
     the leader's speed before the minimum gap, ``dv^2 / 2 (s - s0)``, or the IDM's if
-    larger, as if the engine did not brake.
+    larger, as if the engine did not brake. On a haptic pedal with ``haptic_foot_stays``
+    the foot stays on the accelerator, the pedal that informs it, until the leader looms:
+    a slowing beyond the engine's is then done by releasing the accelerator alone.
     """
     gap, v, vl = perceived(s, buf, noise, c)
     a = intended_accel(s, buf, noise, c)
@@ -250,6 +252,8 @@ def intended_pedals(s, buf, noise, used, block, car, c) -> tuple[float, float]:
         needed = (v - vl) ** 2 / (2.0 * max(gap - s.min_gap_m, 0.5))
         acc = 0.0
         brake = min(max(brake, max(needed, -a) / car.max_brake_decel_mps2), 1.0)
+    elif s.haptic and c.haptic_foot_stays and not s.intervening:
+        brake = 0.0
     pedal_noise = s.pedal_noise_frac * noise_step(noise, used, block, PEDAL_NOISE, c)
     if acc > 0.0:
         acc = min(max(acc + pedal_noise, 0.0), 1.0)
@@ -266,13 +270,19 @@ def feel_stiffness(s, relative_increase: float, c) -> None:
     fraction ``stiffness_jnd`` it is noticed. With ``cue_learning`` the noticed excess
     tells the driver the car should slow down: the desired speed decays at
     ``cue_learning_rate_per_s`` times the excess, down to ``min_desired_speed_factor`` of
-    the limit (our hypothesis).
+    the limit (our hypothesis). While no pushback is noticed the learned slowdown fades
+    back to the driver's own desired speed at ``cue_recovery_rate_per_s`` (0: it stays):
+    an adaptation that is not reinforced decays (Smith, Ghazizadeh & Shadmehr 2006), and
+    with the pedal quiet the driver drives as they would without it.
     """
     s.haptic_cue += (relative_increase - s.haptic_cue) * min(c.dt_s / s.haptic_reaction_s, 1.0)
     excess = s.haptic_cue - c.stiffness_jnd
     if c.cue_learning and excess > 0.0:
         v0 = s.desired_speed_mps * math.exp(-s.cue_learning_rate_per_s * excess * c.dt_s)
         s.desired_speed_mps = max(v0, s.min_desired_speed_mps)
+    elif c.cue_learning and c.cue_recovery_rate_per_s > 0.0:
+        fade = 1.0 - math.exp(-c.cue_recovery_rate_per_s * c.dt_s)
+        s.desired_speed_mps += (s.own_desired_speed_mps - s.desired_speed_mps) * fade
 
 
 @njit(cache=True)

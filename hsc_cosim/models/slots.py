@@ -65,6 +65,7 @@ SLOT = np.dtype(
         ("nbuf", "i8"),
         ("desired_speed_mps", "f8"),
         ("min_desired_speed_mps", "f8"),
+        ("own_desired_speed_mps", "f8"),
         ("v_prev", "f8"),
         ("accel_felt_mps2", "f8"),
         ("intervening", "?"),
@@ -124,7 +125,9 @@ class Params(NamedTuple):
     stiffness_jnd: float
     pedal_switch_s: float
     looming_braking: bool
+    haptic_foot_stays: bool
     cue_learning: bool
+    cue_recovery_rate_per_s: float
     foot_damping_ratio: float
     ou_phi: tuple[float, float, float, float, float, float]
     ou_q: tuple[float, float, float, float, float, float]
@@ -172,7 +175,9 @@ def params_of(scn) -> Params:
         d.stiffness_jnd,
         d.pedal_switch_s,
         d.looming_braking,
+        d.haptic_foot_stays,
         d.cue_learning,
+        d.cue_recovery_rate_per_s,
         d.foot_damping_ratio,
         phi,
         tuple(math.sqrt(1.0 - x * x) for x in phi),

@@ -439,7 +439,13 @@ class DriverConfig(SchemaModel):
     stiffness_jnd: float = Field(0.2, ge=0, le=10, description="noticeable relative stiffening")
     min_desired_speed_factor: float = Field(0.5, gt=0, le=3, description="floor of learning")
     looming_braking: bool = Field(True, description="brake with the pedal when the leader looms")
+    haptic_foot_stays: bool = Field(
+        False, description="haptic: brake only when the leader looms, else release the pedal"
+    )
     cue_learning: bool = Field(True, description="slow down after noticed stiffening")
+    cue_recovery_rate_per_s: float = Field(
+        0.0, ge=0, le=10, description="fading of the learned slowdown without pushback [1/s]"
+    )
 
 
 class FailureConfig(SchemaModel):

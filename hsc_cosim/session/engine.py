@@ -142,13 +142,13 @@ class Fleet:
         return self.chain.speed_mps[slots]
 
     def _follow_limits(self, slots: np.ndarray, limit_mps: np.ndarray) -> None:
-        """Scale each driver's desired speed (and its floor) by the change of its car's
+        """Scale each driver's desired speed (its floor and own value) by the change of its car's
         speed limit since the last step."""
         ratio = limit_mps / self._limit[slots]
         changed = np.isfinite(ratio) & (ratio != 1.0)
         if changed.any():
             moved, r = slots[changed], ratio[changed]
-            for name in ("desired_speed_mps", "min_desired_speed_mps"):
+            for name in ("desired_speed_mps", "min_desired_speed_mps", "own_desired_speed_mps"):
                 self.chain.slots[name][moved] *= r
 
 

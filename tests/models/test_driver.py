@@ -175,6 +175,39 @@ def test_a_looming_leader_is_answered_with_the_brake_pedal():
     assert min(g for *_, g in on) > 0.5  # no contact
 
 
+def slow_down_on_a_free_road(haptic: bool, foot_stays: bool) -> tuple[float, float]:
+    """At 6 m/s, 100 m behind a leader as fast, a driver who wants 3.5 m/s: the largest
+    brake press and the speed 20 s later."""
+    scn = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, haptic_foot_stays=foot_stays))
+    params = quiet_params(desired_speed_factor=0.5)
+    car = SingleCar(Driver(params, haptic=haptic, seed=3, scn=scn, speed=6.0).ch)
+    brake = 0.0
+    for k in range(200):
+        car.step(0.1 * k, 100.0, 6.0, False)
+        brake = max(brake, float(car.s["brake"]))
+    return brake, car.speed_mps
+
+
+def test_a_haptic_driver_whose_foot_stays_slows_down_on_the_engine():
+    """With ``haptic_foot_stays`` a haptic driver slows down for their own reasons by
+    releasing the accelerator (the engine brakes) and keeps the foot off the brake; a
+    manual driver, or a haptic one without the key, presses the brake."""
+    for haptic, stays in ((False, True), (True, False), (True, True)):
+        brake, v = slow_down_on_a_free_road(haptic, stays)
+        assert v < 5.0  # slowed down either way
+        assert (brake == 0.0) is (haptic and stays), (haptic, stays, brake)
+
+
+def test_a_haptic_driver_whose_foot_stays_still_brakes_for_a_standing_car():
+    scn = RingScenario(driver=DriverConfig(haptic_foot_stays=True))
+    log: list = []
+    min_gap, v_end = stop_behind_standing_car(
+        participant(PopulationConfig(), 1), haptic=True, scn=scn, ttc_log=log
+    )
+    assert v_end == 0.0 and min_gap > 0.3
+    assert max(b for _, b in log) > 0.1  # the looming leader is braked for with the pedal
+
+
 def test_a_haptic_force_is_felt_within_the_haptic_reaction_time():
     """The felt stiffening follows a step through a lag of ``haptic_reaction_s`` (0.3 s)."""
     d = Driver(quiet_params(haptic_reaction_s=0.3))
@@ -274,6 +307,26 @@ def test_driver_learns_from_a_pedal_that_pushes_back():
     for _ in range(50_000):
         d.feel_stiffness(jnd + 1.0)
     assert d.desired_speed_mps == pytest.approx(QUIET.driver.min_desired_speed_factor * 7.0)
+
+
+def test_a_learned_slowdown_fades_without_pushback_at_the_recovery_rate():
+    """Without a noticed stiffening the desired speed returns to the driver's own at
+    ``cue_recovery_rate_per_s``; at 0 (the model before) the slowdown stays."""
+    for rate in (0.0, 0.05):
+        scn = RingScenario(
+            driver=DriverConfig(speed_error_inv_ttc=0.0, cue_recovery_rate_per_s=rate)
+        )
+        d = Driver(quiet_params(cue_learning_rate_per_s=1.0, haptic_reaction_s=DT), scn=scn)
+        own = d.desired_speed_mps
+        for _ in range(50_000):
+            d.feel_stiffness(QUIET.driver.stiffness_jnd + 1.0)
+        low = d.desired_speed_mps
+        assert low == pytest.approx(QUIET.driver.min_desired_speed_factor * 7.0)
+        for _ in range(round(20.0 / DT)):  # 20 s without pushback
+            d.feel_stiffness(0.0)
+        expected = own - (own - low) * np.exp(-rate * 20.0)
+        assert d.desired_speed_mps == pytest.approx(expected, rel=1e-6)
+        assert (d.desired_speed_mps > low) is (rate > 0.0)
 
 
 def test_haptic_feedback_lowers_desired_speed_only_in_haptic():

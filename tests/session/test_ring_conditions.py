@@ -150,3 +150,38 @@ def test_streaming_output_equals_in_memory(ring_scenario, tmp_path, fmt):
         groups = pq.ParquetFile(runs[170].out_dir / "trajectories.parquet").metadata.num_row_groups
         assert groups == -(-steps // 170)  # row groups of 170 steps
     assert not list(runs[170].out_dir.glob(".*.tmp"))
+
+
+def free_road_presses(ego: pd.DataFrame) -> int:
+    """Brake presses (rising edges above 5 %) with the leader not looming: opening, or a
+    time to collision above 10 s."""
+    pressed = (ego["brake"] > 0.05).to_numpy()
+    rows = ego.iloc[np.flatnonzero(pressed[1:] & ~pressed[:-1]) + 1]
+    closing = rows["speed_mps"] - rows["leader_speed_mps"]
+    return int(((closing <= 0.0) | (rows["gap_m"] > 10.0 * closing)).sum())
+
+
+def test_a_haptic_driver_whose_foot_stays_on_the_pedal_stops_braking_on_a_free_road(
+    ring_scenario, tmp_path
+):
+    """Population 31's participant 11 (reaction time 1.3 s, learning rate 7.6/s)
+    dissipates the jam with the haptic pedal, learns to want half the limit and drops 45 m
+    behind the flow. Slowing down with the brake (the model before) their speed control
+    oscillates, a press every few seconds with nothing ahead; with the foot kept on the
+    accelerator until the leader looms, the engine does those slowings and the speed
+    settles."""
+    seen = {}
+    for stays in (False, True):
+        driver = ring_scenario.driver.model_copy(update={"haptic_foot_stays": stays})
+        scn = short(ring_scenario, 300.0, seed=31)
+        r = run_session(
+            scn.model_copy(update={"participant": 11, "driver": driver}),
+            "haptic",
+            tmp_path / f"h{stays}",
+        )
+        ego = read_table(r.out_dir, "ego")
+        after = ego[(ego["t_s"] >= 150.0) & (ego["t_s"] < 300.0)]
+        assert r.metrics["jam_dissipated"] and after["gap_m"].mean() > 30.0
+        seen[stays] = (free_road_presses(after), after["speed_mps"].std())
+    assert seen[False][0] >= 15 and seen[True][0] == 0
+    assert seen[True][1] < 0.5 * seen[False][1]
