@@ -230,6 +230,19 @@ def act_on(s, accel_mps2: float, urgent: bool) -> float:
 
 
 @njit(cache=True)
+def leader_accel(s, gap_m: float, speed_mps: float, leader_speed_mps: float, c) -> float:
+    """The part of the personal IDM's acceleration the leader demands: its interaction
+    term, ``a (1 - (s*/s)^2)``, the free-road term left out."""
+    a_max = s.max_accel_mps2
+    v = max(speed_mps, 0.0)
+    dyn = v * s.time_headway_s + v * (v - leader_speed_mps) / (
+        2.0 * math.sqrt(a_max * s.comfort_decel_mps2)
+    )
+    s_star = s.min_gap_m + max(0.0, dyn)
+    return a_max * (1.0 - (s_star / max(gap_m, 0.1)) ** 2)
+
+
+@njit(cache=True)
 def intended_pedals(s, buf, noise, used, block, car, c) -> tuple[float, float]:
     """Intended ``(accelerator, brake)`` fractions, with motor noise on the accelerator.
 
@@ -241,13 +254,18 @@ def intended_pedals(s, buf, noise, used, block, car, c) -> tuple[float, float]:
     the leader's speed before the minimum gap, ``dv^2 / 2 (s - s0)``, or the IDM's if
     larger, as if the engine did not brake. On a haptic pedal with ``haptic_foot_stays``
     the foot stays on the accelerator, the pedal that informs it, until the leader looms:
-    a slowing beyond the engine's is then done by releasing the accelerator alone.
+    a slowing beyond the engine's is then done by releasing the accelerator alone. With
+    ``brake_for_leader_only`` the brake does only what the leader demands (the IDM
+    without its free-road term); a slowing to the driver's own desired speed beyond that
+    is left to the engine.
     """
     gap, v, vl = perceived(s, buf, noise, c)
     a = intended_accel(s, buf, noise, c)
     looms = c.looming_braking and a < 0.0 and looming(gap, v, vl, s.alarm_ttc_s)
     a = act_on(s, a, looms or s.intervening)
     acc, brake = pedals_for_accel(car, v, a)
+    if c.brake_for_leader_only and brake > 0.0 and not s.intervening:
+        brake = pedals_for_accel(car, v, max(a, leader_accel(s, gap, v, vl, c)))[1]
     if looms:
         needed = (v - vl) ** 2 / (2.0 * max(gap - s.min_gap_m, 0.5))
         acc = 0.0

@@ -126,6 +126,7 @@ class Params(NamedTuple):
     pedal_switch_s: float
     looming_braking: bool
     haptic_foot_stays: bool
+    brake_for_leader_only: bool
     cue_learning: bool
     cue_recovery_rate_per_s: float
     foot_damping_ratio: float
@@ -176,6 +177,7 @@ def params_of(scn) -> Params:
         d.pedal_switch_s,
         d.looming_braking,
         d.haptic_foot_stays,
+        d.brake_for_leader_only,
         d.cue_learning,
         d.cue_recovery_rate_per_s,
         d.foot_damping_ratio,

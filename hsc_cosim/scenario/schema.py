@@ -439,6 +439,10 @@ class DriverConfig(SchemaModel):
     stiffness_jnd: float = Field(0.2, ge=0, le=10, description="noticeable relative stiffening")
     min_desired_speed_factor: float = Field(0.5, gt=0, le=3, description="floor of learning")
     looming_braking: bool = Field(True, description="brake with the pedal when the leader looms")
+    brake_for_leader_only: bool = Field(
+        False,
+        description="brake for what the leader demands; slow to the desired speed on the engine",
+    )
     haptic_foot_stays: bool = Field(
         False, description="haptic: brake only when the leader looms, else release the pedal"
     )

@@ -175,10 +175,10 @@ def test_a_looming_leader_is_answered_with_the_brake_pedal():
     assert min(g for *_, g in on) > 0.5  # no contact
 
 
-def slow_down_on_a_free_road(haptic: bool, foot_stays: bool) -> tuple[float, float]:
+def slow_down_on_a_free_road(haptic: bool, **driver: bool) -> tuple[float, float]:
     """At 6 m/s, 100 m behind a leader as fast, a driver who wants 3.5 m/s: the largest
     brake press and the speed 20 s later."""
-    scn = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, haptic_foot_stays=foot_stays))
+    scn = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, **driver))
     params = quiet_params(desired_speed_factor=0.5)
     car = SingleCar(Driver(params, haptic=haptic, seed=3, scn=scn, speed=6.0).ch)
     brake = 0.0
@@ -193,9 +193,22 @@ def test_a_haptic_driver_whose_foot_stays_slows_down_on_the_engine():
     releasing the accelerator (the engine brakes) and keeps the foot off the brake; a
     manual driver, or a haptic one without the key, presses the brake."""
     for haptic, stays in ((False, True), (True, False), (True, True)):
-        brake, v = slow_down_on_a_free_road(haptic, stays)
+        brake, v = slow_down_on_a_free_road(haptic, haptic_foot_stays=stays)
         assert v < 5.0  # slowed down either way
         assert (brake == 0.0) is (haptic and stays), (haptic, stays, brake)
+
+
+def test_a_driver_who_brakes_for_the_leader_only_slows_to_their_speed_on_the_engine():
+    """With ``brake_for_leader_only`` any driver slows to their own desired speed on the
+    engine (nothing ahead demands the brake), and still brakes for a braking leader."""
+    for haptic in (False, True):
+        for only in (False, True):
+            brake, v = slow_down_on_a_free_road(haptic, brake_for_leader_only=only)
+            assert v < 5.0
+            assert (brake == 0.0) is only, (haptic, only, brake)
+    scn = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, brake_for_leader_only=True))
+    log = leader_brakes(scn)
+    assert max(b for _, b, _ in log) > 0.1 and min(g for *_, g in log) > 0.5
 
 
 def test_a_haptic_driver_whose_foot_stays_still_brakes_for_a_standing_car():

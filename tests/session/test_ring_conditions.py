@@ -161,27 +161,29 @@ def free_road_presses(ego: pd.DataFrame) -> int:
     return int(((closing <= 0.0) | (rows["gap_m"] > 10.0 * closing)).sum())
 
 
-def test_a_haptic_driver_whose_foot_stays_on_the_pedal_stops_braking_on_a_free_road(
-    ring_scenario, tmp_path
+@pytest.mark.parametrize("key", ["brake_for_leader_only", "haptic_foot_stays"])
+def test_a_haptic_driver_who_slows_on_the_engine_stops_braking_on_a_free_road(
+    ring_scenario, tmp_path, key
 ):
     """Population 31's participant 11 (reaction time 1.3 s, learning rate 7.6/s)
     dissipates the jam with the haptic pedal, learns to want half the limit and drops 45 m
-    behind the flow. Slowing down with the brake (the model before) their speed control
-    oscillates, a press every few seconds with nothing ahead; with the foot kept on the
-    accelerator until the leader looms, the engine does those slowings and the speed
-    settles."""
+    behind the flow. Slowing down to that speed with the brake (both keys off: the model
+    before) their speed control oscillates, a press every few seconds with nothing ahead;
+    leaving those slowings to the engine, the speed settles and the brake stays off."""
     seen = {}
-    for stays in (False, True):
-        driver = ring_scenario.driver.model_copy(update={"haptic_foot_stays": stays})
+    for on in (False, True):
+        driver = ring_scenario.driver.model_copy(
+            update={"brake_for_leader_only": False, "haptic_foot_stays": False, key: on}
+        )
         scn = short(ring_scenario, 300.0, seed=31)
         r = run_session(
             scn.model_copy(update={"participant": 11, "driver": driver}),
             "haptic",
-            tmp_path / f"h{stays}",
+            tmp_path / f"{on}",
         )
         ego = read_table(r.out_dir, "ego")
         after = ego[(ego["t_s"] >= 150.0) & (ego["t_s"] < 300.0)]
         assert r.metrics["jam_dissipated"] and after["gap_m"].mean() > 30.0
-        seen[stays] = (free_road_presses(after), after["speed_mps"].std())
+        seen[on] = (free_road_presses(after), after["speed_mps"].std())
     assert seen[False][0] >= 15 and seen[True][0] == 0
     assert seen[True][1] < 0.5 * seen[False][1]
