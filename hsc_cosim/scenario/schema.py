@@ -440,7 +440,7 @@ class DriverConfig(SchemaModel):
     min_desired_speed_factor: float = Field(0.5, gt=0, le=3, description="floor of learning")
     looming_braking: bool = Field(True, description="brake with the pedal when the leader looms")
     brake_for_leader_only: bool = Field(
-        False,
+        True,
         description="brake for what the leader demands; slow to the desired speed on the engine",
     )
     haptic_foot_stays: bool = Field(

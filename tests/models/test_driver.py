@@ -193,7 +193,9 @@ def test_a_haptic_driver_whose_foot_stays_slows_down_on_the_engine():
     releasing the accelerator (the engine brakes) and keeps the foot off the brake; a
     manual driver, or a haptic one without the key, presses the brake."""
     for haptic, stays in ((False, True), (True, False), (True, True)):
-        brake, v = slow_down_on_a_free_road(haptic, haptic_foot_stays=stays)
+        brake, v = slow_down_on_a_free_road(
+            haptic, haptic_foot_stays=stays, brake_for_leader_only=False
+        )
         assert v < 5.0  # slowed down either way
         assert (brake == 0.0) is (haptic and stays), (haptic, stays, brake)
 
