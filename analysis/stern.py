@@ -126,12 +126,12 @@ def stern_section(sessions: Sequence[dict], n_cars: int) -> list[str]:
         "",
         "Computed from every car's trajectory as Stern et al. (2018) define them, each "
         f"session against its participant's `{reference}` session (the uncontrolled one: "
-        "every car driven by a person or SUMO's model, the same cars): a braking event is a car's acceleration falling below -tau, tau "
-        f"the mean over the cars of their acceleration std in the `{reference}` session "
-        f"(here {taus}); kappa is the events per vehicle per km "
-        "driven. In brackets the mean relative change from the reference over the "
-        "participants, with its 95 % interval. The paper's braking instances (brake presses) "
-        "are in the tables above.",
+        "every car driven by a person or SUMO's model, the same cars): a braking event is a "
+        "car's acceleration falling below -tau, tau the mean over the cars of their "
+        f"acceleration std in the `{reference}` session (here {taus}); kappa is the events "
+        "per vehicle per km driven. In brackets the mean relative change from the "
+        "reference over the participants, with its 95 % interval. The paper's braking "
+        "instances (brake presses) are in the tables above.",
         "",
         *stern_table(rows, reference),
         "",
