@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -29,6 +30,17 @@ SHARED_RUNS = (
 )
 """Fixtures that run sessions or a study once for several tests. ``make test`` runs with
 ``--dist loadgroup``: the tests that use one run on one worker, so it is run once."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Ctrl-C as a terminal has it, in this process and the commands the tests start.
+
+    A background job of a non-interactive shell (as CI starts ``make test``) inherits
+    SIGINT ignored, and so would every command a test starts: a command then keeps it
+    ignored, as a background job should, and the tests that press Ctrl-C would test
+    nothing."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

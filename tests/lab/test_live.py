@@ -326,11 +326,12 @@ def test_a_flooding_peer_still_gets_the_safe_state(tmp_path):
         "--out",
         str(out),
     ]
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         rc = main(args)
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
         pedal.kill()
         pedal.wait()
     assert rc == 1  # the pedal was lost: an incomplete drive
@@ -383,13 +384,14 @@ def live_session(tmp_path, condition, profile, duration_s=3.0, pause=None, scena
         "--out",
         str(out),
     ]
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         rc = main(args)
     finally:
         done.set()
         emu.join(5.0)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
     assert rc == 0
     return out, commands, json.loads((out / "run.json").read_text())
 
