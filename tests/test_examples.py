@@ -91,3 +91,24 @@ def test_the_learned_law_slows_for_a_near_leader_and_rises_slowly():
     assert low < up < low + (5.0 - low) * 0.1 / 4.0 + 1e-9  # a lag of 4 s over 0.1 s
     down = law.target_speeds(readings([3.0], [2.0], [2.0], 0.2, False, memory))[0]
     assert down == pytest.approx(low)  # it falls at once
+
+
+def test_every_import_in_the_docs_examples_names_what_exists():
+    """A ``from hsc_cosim... import ...`` line in a Python block of the docs or the README
+    imports: a name moved to another module breaks the example a user copies."""
+    import importlib.util
+    import re
+
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    block = re.compile(r"```python\n(.*?)```", re.S)
+    line = re.compile(r"^\s*from (hsc_cosim[\w.]*) import ([\w, ]+)$", re.M)
+    missing, seen = [], 0
+    for page in pages:
+        for code in block.findall(page.read_text()):
+            for module, names in line.findall(code):
+                for name in (n.strip() for n in names.split(",")):
+                    seen += 1
+                    found = hasattr(importlib.import_module(module), name)
+                    if not (found or importlib.util.find_spec(f"{module}.{name}")):
+                        missing.append(f"{page.name}: from {module} import {name}")
+    assert seen > 5 and not missing, missing
