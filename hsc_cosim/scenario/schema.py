@@ -241,11 +241,12 @@ class SensorConfig(SchemaModel):
             raise ValueError("sensor.period_s: must be a whole number of substep_s")
 
 
-RING_ENGINE_BRAKE_N = 350.0
+RING_ENGINE_BRAKE_N = 300.0
 """The ring's car: the paper's simulator has an accelerator and a brake pedal only, so its
 car has an automatic gearbox, whose torque converter passes little engine braking at the
-ring's speeds (calibrated on population seeds 1-10: docs/fidelity.md); the
-open roads keep the 900 N of a car coasting in a low gear."""
+ring's speeds (calibrated on population seeds 31-40 with Stern et al.'s braking events on
+traffic seeds 1-50: docs/fidelity.md); the open roads keep the 900 N of a car coasting in a
+low gear."""
 
 
 class VehicleConfig(SchemaModel):
