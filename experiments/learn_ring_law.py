@@ -299,9 +299,10 @@ def table(rows: list[dict]) -> list[str]:
             if r["law"] == "idm"
             else f"{100 * r['change']:+.1f} % [{100 * r['ci'][0]:+.1f}, {100 * r['ci'][1]:+.1f}]"
         )
+        presses = "-" if math.isnan(r["brakings"]) else f"{r['brakings']:.2f}"  # idm: no pedals
         lines.append(
             f"| {LABELS[r['law']]} | {r['dissipated']}/{r['n']} | {r['std']:.3f} | {ch} | "
-            f"{r['brakings']:.2f} | {r['speed']:.2f} | {r['gap']:.2f} | {r['least_gap']:.2f} | "
+            f"{presses} | {r['speed']:.2f} | {r['gap']:.2f} | {r['least_gap']:.2f} | "
             f"{r['collisions']} | {'-' if r['takeovers'] is None else r['takeovers']} |"
         )
     return lines
