@@ -37,7 +37,7 @@ controller:
 
 vehicle:
   mass_kg: 1500.0
-  engine_brake_force_n: 300.0  # two pedals only: an automatic gearbox (docs/fidelity.md)
+  engine_brake_force_n: 250.0  # two pedals only: an automatic gearbox (docs/fidelity.md)
 
 metrics:
   transient_s: 75.0

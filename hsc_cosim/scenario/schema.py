@@ -241,7 +241,7 @@ class SensorConfig(SchemaModel):
             raise ValueError("sensor.period_s: must be a whole number of substep_s")
 
 
-RING_ENGINE_BRAKE_N = 300.0
+RING_ENGINE_BRAKE_N = 250.0
 """The ring's car: the paper's simulator has an accelerator and a brake pedal only, so its
 car has an automatic gearbox, whose torque converter passes little engine braking at the
 ring's speeds (calibrated on population seeds 31-40 with Stern et al.'s braking events on

@@ -219,7 +219,7 @@ def test_a_haptic_driver_whose_foot_stays_still_brakes_for_a_standing_car():
     min_gap, v_end = stop_behind_standing_car(
         participant(PopulationConfig(), 1), haptic=True, scn=scn, ttc_log=log
     )
-    assert v_end == 0.0 and min_gap > 0.3
+    assert v_end < 1e-3 and min_gap > 0.3  # it stands (the engine braking fades as v does)
     assert max(b for _, b in log) > 0.1  # the looming leader is braked for with the pedal
 
 
@@ -346,8 +346,13 @@ def test_a_learned_slowdown_fades_without_pushback_at_the_recovery_rate():
 
 def test_haptic_feedback_lowers_desired_speed_only_in_haptic():
     """Settled at 5 m/s, the driver meets a standing car 15 m ahead: the controller wants the
-    pedal released at once, the driver's foot follows a reaction time later."""
-    sensitive = RingScenario(driver=DriverConfig(speed_error_inv_ttc=0.0, stiffness_jnd=0.1))
+    pedal released at once, the driver's foot follows a reaction time later. The car's
+    engine braking is pinned: it sets how far the settled pedal stands above the released
+    target, so how strong the cue is."""
+    sensitive = RingScenario(
+        driver=DriverConfig(speed_error_inv_ttc=0.0, stiffness_jnd=0.1),
+        vehicle=VehicleConfig(engine_brake_force_n=350.0),
+    )
     for haptic in (False, True):
         d = Driver(
             quiet_params(cue_learning_rate_per_s=1.0), haptic=haptic, speed=5.0, scn=sensitive

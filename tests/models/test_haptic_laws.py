@@ -264,7 +264,7 @@ def test_a_softer_schedule_lowers_the_force_felt_and_changes_the_drive(built_in,
     assert mine["accelerator_stiffness_n_per_rad"].max() <= k
     extra = built_in["accelerator_force_n"] - k * 0.3 * built_in["accelerator"]
     assert (
-        extra.max() > 1.0
+        extra.max() > 0.5  # the built-in pushes the foot back above the target
         and (mine["accelerator_force_n"] <= k * 0.3 * mine["accelerator"] + 1e-9).all()
     )
     assert np.abs(mine["accelerator"] - built_in["accelerator"]).max() > 0.01  # another trace
