@@ -29,12 +29,12 @@ class LearnedLaw:
 
     def __init__(
         self,
-        u_mps: float = 4.7178,
-        gap0_m: float = 4.4526,
-        headway_s: float = 0.2241,
-        closing_s: float = 2.4191,
-        width_m: float = 3.2653,
-        rise_s: float = 8.4648,
+        u_mps: float = 4.7109,
+        gap0_m: float = 4.435,
+        headway_s: float = 0.3868,
+        closing_s: float = 2.5893,
+        width_m: float = 2.6985,
+        rise_s: float = 8.4712,
     ) -> None:
         if width_m <= 0 or rise_s < 0 or u_mps <= 0:
             raise ValueError("width_m and u_mps must be positive, rise_s not negative")
