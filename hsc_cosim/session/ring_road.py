@@ -366,6 +366,15 @@ class RingRoad(Road):
             fleet.gap_m[0], fleet.leader_speed_mps[0] = out[0], out[2]
         self._gap[0] = out[0]
 
+    def _chain_step(self, k: int, t: float, failed: bool) -> tuple[float, bool, bool]:
+        """The ego's compiled step from row ``k`` (:func:`ring_step`, then its entry point):
+        the gap, whether the chain's noise needs a refill, and a contact."""
+        step = self._ring_step
+        gap, self.j, refill, contact = step(k, t, failed, *self._step_args)
+        if step is ring_step:
+            self._ring_step = entry_point(ring_step, k, t, failed, *self._step_args)
+        return gap, refill, contact
+
     def step(self, k: int, t: float, fleet: Fleet | None, failed: bool):
         """Row ``k`` of a synthetic ego in one compiled call (:func:`ring_step`), or two
         around a plugin law asked once per step (:func:`sense_ring`, the law,
@@ -375,9 +384,7 @@ class RingRoad(Road):
         car, ch = fleet.car, fleet.chain
         if ch.law is None:
             self._read(k, t)
-            gap, self.j, refill, contact = self._ring_step(k, t, failed, *self._step_args)
-            if self._ring_step is ring_step:
-                self._ring_step = entry_point(ring_step, k, t, failed, *self._step_args)
+            gap, refill, contact = self._chain_step(k, t, failed)
         else:
             gap, self.j = self._sense_ring(k, t, *self._read(k, t))
             contact = gap <= 0.0
@@ -407,10 +414,7 @@ class RingRoad(Road):
         What :meth:`step`, the session engine and :meth:`observe` do, in one call."""
         if not self._compiled:
             raise RuntimeError("advance_observed: the ego's chain is not compiled")
-        step = self._ring_step
-        _, self.j, refill, _ = step(k, t, False, *self._step_args)
-        if step is ring_step:
-            self._ring_step = entry_point(ring_step, k, t, False, *self._step_args)
+        _, refill, _ = self._chain_step(k, t, False)
         if refill:
             ch = self._car.chain
             ch._refill(ch.substeps)
