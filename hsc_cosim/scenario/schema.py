@@ -577,9 +577,9 @@ class RingScenario(Timing):
                 f"but the ring is {self.ring_length_m:.1f} m"
             )
         longest = max(t.length_m, self.vehicle.length_m)
-        if t.placement == "bunched" and t.bunched_spacing_m < longest + t.min_gap_m:
-            raise ValueError(
-                f"traffic.bunched_spacing_m: SUMO inserts cars at least a car "
+        if t.placement == "bunched" and t.bunched_spacing_m <= longest + t.min_gap_m:
+            raise ValueError(  # SUMO 1.28 inserts none at exactly a car and its minGap
+                f"traffic.bunched_spacing_m: SUMO inserts cars more than a car "
                 f"and traffic.min_gap_m apart ({longest + t.min_gap_m:g} m)"
             )
         if self.vehicle.max_speed_mps != VehicleConfig().max_speed_mps:

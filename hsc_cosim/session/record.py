@@ -44,6 +44,10 @@ class SessionError(RuntimeError):
         super().__init__(message)
         self.out_dir = out_dir
 
+    def __reduce__(self) -> tuple[type, tuple[str, Path]]:
+        """Pickle with both arguments: a worker process's error reaches its parent intact."""
+        return (type(self), (str(self), self.out_dir))
+
 
 def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
     """Close SUMO (its output files complete; not a script's simulation: ``close``

@@ -166,6 +166,18 @@ def test_a_session_whose_metrics_fail_ends_by_error(tmp_path):
     assert "metrics not computed: IndexError" in metrics["warnings"][0]
 
 
+def test_a_session_error_crosses_a_process_boundary():
+    """A SessionError pickles with its run directory: a worker's failed session reaches
+    its parent as itself, not as the pool's unpickling TypeError."""
+    import pickle
+
+    from hsc_cosim.session.record import SessionError
+
+    back = pickle.loads(pickle.dumps(SessionError("SumoError: SUMO stopped", Path("/r/run"))))
+    assert isinstance(back, SessionError)
+    assert str(back) == "SumoError: SUMO stopped" and back.out_dir == Path("/r/run")
+
+
 @pytest.mark.sumo
 def test_a_study_counts_a_session_without_metrics_failed(tmp_path, capsys):
     cfg = road_config(tmp_path / "mine", NOBODY, end_s=30.0)

@@ -330,7 +330,8 @@ def test_the_file_is_valid_on_its_own_and_dotted_keys_keep_defaults(tmp_path):
         load_scenario(RING_YAML, parse_set("population.reaction_time_s.center=9"))
     for text, needle in (
         ("vehicle.max_speed_mps=30", "does nothing on the ring"),
-        ("traffic.length_m=6", "at least a car and traffic.min_gap_m apart"),
+        ("traffic.length_m=6", "more than a car and traffic.min_gap_m apart"),
+        ("traffic.min_gap_m=2.5", "(7.5 m)"),  # exactly 7.5 m: SUMO inserts none
         ("traffic.eidm_params={vehdynamics: 1}", "change nothing"),
     ):
         with pytest.raises(ScenarioError, match=re.escape(needle)):
