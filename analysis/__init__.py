@@ -6,10 +6,56 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -> Path:
+def analyze(
+    study: Path, recompute: bool = False, compare: Path | None = None, pdf: bool = False
+) -> Path:
     """Analyse a study directory (its tables, figures and report) by its scenario's kind
     (the analysis's one dispatch on :data:`hsc_cosim.scenario.kinds.KINDS`); return the
-    report's path. ``compare``: a second ring study to set beside it."""
+    report's path. ``compare``: a second ring study to set beside it; ``pdf``: every
+    figure also as PDF."""
+    from hsc_cosim.analysis.stamp import remove_stamp, write_stamp
+    from hsc_cosim.analysis.style import pdf_copies
+
+    from hsc_cosim.storage.rundir import locked
+
+    with locked(study, "study"), pdf_copies(pdf):  # the stamp is the state it analysed
+        remove_stamp(study)
+        report = _analyze(study, recompute, compare)
+        write_stamp(study, analysis_options(study, recompute, compare, pdf), report)
+    return report
+
+
+def analysis_options(study: Path, recompute: bool, compare: Path | None, pdf: bool) -> dict:
+    """What an analysis ran with, as its stamp records it: whether its metrics are the
+    current code's (recomputed, or its sessions ran this code), the PDFs, and the
+    compared study with its own state."""
+    from hsc_cosim.analysis.stamp import state_digest
+
+    from hsc_cosim import source_digest
+    from hsc_cosim.studies.plan import StudyError, read_plan, read_populations
+
+    try:
+        seeds = read_populations(study)
+        plans = [read_plan(study / f"pop{s}") for s in seeds] if seeds else [read_plan(study)]
+        ran = {p.get("versions", {}).get("source_digest") for p in plans}
+    except (StudyError, OSError, ValueError):
+        ran = set()  # the analysis says what is wrong
+    current = recompute or ran == {source_digest()}
+    other = None if compare is None else state_digest(compare, {})
+    return {"current_metrics": current, "pdf": pdf, "compare": str(compare), "compared": other}
+
+
+def current_report(
+    study: Path, recompute: bool = False, compare: Path | None = None, pdf: bool = False
+) -> Path | None:
+    """The report of ``study`` if its analysis on disk is current (nothing changed since,
+    :mod:`hsc_cosim.analysis.stamp`) for these options, else None."""
+    from hsc_cosim.analysis.stamp import current
+
+    return current(Path(study), analysis_options(Path(study), recompute, compare, pdf))
+
+
+def _analyze(study: Path, recompute: bool, compare: Path | None) -> Path:
     from hsc_cosim.scenario.kinds import KINDS
     from hsc_cosim.studies.plan import StudyError, read_plan, read_populations
 
@@ -27,7 +73,7 @@ def analyze(study: Path, recompute: bool = False, compare: Path | None = None) -
         with locked(study, "validation"):
             remove_pooled(study)  # a population that fails leaves no old pooling
             for seed in seeds:
-                analyze(study / f"pop{seed}", recompute=recompute)
+                _analyze(study / f"pop{seed}", recompute, None)
             return analyze_populations(study, seeds)
     if KINDS[read_plan(study)["kind"]].open_road:
         if compare is not None:

@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from hsc_cosim.analysis.stats import mean_ci
+from hsc_cosim.analysis.stats import mean_ci, paired_t
 from hsc_cosim.analysis.style import CONDITION_COLOURS, plt, save_figure
-from scipy import stats as sps
 
 from hsc_cosim.lab import questionnaire as acceptance
 
@@ -40,12 +39,14 @@ def acceptance_tests(table: pd.DataFrame) -> pd.DataFrame:
     for score in SCORES:
         for system in acceptance.SYSTEMS:
             v = table.loc[table["system"] == system, score].to_numpy(dtype=float)
-            t, p = sps.ttest_1samp(v, 0.0) if v.size > 1 else (np.nan, np.nan)
+            one = paired_t(v, np.zeros_like(v))  # a one-sample t-test against 0
+            t, p = one.statistic, one.pvalue
             rows.append(_row(score, system, v, t, p))
         wide = table.pivot(index="participant", columns="system", values=score).dropna()
         if set(acceptance.SYSTEMS) <= set(wide.columns) and len(wide) > 1:
             d = (wide["haptic"] - wide["automated"]).to_numpy(dtype=float)
-            t, p = sps.ttest_rel(wide["haptic"], wide["automated"])
+            both = paired_t(wide["haptic"], wide["automated"])
+            t, p = both.statistic, both.pvalue
         else:
             d, t, p = np.array([]), np.nan, np.nan
         rows.append(_row(score, "haptic vs automated", d, t, p))

@@ -1,8 +1,8 @@
 """The paper's figures (section IV) from a study's exported runs, plus a time-space diagram.
 
 Every function reads run directories (``DIR/runs/<participant>-<condition>``) and the
-study's ``metrics.csv`` table and writes one figure as PNG and PDF
-(:func:`hsc_cosim.analysis.style.save_figure`), in one style: condition colours as in every other
+study's ``metrics.csv`` table and writes one figure as PNG (and PDF on request,
+:func:`hsc_cosim.analysis.style.save_figure`), in one style: condition colours as in every other
 figure, units on the axes, n per group, the silent failure marked, collisions marked,
 censored values (a jam still alive at the window's end) drawn as censored.
 """
@@ -22,6 +22,8 @@ from hsc_cosim.analysis.style import (
     FAILURE_STYLE,
     OKABE_ITO,
     PEDAL_COLOURS,
+    pdf_copies,
+    pdf_wanted,
     save_figure,
 )
 
@@ -464,9 +466,11 @@ FIGURE_MAKERS = (
 """The report's figures, in its order."""
 
 
-def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple[str, str]:
-    """Draw figure ``name`` into ``path``; ``(path, "")`` or ``("", the reason)``: a figure's
-    data problem is reported, never fatal."""
+def _draw(
+    name: str, study: Path, ok: pd.DataFrame, k: int, path: Path, pdf: bool
+) -> tuple[str, str]:
+    """Draw figure ``name`` into ``path`` (and its PDF if ``pdf``); ``(path, "")`` or
+    ``("", the reason)``: a figure's data problem is reported, never fatal."""
     makers = {
         "participant_signals": lambda p: participant_signals(study, ok, k, p),
         "neighbour_speeds": lambda p: neighbour_speeds(study, ok, k, p),
@@ -476,7 +480,8 @@ def _draw(name: str, study: Path, ok: pd.DataFrame, k: int, path: Path) -> tuple
         "time_space": lambda p: time_space(study, ok, k, p),
     }
     try:
-        return str(makers[name](path)), ""
+        with pdf_copies(pdf):
+            return str(makers[name](path)), ""
     except NotKeptError:
         plt.close("all")
         return "", f"Figure {name} is not drawn: the sessions kept no trajectories (output.keep)."
@@ -501,8 +506,9 @@ def all_figures(
 ) -> tuple[dict[str, Path], list[str]]:
     """Every figure of the report, into ``study/figures``: name -> PNG path, and notes.
 
-    The figures are drawn on ``workers`` forked processes at once (drawing and saving
-    twelve PNG and PDF files is most of an analysis; each figure is independent). A
+    The figures are drawn on ``workers`` forked processes at once (drawing them is most
+    of an analysis; each figure is independent), each also as PDF within
+    :func:`~hsc_cosim.analysis.style.pdf_copies`. A
     figure that cannot be drawn (a study without complete sessions of its kind) is left
     out with a note saying why; it never stops the report.
     """
@@ -515,7 +521,8 @@ def all_figures(
     if ok.empty:
         return {}, []
     k = representative(ok)  # verified by the analysis: not hashed again here
-    jobs = [(name, study, ok, k, fig_dir / f"{name}.png") for name in FIGURE_MAKERS]
+    pdf = pdf_wanted()  # the forked workers are told: a context does not cross a fork
+    jobs = [(name, study, ok, k, fig_dir / f"{name}.png", pdf) for name in FIGURE_MAKERS]
     if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
         pool = ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("fork"), initializer=_figure_worker

@@ -16,12 +16,23 @@ from itertools import combinations
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
+from scipy import special  # the distributions' functions: scipy.stats costs 1 s to import
 
 from hsc_cosim.metrics.registry import RING, Metric, of_kind
 from hsc_cosim.metrics.registry import bounds as metric_bounds
 
 ALPHA = 0.05
+
+
+def t_two_sided_p(t: float, df: float) -> float:
+    """Two-sided p-value of Student's ``t`` with ``df`` degrees of freedom."""
+    return float(2.0 * special.stdtr(df, -abs(t)))
+
+
+def t_quantile(q: float, df: float) -> float:
+    """The ``q`` quantile of Student's t with ``df`` degrees of freedom."""
+    return float(special.stdtrit(df, q))
+
 
 #: (metric, condition a, condition b) -> (|statistic|, p) printed in the paper
 PAPER: dict[tuple[str, str, str], tuple[float, float]] = {
@@ -85,12 +96,12 @@ def paired_t(a: Sequence[float], b: Sequence[float]) -> TestResult:
         if d[0] == 0:
             return TestResult(0.0, 1.0, int(x.size), 0.0, 0.0, (0.0, 0.0))
         return TestResult(float("nan"), float("nan"), int(x.size), diff=float(d[0]))
-    res = sps.ttest_rel(x, y)
     sd = float(np.std(d, ddof=1))
+    t = float(np.mean(d)) / (sd / np.sqrt(d.size))
     lo, hi = mean_ci(d)
     return TestResult(
-        float(res.statistic),
-        float(res.pvalue),
+        t,
+        t_two_sided_p(t, d.size - 1),
         int(x.size),
         float(np.mean(d)) / sd,
         float(np.mean(d)),
@@ -116,7 +127,7 @@ def mean_ci(
     v = v[np.isfinite(v)]
     if v.size < 2:
         return float("nan"), float("nan")
-    half = sps.t.ppf(0.5 + level / 2, v.size - 1) * np.std(v, ddof=1) / np.sqrt(v.size)
+    half = t_quantile(0.5 + level / 2, v.size - 1) * np.std(v, ddof=1) / np.sqrt(v.size)
     lo, hi = bounds if bounds is not None else metric_bounds(metric or "")
     return float(max(np.mean(v) - half, lo)), float(min(np.mean(v) + half, hi))
 
@@ -126,16 +137,16 @@ def binomial_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     if n == 0:
         return float("nan"), float("nan")
     a = (1.0 - level) / 2.0
-    lo = 0.0 if k == 0 else float(sps.beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(sps.beta.ppf(1.0 - a, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(special.betaincinv(k, n - k + 1, a))
+    hi = 1.0 if k == n else float(special.betaincinv(k + 1, n - k, 1.0 - a))
     return lo, hi
 
 
 def poisson_ci(k: int, level: float = 0.95) -> tuple[float, float]:
     """Exact (Garwood 1936) interval of the mean of a Poisson count ``k``."""
     a = (1.0 - level) / 2.0
-    lo = 0.0 if k == 0 else float(sps.chi2.ppf(a, 2 * k) / 2.0)
-    return lo, float(sps.chi2.ppf(1.0 - a, 2 * k + 2) / 2.0)
+    lo = 0.0 if k == 0 else float(special.chdtri(2 * k, 1.0 - a) / 2.0)
+    return lo, float(special.chdtri(2 * k + 2, a) / 2.0)
 
 
 def kaplan_meier(times: Sequence[float], censored: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
@@ -189,7 +200,9 @@ def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> TestResult:
         return TestResult(float("nan"), float("nan"), int(x.size), diff=0.0)
     chi2 = (abs(b_ - c_) - 1.0) ** 2 / (b_ + c_)
     odds = b_ / c_ if c_ else float("inf")
-    return TestResult(float(chi2), float(sps.chi2.sf(chi2, 1)), int(x.size), odds, float(b_ + c_))
+    return TestResult(
+        float(chi2), float(special.chdtrc(1, chi2)), int(x.size), odds, float(b_ + c_)
+    )
 
 
 def _paired(table: pd.DataFrame, metric: str, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:

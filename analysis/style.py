@@ -2,12 +2,16 @@
 
 Colours are Okabe and Ito's palette (*Color Universal Design*, 2008), distinguishable
 with every common colour-vision deficiency; each condition keeps its colour in every
-figure. Figures are saved as PNG at :data:`DPI` and as PDF (vector: lines and text
-stay sharp at any zoom; dense scatters and rasters are embedded as images).
+figure. Figures are saved as PNG at :data:`DPI`, and on request (:func:`pdf_copies`,
+``hsc-cosim analyze --pdf``) also as PDF (vector: lines and text stay sharp at any zoom;
+dense scatters and rasters are embedded as images).
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+from contextvars import ContextVar
 from pathlib import Path
 
 import matplotlib
@@ -57,11 +61,32 @@ RC = {
 plt.rcParams.update(RC)  # the analysis's own processes draw only in this style
 
 
+_PDF = ContextVar("pdf_copies", default=False)
+
+
+@contextlib.contextmanager
+def pdf_copies(wanted: bool) -> Iterator[None]:
+    """Within the block, :func:`save_figure` also writes each figure as PDF if ``wanted``
+    (drawing a PDF costs about half a figure's time)."""
+    token = _PDF.set(wanted)
+    try:
+        yield
+    finally:
+        _PDF.reset(token)
+
+
+def pdf_wanted() -> bool:
+    """Whether :func:`save_figure` writes PDF copies here (:func:`pdf_copies`)."""
+    return _PDF.get()
+
+
 def save_figure(fig: plt.Figure, png: Path) -> Path:
-    """Write ``png`` (at :data:`DPI`) and the same figure as PDF beside it; return ``png``."""
+    """Write ``png`` (at :data:`DPI`), and the same figure as PDF beside it within
+    :func:`pdf_copies`; return ``png``."""
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=DPI)
-    fig.savefig(png.with_suffix(".pdf"))
+    if pdf_wanted():
+        fig.savefig(png.with_suffix(".pdf"))
     plt.close(fig)
     return png

@@ -323,7 +323,10 @@ def sessions(study_dir: str | os.PathLike) -> pd.DataFrame:
 
 
 def analyze_study(
-    study_dir: str | os.PathLike, recompute: bool = False, compare: str | os.PathLike | None = None
+    study_dir: str | os.PathLike,
+    recompute: bool = False,
+    compare: str | os.PathLike | None = None,
+    pdf: bool = False,
 ) -> Path:
     """Rebuild a study's metrics, statistics, figures and report (``hsc-cosim analyze``).
 
@@ -335,6 +338,8 @@ def analyze_study(
         Compute every session's metrics again from its files (else its ``metrics.json``).
     compare : str or PathLike, optional
         Another ring study whose participants the report puts beside these.
+    pdf : bool
+        Every figure also as a vector PDF beside its PNG.
 
     Returns
     -------
@@ -353,9 +358,28 @@ def analyze_study(
     """
     from hsc_cosim.analysis import analyze
 
-    return analyze(
-        Path(study_dir), recompute=recompute, compare=Path(compare) if compare is not None else None
-    )
+    other = Path(compare) if compare is not None else None
+    return analyze(Path(study_dir), recompute=recompute, compare=other, pdf=pdf)
+
+
+def current_analysis(
+    study_dir: str | os.PathLike,
+    recompute: bool = False,
+    compare: str | os.PathLike | None = None,
+    pdf: bool = False,
+) -> Path | None:
+    """The report of a study whose analysis on disk is current for these options (nothing
+    in the study, the code or the options changed since, ``analysis.json``), else None.
+
+    Examples
+    --------
+    >>> current_analysis("results/study") or analyze_study("results/study")  # doctest: +SKIP
+    PosixPath('results/study/report.md')
+    """
+    from hsc_cosim.analysis import current_report
+
+    other = Path(compare) if compare is not None else None
+    return current_report(Path(study_dir), recompute=recompute, compare=other, pdf=pdf)
 
 
 def run_metrics(run_dir: str | os.PathLike) -> dict:

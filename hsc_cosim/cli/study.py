@@ -28,7 +28,10 @@ def add_commands(cmd: Command) -> None:
         metavar="STUDY_DIR",
         help="ring studies: put another study's participants beside these (human beside synthetic)",
     )
-
+    an.add_argument("--pdf", action="store_true", help="every figure also as a vector PDF")
+    an.add_argument(
+        "--force", action="store_true", help="analyse again even if nothing changed since"
+    )
     an.set_defaults(handler=_analyze)
 
 
@@ -351,5 +354,12 @@ def _study(args: argparse.Namespace) -> int:
 def _analyze(args: argparse.Namespace) -> int:
     from hsc_cosim import api
 
-    print(f"report: {api.analyze_study(args.study_dir, recompute=True, compare=args.compare)}")
+    options = {"recompute": True, "compare": args.compare, "pdf": args.pdf}
+    report = None if args.force else api.current_analysis(args.study_dir, **options)
+    if report is not None:
+        print(
+            f"hsc-cosim: {args.study_dir}: unchanged since its analysis (its files, the code "
+            "and the options): nothing to do (--force analyses it again)"
+        )
+    print(f"report: {report or api.analyze_study(args.study_dir, **options)}")
     return 0

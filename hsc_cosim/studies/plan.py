@@ -57,6 +57,7 @@ STUDY_FILES = (
     "protocol.json",
     "acceptance.csv",
     "acceptance_stats.csv",
+    "analysis.json",
     ".lock",
 )
 STUDY_TREE: Tree = {
@@ -68,6 +69,7 @@ STUDY_TREE: Tree = {
 DERIVED = ("sessions.csv", "metrics.csv", "stats.csv", "summary.csv", "report.md", "report.html")
 """Files rebuilt by every study run and analysis (removed first, so none is ever stale)."""
 ANALYSIS = (
+    "analysis.json",
     "metrics.csv",
     "stats.csv",
     "summary.csv",
@@ -520,6 +522,7 @@ POPULATIONS_TREE: Tree = {
             "predictive_check.png",
             "predictive_check.pdf",
             "report.md",
+            "analysis.json",
             ".lock",
         )
     ),

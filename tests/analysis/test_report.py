@@ -58,14 +58,53 @@ def pdf_path_operators(path: Path) -> int:
 
 
 @pytest.mark.sumo
-def test_every_figure_is_a_png_and_a_vector_pdf(study):
+def test_every_figure_is_a_png_and_on_request_a_vector_pdf(study, tmp_path, capsys):
     for name in FIGURES:
-        png, pdf = study / "figures" / f"{name}.png", study / "figures" / f"{name}.pdf"
+        png = study / "figures" / f"{name}.png"
         assert png_dpi(png) >= 199.0, name
         assert 10_000 < png.stat().st_size < 800_000, (name, png.stat().st_size)
+    assert (study / "figures" / "time_space.png").stat().st_size < 500_000
+    assert not list((study / "figures").glob("*.pdf"))  # PDF copies only when asked
+    copy = tmp_path / "study"
+    shutil.copytree(study, copy, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["analyze", str(copy), "--pdf"]) == 0
+    assert "unchanged since" not in capsys.readouterr().out  # other options: analysed again
+    for name in FIGURES:
+        pdf = copy / "figures" / f"{name}.pdf"
         assert pdf.stat().st_size < 800_000, name
         assert pdf_path_operators(pdf) > 50, name  # axes, ticks and lines are vectors
-    assert (study / "figures" / "time_space.png").stat().st_size < 500_000
+
+
+@pytest.mark.sumo
+def test_analyze_of_an_unchanged_study_does_nothing_and_says_so(study, tmp_path, capsys):
+    copy = tmp_path / "study"
+    shutil.copytree(study, copy, ignore=shutil.ignore_patterns(".lock"))
+    assert main(["analyze", str(copy)]) == 0  # recomputed: the study's own analysis read them
+    capsys.readouterr()
+    written = {p: p.stat().st_mtime_ns for p in copy.rglob("*") if p.is_file()}
+    assert main(["analyze", str(copy)]) == 0
+    out = capsys.readouterr().out
+    assert "unchanged since its analysis" in out and f"report: {copy / 'report.md'}" in out
+    assert {p: p.stat().st_mtime_ns for p in copy.rglob("*") if p.is_file()} == written
+    for change in (
+        lambda: (copy / "figures" / "boxplots.png").unlink(),  # an output gone
+        lambda: (copy / "report.md").write_text("edited"),  # an output edited
+        lambda: (copy / "analysis.json").write_text("{"),  # a damaged stamp
+        lambda: _edit_metric(copy / "runs" / "01-manual" / "metrics.json"),  # an input
+    ):
+        change()
+        assert main(["analyze", str(copy)]) == 0
+        assert "unchanged since" not in capsys.readouterr().out
+        assert (copy / "figures" / "boxplots.png").exists()
+    assert main(["analyze", str(copy), "--force"]) == 0
+    assert "unchanged since" not in capsys.readouterr().out
+
+
+def _edit_metric(path: Path) -> None:
+    """The same size, another value: the stamp hashes small files, not only their size."""
+    text = path.read_text()
+    path.write_text(text.replace('"teleports": 0', '"teleports": 1', 1))
+    assert path.read_text() != text
 
 
 @pytest.mark.sumo
@@ -153,6 +192,30 @@ def test_paired_t_effect_size_and_interval():
     ci = sps.ttest_rel(a, b).confidence_interval(0.95)
     assert res.ci == pytest.approx((ci.low, ci.high))
     assert mean_ci(d) == pytest.approx((ci.low, ci.high))
+
+
+def test_the_distributions_are_scipy_stats_own():
+    """The tests' p-values and intervals from scipy.special equal scipy.stats' (whose
+    import costs the analysis a second)."""
+    from hsc_cosim.analysis.stats import binomial_ci, poisson_ci, t_quantile, t_two_sided_p
+
+    for df in (1, 5, 23, 479):
+        for t in (0.0, 0.41, 2.2, 5.39, 40.0):
+            assert t_two_sided_p(t, df) == pytest.approx(2 * sps.t.sf(t, df), rel=1e-12)
+        assert t_quantile(0.975, df) == pytest.approx(sps.t.ppf(0.975, df), rel=1e-12)
+    for k, n in ((1, 24), (9, 24), (23, 24), (78, 480)):
+        lo, hi = sps.beta.ppf(0.025, k, n - k + 1), sps.beta.ppf(0.975, k + 1, n - k)
+        assert binomial_ci(k, n) == pytest.approx((lo, hi), rel=1e-12)
+    for k in (1, 10, 126):
+        lo, hi = sps.chi2.ppf(0.025, 2 * k) / 2, sps.chi2.ppf(0.975, 2 * k + 2) / 2
+        assert poisson_ci(k) == pytest.approx((lo, hi), rel=1e-12)
+    a = [True] * 6 + [False] * 2 + [True] * 3 + [False] * 13
+    b = [False] * 6 + [True] * 2 + [True] * 3 + [False] * 13
+    chi2 = (abs(6 - 2) - 1) ** 2 / 8
+    assert mcnemar(a, b).pvalue == pytest.approx(sps.chi2.sf(chi2, 1), rel=1e-12)
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=24), rng.normal(size=24)
+    assert paired_t(x, y).pvalue == pytest.approx(sps.ttest_rel(x, y).pvalue, rel=1e-12)
 
 
 def test_mcnemar_odds_ratio_of_discordant_pairs():
