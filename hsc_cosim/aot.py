@@ -1,5 +1,5 @@
-"""The ring's kernels compiled ahead of time (``python -m hsc_cosim.aot``, run by
-``make install``): a fresh process then imports no numba."""
+"""The ring's kernels and the open road's chain compiled ahead of time (``python -m
+hsc_cosim.aot``, run by ``make install``): a fresh process then imports no numba."""
 
 from __future__ import annotations
 
@@ -19,13 +19,16 @@ from hsc_cosim.models.kernels import (
 
 
 def build(out_dir: Path = AOT_DIR) -> Path:
-    """Compile the ring's kernels ahead of time for the default ring scenario's types.
+    """Compile the ring's kernels and the open road's chain kernel ahead of time for the
+    default ring and highway scenarios' types.
 
     Writes ``ring_kernels*.so`` and ``ring_kernels.json`` (the sources' digest and each
     function's argument types) in ``out_dir``; returns the module's path.
     """
     from numba.pycc import CC
 
+    from hsc_cosim.models.chain import sample_chain_args
+    from hsc_cosim.scenario.open_road import HighwayScenario
     from hsc_cosim.session.ring import sample_ring_args
 
     _register_type()
@@ -35,7 +38,7 @@ def build(out_dir: Path = AOT_DIR) -> Path:
     cc.output_dir = str(out_dir)
     cc.verbose = False
     types_of = {}
-    for kernel, args in sample_ring_args():
+    for kernel, args in [*sample_ring_args(), *sample_chain_args(HighwayScenario())]:
         _without_blas_probe(kernel.dispatcher, *args)  # the signature numba infers
         d = kernel.dispatcher
         cc.export(kernel.__name__, d.overloads[d.signatures[-1]].signature)(kernel.py_func)

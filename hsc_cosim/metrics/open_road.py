@@ -41,7 +41,7 @@ import numpy as np
 import pyarrow as pa
 
 from hsc_cosim.models.traffic_rules import link_table, signal_passes
-from hsc_cosim.storage.atomic import read_json, table_batches
+from hsc_cosim.storage.atomic import arrow_array, numbers, read_json, table_batches
 from hsc_cosim.storage.rundir import listed
 
 GASOLINE_G_PER_L = 745.0
@@ -122,21 +122,38 @@ def _road_samples(
     run_dir: Path, info: dict, warmup_s: float, slow_mps: float, x_det: float
 ) -> _RoadSamples:
     """One pass over a highway's ``trajectories.parquet``, batch by batch."""
+    import pyarrow.compute as pc
+
     s = _RoadSamples()
     cols = ["t_s", "veh_id", "is_ego", "x_m", "y_m", "speed_mps"]
     for batch in table_batches(listed(run_dir, "trajectories", info), cols, 500_000):
-        b = batch.to_pandas().dropna(subset=["veh_id"])  # a step without a car: no sample
-        firsts = b.drop_duplicates("veh_id")
-        s.seen.update(zip(firsts["veh_id"], firsts["is_ego"], strict=True))
-        past = b[(b["x_m"] >= x_det) & (np.abs(b["y_m"]) < 50.0)]
-        for vid, t in past.groupby("veh_id")["t_s"].min().items():
-            s.first_past.setdefault(vid, t)
-        v = b.loc[b["t_s"] >= warmup_s, "speed_mps"].to_numpy()
+        b = batch.filter(pc.is_valid(batch["veh_id"]))  # a step without a car: no sample
+        code, names, firsts = _firsts(b)
+        s.seen.update(firsts)
+        t, x, y = numbers(b["t_s"]), numbers(b["x_m"]), numbers(b["y_m"])
+        past = (x >= x_det) & (np.abs(y) < 50.0)
+        first_t = np.full(len(names), np.inf)
+        np.minimum.at(first_t, code[past], t[past])
+        for k in np.flatnonzero(np.isfinite(first_t)):
+            s.first_past.setdefault(names[k], float(first_t[k]))
+        v = numbers(b["speed_mps"])[t >= warmup_s]
         s.n += v.size
         s.s1 += v.sum()
         s.s2 += np.square(v).sum()
         s.slow += np.count_nonzero(v < slow_mps)
     return s
+
+
+def _firsts(batch: pa.RecordBatch) -> tuple[np.ndarray, list[str], list[tuple[str, bool]]]:
+    """The rows' car codes, the cars' ids by code, and each car's ``is_ego`` in its first
+    row, in the order the cars first appear (rows of cars only)."""
+    import pyarrow.compute as pc
+
+    cars = pc.dictionary_encode(batch["veh_id"])
+    code, names = numbers(cars.indices).astype(np.int64), cars.dictionary.to_pylist()
+    ego = numbers(batch["is_ego"])
+    first = np.sort(np.unique(code, return_index=True)[1])
+    return code, names, [(names[code[i]], bool(ego[i])) for i in first]
 
 
 def _highway_flow(
@@ -354,11 +371,11 @@ class _Moves:
         if not batch.num_rows:
             return
         cars, lanes = pc.dictionary_encode(batch["veh_id"]), pc.dictionary_encode(batch["lane"])
-        car_of = cars.indices.to_numpy(zero_copy_only=False)
+        car_of = numbers(cars.indices)
         order = np.argsort(car_of, kind="stable")  # each car's rows together, in time order
-        car, lane = car_of[order], lanes.indices.to_numpy(zero_copy_only=False)[order]
-        t = batch["t_s"].to_numpy(zero_copy_only=False)[order]
-        ego = batch["is_ego"].to_numpy(zero_copy_only=False)[order]
+        car, lane = car_of[order], numbers(lanes.indices)[order]
+        t = numbers(batch["t_s"])[order]
+        ego = numbers(batch["is_ego"])[order]
         names, lane_names = cars.dictionary.to_pylist(), lanes.dictionary.to_pylist()
         watched = np.array([n in self.from_lanes for n in lane_names], dtype=bool)
         first = np.r_[True, car[1:] != car[:-1]]
@@ -404,15 +421,14 @@ def _network_samples(
     columns = ["t_s", "veh_id", "is_ego", "speed_mps", "lane"]
     for batch in table_batches(listed(run_dir, "trajectories", info), columns, 500_000):
         moves.add(batch)
-        firsts = batch.select(["veh_id", "is_ego"]).to_pandas().dropna().drop_duplicates("veh_id")
-        for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):
-            seen.setdefault(vid, bool(ego))
-        keep = pc.and_(pc.greater_equal(batch["t_s"], warmup_s), pc.is_valid(batch["lane"]))
-        b = batch.filter(keep)  # a step without a car (a null lane) has no sample
+        for vid, ego in _firsts(batch.filter(pc.is_valid(batch["veh_id"])))[2]:
+            seen.setdefault(vid, ego)
+        keep = (numbers(batch["t_s"]) >= warmup_s) & numbers(pc.is_valid(batch["lane"]))
+        b = batch.filter(arrow_array(keep))  # a step without a car (a null lane): no sample
         if not b.num_rows:
             continue
-        v = b["speed_mps"].to_numpy(zero_copy_only=False).astype(float)
-        ego = b["is_ego"].to_numpy(zero_copy_only=False).astype(np.int64)
+        v = numbers(b["speed_mps"]).astype(float)
+        ego = numbers(b["is_ego"]).astype(np.int64)
         groups.add(np.zeros(v.size, dtype=np.int64), v, slow_mps, 3)
         groups.add(1 + ego, v, slow_mps, 3)
         lanes = pc.dictionary_encode(b["lane"])  # a record batch's column: one array
@@ -420,7 +436,7 @@ def _network_samples(
         for lane in lanes.dictionary.to_pylist():
             edge = lane.rpartition("_")[0] if not lane.startswith(":") else ""
             codes.append(edge_ids.setdefault(edge, len(edge_ids)) if edge else -1)
-        idx = np.asarray(codes, dtype=np.int64)[lanes.indices.to_numpy(zero_copy_only=False)]
+        idx = np.asarray(codes, dtype=np.int64)[numbers(lanes.indices).astype(np.int64)]
         if len(edge_ids) > edges.n.size:
             grown = _Moments(len(edge_ids))
             for name in ("n", "s1", "s2", "slow"):

@@ -33,7 +33,7 @@ import numpy as np
 
 from hsc_cosim.models import driver as drv
 from hsc_cosim.models.haptic_laws import PedalReadings, ask, load_haptic_law
-from hsc_cosim.models.kernels import entry_point, njit
+from hsc_cosim.models.kernels import ahead_of_time, entry_point, njit
 from hsc_cosim.models.pedal_sources import PedalInput
 from hsc_cosim.models.plugins import (
     MEMORY,
@@ -139,6 +139,7 @@ class Chain:
         self._u = np.full(n_slots, scn.controller.u_mps)
         self._no_failure = np.zeros(n_slots, dtype=bool)
         self._advance = advance  # its compiled entry point after the first call
+        self.kernel = "none"  # which compiled it (run.json): none until its first call
         c = scn.controller
         self.law = load_law(c.target, c.params) if c.kind == "plugin" else None
         self.law_target, self.law_every_substep = c.target, c.rate == "substep"
@@ -397,6 +398,7 @@ class Chain:
             return fn(*args)
         out = kernel(*args)
         self._entries[kernel.__name__] = entry_point(kernel, *args)
+        self.kernel = "numba"  # the split sub-step's kernels are not compiled ahead of time
         return out
 
     def _ask_haptic_law(self, t_s: float) -> None:
@@ -453,6 +455,9 @@ class Chain:
             self.c,
             start,
         )
+        if self._advance is advance and plain:  # the first plain call: compiled ahead of time?
+            self._advance = ahead_of_time(advance, *args) or advance
+            self.kernel = "numba" if self._advance is advance else "ahead of time"
         refill = (self._advance if plain else advance)(*args)
         if self._advance is advance and plain:
             self._advance = entry_point(advance, *args)
@@ -556,6 +561,22 @@ class SingleCar:
             if self.on_substep is not None:
                 self.on_substep(self, t + dt, float(self._gap[0]))
         return float(s["speed_mps"])
+
+
+def sample_chain_args(scn) -> list[tuple[object, tuple]]:
+    """Arguments of an open road's chain kernel (:func:`advance`) for ``scn``'s chain, from
+    which :func:`hsc_cosim.aot.build` compiles it ahead of time."""
+    chain = Chain(scn, 1)
+    chain.activate(0, "external", haptic=True)
+    captured: list[tuple] = []
+
+    def capture(*args: object) -> bool:
+        captured.append(args)
+        return False
+
+    chain._advance = capture  # the arguments _advance_slots passes, as it passes them
+    chain.substep(0.0, np.array([10.0]), np.zeros(1))
+    return [(advance, captured[0])]
 
 
 def warm_up(scn) -> None:

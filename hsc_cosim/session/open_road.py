@@ -52,6 +52,7 @@ from hsc_cosim.session.recording import (
     convert_fcd,
     open_road_table,
 )
+from hsc_cosim.storage.atomic import numbers, string_array
 from hsc_cosim.storage.rundir import LOCK_NAME, RUN_TREE, claimed
 from hsc_cosim.sumo.bridge import SPEED_MODE_RIGHT_OF_WAY, SPEED_MODE_RULES, SumoBridge
 from hsc_cosim.sumo.launch import SumoError, sumo_messages, sumo_path
@@ -176,6 +177,7 @@ def _run_open_road(
         finally:
             if fleet is not None:
                 info["safety_interventions"] = fleet.safety_interventions()
+                info["kernel"] = fleet.chain.kernel
             record.closing(bridge)
     with record.ending():
         if bridge is not None:
@@ -472,15 +474,15 @@ class OpenRoad(Road):
 
         def table(b: pa.Table) -> pa.Table:
             if "vehicle_id" not in b.column_names:  # no car in the whole session
-                columns = {f"vehicle_{a}": pa.array([], t) for a, t in FCD_TYPES.items()}
-                b = pa.table({"timestep_time": pa.array([], pa.float64()), **columns})
+                columns = {f"vehicle_{a}": pa.nulls(0, t) for a, t in FCD_TYPES.items()}
+                b = pa.table({"timestep_time": pa.nulls(0, pa.float64()), **columns})
             b = b.filter(pc.is_valid(b["vehicle_id"]))
             self.rows += b.num_rows
-            equipped = pa.array(sorted(self.equipped), type=pa.string())
+            equipped = string_array(sorted(self.equipped))
             ids = b["vehicle_id"]
             return open_road_table(
                 {
-                    "t_s": pc.add(b["timestep_time"], step_s),
+                    "t_s": numbers(b["timestep_time"]) + step_s,
                     "veh_id": ids,
                     "is_ego": pc.is_in(ids, value_set=equipped),
                     "x_m": b["vehicle_x"],

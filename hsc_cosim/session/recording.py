@@ -14,8 +14,10 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from hsc_cosim.metrics.trajectory import OPEN_ROAD_TRAJECTORY
-from hsc_cosim.storage.atomic import TableStream, write_text
+from hsc_cosim.storage.atomic import TableStream, arrow_array, write_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -112,8 +114,8 @@ def open_road_table(columns: Mapping[str, object]) -> pa.Table:
 
     def column(values: object, kind: str) -> pa.Array | pa.ChunkedArray:
         t = pa.type_for_alias(kind)
-        if isinstance(values, pa.Array | pa.ChunkedArray):
-            return values if values.type == t else pc.cast(values, t)
-        return pa.array(values, t)
+        if not isinstance(values, pa.Array | pa.ChunkedArray):
+            values = arrow_array(np.asarray(values))  # pa.array would import pandas
+        return values if values.type == t else pc.cast(values, t)
 
     return pa.table({name: column(columns[name], k) for name, k in OPEN_ROAD_TRAJECTORY.items()})

@@ -206,31 +206,48 @@ def table_batches(path: Path, columns: Sequence[str], batch_rows: int) -> Iterat
     yield from reader
 
 
+def arrow_array(a: np.ndarray) -> pa.Array:
+    """A NumPy array of numbers or booleans as an Arrow array, from its buffer (no
+    conversion through pandas, which ``pa.array`` imports: 0.7 s of a fresh process)."""
+    import pyarrow as pa
+
+    a = np.ascontiguousarray(a)
+    if a.dtype == bool:
+        bits = np.packbits(a, bitorder="little")
+        return pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(bits)])
+    return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)])
+
+
+def string_array(names: Sequence[str]) -> pa.Array:
+    """Strings as an Arrow string array, from its buffers (as :func:`arrow_array`)."""
+    import pyarrow as pa
+
+    data = [n.encode() for n in names]
+    offsets = np.concatenate([[0], np.cumsum([len(d) for d in data])]).astype(np.int32)
+    buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))]
+    return pa.Array.from_buffers(pa.string(), len(data), buffers)
+
+
 def arrow_table(columns: dict[str, np.ndarray | tuple[np.ndarray, Sequence[str]]]) -> pa.Table:
     """An Arrow table of NumPy columns; a ``(indices, names)`` pair is a dictionary column
     (Parquet stores each name once: the car ids of a trajectory table)."""
     import pyarrow as pa
 
-    def array(a: np.ndarray) -> pa.Array:
-        a = np.ascontiguousarray(a)
-        if a.dtype == bool:
-            bits = np.packbits(a, bitorder="little")
-            return pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(bits)])
-        return pa.Array.from_buffers(pa.from_numpy_dtype(a.dtype), a.size, [None, pa.py_buffer(a)])
-
-    def strings(names: Sequence[str]) -> pa.Array:
-        data = [n.encode() for n in names]
-        offsets = np.concatenate([[0], np.cumsum([len(d) for d in data])]).astype(np.int32)
-        buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))]
-        return pa.Array.from_buffers(pa.string(), len(data), buffers)
-
     arrays = [
-        pa.DictionaryArray.from_arrays(array(c[0]), strings(c[1]))
+        pa.DictionaryArray.from_arrays(arrow_array(c[0]), string_array(c[1]))
         if isinstance(c, tuple)
-        else array(c)
+        else arrow_array(c)
         for c in columns.values()
     ]
     return pa.Table.from_arrays(arrays, names=list(columns))
+
+
+def numbers(column: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """A numeric or boolean Arrow column as NumPy, its nulls NaN (numbers only), read from
+    its buffers (``to_numpy`` imports pandas)."""
+    if hasattr(column, "num_chunks"):
+        column = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
+    return _numbers(column)
 
 
 def numpy_columns(table: pa.Table) -> dict[str, np.ndarray]:
@@ -257,6 +274,8 @@ def _numbers(a: pa.Array) -> np.ndarray:
 
     n, buffers = len(a), a.buffers()
     if pa.types.is_boolean(a.type):
+        if n == 0:
+            return np.zeros(0, dtype=bool)
         bits = np.unpackbits(np.frombuffer(buffers[1], np.uint8), bitorder="little")
         values = bits[a.offset : a.offset + n].astype(bool)
     else:
@@ -268,6 +287,8 @@ def _numbers(a: pa.Array) -> np.ndarray:
             else "i"
         )
         dtype = np.dtype(f"{kind}{a.type.bit_width // 8}")
+        if n == 0:  # an empty array may have no data buffer
+            return np.zeros(0, dtype=dtype)
         values = np.frombuffer(buffers[1], dtype, count=n, offset=a.offset * dtype.itemsize)
     if a.null_count:
         bits = np.unpackbits(np.frombuffer(buffers[0], np.uint8), bitorder="little")

@@ -1,6 +1,7 @@
 """The compiled kernels: ahead of time (``make install``) and numba give the same files to
-the bit, a stale build is never used, and a ring session's process imports neither numba
-nor pandas (their start-up would cost more than SUMO's whole session)."""
+the bit, a stale build is never used, and a session's process, ring or open road, imports
+neither numba nor pandas, scipy or matplotlib (their start-up would cost more than SUMO's
+whole session on a small network)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 from hsc_cosim.models import kernels
 from hsc_cosim.session.ring import sample_ring_args
 from hsc_cosim.session.ring_road import ring_step, sense_ring
-from tests.conftest import RING_YAML
+from tests.conftest import RING_YAML, ROOT
 
 pytestmark = pytest.mark.sumo
 
@@ -33,14 +34,17 @@ RUN = [
 ]
 MODULES = (
     "import sys; from hsc_cosim.cli import main; main({argv!r}); "
-    "print(sorted(m for m in ('numba', 'pandas') if m in sys.modules))"
+    "print(sorted(m for m in ('numba', 'pandas', 'scipy', 'matplotlib') if m in sys.modules))"
 )
+HIGHWAY = ["run", str(ROOT / "scenarios" / "highway.yaml"), "--duration", "120"]
 
 
-def run(tmp_path, name: str, condition: str, jit: bool) -> tuple[dict, list[str]]:
+def run(
+    tmp_path, name: str, condition: str, jit: bool, command: list[str] = RUN
+) -> tuple[dict, list[str]]:
     out = tmp_path / name
     env = os.environ | ({"HSC_COSIM_JIT": "1"} if jit else {})
-    argv = [*RUN, "--condition", condition, "--out", str(out)]
+    argv = [*command, "--condition", condition, "--out", str(out)]
     p = subprocess.run(
         [sys.executable, "-c", MODULES.format(argv=argv)],
         env=env,
@@ -62,6 +66,17 @@ def test_ahead_of_time_and_numba_write_the_same_files(tmp_path, condition):
     assert modules == [], f"a ring session imported {modules}"
     assert aot["ended_by"] == jit["ended_by"]
     for name in ("trajectories.parquet", "ego.parquet", "metrics.json"):
+        assert aot["files"][name]["sha256"] == jit["files"][name]["sha256"], name
+
+
+def test_an_open_roads_chain_is_compiled_ahead_of_time_to_the_bit(tmp_path):
+    aot, modules = run(tmp_path, "aot", "haptic", jit=False, command=HIGHWAY)
+    jit, _ = run(tmp_path, "jit", "haptic", jit=True, command=HIGHWAY)
+    assert aot["kernel"] == "ahead of time", "make install compiles the open road's chain"
+    assert jit["kernel"] == "numba"
+    assert modules == [], f"an open road's session imported {modules}"
+    assert aot["equipped_teleported"] == jit["equipped_teleported"]
+    for name in ("trajectories.parquet", "metrics.json"):
         assert aot["files"][name]["sha256"] == jit["files"][name]["sha256"], name
 
 

@@ -766,7 +766,7 @@ def test_ctrl_c_during_the_analysis_is_a_clean_interrupt(tmp_path):
     out = tmp_path / "study"
     assert main(study_cli(out, participants=1)) == 0
     proc = subprocess.Popen(
-        [*CLI, "analyze", str(out)],
+        [*CLI, "analyze", str(out), "--force"],  # unchanged: without it, nothing to do
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
