@@ -77,6 +77,7 @@ bench: install
 	$(BIN)/python benchmarks/sumo_alone.py --long --study
 	$(BIN)/python benchmarks/open_road_recording.py
 	$(BIN)/python benchmarks/study.py
+	$(BIN)/python benchmarks/analysis.py
 	$(BIN)/python benchmarks/live_latency.py
 	$(BIN)/python benchmarks/highway_scale.py --no-emissions
 	$(BIN)/python benchmarks/highway_scale.py

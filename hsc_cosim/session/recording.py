@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hsc_cosim.metrics.trajectory import OPEN_ROAD_TRAJECTORY
-from hsc_cosim.storage.atomic import TableStream, arrow_array, write_text
+from hsc_cosim.storage.atomic import TableStream, arrow_array, string_array, write_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -114,8 +114,9 @@ def open_road_table(columns: Mapping[str, object]) -> pa.Table:
 
     def column(values: object, kind: str) -> pa.Array | pa.ChunkedArray:
         t = pa.type_for_alias(kind)
-        if not isinstance(values, pa.Array | pa.ChunkedArray):
-            values = arrow_array(np.asarray(values))  # pa.array would import pandas
+        if not isinstance(values, pa.Array | pa.ChunkedArray):  # pa.array would import pandas
+            strings = pa.types.is_string(t)
+            values = string_array(list(values)) if strings else arrow_array(np.asarray(values))
         return values if values.type == t else pc.cast(values, t)
 
     return pa.table({name: column(columns[name], k) for name, k in OPEN_ROAD_TRAJECTORY.items()})

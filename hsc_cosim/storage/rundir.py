@@ -75,6 +75,7 @@ RUN_TREE: Tree = {
             "tripinfo.xml",
             "emissions.csv",
             "edges.csv",
+            "signals.json",
             "time_space.png",
             ".lock",
         )

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -50,6 +51,21 @@ def test_an_existing_run_directory_is_refused_then_replaced_whole(tmp_path, caps
     assert main([*RUN, "--out", str(out), "--force"]) == 2  # --force never deletes what is not ours
     one_error_line(capsys, "notes.txt")
     assert (out / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.sumo
+def test_a_run_on_a_network_with_signals_is_replaced_by_force(tmp_path):
+    """SUMO's own example with traffic lights (``signals.json`` in its run): ``--force``
+    replaces the run, it does not take the lights' file for a stranger's."""
+    import sumo
+
+    cfg = Path(sumo.__file__).parent / "tools" / "game" / "cross.sumocfg"
+    out = tmp_path / "run"
+    args = ["run", str(cfg), "--penetration", "0.1", "--duration", "20", "--out", str(out)]
+    assert main(args) == 0
+    assert (out / "signals.json").exists()
+    assert main([*args, "--force"]) == 0
+    assert verify_run(out)[1] is None
 
 
 def test_default_directories_are_unique_per_participant_and_population(tmp_path, monkeypatch):
