@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import math
 import shutil
 import sys
@@ -334,6 +335,21 @@ def dead_end_lanes(net: sumolib.net.Net) -> dict[str, float]:
     }
 
 
+_NETWORKS: dict[str, tuple[dict[str, float], dict[str, float]]] = {}
+
+
+def network_facts(net_file: Path) -> tuple[dict[str, float], dict[str, float]]:
+    """A network's dead-end lanes (:func:`dead_end_lanes`) and every edge's length, read
+    once per process for each network file's content: a study worker's sessions share
+    their network (sumolib read SUMO's A10KW example, 509 edges, in 0.04 s)."""
+    key = hashlib.sha256(Path(net_file).read_bytes()).hexdigest()
+    if key not in _NETWORKS:
+        net = sumolib.net.readNet(str(net_file), withInternal=False)
+        lengths = {e.getID(): e.getLength() for e in net.getEdges()}
+        _NETWORKS[key] = (dead_end_lanes(net), lengths)
+    return _NETWORKS[key]
+
+
 class OpenRoad(Road):
     """An open road: its equipped cars' sensor (``getLeader``), its entries and exits.
 
@@ -352,13 +368,13 @@ class OpenRoad(Road):
         info: dict,
         bare: bool = False,
     ) -> None:
-        net = sumolib.net.readNet(str(net_file), withInternal=False)
-        self.dead_ends = dead_end_lanes(net)
+        dead_ends, lengths = network_facts(net_file)
+        self.dead_ends = dict(dead_ends)
         self.offsets: dict[str, float] = {}
         s = 0.0
         for e in main_route:
             self.offsets[e] = s
-            s += net.getEdge(e).getLength()
+            s += lengths[e]
         self.main_route = tuple(main_route)
         if KINDS[scn.kind].own_network:  # the route of the time-space figure (metrics.route)
             info |= {"route_offsets_m": dict(self.offsets), "road_length_m": s}
