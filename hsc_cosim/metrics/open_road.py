@@ -13,7 +13,8 @@ From ``trajectories.parquet`` (read column by column, batch by batch) and SUMO's
   (None on the closed ring, where no trip ends);
 - ``fuel_ml_per_km``: fuel burnt on the road after the warm-up (SUMO's edge-based
   emission output converted to ``emissions.csv``: HBEFA, mg) per kilometre driven then
-  (every car's speed samples times the step), taking 745 g of gasoline per litre;
+  (every car's speed samples times the recording's period), taking 745 g of gasoline
+  per litre;
 - ``collisions``: contacts of equipped cars with their leaders (gap at most 0, our
   sensor) and collisions SUMO saw of plain cars (one per pair of cars: SUMO reports a
   collision every step while the cars overlap), after the warm-up;
@@ -46,6 +47,13 @@ from hsc_cosim.storage.rundir import listed
 
 GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
+
+
+def recording_period_s(info: dict) -> float:
+    """The time between a car's trajectory rows (``run.json`` ``recording``; a run of an
+    earlier version recorded every step)."""
+    recording = info.get("recording") or {}
+    return float(recording.get("period_s") or info["scenario"]["step_length_s"])
 
 
 def starts(events: list[tuple[str, float]], apart_s: float = 1.0) -> list[tuple[str, float]]:
@@ -220,10 +228,7 @@ def open_road_metrics(
     end = info.get("end_time_s") or info["scenario"]["duration_s"]
     no_vehicle(s.seen, end)
     warnings = []
-    seen = {
-        "equipped_share": float(np.mean(list(s.seen.values()))) if s.seen else None,
-        "vehicles": len(s.seen),
-    }
+    seen = cars_seen(info, s.seen)
     if end <= warmup_s or not s.n:
         warnings.append(_no_window(end, warmup_s))
         keys = (
@@ -243,7 +248,7 @@ def open_road_metrics(
     mean = s.s1 / s.n
     flow = _highway_flow(info, s, warmup_s, end, x_det, warnings)
     durations = [d for _, d, _ in _completed_trips(run_dir, info, warmup_s, warnings)]
-    km = s.s1 * info["scenario"]["step_length_s"] / 1000.0  # every car's speed, every step
+    km = s.s1 * recording_period_s(info) / 1000.0  # every car's speed, every sample
     fuel = _highway_fuel(run_dir, info, km, warnings)
     return {
         "penetration": info["penetration"],
@@ -257,6 +262,22 @@ def open_road_metrics(
         "safety_interventions": info.get("safety_interventions", 0),
         **seen,
         "warnings": warnings,
+    }
+
+
+def cars_seen(info: dict, seen: dict[str, bool]) -> dict[str, float | int | None]:
+    """``vehicles`` and ``equipped_share``: the cars in the network during the session.
+
+    Recorded every step, every car SUMO inserted has rows (``seen``: each car's
+    ``is_ego``); recorded more sparsely, a car inserted in the last period before the
+    end has none, so SUMO's own counts of insertions (``run.json``) give them.
+    """
+    n = info.get("vehicles_inserted")
+    if recording_period_s(info) > info["scenario"]["step_length_s"] + 1e-9 and n:
+        return {"equipped_share": info["equipped_inserted"] / n, "vehicles": n}
+    return {
+        "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
+        "vehicles": len(seen),
     }
 
 
@@ -524,7 +545,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     m = info["scenario"]["metrics"]
     begin_s = info["scenario"]["begin_s"]
     warmup_s, slow_mps = begin_s + m["warmup_s"], m["slow_mps"]  # SUMO's time
-    step_s = info["scenario"]["step_length_s"]
+    step_s = recording_period_s(info)  # each speed sample's time
     warnings: list[str] = []
     signals = _signals(run_dir, info, warnings)
     moves = _Moves({a for a, _ in signals[0]} if signals else set())

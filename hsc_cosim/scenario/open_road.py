@@ -30,6 +30,21 @@ from hsc_cosim.scenario.schema import (
 OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
 """The shares of equipped cars (``penetration``) a study of an open road runs unless told."""
 
+RECORDING_PERIOD_S = 1.0
+"""The default recording's period on the built highways: every car's FCD every second
+(measured to keep every metric within its 95 % half-width of the full recording,
+``experiments/recording_rate.py``, docs/highway.md)."""
+
+
+class OpenRoadOutputConfig(KeepConfig):
+    """What an open road records, and which files it keeps."""
+
+    recording: Literal["default", "all"] = Field(
+        "default",
+        description="default: every car every 1 s on a highway (every step on a .sumocfg); "
+        "all: every car every step",
+    )
+
 
 class OpenRoadControllerConfig(ControllerConfig):
     """A highway's controller: U the highway's limit, the safety layer on."""
@@ -132,7 +147,7 @@ class _OpenRoad(Timing):
     haptic: HapticConfig = HapticConfig()
     population: PopulationConfig = PopulationConfig()
     driver: DriverConfig = DriverConfig()
-    output: KeepConfig = KeepConfig()
+    output: OpenRoadOutputConfig = OpenRoadOutputConfig()
 
     @model_validator(mode="after")
     def _failure_in_session(self) -> _OpenRoad:
@@ -149,6 +164,16 @@ class _OpenRoad(Timing):
     def start_s(self) -> float:
         """SUMO's time at the session's first step (a configuration's ``begin``)."""
         return 0.0
+
+    @property
+    def recording_period_s(self) -> float:
+        """The trajectories' period: every step with ``output.recording: all`` and on a
+        configuration's network (its red-light passes are timed to the step); else the
+        whole number of steps nearest :data:`RECORDING_PERIOD_S` (at least one)."""
+        if self.output.recording == "all" or self.kind == "sumocfg":
+            return self.step_length_s
+        steps = max(1, round(RECORDING_PERIOD_S / self.step_length_s))
+        return round(steps * self.step_length_s, 9)
 
 
 class HighwayScenario(_OpenRoad):

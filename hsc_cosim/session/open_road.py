@@ -16,7 +16,7 @@ the population (``manual``, ``haptic``; the k-th equipped car is participant k m
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. The session runs on the engine of every
 network (:func:`hsc_cosim.engine.step_loop`): SUMO writes the FCD (every car, every
-step) as Parquet itself; ``trajectories.parquet`` is converted from it batch by batch,
+second by default, every step with ``output.recording: all``) as Parquet itself; ``trajectories.parquet`` is converted from it batch by batch,
 so memory stays flat.
 """
 
@@ -94,8 +94,8 @@ def run_open_road_session(
     a set ``stop`` ends it after the current step (``interrupted``); ``progress`` as in
     :func:`hsc_cosim.session.engine.step_loop`; ``fmt``: the trajectories' format.
 
-    Writes ``trajectories.FMT`` (every car every step, ``is_ego`` marking equipped
-    cars), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
+    Writes ``trajectories.FMT`` (every car every ``recording_period_s``, ``is_ego``
+    marking equipped cars; ``run.json`` ``recording`` says what was recorded), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
     warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
     (:func:`hsc_cosim.metrics.open_road.open_road_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
@@ -154,6 +154,7 @@ def _run_open_road(
         driver="synthetic",  # the equipped cars' drivers (the others are SUMO's)
     )
     info = record.info
+    info["recording"] = recording_entry(scn)
     fcd = sumo_dir / "fcd.parquet"
     state = LoopState()
     road = fleet = bridge = None
@@ -201,6 +202,16 @@ def _run_open_road(
         )
 
 
+def recording_entry(scn: OpenRoadScenario) -> dict:
+    """What the trajectories hold (``run.json`` ``recording``): the scenario's
+    ``output.recording``, the period of the rows and which cars (every car)."""
+    return {
+        "setting": scn.output.recording,
+        "period_s": scn.recording_period_s,
+        "vehicles": "all",
+    }
+
+
 def start_sumo(
     scn: OpenRoadScenario, out: Path, sumo_dir: Path, fcd: Path, bare: bool, info: dict
 ) -> tuple[SumoBridge, Path, tuple[str, ...]]:
@@ -221,9 +232,11 @@ def start_sumo(
             emissions=scn.metrics.emissions,
         )
         info["edge_output_begin_s"] = warm_s
+    period_s = scn.recording_period_s  # SUMO's FCD device: every car, every period_s
     common = dict(
         fcd_file=fcd,
         fcd_attributes=OPEN_ROAD_FCD,
+        fcd_period_s=None if period_s == scn.step_length_s else period_s,
         tripinfo_file=out / "tripinfo.xml",
         speed_mode=mode,
     )

@@ -62,7 +62,8 @@ def session_args(
     *,
     fcd_file: Path | None,
     fcd_attributes: Sequence[str],
-    tripinfo_file: Path | None,
+    fcd_period_s: float | None = None,
+    tripinfo_file: Path | None = None,
     gui: bool,
     additional_files: Sequence[Path],
     config_file: Path | None,
@@ -84,7 +85,8 @@ def session_args(
     log_file : Path
         SUMO's messages (warnings, collisions).
     fcd_file : Path, optional
-        SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``.
+        SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``;
+        every ``fcd_period_s`` instead (SUMO's ``--device.fcd.period``) when given.
     tripinfo_file : Path, optional
         Trip information (each finished trip's duration). No emission device: SUMO's
         edge-based emission output (``additional_files``) is the same without it, and the
@@ -119,6 +121,8 @@ def session_args(
     }
     if fcd_file is not None:
         options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
+        if fcd_period_s is not None:
+            options["device.fcd.period"] = repr(fcd_period_s)
     if tripinfo_file is not None:  # no emission device: the edges' output has them
         options["tripinfo-output"] = tripinfo_file
     if additional_files:
