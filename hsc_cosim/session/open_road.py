@@ -16,8 +16,9 @@ the population (``manual``, ``haptic``; the k-th equipped car is participant k m
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. The session runs on the engine of every
 network (:func:`hsc_cosim.engine.step_loop`): SUMO writes the FCD (every car, every
-second by default, every step with ``output.recording: all``) as Parquet itself; ``trajectories.parquet`` is converted from it batch by batch,
-so memory stays flat.
+second on a built highway by default, every step with ``output.recording: all``) as
+Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
+stays flat.
 """
 
 from __future__ import annotations
@@ -95,8 +96,9 @@ def run_open_road_session(
     :func:`hsc_cosim.session.engine.step_loop`; ``fmt``: the trajectories' format.
 
     Writes ``trajectories.FMT`` (every car every ``recording_period_s``, ``is_ego``
-    marking equipped cars; ``run.json`` ``recording`` says what was recorded), SUMO's ``tripinfo.xml``, SUMO's edge-based emissions from the metrics'
-    warm-up on (``emissions.csv``, HBEFA, mg), ``metrics.json``
+    marking equipped cars; ``run.json`` ``recording`` says what was recorded), SUMO's
+    ``tripinfo.xml``, SUMO's edge-based emissions from the metrics' warm-up on
+    (``emissions.csv``, HBEFA, mg), ``metrics.json``
     (:func:`hsc_cosim.metrics.open_road.open_road_metrics`) and ``run.json`` (last). An
     existing run in ``out_dir`` is refused unless ``force``. Whatever ends the session,
     what was recorded is written and ``run.json`` says how it ended; an error is then

@@ -85,8 +85,7 @@ def session_args(
     log_file : Path
         SUMO's messages (warnings, collisions).
     fcd_file : Path, optional
-        SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``;
-        every ``fcd_period_s`` instead (SUMO's ``--device.fcd.period``) when given.
+        SUMO's FCD of every car (Parquet), every step or ``fcd_period_s``; ``fcd_attributes``.
     tripinfo_file : Path, optional
         Trip information (each finished trip's duration). No emission device: SUMO's
         edge-based emission output (``additional_files``) is the same without it, and the
@@ -121,8 +120,7 @@ def session_args(
     }
     if fcd_file is not None:
         options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
-        if fcd_period_s is not None:
-            options["device.fcd.period"] = repr(fcd_period_s)
+        options["device.fcd.period"] = None if fcd_period_s is None else repr(fcd_period_s)
     if tripinfo_file is not None:  # no emission device: the edges' output has them
         options["tripinfo-output"] = tripinfo_file
     if additional_files:

@@ -60,7 +60,8 @@ def test_the_cars_drive_as_in_the_open_road_session(tmp_path):
     law = {"controller.kind": "plugin", "controller.target": AGENT_LAW}
     settings = {**SHORT, "duration_s": 30.0, "seed": 4}
     params = {"controller.params": {"speed_mps": 12.0}, "condition": "automated"}
-    scn = load_scenario(HIGHWAY, *settings_overrides({**settings, **law, **params}))
+    every_step = {"output.recording": "all"}  # the session's FCD every step, as the interface
+    scn = load_scenario(HIGHWAY, *settings_overrides({**settings, **law, **params, **every_step}))
     run_open_road_session(scn, tmp_path / "run")
     fcd = pq.read_table(tmp_path / "run" / "trajectories.parquet").to_pandas()
     fcd = fcd[fcd["is_ego"]].set_index(["t_s", "veh_id"])["speed_mps"]

@@ -164,3 +164,22 @@ def test_analysis_never_imports_libsumo():
         "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_an_open_roads_recording_is_one_key_away():
+    """``output.recording``: the default records every car every second on a built road,
+    ``all`` every step; a configuration's network records every step either way (its
+    red-light passes are timed to the step); the ring has no such key."""
+    highway = ROOT / "scenarios" / "highway.yaml"
+    scn = load_scenario(highway)
+    assert scn.output.recording == "default" and scn.recording_period_s == 1.0
+    full = load_scenario(highway, parse_set("output.recording=all"))
+    assert full.recording_period_s == full.step_length_s == 0.1
+    odd = load_scenario(highway, parse_set("step_length_s=0.3"), parse_set("substep_s=0.1"))
+    assert odd.recording_period_s == 0.9  # the whole number of steps nearest 1 s
+    slow = load_scenario(highway, parse_set("step_length_s=1"), parse_set("substep_s=0.02"))
+    assert slow.recording_period_s == 1.0
+    with pytest.raises(ScenarioError, match=r"output\.recording"):
+        load_scenario(highway, parse_set("output.recording=some"))
+    with pytest.raises(ScenarioError, match=r"output\.recording"):
+        load_scenario(RING_YAML, parse_set("output.recording=all"))
