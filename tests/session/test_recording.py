@@ -17,12 +17,12 @@ from tests.conftest import RING_YAML
 pytestmark = pytest.mark.sumo
 
 TOLERANCE = {
-    "speed_std_mps": 0.0,
-    "stop_and_go_share": 0.0,
-    "mean_speed_mps": 0.0,
-    "flow_veh_per_h": 0.0,
-    "travel_time_s": 0.0,
-    "fuel_ml_per_km": 0.0,
+    "speed_std_mps": 0.2841,
+    "stop_and_go_share": 0.02149,
+    "mean_speed_mps": 0.8725,
+    "flow_veh_per_h": 110.7,
+    "travel_time_s": 8.621,
+    "fuel_ml_per_km": 1.814,
 }
 """The half-widths of the 95 % intervals of scenarios/highway.yaml's metrics over its
 calibration seeds 1-5 under the full recording (docs/highway.md, Recording;
