@@ -89,3 +89,12 @@ def test_ring_runs_record_as_before(tmp_path):
     assert "recording" not in info
     traj = pd.read_parquet(r.out_dir / "trajectories.parquet", columns=["t_s", "veh_id"])
     assert len(traj) == 200 * traj["veh_id"].nunique()  # 20 s of 0.1 s steps, every car
+
+
+def test_a_default_run_replays_at_its_period(both):
+    """A replay plays the rows as recorded: one frame a second, every car where it was."""
+    from hsc_cosim.sumo.replay import replay
+
+    played = replay(both["default"].out_dir)
+    assert played["steps"] == 240  # 0.1 s to 239.1 s, one frame a second
+    assert played["max_position_error_m"] < 0.01
