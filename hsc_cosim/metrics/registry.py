@@ -416,7 +416,7 @@ _OPEN_ROAD_METRICS = (
         "fuel",
         "ml/km",
         "fuel burnt on the road after the warm-up per kilometre driven then (every car's "
-        "speed samples times the step), taking 745 g of gasoline per litre",
+        "speed samples times the recording's period), taking 745 g of gasoline per litre",
         "SUMO's edge-based emissions (`emissions.csv`, HBEFA, mg)",
         OPEN_ROAD,
         figure="fuel_ml_per_km",
