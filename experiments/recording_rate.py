@@ -51,6 +51,8 @@ METRICS = (
     "fuel_ml_per_km",
 )
 COUNTS = ("vehicles", "equipped_share", "collisions", "emergency_brakings")
+NETWORK = ("time_loss_s", "signal_passes", "red_light_passes", "equipped_red_light_passes")
+"""A configuration's metrics besides (``kind: sumocfg``)."""
 PERIODS_S = (0.5, 1.0, 2.0, 5.0)
 T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
@@ -64,8 +66,9 @@ def _with_edge_data(
     from hsc_cosim.session import open_road
     from hsc_cosim.sumo import routes
 
+    path = Path(name) if name.endswith(".yaml") else ROOT / "scenarios" / f"{name}.yaml"
     scn = load_scenario(
-        ROOT / "scenarios" / f"{name}.yaml",
+        path,
         parse_set(f"output.recording={recording}"),
         seed=seed,
         duration_s=duration_s,
@@ -89,7 +92,7 @@ def _variant(run_dir: Path, info: dict, keep, period_s: float, tmp: Path) -> dic
 
     d = Path(tempfile.mkdtemp(dir=tmp))
     (d / "sumo").mkdir()
-    for name in ("tripinfo.xml", "emissions.csv", "sumo/sumo.log"):
+    for name in ("tripinfo.xml", "emissions.csv", "edges.csv", "signals.json", "sumo/sumo.log"):
         if (run_dir / name).exists():
             shutil.copyfile(run_dir / name, d / name)
     pq.write_table(keep, d / "trajectories.parquet")
@@ -153,9 +156,10 @@ def one(name: str, seed: int, tmp: str, duration_s: float | None = None) -> dict
     if tab["is_ego"].to_numpy().any():
         keep = _leaders(tab)
         out["equipped + leaders"] = _variant(run_dir, info, tab.filter(keep), step_s, base)
-    out["edgeData"] = _edge_data(run_dir, info, full)
+    if info["kind"] == "highway":  # a configuration's flow is its edgeData's already
+        out["edgeData"] = _edge_data(run_dir, info, full)
     shutil.rmtree(run_dir)
-    return {"scenario": name, "seed": seed, "recordings": out}
+    return {"scenario": Path(name).stem, "seed": seed, "recordings": out}
 
 
 def check(name: str, seed: int, tmp: str, duration_s: float | None = None) -> dict:
@@ -164,7 +168,12 @@ def check(name: str, seed: int, tmp: str, duration_s: float | None = None) -> di
     info = _with_edge_data(run_dir, name, seed, "default", duration_s)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     shutil.rmtree(run_dir)
-    return {"scenario": name, "seed": seed, "recording": info["recording"], "metrics": metrics}
+    return {
+        "scenario": Path(name).stem,
+        "seed": seed,
+        "recording": info["recording"],
+        "metrics": metrics,
+    }
 
 
 def seeds_of(text: str) -> list[int]:
@@ -183,7 +192,7 @@ def table(rows: list[dict], seeds: list[int], scenario: str) -> tuple[list[str],
     difference from the full recording over the seeds, against the half-width."""
     mine = [r for r in rows if r["scenario"] == scenario and r["seed"] in seeds]
     names = list(dict.fromkeys(k for r in mine for k in r["recordings"]))
-    keys = (*METRICS, *COUNTS)
+    keys = (*METRICS, *COUNTS, *(k for k in NETWORK if k in mine[0]["recordings"]["every step"]))
     head = "| recording | " + " | ".join(f"`{k}`" for k in keys) + " | keeps all |"
     lines = [head, "|---" * (len(keys) + 2) + "|"]
     full = {k: [r["recordings"]["every step"][k] for r in mine] for k in keys}
@@ -221,7 +230,9 @@ def main() -> None:
     ap.add_argument("--calibration", default="1-5", help="seeds the default is chosen on")
     ap.add_argument("--validation", default="6-10", help="seeds it is checked on")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument(
+        "--scenarios", nargs="+", default=list(SCENARIOS), help="names in scenarios/ or YAML files"
+    )
     ap.add_argument("--check", action="store_true", help="also run the new default (seed 1)")
     ap.add_argument("--json", type=Path, help="write every value here too")
     ap.add_argument("--duration", type=float, help="session length [s] (the scenarios')")
@@ -235,7 +246,7 @@ def main() -> None:
             done = list(pool.map(check, *zip(*checks, strict=True))) if checks else []
     if a.json:
         a.json.write_text(json.dumps({"rows": rows, "checks": done}, indent=1))
-    for s in a.scenarios:
+    for s in (Path(n).stem for n in a.scenarios):
         for label, seeds in (("calibration", cal), ("validation", val)):
             lines, verdict = table(rows, seeds, s)
             print(f"\n### {s}, {label} seeds {seeds[0]}-{seeds[-1]}\n")
