@@ -58,6 +58,8 @@ def scenario(
             "network": net.model_copy(update={"length_m": length_m}),
             "controller": base.controller.model_copy(update={"start_s": 0.0}),
             "metrics": base.metrics.model_copy(update={"warmup_s": 0.0, "emissions": emissions}),
+            # every car every step, as sumo alone writes it: the comparison stays like for like
+            "output": base.output.model_copy(update={"recording": "all"}),
         }
     )
 

@@ -23,7 +23,8 @@ values over those seeds. The default is chosen on the calibration seeds and chec
 validation seeds.
 
 Run: ``.venv/bin/python experiments/recording_rate.py [--calibration 1-5]
-[--validation 6-10] [--workers 2] [--check]`` (about 15 minutes on two cores).
+[--validation 6-10] [--workers 2] [--check] [--scenarios NAME_OR_FILE.yaml ...]`` (24
+minutes on two shared cores for the two highways, seeds 1-10).
 """
 
 from __future__ import annotations
