@@ -63,7 +63,7 @@ def session_args(
     fcd_file: Path | None,
     fcd_attributes: Sequence[str],
     fcd_period_s: float | None = None,
-    tripinfo_file: Path | None = None,
+    tripinfo_file: Path | None,
     gui: bool,
     additional_files: Sequence[Path],
     config_file: Path | None,
