@@ -62,6 +62,7 @@ def session_args(
     *,
     fcd_file: Path | None,
     fcd_attributes: Sequence[str],
+    fcd_period_s: float | None = None,
     tripinfo_file: Path | None,
     gui: bool,
     additional_files: Sequence[Path],
@@ -84,7 +85,7 @@ def session_args(
     log_file : Path
         SUMO's messages (warnings, collisions).
     fcd_file : Path, optional
-        SUMO's FCD output of every car every step (Parquet), with ``fcd_attributes``.
+        SUMO's FCD of every car (Parquet), every step or ``fcd_period_s``; ``fcd_attributes``.
     tripinfo_file : Path, optional
         Trip information (each finished trip's duration). No emission device: SUMO's
         edge-based emission output (``additional_files``) is the same without it, and the
@@ -119,6 +120,7 @@ def session_args(
     }
     if fcd_file is not None:
         options |= {"fcd-output": fcd_file, "fcd-output.attributes": ",".join(fcd_attributes)}
+        options["device.fcd.period"] = None if fcd_period_s is None else repr(fcd_period_s)
     if tripinfo_file is not None:  # no emission device: the edges' output has them
         options["tripinfo-output"] = tripinfo_file
     if additional_files:
