@@ -50,8 +50,7 @@ _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\
 
 
 def recording_period_s(info: dict) -> float:
-    """The time between a car's trajectory rows (``run.json`` ``recording``; a run of an
-    earlier version recorded every step)."""
+    """The time between a car's trajectory rows (``run.json`` ``recording``, else a step)."""
     recording = info.get("recording") or {}
     return float(recording.get("period_s") or info["scenario"]["step_length_s"])
 
@@ -153,8 +152,7 @@ def _road_samples(
 
 
 def _firsts(batch: pa.RecordBatch) -> tuple[np.ndarray, list[str], list[tuple[str, bool]]]:
-    """The rows' car codes, the cars' ids by code, and each car's ``is_ego`` in its first
-    row, in the order the cars first appear (rows of cars only)."""
+    """Rows' car codes, the cars' ids by code, and ``(id, is_ego)`` in order of entry."""
     import pyarrow.compute as pc
 
     cars = pc.dictionary_encode(batch["veh_id"])
@@ -283,12 +281,9 @@ def open_road_metrics(
 
 
 def cars_seen(info: dict, seen: dict[str, bool]) -> dict[str, float | int | None]:
-    """``vehicles`` and ``equipped_share``: the cars in the network during the session.
-
-    Recorded every step, every car SUMO inserted has rows (``seen``: each car's
-    ``is_ego``); recorded more sparsely, a car inserted in the last period before the
-    end has none, so SUMO's own counts of insertions (``run.json``) give them.
-    """
+    """``vehicles`` and ``equipped_share``: the cars in the network during the session
+    (``seen``, each car's ``is_ego``, when every step is recorded; else SUMO's counts of
+    insertions in ``run.json``: a car inserted in the last period has no row)."""
     n = info.get("vehicles_inserted")
     if recording_period_s(info) > info["scenario"]["step_length_s"] + 1e-9 and n:
         return {"equipped_share": info["equipped_inserted"] / n, "vehicles": n}
