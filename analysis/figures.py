@@ -9,12 +9,12 @@ censored values (a jam still alive at the window's end) drawn as censored.
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from hsc_cosim.analysis.parallel import forked_map
 from hsc_cosim.analysis.stats import kaplan_meier
 from hsc_cosim.analysis.style import (
     COLLISION_STYLE,
@@ -29,7 +29,7 @@ from hsc_cosim.analysis.style import (
 
 from hsc_cosim.metrics.registry import RING, of_kind
 from hsc_cosim.scenario.conditions import FAILURE_CONDITIONS, PAPER_CONDITIONS
-from hsc_cosim.storage.atomic import read_json, release_signals, signals_held
+from hsc_cosim.storage.atomic import read_json
 from hsc_cosim.storage.rundir import NotKeptError, read_table
 
 BOXES = tuple((m.key, m.heading) for m in of_kind(RING) if m.figure == "boxplots")
@@ -490,15 +490,6 @@ def _draw(
         return "", f"Figure {name} could not be drawn: {type(err).__name__}: {err}"
 
 
-def _figure_worker() -> None:
-    """A figure worker leaves Ctrl-C to the analysis (which ends the pool) and dies quietly
-    by SIGTERM (not the command's handler, inherited by the fork), then takes the signals
-    :func:`~hsc_cosim.storage.atomic.signals_held` held while it was forked."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    release_signals()
-
-
 def all_figures(
     study: Path,
     metrics: pd.DataFrame,
@@ -512,9 +503,6 @@ def all_figures(
     figure that cannot be drawn (a study without complete sessions of its kind) is left
     out with a note saying why; it never stops the report.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     study = Path(study)
     fig_dir = study / "figures"
     ok = metrics[metrics["status"] == "ok"] if "status" in metrics else metrics
@@ -523,18 +511,7 @@ def all_figures(
     k = representative(ok)  # verified by the analysis: not hashed again here
     pdf = pdf_wanted()  # the forked workers are told: a context does not cross a fork
     jobs = [(name, study, ok, k, fig_dir / f"{name}.png", pdf) for name in FIGURE_MAKERS]
-    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-        pool = ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("fork"), initializer=_figure_worker
-        )
-        try:
-            with signals_held(tracker=False):  # Ctrl-C acts here, once the pool is whole
-                futures = [pool.submit(_draw, *job) for job in jobs]  # forks every worker
-            results = [f.result() for f in futures]
-        finally:  # an interrupt: the figures not started are dropped, the others end
-            pool.shutdown(wait=True, cancel_futures=True)
-    else:
-        results = [_draw(*job) for job in jobs]
+    results = forked_map(_draw, jobs, workers)
     figures, notes = {}, []
     for name, (path, note) in zip(FIGURE_MAKERS, results, strict=True):
         if path:

@@ -25,6 +25,7 @@ from hsc_cosim.analysis.document import (
 )
 from hsc_cosim.analysis.figures import all_figures, representative
 from hsc_cosim.analysis.grid import grid_section
+from hsc_cosim.analysis.parallel import forked_map
 from hsc_cosim.analysis.provenance import appendix, live_lines, provenance
 from hsc_cosim.analysis.stats import ALPHA, comparisons, mean_ci, paired_t, with_events
 from hsc_cosim.analysis.stern import stern_section
@@ -35,6 +36,7 @@ from hsc_cosim.scenario.conditions import CONDITIONS
 from hsc_cosim.storage.atomic import read_json, write_csv
 from hsc_cosim.storage.rundir import locked
 from hsc_cosim.studies.plan import (
+    Session,
     check_session,
     plan_sessions,
     read_plan,
@@ -96,47 +98,54 @@ def collect_metrics(
             recorded = {r["session"]: r for r in old.to_dict("records")}
         except (OSError, ValueError, KeyError):
             recorded = {}  # a damaged listing: the run directories are the truth
-    rows = []
-    for s in plan_sessions(plan):
-        rec = recorded.get(s.name, {})
-        controller, seed = s.controller, s.seed
-        if s.penetration is not None:  # an open road's: the session's own, as it ran
-            mine = session_scenario(plan["scenario"], s)
-            controller, seed = mine["controller"]["kind"], mine["seed"]
-        row = {
-            "session": s.name,
-            "participant": s.participant,
-            "condition": s.condition,
-            "penetration": s.penetration,
-            "controller": controller,
-            "seed": seed,
-            "wall_time_s": rec.get("wall_time_s"),
-            **(s.grid or {}),
-        }
-        info, reason = check_session(study, plan, s)
-        if reason is None:
-            run = study / "runs" / s.name
-            try:
-                metrics = (
-                    compute(run, info)
-                    if recompute or "metrics.json" not in info["files"]
-                    else read_json(run / "metrics.json")
-                )
-                flat = {k: v for k, v in metrics.items() if not isinstance(v, dict)}
-                row |= {"status": "ok", "reason": ""} | flat  # per_edge: in the run's files
-            except Exception as err:  # one bad run is reported, never fatal
-                reason = f"{run}: cannot be analysed ({type(err).__name__}: {err})"
-        if reason is not None:
-            if rec.get("status") == "failed" and rec.get("reason"):
-                reason = str(rec["reason"])
-            row |= {"status": "failed", "reason": reason}
-        if isinstance(row.get("warnings"), list):
-            row["warnings"] = "; ".join(row["warnings"])
-        rows.append(row)
+    sessions = plan_sessions(plan)
+    jobs = [(study, plan, s, recorded.get(s.name, {}), recompute, compute) for s in sessions]
+    # each session's files hashed (and its metrics recomputed): 20-50 ms, on two processes
+    rows = forked_map(_session_row, jobs, 2 if len(jobs) >= 8 else 1)
     table = pd.DataFrame(rows)
     return table.drop(
         columns=[c for c in ("penetration", "controller", "seed") if table[c].isna().all()]
     )
+
+
+def _session_row(
+    study: Path, plan: dict, s: Session, rec: dict, recompute: bool, compute: Callable[..., dict]
+) -> dict:
+    """One session's row of :func:`collect_metrics` (``rec``: its row of ``sessions.csv``)."""
+    controller, seed = s.controller, s.seed
+    if s.penetration is not None:  # an open road's: the session's own, as it ran
+        mine = session_scenario(plan["scenario"], s)
+        controller, seed = mine["controller"]["kind"], mine["seed"]
+    row = {
+        "session": s.name,
+        "participant": s.participant,
+        "condition": s.condition,
+        "penetration": s.penetration,
+        "controller": controller,
+        "seed": seed,
+        "wall_time_s": rec.get("wall_time_s"),
+        **(s.grid or {}),
+    }
+    info, reason = check_session(study, plan, s)
+    if reason is None:
+        run = study / "runs" / s.name
+        try:
+            metrics = (
+                compute(run, info)
+                if recompute or "metrics.json" not in info["files"]
+                else read_json(run / "metrics.json")
+            )
+            flat = {k: v for k, v in metrics.items() if not isinstance(v, dict)}
+            row |= {"status": "ok", "reason": ""} | flat  # per_edge: in the run's files
+        except Exception as err:  # one bad run is reported, never fatal
+            reason = f"{run}: cannot be analysed ({type(err).__name__}: {err})"
+    if reason is not None:
+        if rec.get("status") == "failed" and rec.get("reason"):
+            reason = str(rec["reason"])
+        row |= {"status": "failed", "reason": reason}
+    if isinstance(row.get("warnings"), list):
+        row["warnings"] = "; ".join(row["warnings"])
+    return row
 
 
 def _conds(ok: pd.DataFrame) -> list[str]:
