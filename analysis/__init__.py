@@ -17,7 +17,10 @@ def analyze(
     from hsc_cosim.analysis.style import pdf_copies
 
     from hsc_cosim.storage.rundir import locked
+    from hsc_cosim.studies.plan import read_plan, read_populations
 
+    if read_populations(study) is None:
+        read_plan(study)  # not a study: StudyError before any file is written
     with locked(study, "study"), pdf_copies(pdf):  # the stamp is the state it analysed
         remove_stamp(study)
         report = _analyze(study, recompute, compare)

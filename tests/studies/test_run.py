@@ -409,10 +409,12 @@ def test_study_cli_bad_input(tmp_path, capsys):
     assert main(["study", str(RING_YAML), "--participants", "1000000000"]) == 2
     assert main(["study", str(RING_YAML), "--conditions", "idm,idm"]) == 2  # idm: a condition
     assert main(["analyze", str(tmp_path)]) == 2
+    assert main(["analyze", str(tmp_path / "nowhere")]) == 2
+    assert not list(tmp_path.iterdir())  # no lock, no directory left behind
     (tmp_path / "study.json").write_text('{"truncated": ')
     assert main(["analyze", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 6 and all(e.startswith("hsc-cosim: error:") for e in err)
+    assert len(err) == 7 and all(e.startswith("hsc-cosim: error:") for e in err)
     assert "study.json" in err[-1]
 
 
