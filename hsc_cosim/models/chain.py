@@ -583,8 +583,13 @@ def warm_up(scn) -> None:
     """Compile (or load from numba's cache) the chain's kernel now.
 
     A paced live session calls this before its clock starts, so the first use of the
-    kernel never makes its first sub-steps late.
+    kernel never makes its first sub-steps late. numba's kernel is compiled even when the
+    chain runs ahead of time: numba is then imported and set up before the clock too (a
+    ring's recording kernels are numba's; importing numba in the paced loop made it 0.5 s
+    late).
     """
     chain = Chain(scn, 1)
     chain.activate(0, "external", haptic=True)
     chain.substep(0.0, np.array([10.0]), np.zeros(1))
+    for kernel, args in sample_chain_args(scn):
+        kernel(*args)  # numba's dispatcher, whatever the chain above used

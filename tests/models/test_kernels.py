@@ -101,3 +101,17 @@ def test_the_type_key_tells_what_numba_would_tell():
     assert kernels.type_key(a) != kernels.type_key(a[0])  # dimensions
     assert kernels.type_key((1, 2.0)) != kernels.type_key((1.0, 2.0))
     assert kernels.type_key(True) != kernels.type_key(1)
+
+
+def test_a_live_drives_warm_up_sets_numba_up_before_the_clock():
+    """The chain runs ahead of time, but a live ring drive records with numba's kernels:
+    the warm-up imports numba and compiles the chain's numba kernel before the paced loop
+    (importing it inside the loop made a drive 0.5 s late)."""
+    code = (
+        "import sys; from hsc_cosim.models.chain import warm_up; "
+        "from hsc_cosim.scenario.schema import RingScenario; warm_up(RingScenario()); "
+        "from hsc_cosim.models.chain import advance; "
+        "print('numba' in sys.modules, len(advance.dispatcher.overloads))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "1"]
