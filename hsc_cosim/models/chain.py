@@ -565,7 +565,8 @@ class SingleCar:
 
 def sample_chain_args(scn) -> list[tuple[object, tuple]]:
     """Arguments of an open road's chain kernel (:func:`advance`) for ``scn``'s chain, from
-    which :func:`hsc_cosim.aot.build` compiles it ahead of time."""
+    which :func:`hsc_cosim.aot.build` compiles it ahead of time (none for a chain whose
+    haptic plugin law splits the sub-step into other kernels)."""
     chain = Chain(scn, 1)
     chain.activate(0, "external", haptic=True)
     captured: list[tuple] = []
@@ -576,7 +577,7 @@ def sample_chain_args(scn) -> list[tuple[object, tuple]]:
 
     chain._advance = capture  # the arguments _advance_slots passes, as it passes them
     chain.substep(0.0, np.array([10.0]), np.zeros(1))
-    return [(advance, captured[0])]
+    return [(advance, captured[0])] if captured else []  # none: a plugin's split sub-step
 
 
 def warm_up(scn) -> None:
