@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from hsc_cosim.models.traffic_rules import link_table, signal_passes
+from hsc_cosim.metrics.lights import Moves, signals_of
+from hsc_cosim.models.traffic_rules import signal_passes
 from hsc_cosim.storage.atomic import arrow_array, numbers, read_json, table_batches
 from hsc_cosim.storage.rundir import listed
 
@@ -369,61 +370,8 @@ class _Moments:
         }
 
 
-class _Moves:
-    """Every car's moves from a normal lane to another lane (its first row there), from
-    trajectory batches in time order; only moves from ``from_lanes`` are kept."""
-
-    def __init__(self, from_lanes: set[str]) -> None:
-        self.from_lanes = from_lanes
-        self.last: dict[str, str] = {}  # each car's lane in its latest row
-        self.moves: list[tuple[str, str, float, bool]] = []
-
-    def add(self, batch: pa.RecordBatch) -> None:
-        import pyarrow.compute as pc
-
-        if not self.from_lanes:
-            return
-        batch = batch.filter(pc.is_valid(batch["lane"]))
-        if not batch.num_rows:
-            return
-        cars, lanes = pc.dictionary_encode(batch["veh_id"]), pc.dictionary_encode(batch["lane"])
-        car_of = numbers(cars.indices)
-        order = np.argsort(car_of, kind="stable")  # each car's rows together, in time order
-        car, lane = car_of[order], numbers(lanes.indices)[order]
-        t = numbers(batch["t_s"])[order]
-        ego = numbers(batch["is_ego"])[order]
-        names, lane_names = cars.dictionary.to_pylist(), lanes.dictionary.to_pylist()
-        watched = np.array([n in self.from_lanes for n in lane_names], dtype=bool)
-        first = np.r_[True, car[1:] != car[:-1]]
-        for i in np.flatnonzero(
-            ~first & np.r_[False, lane[1:] != lane[:-1]] & np.r_[False, watched[lane[:-1]]]
-        ):
-            self.moves.append(
-                (lane_names[lane[i - 1]], lane_names[lane[i]], float(t[i]), bool(ego[i]))
-            )
-        for i in np.flatnonzero(first):  # a car's first row here: from its last one before
-            before = self.last.get(names[car[i]])
-            if before in self.from_lanes and before != lane_names[lane[i]]:
-                self.moves.append((before, lane_names[lane[i]], float(t[i]), bool(ego[i])))
-        for i in np.flatnonzero(np.r_[car[1:] != car[:-1], True]):
-            self.last[names[car[i]]] = lane_names[lane[i]]
-
-
-def _signals(run_dir: Path, info: dict, warnings: list[str]) -> tuple[dict, dict] | None:
-    """The run's traffic lights (``signals.json``): the link table
-    (:func:`hsc_cosim.models.traffic_rules.link_table`) and each light's state changes; None
-    on a network without lights (no file listed)."""
-    if "signals.json" not in info.get("files", {}):
-        return None
-    data = read_json(listed(run_dir, "signals.json", info))
-    states = {k: [(float(t), str(s)) for t, s in v] for k, v in data["states"].items()}
-    return link_table(
-        {k: [[tuple(c) for c in link] for link in v] for k, v in data["links"].items()}
-    ), states
-
-
 def _network_samples(
-    run_dir: Path, info: dict, warmup_s: float, slow_mps: float, moves: _Moves
+    run_dir: Path, info: dict, warmup_s: float, slow_mps: float, moves: Moves
 ) -> tuple[_Moments, _Moments, dict[str, int], dict[str, bool]]:
     """One pass over a configuration's ``trajectories.parquet``: the speed moments of all,
     plain and equipped cars, and by edge (internal junction lanes left out), the edges'
@@ -558,8 +506,8 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     warmup_s, slow_mps = begin_s + m["warmup_s"], m["slow_mps"]  # SUMO's time
     step_s = recording_period_s(info)  # each speed sample's time
     warnings: list[str] = []
-    signals = _signals(run_dir, info, warnings)
-    moves = _Moves({a for a, _ in signals[0]} if signals else set())
+    signals = signals_of(run_dir, info)
+    moves = Moves({a for a, _ in signals[0]} if signals and signals[2] is None else set())
     groups, edges, edge_ids, seen = _network_samples(run_dir, info, warmup_s, slow_mps, moves)
     end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
     no_vehicle(seen, end)
@@ -579,7 +527,10 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     out |= _trip_means(run_dir, info, warmup_s, seen, warnings)
     out |= _network_emissions(run_dir, info, groups.s1[0] * step_s / 1000.0, warnings)
     if signals is not None:
-        out |= signal_passes(moves.moves, *signals, after_s=warmup_s)
+        table, states, crossings = signals
+        out |= signal_passes(
+            moves.moves if crossings is None else crossings, table, states, warmup_s
+        )
     out |= {
         "plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
         "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0,

@@ -31,9 +31,10 @@ OPEN_ROAD_RATES = (0.0, 0.01, 0.02, 0.05, 0.1)
 """The shares of equipped cars (``penetration``) a study of an open road runs unless told."""
 
 RECORDING_PERIOD_S = 1.0
-"""The default recording's period on the built highways: every car's FCD every second
+"""The default recording's period on every open road: every car's FCD every second
 (measured to keep every metric within its 95 % half-width of the full recording,
-``experiments/recording_rate.py``, docs/highway.md)."""
+``experiments/recording_rate.py``, docs/highway.md; the red-light counts read every step
+apart, :class:`hsc_cosim.sumo.signals.SignalWatch`)."""
 
 
 class OpenRoadOutputConfig(KeepConfig):
@@ -41,7 +42,7 @@ class OpenRoadOutputConfig(KeepConfig):
 
     recording: Literal["default", "all"] = Field(
         "default",
-        description="default: every car every 1 s on a highway (every step on a .sumocfg); "
+        description="default: every car every 1 s (the nearest whole number of steps); "
         "all: every car every step",
     )
 
@@ -167,10 +168,9 @@ class _OpenRoad(Timing):
 
     @property
     def recording_period_s(self) -> float:
-        """The trajectories' period: every step with ``output.recording: all`` and on a
-        configuration's network (its red-light passes are timed to the step); else the
+        """The trajectories' period: every step with ``output.recording: all``, else the
         whole number of steps nearest :data:`RECORDING_PERIOD_S` (at least one)."""
-        if self.output.recording == "all" or self.kind == "sumocfg":
+        if self.output.recording == "all":
             return self.step_length_s
         steps = max(1, round(RECORDING_PERIOD_S / self.step_length_s))
         return round(steps * self.step_length_s, 9)

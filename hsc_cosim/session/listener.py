@@ -251,7 +251,9 @@ class EquippedCars(StepListener):
         record, info = self.record, self.info
         info["equipped_released"] = self.bridge.release_all()
         with record.ending():
-            record.write(self._close_table, lambda: write_signals(self.out, self.bridge))
+            record.write(
+                self._close_table, lambda: write_signals(self.out, self.bridge, self.road.equipped)
+            )
             info |= {
                 "trajectory_rows": self.n_rows,
                 "safety_interventions": self.fleet.safety_interventions(),

@@ -185,7 +185,7 @@ def _run_open_road(
             record.closing(bridge)
     with record.ending():
         if bridge is not None:
-            record.write(lambda: write_signals(out, bridge))
+            record.write(lambda: write_signals(out, bridge, road.equipped if road else ()))
         if road is not None and fcd.exists():
             table = road.trajectories(scn.step_length_s)
             record.write(lambda: convert_fcd(fcd, out / "trajectories", fmt, table, 500_000).name)

@@ -13,7 +13,7 @@ import contextlib
 import os
 import platform
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,13 +66,18 @@ def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
     }
 
 
-def write_signals(out: Path, bridge: SumoBridge) -> list[str]:
+def write_signals(out: Path, bridge: SumoBridge, equipped: Collection[str]) -> list[str]:
     """``signals.json``: every traffic light's controlled links (per link index, its
-    ``[from, to, via]`` lanes) and its state changes (``[SUMO's time, state]``), which
-    the red-light counts read; nothing (an empty list) on a network without lights."""
-    if not bridge.signal_links:
+    ``[from, to, via]`` lanes), its state changes (``[SUMO's time, state]``) and every
+    car's move off a link's incoming lane (``[from, next, SUMO's time, equipped]``, at
+    every step), which the red-light counts read; nothing (an empty list) on a network
+    without lights."""
+    watch = bridge.signals
+    if watch is None:
         return []
-    write_json({"links": bridge.signal_links, "states": bridge.signals}, out / "signals.json")
+    crossings = [[a, b, t, vid in equipped] for a, b, t, vid in watch.crossings]
+    data = {"links": watch.links, "states": watch.states, "crossings": crossings}
+    write_json(data, out / "signals.json")
     return ["signals.json"]
 
 

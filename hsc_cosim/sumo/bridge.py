@@ -24,6 +24,7 @@ from traci import StepListener as StepListener
 
 from hsc_cosim.models.traffic_rules import TLS_YELLOW_MIN_DECEL_MPS2, stop_decel_mps2
 from hsc_cosim.sumo.launch import SumoError, replay_args, session_args
+from hsc_cosim.sumo.signals import SignalWatch
 from hsc_cosim.sumo.way_ahead import Car, Lane, WayAhead
 
 _lib = libsumo.libsumo._libsumo  # the compiled getters behind libsumo.vehicle's wrappers
@@ -139,8 +140,7 @@ class SumoBridge:
         self.lanes: dict[str, Lane] = {}  # length, limit, next
         foes = lambda vid, within_m: _sim.vehicle.getJunctionFoes(vid, within_m)  # noqa: E731
         self.way = WayAhead(step_length_s, self._lane, foes, self.speed_mps)
-        self.signals: dict[str, list[tuple[float, str]]] = {}  # each light's state changes
-        self.signal_links: dict[str, list] = {}
+        self.signals: SignalWatch | None = None  # the lights, once watched (if any)
         self.yellow_min_decel = TLS_YELLOW_MIN_DECEL_MPS2
         self.speed_mode = speed_mode
         self.teleports = 0
@@ -185,8 +185,8 @@ class SumoBridge:
     def stepped(self) -> tuple[list[str], list[float], list[str]]:
         """What the step just made changed: :meth:`step`'s return, whoever stepped."""
         sim, veh = _sim.simulation, _sim.vehicle
-        if self.signals:
-            self._read_signals()
+        if self.signals is not None:
+            self.signals.read(sim.getTime())
         teleported = sim.getStartingTeleportNumber()
         self.teleports += teleported
         if sim.getCollidingVehiclesNumber():
@@ -222,22 +222,21 @@ class SumoBridge:
         return equipped, [_get_speed(v) for v in equipped], gone
 
     def watch_signals(self) -> None:
-        """Record every traffic light's links and, from now on, its state after each step
-        (:attr:`signals`: ``(SUMO's time, state)`` at each change, timed as the rows of a
-        step: the state the step's moves saw); read SUMO's ``tls.yellow.min-decel``."""
+        """Watch every traffic light from now on (:attr:`signals`, a
+        :class:`~hsc_cosim.sumo.signals.SignalWatch`; None on a network without one) and
+        read SUMO's ``tls.yellow.min-decel``."""
         tl = _sim.trafficlight
-        t = _sim.simulation.getTime()
         self.yellow_min_decel = float(_sim.simulation.getOption("tls.yellow.min-decel"))
-        for tls in tl.getIDList():
-            self.signal_links[tls] = [list(map(list, link)) for link in tl.getControlledLinks(tls)]
-            self.signals[tls] = [(t, tl.getRedYellowGreenState(tls))]
-
-    def _read_signals(self) -> None:
-        t, state_of = _sim.simulation.getTime(), _sim.trafficlight.getRedYellowGreenState
-        for tls, changes in self.signals.items():
-            state = state_of(tls)
-            if state != changes[-1][1]:
-                changes.append((t, state))
+        ids = tl.getIDList()
+        if ids:
+            self.signals = SignalWatch(
+                {k: [list(map(list, link)) for link in tl.getControlledLinks(k)] for k in ids},
+                _sim.simulation.getTime(),
+                tl.getRedYellowGreenState,
+                _sim.lane.getLastStepVehicleIDs,
+                _sim.vehicle.getLaneID,
+                _sim.TraCIException,
+            )
 
     def release_all(self) -> int:
         """Give every car our chain drives back to SUMO, as a car that teleports is
@@ -410,17 +409,11 @@ class SumoBridge:
                 veh.getAccel(vid),
                 veh.getLength(vid),
             )
-        return self.way.stop_and_limit(
-            vid,
-            lane,
-            veh.getLanePosition(vid),
-            veh.getNextLinks(vid),
-            car,
-            speed_mps,
-            gap_m,
-            limit_mps,
-            _sim.simulation.getTime(),
-        )
+        at_m, way = veh.getLanePosition(vid), self.way
+        if way.clear(lane, at_m, car[0], gap_m, limit_mps):  # its links cannot matter
+            return math.inf, limit_mps
+        links, t_s = veh.getNextLinks(vid), _sim.simulation.getTime()
+        return way.stop_and_limit(vid, lane, at_m, links, car, speed_mps, gap_m, limit_mps, t_s)
 
     def _lane(self, lane: str) -> Lane:
         """A lane's length, speed limit and the lanes its links lead to (read once)."""

@@ -49,6 +49,15 @@ class WayAhead:
         self.lane_of, self.foes_of, self.speed_of = lane_of, foes_of, speed_of
         self.halts: dict[str, tuple[str, float]] = {}  # lane of a stop sign, halted since
 
+    def clear(
+        self, lane: str, position_m: float, decel_mps2: float, gap_m: float, limit_mps: float
+    ) -> bool:
+        """Whether the end of ``lane`` lies beyond both ``gap_m`` and where a lower limit
+        could matter (:meth:`stop_and_limit`'s horizon, ``limit^2 / decel``): then no stop
+        line, lane end or limit ahead changes the car's gap or limit, whatever its links."""
+        seen_m = self.lane_of(lane)[0] - position_m
+        return seen_m > max(gap_m, limit_mps * limit_mps / decel_mps2)
+
     def stop_and_limit(
         self,
         vid: str,

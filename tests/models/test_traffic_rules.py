@@ -308,6 +308,38 @@ def test_on_a_signalised_grid_equipped_and_plain_cars_pass_on_red_equally_rarely
     assert m["junction_collisions"] == m["equipped_junction_collisions"] == m["collisions"] == 0
 
 
+@pytest.mark.sumo
+def test_the_moves_seen_each_step_are_the_every_step_trajectories_whatever_is_recorded(
+    signal_grid, tmp_path
+):
+    """The session watches the stop lines at every step (``signals.json`` ``crossings``):
+    exactly the moves an every-step FCD shows, so a run recorded every second counts the
+    same red-light passes as its full recording."""
+    from hsc_cosim.metrics.lights import Moves
+    from hsc_cosim.storage.atomic import table_batches
+
+    settings = {"penetration": 0.3, "metrics.warmup_s": 60.0}
+    runs = {
+        r: api.run(signal_grid, "automated", tmp_path / r, settings | {"output.recording": r})
+        for r in ("all", "default")
+    }
+    signals = json.loads((tmp_path / "all" / "signals.json").read_text())
+    moves = Moves({c[0] for per in signals["links"].values() for k in per for c in k})
+    columns = ["t_s", "veh_id", "is_ego", "speed_mps", "lane"]
+    for batch in table_batches(tmp_path / "all" / "trajectories.parquet", columns, 50_000):
+        moves.add(batch)
+    key = lambda m: (round(m[2], 6), m[0], m[1], bool(m[3]))  # noqa: E731
+    assert len(moves.moves) > 300
+    assert sorted(map(key, signals["crossings"])) == sorted(map(key, moves.moves))
+    passes = [k for k in runs["all"].metrics if k.endswith("signal_passes")]
+    assert runs["all"].metrics["signal_passes"] > 200
+    assert {k: runs["default"].metrics[k] for k in passes} == {
+        k: runs["all"].metrics[k] for k in passes
+    }
+    info = json.loads((tmp_path / "default" / "run.json").read_text())
+    assert info["recording"]["period_s"] == 1.0
+
+
 @pytest.fixture(scope="module")
 def minor_road(tmp_path_factory) -> dict[str, Path]:
     """A priority junction and a stop sign: the major road W-E, the minor S-N; only the

@@ -167,9 +167,9 @@ def test_analysis_never_imports_libsumo():
 
 
 def test_an_open_roads_recording_is_one_key_away():
-    """``output.recording``: the default records every car every second on a built road,
-    ``all`` every step; a configuration's network records every step either way (its
-    red-light passes are timed to the step); the ring has no such key."""
+    """``output.recording``: the default records every car every second on any open road,
+    ``all`` every step (the red-light counts are read every step either way); the ring
+    has no such key."""
     highway = ROOT / "scenarios" / "highway.yaml"
     scn = load_scenario(highway)
     assert scn.output.recording == "default" and scn.recording_period_s == 1.0

@@ -231,7 +231,8 @@ def test_a_configurations_run_replays_headless_and_in_sumo_gui(config_run, xvfb)
     net = Path(info["network"])
     assert net.is_absolute() and info["inputs"][str(net)]
     steps = int(r.stdout.split()[1])
-    assert 200 < steps < 900  # the cars' time on the road at 0.1 s, not the empty end
+    period_s = info["recording"]["period_s"]  # the recorded period: every second
+    assert period_s == 1.0 and 20 < steps * period_s < 90  # the cars' time, not the empty end
     r = cli(
         "replay",
         config_run,
