@@ -233,7 +233,9 @@ class SumoBridge:
                 {k: [list(map(list, link)) for link in tl.getControlledLinks(k)] for k in ids},
                 _sim.simulation.getTime(),
                 tl.getRedYellowGreenState,
-                _sim.lane.getLastStepVehicleIDs,
+                _lib.lane_getLastStepVehicleIDs
+                if _sim is libsumo
+                else _sim.lane.getLastStepVehicleIDs,
                 _sim.vehicle.getLaneID,
                 _sim.TraCIException,
             )

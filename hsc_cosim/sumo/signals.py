@@ -38,7 +38,7 @@ class SignalWatch:
         lane, timed as :attr:`states`: what an every-step FCD shows of it."""
         self.from_lanes = tuple(sorted({c[0] for per in links.values() for k in per for c in k}))
         self._sumo = state_of, cars_on, lane_of, gone
-        self._on = {lane: tuple(cars_on(lane)) for lane in self.from_lanes}  # who is there
+        self._on = [cars_on(lane) for lane in self.from_lanes]  # who is on each of them
         self._off_road: dict[str, str] = {}  # cars that left one while off the road
 
     def read(self, t_s: float) -> None:
@@ -52,11 +52,10 @@ class SignalWatch:
                 changes.append((t_s, state))
         left = list(self._off_road.items())
         self._off_road = {}
-        for lane in self.from_lanes:
-            ids, before = tuple(cars_on(lane)), self._on[lane]
-            if ids != before:  # a queue that did not change: nobody left it
-                self._on[lane] = ids
-                left += [(vid, lane) for vid in before if vid not in ids]
+        before, self._on = self._on, [cars_on(lane) for lane in self.from_lanes]
+        for lane, was, ids in zip(self.from_lanes, before, self._on, strict=True):
+            if was and was != ids:  # a queue that did not change: nobody left it
+                left += [(vid, lane) for vid in was if vid not in ids]
         for vid, lane in left:
             try:
                 where = lane_of(vid)
