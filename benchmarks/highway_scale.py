@@ -14,7 +14,7 @@ the same network, cars and seed, side by side:
 - co-simulation: the automated chain drives the equipped cars (one slot each).
 
 Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
-(target <= 1.3). With ``--memory`` instead, a 60-minute co-simulation in its own process,
+(target <= 1.25, issue 35). With ``--memory`` instead, a 60-minute co-simulation in its own process,
 its resident memory at every tenth simulated minute and its peak (target: flat in the
 duration; at 10,000 cars it takes over an hour and about 20 GB of disk).
 
@@ -154,7 +154,7 @@ def main() -> None:
             f"contacts {len(r['ego_contacts'])}"
         )
     print(
-        f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.3), "
+        f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.25), "
         f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "
         f"co-simulation / bare = {c['wall_time_s'] / b['wall_time_s']:.2f}"
     )

@@ -40,7 +40,7 @@ def convert_fcd(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    stream = TableStream(stem, fmt)
+    stream = TableStream(stem, fmt, strings_only=True)
     try:
         buf: list[pa.RecordBatch] = []
         held = 0

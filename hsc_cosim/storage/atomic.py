@@ -131,10 +131,13 @@ class TableStream:
     """A table written chunk by chunk: Parquet row groups, or CSV appended.
 
     Written under a temporary name; :meth:`close` renames it into place, :meth:`abort`
-    removes what was not closed. Every chunk must have the same columns and types.
+    removes what was not closed. Every chunk must have the same columns and types. With
+    ``strings_only``, Parquet dictionary-encodes only the string columns (a long float
+    column's dictionary is tried and dropped: half the time to write an open road's FCD,
+    and a smaller file).
     """
 
-    def __init__(self, path_stem: Path, fmt: str) -> None:
+    def __init__(self, path_stem: Path, fmt: str, strings_only: bool = False) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
         self.path = path_stem.with_suffix(f".{fmt}")
@@ -142,6 +145,7 @@ class TableStream:
         self.fmt = fmt
         self._writer = None
         self.chunks = 0
+        self.strings_only = strings_only
 
     def write(self, df: pd.DataFrame | pa.Table) -> None:
         if self.fmt == "parquet":
@@ -152,7 +156,10 @@ class TableStream:
                 df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
             )
             if self._writer is None:
-                self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="zstd")
+                fields = table.schema
+                words = [f.name for f in fields if pa.types.is_string(f.type)]
+                kinds = {"use_dictionary": words} if self.strings_only else {}
+                self._writer = pq.ParquetWriter(self.tmp, fields, compression="zstd", **kinds)
             self._writer.write_table(table)
         else:
             if not hasattr(df, "to_csv"):  # an Arrow table
