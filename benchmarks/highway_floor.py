@@ -4,7 +4,10 @@ libsumo with the same FCD output, every 20th car (505, as 5 % equipped) read eac
 the open road's sensor reads it (``getSpeed``, ``getLeader``) and commanded (speed mode 8,
 ``setSpeed`` to its own speed): what the stack costs to drive 505 cars, with no chain,
 conversion or metrics; against the ``sumo`` binary with the same FCD output on the same
-network and routes (``highway_scale.scenario(10000, ...)``, emissions off).
+network and routes (``highway_scale.scenario(10000, ...)``, emissions off). Its commanded
+cars keep their own speed, so its traffic is not the co-simulation's and SUMO's step is
+cheaper than in any session: the bare session of ``highway_scale.py`` is the closer floor
+(docs/performance.md).
 
 Run: ``.venv/bin/python benchmarks/highway_floor.py [SIMULATED_SECONDS]`` (default 30).
 """
