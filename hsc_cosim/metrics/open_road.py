@@ -543,8 +543,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         "teleports": info.get("teleports"),
         "equipped_teleports": info.get("equipped_teleported"),
         "safety_interventions": info.get("safety_interventions", 0),
-        "equipped_share": float(np.mean(list(seen.values()))) if seen else None,
-        "vehicles": len(seen),
+        **cars_seen(info, seen),
         "per_edge": dict(sorted(per_edge.items())),
         "warnings": warnings,
     }

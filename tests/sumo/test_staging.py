@@ -392,7 +392,8 @@ def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(
 
 def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, tmp_path):
     """The step listener in a script's own loop drives and records as our session does:
-    the same options give the same trajectories, row for row."""
+    the same options give the same trajectories, row for row (the listener records every
+    step, the session every second by default: its rows are the listener's then)."""
     import libsumo
     import pandas as pd
 
@@ -425,10 +426,14 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
     a = pd.read_parquet(tmp_path / "script" / "trajectories.parquet").sort_values(key)
     b = pd.read_parquet(ours.out_dir / "trajectories.parquet").sort_values(key)
     b = b[b["t_s"] <= a["t_s"].max() + 1e-9]
-    assert len(a) == len(b) > 1000
+    assert len(a) > 10 * len(b)  # every step against every second
+    a = a[a["t_s"].round(6).isin(set(b["t_s"].round(6)))]
+    assert len(a) == len(b) > 250
     for col in ("veh_id", "is_ego", "speed_mps", "pos_m", "lane"):
         assert (a[col].to_numpy() == b[col].to_numpy()).all(), col
-    assert metrics["speed_std_mps"] == pytest.approx(ours.metrics["speed_std_mps"], rel=1e-9)
+    assert metrics["vehicles"] == ours.metrics["vehicles"]
+    # every step against every second: within the recording's tolerance (docs/highway.md)
+    assert metrics["speed_std_mps"] == pytest.approx(ours.metrics["speed_std_mps"], abs=0.28)
 
 
 def test_the_registry_names_every_metric_of_a_configuration_session(rate_runs):
