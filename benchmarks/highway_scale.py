@@ -18,7 +18,7 @@ Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
 its resident memory at every tenth simulated minute and its peak (target: flat in the
 duration; at 10,000 cars it takes over an hour and about 20 GB of disk).
 
-Run: ``.venv/bin/python benchmarks/highway_scale.py [--vehicles 10000] [--duration 60]
+Run: ``.venv/bin/python benchmarks/highway_scale.py [--vehicles 10000] [--duration 60] [--repeat 2]
 [--memory]``; ``make bench`` runs the ratios at 10,000 cars for 60 s and the memory runs
 at 2,000.
 """
@@ -119,6 +119,7 @@ def main() -> None:
         action="store_true",
         help="metrics.emissions off (SUMO alone then has the same outputs)",
     )
+    ap.add_argument("--repeat", type=int, default=1, help="alternating runs, best kept")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:  # a memory run: duration, directory
@@ -128,14 +129,23 @@ def main() -> None:
         memory(a)
         return
     scn = scenario(a.vehicles, a.duration, a.penetration, not a.no_emissions)
-    runs = {}
+    runs: dict[bool, dict] = {}
+    walls: dict[str, list[float]] = {"bare": [], "cosim": [], "alone": [], "same": []}
     with tempfile.TemporaryDirectory() as tmp:
-        for bare in (True, False):
-            out = Path(tmp) / ("bare" if bare else "cosim")
-            runs[bare] = run_open_road_session(scn, out, bare=bare).run_info
-        alone = sumo_alone(Path(tmp) / "cosim", Path(tmp))
-        same = alone if a.no_emissions else sumo_alone(Path(tmp) / "cosim", Path(tmp), True)
-    b, c = runs[True], runs[False]
+        for _ in range(a.repeat):  # alternating: the machine's speed drifts between runs
+            for bare in (True, False):
+                out = Path(tmp) / ("bare" if bare else "cosim")
+                runs[bare] = run_open_road_session(scn, out, bare=bare, force=True).run_info
+                walls["bare" if bare else "cosim"].append(runs[bare]["wall_time_s"])
+            walls["alone"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp)))
+            if not a.no_emissions:
+                walls["same"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp), True))
+    best = {k: min(v) for k, v in walls.items() if v}
+    alone, same = best["alone"], best.get("same", best["alone"])
+    b = runs[True] | {"wall_time_s": best["bare"]}
+    c = runs[False] | {"wall_time_s": best["cosim"]}
+    b["real_time_factor"] = a.duration / b["wall_time_s"]
+    c["real_time_factor"] = a.duration / c["wall_time_s"]
     print(
         f"closed ring {c['road_length_m'] / 1000:.1f} km x {scn.network.lanes} lanes, "
         f"{scn.controller.kind} ({scn.controller.window_s:g} s), {a.duration:g} s "
@@ -153,6 +163,8 @@ def main() -> None:
             f"time, teleports {r['teleports']}, SUMO collisions {len(r['sumo_collisions'])}, "
             f"contacts {len(r['ego_contacts'])}"
         )
+    spread = {k: f"{min(v):.1f}-{max(v):.1f} s" for k, v in walls.items() if v}
+    print(f"every run (best kept): {spread}")
     print(
         f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.25), "
         f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "
