@@ -44,16 +44,10 @@ import pyarrow as pa
 from hsc_cosim.metrics.lights import Moves, signals_of
 from hsc_cosim.models.traffic_rules import signal_passes
 from hsc_cosim.storage.atomic import arrow_array, numbers, read_json, table_batches
-from hsc_cosim.storage.rundir import listed
+from hsc_cosim.storage.rundir import listed, recording_period_s
 
 GASOLINE_G_PER_L = 745.0
 _EMERGENCY = re.compile(r"Vehicle '([^']+)' performs emergency braking.*?time=(\d+(?:\.\d+)?)")
-
-
-def recording_period_s(info: dict) -> float:
-    """The time between a car's trajectory rows (``run.json`` ``recording``, else a step)."""
-    recording = info.get("recording") or {}
-    return float(recording.get("period_s") or info["scenario"]["step_length_s"])
 
 
 def starts(events: list[tuple[str, float]], apart_s: float = 1.0) -> list[tuple[str, float]]:

@@ -16,7 +16,7 @@ the population (``manual``, ``haptic``; the k-th equipped car is participant k m
 trigger slows one car near ``jam_trigger.position_m`` down for a while, so that
 stop-and-go waves form without control. The session runs on the engine of every
 network (:func:`hsc_cosim.engine.step_loop`): SUMO writes the FCD (every car, every
-second on a built highway by default, every step with ``output.recording: all``) as
+second by default, every step with ``output.recording: all``) as
 Parquet itself; ``trajectories.parquet`` is converted from it batch by batch, so memory
 stays flat.
 """

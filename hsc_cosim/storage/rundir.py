@@ -129,6 +129,12 @@ def discard(run_dir: Path, files: dict[str, dict]) -> tuple[dict[str, dict], dic
     return kept, gone
 
 
+def recording_period_s(info: dict) -> float:
+    """The time between a car's trajectory rows (``run.json`` ``recording``, else a step)."""
+    recording = info.get("recording") or {}
+    return float(recording.get("period_s") or info["scenario"]["step_length_s"])
+
+
 def listed(run_dir: str | os.PathLike, name: str, run_info: dict | None = None) -> Path:
     """The file of ``run_dir`` that its manifest lists for ``name`` (``name.parquet``,
     ``name.csv``, or ``name`` itself); ``FileNotFoundError`` if it lists none. Only what

@@ -233,9 +233,7 @@ class SumoBridge:
                 {k: [list(map(list, link)) for link in tl.getControlledLinks(k)] for k in ids},
                 _sim.simulation.getTime(),
                 tl.getRedYellowGreenState,
-                _lib.lane_getLastStepVehicleIDs
-                if _sim is libsumo
-                else _sim.lane.getLastStepVehicleIDs,
+                _lane_ids,
                 _sim.vehicle.getLaneID,
                 _sim.TraCIException,
             )
@@ -493,8 +491,8 @@ def _start(args: list[str], gui: bool) -> None:
 
 
 def _use_libsumo() -> None:
-    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
-    _sim = libsumo
+    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step, _lane_ids
+    _sim, _lane_ids = libsumo, _lib.lane_getLastStepVehicleIDs
     _get_distance, _get_speed = _lib.vehicle_getDistance, _lib.vehicle_getSpeed
     _get_acceleration = _lib.vehicle_getAcceleration
     _set_speed, _step = _lib.vehicle_setSpeed, _lib.simulation_step  # no step listeners: ours
@@ -531,10 +529,10 @@ def _use_running() -> None:
 
 
 def _use_traci_calls() -> None:
-    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step
+    global _sim, _get_distance, _get_speed, _get_acceleration, _set_speed, _step, _lane_ids
     import traci
 
-    _sim = traci
+    _sim, _lane_ids = traci, traci.lane.getLastStepVehicleIDs
     v = traci.vehicle
     _get_distance, _get_speed, _get_acceleration = v.getDistance, v.getSpeed, v.getAcceleration
     _set_speed, _step = v.setSpeed, traci.simulationStep

@@ -21,7 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from hsc_cosim.storage.atomic import sha256
-from hsc_cosim.storage.rundir import listed, read_table, run_file, verify_run
+from hsc_cosim.storage.rundir import (
+    listed,
+    read_table,
+    recording_period_s,
+    run_file,
+    verify_run,
+)
 
 
 def replay(
@@ -52,7 +58,7 @@ def replay(
         firsts = traj.drop_duplicates("veh_id")  # equipped cars' length is the vehicle's,
         for vid, ego in zip(firsts["veh_id"], firsts["is_ego"], strict=True):  # the others'
             lengths[str(vid)] = scn["vehicle" if ego else "traffic"]["length_m"]  # the traffic's
-    step_s = float((info.get("recording") or {}).get("period_s") or scn["step_length_s"])
+    step_s = recording_period_s(info)  # the recorded rows' period
     t_s = traj["t_s"].to_numpy(dtype=float)
     k = np.rint((t_s - t_s.min()) / step_s).astype(np.int64)  # every step, with a car or not
     frames = range(0, int(k.max()) + 1, max(1, every))
