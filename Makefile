@@ -79,8 +79,9 @@ bench: install
 	$(BIN)/python benchmarks/study.py
 	$(BIN)/python benchmarks/analysis.py
 	$(BIN)/python benchmarks/live_latency.py
-	$(BIN)/python benchmarks/highway_scale.py --no-emissions
+	$(BIN)/python benchmarks/highway_scale.py --no-emissions --repeat 2
 	$(BIN)/python benchmarks/highway_scale.py
+	$(BIN)/python benchmarks/sumocfg_small.py
 	$(BIN)/python benchmarks/sumocfg_scale.py
 
 net: install

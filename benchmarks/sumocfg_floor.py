@@ -4,21 +4,51 @@ A whole process: import libsumo, start the staged configuration of a kept run
 (``RUN_DIR/sumo/scenario.sumocfg``) with every option the session added (``run.json``
 ``sumocfg.added``: its FCD, trip and edge outputs, collision checks), its outputs
 redirected into ``OUT_DIR``; step to the end, and each step read every equipped car's
-speed, leader and allowed speed and set its speed (every ``--every``-th car that
-departs: 10 % by default). No chain, no rules, no conversion, no metrics: what this
-costs is the stack's (Python, libsumo, SUMO's outputs); what a session costs beyond it
-is our design. Used by ``benchmarks/sumocfg_small.py``.
+speed, leader and allowed speed and set its speed. No chain, no rules, no conversion, no
+metrics: what this costs is the stack's (Python, libsumo, SUMO's outputs); what a session
+costs beyond it is our design.
 
-Run: ``.venv/bin/python benchmarks/sumocfg_floor.py RUN_DIR OUT_DIR [--every 10]``.
+Which cars, at which speed:
+
+- by default every ``--every``-th car that departs (10 %), at its own speed + 0.5 m/s
+  (SUMO's default speed mode keeps it safe): SUMO's traffic, barely changed;
+- ``--replay RUN_ALL``: the session's own equipped cars, each step at the speed they had
+  in ``RUN_ALL`` (the same session recorded every step, ``--set output.recording=all``),
+  in the open roads' speed mode (8): the traffic the session makes, so SUMO's own work
+  is the session's.
+
+Used by ``benchmarks/sumocfg_small.py``.
+
+Run: ``.venv/bin/python benchmarks/sumocfg_floor.py RUN_DIR OUT_DIR [--every 10]
+[--replay RUN_ALL]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections import defaultdict
 from pathlib import Path
 
 import libsumo
+import pyarrow.parquet as pq
+
+RIGHT_OF_WAY = 8  # the open roads' speed mode (hsc_cosim.sumo.bridge)
+
+
+def recorded_speeds(run_all: Path) -> dict[int, list[tuple[str, float]]]:
+    """Step index -> [(equipped car, its recorded speed [m/s])] of a run recorded every step."""
+    info = json.loads((run_all / "run.json").read_text())
+    if info.get("recording", {}).get("setting") != "all":
+        raise SystemExit(f"{run_all}: not recorded every step (--set output.recording=all)")
+    cols = ["t_s", "veh_id", "is_ego", "speed_mps"]
+    table = pq.read_table(run_all / "trajectories.parquet", columns=cols)
+    rows = table.filter(table["is_ego"]).to_pydict()
+    dt_s = info["recording"]["period_s"]  # every step: SUMO's step length
+    plan: dict[int, list[tuple[str, float]]] = defaultdict(list)
+    for t_s, vid, v in zip(rows["t_s"], rows["veh_id"], rows["speed_mps"], strict=True):
+        plan[round(t_s / dt_s)].append((vid, float(v)))
+    return plan
 
 
 def main() -> None:
@@ -26,7 +56,9 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--replay", type=Path, help="a run of the same session recorded every step")
     a = ap.parse_args()
+    plan = recorded_speeds(a.replay) if a.replay else None
     info = json.loads((a.run / "run.json").read_text())
     added = list(info["sumocfg"]["added"])
     for i, arg in enumerate(added):  # the run's own outputs -> OUT_DIR
@@ -35,11 +67,14 @@ def main() -> None:
     cfg = a.run / "sumo" / "scenario.sumocfg"
     libsumo.start(["sumo", "-c", str(cfg), "--no-warnings", "true", *added])
     sim, veh = libsumo.simulation, libsumo.vehicle
+    dt_s, end_s = sim.getDeltaT(), sim.getEndTime()
     equipped: set[str] = set()
     departed = 0
-    end_s = sim.getEndTime()
     while sim.getTime() < end_s - 1e-9:
         libsumo.simulationStep()
+        if plan is not None:
+            _replay(veh, plan.get(round(sim.getTime() / dt_s) + 1, ()), equipped)
+            continue
         for vid in sim.getDepartedIDList():
             departed += 1
             if departed % a.every == 0:
@@ -49,8 +84,24 @@ def main() -> None:
             speed_mps = veh.getSpeed(vid)
             veh.getLeader(vid, 100.0)
             veh.getAllowedSpeed(vid)
-            veh.setSpeed(vid, speed_mps + 0.5)  # SUMO's default speed mode keeps it safe
+            veh.setSpeed(vid, speed_mps + 0.5)
     libsumo.close()
+
+
+def _replay(veh: object, speeds: list[tuple[str, float]], seen: set[str]) -> None:
+    """Read each equipped car as the session does and set the speed it had next step."""
+    for vid, speed_mps in speeds:
+        try:
+            if vid not in seen:
+                seen.add(vid)
+                veh.setSpeedMode(vid, RIGHT_OF_WAY)
+            veh.getSpeed(vid)
+            veh.getLeader(vid, 100.0)
+            veh.getAllowedSpeed(vid)
+            veh.getNextTLS(vid)
+            veh.setSpeed(vid, speed_mps)
+        except libsumo.TraCIException:  # arrived or teleported in this run, not in that one
+            pass
 
 
 if __name__ == "__main__":

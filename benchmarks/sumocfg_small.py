@@ -9,7 +9,10 @@ alternating (``--repeat`` times, best kept):
   its metrics computed and kept (as a study's check keeps them);
 - the same with every file kept (``--keep all``: the trajectories as Parquet);
 - floor: ``benchmarks/sumocfg_floor.py`` on that kept run: a plain libsumo loop with the
-  session's SUMO outputs, reading and commanding 10 % of the cars (the stack's cost).
+  session's SUMO outputs, reading and commanding 10 % of the cars (the stack's cost);
+- replay: the same loop setting the session's own equipped cars to the speeds they had
+  (``--replay``, from the session run once more recorded every step): the stack's cost
+  for the traffic the session makes.
 
 Prints the times, the session's ratio to plain and the issue's bound ``1.3 x plain + 1.0 s``.
 
@@ -48,7 +51,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
     sumo_bin = str(Path(sumo.SUMO_HOME) / "bin" / "sumo")
-    print(f"{'configuration':14} {'plain':>7} {'floor':>7} {'metrics':>8} {'all':>7}  ratio  bound")
+    head = ("configuration", "plain", "floor", "replay", "metrics", "all")
+    print(f"{head[0]:14} " + " ".join(f"{h:>7}" for h in head[1:]) + "  ratio  bound")
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.names:
             cfg = GAME / f"{name}.sumocfg"
@@ -60,18 +64,22 @@ def main() -> None:
             runs["metrics"] += ["--keep", "metrics", "--out", f"{tmp}/{name}-m"]
             runs["all"] += ["--keep", "all", "--out", f"{tmp}/{name}-a"]
             timed(runs["all"])  # the staged configuration the floor starts
+            every_step = [*runs["all"][:-1], f"{tmp}/{name}-r", "--set", "output.recording=all"]
+            timed(every_step)  # the equipped cars' speeds the replay sets
             floor = [sys.executable, str(ROOT / "benchmarks" / "sumocfg_floor.py")]
             runs["floor"] = [*floor, f"{tmp}/{name}-a", tmp]
+            runs["replay"] = [*runs["floor"], "--replay", f"{tmp}/{name}-r"]
             best = dict.fromkeys(runs, float("inf"))
             for _ in range(a.repeat):
                 for kind, cmd in runs.items():
                     best[kind] = min(best[kind], timed(cmd))
             bound = 1.3 * best["plain"] + 1.0
             print(
-                f"{name:14} {best['plain']:6.2f}s {best['floor']:6.2f}s {best['metrics']:7.2f}s "
-                f"{best['all']:6.2f}s "
-                f"{best['metrics'] / best['plain']:5.1f}x {bound:5.2f}s "
-                f"{'within' if best['metrics'] <= bound else 'OVER'}"
+                f"{name:14} "
+                + " ".join(f"{best[k]:6.2f}s" for k in head[1:])
+                + f" {best['metrics'] / best['plain']:5.1f}x {bound:5.2f}s "
+                + ("within" if best["metrics"] <= bound else "OVER")
+                + f" (replay {'within' if best['replay'] <= bound else 'OVER'})"
             )
 
 
