@@ -165,6 +165,8 @@ def main() -> None:
         )
     spread = {k: f"{min(v):.1f}-{max(v):.1f} s" for k, v in walls.items() if v}
     print(f"every run (best kept): {spread}")
+    pairs = [f"{c / s:.2f}" for c, s in zip(walls["cosim"], walls["alone"], strict=True)]
+    print(f"co-simulation / SUMO alone in each alternating pair: {', '.join(pairs)}")
     print(
         f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.25), "
         f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "

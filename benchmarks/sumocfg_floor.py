@@ -12,15 +12,16 @@ Which cars, at which speed:
 
 - by default every ``--every``-th car that departs (10 %), at its own speed + 0.5 m/s
   (SUMO's default speed mode keeps it safe): SUMO's traffic, barely changed;
-- ``--replay RUN_ALL``: the session's own equipped cars, each step at the speed they had
-  in ``RUN_ALL`` (the same session recorded every step, ``--set output.recording=all``),
-  in the open roads' speed mode (8): the traffic the session makes, so SUMO's own work
-  is the session's.
+- ``--replay PLAN``: the session's own equipped cars, each step at the speed they had in
+  the same session recorded every step (``--set output.recording=all``), in the open
+  roads' speed mode (8): the traffic the session makes, so SUMO's own work is the
+  session's. ``PLAN`` is a JSON file that ``RUN_ALL PLAN --write-plan`` writes first (not
+  timed: the floor's process then imports nothing but libsumo and json).
 
 Used by ``benchmarks/sumocfg_small.py``.
 
 Run: ``.venv/bin/python benchmarks/sumocfg_floor.py RUN_DIR OUT_DIR [--every 10]
-[--replay RUN_ALL]``.
+[--replay PLAN]``, or ``... RUN_ALL PLAN --write-plan``.
 """
 
 from __future__ import annotations
@@ -31,13 +32,15 @@ from collections import defaultdict
 from pathlib import Path
 
 import libsumo
-import pyarrow.parquet as pq
 
 RIGHT_OF_WAY = 8  # the open roads' speed mode (hsc_cosim.sumo.bridge)
 
 
-def recorded_speeds(run_all: Path) -> dict[int, list[tuple[str, float]]]:
-    """Step index -> [(equipped car, its recorded speed [m/s])] of a run recorded every step."""
+def write_plan(run_all: Path, plan: Path) -> None:
+    """Write ``plan``: step index -> [(equipped car, its recorded speed [m/s])] of a run
+    recorded every step."""
+    import pyarrow.parquet as pq
+
     info = json.loads((run_all / "run.json").read_text())
     if info.get("recording", {}).get("setting") != "all":
         raise SystemExit(f"{run_all}: not recorded every step (--set output.recording=all)")
@@ -45,10 +48,10 @@ def recorded_speeds(run_all: Path) -> dict[int, list[tuple[str, float]]]:
     table = pq.read_table(run_all / "trajectories.parquet", columns=cols)
     rows = table.filter(table["is_ego"]).to_pydict()
     dt_s = info["recording"]["period_s"]  # every step: SUMO's step length
-    plan: dict[int, list[tuple[str, float]]] = defaultdict(list)
+    steps: dict[int, list[tuple[str, float]]] = defaultdict(list)
     for t_s, vid, v in zip(rows["t_s"], rows["veh_id"], rows["speed_mps"], strict=True):
-        plan[round(t_s / dt_s)].append((vid, float(v)))
-    return plan
+        steps[round(t_s / dt_s)].append((vid, float(v)))
+    plan.write_text(json.dumps(steps))
 
 
 def main() -> None:
@@ -56,9 +59,15 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("out", type=Path)
     ap.add_argument("--every", type=int, default=10)
-    ap.add_argument("--replay", type=Path, help="a run of the same session recorded every step")
+    ap.add_argument("--replay", type=Path, help="the plan --write-plan wrote")
+    ap.add_argument("--write-plan", action="store_true", help="RUN_DIR recorded every step")
     a = ap.parse_args()
-    plan = recorded_speeds(a.replay) if a.replay else None
+    if a.write_plan:
+        write_plan(a.run, a.out)
+        return
+    plan = None
+    if a.replay:
+        plan = {int(k): v for k, v in json.loads(a.replay.read_text()).items()}
     info = json.loads((a.run / "run.json").read_text())
     added = list(info["sumocfg"]["added"])
     for i, arg in enumerate(added):  # the run's own outputs -> OUT_DIR

@@ -68,7 +68,9 @@ def main() -> None:
             timed(every_step)  # the equipped cars' speeds the replay sets
             floor = [sys.executable, str(ROOT / "benchmarks" / "sumocfg_floor.py")]
             runs["floor"] = [*floor, f"{tmp}/{name}-a", tmp]
-            runs["replay"] = [*runs["floor"], "--replay", f"{tmp}/{name}-r"]
+            plan = f"{tmp}/{name}-plan.json"
+            timed([*floor, f"{tmp}/{name}-r", plan, "--write-plan"])
+            runs["replay"] = [*runs["floor"], "--replay", plan]
             best = dict.fromkeys(runs, float("inf"))
             for _ in range(a.repeat):
                 for kind, cmd in runs.items():
