@@ -6,7 +6,10 @@ conditions), then times, side by side and alternating (``--repeat`` times, best 
 - ``analyze DIR``: the study unchanged since its own analysis (nothing to do);
 - ``analyze DIR --force``: the whole analysis again (every metric recomputed from the
   trajectories, the statistics, six figures as PNG, the report);
-- ``analyze DIR --force --pdf``: the same with a PDF copy of every figure.
+- ``analyze DIR --force --pdf``: the same with a PDF copy of every figure;
+- floor: a fresh process that imports the figures' stack, reads ``metrics.csv`` and draws
+  the six figures on two forked processes, nothing hashed or recomputed (what a full
+  analysis with these figures costs at least).
 
 Target (issue 35): ``analyze`` of the default study in at most 3 s.
 
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,12 +28,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 HSC = ROOT / ".venv" / "bin" / "hsc-cosim"
 TARGET_S = 3.0
+FIGURES_ONLY = (
+    "import sys, pandas; from pathlib import Path; from hsc_cosim.analysis import figures; "
+    "s = Path(sys.argv[1]); figures.all_figures(s, pandas.read_csv(s / 'metrics.csv'))"
+)
 
 
 def timed(*args: str) -> float:
-    """Wall time of one whole ``hsc-cosim`` process (its output checked, then dropped)."""
+    """Wall time of one whole ``hsc-cosim`` process, or of Python running ``-c CODE DIR``
+    (its output checked, then dropped)."""
+    cmd = [sys.executable, *args] if args[0] == "-c" else [str(HSC), *args]
     t0 = time.perf_counter()
-    subprocess.run([str(HSC), *args], check=True, capture_output=True, text=True)
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
     return time.perf_counter() - t0
 
 
@@ -44,6 +54,7 @@ def main() -> None:
             "unchanged": ("analyze", str(study)),
             "--force": ("analyze", str(study), "--force"),
             "--force --pdf": ("analyze", str(study), "--force", "--pdf"),
+            "floor": ("-c", FIGURES_ONLY, str(study)),
         }
         best = dict.fromkeys(kinds, float("inf"))
         for _ in range(a.repeat):
@@ -53,7 +64,8 @@ def main() -> None:
                 best[name] = min(best[name], timed(*args))
     print(f"default study (72 sessions, its analysis included): {made:.1f} s")
     for name, s in best.items():
-        print(f"analyze {name:14} {s:6.2f} s  ({s / TARGET_S:.2f}x the 3 s target)")
+        label = "floor (the six figures)" if name == "floor" else f"analyze {name}"
+        print(f"{label:24} {s:6.2f} s  ({s / TARGET_S:.2f}x the 3 s target)")
 
 
 if __name__ == "__main__":
