@@ -30,6 +30,7 @@ import argparse
 import json
 from collections import defaultdict
 from pathlib import Path
+from types import ModuleType
 
 import libsumo
 
@@ -97,7 +98,7 @@ def main() -> None:
     libsumo.close()
 
 
-def _replay(veh: object, speeds: list[tuple[str, float]], seen: set[str]) -> None:
+def _replay(veh: ModuleType, speeds: list[tuple[str, float]], seen: set[str]) -> None:
     """Read each equipped car as the session does and set the speed it had next step."""
     for vid, speed_mps in speeds:
         try:
