@@ -56,16 +56,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.names:
             cfg = GAME / f"{name}.sumocfg"
+            session = [str(HSC), "run", str(cfg), "--penetration", "0.1", "--force"]
             runs = {
                 "plain": [sumo_bin, "-c", str(cfg), "--no-step-log", "--no-warnings"],
-                "metrics": [str(HSC), "run", str(cfg), "--penetration", "0.1", "--force"],
-                "all": [str(HSC), "run", str(cfg), "--penetration", "0.1", "--force"],
+                "metrics": [*session, "--keep", "metrics", "--out", f"{tmp}/{name}-m"],
+                "all": [*session, "--keep", "all", "--out", f"{tmp}/{name}-a"],
             }
-            runs["metrics"] += ["--keep", "metrics", "--out", f"{tmp}/{name}-m"]
-            runs["all"] += ["--keep", "all", "--out", f"{tmp}/{name}-a"]
             timed(runs["all"])  # the staged configuration the floor starts
-            every_step = [*runs["all"][:-1], f"{tmp}/{name}-r", "--set", "output.recording=all"]
-            timed(every_step)  # the equipped cars' speeds the replay sets
+            every_step = ["--set", "output.recording=all", "--out", f"{tmp}/{name}-r"]
+            timed([*session, *every_step])  # the equipped cars' speeds the replay sets
             floor = [sys.executable, str(ROOT / "benchmarks" / "sumocfg_floor.py")]
             runs["floor"] = [*floor, f"{tmp}/{name}-a", tmp]
             plan = f"{tmp}/{name}-plan.json"
