@@ -205,14 +205,15 @@ def test_pedal_calibration_maps_rest_and_full_travel(tmp_path):
         PedalCalibration.load(tmp_path / "bad.json")
 
 
-def emulator(port: int, profile: str, seconds: float, scenes: list | None = None):
+def emulator(port: int, profile, seconds: float, scenes: list | None = None):
+    """The real emulator in a thread; ``profile`` is its spelling or a callable."""
     done = threading.Event()
     t = threading.Thread(
         target=run_emulator,
         daemon=True,
         kwargs={
             "target": ("127.0.0.1", port),
-            "profile": make_profile(profile),
+            "profile": make_profile(profile) if isinstance(profile, str) else profile,
             "rate_hz": 100.0,
             "duration_s": seconds,
             "stop": done.is_set,
@@ -223,12 +224,12 @@ def emulator(port: int, profile: str, seconds: float, scenes: list | None = None
     return done, t
 
 
-def pedal_check(profile: str, out, sample_s: float) -> int:
+def pedal_check(profile, out, sample_s: float) -> int:
     """``hsc-cosim pedal-check`` against an emulator thread playing ``profile``."""
     from hsc_cosim.cli import main
 
     port = free_port()
-    done, t = emulator(port, profile, 30.0)
+    done, t = emulator(port, profile, 600.0)
     try:
         return main(
             [
@@ -257,24 +258,40 @@ def test_pedal_check_writes_a_calibration(tmp_path, monkeypatch, capsys):
     assert main(["pedal-check", "--sample", "99"]) == 2
 
 
+class HeldPedal:
+    """A pedal the test moves: the emulator sends its position at every tick, and
+    :meth:`move` returns once a datagram with the new position has been sent (whatever
+    the machine's load)."""
+
+    def __init__(self, position: tuple[float, float]) -> None:
+        self.position, self.sent = position, 0
+        self.cv = threading.Condition()
+
+    def __call__(self, t_s: float) -> tuple[float, float]:
+        with self.cv:
+            self.sent += 1  # the call before this one has been sent
+            self.cv.notify_all()
+            return self.position
+
+    def move(self, position: tuple[float, float]) -> None:
+        with self.cv:
+            self.position, after = position, self.sent + 2
+            assert self.cv.wait_for(lambda: self.sent >= after, timeout=120)
+
+
 def test_pedal_check_calibrates_a_pedal_that_moves(tmp_path, monkeypatch):
-    """The emulated pedal rests at (0.1, 0.05) for 1 s, then holds the accelerator at 0.9
-    for 1 s, then the brake at 0.8: each Enter comes in the middle of its phase."""
-    trace = tmp_path / "moves.csv"
-    trace.write_text(
-        "t_s,accelerator,brake\n0,0.1,0.05\n0.999,0.1,0.05\n1,0.9,0.05\n"
-        "1.999,0.9,0.05\n2,0.1,0.8\n30,0.1,0.8\n"
-    )
-    t0 = time.perf_counter()  # the emulator starts about now: its phases follow
-    presses = iter((0.3, 1.3, 2.3))
+    """The emulated pedal rests at (0.1, 0.05); at the second Enter it holds the
+    accelerator at 0.9, at the third the brake at 0.8 (the person moves, then presses)."""
+    pedal = HeldPedal((0.1, 0.05))
+    moves = iter(((0.1, 0.05), (0.9, 0.05), (0.1, 0.8)))
 
     def enter(prompt: str) -> str:
-        time.sleep(max(0.0, t0 + next(presses) - time.perf_counter()))
+        pedal.move(next(moves))
         return ""
 
     monkeypatch.setattr("builtins.input", enter)
     out = tmp_path / "cal.json"
-    assert pedal_check(f"trace:{trace}", out, 0.2) == 0
+    assert pedal_check(pedal, out, 0.2) == 0
     cal = PedalCalibration.load(out)
     got = (cal.accelerator_rest, cal.accelerator_full, cal.brake_rest, cal.brake_full)
     assert got == pytest.approx((0.1, 0.9, 0.05, 0.8))
