@@ -308,7 +308,7 @@ def event_counts(
     sumo = {True: [], False: []}  # SUMO's collisions by the collider's group, once a pair
     junction = {True: [], False: []}  # of them, those on a junction
     for c in info.get("sumo_collisions", []):
-        ego = seen.get(c["collider"], False)
+        ego = c.get("collider_equipped", seen.get(c["collider"], False))  # older runs: rows
         sumo[ego].append((f"{c['collider']}>{c['victim']}", c["t_s"]))
         if c.get("lane", "").startswith(":"):
             junction[ego].append((f"{c['collider']}>{c['victim']}", c["t_s"]))

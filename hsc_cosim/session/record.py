@@ -60,8 +60,8 @@ def record_bridge(info: dict, bridge: SumoBridge, close: bool = True) -> None:
         "max_vehicles_in_network": bridge.max_running,
         "equipped_teleported": bridge.released,
         "sumo_collisions": [
-            {"t_s": t, "collider": a, "victim": b, "lane": lane}
-            for t, a, b, lane in bridge.sumo_collisions
+            {"t_s": t, "collider": a, "victim": b, "lane": lane, "collider_equipped": eq}
+            for t, a, b, lane, eq in bridge.sumo_collisions
         ],
     }
 

@@ -144,7 +144,9 @@ class SumoBridge:
         self.yellow_min_decel = TLS_YELLOW_MIN_DECEL_MPS2
         self.speed_mode = speed_mode
         self.teleports = 0
-        self.sumo_collisions: list[tuple[float, str, str, str]] = []
+        # (time, collider, victim, lane, whether the collider is equipped)
+        self.sumo_collisions: list[tuple[float, str, str, str, bool]] = []
+        self.equipped_ids: set[str] = set()  # every equipped car that departed
         self.inserted = 0
         self.max_running = self.in_network = 0
         self.controlled: set[str] = set()  # the cars our chain drives
@@ -189,21 +191,22 @@ class SumoBridge:
             self.signals.read(sim.getTime())
         teleported = sim.getStartingTeleportNumber()
         self.teleports += teleported
-        if sim.getCollidingVehiclesNumber():
-            t = sim.getTime()
-            self.sumo_collisions.extend(
-                (t, c.collider, c.victim, c.lane) for c in sim.getCollisions()
-            )
         departed = sim.getDepartedIDList()
+        equipped = [
+            v for v in departed if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))
+        ]
+        self.equipped_ids.update(equipped)
+        if sim.getCollidingVehiclesNumber():
+            t, eq = sim.getTime(), self.equipped_ids
+            self.sumo_collisions.extend(
+                (t, c.collider, c.victim, c.lane, c.collider in eq) for c in sim.getCollisions()
+            )
         arrived = sim.getArrivedNumber()
         if not departed and not arrived and not teleported:
             return [], [], []
         self.inserted += len(departed)
         self.in_network += len(departed) - arrived  # the count changes only so
         self.max_running = max(self.max_running, self.in_network)
-        equipped = [
-            v for v in departed if self.is_equipped(v, veh.getTypeID(v), veh.getVehicleClass(v))
-        ]
         gone = list(sim.getArrivedIDList()) if arrived else []
         if teleported:
             jumping = list(sim.getStartingTeleportIDList())

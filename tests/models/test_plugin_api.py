@@ -7,6 +7,7 @@ import json
 import time
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from hsc_cosim import api
@@ -196,6 +197,10 @@ def test_with_the_safety_layer_no_command_drives_a_car_into_its_leader(tmp_path)
         law=Hostile,
     )
     assert len(off.run_info["ego_contacts"]) >= 3 and off.run_info["sumo_collisions"]
+    rows = pd.read_parquet(off.out_dir / "trajectories.parquet", columns=["veh_id", "is_ego"])
+    ego = rows.groupby("veh_id")["is_ego"].first()  # each collider flagged as its rows are
+    flags = {(c["collider"], c["collider_equipped"]) for c in off.run_info["sumo_collisions"]}
+    assert flags == {(v, bool(ego[v])) for v, _ in flags} and any(e for _, e in flags)
     on = api.run(
         HIGHWAY_YAML,
         None,
