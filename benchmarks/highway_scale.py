@@ -3,15 +3,17 @@
 ``scenarios/phantom_highway.yaml`` (a closed three-lane ring filled at 35 veh/km/lane,
 its traffic and its damping controller, the PI with saturation over 120 s, under the
 safety layer) on a longer ring: ``--vehicles`` cars (10,000 on a 95 km ring), every car
-in the network at once, all the time; the chains drive from the start. Three runs of
-the same network, cars and seed, side by side:
+in the network at once, all the time; the chains drive from the start. Four runs of
+the same network, cars and seed, side by side, alternating with ``--repeat``:
 
 - SUMO alone: the ``sumo`` binary on the network and routes the co-simulation wrote,
   with its native FCD output (the same attributes) as Parquet, as a whole process; and
   the same with the session's other outputs (trip information, edge emissions);
 - bare: ``run_open_road_session(..., bare=True)``: the session engine with SUMO driving
   the equipped cars too (FCD converted into ``trajectories.parquet``);
-- co-simulation: the automated chain drives the equipped cars (one slot each).
+- co-simulation: the automated chain drives the equipped cars (one slot each);
+- floor: ``benchmarks/highway_floor.py``, libsumo with SUMO alone's options driving the
+  co-simulation's equipped cars at the speeds they had in it (its own traffic).
 
 Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
 (target <= 1.25, issue 35). With ``--memory`` instead, a 60-minute co-simulation in its own process,
@@ -38,8 +40,11 @@ import sumolib
 
 from hsc_cosim.scenario.load import load_scenario
 from hsc_cosim.scenario.open_road import HighwayScenario
-from hsc_cosim.session.open_road import OPEN_ROAD_FCD, run_open_road_session
+from hsc_cosim.session.open_road import OPEN_ROAD_FCD, lookahead_m, run_open_road_session
 from hsc_cosim.sumo.routes import write_edge_output
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sumocfg_floor import write_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,13 +69,12 @@ def scenario(
     )
 
 
-def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
-    """The ``sumo`` process on the run's network and routes with FCD output (and with
-    ``same_outputs`` the session's others: trip information, edge emissions)."""
+def sumo_options(run: Path, tmp: Path, fcd: str, same_outputs: bool = False) -> list[str]:
+    """SUMO's options for the run's network and routes with FCD output into ``tmp/fcd``
+    (and with ``same_outputs`` the session's others: trip information, edge emissions)."""
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
     cmd = [
-        sumolib.checkBinary("sumo"),
         "-n",
         str(s / "ring.net.xml"),
         "-r",
@@ -86,7 +90,7 @@ def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
         "--no-warnings",
         "true",
         "--fcd-output",
-        str(tmp / "alone.parquet"),
+        str(tmp / fcd),
         "--fcd-output.attributes",
         ",".join(OPEN_ROAD_FCD),
     ]
@@ -103,9 +107,30 @@ def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
             "--additional-files",
             str(emissions),
         ]
+    return cmd
+
+
+def timed(cmd: list[str]) -> float:
+    """The wall time of ``cmd`` as a whole process [s]."""
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
     return time.perf_counter() - t0
+
+
+def sumo_alone(run: Path, tmp: Path, same_outputs: bool = False) -> float:
+    """The ``sumo`` binary on the run's network and routes (:func:`sumo_options`)."""
+    return timed(
+        [sumolib.checkBinary("sumo"), *sumo_options(run, tmp, "alone.parquet", same_outputs)]
+    )
+
+
+def replay_floor(run: Path, tmp: Path, look_m: float) -> float:
+    """``highway_floor.py``: the run's equipped cars replayed in libsumo (its plan written
+    first, untimed)."""
+    write_plan(run, tmp / "plan.json")
+    floor = Path(__file__).with_name("highway_floor.py")
+    options = sumo_options(run, tmp, "floor.parquet")
+    return timed([sys.executable, str(floor), str(tmp / "plan.json"), str(look_m), *options])
 
 
 def main() -> None:
@@ -130,7 +155,7 @@ def main() -> None:
         return
     scn = scenario(a.vehicles, a.duration, a.penetration, not a.no_emissions)
     runs: dict[bool, dict] = {}
-    walls: dict[str, list[float]] = {"bare": [], "cosim": [], "alone": [], "same": []}
+    walls: dict[str, list[float]] = {"bare": [], "cosim": [], "alone": [], "same": [], "floor": []}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(a.repeat):  # alternating: the machine's speed drifts between runs
             for bare in (True, False):
@@ -138,6 +163,7 @@ def main() -> None:
                 runs[bare] = run_open_road_session(scn, out, bare=bare, force=True).run_info
                 walls["bare" if bare else "cosim"].append(runs[bare]["wall_time_s"])
             walls["alone"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp)))
+            walls["floor"].append(replay_floor(Path(tmp) / "cosim", Path(tmp), lookahead_m(scn)))
             if not a.no_emissions:
                 walls["same"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp), True))
     best = {k: min(v) for k, v in walls.items() if v}
@@ -165,8 +191,14 @@ def main() -> None:
         )
     spread = {k: f"{min(v):.1f}-{max(v):.1f} s" for k, v in walls.items() if v}
     print(f"every run (best kept): {spread}")
-    pairs = [f"{c / s:.2f}" for c, s in zip(walls["cosim"], walls["alone"], strict=True)]
-    print(f"co-simulation / SUMO alone in each alternating pair: {', '.join(pairs)}")
+    for name in ("cosim", "floor"):
+        pairs = [f"{c / s:.2f}" for c, s in zip(walls[name], walls["alone"], strict=True)]
+        print(f"{name} / SUMO alone in each alternating round: {', '.join(pairs)}")
+    print(
+        f"floor (the co-simulation's {c['equipped_inserted']} equipped cars replayed in "
+        f"libsumo, highway_floor.py): {best['floor']:.1f} s, {best['floor'] / alone:.2f} x "
+        f"SUMO alone; co-simulation / floor = {c['wall_time_s'] / best['floor']:.2f}"
+    )
     print(
         f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.25), "
         f"to SUMO alone with the same outputs {c['wall_time_s'] / same:.2f}; "

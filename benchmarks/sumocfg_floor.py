@@ -18,7 +18,7 @@ Which cars, at which speed:
   session's. ``PLAN`` is a JSON file that ``RUN_ALL PLAN --write-plan`` writes first (not
   timed: the floor's process then imports nothing but libsumo and json).
 
-Used by ``benchmarks/sumocfg_small.py``.
+Used by ``benchmarks/sumocfg_small.py``; its replay by ``benchmarks/highway_floor.py``.
 
 Run: ``.venv/bin/python benchmarks/sumocfg_floor.py RUN_DIR OUT_DIR [--every 10]
 [--replay PLAN]``, or ``... RUN_ALL PLAN --write-plan``.
@@ -30,7 +30,6 @@ import argparse
 import json
 from collections import defaultdict
 from pathlib import Path
-from types import ModuleType
 
 import libsumo
 
@@ -66,9 +65,6 @@ def main() -> None:
     if a.write_plan:
         write_plan(a.run, a.out)
         return
-    plan = None
-    if a.replay:
-        plan = {int(k): v for k, v in json.loads(a.replay.read_text()).items()}
     info = json.loads((a.run / "run.json").read_text())
     added = list(info["sumocfg"]["added"])
     for i, arg in enumerate(added):  # the run's own outputs -> OUT_DIR
@@ -76,15 +72,15 @@ def main() -> None:
             added[i] = str(a.out / Path(arg).relative_to(a.run).as_posix().replace("/", "_"))
     cfg = a.run / "sumo" / "scenario.sumocfg"
     libsumo.start(["sumo", "-c", str(cfg), "--no-warnings", "true", *added])
+    if a.replay:
+        replay(read_plan(a.replay), 100.0, lights=True)
+        return
     sim, veh = libsumo.simulation, libsumo.vehicle
-    dt_s, end_s = sim.getDeltaT(), sim.getEndTime()
+    end_s = sim.getEndTime()
     equipped: set[str] = set()
     departed = 0
     while sim.getTime() < end_s - 1e-9:
         libsumo.simulationStep()
-        if plan is not None:
-            _replay(veh, plan.get(round(sim.getTime() / dt_s) + 1, ()), equipped)
-            continue
         for vid in sim.getDepartedIDList():
             departed += 1
             if departed % a.every == 0:
@@ -98,20 +94,35 @@ def main() -> None:
     libsumo.close()
 
 
-def _replay(veh: ModuleType, speeds: list[tuple[str, float]], seen: set[str]) -> None:
-    """Read each equipped car as the session does and set the speed it had next step."""
-    for vid, speed_mps in speeds:
-        try:
-            if vid not in seen:
-                seen.add(vid)
-                veh.setSpeedMode(vid, RIGHT_OF_WAY)
-            veh.getSpeed(vid)
-            veh.getLeader(vid, 100.0)
-            veh.getAllowedSpeed(vid)
-            veh.getNextTLS(vid)
-            veh.setSpeed(vid, speed_mps)
-        except libsumo.TraCIException:  # arrived or teleported in this run, not in that one
-            pass
+def read_plan(plan: Path) -> dict[int, list[tuple[str, float]]]:
+    """The plan :func:`write_plan` wrote: step index -> [(car, speed [m/s])]."""
+    return {int(k): v for k, v in json.loads(plan.read_text()).items()}
+
+
+def replay(plan: dict[int, list[tuple[str, float]]], look_m: float, lights: bool) -> None:
+    """Step the started simulation to its end; at each step read each of the plan's cars
+    as the session does (speed, leader within ``look_m``, allowed speed; with ``lights``
+    the next light) and set the speed it had the next step, in the open roads' speed
+    mode. A car that arrived or teleported in this run and not in that one is skipped."""
+    sim, veh = libsumo.simulation, libsumo.vehicle
+    dt_s, end_s = sim.getDeltaT(), sim.getEndTime()
+    seen: set[str] = set()
+    while sim.getTime() < end_s - 1e-9:
+        libsumo.simulationStep()
+        for vid, speed_mps in plan.get(round(sim.getTime() / dt_s) + 1, ()):
+            try:
+                if vid not in seen:
+                    seen.add(vid)
+                    veh.setSpeedMode(vid, RIGHT_OF_WAY)
+                veh.getSpeed(vid)
+                veh.getLeader(vid, look_m)
+                veh.getAllowedSpeed(vid)
+                if lights:
+                    veh.getNextTLS(vid)
+                veh.setSpeed(vid, speed_mps)
+            except libsumo.TraCIException:
+                pass
+    libsumo.close()
 
 
 if __name__ == "__main__":
