@@ -12,7 +12,7 @@ the same network, cars and seed, side by side, alternating with ``--repeat``:
 - bare: ``run_open_road_session(..., bare=True)``: the session engine with SUMO driving
   the equipped cars too (FCD converted into ``trajectories.parquet``);
 - co-simulation: the automated chain drives the equipped cars (one slot each);
-- floor: ``benchmarks/highway_floor.py``, libsumo with SUMO alone's options driving the
+- floor: ``benchmarks/highway_floor.py``, libsumo with the session's outputs driving the
   co-simulation's equipped cars at the speeds they had in it (its own traffic).
 
 Prints real-time factors (target >= 1) and the co-simulation / SUMO-alone ratio
@@ -71,7 +71,8 @@ def scenario(
 
 def sumo_options(run: Path, tmp: Path, fcd: str, same_outputs: bool = False) -> list[str]:
     """SUMO's options for the run's network and routes with FCD output into ``tmp/fcd``
-    (and with ``same_outputs`` the session's others: trip information, edge emissions)."""
+    (and with ``same_outputs`` the session's others: trip information, and edge emissions
+    when its metrics have them)."""
     info = json.loads((run / "run.json").read_text())
     s = run / "sumo"
     cmd = [
@@ -95,18 +96,13 @@ def sumo_options(run: Path, tmp: Path, fcd: str, same_outputs: bool = False) -> 
         ",".join(OPEN_ROAD_FCD),
     ]
     if same_outputs:
-        emissions = write_edge_output(
-            tmp / "alone.add.xml",
-            info["scenario"]["metrics"]["warmup_s"],
-            traffic=False,
-            emissions=True,
+        cmd += ["--tripinfo-output", str(tmp / f"{fcd}.tripinfo.xml")]
+    metrics = info["scenario"]["metrics"]
+    if same_outputs and metrics["emissions"]:
+        edges = write_edge_output(
+            tmp / "alone.add.xml", metrics["warmup_s"], traffic=False, emissions=True
         )
-        cmd += [
-            "--tripinfo-output",
-            str(tmp / "alone.tripinfo.xml"),
-            "--additional-files",
-            str(emissions),
-        ]
+        cmd += ["--additional-files", str(edges)]
     return cmd
 
 
@@ -129,7 +125,7 @@ def replay_floor(run: Path, tmp: Path, look_m: float) -> float:
     first, untimed)."""
     write_plan(run, tmp / "plan.json")
     floor = Path(__file__).with_name("highway_floor.py")
-    options = sumo_options(run, tmp, "floor.parquet")
+    options = sumo_options(run, tmp, "floor.parquet", same_outputs=True)
     return timed([sys.executable, str(floor), str(tmp / "plan.json"), str(look_m), *options])
 
 
@@ -164,10 +160,9 @@ def main() -> None:
                 walls["bare" if bare else "cosim"].append(runs[bare]["wall_time_s"])
             walls["alone"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp)))
             walls["floor"].append(replay_floor(Path(tmp) / "cosim", Path(tmp), lookahead_m(scn)))
-            if not a.no_emissions:
-                walls["same"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp), True))
-    best = {k: min(v) for k, v in walls.items() if v}
-    alone, same = best["alone"], best.get("same", best["alone"])
+            walls["same"].append(sumo_alone(Path(tmp) / "cosim", Path(tmp), True))
+    best = {k: min(v) for k, v in walls.items()}
+    alone, same = best["alone"], best["same"]
     b = runs[True] | {"wall_time_s": best["bare"]}
     c = runs[False] | {"wall_time_s": best["cosim"]}
     b["real_time_factor"] = a.duration / b["wall_time_s"]
@@ -180,8 +175,8 @@ def main() -> None:
     )
     print(f"SUMO alone + FCD: {alone:7.1f} s wall, {a.duration / alone:5.2f} x real time")
     print(
-        f"SUMO alone, the session's outputs (FCD, trips, edge emissions): {same:7.1f} s wall, "
-        f"{a.duration / same:5.2f} x real time"
+        f"SUMO alone, the session's outputs (FCD, trips, edge emissions if on): {same:7.1f} s "
+        f"wall, {a.duration / same:5.2f} x real time"
     )
     for name, r in (("bare session", b), ("co-simulation", c)):
         print(
@@ -191,13 +186,14 @@ def main() -> None:
         )
     spread = {k: f"{min(v):.1f}-{max(v):.1f} s" for k, v in walls.items() if v}
     print(f"every run (best kept): {spread}")
-    for name in ("cosim", "floor"):
-        pairs = [f"{c / s:.2f}" for c, s in zip(walls[name], walls["alone"], strict=True)]
-        print(f"{name} / SUMO alone in each alternating round: {', '.join(pairs)}")
+    for name, base in (("cosim", "alone"), ("floor", "alone"), ("cosim", "floor")):
+        pairs = [f"{x / y:.2f}" for x, y in zip(walls[name], walls[base], strict=True)]
+        print(f"{name} / {base} in each alternating round: {', '.join(pairs)}")
     print(
         f"floor (the co-simulation's {c['equipped_inserted']} equipped cars replayed in "
-        f"libsumo, highway_floor.py): {best['floor']:.1f} s, {best['floor'] / alone:.2f} x "
-        f"SUMO alone; co-simulation / floor = {c['wall_time_s'] / best['floor']:.2f}"
+        f"libsumo with the session's outputs, highway_floor.py): {best['floor']:.1f} s, "
+        f"{best['floor'] / alone:.2f} x SUMO alone; co-simulation / floor = "
+        f"{c['wall_time_s'] / best['floor']:.2f}"
     )
     print(
         f"ratio co-simulation / SUMO alone = {c['wall_time_s'] / alone:.2f} (target <= 1.25), "
