@@ -5,8 +5,10 @@ platooning plugin, simpla, is loaded into a user's script this way): the script 
 SUMO (libsumo or TraCI) and steps it; after each step the listener seats the equipped
 cars that departed (the scenario's ``equipped`` types and classes, its ``penetration``
 drawn per vehicle id), senses, advances their chains and sets their speeds, as
-:func:`hsc_cosim.session.engine.step_loop` does in a session of ours. Every car is recorded each
-step; :meth:`EquippedCars.close` writes the run directory as a session does
+:func:`hsc_cosim.session.engine.step_loop` does in a session of ours. Every car is recorded
+as a session records it (``output.recording``: every second by default, at the steps
+SUMO's FCD device writes from the simulation's begin; every step with ``all``);
+:meth:`EquippedCars.close` writes the run directory as a session does
 (``trajectories.parquet``, ``metrics.json``, ``run.json`` last).
 
 Examples
@@ -35,7 +37,7 @@ from hsc_cosim.models.chain import Chain
 from hsc_cosim.scenario.open_road import SumocfgScenario
 from hsc_cosim.scenario.sumocfg import SumoConfig, input_digests, read_sumocfg
 from hsc_cosim.session.engine import Fleet, LoopState, Stepper
-from hsc_cosim.session.open_road import equipping
+from hsc_cosim.session.open_road import equipping, recording_entry
 from hsc_cosim.session.record import RunRecord, network_entry, record_bridge, write_signals
 from hsc_cosim.session.recording import open_road_table
 from hsc_cosim.storage.rundir import RUN_TREE, claimed
@@ -134,6 +136,8 @@ class EquippedCars(StepListener):
             network=network_entry(self.out, net),
         )
         self.info = self.record.info
+        self.info["recording"] = recording_entry(scn)
+        self.every = round(scn.recording_period_s / scn.step_length_s)  # steps between rows
         self.bridge, self.scn = bridge, scn
         self.road = OpenRoad(scn, net, scn.metrics.route, bridge, self.info)
         self.fleet = Fleet(Chain(scn, scn.max_equipped), sync_speed=True, track_limits=True)
@@ -166,8 +170,9 @@ class EquippedCars(StepListener):
         super().setID(ID)
 
     def step(self, t: float = 0) -> bool:
-        """After each of the script's steps: seat and free cars, record every car, advance
-        the equipped cars' chains and set their speeds for the next step. Once closed it
+        """After each of the script's steps: seat and free cars, record every car (each
+        recording period), advance the equipped cars' chains and set their speeds for the
+        next step. Once closed it
         does nothing and asks SUMO's step manager to remove it (False: SUMO's convention);
         called twice at one SUMO time it raises ``RuntimeError``."""
         if self.closed:
@@ -180,11 +185,13 @@ class EquippedCars(StepListener):
             )
         self._last_s = now
         self.road.traffic(self.fleet, *self.bridge.stepped())
-        ids, *cols = self.bridge.every_car()
-        self.rows.append((now, ids, *cols))
-        self.n_rows += len(ids)
-        if self.n_rows - self._written >= BATCH_ROWS:
-            self._flush()
+        dt_s = self.bridge.step_length_s  # the state read is FCD's of time now - dt_s
+        if round((now - dt_s - self.bridge.begin_s) / dt_s) % self.every == 0:
+            ids, *cols = self.bridge.every_car()
+            self.rows.append((now, ids, *cols))
+            self.n_rows += len(ids)
+            if self.n_rows - self._written >= BATCH_ROWS:
+                self._flush()
         self.stepper.advance(self.k, now)
         self.k += 1
         return True

@@ -23,6 +23,7 @@ import numpy as np
 from traci import StepListener as StepListener
 
 from hsc_cosim.models.traffic_rules import TLS_YELLOW_MIN_DECEL_MPS2, stop_decel_mps2
+from hsc_cosim.scenario.sumo_options import sumo_time_s
 from hsc_cosim.sumo.launch import SumoError, replay_args, session_args
 from hsc_cosim.sumo.signals import SignalWatch
 from hsc_cosim.sumo.way_ahead import Car, Lane, WayAhead
@@ -135,6 +136,7 @@ class SumoBridge:
             else lambda v, vtype, vclass: vtype == equipped_type
         )
         self.step_length_s = step_length_s
+        self.begin_s = sumo_time_s(_sim.simulation.getOption("begin"))  # as SUMO reads it
         self.min_gaps_m: dict[str, float] = {}  # equipped cars' minGap, read once each
         self.cars: dict[str, Car] = {}  # decels, top speed, factor, accel, length
         self.lanes: dict[str, Lane] = {}  # length, limit, next

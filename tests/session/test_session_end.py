@@ -381,7 +381,7 @@ def test_a_step_listener_added_twice_is_refused(tmp_path):
     assert refused and str(tmp_path / "run") in refused[0]
     table = trajectory_table(tmp_path / "run").to_pandas()
     assert not table.duplicated(["t_s", "veh_id"]).any()
-    assert table["t_s"].nunique() == cars.k == 200
+    assert cars.k == 200 and table["t_s"].nunique() == 20  # 20 s, recorded every second
     with pytest.raises(RuntimeError, match="closed"):  # removed, closed: not added again
         libsumo.addStepListener(cars)
 

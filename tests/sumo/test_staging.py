@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -390,27 +391,24 @@ def test_a_study_of_a_configuration_and_its_inputs_in_the_fingerprint(
     assert "another study: inputs" in err and "demand.rou.xml" in err
 
 
-def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, tmp_path):
-    """The step listener in a script's own loop drives and records as our session does:
-    the same options give the same trajectories, row for row (the listener records every
-    step, the session every second by default: its rows are the listener's then)."""
+def script_run(user: Path, added: list[str], out: Path, recording: str) -> dict:
+    """A researcher's own libsumo loop over ``my.sumocfg`` for 60 s with the equipped
+    cars' step listener; its metrics."""
     import libsumo
-    import pandas as pd
 
     from hsc_cosim.session.listener import EquippedCars
 
-    user, runs = rate_runs
-    ours = runs[0.3]
-    added = list(ours.run_info["sumocfg"]["added"])
-    for flag in ("--fcd-output", "--fcd-output.attributes", "--tripinfo-output", "--log"):
-        i = added.index(flag)
-        del added[i : i + 2]
     libsumo.start(["sumo", "-c", str(user / "my.sumocfg"), *added])
     try:
         cars = EquippedCars(
             user / "my.sumocfg",
-            tmp_path / "script",
-            {"penetration": 0.3, "max_equipped": 6, "metrics.warmup_s": 10.0},
+            out,
+            {
+                "penetration": 0.3,
+                "max_equipped": 6,
+                "metrics.warmup_s": 10.0,
+                "output.recording": recording,
+            },
         )
         listener = libsumo.addStepListener(cars)
         while libsumo.simulation.getTime() < 60.0 - 1e-9:
@@ -419,21 +417,48 @@ def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, 
         libsumo.removeStepListener(listener)  # libsumo keeps it for the next simulation
     finally:
         libsumo.close()
-    info = json.loads((tmp_path / "script" / "run.json").read_text())
-    assert info["listener"] and info["ended_by"] == "script_end"
-    assert info["equipped_seated"] == ours.run_info["equipped_seated"] > 6
+    return metrics
+
+
+def test_a_researchers_own_libsumo_script_attaches_the_equipped_cars(rate_runs, tmp_path):
+    """The step listener in a script's own loop drives and records as our session does:
+    the same options give the same trajectories, row for row, every second by default
+    (the session's recording), and every step with ``output.recording: all``."""
+    import pandas as pd
+
+    user, runs = rate_runs
+    ours = runs[0.3]
+    added = list(ours.run_info["sumocfg"]["added"])
+    for flag in ("--fcd-output", "--fcd-output.attributes", "--tripinfo-output", "--log"):
+        i = added.index(flag)
+        del added[i : i + 2]
+    i = added.index("--device.fcd.period")  # SUMO's FCD device is the session's own
+    del added[i : i + 2]
     key = ["t_s", "veh_id"]
-    a = pd.read_parquet(tmp_path / "script" / "trajectories.parquet").sort_values(key)
     b = pd.read_parquet(ours.out_dir / "trajectories.parquet").sort_values(key)
-    b = b[b["t_s"] <= a["t_s"].max() + 1e-9]
-    assert len(a) > 10 * len(b)  # every step against every second
-    a = a[a["t_s"].round(6).isin(set(b["t_s"].round(6)))]
-    assert len(a) == len(b) > 250
-    for col in ("veh_id", "is_ego", "speed_mps", "pos_m", "lane"):
-        assert (a[col].to_numpy() == b[col].to_numpy()).all(), col
-    assert metrics["vehicles"] == ours.metrics["vehicles"]
-    # every step against every second: within the recording's tolerance (docs/highway.md)
-    assert metrics["speed_std_mps"] == pytest.approx(ours.metrics["speed_std_mps"], abs=0.28)
+    for recording in ("default", "all"):
+        out = tmp_path / recording
+        metrics = script_run(user, added, out, recording)
+        info = json.loads((out / "run.json").read_text())
+        assert info["listener"] and info["ended_by"] == "script_end"
+        assert info["recording"]["setting"] == recording
+        assert info["equipped_seated"] == ours.run_info["equipped_seated"] > 6
+        a = pd.read_parquet(out / "trajectories.parquet").sort_values(key)
+        seen = b[b["t_s"] <= a["t_s"].max() + 1e-9]
+        if recording == "all":
+            assert len(a) > 10 * len(seen)  # every step against every second
+            a = a[a["t_s"].round(6).isin(set(seen["t_s"].round(6)))]
+        assert len(a) == len(seen) > 250
+        for col in ("t_s", "veh_id", "is_ego", "speed_mps", "pos_m", "lane"):
+            assert (a[col].to_numpy() == seen[col].to_numpy()).all(), col
+        assert metrics["vehicles"] == ours.metrics["vehicles"]
+        assert metrics["equipped_share"] == ours.metrics["equipped_share"]
+        if recording == "default":  # the same rows: the same numbers
+            for k in ("speed_std_mps", "mean_speed_mps", "stop_and_go_share"):
+                assert metrics[k] == ours.metrics[k], k
+        else:  # every step against every second: within the recording's tolerance
+            got = metrics["speed_std_mps"]
+            assert got == pytest.approx(ours.metrics["speed_std_mps"], abs=0.28)
 
 
 def test_the_registry_names_every_metric_of_a_configuration_session(rate_runs):
