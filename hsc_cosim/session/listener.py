@@ -172,9 +172,9 @@ class EquippedCars(StepListener):
     def step(self, t: float = 0) -> bool:
         """After each of the script's steps: seat and free cars, record every car (each
         recording period), advance the equipped cars' chains and set their speeds for the
-        next step. Once closed it
-        does nothing and asks SUMO's step manager to remove it (False: SUMO's convention);
-        called twice at one SUMO time it raises ``RuntimeError``."""
+        next step. Once closed it does nothing and asks SUMO's step manager to remove it
+        (False: SUMO's convention); called twice at one SUMO time it raises
+        ``RuntimeError``."""
         if self.closed:
             return False
         now = self.bridge.time_s()
