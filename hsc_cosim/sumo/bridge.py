@@ -121,7 +121,8 @@ class SumoBridge:
         bridge = cls.__new__(cls)
         bridge.args = []
         bridge._setup(_sim.simulation.getDeltaT(), equipped_type, speed_mode)
-        bridge.in_network = bridge.max_running = _sim.vehicle.getIDCount()  # there already
+        there = _sim.vehicle.getIDCount()  # the cars already there are the session's too
+        bridge.inserted = bridge.in_network = bridge.max_running = there
         return bridge
 
     def _setup(

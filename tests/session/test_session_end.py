@@ -12,6 +12,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sumo
 
@@ -343,16 +344,22 @@ def test_analyze_never_waits_on_a_listed_device(tmp_path):
 # ---- the step listener: added once, detached by close, one writer a directory --------------
 
 
-def _listener_run(cfg: Path, out: Path, steps: int, between=None, extra=()):
-    """``steps`` of a script's own libsumo loop with the equipped cars attached;
-    ``between(cars, k)`` after every step (the script's own code)."""
+def _listener_run(
+    cfg: Path, out: Path, steps: int, between=None, extra=(), before: int = 0, **settings
+):
+    """``steps`` of a script's own libsumo loop with the equipped cars attached after
+    ``before`` steps of its own; ``between(cars, k)`` after every step (the script's own
+    code); ``settings`` as ``--set`` takes them."""
     import libsumo
 
     from hsc_cosim.session.listener import EquippedCars
 
     libsumo.start(["sumo", "-c", str(cfg), "--no-step-log", "true", *extra])
     try:
-        cars = EquippedCars(cfg, out, {"penetration": 1.0, "metrics.warmup_s": 0.0})
+        for _ in range(before):
+            libsumo.simulationStep()
+        settings = {"penetration": 1.0, "metrics.warmup_s": 0.0, **settings}
+        cars = EquippedCars(cfg, out, settings)
         libsumo.addStepListener(cars)
         for k in range(steps):
             libsumo.simulationStep()
@@ -361,6 +368,25 @@ def _listener_run(cfg: Path, out: Path, steps: int, between=None, extra=()):
         return cars, cars.close()
     finally:
         libsumo.close()
+
+
+@pytest.mark.sumo
+def test_a_step_listener_attached_mid_run_counts_the_cars_already_there(tmp_path):
+    """Attached after 10 s of the script's own steps, recorded every second, the listener
+    counts the cars it found as a full recording does (the cars it saw)."""
+    cfg = road_config(tmp_path / "mine", EARLY)
+    got = {
+        rec: _listener_run(cfg, tmp_path / rec, 200, before=100, **{"output.recording": rec})
+        for rec in ("default", "all")
+    }
+    seen = trajectory_table(tmp_path / "all").to_pandas()["veh_id"].nunique()
+    assert got["default"][1]["vehicles"] == got["all"][1]["vehicles"] == seen
+    first = trajectory_table(tmp_path / "default").to_pandas()
+    assert first["t_s"].min() == pytest.approx(10.1)  # the state at 10 s, read a step later
+    late = ("--begin", "00:00:05.5")  # SUMO's own spelling of a time: the FCD device's begin
+    _listener_run(cfg, tmp_path / "late", 100, extra=late, **{"output.recording": "default"})
+    t_s = np.unique(trajectory_table(tmp_path / "late").to_pandas()["t_s"])
+    assert len(t_s) >= 8 and np.round(t_s - 5.6, 6) % 1 == pytest.approx(0)  # 5.5 s + k s
 
 
 @pytest.mark.sumo
