@@ -268,7 +268,7 @@ def open_road_metrics(
         "stop_and_go_share": float(s.slow / s.n) if s.n else None,
         "travel_time_s": float(np.mean(durations)) if durations else None,
         "fuel_ml_per_km": fuel,
-        **event_counts(run_dir, info, s.seen, warmup_s, warnings),
+        **event_counts(run_dir, info, with_unrecorded(s.seen, info), warmup_s, warnings),
         "safety_interventions": info.get("safety_interventions", 0),
         **seen,
         "warnings": warnings,
@@ -405,6 +405,14 @@ def _network_samples(
     return groups, edges, edge_ids, seen
 
 
+def with_unrecorded(seen: dict[str, bool], info: dict) -> dict[str, bool]:
+    """``seen`` (each car with a row: its ``is_ego``) with the equipped cars that have no
+    row (``run.json`` ``equipped_unrecorded``: recorded every second, a car that stayed
+    less than a second), so that their events and trips count as equipped."""
+    seen.update(dict.fromkeys(info.get("equipped_unrecorded", ()), True))
+    return seen
+
+
 def _edge_flow(
     run_dir: Path, info: dict, hours: float, per_edge: dict, warnings: list[str]
 ) -> float | None:
@@ -505,6 +513,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     groups, edges, edge_ids, seen = _network_samples(run_dir, info, warmup_s, slow_mps, moves)
     end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
     no_vehicle(seen, end)
+    with_unrecorded(seen, info)  # for trips and events (every car has a row every step)
     out: dict = {"penetration": info["penetration"]}
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}

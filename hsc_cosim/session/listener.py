@@ -216,6 +216,8 @@ class EquippedCars(StepListener):
         equipped = self.road.equipped
         n = [len(r[1]) for r in self.rows]
         ids = [v for r in self.rows for v in r[1]]
+        is_ego = [v in equipped for v in ids]
+        self.road.recorded.update(v for v, e in zip(ids, is_ego, strict=True) if e)
         col = [
             np.concatenate([np.asarray(r[i], dtype=float) for r in self.rows]).astype(np.float32)
             for i in (2, 3, 4, 5, 7)
@@ -224,7 +226,7 @@ class EquippedCars(StepListener):
             {
                 "t_s": np.repeat([r[0] for r in self.rows], n),
                 "veh_id": ids,
-                "is_ego": [v in equipped for v in ids],
+                "is_ego": is_ego,
                 "x_m": col[0],
                 "y_m": col[1],
                 "speed_mps": col[2],
@@ -263,6 +265,7 @@ class EquippedCars(StepListener):
             )
             info |= {
                 "trajectory_rows": self.n_rows,
+                "equipped_unrecorded": self.road.unrecorded(),
                 "safety_interventions": self.fleet.safety_interventions(),
             }
             record.write(lambda: record_bridge(info, self.bridge, close=False))  # the script's SUMO

@@ -190,6 +190,7 @@ def _run_open_road(
             table = road.trajectories(scn.step_length_s)
             record.write(lambda: convert_fcd(fcd, out / "trajectories", fmt, table, 500_000).name)
             info["trajectory_rows"] = road.rows
+            info["equipped_unrecorded"] = road.unrecorded()
         fcd.unlink(missing_ok=True)  # converted (or unusable)
         record.files += [n for n in ("tripinfo.xml", "sumo/sumo.log") if (out / n).exists()]
         if record.files and not Path(info.get("network", "/")).is_absolute():  # built here
@@ -401,6 +402,7 @@ class OpenRoad(Road):
         self.kind = "automated" if self.condition.automated else "driver"
         self.cond_index = car_stream(scn.condition)
         self.equipped: set[str] = set()
+        self.recorded: set[str] = set()  # the equipped cars with a trajectory row
         self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
         self.number: dict[str, int] = {}  # each equipped car's place in the order of entry
         self.rows = 0
@@ -440,6 +442,12 @@ class OpenRoad(Road):
 
     def leader_id(self, vid: str) -> str:
         return self.bridge.leader_id(vid, self.look_m)
+
+    def unrecorded(self) -> list[str]:
+        """``run.json`` ``equipped_unrecorded``: the equipped cars without a trajectory row
+        (recorded every second, a car that stayed less than a second), which the metrics
+        count as equipped (:func:`hsc_cosim.metrics.open_road.with_unrecorded`)."""
+        return sorted(self.equipped - self.recorded)
 
     def traffic(self, fleet: Fleet, departed, depart_speeds, arrived) -> None:
         """Free the slots of cars that left; seat the equipped cars that entered."""
@@ -511,11 +519,13 @@ class OpenRoad(Road):
             self.rows += b.num_rows
             equipped = string_array(sorted(self.equipped))
             ids = b["vehicle_id"]
+            ego = pc.is_in(ids, value_set=equipped)
+            self.recorded.update(pc.unique(ids.filter(ego)).to_pylist())
             return open_road_table(
                 {
                     "t_s": numbers(b["timestep_time"]) + step_s,
                     "veh_id": ids,
-                    "is_ego": pc.is_in(ids, value_set=equipped),
+                    "is_ego": ego,
                     "x_m": b["vehicle_x"],
                     "y_m": b["vehicle_y"],
                     "speed_mps": b["vehicle_speed"],

@@ -371,6 +371,28 @@ def _listener_run(
 
 
 @pytest.mark.sumo
+def test_a_car_without_a_row_keeps_its_group(tmp_path):
+    """Recorded every second, an equipped car that stays 0.8 s (10 m before its route's
+    end) has no trajectory row: ``run.json`` lists it, and its trip counts as equipped."""
+    from hsc_cosim import api
+
+    routes = (
+        '  <vehicle id="long" type="car" depart="0" departSpeed="max">'
+        '<route edges="A0B0 B0C0"/></vehicle>\n'
+        '  <vehicle id="short" type="car" depart="10.2" departPos="-10" departSpeed="max">'
+        '<route edges="B0C0"/></vehicle>\n'
+    )
+    cfg = road_config(tmp_path / "mine", routes, 60.0)
+    for recording, unrecorded in (("default", ["short"]), ("all", [])):
+        settings = {"penetration": 1.0, "metrics.warmup_s": 0.0, "output.recording": recording}
+        r = api.run(cfg, None, tmp_path / recording, settings)
+        assert r.run_info["equipped_unrecorded"] == unrecorded
+        m = r.metrics
+        assert m["plain_travel_time_s"] is None  # both trips are the equipped cars'
+        assert m["equipped_travel_time_s"] == m["travel_time_s"] < 30.0  # 42.7 s and 0.8 s
+
+
+@pytest.mark.sumo
 def test_a_step_listener_attached_mid_run_counts_the_cars_already_there(tmp_path):
     """Attached after 10 s of the script's own steps, recorded every second, the listener
     counts the cars it found as a full recording does (the cars it saw)."""
