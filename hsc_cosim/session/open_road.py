@@ -401,7 +401,7 @@ class OpenRoad(Road):
         self.condition = CONDITIONS[scn.condition]
         self.kind = "automated" if self.condition.automated else "driver"
         self.cond_index = car_stream(scn.condition)
-        self.equipped: set[str] = set()
+        self.equipped = bridge.equipped_ids  # every equipped car that departed (SUMO's)
         self.recorded: set[str] = set()  # the equipped cars with a trajectory row
         self.waiting: list[str] = []  # equipped cars SUMO drives until controller.start_s
         self.number: dict[str, int] = {}  # each equipped car's place in the order of entry
@@ -459,7 +459,6 @@ class OpenRoad(Road):
         for vid, v0 in zip(departed, depart_speeds, strict=True):
             self.info["equipped_inserted"] += 1
             self.number[vid] = self.info["equipped_inserted"]
-            self.equipped.add(vid)
             if self.bare:
                 continue
             if waiting:  # SUMO drives it until the chains take over
