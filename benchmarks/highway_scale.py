@@ -96,7 +96,7 @@ def sumo_options(run: Path, tmp: Path, fcd: str, same_outputs: bool = False) -> 
         ",".join(OPEN_ROAD_FCD),
     ]
     if same_outputs:
-        cmd += ["--tripinfo-output", str(tmp / f"{fcd}.tripinfo.xml")]
+        cmd += ["--tripinfo-output", str(tmp / f"{Path(fcd).stem}.tripinfo.xml")]
     metrics = info["scenario"]["metrics"]
     if same_outputs and metrics["emissions"]:
         edges = write_edge_output(

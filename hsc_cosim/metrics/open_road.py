@@ -406,11 +406,10 @@ def _network_samples(
 
 
 def with_unrecorded(seen: dict[str, bool], info: dict) -> dict[str, bool]:
-    """``seen`` (each car with a row: its ``is_ego``) with the equipped cars that have no
-    row (``run.json`` ``equipped_unrecorded``: recorded every second, a car that stayed
-    less than a second), so that their events and trips count as equipped."""
-    seen.update(dict.fromkeys(info.get("equipped_unrecorded", ()), True))
-    return seen
+    """A copy of ``seen`` (each car with a row: its ``is_ego``) with the equipped cars that
+    have no row (``run.json`` ``equipped_unrecorded``: recorded every second, a car that
+    stayed less than a second), so that their events and trips count as equipped."""
+    return seen | dict.fromkeys(info.get("equipped_unrecorded", ()), True)
 
 
 def _edge_flow(
@@ -513,7 +512,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     groups, edges, edge_ids, seen = _network_samples(run_dir, info, warmup_s, slow_mps, moves)
     end = info.get("end_time_s") or (begin_s + info["scenario"]["duration_s"])
     no_vehicle(seen, end)
-    with_unrecorded(seen, info)  # for trips and events (every car has a row every step)
+    group_of = with_unrecorded(seen, info)  # each car's group for its trip and events
     out: dict = {"penetration": info["penetration"]}
     for prefix, i in (("", 0), ("plain_", 1), ("equipped_", 2)):
         out |= {prefix + k: v for k, v in groups.summary(i).items()}
@@ -527,7 +526,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
     per_edge = {e: edges.summary(i) for e, i in edge_ids.items()}
     hours = max(end - warmup_s, 1e-9) / 3600.0
     out["flow_veh_per_h"] = _edge_flow(run_dir, info, hours, per_edge, warnings)
-    out |= _trip_means(run_dir, info, warmup_s, seen, warnings)
+    out |= _trip_means(run_dir, info, warmup_s, group_of, warnings)
     out |= _network_emissions(run_dir, info, groups.s1[0] * step_s / 1000.0, warnings)
     if signals is not None:
         table, states, crossings = signals
@@ -538,7 +537,7 @@ def network_metrics(run_dir: str | Path, run_info: dict | None = None) -> dict:
         "plain_vehicle_h": float(groups.n[1]) * step_s / 3600.0,
         "equipped_vehicle_h": float(groups.n[2]) * step_s / 3600.0,
     }
-    out |= event_counts(run_dir, info, seen, warmup_s, warnings)
+    out |= event_counts(run_dir, info, group_of, warmup_s, warnings)
     if end <= warmup_s or not groups.n[0]:  # no window: nothing in it is measured, not even 0
         out = {k: None if k != "penetration" else v for k, v in out.items()}
         per_edge = {}
